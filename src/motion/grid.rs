@@ -1,0 +1,134 @@
+//! The time grid: node times, which node each key sits on, periodic wrap.
+
+use super::problem::{Closure, Discretization, Problem};
+
+/// Node times `tau_0 < ... < tau_{n-1}`; every key time is a node. A closed
+/// grid wraps: node `n - 1` is followed by node 0 one period later.
+#[derive(Clone, Debug)]
+pub struct Grid {
+    pub times: Vec<f64>,
+    /// `steps[k] = tau_{k+1} - tau_k`; for a closed grid the last step closes the loop.
+    pub steps: Vec<f64>,
+    /// The node index of each key.
+    pub key_nodes: Vec<usize>,
+    pub closed: bool,
+}
+
+impl Grid {
+    /// The fewest nodes of a closed grid: below this, the E2 stencil
+    /// `k-2..k+2` would wrap onto itself.
+    pub const MIN_CLOSED_NODES: usize = 5;
+
+    /// The key intervals' lengths: between consecutive keys, plus the seam
+    /// back to the first key for a closed motion.
+    fn intervals(problem: &Problem) -> impl Iterator<Item = f64> + '_ {
+        let keys = &problem.keys;
+        let seam = match problem.closure {
+            Closure::Open => None,
+            Closure::Closed { period } => Some(keys[0].time + period - keys[keys.len() - 1].time),
+        };
+        keys.windows(2).map(|w| w[1].time - w[0].time).chain(seam)
+    }
+
+    fn steps_for(discretization: Discretization, length: f64) -> usize {
+        match discretization {
+            Discretization::StepsPerInterval(s) => s,
+            // `as` saturates, so an absurd ratio becomes usize::MAX, not UB.
+            Discretization::MaxStep(h) => ((length / h).ceil() as usize).max(1),
+        }
+    }
+
+    /// The node count of a checked problem, without building the grid.
+    pub fn count_nodes(problem: &Problem) -> usize {
+        let steps = Grid::intervals(problem)
+            .map(|l| Grid::steps_for(problem.discretization, l))
+            .fold(0usize, usize::saturating_add);
+        if problem.is_closed() { steps } else { steps.saturating_add(1) }
+    }
+
+    pub fn new(problem: &Problem) -> Grid {
+        let closed = problem.is_closed();
+        let mut times = Vec::with_capacity(Grid::count_nodes(problem));
+        let mut key_nodes = Vec::with_capacity(problem.keys.len());
+        let t0 = problem.keys[0].time;
+        let mut start = t0;
+        for length in Grid::intervals(problem) {
+            key_nodes.push(times.len());
+            let steps = Grid::steps_for(problem.discretization, length);
+            for j in 0..steps {
+                times.push(start + length * (j as f64 / steps as f64));
+            }
+            start += length;
+        }
+        if closed {
+            // The seam interval was the last one; its start is the last key.
+        } else {
+            key_nodes.push(times.len());
+            times.push(problem.keys[problem.keys.len() - 1].time);
+        }
+        // Use the keys' own times at key nodes, free of accumulated rounding.
+        for (key, &node) in problem.keys.iter().zip(&key_nodes) {
+            times[node] = key.time;
+        }
+        key_nodes.truncate(problem.keys.len());
+        let n = times.len();
+        let mut steps: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+        if let Closure::Closed { period } = problem.closure {
+            steps.push(t0 + period - times[n - 1]);
+        }
+        Grid {
+            times,
+            steps,
+            key_nodes,
+            closed,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.times.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.times.is_empty()
+    }
+
+    /// The time span the motion covers: `[t_first, t_last]`, or one period.
+    pub fn range(&self) -> (f64, f64) {
+        let n = self.len();
+        let end = if self.closed {
+            self.times[n - 1] + self.steps[n - 1]
+        } else {
+            self.times[n - 1]
+        };
+        (self.times[0], end)
+    }
+
+    /// The step before node `k` (wrapping when closed); `None` at an open start.
+    pub fn step_before(&self, k: usize) -> Option<f64> {
+        if k > 0 {
+            Some(self.steps[k - 1])
+        } else if self.closed {
+            Some(self.steps[self.len() - 1])
+        } else {
+            None
+        }
+    }
+
+    /// The step after node `k`; `None` at an open end.
+    pub fn step_after(&self, k: usize) -> Option<f64> {
+        self.steps.get(k).copied()
+    }
+
+    /// Neighbor index `k + offset`, wrapping when closed; `None` off an open end.
+    pub fn neighbor(&self, k: usize, offset: isize) -> Option<usize> {
+        let n = self.len() as isize;
+        let j = k as isize + offset;
+        if self.closed {
+            Some(j.rem_euclid(n) as usize)
+        } else if (0..n).contains(&j) {
+            Some(j as usize)
+        } else {
+            None
+        }
+    }
+}

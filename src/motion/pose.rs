@@ -1,0 +1,135 @@
+//! Poses and the small SO(3) toolkit the solver and the sampler share.
+
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+
+/// A rigid pose: a body point `x0` goes to `rotation * x0 + translation`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Pose {
+    pub rotation: UnitQuaternion<f64>,
+    pub translation: Vector3<f64>,
+}
+
+impl Pose {
+    pub fn new(rotation: UnitQuaternion<f64>, translation: Vector3<f64>) -> Pose {
+        Pose {
+            rotation,
+            translation,
+        }
+    }
+
+    pub fn identity() -> Pose {
+        Pose::new(UnitQuaternion::identity(), Vector3::zeros())
+    }
+
+    /// Where the pose puts the body point `x0`.
+    pub fn apply(&self, x0: &Vector3<f64>) -> Vector3<f64> {
+        self.rotation * x0 + self.translation
+    }
+
+    /// The pose `self` followed by `other`: `x -> other(self(x))`.
+    pub fn then(&self, other: &Pose) -> Pose {
+        Pose::new(
+            other.rotation * self.rotation,
+            other.rotation * self.translation + other.translation,
+        )
+    }
+
+    pub fn matrix(&self) -> Matrix3<f64> {
+        self.rotation.to_rotation_matrix().into_inner()
+    }
+}
+
+/// The skew matrix `[w]x` with `[w]x v = w x v`.
+pub fn hat(w: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -w.z, w.y, w.z, 0.0, -w.x, -w.y, w.x, 0.0)
+}
+
+/// The vector of the skew part: `vee([w]x) = w`; for any `A`,
+/// `vee(A) = (A32 - A23, A13 - A31, A21 - A12) / 2`.
+pub fn vee(a: &Matrix3<f64>) -> Vector3<f64> {
+    Vector3::new(a.m32 - a.m23, a.m13 - a.m31, a.m21 - a.m12) * 0.5
+}
+
+/// The exponential map of SO(3).
+pub fn so3_exp(w: &Vector3<f64>) -> Matrix3<f64> {
+    Rotation3::new(*w).into_inner()
+}
+
+/// The principal logarithm of a rotation matrix (angle in [0, pi]).
+pub fn so3_log(r: &Matrix3<f64>) -> Vector3<f64> {
+    UnitQuaternion::from_matrix(r).scaled_axis()
+}
+
+/// The right Jacobian of SO(3): `exp(w)^T d exp(w) = [J_r(w) dw]x`.
+pub fn right_jacobian(w: &Vector3<f64>) -> Matrix3<f64> {
+    let theta2 = w.norm_squared();
+    let k = hat(w);
+    let (a, b) = if theta2 < 1e-8 {
+        // Taylor series; the omitted terms are below 1e-17.
+        (0.5 - theta2 / 24.0, 1.0 / 6.0 - theta2 / 120.0)
+    } else {
+        let theta = theta2.sqrt();
+        ((1.0 - theta.cos()) / theta2, (theta - theta.sin()) / (theta2 * theta))
+    };
+    Matrix3::identity() - k * a + k * k * b
+}
+
+/// The inverse of [`right_jacobian`] (angles below pi).
+pub fn right_jacobian_inverse(w: &Vector3<f64>) -> Matrix3<f64> {
+    let theta2 = w.norm_squared();
+    let k = hat(w);
+    let c = if theta2 < 1e-8 {
+        1.0 / 12.0 + theta2 / 720.0
+    } else {
+        let theta = theta2.sqrt();
+        1.0 / theta2 - (1.0 + theta.cos()) / (2.0 * theta * theta.sin())
+    };
+    Matrix3::identity() + k * 0.5 + k * k * c
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample_vectors() -> Vec<Vector3<f64>> {
+        vec![
+            Vector3::new(0.3, -0.2, 0.5),
+            Vector3::new(1e-5, 2e-5, -1e-5),
+            Vector3::new(2.0, 1.0, -0.4),
+            Vector3::new(0.0, 0.0, 3.0),
+        ]
+    }
+
+    #[test]
+    fn hat_is_the_cross_product_and_vee_inverts_it() {
+        let a = Vector3::new(0.3, -1.2, 2.0);
+        let b = Vector3::new(-0.7, 0.4, 0.1);
+        assert!((hat(&a) * b - a.cross(&b)).norm() < 1e-15);
+        assert!((vee(&hat(&a)) - a).norm() < 1e-15);
+    }
+
+    #[test]
+    fn log_inverts_exp() {
+        for w in sample_vectors() {
+            assert!((so3_log(&so3_exp(&w)) - w).norm() < 1e-12, "{w}");
+        }
+    }
+
+    #[test]
+    fn right_jacobian_matches_finite_differences() {
+        for w in sample_vectors() {
+            let jr = right_jacobian(&w);
+            let r = so3_exp(&w);
+            for i in 0..3 {
+                let h = 1e-6;
+                let mut e = Vector3::zeros();
+                e[i] = h;
+                let dr = (so3_exp(&(w + e)) - so3_exp(&(w - e))) / (2.0 * h);
+                let column = vee(&(r.transpose() * dr));
+                assert!((column - jr.column(i)).norm() < 1e-8, "{w} {i}");
+            }
+            let product = right_jacobian_inverse(&w) * jr;
+            assert!((product - Matrix3::identity()).norm() < 1e-12);
+        }
+    }
+}

@@ -1,0 +1,166 @@
+//! What a caller asks for, and the checks that make it a well-posed problem.
+
+use super::body::Body;
+use super::grid::Grid;
+use super::pose::Pose;
+
+/// A key pose at a time. A key with a weight is approximated (the objective
+/// adds `weight * d^2(X(time), pose)`); a key without one is interpolated.
+#[derive(Clone, Debug)]
+pub struct Key {
+    pub time: f64,
+    pub pose: Pose,
+    pub weight: Option<f64>,
+}
+
+/// The objective's weights: `e2 * E2 + e1 * E1` (seed: E2 gives the cubic
+/// spline analogue, E1 geodesics, both the splines in tension with w = e1/e2).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EnergyWeights {
+    pub e2: f64,
+    pub e1: f64,
+}
+
+impl Default for EnergyWeights {
+    fn default() -> Self {
+        EnergyWeights { e2: 1.0, e1: 0.0 }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Closure {
+    Open,
+    /// A cyclic motion that returns to the first key at `t_first + period`.
+    Closed { period: f64 },
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Discretization {
+    /// Every key interval split into this many equal steps.
+    StepsPerInterval(usize),
+    /// Every key interval split into the fewest equal steps no longer than this.
+    MaxStep(f64),
+}
+
+impl Default for Discretization {
+    fn default() -> Self {
+        Discretization::StepsPerInterval(32)
+    }
+}
+
+#[derive(Clone, Debug)]
+pub struct Problem {
+    pub body: Body,
+    pub keys: Vec<Key>,
+    pub energy: EnergyWeights,
+    pub closure: Closure,
+    pub discretization: Discretization,
+    /// The node count above which the problem is refused rather than solved.
+    pub max_nodes: usize,
+}
+
+/// Default cap on the number of nodes.
+pub const DEFAULT_MAX_NODES: usize = 1_000_000;
+
+/// Why a problem is not well posed; `key` indices refer to `Problem::keys`.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum ProblemError {
+    #[error("at least two keys are needed, got {count}")]
+    TooFewKeys { count: usize },
+    #[error("time must be finite")]
+    TimeNotFinite { key: usize },
+    #[error("times must strictly increase: key {key} is not later than key {}", key - 1)]
+    TimesNotIncreasing { key: usize },
+    #[error("weight must be positive and finite (leave it out to interpolate the key)")]
+    KeyWeight { key: usize },
+    #[error("translation must be finite")]
+    TranslationNotFinite { key: usize },
+    #[error("energy weights must be finite and non-negative")]
+    EnergyWeight,
+    #[error("energy weights e2 and e1 must not both be zero")]
+    EnergyZero,
+    #[error("period {period} must be finite and longer than the keys' time span {span}")]
+    Period { period: f64, span: f64 },
+    #[error("steps per interval must be at least 1")]
+    Steps,
+    #[error("max_step must be positive and finite")]
+    MaxStep,
+    #[error("the grid would have {nodes} nodes, more than the limit of {max}")]
+    TooManyNodes { nodes: usize, max: usize },
+    #[error("a closed motion needs at least {min} nodes, the grid has {nodes}: use more steps")]
+    TooFewNodes { nodes: usize, min: usize },
+}
+
+impl Problem {
+    /// All reasons why this problem is not well posed (empty when it is).
+    /// The body was checked when it was built.
+    pub fn check(&self) -> Vec<ProblemError> {
+        let mut errors = Vec::new();
+        if self.keys.len() < 2 {
+            errors.push(ProblemError::TooFewKeys {
+                count: self.keys.len(),
+            });
+        }
+        for (i, key) in self.keys.iter().enumerate() {
+            if !key.time.is_finite() {
+                errors.push(ProblemError::TimeNotFinite { key: i });
+            } else if i > 0 && self.keys[i - 1].time.is_finite() && key.time <= self.keys[i - 1].time {
+                errors.push(ProblemError::TimesNotIncreasing { key: i });
+            }
+            if key.weight.is_some_and(|w| !(w.is_finite() && w > 0.0)) {
+                errors.push(ProblemError::KeyWeight { key: i });
+            }
+            if !key.pose.translation.iter().all(|c| c.is_finite()) {
+                errors.push(ProblemError::TranslationNotFinite { key: i });
+            }
+        }
+        let EnergyWeights { e2, e1 } = self.energy;
+        if !(e2.is_finite() && e1.is_finite() && e2 >= 0.0 && e1 >= 0.0) {
+            errors.push(ProblemError::EnergyWeight);
+        } else if e2 == 0.0 && e1 == 0.0 {
+            errors.push(ProblemError::EnergyZero);
+        }
+        match self.discretization {
+            Discretization::StepsPerInterval(0) => errors.push(ProblemError::Steps),
+            Discretization::MaxStep(h) if !(h.is_finite() && h > 0.0) => {
+                errors.push(ProblemError::MaxStep)
+            }
+            _ => {}
+        }
+        let times_ok = errors.iter().all(|e| {
+            !matches!(
+                e,
+                ProblemError::TooFewKeys { .. }
+                    | ProblemError::TimeNotFinite { .. }
+                    | ProblemError::TimesNotIncreasing { .. }
+            )
+        });
+        if times_ok {
+            if let Closure::Closed { period } = self.closure {
+                let span = self.keys[self.keys.len() - 1].time - self.keys[0].time;
+                if !(period.is_finite() && period > span) {
+                    errors.push(ProblemError::Period { period, span });
+                }
+            }
+        }
+        if errors.is_empty() {
+            let nodes = Grid::count_nodes(self);
+            if nodes > self.max_nodes {
+                errors.push(ProblemError::TooManyNodes {
+                    nodes,
+                    max: self.max_nodes,
+                });
+            } else if matches!(self.closure, Closure::Closed { .. }) && nodes < Grid::MIN_CLOSED_NODES {
+                errors.push(ProblemError::TooFewNodes {
+                    nodes,
+                    min: Grid::MIN_CLOSED_NODES,
+                });
+            }
+        }
+        errors
+    }
+
+    pub fn is_closed(&self) -> bool {
+        matches!(self.closure, Closure::Closed { .. })
+    }
+}
