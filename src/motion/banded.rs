@@ -1,10 +1,364 @@
 //! The block-banded (and periodic) SPD solve.
+//!
+//! faer and nalgebra have dense and general sparse Cholesky factorizations but
+//! no banded one; this is the small piece that exploits the structure of the
+//! Newton systems: 3x3 blocks, block bandwidth 1 (E1) or 2 (E2), plus corner
+//! blocks for a closed motion. Factor and solve are O(n).
+//!
+//! A periodic matrix is factored as an arrow: the first `n - b` nodes form a
+//! plain banded matrix `B`, the last `b` nodes a dense border,
+//! `A = [[B, C], [C^T, D]]`, `L = [[L_B, 0], [W^T, L_S]]` with `W = L_B^-1 C`
+//! and `L_S L_S^T = D - W^T W`.
 
+use nalgebra::{DMatrix, Matrix3, Matrix6, SMatrix, Vector3, Vector6};
+
+/// The border of a periodic matrix: its last two nodes, whatever the bandwidth.
+const BORDER: usize = 2;
+
+type BorderRow = SMatrix<f64, 3, 6>;
+
+/// A symmetric block-banded matrix of 3x3 blocks, stored by its upper band.
 #[derive(Clone, Debug)]
-pub struct BlockBanded;
+pub struct BlockBanded {
+    n: usize,
+    bandwidth: usize,
+    periodic: bool,
+    diag: Vec<Matrix3<f64>>,
+    /// `upper[k][d - 1]` is the block `(k, k + d)`, the column wrapping when periodic.
+    upper: Vec<[Matrix3<f64>; 2]>,
+}
 
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
 #[error("matrix is not positive definite at block {block}")]
 pub struct FactorError {
     pub block: usize,
+}
+
+impl BlockBanded {
+    /// The zero matrix with `n` block rows. A periodic one needs `n >= 5` so
+    /// that no block couples a node with itself or a neighbor twice.
+    pub fn zeros(n: usize, bandwidth: usize, periodic: bool) -> BlockBanded {
+        assert!((1..=2).contains(&bandwidth), "bandwidth must be 1 or 2");
+        assert!(!periodic || n >= 5, "periodic matrix too small");
+        BlockBanded {
+            n,
+            bandwidth,
+            periodic,
+            diag: vec![Matrix3::zeros(); n],
+            upper: vec![[Matrix3::zeros(); 2]; n],
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    pub fn bandwidth(&self) -> usize {
+        self.bandwidth
+    }
+
+    pub fn diag_mut(&mut self, k: usize) -> &mut Matrix3<f64> {
+        &mut self.diag[k]
+    }
+
+    /// The block `(k, k + d)`, `1 <= d <= bandwidth`.
+    pub fn upper_mut(&mut self, k: usize, d: usize) -> &mut Matrix3<f64> {
+        &mut self.upper[k][d - 1]
+    }
+
+    /// The block `(row, col)` (zero outside the band), for tests and dense copies.
+    pub fn block(&self, row: usize, col: usize) -> Matrix3<f64> {
+        let forward = |from: usize, to: usize| {
+            let d = if self.periodic {
+                (to + self.n - from) % self.n
+            } else {
+                to.wrapping_sub(from)
+            };
+            (1..=self.bandwidth)
+                .contains(&d)
+                .then(|| self.upper[from][d - 1])
+        };
+        if row == col {
+            self.diag[row]
+        } else if let Some(b) = forward(row, col) {
+            b
+        } else if let Some(b) = forward(col, row) {
+            b.transpose()
+        } else {
+            Matrix3::zeros()
+        }
+    }
+
+    /// The column index of the block `(k, k + d)`, if it exists.
+    fn column(&self, k: usize, d: usize) -> Option<usize> {
+        if k + d < self.n {
+            Some(k + d)
+        } else if self.periodic {
+            Some(k + d - self.n)
+        } else {
+            None
+        }
+    }
+
+    /// `A x`.
+    pub fn mul(&self, x: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
+        let mut y: Vec<Vector3<f64>> = self.diag.iter().zip(x).map(|(a, x)| a * x).collect();
+        for k in 0..self.n {
+            for d in 1..=self.bandwidth {
+                if let Some(l) = self.column(k, d) {
+                    let a = &self.upper[k][d - 1];
+                    y[k] += a * x[l];
+                    y[l] += a.tr_mul(&x[k]);
+                }
+            }
+        }
+        y
+    }
+
+    /// The dense matrix, for tests against general factorizations.
+    pub fn to_dense(&self) -> DMatrix<f64> {
+        let mut dense = DMatrix::zeros(3 * self.n, 3 * self.n);
+        for row in 0..self.n {
+            for col in 0..self.n {
+                dense
+                    .fixed_view_mut::<3, 3>(3 * row, 3 * col)
+                    .copy_from(&self.block(row, col));
+            }
+        }
+        dense
+    }
+
+    /// The Cholesky factorization, or the first block where positivity fails.
+    pub fn factor(&self) -> Result<Factor, FactorError> {
+        let b = self.bandwidth;
+        let m = if self.periodic {
+            self.n - BORDER
+        } else {
+            self.n
+        };
+        let mut lower = vec![[Matrix3::zeros(); 2]; m];
+        let mut diag_inverse = vec![Matrix3::zeros(); m];
+        for k in 0..m {
+            for d in (1..=b).rev() {
+                let Some(j) = k.checked_sub(d) else { continue };
+                let mut s = self.upper[j][d - 1].transpose();
+                // Columns i < j that both rows k and j reach inside the band.
+                for e in (d + 1)..=b {
+                    if k >= e {
+                        s -= lower[k][e - 1] * lower[j][e - d - 1].transpose();
+                    }
+                }
+                lower[k][d - 1] = s * diag_inverse[j].transpose();
+            }
+            let mut s = self.diag[k];
+            for d in 1..=b.min(k) {
+                let l = lower[k][d - 1];
+                s -= l * l.transpose();
+            }
+            diag_inverse[k] = cholesky_inverse(&s).ok_or(FactorError { block: k })?;
+        }
+        let mut factor = Factor {
+            n: self.n,
+            bandwidth: b,
+            lower,
+            diag_inverse,
+            border: None,
+        };
+        if self.periodic {
+            factor.border = Some(self.factor_border(&factor, m)?);
+        }
+        Ok(factor)
+    }
+
+    /// The arrow's border: `W = L_B^-1 C` and the Cholesky factor of `D - W^T W`.
+    fn factor_border(&self, factor: &Factor, m: usize) -> Result<Border, FactorError> {
+        let b = self.bandwidth;
+        // C = A[0..m, m..n]: nonzero only near both ends of the interior, but
+        // W = L_B^-1 C fills in, one 3 x 6 block row per interior node.
+        let mut w = vec![BorderRow::zeros(); m];
+        for k in 0..m {
+            let mut row = BorderRow::zeros();
+            if k < b || k + b >= m {
+                for j in 0..BORDER {
+                    row.fixed_view_mut::<3, 3>(0, 3 * j)
+                        .copy_from(&self.block(k, m + j));
+                }
+            }
+            for d in 1..=b.min(k) {
+                row -= factor.lower[k][d - 1] * w[k - d];
+            }
+            w[k] = factor.diag_inverse[k] * row;
+        }
+        let mut schur = Matrix6::zeros();
+        for i in 0..BORDER {
+            for j in 0..BORDER {
+                schur
+                    .fixed_view_mut::<3, 3>(3 * i, 3 * j)
+                    .copy_from(&self.block(m + i, m + j));
+            }
+        }
+        for row in &w {
+            schur -= row.tr_mul(row);
+        }
+        let cholesky = schur.cholesky().ok_or(FactorError { block: m })?;
+        Ok(Border {
+            w,
+            schur: cholesky.l(),
+        })
+    }
+}
+
+/// The inverse of the lower Cholesky factor of a 3x3 SPD block.
+fn cholesky_inverse(s: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    let l = s.cholesky()?.l();
+    let inverse = l.try_inverse()?;
+    inverse.iter().all(|x| x.is_finite()).then_some(inverse)
+}
+
+#[derive(Clone, Debug)]
+struct Border {
+    /// `W = L_B^-1 C`, one 3 x 6 block row per interior node.
+    w: Vec<BorderRow>,
+    /// The lower Cholesky factor of the Schur complement `D - W^T W`.
+    schur: Matrix6<f64>,
+}
+
+/// A Cholesky factorization `A = L L^T` of a [`BlockBanded`] matrix.
+#[derive(Clone, Debug)]
+pub struct Factor {
+    n: usize,
+    bandwidth: usize,
+    /// `lower[k][d - 1] = L(k, k - d)`.
+    lower: Vec<[Matrix3<f64>; 2]>,
+    /// `L(k, k)^-1`.
+    diag_inverse: Vec<Matrix3<f64>>,
+    border: Option<Border>,
+}
+
+impl Factor {
+    /// Solves `A x = rhs` in place.
+    pub fn solve_in_place(&self, x: &mut [Vector3<f64>]) {
+        assert_eq!(x.len(), self.n);
+        let b = self.bandwidth;
+        let m = self.lower.len();
+        for k in 0..m {
+            let mut r = x[k];
+            for d in 1..=b.min(k) {
+                r -= self.lower[k][d - 1] * x[k - d];
+            }
+            x[k] = self.diag_inverse[k] * r;
+        }
+        let border_solution = self.border.as_ref().map(|border| {
+            let mut r = Vector6::from_iterator(x[m..].iter().flat_map(|v| v.iter().copied()));
+            for (row, y) in border.w.iter().zip(&x[..m]) {
+                r -= row.tr_mul(y);
+            }
+            // The factor's diagonal is positive, so neither solve can fail.
+            let y = border.schur.solve_lower_triangular(&r).unwrap_or(r);
+            let solved = border.schur.tr_solve_lower_triangular(&y).unwrap_or(y);
+            for (j, v) in x[m..].iter_mut().enumerate() {
+                *v = solved.fixed_rows::<3>(3 * j).into_owned();
+            }
+            solved
+        });
+        for k in (0..m).rev() {
+            let mut r = x[k];
+            for d in 1..=b {
+                if k + d < m {
+                    r -= self.lower[k + d][d - 1].tr_mul(&x[k + d]);
+                }
+            }
+            if let (Some(border), Some(s)) = (&self.border, &border_solution) {
+                r -= border.w[k] * s;
+            }
+            x[k] = self.diag_inverse[k].tr_mul(&r);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faer::Side;
+    use faer::linalg::solvers::Solve;
+
+    /// A random SPD block-banded matrix: diagonally dominant by construction.
+    fn random_spd(n: usize, bandwidth: usize, periodic: bool, seed: u64) -> BlockBanded {
+        let mut state = seed;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        };
+        let mut a = BlockBanded::zeros(n, bandwidth, periodic);
+        for k in 0..n {
+            for d in 1..=bandwidth {
+                if periodic || k + d < n {
+                    *a.upper_mut(k, d) = Matrix3::from_fn(|_, _| next());
+                }
+            }
+            let s = Matrix3::from_fn(|_, _| next());
+            *a.diag_mut(k) = s * s.transpose() + Matrix3::identity() * 20.0;
+        }
+        a
+    }
+
+    fn faer_solve(a: &BlockBanded, rhs: &[Vector3<f64>]) -> Vec<f64> {
+        let dense = a.to_dense();
+        let m = faer::Mat::from_fn(dense.nrows(), dense.ncols(), |i, j| dense[(i, j)]);
+        let mut x = faer::Mat::from_fn(dense.nrows(), 1, |i, _| rhs[i / 3][i % 3]);
+        let llt = m.llt(Side::Lower).expect("reference matrix is SPD");
+        llt.solve_in_place(x.as_mut());
+        (0..dense.nrows()).map(|i| x[(i, 0)]).collect()
+    }
+
+    #[test]
+    fn banded_solve_agrees_with_faer_dense_cholesky() {
+        for (n, bandwidth, periodic) in [
+            (1, 2, false),
+            (2, 2, false),
+            (7, 1, false),
+            (9, 2, false),
+            (5, 1, true),
+            (5, 2, true),
+            (12, 1, true),
+            (17, 2, true),
+        ] {
+            let a = random_spd(n, bandwidth, periodic, 17 + n as u64);
+            let rhs: Vec<Vector3<f64>> = (0..n)
+                .map(|k| Vector3::new(k as f64, 1.0 - k as f64, (k as f64).sin()))
+                .collect();
+            let mut x = rhs.clone();
+            a.factor().unwrap().solve_in_place(&mut x);
+            let reference = faer_solve(&a, &rhs);
+            for (k, v) in x.iter().enumerate() {
+                for i in 0..3 {
+                    let err = (v[i] - reference[3 * k + i]).abs();
+                    assert!(
+                        err < 1e-12,
+                        "n={n} b={bandwidth} periodic={periodic}: {err}"
+                    );
+                }
+            }
+            let back = a.mul(&x);
+            for (y, r) in back.iter().zip(&rhs) {
+                assert!((y - r).norm() < 1e-11);
+            }
+        }
+    }
+
+    #[test]
+    fn indefinite_matrix_is_reported() {
+        let mut a = random_spd(6, 2, false, 3);
+        *a.diag_mut(4) = -Matrix3::identity();
+        assert_eq!(a.factor().unwrap_err(), FactorError { block: 4 });
+        let mut p = random_spd(8, 2, true, 4);
+        *p.diag_mut(7) = Matrix3::identity() * -30.0;
+        assert_eq!(p.factor().unwrap_err(), FactorError { block: 6 });
+    }
 }

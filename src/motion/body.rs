@@ -46,7 +46,10 @@ const RANK_TOLERANCE: f64 = 1e-10;
 
 impl Body {
     /// The body of weighted feature points (weights default to 1).
-    pub fn from_points(points: &[Vector3<f64>], weights: Option<&[f64]>) -> Result<Body, BodyError> {
+    pub fn from_points(
+        points: &[Vector3<f64>],
+        weights: Option<&[f64]>,
+    ) -> Result<Body, BodyError> {
         if points.is_empty() {
             return Err(BodyError::NoPoints);
         }
@@ -71,11 +74,18 @@ impl Body {
             .enumerate()
             .fold(Vector3::zeros(), |acc, (i, p)| acc + p * weight(i))
             / mass;
-        let second_moment = points.iter().enumerate().fold(Matrix3::zeros(), |acc, (i, p)| {
-            let d = p - barycenter;
-            acc + d * d.transpose() * weight(i)
-        });
-        let feature_points = points.iter().enumerate().map(|(i, p)| (*p, weight(i))).collect();
+        let second_moment = points
+            .iter()
+            .enumerate()
+            .fold(Matrix3::zeros(), |acc, (i, p)| {
+                let d = p - barycenter;
+                acc + d * d.transpose() * weight(i)
+            });
+        let feature_points = points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (*p, weight(i)))
+            .collect();
         Body::checked(mass, barycenter, second_moment, Some(feature_points))
     }
 
@@ -227,8 +237,15 @@ mod tests {
 
     #[test]
     fn collinear_points_are_refused() {
-        let points = [Vector3::new(0.0, 0.0, 0.0), Vector3::new(1.0, 1.0, 1.0), Vector3::new(2.0, 2.0, 2.0)];
-        assert_eq!(Body::from_points(&points, None).unwrap_err(), BodyError::RankDeficient { rank: 1 });
+        let points = [
+            Vector3::new(0.0, 0.0, 0.0),
+            Vector3::new(1.0, 1.0, 1.0),
+            Vector3::new(2.0, 2.0, 2.0),
+        ];
+        assert_eq!(
+            Body::from_points(&points, None).unwrap_err(),
+            BodyError::RankDeficient { rank: 1 }
+        );
         assert_eq!(
             Body::from_points(&points[..1], None).unwrap_err(),
             BodyError::RankDeficient { rank: 0 }
@@ -237,7 +254,11 @@ mod tests {
 
     #[test]
     fn planar_body_is_accepted() {
-        let points = [Vector3::new(1.0, 0.0, 0.0), Vector3::new(0.0, 1.0, 0.0), Vector3::new(-1.0, -1.0, 0.0)];
+        let points = [
+            Vector3::new(1.0, 0.0, 0.0),
+            Vector3::new(0.0, 1.0, 0.0),
+            Vector3::new(-1.0, -1.0, 0.0),
+        ];
         let body = Body::from_points(&points, None).unwrap();
         assert!(body.inertia().symmetric_eigenvalues().min() > 0.0);
     }

@@ -7,7 +7,8 @@ use super::problem::{Closure, Discretization, Problem};
 #[derive(Clone, Debug)]
 pub struct Grid {
     pub times: Vec<f64>,
-    /// `steps[k] = tau_{k+1} - tau_k`; for a closed grid the last step closes the loop.
+    /// `steps[k] = tau_{k+1} - tau_k` (to rounding: equal within an interval);
+    /// for a closed grid the last step closes the loop.
     pub steps: Vec<f64>,
     /// The node index of each key.
     pub key_nodes: Vec<usize>,
@@ -43,7 +44,11 @@ impl Grid {
         let steps = Grid::intervals(problem)
             .map(|l| Grid::steps_for(problem.discretization, l))
             .fold(0usize, usize::saturating_add);
-        if problem.is_closed() { steps } else { steps.saturating_add(1) }
+        if problem.is_closed() {
+            steps
+        } else {
+            steps.saturating_add(1)
+        }
     }
 
     pub fn new(problem: &Problem) -> Grid {
@@ -51,12 +56,17 @@ impl Grid {
         let mut times = Vec::with_capacity(Grid::count_nodes(problem));
         let mut key_nodes = Vec::with_capacity(problem.keys.len());
         let t0 = problem.keys[0].time;
+        // Every step of an interval gets the very same length, so that the
+        // energies' difference quotients see exactly equal steps (energy.rs).
+        let mut steps = Vec::with_capacity(times.capacity());
         let mut start = t0;
         for length in Grid::intervals(problem) {
             key_nodes.push(times.len());
-            let steps = Grid::steps_for(problem.discretization, length);
-            for j in 0..steps {
-                times.push(start + length * (j as f64 / steps as f64));
+            let count = Grid::steps_for(problem.discretization, length);
+            let step = length / count as f64;
+            for j in 0..count {
+                times.push(start + step * j as f64);
+                steps.push(step);
             }
             start += length;
         }
@@ -71,11 +81,6 @@ impl Grid {
             times[node] = key.time;
         }
         key_nodes.truncate(problem.keys.len());
-        let n = times.len();
-        let mut steps: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
-        if let Closure::Closed { period } = problem.closure {
-            steps.push(t0 + period - times[n - 1]);
-        }
         Grid {
             times,
             steps,

@@ -30,7 +30,9 @@ pub use energy::Energies;
 pub use grid::Grid;
 pub use newton::{Control, Convergence, HistoryEntry, Progress, Reason};
 pub use pose::{Pose, hat, so3_exp, so3_log, vee};
-pub use problem::{Closure, DEFAULT_MAX_NODES, Discretization, EnergyWeights, Key, Problem, ProblemError};
+pub use problem::{
+    Closure, DEFAULT_MAX_NODES, Discretization, EnergyWeights, Key, Problem, ProblemError,
+};
 pub use sample::{Sample, Solution};
 
 /// Solves a motion-design problem.

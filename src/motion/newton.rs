@@ -1,10 +1,35 @@
 //! The globalized Riemannian Newton loop, its stopping rules and its report.
+//!
+//! The barycenter path is the minimizer of a quadratic (seed, Theorem 3: for
+//! E2 it is the cubic spline) and is solved directly. The node rotations live
+//! on SO(3)^n, the seed's M^6 with the J-weighted metric; they are optimized
+//! through the retraction `R_k <- R_k exp([w_k]x)` with body-frame `w_k`:
+//!
+//! - Euclidean gradient `G_k = 2 (L R)_k J + 2 rho_k (R_k - P_k) J`,
+//! - Riemannian gradient `g_k = vee(R_k^T G_k - G_k^T R_k)`: the moment of the
+//!   force system the gradient attaches to the feature points (seed, Theorem 1),
+//! - exact Hessian of the pullback `w -> F(R exp([w]x))` at `w = 0`:
+//!   `H_kl = 2 L_kl B(R_l^T R_k)` with `B(C) e_b = 2 vee(J [e_b]x C)`, and
+//!   `H_kk = 2 (L_kk + rho_k) I + sym(M_k) - tr(M_k) 1`, `M_k = G_k^T R_k`, where
+//!   `I = tr(J) 1 - J` is the inertia tensor and the `M_k` term is the curvature
+//!   term from the retraction's second order (`exp([w]x) = 1 + [w]x + [w]x^2 / 2 + ...`).
+//!
+//! Newton steps solve `(H + nu D) w = -g`, `D = diag(2 (L_kk + rho_k) I)`, with
+//! the damping `nu` adapted Levenberg-Marquardt style by the ratio of actual to
+//! predicted decrease: far from the optimum this is a trust-region method that
+//! always decreases the objective, near it `nu = 0` and the steps are pure
+//! Newton steps, which converge quadratically.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use nalgebra::Matrix3;
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
+use super::banded::BlockBanded;
+use super::body::Body;
+use super::energy::{self, Energies, QuadraticForm};
+use super::grid::Grid;
+use super::pose::{Pose, hat, so3_exp, so3_log, vee};
 use super::problem::{Problem, ProblemError};
 use super::sample::Solution;
 
@@ -31,12 +56,6 @@ impl Default for Control<'_> {
             cancel: None,
             progress: None,
         }
-    }
-}
-
-impl Control<'_> {
-    fn cancelled(&self) -> bool {
-        self.cancel.is_some_and(|c| c.load(Ordering::Relaxed))
     }
 }
 
@@ -71,10 +90,12 @@ pub struct Convergence {
     pub converged: bool,
     pub reason: Reason,
     pub iterations: usize,
-    /// The norm of the Riemannian gradient of the objective (J-metric).
+    /// The norm of the Riemannian gradient of the objective in the J-metric,
+    /// `sqrt(sum_k g_k^T I^-1 g_k)`.
     pub gradient_norm: f64,
-    /// Seed, Theorems 1 and 3: the largest moment of the discrete force system
-    /// at a free node (per unit time), zero at an exact optimum.
+    /// Seed, Theorems 1 and 3: the largest moment, per unit time, of the
+    /// discrete force system at a free node, `|g_k| / (2 c_k)`; zero at an
+    /// exact optimum.
     pub max_imbalance: f64,
     /// The largest `|R^T R - 1|` over the node rotations.
     pub constraint_violation: f64,
@@ -82,20 +103,737 @@ pub struct Convergence {
     pub history: Vec<HistoryEntry>,
 }
 
-pub(super) fn solve(problem: &Problem, control: &mut Control<'_>) -> Result<Solution, Vec<ProblemError>> {
-    let _ = (problem, control, Instant::now(), Matrix3::<f64>::zeros());
-    todo!()
+/// The largest rotation (radians) one step may give a node: keeps the
+/// exponential retraction far from its cut locus at pi.
+const MAX_STEP_ROTATION: f64 = 1.0;
+/// Damping below this is switched off, so that steps become pure Newton steps.
+const MIN_DAMPING: f64 = 1e-10;
+/// Damping used when an undamped step fails.
+const FIRST_DAMPING: f64 = 1e-6;
+const MAX_DAMPING: f64 = 1e16;
+
+/// The fixed data of one problem: grid, energy matrix, keys on nodes.
+pub(super) struct Setup<'p> {
+    pub problem: &'p Problem,
+    pub grid: Grid,
+    pub form: QuadraticForm,
+    /// Interpolated keys' nodes.
+    pub fixed: Vec<bool>,
+    /// The fit weight `rho` of an approximated key at its node, else 0.
+    pub spring: Vec<f64>,
+    /// The key pose at key nodes (identity elsewhere).
+    pub target: Vec<Pose>,
+    pub second_moment: Matrix3<f64>,
+    pub inertia: Matrix3<f64>,
+}
+
+impl<'p> Setup<'p> {
+    pub fn new(problem: &'p Problem) -> Setup<'p> {
+        let grid = Grid::new(problem);
+        let n = grid.len();
+        let form = QuadraticForm::new(&grid, problem.energy);
+        let mut fixed = vec![false; n];
+        let mut spring = vec![0.0; n];
+        let mut target = vec![Pose::identity(); n];
+        for (key, &node) in problem.keys.iter().zip(&grid.key_nodes) {
+            target[node] = key.pose;
+            match key.weight {
+                Some(rho) => spring[node] = rho,
+                None => fixed[node] = true,
+            }
+        }
+        Setup {
+            problem,
+            form,
+            fixed,
+            spring,
+            target,
+            second_moment: problem.body.second_moment(),
+            inertia: problem.body.inertia(),
+            grid,
+        }
+    }
+
+    fn body(&self) -> &Body {
+        &self.problem.body
+    }
+
+    fn free_count(&self) -> usize {
+        self.fixed.iter().filter(|f| !**f).count()
+    }
+
+    /// The J-norm `tr(V J V^T)`.
+    fn rotational_norm(&self, v: &Matrix3<f64>) -> f64 {
+        (v * self.second_moment * v.transpose()).trace()
+    }
+
+    /// The key segment containing node `k`: the keys before and after it and
+    /// the fraction of the way between them.
+    fn key_segment(&self, k: usize) -> (usize, usize, f64) {
+        let keys = &self.grid.key_nodes;
+        let last = keys.len() - 1;
+        let segment = keys.partition_point(|&node| node <= k) - 1;
+        let (a, b) = match (segment == last, self.grid.closed) {
+            (false, _) => (segment, segment + 1),
+            // The last node of an open grid is the last key.
+            (true, false) => return (last, last, 0.0),
+            // Only a closed grid has nodes after its last key: the seam.
+            (true, true) => (last, 0),
+        };
+        let ta = self.grid.times[keys[a]];
+        let tb = if b == 0 {
+            self.grid.range().1
+        } else {
+            self.grid.times[keys[b]]
+        };
+        (a, b, (self.grid.times[k] - ta) / (tb - ta))
+    }
+
+    /// Minimizes the flat quadratic `sum L_kl <x_k, x_l> + sum rho_k |x_k - y_k|^2`
+    /// over free nodes, one coordinate triple per node, starting from `x`.
+    fn solve_flat(&self, x: &mut [Vector3<f64>], y: &[Vector3<f64>]) {
+        if self.free_count() == 0 {
+            return;
+        }
+        let matrix = self.flat_matrix();
+        let factor = matrix
+            .factor()
+            .expect("the energy matrix with keys is positive definite");
+        // Two rounds: the second is iterative refinement of the first's rounding.
+        for _ in 0..2 {
+            let lx = energy::apply(&self.grid, self.problem.energy, x);
+            let mut r: Vec<Vector3<f64>> = (0..x.len())
+                .map(|k| {
+                    if self.fixed[k] {
+                        Vector3::zeros()
+                    } else {
+                        -(lx[k] + (x[k] - y[k]) * self.spring[k])
+                    }
+                })
+                .collect();
+            factor.solve_in_place(&mut r);
+            for (x, dx) in x.iter_mut().zip(&r) {
+                *x += dx;
+            }
+        }
+    }
+
+    /// `(L + diag(rho)) (x) 1_3` on free nodes, identity on fixed ones.
+    fn flat_matrix(&self) -> BlockBanded {
+        let n = self.grid.len();
+        let mut matrix = BlockBanded::zeros(n, self.form.bandwidth, self.grid.closed);
+        for k in 0..n {
+            if self.fixed[k] {
+                *matrix.diag_mut(k) = Matrix3::identity();
+                continue;
+            }
+            *matrix.diag_mut(k) = Matrix3::identity() * (self.form.diag[k] + self.spring[k]);
+            for d in 1..=self.form.bandwidth {
+                match self.grid.neighbor(k, d as isize) {
+                    Some(l) if !self.fixed[l] => {
+                        *matrix.upper_mut(k, d) = Matrix3::identity() * self.form.band[k][d - 1]
+                    }
+                    _ => {}
+                }
+            }
+        }
+        matrix
+    }
+
+    /// The barycenter path: the exact minimizer of its quadratic.
+    pub fn barycenters(&self) -> Vec<Vector3<f64>> {
+        let body = self.body();
+        let keys: Vec<Vector3<f64>> = self
+            .problem
+            .keys
+            .iter()
+            .map(|k| body.barycenter_at(&k.pose))
+            .collect();
+        let mut q: Vec<Vector3<f64>> = (0..self.grid.len())
+            .map(|k| {
+                let (a, b, s) = self.key_segment(k);
+                keys[a] * (1.0 - s) + keys[b] * s
+            })
+            .collect();
+        let y: Vec<Vector3<f64>> = self.target.iter().map(|p| body.barycenter_at(p)).collect();
+        self.solve_flat(&mut q, &y);
+        q
+    }
+
+    /// The rotational part of the objective.
+    pub fn objective(&self, r: &[Matrix3<f64>]) -> f64 {
+        let parts = energy::parts(&self.grid, r, |v| self.rotational_norm(v));
+        let fit: f64 = (0..r.len())
+            .filter(|&k| self.spring[k] > 0.0)
+            .map(|k| self.spring[k] * self.rotational_norm(&(r[k] - self.target[k].matrix())))
+            .sum();
+        self.problem.energy.e2 * parts.e2 + self.problem.energy.e1 * parts.e1 + fit
+    }
+
+    /// Euclidean gradients `G_k` and Riemannian gradients `g_k` (zero at fixed nodes).
+    pub fn gradient(&self, r: &[Matrix3<f64>]) -> (Vec<Matrix3<f64>>, Vec<Vector3<f64>>) {
+        let lr = energy::apply(&self.grid, self.problem.energy, r);
+        let j = self.second_moment;
+        let euclidean: Vec<Matrix3<f64>> = (0..r.len())
+            .map(|k| {
+                if self.fixed[k] {
+                    return Matrix3::zeros();
+                }
+                let mut g = lr[k];
+                if self.spring[k] > 0.0 {
+                    g += (r[k] - self.target[k].matrix()) * self.spring[k];
+                }
+                g * j * 2.0
+            })
+            .collect();
+        let riemannian = r
+            .iter()
+            .zip(&euclidean)
+            .map(|(r, g)| {
+                let m = r.tr_mul(g);
+                vee(&(m - m.transpose()))
+            })
+            .collect();
+        (euclidean, riemannian)
+    }
+
+    /// The exact Hessian of the pullback at `r` (identity rows at fixed nodes).
+    pub fn hessian(&self, r: &[Matrix3<f64>], euclidean: &[Matrix3<f64>]) -> BlockBanded {
+        let n = r.len();
+        let j = self.second_moment;
+        let mut h = BlockBanded::zeros(n, self.form.bandwidth, self.grid.closed);
+        for k in 0..n {
+            if self.fixed[k] {
+                *h.diag_mut(k) = Matrix3::identity();
+                continue;
+            }
+            let m = euclidean[k].tr_mul(&r[k]);
+            let symmetric = (m + m.transpose()) * 0.5;
+            *h.diag_mut(k) = self.inertia * (2.0 * (self.form.diag[k] + self.spring[k]))
+                + symmetric
+                - Matrix3::identity() * m.trace();
+            for d in 1..=self.form.bandwidth {
+                let Some(l) = self.grid.neighbor(k, d as isize) else {
+                    continue;
+                };
+                if self.fixed[l] {
+                    continue;
+                }
+                let c = r[l].tr_mul(&r[k]);
+                let coupling = 2.0 * self.form.band[k][d - 1];
+                let mut block = Matrix3::zeros();
+                for b in 0..3 {
+                    let column = vee(&(j * hat(&Vector3::ith(b, 1.0)) * c)) * (2.0 * coupling);
+                    block.set_column(b, &column);
+                }
+                *h.upper_mut(k, d) = block;
+            }
+        }
+        h
+    }
+
+    /// The damping metric `D_k = 2 (L_kk + rho_k) I`.
+    fn damping(&self, k: usize) -> Matrix3<f64> {
+        self.inertia * (2.0 * (self.form.diag[k] + self.spring[k]))
+    }
+
+    fn gradient_norm(&self, g: &[Vector3<f64>]) -> f64 {
+        let inverse = self.inertia.try_inverse().unwrap_or_else(Matrix3::identity);
+        g.iter().map(|g| g.dot(&(inverse * g))).sum::<f64>().sqrt()
+    }
+
+    /// The slerp guess: between consecutive keys along the shorter rotation.
+    pub fn slerp_rotations(&self) -> Vec<Matrix3<f64>> {
+        let keys: Vec<Matrix3<f64>> = self.problem.keys.iter().map(|k| k.pose.matrix()).collect();
+        let logs: Vec<Vector3<f64>> = (0..keys.len())
+            .map(|a| so3_log(&(keys[a].transpose() * keys[(a + 1) % keys.len()])))
+            .collect();
+        (0..self.grid.len())
+            .map(|k| {
+                let (a, _, s) = self.key_segment(k);
+                if s == 0.0 {
+                    keys[a]
+                } else {
+                    keys[a] * so3_exp(&(logs[a] * s))
+                }
+            })
+            .collect()
+    }
+
+    /// The unconstrained R^12 minimizer (every matrix entry a flat spline)
+    /// projected back onto SO(3) by the J-weighted polar decomposition.
+    pub fn projected_spline_rotations(&self) -> Vec<Matrix3<f64>> {
+        let mut y = self.slerp_rotations();
+        let targets: Vec<Matrix3<f64>> = self.target.iter().map(|p| p.matrix()).collect();
+        for column in 0..3 {
+            let mut x: Vec<Vector3<f64>> =
+                y.iter().map(|m| m.column(column).into_owned()).collect();
+            let t: Vec<Vector3<f64>> = targets
+                .iter()
+                .map(|m| m.column(column).into_owned())
+                .collect();
+            self.solve_flat(&mut x, &t);
+            for (m, x) in y.iter_mut().zip(&x) {
+                m.set_column(column, x);
+            }
+        }
+        y.iter()
+            .zip(&self.fixed)
+            .zip(&targets)
+            .map(|((y, &fixed), target)| {
+                if fixed {
+                    *target
+                } else {
+                    polar_rotation(&(y * self.second_moment))
+                }
+            })
+            .collect()
+    }
+}
+
+/// The rotation closest to `a` in the Frobenius sense, `argmax_R tr(R^T a)`.
+fn polar_rotation(a: &Matrix3<f64>) -> Matrix3<f64> {
+    let svd = a.svd(true, true);
+    match (svd.u, svd.v_t) {
+        (Some(u), Some(v_t)) => {
+            let sign = (u * v_t).determinant().signum();
+            u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, sign)) * v_t
+        }
+        _ => Matrix3::identity(),
+    }
+}
+
+fn matrices(q: &[UnitQuaternion<f64>]) -> Vec<Matrix3<f64>> {
+    q.iter()
+        .map(|q| q.to_rotation_matrix().into_inner())
+        .collect()
+}
+
+/// The state of the rotation iteration at one iterate.
+struct Iterate {
+    rotations: Vec<UnitQuaternion<f64>>,
+    matrices: Vec<Matrix3<f64>>,
+    objective: f64,
+}
+
+impl Iterate {
+    fn new(setup: &Setup<'_>, rotations: Vec<UnitQuaternion<f64>>) -> Iterate {
+        let matrices = matrices(&rotations);
+        let objective = setup.objective(&matrices);
+        Iterate {
+            rotations,
+            matrices,
+            objective,
+        }
+    }
+
+    fn retract(&self, setup: &Setup<'_>, w: &[Vector3<f64>], scale: f64) -> Iterate {
+        let rotations = self
+            .rotations
+            .iter()
+            .zip(w)
+            .map(|(q, w)| {
+                let mut next = q * UnitQuaternion::from_scaled_axis(w * scale);
+                next.renormalize();
+                next
+            })
+            .collect();
+        Iterate::new(setup, rotations)
+    }
+}
+
+/// What the loop reports besides the final iterate.
+struct Run {
+    reason: Reason,
+    iterations: usize,
+    history: Vec<HistoryEntry>,
+}
+
+fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut Iterate) -> Run {
+    let (mut euclidean, mut g) = setup.gradient(&x.matrices);
+    let mut history = vec![HistoryEntry {
+        iteration: 0,
+        objective: x.objective,
+        gradient_norm: setup.gradient_norm(&g),
+        step: 0.0,
+    }];
+    let mut damping = 0.0f64;
+    let mut iterations = 0;
+    let finish = |reason, iterations, history| Run {
+        reason,
+        iterations,
+        history,
+    };
+    if setup.free_count() == 0 || g.iter().all(|g| *g == Vector3::zeros()) {
+        return finish(Reason::Tolerance, 0, history);
+    }
+    loop {
+        if control.cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+            return finish(Reason::Cancelled, iterations, history);
+        }
+        if control
+            .time_limit
+            .is_some_and(|limit| start.elapsed() >= limit)
+        {
+            return finish(Reason::TimeLimit, iterations, history);
+        }
+        if iterations >= control.max_iterations {
+            return finish(Reason::MaxIterations, iterations, history);
+        }
+        iterations += 1;
+        let hessian = setup.hessian(&x.matrices, &euclidean);
+        // The damped step; the damping grows until the system is positive definite.
+        let (w, used_damping) = loop {
+            let mut system = hessian.clone();
+            if damping > 0.0 {
+                for k in 0..system.len() {
+                    if !setup.fixed[k] {
+                        *system.diag_mut(k) += setup.damping(k) * damping;
+                    }
+                }
+            }
+            if let Ok(factor) = system.factor() {
+                let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
+                factor.solve_in_place(&mut w);
+                if w.iter().all(|w| w.iter().all(|c| c.is_finite())) {
+                    break (w, damping);
+                }
+            }
+            damping = (damping * 10.0).max(FIRST_DAMPING);
+            if damping > MAX_DAMPING {
+                // Only non-finite data gets here; stop with what we have.
+                return finish(Reason::MaxIterations, iterations, history);
+            }
+        };
+        let largest = w.iter().map(|w| w.norm()).fold(0.0, f64::max);
+        let scale = if largest > MAX_STEP_ROTATION {
+            MAX_STEP_ROTATION / largest
+        } else {
+            1.0
+        };
+        let hw = hessian.mul(&w);
+        let gw: f64 = g.iter().zip(&w).map(|(g, w)| g.dot(w)).sum();
+        let whw: f64 = w.iter().zip(&hw).map(|(w, hw)| w.dot(hw)).sum();
+        let predicted = -(scale * gw + 0.5 * scale * scale * whw);
+        let trial = x.retract(setup, &w, scale);
+        let actual = x.objective - trial.objective;
+        // At round-off level the actual decrease is noise; a small Newton step
+        // predicted to gain nothing measurable is taken as it is.
+        let negligible = predicted.abs() <= 1e-13 * x.objective.abs().max(f64::MIN_POSITIVE);
+        let ratio = if negligible { 1.0 } else { actual / predicted };
+        let accepted = trial.objective.is_finite()
+            && (ratio >= 1e-4 || negligible && actual >= -1e-13 * x.objective.abs());
+        if accepted {
+            *x = trial;
+            (euclidean, g) = setup.gradient(&x.matrices);
+        }
+        let gradient_norm = setup.gradient_norm(&g);
+        history.push(HistoryEntry {
+            iteration: iterations,
+            objective: x.objective,
+            gradient_norm,
+            step: if accepted { largest * scale } else { 0.0 },
+        });
+        if let Some(progress) = control.progress.as_mut() {
+            progress(&Progress {
+                iteration: iterations,
+                objective: x.objective,
+                gradient_norm,
+            });
+        }
+        if accepted && used_damping == 0.0 && scale == 1.0 && largest <= control.tolerance {
+            return finish(Reason::Tolerance, iterations, history);
+        }
+        damping = if !accepted {
+            (used_damping * 4.0).max(FIRST_DAMPING)
+        } else if ratio > 0.75 {
+            let less = used_damping / 4.0;
+            if less < MIN_DAMPING { 0.0 } else { less }
+        } else if ratio < 0.25 {
+            (used_damping * 2.0).max(FIRST_DAMPING)
+        } else {
+            used_damping
+        };
+    }
+}
+
+pub(super) fn solve(
+    problem: &Problem,
+    control: &mut Control<'_>,
+) -> Result<Solution, Vec<ProblemError>> {
+    let errors = problem.check();
+    if !errors.is_empty() {
+        return Err(errors);
+    }
+    let start = Instant::now();
+    let setup = Setup::new(problem);
+    let barycenters = setup.barycenters();
+    let initial = [setup.slerp_rotations(), setup.projected_spline_rotations()]
+        .into_iter()
+        .map(|r| {
+            let q: Vec<UnitQuaternion<f64>> = r
+                .iter()
+                .map(|m| {
+                    UnitQuaternion::from_rotation_matrix(
+                        &nalgebra::Rotation3::from_matrix_unchecked(*m),
+                    )
+                })
+                .collect();
+            Iterate::new(&setup, q)
+        })
+        .filter(|x| x.objective.is_finite())
+        .min_by(|a, b| a.objective.total_cmp(&b.objective));
+    let mut x = initial.expect("the slerp guess has a finite objective");
+    let run = newton(&setup, control, start, &mut x);
+    let (_, g) = setup.gradient(&x.matrices);
+    let max_imbalance = (0..g.len())
+        .filter(|&k| !setup.fixed[k])
+        .map(|k| {
+            let dual = 0.5
+                * (setup.grid.step_before(k).unwrap_or(0.0)
+                    + setup.grid.step_after(k).unwrap_or(0.0));
+            g[k].norm() / (2.0 * dual)
+        })
+        .fold(0.0, f64::max);
+    let constraint_violation = x
+        .matrices
+        .iter()
+        .map(|r| (r.tr_mul(r) - Matrix3::identity()).norm())
+        .fold(0.0, f64::max);
+    let s = problem.body.barycenter();
+    let nodes: Vec<Pose> = x
+        .rotations
+        .iter()
+        .zip(&barycenters)
+        .map(|(rotation, q)| Pose::new(*rotation, q - rotation * s))
+        .collect();
+    let energies = energies(&setup, &barycenters, &x.matrices, &nodes);
+    let key_deviations = problem
+        .keys
+        .iter()
+        .zip(&setup.grid.key_nodes)
+        .map(|(key, &node)| {
+            (problem.body.distance_squared(&nodes[node], &key.pose) / problem.body.mass()).sqrt()
+        })
+        .collect();
+    let convergence = Convergence {
+        converged: run.reason == Reason::Tolerance,
+        reason: run.reason,
+        iterations: run.iterations,
+        gradient_norm: setup.gradient_norm(&g),
+        max_imbalance,
+        constraint_violation,
+        solve_time: start.elapsed(),
+        history: run.history,
+    };
+    Ok(Solution::new(
+        problem,
+        setup.grid,
+        nodes,
+        energies,
+        key_deviations,
+        convergence,
+    ))
+}
+
+fn energies(setup: &Setup<'_>, q: &[Vector3<f64>], r: &[Matrix3<f64>], nodes: &[Pose]) -> Energies {
+    let body = &setup.problem.body;
+    let m = body.mass();
+    let bary = energy::parts(&setup.grid, q, |v| m * v.norm_squared());
+    let rot = energy::parts(&setup.grid, r, |v| setup.rotational_norm(v));
+    let fit: f64 = (0..nodes.len())
+        .filter(|&k| setup.spring[k] > 0.0)
+        .map(|k| setup.spring[k] * body.distance_squared(&nodes[k], &setup.target[k]))
+        .sum();
+    let weights = setup.problem.energy;
+    let e1 = bary.e1 + rot.e1;
+    let e2 = bary.e2 + rot.e2;
+    Energies {
+        objective: weights.e2 * e2 + weights.e1 * e1 + fit,
+        e1,
+        e2,
+        e2_barycentric: bary.e2,
+        e2_rotational: rot.e2,
+        fit,
+    }
 }
 
 /// The initial guess by slerp between consecutive keys along the shorter rotation.
 pub fn slerp_rotations(problem: &Problem) -> Vec<Matrix3<f64>> {
-    let _ = problem;
-    todo!()
+    Setup::new(problem).slerp_rotations()
 }
 
 /// The initial guess by the unconstrained R^12 minimizer projected onto SO(3)
 /// by the J-weighted polar decomposition.
 pub fn projected_spline_rotations(problem: &Problem) -> Vec<Matrix3<f64>> {
-    let _ = problem;
-    todo!()
+    Setup::new(problem).projected_spline_rotations()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::{Closure, Discretization, EnergyWeights, Key};
+
+    /// A deterministic pseudo-random stream in [-1, 1).
+    struct Stream(u64);
+
+    impl Stream {
+        fn next(&mut self) -> f64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        }
+
+        fn vector(&mut self, scale: f64) -> Vector3<f64> {
+            Vector3::new(self.next(), self.next(), self.next()) * scale
+        }
+    }
+
+    fn random_problem(seed: u64, closed: bool, energy: EnergyWeights) -> Problem {
+        let mut rng = Stream(seed);
+        let points: Vec<Vector3<f64>> = (0..5).map(|_| rng.vector(1.0)).collect();
+        let weights: Vec<f64> = (0..5).map(|_| 1.5 + rng.next()).collect();
+        let body = Body::from_points(&points, Some(&weights)).unwrap();
+        let mut time = 0.0;
+        let keys = (0..4)
+            .map(|i| {
+                time += 0.5 + 0.5 * (rng.next() + 1.0);
+                Key {
+                    time,
+                    pose: Pose::new(
+                        UnitQuaternion::from_scaled_axis(rng.vector(1.5)),
+                        rng.vector(2.0),
+                    ),
+                    weight: (i % 2 == 1).then(|| 3.0 + rng.next()),
+                }
+            })
+            .collect();
+        Problem {
+            body,
+            keys,
+            energy,
+            closure: if closed {
+                Closure::Closed { period: time + 1.0 }
+            } else {
+                Closure::Open
+            },
+            discretization: Discretization::StepsPerInterval(3),
+            max_nodes: 1000,
+        }
+    }
+
+    fn perturbed(setup: &Setup<'_>, rng: &mut Stream) -> Vec<UnitQuaternion<f64>> {
+        setup
+            .slerp_rotations()
+            .iter()
+            .zip(&setup.fixed)
+            .map(|(m, &fixed)| {
+                let q = UnitQuaternion::from_matrix(m);
+                if fixed {
+                    q
+                } else {
+                    q * UnitQuaternion::from_scaled_axis(rng.vector(0.4))
+                }
+            })
+            .collect()
+    }
+
+    /// The pullback `w -> F(R exp([w]x))`.
+    fn pullback(setup: &Setup<'_>, q: &[UnitQuaternion<f64>], w: &[Vector3<f64>]) -> f64 {
+        let moved: Vec<UnitQuaternion<f64>> = q
+            .iter()
+            .zip(w)
+            .map(|(q, w)| q * UnitQuaternion::from_scaled_axis(*w))
+            .collect();
+        setup.objective(&matrices(&moved))
+    }
+
+    #[test]
+    fn gradient_and_hessian_match_finite_differences() {
+        let energies = [
+            EnergyWeights { e2: 1.0, e1: 0.0 },
+            EnergyWeights { e2: 0.0, e1: 1.0 },
+            EnergyWeights { e2: 1.0, e1: 0.3 },
+        ];
+        for (seed, closed, energy) in [
+            (1, false, 0),
+            (2, true, 0),
+            (3, false, 1),
+            (4, true, 1),
+            (5, false, 2),
+            (6, true, 2),
+        ] {
+            let problem = random_problem(seed, closed, energies[energy]);
+            let setup = Setup::new(&problem);
+            let mut rng = Stream(seed + 100);
+            let q = perturbed(&setup, &mut rng);
+            let r = matrices(&q);
+            let (euclidean, g) = setup.gradient(&r);
+            let hessian = setup.hessian(&r, &euclidean).to_dense();
+            let n = r.len();
+            let eps = 1e-4;
+            let unit = |i: usize, scale: f64| {
+                let mut w = vec![Vector3::zeros(); n];
+                w[i / 3][i % 3] = scale;
+                w
+            };
+            let free = |i: usize| !setup.fixed[i / 3];
+            let scale = hessian.abs().max();
+            for i in (0..3 * n).filter(|&i| free(i)) {
+                let fd = (pullback(&setup, &q, &unit(i, eps))
+                    - pullback(&setup, &q, &unit(i, -eps)))
+                    / (2.0 * eps);
+                let exact = g[i / 3][i % 3];
+                assert!(
+                    (fd - exact).abs() < 1e-6 * scale,
+                    "seed {seed} gradient {i}: {fd} vs {exact}"
+                );
+                for j in (0..3 * n).filter(|&j| free(j)) {
+                    let f = |si: f64, sj: f64| {
+                        let mut w = unit(i, si * eps);
+                        w[j / 3][j % 3] += sj * eps;
+                        pullback(&setup, &q, &w)
+                    };
+                    let fd = (f(1.0, 1.0) - f(1.0, -1.0) - f(-1.0, 1.0) + f(-1.0, -1.0))
+                        / (4.0 * eps * eps);
+                    let exact = hessian[(i, j)];
+                    assert!(
+                        (fd - exact).abs() < 1e-5 * scale,
+                        "seed {seed} hessian {i},{j}: {fd} vs {exact}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn newton_converges_quadratically_on_random_problems() {
+        for seed in 0..12 {
+            let energy = [
+                EnergyWeights { e2: 1.0, e1: 0.0 },
+                EnergyWeights { e2: 0.0, e1: 1.0 },
+                EnergyWeights { e2: 1.0, e1: 0.2 },
+            ][seed as usize % 3];
+            let mut problem = random_problem(seed, seed % 2 == 0, energy);
+            problem.discretization = Discretization::StepsPerInterval(16);
+            let solution = crate::motion::solve(&problem, &mut Control::default()).unwrap();
+            let c = &solution.convergence;
+            assert_eq!(c.reason, Reason::Tolerance, "seed {seed}: {:#?}", c.history);
+            // The last steps shrink at least quadratically (up to a constant).
+            let steps: Vec<f64> = c
+                .history
+                .iter()
+                .map(|h| h.step)
+                .filter(|s| *s > 0.0)
+                .collect();
+            if steps.len() >= 3 {
+                let [a, b] = [steps[steps.len() - 3], steps[steps.len() - 2]];
+                if a < 1e-2 && b > 1e-13 {
+                    assert!(b < 10.0 * a * a, "seed {seed}: {steps:?}");
+                }
+            }
+        }
+    }
 }

@@ -31,7 +31,9 @@ impl Default for EnergyWeights {
 pub enum Closure {
     Open,
     /// A cyclic motion that returns to the first key at `t_first + period`.
-    Closed { period: f64 },
+    Closed {
+        period: f64,
+    },
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -104,7 +106,10 @@ impl Problem {
         for (i, key) in self.keys.iter().enumerate() {
             if !key.time.is_finite() {
                 errors.push(ProblemError::TimeNotFinite { key: i });
-            } else if i > 0 && self.keys[i - 1].time.is_finite() && key.time <= self.keys[i - 1].time {
+            } else if i > 0
+                && self.keys[i - 1].time.is_finite()
+                && key.time <= self.keys[i - 1].time
+            {
                 errors.push(ProblemError::TimesNotIncreasing { key: i });
             }
             if key.weight.is_some_and(|w| !(w.is_finite() && w > 0.0)) {
@@ -135,12 +140,10 @@ impl Problem {
                     | ProblemError::TimesNotIncreasing { .. }
             )
         });
-        if times_ok {
-            if let Closure::Closed { period } = self.closure {
-                let span = self.keys[self.keys.len() - 1].time - self.keys[0].time;
-                if !(period.is_finite() && period > span) {
-                    errors.push(ProblemError::Period { period, span });
-                }
+        if let (true, Closure::Closed { period }) = (times_ok, self.closure) {
+            let span = self.keys[self.keys.len() - 1].time - self.keys[0].time;
+            if !(period.is_finite() && period > span) {
+                errors.push(ProblemError::Period { period, span });
             }
         }
         if errors.is_empty() {
@@ -150,7 +153,9 @@ impl Problem {
                     nodes,
                     max: self.max_nodes,
                 });
-            } else if matches!(self.closure, Closure::Closed { .. }) && nodes < Grid::MIN_CLOSED_NODES {
+            } else if matches!(self.closure, Closure::Closed { .. })
+                && nodes < Grid::MIN_CLOSED_NODES
+            {
                 errors.push(ProblemError::TooFewNodes {
                     nodes,
                     min: Grid::MIN_CLOSED_NODES,
