@@ -109,7 +109,7 @@ const MAX_STEP_ROTATION: f64 = 1.0;
 /// Damping below this is switched off, so that steps become pure Newton steps.
 const MIN_DAMPING: f64 = 1e-10;
 /// Damping used when an undamped step fails.
-const FIRST_DAMPING: f64 = 1e-6;
+const FIRST_DAMPING: f64 = 1e-9;
 const MAX_DAMPING: f64 = 1e16;
 
 /// The fixed data of one problem: grid, energy matrix, keys on nodes.
@@ -547,7 +547,7 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
         damping = if !accepted {
             (used_damping * 4.0).max(FIRST_DAMPING)
         } else if ratio > 0.75 {
-            let less = used_damping / 4.0;
+            let less = used_damping / 10.0;
             if less < MIN_DAMPING { 0.0 } else { less }
         } else if ratio < 0.25 {
             (used_damping * 2.0).max(FIRST_DAMPING)

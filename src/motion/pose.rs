@@ -57,7 +57,9 @@ pub fn so3_exp(w: &Vector3<f64>) -> Matrix3<f64> {
 
 /// The principal logarithm of a rotation matrix (angle in [0, pi]).
 pub fn so3_log(r: &Matrix3<f64>) -> Vector3<f64> {
-    UnitQuaternion::from_matrix(r).scaled_axis()
+    // Direct (Shepperd) conversion: `r` is a rotation to rounding, so the
+    // iterative nearest-rotation search of `from_matrix` is not needed.
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r)).scaled_axis()
 }
 
 /// The right Jacobian of SO(3): `exp(w)^T d exp(w) = [J_r(w) dw]x`.

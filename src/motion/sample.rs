@@ -14,7 +14,7 @@ use super::body::Body;
 use super::energy::Energies;
 use super::grid::Grid;
 use super::newton::Convergence;
-use super::pose::{Pose, right_jacobian, right_jacobian_inverse, so3_log};
+use super::pose::{Pose, right_jacobian, right_jacobian_inverse};
 use super::problem::{Key, Problem};
 
 /// The motion at one time.
@@ -114,10 +114,7 @@ impl Solution {
             .map(|(k, h)| (barycenters[next(k)] - barycenters[k]) / *h)
             .collect();
         let relative_rotations: Vec<Vector3<f64>> = (0..grid.steps.len())
-            .map(|k| {
-                let relative = nodes[k].rotation.inverse() * nodes[next(k)].rotation;
-                so3_log(&relative.to_rotation_matrix().into_inner())
-            })
+            .map(|k| (nodes[k].rotation.inverse() * nodes[next(k)].rotation).scaled_axis())
             .collect();
         let rotation_secants: Vec<Vector3<f64>> = relative_rotations
             .iter()

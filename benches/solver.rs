@@ -1,0 +1,135 @@
+//! Solver scaling: an 8-key open E2 motion and a 5-key closed motion at
+//! 10^3 .. 10^6 nodes. Prints time, Newton iterations and peak memory.
+//!
+//! `cargo bench --bench solver` (add `-- --max-nodes 100000` for a quick run).
+
+use std::time::Instant;
+
+use motion_design::motion::{
+    self, Body, Closure, Control, Discretization, EnergyWeights, Key, Pose, Problem,
+};
+use nalgebra::{UnitQuaternion, Vector3};
+
+fn gripper() -> Body {
+    let points = [
+        Vector3::new(0.6, 0.0, 0.0),
+        Vector3::new(-0.6, 0.0, 0.0),
+        Vector3::new(0.0, 0.25, 0.0),
+        Vector3::new(0.0, 0.0, 0.9),
+    ];
+    Body::from_points(&points, Some(&[1.0, 1.0, 1.0, 2.0])).expect("gripper is a valid body")
+}
+
+fn key(time: f64, axis_angle: [f64; 3], translation: [f64; 3]) -> Key {
+    Key {
+        time,
+        pose: Pose::new(
+            UnitQuaternion::from_scaled_axis(Vector3::from(axis_angle)),
+            Vector3::from(translation),
+        ),
+        weight: None,
+    }
+}
+
+/// Eight positions on an open path (in the spirit of the seed's Fig. 2).
+fn open_eight(steps: usize) -> Problem {
+    let keys = (0..8)
+        .map(|i| {
+            let t = i as f64;
+            key(
+                t,
+                [0.5 * (0.7 * t).sin(), 0.9 * (0.4 * t).cos(), 0.6 * t],
+                [2.0 * t, 1.5 * (0.8 * t).sin(), 0.5 * t * (0.3 * t).cos()],
+            )
+        })
+        .collect();
+    Problem {
+        body: gripper(),
+        keys,
+        energy: EnergyWeights { e2: 1.0, e1: 0.0 },
+        closure: Closure::Open,
+        discretization: Discretization::StepsPerInterval(steps),
+        max_nodes: 2_000_000,
+    }
+}
+
+/// Five positions on a cyclic path (the seed's Fig. 1).
+fn closed_five(steps: usize) -> Problem {
+    let keys = (0..5)
+        .map(|i| {
+            let a = i as f64 * std::f64::consts::TAU / 5.0;
+            key(
+                i as f64,
+                [0.8 * a.cos(), 0.8 * a.sin(), 0.5],
+                [3.0 * a.cos(), 3.0 * a.sin(), 0.5 * (2.0 * a).sin()],
+            )
+        })
+        .collect();
+    Problem {
+        body: gripper(),
+        keys,
+        energy: EnergyWeights { e2: 1.0, e1: 0.0 },
+        closure: Closure::Closed { period: 5.0 },
+        discretization: Discretization::StepsPerInterval(steps),
+        max_nodes: 2_000_000,
+    }
+}
+
+/// The process's peak resident memory in MiB (Linux), monotone over the run.
+fn peak_memory_mib() -> f64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("VmHWM:"))
+                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        })
+        .map_or(f64::NAN, |kib| kib / 1024.0)
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let max_nodes = args
+        .iter()
+        .position(|a| a == "--max-nodes")
+        .and_then(|i| args.get(i + 1)?.parse().ok())
+        .unwrap_or(1_000_000usize);
+    println!(
+        "{:<12} {:>9} {:>11} {:>6} {:>13} {:>11} {:>10}",
+        "problem", "nodes", "time_ms", "iters", "reason", "grad_norm", "peak_MiB"
+    );
+    // Ascending sizes, so that the process's peak memory belongs to the last run.
+    for target in [1_000usize, 10_000, 100_000, 1_000_000] {
+        if target > max_nodes {
+            break;
+        }
+        for (name, intervals, build) in [
+            ("open-8-E2", 7, open_eight as fn(usize) -> Problem),
+            ("closed-5-E2", 5, closed_five),
+        ] {
+            let problem = build(target / intervals);
+            let start = Instant::now();
+            let solution = motion::solve(&problem, &mut Control::default()).expect("valid problem");
+            let elapsed = start.elapsed();
+            let c = &solution.convergence;
+            println!(
+                "{:<12} {:>9} {:>11.1} {:>6} {:>13} {:>11.2e} {:>10.0}",
+                name,
+                solution.nodes.len(),
+                elapsed.as_secs_f64() * 1e3,
+                c.iterations,
+                format!("{:?}", c.reason),
+                c.gradient_norm,
+                peak_memory_mib()
+            );
+            if std::env::var_os("MOTION_DESIGN_BENCH_HISTORY").is_some() {
+                for h in &c.history {
+                    println!(
+                        "    {:>3} {:.15e} {:.3e} {:.3e}",
+                        h.iteration, h.objective, h.gradient_norm, h.step
+                    );
+                }
+            }
+        }
+    }
+}
