@@ -1,1 +1,111 @@
-fn main() {}
+//! The `motion-design` command: a thin shell over the library.
+//!
+//! Exit codes: 0 a result on stdout; 1 an I/O or internal error; 2 an invalid
+//! job (or command line), with the problem document on stderr.
+
+use std::io::{Read, Write};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand};
+use motion_design::schema::{self, Limits};
+use tracing_subscriber::EnvFilter;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "motion-design",
+    version,
+    about = "Energy-minimizing rigid-body motions through key poses"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Solve one job: read its JSON, print only the result JSON to stdout.
+    Solve(SolveArgs),
+}
+
+#[derive(Debug, Args)]
+struct SolveArgs {
+    /// The job file; `-` or nothing reads standard input.
+    file: Option<PathBuf>,
+    /// Refuse jobs whose grid would have more nodes than this.
+    #[arg(long, env = "MOTION_DESIGN_MAX_NODES", default_value_t = Limits::default().max_nodes)]
+    max_nodes: usize,
+    /// Refuse jobs that ask for more samples than this.
+    #[arg(long, env = "MOTION_DESIGN_MAX_SAMPLES", default_value_t = Limits::default().max_samples)]
+    max_samples: usize,
+}
+
+/// Logs to stderr, filtered by `RUST_LOG` (else `default`), so that stdout
+/// carries nothing but the result.
+fn init_tracing(default: &str) {
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Solve(args) => {
+            init_tracing("warn");
+            solve(&args)
+        }
+    }
+}
+
+fn solve(args: &SolveArgs) -> ExitCode {
+    let job = match read_input(args.file.as_ref()) {
+        Ok(bytes) => bytes,
+        Err(error) => {
+            let source = args
+                .file
+                .as_ref()
+                .map_or("standard input".into(), |p| p.display().to_string());
+            eprintln!("motion-design: cannot read {source}: {error}");
+            return ExitCode::from(1);
+        }
+    };
+    let limits = Limits {
+        max_nodes: args.max_nodes,
+        max_samples: args.max_samples,
+    };
+    match schema::solve_document(&job, &limits) {
+        Ok(result) => {
+            let mut stdout = std::io::stdout().lock();
+            match writeln!(stdout, "{result}").and_then(|()| stdout.flush()) {
+                Ok(()) => ExitCode::SUCCESS,
+                Err(error) => {
+                    eprintln!("motion-design: cannot write the result: {error}");
+                    ExitCode::from(1)
+                }
+            }
+        }
+        Err(problem) => {
+            eprintln!("{}", problem.to_json());
+            // A job's fault (400, 422) is a usage error; anything else is ours.
+            if (400..500).contains(&problem.status) {
+                ExitCode::from(2)
+            } else {
+                ExitCode::from(1)
+            }
+        }
+    }
+}
+
+fn read_input(file: Option<&PathBuf>) -> std::io::Result<Vec<u8>> {
+    match file {
+        Some(path) if path.as_os_str() != "-" => std::fs::read(path),
+        _ => {
+            let mut bytes = Vec::new();
+            std::io::stdin().lock().read_to_end(&mut bytes)?;
+            Ok(bytes)
+        }
+    }
+}

@@ -3,10 +3,24 @@
 //! [`crate::motion`] types and back.
 //!
 //! Conventions, written once here and in `api/openapi.yaml`:
-//! - A pose maps a body point `x0` to `R x0 + translation`.
-//! - Quaternions are `{"w", "x", "y", "z"}` with named fields.
+//! - The job picks one unit of length and one of time and uses them
+//!   throughout; angles are radians.
+//! - A pose maps a body point `x0` (body coordinates) to `R x0 + translation`
+//!   (world coordinates): `translation` is where the body frame's origin goes,
+//!   which is the barycenter only when the body's barycenter is at its origin.
+//! - Quaternions are `{"w", "x", "y", "z"}` with named fields, `w` the scalar
+//!   part, rotating body coordinates into world coordinates. Matrices are
+//!   row-major arrays of rows.
 //! - `velocity` is the velocity of the body frame's origin; `angular_velocity`
 //!   is in the fixed (world) frame; both in the job's units of length and time.
+//!
+//! The one entry point for a whole run is [`solve_document`]; [`parse_job`]
+//! and [`ValidJob::run`] are its two halves, for callers that need to report
+//! progress or cancel in between.
+
+mod job;
+mod result;
+mod validate;
 
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
@@ -15,30 +29,111 @@ use serde::{Deserialize, Serialize};
 
 use crate::motion;
 
+pub use job::{
+    BodySpec, DEFAULT_MAX_ITERATIONS, DEFAULT_SAMPLE_COUNT, DEFAULT_STEPS_PER_INTERVAL,
+    DEFAULT_TIME_LIMIT_MS, DEFAULT_TOLERANCE, DiscretizationSpec, EnergySpec, Job, KeySpec,
+    OutputSpec, RotationSpec, SamplesSpec, SolverSpec,
+};
+pub use result::{
+    ConvergenceOut, DiscretizationOut, EnergyOut, HistoryOut, KeyOut, MotionResult, NodeOut,
+    QuaternionOut, ReasonOut, SampleOut,
+};
+pub use validate::{MAX_ITERATIONS_LIMIT, ROTATION_TOLERANCE};
+
 /// One offending field of a job.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FieldError {
-    /// RFC 6901 JSON pointer into the job, e.g. `/keys/2/rotation`.
+    /// RFC 6901 JSON pointer into the job, e.g. `/keys/2/rotation`; `""` is
+    /// the whole document.
     pub pointer: String,
+    /// The reason, in plain words.
     pub message: String,
 }
 
 /// An RFC 9457 problem document: the one error format of the CLI and the service.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ProblemDetails {
+    /// A URI naming the kind of problem, one of [`problem_type`].
     #[serde(rename = "type")]
     pub kind: String,
     pub title: String,
+    /// The HTTP status this problem maps to.
     pub status: u16,
     pub detail: String,
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub errors: Vec<FieldError>,
 }
 
+/// The `type` URIs of the problems this module produces.
+pub mod problem_type {
+    /// The body is not JSON (status 400).
+    pub const MALFORMED_JSON: &str = "urn:motion-design:problem:malformed-json";
+    /// The body is JSON but not a valid job (status 422); `errors` lists why.
+    pub const INVALID_JOB: &str = "urn:motion-design:problem:invalid-job";
+    /// A fault of ours, not of the job (status 500).
+    pub const INTERNAL: &str = "urn:motion-design:problem:internal";
+}
+
+impl ProblemDetails {
+    /// Status 400: the body is not a JSON document.
+    pub fn malformed_json(detail: impl Into<String>) -> ProblemDetails {
+        ProblemDetails {
+            kind: problem_type::MALFORMED_JSON.into(),
+            title: "Malformed JSON".into(),
+            status: 400,
+            detail: detail.into(),
+            errors: Vec::new(),
+        }
+    }
+
+    /// Status 422: a JSON document that is not a valid job.
+    pub fn invalid_job(errors: Vec<FieldError>) -> ProblemDetails {
+        let detail = match errors.as_slice() {
+            [one] => format!("{}: {}", display_pointer(&one.pointer), one.message),
+            many => format!("the job has {} problems, listed in errors", many.len()),
+        };
+        ProblemDetails {
+            kind: problem_type::INVALID_JOB.into(),
+            title: "Invalid job".into(),
+            status: 422,
+            detail,
+            errors,
+        }
+    }
+
+    /// Status 500: something went wrong that the job did not cause.
+    pub fn internal(detail: impl Into<String>) -> ProblemDetails {
+        ProblemDetails {
+            kind: problem_type::INTERNAL.into(),
+            title: "Internal error".into(),
+            status: 500,
+            detail: detail.into(),
+            errors: Vec::new(),
+        }
+    }
+
+    /// The document as one line of JSON.
+    pub fn to_json(&self) -> String {
+        // Plain strings and numbers: serializing cannot fail.
+        serde_json::to_string(self)
+            .unwrap_or_else(|_| String::from(r#"{"title":"Internal error"}"#))
+    }
+}
+
+fn display_pointer(pointer: &str) -> &str {
+    if pointer.is_empty() {
+        "(document)"
+    } else {
+        pointer
+    }
+}
+
 /// Server- or CLI-side limits applied while validating a job.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Limits {
+    /// The most grid nodes a job may use (its discretization is refused above).
     pub max_nodes: usize,
+    /// The most sample times a job may ask for.
     pub max_samples: usize,
 }
 
@@ -54,42 +149,220 @@ impl Default for Limits {
 /// A job that passed validation, ready to solve.
 #[derive(Clone, Debug)]
 pub struct ValidJob {
-    // filled in by the schema work
-}
-
-/// The result document (typed: never serialized through `serde_json::Value`).
-#[derive(Clone, Debug, Serialize)]
-pub struct MotionResult {
-    // filled in by the schema work
+    problem: motion::Problem,
+    sample_times: Vec<f64>,
+    tolerance: f64,
+    max_iterations: usize,
+    time_limit: Option<Duration>,
+    output: OutputSpec,
 }
 
 /// Parses and validates a job document. Malformed JSON gives a 400 problem,
 /// a well-formed but invalid job a 422 problem listing every offending field.
+///
+/// Type errors (a string where a number goes, a missing or unknown field)
+/// stop the parse, so only the first is reported; every check after parsing
+/// reports all of its findings at once.
 pub fn parse_job(body: &[u8], limits: &Limits) -> Result<ValidJob, ProblemDetails> {
-    let _ = (body, limits);
-    todo!()
+    let job = read_job(body)?;
+    validate::validate(job, limits).map_err(ProblemDetails::invalid_job)
+}
+
+/// Parses a job document without validating it.
+pub fn read_job(body: &[u8]) -> Result<Job, ProblemDetails> {
+    let mut deserializer = serde_json::Deserializer::from_slice(body);
+    let job: job::Object<Job> =
+        serde_path_to_error::deserialize(&mut deserializer).map_err(|error| {
+            let pointer = json_pointer(error.path());
+            deserialize_problem(error.inner(), pointer)
+        })?;
+    deserializer
+        .end()
+        .map_err(|error| ProblemDetails::malformed_json(error.to_string()))?;
+    Ok(job.0)
+}
+
+/// A syntax error is a 400; a type error in well-formed JSON a 422 at `pointer`.
+fn deserialize_problem(error: &serde_json::Error, pointer: String) -> ProblemDetails {
+    use serde_json::error::Category;
+    // JSON itself puts no bound on numbers; one beyond f64 is a bad value at
+    // its pointer, not bad syntax.
+    let out_of_range = error.to_string().starts_with("number out of range");
+    match error.classify() {
+        Category::Syntax if out_of_range => ProblemDetails::invalid_job(vec![FieldError {
+            pointer,
+            message: "number out of range: its magnitude is beyond 1.7e308".into(),
+        }]),
+        Category::Data => ProblemDetails::invalid_job(vec![FieldError {
+            pointer,
+            message: plain_words(error),
+        }]),
+        Category::Io | Category::Syntax | Category::Eof => {
+            ProblemDetails::malformed_json(error.to_string())
+        }
+    }
+}
+
+/// serde's message without the position (the pointer says where) and with
+/// the Rust type names it mentions in the job's words.
+fn plain_words(error: &serde_json::Error) -> String {
+    let message = error.to_string();
+    let position = format!(" at line {} column {}", error.line(), error.column());
+    let message = message.strip_suffix(&position).unwrap_or(&message);
+    let mut message = message.to_string();
+    for (rust, json) in [
+        ("expected f64", "expected a number"),
+        ("expected u64", "expected a non-negative integer"),
+        ("expected a boolean", "expected true or false"),
+    ] {
+        if let Some(rest) = message.strip_suffix(rust) {
+            message = format!("{rest}{json}");
+            break;
+        }
+    }
+    message
+}
+
+/// The RFC 6901 pointer of a serde path (`~` and `/` in keys escaped).
+fn json_pointer(path: &serde_path_to_error::Path) -> String {
+    use serde_path_to_error::Segment;
+    let mut pointer = String::new();
+    for segment in path.iter() {
+        match segment {
+            Segment::Seq { index } => {
+                pointer.push('/');
+                pointer.push_str(&index.to_string());
+            }
+            Segment::Map { key } | Segment::Enum { variant: key } => {
+                pointer.push('/');
+                pointer.push_str(&key.replace('~', "~0").replace('/', "~1"));
+            }
+            Segment::Unknown => {}
+        }
+    }
+    pointer
 }
 
 impl ValidJob {
     /// The number of grid nodes the job will use.
     pub fn nodes(&self) -> usize {
-        todo!()
+        motion::Grid::count_nodes(&self.problem)
     }
 
-    /// The job's own time limit (`solver.time_limit_ms`).
+    /// The job's own time limit (`solver.time_limit_ms`; `None` when null).
     pub fn time_limit(&self) -> Option<Duration> {
-        todo!()
+        self.time_limit
+    }
+
+    /// The number of samples the result will have.
+    pub fn sample_count(&self) -> usize {
+        self.sample_times.len()
+    }
+
+    /// The times at which the result reports the motion, in the job's order.
+    pub fn sample_times(&self) -> &[f64] {
+        &self.sample_times
+    }
+
+    /// The well-posed problem the job describes.
+    pub fn problem(&self) -> &motion::Problem {
+        &self.problem
     }
 
     /// Solves the job. `time_cap` caps the job's own time limit; `cancel` is
     /// checked at every iteration; `progress` hears every iteration.
+    ///
+    /// A validated job is a problem that passed `Problem::check`, which
+    /// `motion::solve` promises to accept; should it still refuse, this
+    /// panics (a bug, not a bad job). [`ValidJob::try_run`] reports it instead.
     pub fn run(
         &self,
         cancel: Option<&AtomicBool>,
         progress: Option<&mut dyn FnMut(&motion::Progress)>,
         time_cap: Option<Duration>,
     ) -> MotionResult {
-        let _ = (cancel, progress, time_cap);
-        todo!()
+        match self.try_run(cancel, progress, time_cap) {
+            Ok(result) => result,
+            Err(problem) => panic!(
+                "motion::solve refused a checked problem: {}",
+                problem.detail
+            ),
+        }
     }
+
+    /// [`ValidJob::run`], with a refusal by the solver as a 500 problem.
+    pub fn try_run(
+        &self,
+        cancel: Option<&AtomicBool>,
+        progress: Option<&mut dyn FnMut(&motion::Progress)>,
+        time_cap: Option<Duration>,
+    ) -> Result<MotionResult, ProblemDetails> {
+        let time_limit = match (self.time_limit, time_cap) {
+            (Some(own), Some(cap)) => Some(own.min(cap)),
+            (own, cap) => own.or(cap),
+        };
+        let mut control = motion::Control {
+            tolerance: self.tolerance,
+            max_iterations: self.max_iterations,
+            time_limit,
+            cancel,
+            // Shortens the callback's trait-object lifetime to the control's.
+            progress: match progress {
+                Some(p) => Some(p),
+                None => None,
+            },
+        };
+        let solution = motion::solve(&self.problem, &mut control).map_err(|errors| {
+            let reasons: Vec<String> = errors.iter().map(ToString::to_string).collect();
+            ProblemDetails::internal(format!(
+                "the solver refused a validated job: {}",
+                reasons.join("; ")
+            ))
+        })?;
+        Ok(MotionResult::new(
+            &solution,
+            &self.sample_times,
+            &self.output,
+        ))
+    }
+}
+
+impl MotionResult {
+    /// The document as one line of JSON.
+    pub fn to_json(&self) -> Result<String, ProblemDetails> {
+        serde_json::to_string(self).map_err(|error| {
+            ProblemDetails::internal(format!("could not write the result: {error}"))
+        })
+    }
+}
+
+/// A job document in, the result document out: the one path from bytes to
+/// bytes that the CLI and the service share. Logs the job's size and the
+/// run's outcome; every Newton iteration at debug level.
+pub fn solve_document(body: &[u8], limits: &Limits) -> Result<String, ProblemDetails> {
+    let job = parse_job(body, limits)?;
+    tracing::info!(
+        nodes = job.nodes(),
+        samples = job.sample_count(),
+        keys = job.problem().keys.len(),
+        "solving a job"
+    );
+    let mut log_progress = |p: &motion::Progress| {
+        tracing::debug!(
+            iteration = p.iteration,
+            objective = p.objective,
+            gradient_norm = p.gradient_norm,
+            "newton iteration"
+        );
+    };
+    let result = job.try_run(None, Some(&mut log_progress), None)?;
+    let c = &result.convergence;
+    tracing::info!(
+        reason = ?c.reason,
+        iterations = c.iterations,
+        gradient_norm = c.gradient_norm,
+        solve_ms = c.solve_ms,
+        "solved"
+    );
+    result.to_json()
 }

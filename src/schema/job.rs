@@ -1,0 +1,246 @@
+//! The job document as it arrives: serde types that mirror the JSON exactly.
+//!
+//! Every object rejects unknown fields, so a typo is an error instead of a
+//! silently ignored setting. Objects that come in one of several forms
+//! (rotation, body, discretization, samples) are read as a struct of optional
+//! fields; [`super::validate`] then checks that exactly one form is present, so
+//! that the error can name the object by its JSON pointer (an untagged enum
+//! would only say that "no variant matched").
+//!
+//! Units: the job chooses one unit of length and one of time and uses them
+//! throughout; angles are radians. All numbers must be finite.
+
+use std::fmt;
+use std::marker::PhantomData;
+
+use serde::de::value::MapAccessDeserializer;
+use serde::de::{MapAccess, Visitor};
+use serde::{Deserialize, Deserializer};
+
+/// A motion-design job: a body, its key poses and how to solve.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Job {
+    #[serde(deserialize_with = "object")]
+    pub body: BodySpec,
+    /// Two or more key poses with strictly increasing times.
+    #[serde(deserialize_with = "objects")]
+    pub keys: Vec<KeySpec>,
+    /// Absent: `{"e2": 1, "e1": 0}`.
+    #[serde(default, deserialize_with = "optional_object")]
+    pub energy: Option<EnergySpec>,
+    /// A closed (cyclic) motion returns to the first key at `t_first + period`.
+    #[serde(default)]
+    pub closed: Option<bool>,
+    /// Required when `closed` is true, refused otherwise (`null` is absent).
+    #[serde(default)]
+    pub period: Option<f64>,
+    /// Absent: `{"steps_per_interval": 32}`.
+    #[serde(default, deserialize_with = "optional_object")]
+    pub discretization: Option<DiscretizationSpec>,
+    /// Absent: `{"count": 101}`.
+    #[serde(default, deserialize_with = "optional_object")]
+    pub samples: Option<SamplesSpec>,
+    #[serde(default, deserialize_with = "optional_object")]
+    pub solver: Option<SolverSpec>,
+    #[serde(default, deserialize_with = "optional_object")]
+    pub output: Option<OutputSpec>,
+}
+
+/// The moving body, in body coordinates, in one of two forms:
+/// - `points` (each `[x, y, z]`) with optional positive `weights` (default 1
+///   each): the feature points whose trajectories define the energy;
+/// - `mass`, `barycenter` and `second_moment` `J = sum w (x - s)(x - s)^T`
+///   about the barycenter (symmetric, positive semidefinite, row-major): the
+///   mass distribution, which is all the metric depends on (seed, eq. 4).
+///
+/// Either way the second moment must have rank 2 or more: a body whose
+/// points all lie on one line does not determine rotations about that line.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BodySpec {
+    pub points: Option<Vec<[f64; 3]>>,
+    pub weights: Option<Vec<f64>>,
+    pub mass: Option<f64>,
+    pub barycenter: Option<[f64; 3]>,
+    pub second_moment: Option<[[f64; 3]; 3]>,
+}
+
+/// A key pose: at `time`, the body point `x0` (body coordinates) is at
+/// `R x0 + translation` (world coordinates). So `translation` is where the
+/// body frame's origin goes, not where the barycenter goes.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KeySpec {
+    pub time: f64,
+    #[serde(deserialize_with = "object")]
+    pub rotation: RotationSpec,
+    pub translation: [f64; 3],
+    /// Present: the key is approximated with this weight `rho > 0` (the
+    /// objective adds `rho d^2(X(time), key)`). Absent or `null`: interpolated.
+    #[serde(default)]
+    pub weight: Option<f64>,
+}
+
+/// A rotation (body to world) in one of three forms:
+/// - a unit quaternion `{"w", "x", "y", "z"}` (`w` the scalar part; its norm
+///   must be 1 to within 1e-6; it is then normalized, never more);
+/// - `{"matrix": [[..], [..], [..]]}`, row-major: `matrix[i][j]` is row `i`,
+///   column `j`; orthonormal with determinant +1 to within 1e-6;
+/// - `{"axis": [x, y, z], "angle": a}`: a right-handed rotation by `a` radians
+///   about the (non-zero, not necessarily unit) axis.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RotationSpec {
+    pub w: Option<f64>,
+    pub x: Option<f64>,
+    pub y: Option<f64>,
+    pub z: Option<f64>,
+    pub matrix: Option<[[f64; 3]; 3]>,
+    pub axis: Option<[f64; 3]>,
+    pub angle: Option<f64>,
+}
+
+/// The objective `e2 E2 + e1 E1` (+ the fit term of approximated keys):
+/// `e1 = 0` gives the cubic-spline analogue, `e2 = 0` geodesics (free
+/// motions), both the splines in tension. A weight left out of a given
+/// object is 0, so `{"e1": 1}` is the pure E1 motion; both may not be 0.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnergySpec {
+    #[serde(default)]
+    pub e2: f64,
+    #[serde(default)]
+    pub e1: f64,
+}
+
+/// The time grid, in one of two forms (every key time is a node):
+/// - `steps_per_interval`: each key interval split into this many equal steps;
+/// - `max_step` (time units): each interval split into the fewest equal steps
+///   no longer than this.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DiscretizationSpec {
+    pub steps_per_interval: Option<u64>,
+    pub max_step: Option<f64>,
+}
+
+/// The times at which the result reports the motion, in one of three forms:
+/// - `count`: evenly spaced over the whole range, both ends included;
+/// - `rate` (samples per time unit): frames at `t_first + k / rate` up to the
+///   end of the range;
+/// - `times`: explicit times, each inside the range, in any order.
+///
+/// The range is `[t_first, t_last]`, or `[t_first, t_first + period]` for a
+/// closed motion.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SamplesSpec {
+    pub count: Option<u64>,
+    pub rate: Option<f64>,
+    pub times: Option<Vec<f64>>,
+}
+
+/// How the Newton iteration stops.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SolverSpec {
+    /// Converged when a full Newton step rotates no node by more than this
+    /// many radians.
+    #[serde(default = "default_tolerance")]
+    pub tolerance: f64,
+    #[serde(default = "default_max_iterations")]
+    pub max_iterations: u64,
+    /// Wall-clock limit in milliseconds; `null` for none of the job's own
+    /// (a server still applies its cap).
+    #[serde(default = "default_time_limit_ms", deserialize_with = "nullable")]
+    pub time_limit_ms: Option<f64>,
+}
+
+impl Default for SolverSpec {
+    fn default() -> Self {
+        SolverSpec {
+            tolerance: default_tolerance(),
+            max_iterations: default_max_iterations(),
+            time_limit_ms: default_time_limit_ms(),
+        }
+    }
+}
+
+/// Optional parts of the result.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OutputSpec {
+    /// Report the node poses of the grid.
+    #[serde(default)]
+    pub nodes: bool,
+    /// Report each feature point's world position at every sample time.
+    #[serde(default)]
+    pub feature_paths: bool,
+}
+
+pub const DEFAULT_TOLERANCE: f64 = 1e-10;
+pub const DEFAULT_MAX_ITERATIONS: u64 = 100;
+pub const DEFAULT_TIME_LIMIT_MS: f64 = 30_000.0;
+pub const DEFAULT_STEPS_PER_INTERVAL: u64 = 32;
+pub const DEFAULT_SAMPLE_COUNT: u64 = 101;
+
+fn default_tolerance() -> f64 {
+    DEFAULT_TOLERANCE
+}
+
+fn default_max_iterations() -> u64 {
+    DEFAULT_MAX_ITERATIONS
+}
+
+fn default_time_limit_ms() -> Option<f64> {
+    Some(DEFAULT_TIME_LIMIT_MS)
+}
+
+/// A field whose absence means its default but whose `null` means "none".
+fn nullable<'de, D: Deserializer<'de>>(deserializer: D) -> Result<Option<f64>, D::Error> {
+    Option::<f64>::deserialize(deserializer)
+}
+
+/// Reads `T` from a JSON object only. Derived struct deserializers also take
+/// an array of the fields in order, which would be an undocumented second
+/// syntax for every object of the job; this refuses it.
+pub(super) struct Object<T>(pub T);
+
+impl<'de, T: Deserialize<'de>> Deserialize<'de> for Object<T> {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct ObjectVisitor<T>(PhantomData<T>);
+
+        impl<'de, T: Deserialize<'de>> Visitor<'de> for ObjectVisitor<T> {
+            type Value = T;
+
+            fn expecting(&self, formatter: &mut fmt::Formatter) -> fmt::Result {
+                formatter.write_str("an object")
+            }
+
+            fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<T, A::Error> {
+                T::deserialize(MapAccessDeserializer::new(map))
+            }
+        }
+
+        deserializer
+            .deserialize_map(ObjectVisitor(PhantomData))
+            .map(Object)
+    }
+}
+
+fn object<'de, D: Deserializer<'de>, T: Deserialize<'de>>(deserializer: D) -> Result<T, D::Error> {
+    Object::deserialize(deserializer).map(|o| o.0)
+}
+
+fn optional_object<'de, D: Deserializer<'de>, T: Deserialize<'de>>(
+    deserializer: D,
+) -> Result<Option<T>, D::Error> {
+    Option::<Object<T>>::deserialize(deserializer).map(|o| o.map(|o| o.0))
+}
+
+fn objects<'de, D: Deserializer<'de>, T: Deserialize<'de>>(
+    deserializer: D,
+) -> Result<Vec<T>, D::Error> {
+    Vec::<Object<T>>::deserialize(deserializer).map(|v| v.into_iter().map(|o| o.0).collect())
+}

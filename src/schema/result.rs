@@ -1,0 +1,318 @@
+//! The result document, built from a [`motion::Solution`].
+//!
+//! Conventions (the same as the job's): a pose maps a body point `x0` to
+//! `R x0 + translation`; rotations are unit quaternions `{w, x, y, z}` with
+//! `w` the scalar part; `velocity` is the velocity of the body frame's origin
+//! (the point `translation` moves) and `angular_velocity` is in the fixed
+//! (world) frame, both in the job's units of length and time (radians per
+//! time unit). Consecutive quaternions of `samples`, and of `nodes`, lie in
+//! the same hemisphere, so that animation tools interpolate them the short way.
+
+use nalgebra::{UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use super::job::OutputSpec;
+use crate::motion::{self, Pose, Reason};
+
+/// The solved motion, as the CLI prints it and the service returns it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MotionResult {
+    /// The motion at the requested sample times, in that order.
+    pub samples: Vec<SampleOut>,
+    pub energy: EnergyOut,
+    /// One entry per key of the job, in the job's order.
+    pub keys: Vec<KeyOut>,
+    pub convergence: ConvergenceOut,
+    pub discretization: DiscretizationOut,
+    /// The node poses of the grid (one period, without repeating the first
+    /// node, for a closed motion); only when `output.nodes` is true.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub nodes: Option<Vec<NodeOut>>,
+    /// `feature_paths[j][i]`: where feature point `j` is (world coordinates)
+    /// at sample time `i`; only when `output.feature_paths` is true. A body
+    /// given as a mass distribution has the six equivalent points of seed eq. (5).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub feature_paths: Option<Vec<Vec<[f64; 3]>>>,
+}
+
+/// A unit quaternion; `w` is the scalar part.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct QuaternionOut {
+    pub w: f64,
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+impl From<&UnitQuaternion<f64>> for QuaternionOut {
+    fn from(q: &UnitQuaternion<f64>) -> Self {
+        let v = q.vector();
+        QuaternionOut {
+            w: q.scalar(),
+            x: v[0],
+            y: v[1],
+            z: v[2],
+        }
+    }
+}
+
+/// The motion at one time.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SampleOut {
+    pub time: f64,
+    pub rotation: QuaternionOut,
+    pub translation: [f64; 3],
+    /// Velocity of the body frame's origin (world frame).
+    pub velocity: [f64; 3],
+    /// Angular velocity in the fixed (world) frame, radians per time unit.
+    pub angular_velocity: [f64; 3],
+}
+
+/// The pose at one grid node.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NodeOut {
+    pub time: f64,
+    pub rotation: QuaternionOut,
+    pub translation: [f64; 3],
+}
+
+/// The discrete energies of the node poses (issue 2's formulas), so that
+/// anyone can recompute them from `nodes`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EnergyOut {
+    /// `e2 * E2 + e1 * E1 + fit`.
+    pub objective: f64,
+    pub e1: f64,
+    pub e2: f64,
+    /// The barycenter path's part of E2 (mass times the squared differences).
+    pub e2_barycentric: f64,
+    /// The rotations' part of E2 (the second-moment-weighted differences).
+    pub e2_rotational: f64,
+    /// `sum rho_i d^2(X(t_i), P_i)` over the approximated keys.
+    pub fit: f64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct KeyOut {
+    pub time: f64,
+    /// RMS distance of the feature points from where the key puts them
+    /// (length units; 0 up to rounding for an interpolated key).
+    pub deviation: f64,
+}
+
+/// Why the Newton iteration stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReasonOut {
+    /// A full Newton step rotated no node by more than the tolerance.
+    Tolerance,
+    MaxIterations,
+    TimeLimit,
+    Cancelled,
+}
+
+impl From<Reason> for ReasonOut {
+    fn from(reason: Reason) -> Self {
+        match reason {
+            Reason::Tolerance => ReasonOut::Tolerance,
+            Reason::MaxIterations => ReasonOut::MaxIterations,
+            Reason::TimeLimit => ReasonOut::TimeLimit,
+            Reason::Cancelled => ReasonOut::Cancelled,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ConvergenceOut {
+    pub converged: bool,
+    pub reason: ReasonOut,
+    pub iterations: usize,
+    /// Norm of the objective's Riemannian gradient.
+    pub gradient_norm: f64,
+    /// Seed, Theorems 1 and 3: the largest imbalance of the force system at a
+    /// free node; zero at an exact optimum.
+    pub max_imbalance: f64,
+    /// The largest `|R^T R - 1|` over the node rotations.
+    pub constraint_violation: f64,
+    /// Wall-clock time of the solve, in milliseconds.
+    pub solve_ms: f64,
+    pub history: Vec<HistoryOut>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct HistoryOut {
+    pub iteration: usize,
+    pub objective: f64,
+    pub gradient_norm: f64,
+    /// The largest node rotation (radians) of the step that led here.
+    pub step: f64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DiscretizationOut {
+    /// The number of grid nodes (one period's worth for a closed motion).
+    pub nodes: usize,
+}
+
+/// Keeps consecutive quaternions in one hemisphere: `q` and `-q` are the same
+/// rotation, and the one nearer the previous quaternion is kept.
+#[derive(Default)]
+pub(super) struct Hemisphere {
+    previous: Option<UnitQuaternion<f64>>,
+}
+
+impl Hemisphere {
+    pub(super) fn next(&mut self, q: UnitQuaternion<f64>) -> UnitQuaternion<f64> {
+        let flip = match &self.previous {
+            Some(p) => p.coords.dot(&q.coords) < 0.0,
+            // The first one with a non-negative scalar part, so that equal
+            // jobs give equal documents.
+            None => q.scalar() < 0.0,
+        };
+        let q = if flip {
+            UnitQuaternion::new_unchecked(-q.into_inner())
+        } else {
+            q
+        };
+        self.previous = Some(q);
+        q
+    }
+}
+
+fn array(v: &Vector3<f64>) -> [f64; 3] {
+    [v.x, v.y, v.z]
+}
+
+impl MotionResult {
+    pub(super) fn new(
+        solution: &motion::Solution,
+        sample_times: &[f64],
+        output: &OutputSpec,
+    ) -> MotionResult {
+        let samples: Vec<motion::Sample> =
+            sample_times.iter().map(|&t| solution.sample(t)).collect();
+
+        let mut hemisphere = Hemisphere::default();
+        let samples_out = samples
+            .iter()
+            .zip(sample_times)
+            .map(|(sample, &time)| SampleOut {
+                // The requested time, even where the sampler clamped it.
+                time,
+                rotation: QuaternionOut::from(&hemisphere.next(sample.pose.rotation)),
+                translation: array(&sample.pose.translation),
+                velocity: array(&sample.velocity),
+                angular_velocity: array(&sample.angular_velocity),
+            })
+            .collect();
+
+        let nodes = output.nodes.then(|| {
+            let mut hemisphere = Hemisphere::default();
+            solution
+                .nodes
+                .iter()
+                .zip(&solution.grid.times)
+                .map(|(pose, &time)| NodeOut {
+                    time,
+                    rotation: QuaternionOut::from(&hemisphere.next(pose.rotation)),
+                    translation: array(&pose.translation),
+                })
+                .collect()
+        });
+
+        let feature_paths = output.feature_paths.then(|| {
+            solution
+                .body
+                .feature_points()
+                .iter()
+                .map(|(point, _)| {
+                    samples
+                        .iter()
+                        .map(|sample| array(&sample.pose.apply(point)))
+                        .collect()
+                })
+                .collect()
+        });
+
+        let e = &solution.energies;
+        let c = &solution.convergence;
+        MotionResult {
+            samples: samples_out,
+            energy: EnergyOut {
+                objective: e.objective,
+                e1: e.e1,
+                e2: e.e2,
+                e2_barycentric: e.e2_barycentric,
+                e2_rotational: e.e2_rotational,
+                fit: e.fit,
+            },
+            keys: solution
+                .keys
+                .iter()
+                .zip(&solution.key_deviations)
+                .map(|(key, &deviation)| KeyOut {
+                    time: key.time,
+                    deviation,
+                })
+                .collect(),
+            convergence: ConvergenceOut {
+                converged: c.converged,
+                reason: c.reason.into(),
+                iterations: c.iterations,
+                gradient_norm: c.gradient_norm,
+                max_imbalance: c.max_imbalance,
+                constraint_violation: c.constraint_violation,
+                solve_ms: c.solve_time.as_secs_f64() * 1e3,
+                history: c
+                    .history
+                    .iter()
+                    .map(|h| HistoryOut {
+                        iteration: h.iteration,
+                        objective: h.objective,
+                        gradient_norm: h.gradient_norm,
+                        step: h.step,
+                    })
+                    .collect(),
+            },
+            discretization: DiscretizationOut {
+                nodes: solution.grid.len(),
+            },
+            nodes,
+            feature_paths,
+        }
+    }
+}
+
+/// The pose a sample or node reports, as the job would give it.
+impl From<&NodeOut> for Pose {
+    fn from(node: &NodeOut) -> Pose {
+        let r = node.rotation;
+        Pose::new(
+            UnitQuaternion::new_normalize(nalgebra::Quaternion::new(r.w, r.x, r.y, r.z)),
+            Vector3::from(node.translation),
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hemisphere_flips_only_across_the_equator() {
+        let mut hemisphere = Hemisphere::default();
+        let a = UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, 0.1));
+        let b = UnitQuaternion::new_unchecked(-a.into_inner());
+        let first = hemisphere.next(b);
+        assert!(first.scalar() > 0.0, "the first quaternion has w >= 0");
+        let near = UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, 0.2));
+        let second = hemisphere.next(UnitQuaternion::new_unchecked(-near.into_inner()));
+        assert!(first.coords.dot(&second.coords) > 0.0);
+        assert!(second.angle_to(&near) < 1e-15);
+        // A rotation by more than pi from the start still keeps continuity
+        // with its predecessor, whatever the sign of w.
+        let far = UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, 3.5));
+        let third = hemisphere.next(far);
+        assert!(second.coords.dot(&third.coords) >= 0.0);
+    }
+}

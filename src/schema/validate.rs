@@ -1,0 +1,792 @@
+//! From a parsed [`Job`] to a [`ValidJob`], collecting every problem at once.
+//!
+//! Parts that are themselves invalid are replaced by harmless stand-ins (an
+//! identity rotation, a regular body) so that the rest of the job is still
+//! checked: `Problem::check` never looks at the body or the rotations, so the
+//! stand-ins cannot cause or hide an error of their own.
+
+use std::cmp::Ordering;
+use std::time::Duration;
+
+use nalgebra::{Matrix3, Quaternion, Rotation3, Unit, UnitQuaternion, Vector3};
+
+use super::job::{
+    BodySpec, DEFAULT_SAMPLE_COUNT, DEFAULT_STEPS_PER_INTERVAL, DiscretizationSpec, Job,
+    RotationSpec, SamplesSpec, SolverSpec,
+};
+use super::{FieldError, Limits, ValidJob};
+use crate::motion::{
+    Body, BodyError, Closure, Discretization, EnergyWeights, Key, Pose, Problem, ProblemError,
+};
+
+/// How far a quaternion's norm, or a matrix's orthonormality and determinant,
+/// may be off before the rotation is refused rather than normalized.
+pub const ROTATION_TOLERANCE: f64 = 1e-6;
+
+/// The most Newton iterations a job may ask for (a quadratically convergent
+/// method needs tens; this only keeps a typo from meaning "forever").
+pub const MAX_ITERATIONS_LIMIT: u64 = 10_000;
+
+/// A node step must be at least this fraction of the largest time's magnitude,
+/// so that consecutive node times stay distinct floating-point numbers.
+const TIME_RESOLUTION: f64 = 1e-12;
+
+/// Every offending field of a job, in the order found.
+#[derive(Default)]
+struct Errors(Vec<FieldError>);
+
+impl Errors {
+    fn push(&mut self, pointer: impl Into<String>, message: impl Into<String>) {
+        self.0.push(FieldError {
+            pointer: pointer.into(),
+            message: message.into(),
+        });
+    }
+
+    fn len(&self) -> usize {
+        self.0.len()
+    }
+}
+
+/// Which form the body came in, so that its errors point at what was given.
+#[derive(Clone, Copy, PartialEq)]
+enum BodyForm {
+    Points,
+    Moments,
+}
+
+pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldError>> {
+    let mut errors = Errors::default();
+
+    let body = body(&job.body, &mut errors);
+
+    let mut rotations_ok = true;
+    let keys: Vec<Key> = job
+        .keys
+        .iter()
+        .enumerate()
+        .map(|(i, key)| {
+            let before = errors.len();
+            let rotation = rotation(&key.rotation, &format!("/keys/{i}/rotation"), &mut errors);
+            rotations_ok &= errors.len() == before;
+            Key {
+                time: key.time,
+                pose: Pose::new(
+                    rotation.unwrap_or_else(UnitQuaternion::identity),
+                    Vector3::from(key.translation),
+                ),
+                weight: key.weight,
+            }
+        })
+        .collect();
+
+    // Absent: e2 = 1, e1 = 0; present: exactly the weights it names.
+    let energy = job
+        .energy
+        .as_ref()
+        .map_or_else(EnergyWeights::default, |spec| EnergyWeights {
+            e2: spec.e2,
+            e1: spec.e1,
+        });
+
+    let closed = job.closed.unwrap_or(false);
+    let closure = match (closed, job.period) {
+        (true, Some(period)) => Some(Closure::Closed { period }),
+        (true, None) => {
+            errors.push("/period", "a closed motion needs a period (closed is true)");
+            None
+        }
+        (false, Some(_)) => {
+            errors.push(
+                "/period",
+                "period is only for closed motions: set closed to true, or leave period out",
+            );
+            Some(Closure::Open)
+        }
+        (false, None) => Some(Closure::Open),
+    };
+
+    let discretization = discretization(job.discretization.as_ref(), &mut errors);
+
+    let problem = Problem {
+        body: body.clone().unwrap_or_else(stand_in_body),
+        keys,
+        energy,
+        // Without a usable period, check the rest as an open motion.
+        closure: closure.unwrap_or(Closure::Open),
+        discretization: discretization.unwrap_or_default(),
+        max_nodes: limits.max_nodes,
+    };
+
+    let problem_errors = problem.check();
+    for error in &problem_errors {
+        let (pointer, message) = problem_error(error, &problem.energy);
+        // A missing discretization form was already reported; the stand-in's
+        // node count would only confuse.
+        if discretization.is_none() && pointer == "/discretization" {
+            continue;
+        }
+        errors.push(pointer, message);
+    }
+
+    // The time range is known once the key times and the closure are valid.
+    let times_ok = !problem_errors.iter().any(|e| {
+        matches!(
+            e,
+            ProblemError::TooFewKeys { .. }
+                | ProblemError::TimeNotFinite { .. }
+                | ProblemError::TimesNotIncreasing { .. }
+                | ProblemError::Period { .. }
+        )
+    });
+    let range = if times_ok && closure.is_some() {
+        time_range(&problem, &mut errors)
+    } else {
+        None
+    };
+
+    if problem_errors.is_empty() && range.is_some() && discretization.is_some() {
+        check_time_resolution(&problem, &mut errors);
+    }
+
+    let sample_times = sample_times(job.samples.as_ref(), range, limits, &mut errors);
+    let solver = job.solver.clone().unwrap_or_default();
+    let (tolerance, max_iterations, time_limit) = solver_settings(&solver, &mut errors);
+    let output = job.output.clone().unwrap_or_default();
+
+    if errors.0.is_empty() && body.is_some() && rotations_ok {
+        Ok(ValidJob {
+            problem,
+            sample_times: sample_times.unwrap_or_default(),
+            tolerance,
+            max_iterations,
+            time_limit,
+            output,
+        })
+    } else {
+        let mut errors = errors.0;
+        errors.sort_by(|a, b| compare_pointers(&a.pointer, &b.pointer));
+        errors.dedup();
+        Err(errors)
+    }
+}
+
+/// A regular body standing in for an invalid one while the rest is checked.
+fn stand_in_body() -> Body {
+    let points = [Vector3::x(), Vector3::y(), Vector3::z(), Vector3::zeros()];
+    // Four points not on one plane always make a valid body.
+    Body::from_points(&points, None).unwrap_or_else(|_| unreachable!("a tetrahedron has full rank"))
+}
+
+fn body(spec: &BodySpec, errors: &mut Errors) -> Option<Body> {
+    let has_points = spec.points.is_some() || spec.weights.is_some();
+    let has_moments =
+        spec.mass.is_some() || spec.barycenter.is_some() || spec.second_moment.is_some();
+    match (has_points, has_moments) {
+        (true, true) => {
+            errors.push(
+                "/body",
+                "give either points (with optional weights) or mass, barycenter and second_moment, \
+                 not both",
+            );
+            None
+        }
+        (false, false) => {
+            errors.push(
+                "/body",
+                "a body needs points (with optional weights), or mass, barycenter and second_moment",
+            );
+            None
+        }
+        (true, false) => points_body(spec, errors),
+        (false, true) => moments_body(spec, errors),
+    }
+}
+
+fn points_body(spec: &BodySpec, errors: &mut Errors) -> Option<Body> {
+    let before = errors.len();
+    let Some(points) = &spec.points else {
+        errors.push(
+            "/body",
+            "missing field `points` (weights alone do not make a body)",
+        );
+        return None;
+    };
+    if points.is_empty() {
+        errors.push("/body/points", "a body needs at least one feature point");
+    }
+    for (i, point) in points.iter().enumerate() {
+        if !point.iter().all(|c| c.is_finite()) {
+            errors.push(
+                format!("/body/points/{i}"),
+                "coordinates must be finite numbers",
+            );
+        }
+    }
+    if let Some(weights) = &spec.weights {
+        if weights.len() != points.len() {
+            errors.push(
+                "/body/weights",
+                format!(
+                    "there are {} weights for {} points: give one weight per point",
+                    weights.len(),
+                    points.len()
+                ),
+            );
+        }
+        for (i, w) in weights.iter().enumerate() {
+            if !(w.is_finite() && *w > 0.0) {
+                errors.push(format!("/body/weights/{i}"), "weight must be positive");
+            }
+        }
+    }
+    if errors.len() > before {
+        return None;
+    }
+    let points: Vec<Vector3<f64>> = points.iter().map(|p| Vector3::from(*p)).collect();
+    match Body::from_points(&points, spec.weights.as_deref()) {
+        Ok(body) => Some(body),
+        Err(error) => {
+            let (pointer, message) = body_error(&error, BodyForm::Points);
+            errors.push(pointer, message);
+            None
+        }
+    }
+}
+
+fn moments_body(spec: &BodySpec, errors: &mut Errors) -> Option<Body> {
+    let missing: Vec<&str> = [
+        ("mass", spec.mass.is_none()),
+        ("barycenter", spec.barycenter.is_none()),
+        ("second_moment", spec.second_moment.is_none()),
+    ]
+    .into_iter()
+    .filter_map(|(name, missing)| missing.then_some(name))
+    .collect();
+    if !missing.is_empty() {
+        errors.push(
+            "/body",
+            format!(
+                "missing {}: a mass distribution needs mass, barycenter and second_moment",
+                missing.join(", ")
+            ),
+        );
+        return None;
+    }
+    let (Some(mass), Some(barycenter), Some(second_moment)) =
+        (spec.mass, spec.barycenter, spec.second_moment)
+    else {
+        return None;
+    };
+    let second_moment = Matrix3::from_fn(|i, j| second_moment[i][j]);
+    match Body::from_moments(mass, Vector3::from(barycenter), second_moment) {
+        Ok(body) => Some(body),
+        Err(error) => {
+            let (pointer, message) = body_error(&error, BodyForm::Moments);
+            errors.push(pointer, message);
+            None
+        }
+    }
+}
+
+fn body_error(error: &BodyError, form: BodyForm) -> (String, String) {
+    let whole = match form {
+        BodyForm::Points => "/body/points",
+        BodyForm::Moments => "/body/second_moment",
+    };
+    match error {
+        BodyError::NoPoints => ("/body/points".into(), error.to_string()),
+        BodyError::WeightCount { .. } => ("/body/weights".into(), error.to_string()),
+        BodyError::Weight { index } => (
+            format!("/body/weights/{index}"),
+            "weight must be positive".into(),
+        ),
+        BodyError::Point { index } => (
+            format!("/body/points/{index}"),
+            "coordinates must be finite numbers".into(),
+        ),
+        BodyError::Mass => ("/body/mass".into(), "mass must be positive".into()),
+        BodyError::Barycenter => ("/body/barycenter".into(), error.to_string()),
+        BodyError::SecondMomentNotSymmetric if form == BodyForm::Points => (
+            whole.into(),
+            "the points' second moment overflows: the coordinates or weights are too large".into(),
+        ),
+        BodyError::SecondMomentNotSymmetric => {
+            (whole.into(), "second moment must be symmetric".into())
+        }
+        BodyError::SecondMomentNotSemidefinite { .. } => (whole.into(), error.to_string()),
+        BodyError::RankDeficient { rank } => (
+            whole.into(),
+            match form {
+                BodyForm::Points => format!(
+                    "the feature points lie on one line (second moment of rank {rank}), so they do \
+                     not determine rotations about it: give at least three points not on one line"
+                ),
+                BodyForm::Moments => format!(
+                    "the second moment has rank {rank} < 2 (a body on one line), so it does not \
+                     determine rotations"
+                ),
+            },
+        ),
+    }
+}
+
+/// The unit quaternion of a rotation in any of its three forms.
+fn rotation(
+    spec: &RotationSpec,
+    pointer: &str,
+    errors: &mut Errors,
+) -> Option<UnitQuaternion<f64>> {
+    let quaternion = [spec.w, spec.x, spec.y, spec.z];
+    let forms = [
+        (
+            "quaternion {w, x, y, z}",
+            quaternion.iter().any(Option::is_some),
+        ),
+        ("matrix", spec.matrix.is_some()),
+        (
+            "axis and angle",
+            spec.axis.is_some() || spec.angle.is_some(),
+        ),
+    ];
+    let given: Vec<&str> = forms.iter().filter(|f| f.1).map(|f| f.0).collect();
+    match given.len() {
+        0 => {
+            errors.push(
+                pointer,
+                "a rotation needs a quaternion {w, x, y, z}, a matrix, or an axis and an angle",
+            );
+            return None;
+        }
+        1 => {}
+        _ => {
+            errors.push(
+                pointer,
+                format!(
+                    "give exactly one form of rotation, not {}",
+                    given.join(" and ")
+                ),
+            );
+            return None;
+        }
+    }
+
+    if let Some(matrix) = spec.matrix {
+        return rotation_matrix(&matrix, &format!("{pointer}/matrix"), errors);
+    }
+
+    if spec.axis.is_some() || spec.angle.is_some() {
+        let (Some(axis), Some(angle)) = (spec.axis, spec.angle) else {
+            let missing = if spec.axis.is_none() { "axis" } else { "angle" };
+            errors.push(
+                pointer,
+                format!("missing field `{missing}`: give both axis and angle"),
+            );
+            return None;
+        };
+        let mut ok = true;
+        let axis = Vector3::from(axis);
+        // Scaling by the largest component first keeps tiny axes from
+        // underflowing to zero length.
+        let largest = axis.amax();
+        if !axis.iter().all(|c| c.is_finite()) || largest == 0.0 {
+            errors.push(
+                format!("{pointer}/axis"),
+                "axis must be a non-zero vector of finite numbers",
+            );
+            ok = false;
+        }
+        if !angle.is_finite() {
+            errors.push(
+                format!("{pointer}/angle"),
+                "angle must be a finite number of radians",
+            );
+            ok = false;
+        }
+        return ok
+            .then(|| UnitQuaternion::from_axis_angle(&Unit::new_normalize(axis / largest), angle));
+    }
+
+    let names = ["w", "x", "y", "z"];
+    let missing: Vec<&str> = names
+        .iter()
+        .zip(&quaternion)
+        .filter_map(|(name, c)| c.is_none().then_some(*name))
+        .collect();
+    if !missing.is_empty() {
+        errors.push(
+            pointer,
+            format!(
+                "the quaternion is missing {}: give all of w, x, y, z",
+                missing.join(", ")
+            ),
+        );
+        return None;
+    }
+    let [w, x, y, z] = quaternion.map(|c| c.unwrap_or(0.0));
+    let q = Quaternion::new(w, x, y, z);
+    let norm = q.norm();
+    if !norm.is_finite() || (norm - 1.0).abs() > ROTATION_TOLERANCE {
+        errors.push(
+            pointer,
+            format!(
+                "the quaternion's norm is {norm}, not 1 (to within 1e-6): give a unit quaternion"
+            ),
+        );
+        return None;
+    }
+    Some(UnitQuaternion::new_normalize(q))
+}
+
+fn rotation_matrix(
+    rows: &[[f64; 3]; 3],
+    pointer: &str,
+    errors: &mut Errors,
+) -> Option<UnitQuaternion<f64>> {
+    let m = Matrix3::from_fn(|i, j| rows[i][j]);
+    if !m.iter().all(|c| c.is_finite()) {
+        errors.push(pointer, "matrix entries must be finite numbers");
+        return None;
+    }
+    let orthonormality = (m.transpose() * m - Matrix3::identity()).amax();
+    if !(orthonormality <= ROTATION_TOLERANCE) {
+        errors.push(
+            pointer,
+            format!(
+                "the matrix is not orthonormal (M^T M differs from the identity by {orthonormality:e}, \
+                 more than 1e-6): give a rotation matrix"
+            ),
+        );
+        return None;
+    }
+    let det = m.determinant();
+    if !((det - 1.0).abs() <= ROTATION_TOLERANCE) {
+        errors.push(
+            pointer,
+            format!("the matrix has determinant {det}, not +1: a reflection is not a rotation"),
+        );
+        return None;
+    }
+    // Within 1e-6 of a rotation, so the quaternion is accurate to the input's
+    // own precision once normalized.
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m));
+    Some(UnitQuaternion::new_normalize(q.into_inner()))
+}
+
+fn discretization(
+    spec: Option<&DiscretizationSpec>,
+    errors: &mut Errors,
+) -> Option<Discretization> {
+    let Some(spec) = spec else {
+        return Some(Discretization::StepsPerInterval(
+            DEFAULT_STEPS_PER_INTERVAL as usize,
+        ));
+    };
+    match (spec.steps_per_interval, spec.max_step) {
+        (Some(steps), None) => Some(Discretization::StepsPerInterval(
+            usize::try_from(steps).unwrap_or(usize::MAX),
+        )),
+        (None, Some(h)) => Some(Discretization::MaxStep(h)),
+        (Some(_), Some(_)) => {
+            errors.push(
+                "/discretization",
+                "give either steps_per_interval or max_step, not both",
+            );
+            None
+        }
+        (None, None) => {
+            errors.push(
+                "/discretization",
+                "discretization needs steps_per_interval or max_step (leave it out for the default)",
+            );
+            None
+        }
+    }
+}
+
+/// The pointer and plain-words message of a problem the motion layer found.
+fn problem_error(error: &ProblemError, energy: &EnergyWeights) -> (String, String) {
+    let message = error.to_string();
+    let pointer = match *error {
+        ProblemError::TooFewKeys { .. } => "/keys".to_string(),
+        ProblemError::TimeNotFinite { key } | ProblemError::TimesNotIncreasing { key } => {
+            format!("/keys/{key}/time")
+        }
+        ProblemError::KeyWeight { key } => format!("/keys/{key}/weight"),
+        ProblemError::TranslationNotFinite { key } => format!("/keys/{key}/translation"),
+        ProblemError::EnergyWeight => {
+            let valid = |w: f64| w.is_finite() && w >= 0.0;
+            let field = if valid(energy.e2) { "e1" } else { "e2" };
+            return (
+                format!("/energy/{field}"),
+                format!("{field} must be a non-negative number"),
+            );
+        }
+        ProblemError::EnergyZero => "/energy".to_string(),
+        ProblemError::Period { .. } => "/period".to_string(),
+        ProblemError::Steps => "/discretization/steps_per_interval".to_string(),
+        ProblemError::MaxStep => "/discretization/max_step".to_string(),
+        ProblemError::TooManyNodes { .. } | ProblemError::TooFewNodes { .. } => {
+            "/discretization".to_string()
+        }
+    };
+    (pointer, message)
+}
+
+/// `[t_first, t_last]`, or `[t_first, t_first + period]`, of a problem whose
+/// times passed `Problem::check`; `None` (with an error) if it overflows.
+fn time_range(problem: &Problem, errors: &mut Errors) -> Option<(f64, f64)> {
+    let first = problem.keys.first()?.time;
+    let last = problem.keys.last()?.time;
+    let (end, pointer) = match problem.closure {
+        Closure::Open => (last, format!("/keys/{}/time", problem.keys.len() - 1)),
+        Closure::Closed { period } => (first + period, "/period".to_string()),
+    };
+    if (end - first).is_finite() && end.is_finite() {
+        Some((first, end))
+    } else {
+        errors.push(pointer, "the motion's time span is too large to represent");
+        None
+    }
+}
+
+/// Refuses grids whose node steps would be lost in the rounding of the node
+/// times themselves (the energies divide by the steps).
+fn check_time_resolution(problem: &Problem, errors: &mut Errors) {
+    let keys = &problem.keys;
+    let first = keys[0].time;
+    let mut intervals: Vec<(f64, f64, String)> = keys
+        .windows(2)
+        .enumerate()
+        .map(|(i, w)| (w[0].time, w[1].time, format!("/keys/{}/time", i + 1)))
+        .collect();
+    if let Closure::Closed { period } = problem.closure {
+        intervals.push((
+            keys[keys.len() - 1].time,
+            first + period,
+            "/period".to_string(),
+        ));
+    }
+    for (start, end, pointer) in intervals {
+        let length = end - start;
+        let steps = match problem.discretization {
+            Discretization::StepsPerInterval(s) => s as f64,
+            Discretization::MaxStep(h) => (length / h).ceil().max(1.0),
+        };
+        let step = length / steps;
+        let resolution = TIME_RESOLUTION * start.abs().max(end.abs());
+        if !(step > resolution && step.is_normal()) {
+            errors.push(
+                pointer,
+                format!(
+                    "the interval [{start}, {end}] split into {steps} steps gives steps of {step:e}, \
+                     too short to resolve at times of this size: move the times toward 0, \
+                     or use fewer steps"
+                ),
+            );
+        }
+    }
+}
+
+/// The sample times the result reports; `None` when they cannot be known yet.
+fn sample_times(
+    spec: Option<&SamplesSpec>,
+    range: Option<(f64, f64)>,
+    limits: &Limits,
+    errors: &mut Errors,
+) -> Option<Vec<f64>> {
+    let default = SamplesSpec {
+        count: Some(DEFAULT_SAMPLE_COUNT),
+        ..SamplesSpec::default()
+    };
+    let spec = spec.unwrap_or(&default);
+    let given = [
+        spec.count.is_some(),
+        spec.rate.is_some(),
+        spec.times.is_some(),
+    ]
+    .iter()
+    .filter(|&&g| g)
+    .count();
+    if given != 1 {
+        errors.push(
+            "/samples",
+            if given == 0 {
+                "samples needs count, rate or times (leave it out for the default)"
+            } else {
+                "give exactly one of count, rate and times"
+            },
+        );
+        return None;
+    }
+    let max = limits.max_samples;
+
+    if let Some(count) = spec.count {
+        let mut ok = true;
+        if count < 2 {
+            errors.push(
+                "/samples/count",
+                "count must be at least 2 (both ends of the range are samples)",
+            );
+            ok = false;
+        } else if count > max as u64 {
+            errors.push(
+                "/samples/count",
+                format!("count {count} is more than the limit of {max} samples"),
+            );
+            ok = false;
+        }
+        let (first, end) = range?;
+        return ok.then(|| evenly_spaced(first, end, count as usize));
+    }
+
+    if let Some(rate) = spec.rate {
+        if !(rate.is_finite() && rate > 0.0) {
+            errors.push(
+                "/samples/rate",
+                "rate must be a positive number of samples per time unit",
+            );
+            return None;
+        }
+        let (first, end) = range?;
+        // The tolerance keeps the last frame when the span is a whole number
+        // of frames up to rounding.
+        let frames = ((end - first) * rate * (1.0 + 1e-12)).floor() + 1.0;
+        if !(frames <= max as f64) {
+            errors.push(
+                "/samples/rate",
+                format!(
+                    "rate {rate} over the range [{first}, {end}] gives {frames} samples, more than \
+                     the limit of {max}"
+                ),
+            );
+            return None;
+        }
+        return Some(
+            (0..frames as usize)
+                .map(|k| (first + k as f64 / rate).min(end))
+                .collect(),
+        );
+    }
+
+    let times = spec.times.as_deref().unwrap_or_default();
+    if times.len() > max {
+        errors.push(
+            "/samples/times",
+            format!(
+                "{} sample times are more than the limit of {max}",
+                times.len()
+            ),
+        );
+        return None;
+    }
+    let (first, end) = range?;
+    let before = errors.len();
+    for (i, &t) in times.iter().enumerate() {
+        if !(first..=end).contains(&t) {
+            errors.push(
+                format!("/samples/times/{i}"),
+                format!("time {t} is outside the motion's range [{first}, {end}]"),
+            );
+        }
+    }
+    (errors.len() == before).then(|| times.to_vec())
+}
+
+/// `count >= 2` times from `first` to `end`, both ends exact.
+pub(super) fn evenly_spaced(first: f64, end: f64, count: usize) -> Vec<f64> {
+    let last = count.saturating_sub(1).max(1) as f64;
+    (0..count)
+        .map(|i| {
+            if i + 1 == count {
+                end
+            } else {
+                first + (end - first) * (i as f64 / last)
+            }
+        })
+        .collect()
+}
+
+fn solver_settings(spec: &SolverSpec, errors: &mut Errors) -> (f64, usize, Option<Duration>) {
+    if !(spec.tolerance.is_finite() && spec.tolerance > 0.0) {
+        errors.push(
+            "/solver/tolerance",
+            "tolerance must be a positive number of radians",
+        );
+    }
+    if spec.max_iterations > MAX_ITERATIONS_LIMIT {
+        errors.push(
+            "/solver/max_iterations",
+            format!("max_iterations must be at most {MAX_ITERATIONS_LIMIT}"),
+        );
+    }
+    let time_limit = spec.time_limit_ms.and_then(|ms| {
+        if !(ms.is_finite() && ms > 0.0) {
+            errors.push(
+                "/solver/time_limit_ms",
+                "time_limit_ms must be a positive number of milliseconds (or null for none)",
+            );
+            return None;
+        }
+        match Duration::try_from_secs_f64(ms / 1000.0) {
+            Ok(limit) => Some(limit),
+            Err(_) => {
+                errors.push("/solver/time_limit_ms", "time_limit_ms is too large");
+                None
+            }
+        }
+    });
+    (
+        spec.tolerance,
+        usize::try_from(spec.max_iterations).unwrap_or(usize::MAX),
+        time_limit,
+    )
+}
+
+/// Orders pointers segment by segment, array indices numerically, so that
+/// `/keys/2` comes before `/keys/10`.
+fn compare_pointers(a: &str, b: &str) -> Ordering {
+    let mut a = a.split('/');
+    let mut b = b.split('/');
+    loop {
+        match (a.next(), b.next()) {
+            (None, None) => return Ordering::Equal,
+            (None, Some(_)) => return Ordering::Less,
+            (Some(_), None) => return Ordering::Greater,
+            (Some(x), Some(y)) => {
+                let order = match (x.parse::<u64>(), y.parse::<u64>()) {
+                    (Ok(i), Ok(j)) => i.cmp(&j),
+                    _ => x.cmp(y),
+                };
+                if order != Ordering::Equal {
+                    return order;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn evenly_spaced_includes_both_ends_exactly() {
+        let times = evenly_spaced(0.1, 0.7, 4);
+        assert_eq!(times.len(), 4);
+        assert_eq!(times[0], 0.1);
+        assert_eq!(times[3], 0.7);
+        assert!((times[1] - 0.3).abs() < 1e-15);
+        assert!((times[2] - 0.5).abs() < 1e-15);
+    }
+
+    #[test]
+    fn pointers_sort_indices_numerically() {
+        let mut pointers = vec!["/keys/10/time", "/body", "/keys/2/time", "/keys/2"];
+        pointers.sort_by(|a, b| compare_pointers(a, b));
+        assert_eq!(
+            pointers,
+            ["/body", "/keys/2", "/keys/2/time", "/keys/10/time"]
+        );
+    }
+}
