@@ -340,7 +340,14 @@ impl MotionResult {
 /// bytes that the CLI and the service share. Logs the job's size and the
 /// run's outcome; every Newton iteration at debug level.
 pub fn solve_document(body: &[u8], limits: &Limits) -> Result<String, ProblemDetails> {
-    let job = parse_job(body, limits)?;
+    let job = parse_job(body, limits).inspect_err(|problem| {
+        tracing::info!(
+            status = problem.status,
+            errors = problem.errors.len(),
+            detail = %problem.detail,
+            "job refused"
+        );
+    })?;
     tracing::info!(
         nodes = job.nodes(),
         samples = job.sample_count(),

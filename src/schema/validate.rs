@@ -449,7 +449,7 @@ fn rotation_matrix(
         return None;
     }
     let orthonormality = (m.transpose() * m - Matrix3::identity()).amax();
-    if !(orthonormality <= ROTATION_TOLERANCE) {
+    if !at_most(orthonormality, ROTATION_TOLERANCE) {
         errors.push(
             pointer,
             format!(
@@ -460,7 +460,7 @@ fn rotation_matrix(
         return None;
     }
     let det = m.determinant();
-    if !((det - 1.0).abs() <= ROTATION_TOLERANCE) {
+    if !at_most((det - 1.0).abs(), ROTATION_TOLERANCE) {
         errors.push(
             pointer,
             format!("the matrix has determinant {det}, not +1: a reflection is not a rotation"),
@@ -652,7 +652,7 @@ fn sample_times(
         // The tolerance keeps the last frame when the span is a whole number
         // of frames up to rounding.
         let frames = ((end - first) * rate * (1.0 + 1e-12)).floor() + 1.0;
-        if !(frames <= max as f64) {
+        if !at_most(frames, max as f64) {
             errors.push(
                 "/samples/rate",
                 format!(
@@ -741,6 +741,11 @@ fn solver_settings(spec: &SolverSpec, errors: &mut Errors) -> (f64, usize, Optio
         usize::try_from(spec.max_iterations).unwrap_or(usize::MAX),
         time_limit,
     )
+}
+
+/// `x <= bound`, false for NaN.
+fn at_most(x: f64, bound: f64) -> bool {
+    x.partial_cmp(&bound).is_some_and(Ordering::is_le)
 }
 
 /// Orders pointers segment by segment, array indices numerically, so that

@@ -1,0 +1,738 @@
+//! Every refusal of a job, through the library: the status, and the exact
+//! JSON pointers of the offending fields. None of these needs the solver.
+
+use motion_design::schema::{Limits, ProblemDetails, ValidJob, parse_job, problem_type};
+use serde_json::{Value, json};
+
+/// The job of issue 2, as a person would send it.
+fn example() -> Value {
+    json!({
+        "body": {"points": [[0.6, 0, 0], [-0.6, 0, 0], [0, 0.25, 0], [0, 0, 0.9]], "weights": [1, 1, 1, 2]},
+        "keys": [
+            {"time": 0.0, "rotation": {"w": 1, "x": 0, "y": 0, "z": 0}, "translation": [0, 0, 0]},
+            {"time": 1.0, "rotation": {"matrix": [[0, -1, 0], [1, 0, 0], [0, 0, 1]]}, "translation": [1, 0, 0]},
+            {"time": 2.5, "rotation": {"axis": [0, 0, 1], "angle": 1.2}, "translation": [2, 1, 0], "weight": 50}
+        ],
+        "energy": {"e2": 1.0, "e1": 0.05},
+        "closed": false,
+        "period": null,
+        "discretization": {"steps_per_interval": 32},
+        "samples": {"count": 101},
+        "solver": {"tolerance": 1e-10, "max_iterations": 100, "time_limit_ms": 30000},
+        "output": {"nodes": false, "feature_paths": false}
+    })
+}
+
+/// The example with the value at `pointer` replaced (or added).
+fn with(mut job: Value, pointer: &str, value: Value) -> Value {
+    let (parent, key) = pointer.rsplit_once('/').expect("a pointer below the root");
+    let parent = job.pointer_mut(parent).expect("the parent exists");
+    match parent {
+        Value::Object(map) => {
+            map.insert(key.to_string(), value);
+        }
+        Value::Array(items) => items[key.parse::<usize>().expect("an index")] = value,
+        _ => panic!("{pointer} is not inside an object or array"),
+    }
+    job
+}
+
+/// The example with the field at `pointer` removed.
+fn without(mut job: Value, pointer: &str) -> Value {
+    let (parent, key) = pointer.rsplit_once('/').expect("a pointer below the root");
+    match job.pointer_mut(parent).expect("the parent exists") {
+        Value::Object(map) => {
+            map.remove(key);
+        }
+        Value::Array(items) => {
+            items.remove(key.parse::<usize>().expect("an index"));
+        }
+        _ => panic!("{pointer} is not inside an object or array"),
+    }
+    job
+}
+
+fn parse(job: &Value) -> Result<ValidJob, ProblemDetails> {
+    parse_job(job.to_string().as_bytes(), &Limits::default())
+}
+
+fn accepted(job: &Value) -> ValidJob {
+    match parse(job) {
+        Ok(job) => job,
+        Err(problem) => panic!("refused: {problem:#?}"),
+    }
+}
+
+/// The pointers of a 422 refusal, in the problem's order.
+fn refused_with(job: &Value, limits: &Limits) -> Vec<String> {
+    let problem = match parse_job(job.to_string().as_bytes(), limits) {
+        Ok(_) => panic!("accepted: {job}"),
+        Err(problem) => problem,
+    };
+    assert_eq!(problem.status, 422, "{problem:#?}");
+    assert_eq!(problem.kind, problem_type::INVALID_JOB);
+    assert!(!problem.errors.is_empty());
+    for error in &problem.errors {
+        assert!(!error.message.is_empty(), "{problem:#?}");
+    }
+    problem.errors.into_iter().map(|e| e.pointer).collect()
+}
+
+fn refused(job: &Value) -> Vec<String> {
+    refused_with(job, &Limits::default())
+}
+
+fn message_at(job: &Value, pointer: &str) -> String {
+    let problem = parse(job).expect_err("refused");
+    problem
+        .errors
+        .into_iter()
+        .find(|e| e.pointer == pointer)
+        .unwrap_or_else(|| panic!("no error at {pointer}"))
+        .message
+}
+
+#[test]
+fn the_issues_example_is_accepted_with_its_grid_and_samples() {
+    let job = accepted(&example());
+    assert_eq!(job.nodes(), 2 * 32 + 1);
+    assert_eq!(job.sample_count(), 101);
+    assert_eq!(job.time_limit(), Some(std::time::Duration::from_secs(30)));
+    let times = job.sample_times();
+    assert_eq!((times[0], times[100]), (0.0, 2.5));
+    assert!((times[40] - 1.0).abs() < 1e-15);
+}
+
+#[test]
+fn defaults_fill_what_is_left_out() {
+    let mut job = example();
+    for field in [
+        "energy",
+        "closed",
+        "period",
+        "discretization",
+        "samples",
+        "solver",
+        "output",
+    ] {
+        job = without(job, &format!("/{field}"));
+    }
+    let job = accepted(&job);
+    assert_eq!(job.nodes(), 2 * 32 + 1, "32 steps per interval");
+    assert_eq!(job.sample_count(), 101);
+    assert_eq!(
+        job.time_limit(),
+        Some(std::time::Duration::from_millis(30_000))
+    );
+    let energy = job.problem().energy;
+    assert_eq!((energy.e2, energy.e1), (1.0, 0.0));
+}
+
+#[test]
+fn the_three_rotation_forms_give_the_same_rotations_a_person_means() {
+    let job = accepted(&example());
+    let keys = &job.problem().keys;
+    let z = nalgebra::Vector3::z_axis();
+    let quarter_turn = nalgebra::UnitQuaternion::from_axis_angle(&z, std::f64::consts::FRAC_PI_2);
+    assert!(keys[0].pose.rotation.angle() < 1e-15);
+    // The row-major matrix [[0,-1,0],[1,0,0],[0,0,1]] maps x to y: +90 degrees about z.
+    assert!(keys[1].pose.rotation.angle_to(&quarter_turn) < 1e-12);
+    let x = keys[1].pose.rotation * nalgebra::Vector3::x();
+    assert!((x - nalgebra::Vector3::y()).norm() < 1e-12);
+    let turn = nalgebra::UnitQuaternion::from_axis_angle(&z, 1.2);
+    assert!(keys[2].pose.rotation.angle_to(&turn) < 1e-12);
+    assert_eq!(keys[2].weight, Some(50.0));
+    assert_eq!(keys[1].weight, None);
+}
+
+#[test]
+fn a_quaternion_within_1e_6_of_unit_norm_is_normalized() {
+    let s = (1.0 + 5e-7) / 2f64.sqrt();
+    let job = with(
+        example(),
+        "/keys/0/rotation",
+        json!({"w": s, "x": 0, "y": 0, "z": s}),
+    );
+    let rotation = accepted(&job).problem().keys[0].pose.rotation;
+    assert!((rotation.quaternion().norm() - 1.0).abs() < 1e-15);
+    assert!((rotation.angle() - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+}
+
+#[test]
+fn a_quaternion_off_unit_norm_is_refused_not_normalized() {
+    for w in [2.0, 1.0 + 2e-6, 0.0] {
+        let job = with(
+            example(),
+            "/keys/0/rotation",
+            json!({"w": w, "x": 0, "y": 0, "z": 0}),
+        );
+        assert_eq!(refused(&job), ["/keys/0/rotation"], "w = {w}");
+    }
+    assert!(
+        message_at(
+            &with(example(), "/keys/0/rotation/w", json!(2)),
+            "/keys/0/rotation"
+        )
+        .contains("norm")
+    );
+}
+
+#[test]
+fn a_quaternion_missing_a_component_is_refused() {
+    let job = with(
+        example(),
+        "/keys/0/rotation",
+        json!({"w": 1, "x": 0, "y": 0}),
+    );
+    assert_eq!(refused(&job), ["/keys/0/rotation"]);
+    assert!(message_at(&job, "/keys/0/rotation").contains('z'));
+}
+
+#[test]
+fn a_matrix_that_is_not_a_rotation_is_refused() {
+    let reflection = json!([[1, 0, 0], [0, 1, 0], [0, 0, -1]]);
+    let scaled = json!([[2, 0, 0], [0, 2, 0], [0, 0, 2]]);
+    let sheared = json!([[1, 0.01, 0], [0, 1, 0], [0, 0, 1]]);
+    for matrix in [reflection, scaled, sheared] {
+        let job = with(example(), "/keys/1/rotation/matrix", matrix.clone());
+        assert_eq!(refused(&job), ["/keys/1/rotation/matrix"], "{matrix}");
+    }
+    let job = with(
+        example(),
+        "/keys/1/rotation/matrix",
+        json!([[1, 0, 0], [0, 1, 0], [0, 0, -1]]),
+    );
+    assert!(message_at(&job, "/keys/1/rotation/matrix").contains("determinant"));
+}
+
+#[test]
+fn an_almost_orthonormal_matrix_is_accepted() {
+    let c = (0.3f64).cos();
+    let s = (0.3f64).sin() + 4e-7;
+    let job = with(
+        example(),
+        "/keys/1/rotation/matrix",
+        json!([[c, -s, 0], [s, c, 0], [0, 0, 1]]),
+    );
+    let rotation = accepted(&job).problem().keys[1].pose.rotation;
+    assert!((rotation.angle() - 0.3).abs() < 1e-6);
+}
+
+#[test]
+fn a_zero_axis_is_refused() {
+    let job = with(example(), "/keys/2/rotation/axis", json!([0, 0, 0]));
+    assert_eq!(refused(&job), ["/keys/2/rotation/axis"]);
+}
+
+#[test]
+fn a_tiny_but_non_zero_axis_is_a_direction() {
+    let job = with(example(), "/keys/2/rotation/axis", json!([0, 0, 1e-300]));
+    let rotation = accepted(&job).problem().keys[2].pose.rotation;
+    assert!((rotation.angle() - 1.2).abs() < 1e-12);
+}
+
+#[test]
+fn a_rotation_needs_exactly_one_form() {
+    let none = with(example(), "/keys/0/rotation", json!({}));
+    assert_eq!(refused(&none), ["/keys/0/rotation"]);
+    let two = with(example(), "/keys/1/rotation/angle", json!(0.5));
+    assert_eq!(refused(&two), ["/keys/1/rotation"]);
+    let axis_alone = without(example(), "/keys/2/rotation/angle");
+    assert_eq!(refused(&axis_alone), ["/keys/2/rotation"]);
+}
+
+#[test]
+fn non_increasing_times_are_refused_at_the_later_key() {
+    let equal = with(example(), "/keys/2/time", json!(1.0));
+    assert_eq!(refused(&equal), ["/keys/2/time"]);
+    let decreasing = with(example(), "/keys/1/time", json!(3.0));
+    assert_eq!(refused(&decreasing), ["/keys/2/time"]);
+}
+
+#[test]
+fn fewer_than_two_keys_are_refused() {
+    let one = with(example(), "/keys", json!([example()["keys"][0]]));
+    assert_eq!(refused(&one), ["/keys"]);
+    let none = with(example(), "/keys", json!([]));
+    assert_eq!(refused(&none), ["/keys"]);
+}
+
+#[test]
+fn points_on_one_line_are_refused_because_they_do_not_fix_rotations() {
+    let collinear = with(
+        example(),
+        "/body",
+        json!({"points": [[0, 0, 0], [1, 1, 1], [2, 2, 2]]}),
+    );
+    assert_eq!(refused(&collinear), ["/body/points"]);
+    assert!(message_at(&collinear, "/body/points").contains("line"));
+    let single = with(example(), "/body", json!({"points": [[1, 2, 3]]}));
+    assert_eq!(refused(&single), ["/body/points"]);
+    let none = with(example(), "/body", json!({"points": []}));
+    assert_eq!(refused(&none), ["/body/points"]);
+}
+
+#[test]
+fn a_mass_distribution_is_a_body_and_its_rank_is_checked() {
+    let good = with(
+        example(),
+        "/body",
+        json!({"mass": 5, "barycenter": [0, 0, 0.3], "second_moment": [[1, 0, 0], [0, 0.5, 0], [0, 0, 0]]}),
+    );
+    assert_eq!(accepted(&good).problem().body.mass(), 5.0);
+    let rank_one = with(
+        good.clone(),
+        "/body/second_moment",
+        json!([[1, 0, 0], [0, 0, 0], [0, 0, 0]]),
+    );
+    assert_eq!(refused(&rank_one), ["/body/second_moment"]);
+    let indefinite = with(
+        good.clone(),
+        "/body/second_moment",
+        json!([[1, 0, 0], [0, 1, 0], [0, 0, -1]]),
+    );
+    assert_eq!(refused(&indefinite), ["/body/second_moment"]);
+    let asymmetric = with(
+        good.clone(),
+        "/body/second_moment",
+        json!([[1, 0.5, 0], [0, 1, 0], [0, 0, 1]]),
+    );
+    assert_eq!(refused(&asymmetric), ["/body/second_moment"]);
+    let massless = with(good.clone(), "/body/mass", json!(0));
+    assert_eq!(refused(&massless), ["/body/mass"]);
+    let incomplete = without(good, "/body/barycenter");
+    assert_eq!(refused(&incomplete), ["/body"]);
+}
+
+#[test]
+fn a_body_needs_exactly_one_form() {
+    let both = with(example(), "/body/mass", json!(1));
+    assert_eq!(refused(&both), ["/body"]);
+    let neither = with(example(), "/body", json!({}));
+    assert_eq!(refused(&neither), ["/body"]);
+    let weights_alone = without(example(), "/body/points");
+    assert_eq!(refused(&weights_alone), ["/body"]);
+}
+
+#[test]
+fn every_non_positive_body_weight_is_named() {
+    let job = with(example(), "/body/weights", json!([1, -1, 1, 0]));
+    assert_eq!(refused(&job), ["/body/weights/1", "/body/weights/3"]);
+    let short = with(example(), "/body/weights", json!([1, 1, 1]));
+    assert_eq!(refused(&short), ["/body/weights"]);
+}
+
+#[test]
+fn a_key_weight_must_be_positive() {
+    for weight in [json!(-1), json!(0)] {
+        let job = with(example(), "/keys/2/weight", weight);
+        assert_eq!(refused(&job), ["/keys/2/weight"]);
+    }
+    // null is the same as leaving it out: the key is interpolated.
+    let job = with(example(), "/keys/2/weight", Value::Null);
+    assert_eq!(accepted(&job).problem().keys[2].weight, None);
+}
+
+#[test]
+fn energy_weights_must_be_non_negative_and_not_both_zero() {
+    let zero = with(example(), "/energy", json!({"e2": 0, "e1": 0}));
+    assert_eq!(refused(&zero), ["/energy"]);
+    let empty = with(example(), "/energy", json!({}));
+    assert_eq!(refused(&empty), ["/energy"]);
+    let negative = with(example(), "/energy/e1", json!(-0.5));
+    assert_eq!(refused(&negative), ["/energy/e1"]);
+    let negative = with(example(), "/energy/e2", json!(-1));
+    assert_eq!(refused(&negative), ["/energy/e2"]);
+    // A weight left out of a given object is zero: pure E1, geodesics.
+    let geodesic = accepted(&with(example(), "/energy", json!({"e1": 1})))
+        .problem()
+        .energy;
+    assert_eq!((geodesic.e2, geodesic.e1), (0.0, 1.0));
+}
+
+#[test]
+fn a_closed_motion_needs_a_period_longer_than_its_keys_span() {
+    let missing = with(example(), "/closed", json!(true));
+    assert_eq!(refused(&missing), ["/period"]);
+    let short = with(missing.clone(), "/period", json!(2.5));
+    assert_eq!(refused(&short), ["/period"]);
+    let good = with(missing, "/period", json!(4.0));
+    let job = accepted(&good);
+    assert_eq!(
+        job.nodes(),
+        3 * 32,
+        "the seam is a key interval and the first node is not repeated"
+    );
+    let times = job.sample_times();
+    assert_eq!((times[0], times[100]), (0.0, 4.0));
+}
+
+#[test]
+fn a_period_on_an_open_motion_is_refused() {
+    let job = with(example(), "/period", json!(4.0));
+    assert_eq!(refused(&job), ["/period"]);
+}
+
+#[test]
+fn sample_times_must_lie_in_the_motions_range() {
+    let job = with(
+        example(),
+        "/samples",
+        json!({"times": [-0.1, 0.0, 1.7, 2.5, 2.6]}),
+    );
+    assert_eq!(refused(&job), ["/samples/times/0", "/samples/times/4"]);
+    let closed = with(
+        with(example(), "/closed", json!(true)),
+        "/period",
+        json!(4.0),
+    );
+    let ends = with(
+        closed.clone(),
+        "/samples",
+        json!({"times": [0.0, 4.0, 3.0]}),
+    );
+    assert_eq!(
+        accepted(&ends).sample_times(),
+        [0.0, 4.0, 3.0],
+        "in the job's order, ends included"
+    );
+    let beyond = with(closed, "/samples", json!({"times": [4.01]}));
+    assert_eq!(refused(&beyond), ["/samples/times/0"]);
+}
+
+#[test]
+fn samples_need_exactly_one_form_and_a_sensible_count_or_rate() {
+    assert_eq!(
+        refused(&with(example(), "/samples", json!({}))),
+        ["/samples"]
+    );
+    assert_eq!(
+        refused(&with(example(), "/samples", json!({"count": 5, "rate": 2}))),
+        ["/samples"]
+    );
+    assert_eq!(
+        refused(&with(example(), "/samples/count", json!(1))),
+        ["/samples/count"]
+    );
+    assert_eq!(
+        refused(&with(example(), "/samples", json!({"rate": 0}))),
+        ["/samples/rate"]
+    );
+    assert_eq!(
+        refused(&with(example(), "/samples", json!({"rate": -24}))),
+        ["/samples/rate"]
+    );
+}
+
+#[test]
+fn a_rate_gives_frames_one_over_the_rate_apart() {
+    let job = accepted(&with(example(), "/samples", json!({"rate": 24})));
+    let times = job.sample_times();
+    assert_eq!(times.len(), 61, "2.5 time units at 24 per unit, both ends");
+    for (k, t) in times.iter().enumerate() {
+        assert!((t - k as f64 / 24.0).abs() < 1e-14, "frame {k} at {t}");
+    }
+    let job = accepted(&with(example(), "/samples", json!({"rate": 1})));
+    assert_eq!(job.sample_times(), [0.0, 1.0, 2.0], "no frame past the end");
+}
+
+#[test]
+fn too_many_samples_are_refused() {
+    let limits = Limits {
+        max_samples: 50,
+        ..Limits::default()
+    };
+    let count = with(example(), "/samples/count", json!(51));
+    assert_eq!(refused_with(&count, &limits), ["/samples/count"]);
+    let rate = with(example(), "/samples", json!({"rate": 20}));
+    assert_eq!(refused_with(&rate, &limits), ["/samples/rate"]);
+    let times = with(example(), "/samples", json!({"times": vec![1.0; 51]}));
+    assert_eq!(refused_with(&times, &limits), ["/samples/times"]);
+    assert!(
+        parse_job(
+            with(example(), "/samples/count", json!(50))
+                .to_string()
+                .as_bytes(),
+            &limits
+        )
+        .is_ok()
+    );
+    let huge = with(example(), "/samples", json!({"rate": 1e300}));
+    assert_eq!(refused(&huge), ["/samples/rate"]);
+}
+
+#[test]
+fn too_many_nodes_are_refused_before_any_memory_is_spent() {
+    let limits = Limits {
+        max_nodes: 1000,
+        ..Limits::default()
+    };
+    let steps = with(
+        example(),
+        "/discretization",
+        json!({"steps_per_interval": 500}),
+    );
+    assert_eq!(refused_with(&steps, &limits), ["/discretization"]);
+    let problem = parse_job(steps.to_string().as_bytes(), &limits).expect_err("refused");
+    assert!(problem.errors[0].message.contains("1001"), "{problem:?}");
+    let fine = with(example(), "/discretization", json!({"max_step": 1e-3}));
+    assert_eq!(refused_with(&fine, &limits), ["/discretization"]);
+    let absurd = with(
+        example(),
+        "/discretization",
+        json!({"steps_per_interval": u64::MAX}),
+    );
+    assert_eq!(refused(&absurd), ["/discretization"]);
+    let absurd = with(example(), "/discretization", json!({"max_step": 1e-300}));
+    assert_eq!(refused(&absurd), ["/discretization"]);
+    let at_limit = with(
+        example(),
+        "/discretization",
+        json!({"steps_per_interval": 1000 / 2 - 1}),
+    );
+    assert_eq!(
+        parse_job(at_limit.to_string().as_bytes(), &limits)
+            .map(|j| j.nodes())
+            .ok(),
+        Some(999)
+    );
+}
+
+#[test]
+fn the_discretization_needs_exactly_one_valid_form() {
+    let max_step = accepted(&with(
+        example(),
+        "/discretization",
+        json!({"max_step": 0.25}),
+    ));
+    assert_eq!(max_step.nodes(), 4 + 6 + 1);
+    let uneven = accepted(&with(
+        example(),
+        "/discretization",
+        json!({"max_step": 0.4}),
+    ));
+    assert_eq!(
+        uneven.nodes(),
+        3 + 4 + 1,
+        "the fewest equal steps no longer than max_step"
+    );
+    assert_eq!(
+        refused(&with(
+            example(),
+            "/discretization/steps_per_interval",
+            json!(0)
+        )),
+        ["/discretization/steps_per_interval"]
+    );
+    assert_eq!(
+        refused(&with(example(), "/discretization", json!({"max_step": 0}))),
+        ["/discretization/max_step"]
+    );
+    assert_eq!(
+        refused(&with(example(), "/discretization/max_step", json!(0.1))),
+        ["/discretization"]
+    );
+    assert_eq!(
+        refused(&with(example(), "/discretization", json!({}))),
+        ["/discretization"]
+    );
+}
+
+#[test]
+fn node_steps_too_short_for_the_size_of_the_times_are_refused() {
+    let mut job = example();
+    for (i, t) in [1e12, 1e12 + 1e-3, 1e12 + 2e-3].iter().enumerate() {
+        job = with(job, &format!("/keys/{i}/time"), json!(t));
+    }
+    assert_eq!(refused(&job), ["/keys/1/time", "/keys/2/time"]);
+}
+
+#[test]
+fn solver_settings_are_checked() {
+    assert_eq!(
+        refused(&with(example(), "/solver/tolerance", json!(0))),
+        ["/solver/tolerance"]
+    );
+    assert_eq!(
+        refused(&with(example(), "/solver/time_limit_ms", json!(-5))),
+        ["/solver/time_limit_ms"]
+    );
+    assert_eq!(
+        refused(&with(example(), "/solver/time_limit_ms", json!(1e300))),
+        ["/solver/time_limit_ms"]
+    );
+    assert_eq!(
+        refused(&with(
+            example(),
+            "/solver/max_iterations",
+            json!(1_000_000_000u64)
+        )),
+        ["/solver/max_iterations"]
+    );
+    let unlimited = accepted(&with(example(), "/solver/time_limit_ms", Value::Null));
+    assert_eq!(unlimited.time_limit(), None);
+}
+
+#[test]
+fn an_unknown_field_is_refused_at_its_own_pointer() {
+    assert_eq!(
+        refused(&with(example(), "/colsed", json!(true))),
+        ["/colsed"]
+    );
+    assert_eq!(
+        refused(&with(example(), "/keys/1/rotation/q", json!(1))),
+        ["/keys/1/rotation/q"]
+    );
+    assert_eq!(
+        refused(&with(example(), "/solver/tol", json!(1e-8))),
+        ["/solver/tol"]
+    );
+    assert_eq!(
+        refused(&with(example(), "/output/node", json!(true))),
+        ["/output/node"]
+    );
+    // RFC 6901 escapes "/" and "~" in keys.
+    assert_eq!(
+        refused(&with(example(), "/body/a~b", json!(1))),
+        ["/body/a~0b"]
+    );
+    let mut job = example();
+    job["a/b"] = json!(1);
+    assert_eq!(refused(&job), ["/a~1b"]);
+}
+
+#[test]
+fn a_value_of_the_wrong_type_is_refused_at_its_pointer() {
+    assert_eq!(
+        refused(&with(example(), "/keys/1/time", json!("1.0"))),
+        ["/keys/1/time"]
+    );
+    assert!(
+        message_at(
+            &with(example(), "/keys/1/time", json!("1.0")),
+            "/keys/1/time"
+        )
+        .contains("number")
+    );
+    assert_eq!(
+        refused(&with(example(), "/keys/0/translation", json!([0, 0]))),
+        ["/keys/0/translation"]
+    );
+    assert_eq!(
+        refused(&with(
+            example(),
+            "/discretization/steps_per_interval",
+            json!(1.5)
+        )),
+        ["/discretization/steps_per_interval"]
+    );
+    assert_eq!(
+        refused(&with(example(), "/closed", json!("no"))),
+        ["/closed"]
+    );
+    assert_eq!(
+        refused(&with(example(), "/body/points/2/1", json!(null))),
+        ["/body/points/2/1"]
+    );
+    // An array where an object goes is not a second syntax for the object.
+    assert_eq!(
+        refused(&with(example(), "/keys/0", json!([0, {"w": 1}, [0, 0, 0]]))),
+        ["/keys/0"]
+    );
+    assert_eq!(
+        refused(&with(example(), "/keys/0/rotation", json!([1, 0, 0, 0]))),
+        ["/keys/0/rotation"]
+    );
+    assert_eq!(refused(&json!([1, 2])), [""]);
+}
+
+#[test]
+fn a_missing_required_field_is_refused_at_its_object() {
+    assert_eq!(
+        refused(&without(example(), "/keys/1/translation")),
+        ["/keys/1"]
+    );
+    assert_eq!(refused(&without(example(), "/body")), [""]);
+}
+
+#[test]
+fn a_number_beyond_f64_is_refused_at_its_pointer() {
+    let text = example()
+        .to_string()
+        .replace("\"angle\":1.2", "\"angle\":1e400");
+    let problem = parse_job(text.as_bytes(), &Limits::default()).expect_err("refused");
+    assert_eq!(problem.status, 422);
+    assert_eq!(problem.errors[0].pointer, "/keys/2/rotation/angle");
+}
+
+#[test]
+fn malformed_json_is_a_400_without_field_errors() {
+    for text in [
+        "",
+        "{",
+        "{\"body\": }",
+        "not json",
+        "{\"body\": {},}",
+        "\u{feff}{}",
+    ] {
+        let problem = parse_job(text.as_bytes(), &Limits::default()).expect_err("refused");
+        assert_eq!(problem.status, 400, "{text:?}: {problem:?}");
+        assert_eq!(problem.kind, problem_type::MALFORMED_JSON);
+        assert!(problem.errors.is_empty());
+        assert!(!problem.detail.is_empty());
+    }
+    let problem = parse_job(&[0xff, 0xfe, b'{'], &Limits::default()).expect_err("refused");
+    assert_eq!(problem.status, 400);
+}
+
+#[test]
+fn every_problem_of_a_job_is_reported_at_once() {
+    let job = json!({
+        "body": {"points": [[0, 0, 0], [1, 0, 0], [2, 0, 0]], "weights": [1, -2, 1]},
+        "keys": [
+            {"time": 0, "rotation": {"w": 0.5, "x": 0, "y": 0, "z": 0}, "translation": [0, 0, 0]},
+            {"time": 0, "rotation": {"matrix": [[1, 0, 0], [0, 1, 0], [0, 0, -1]]}, "translation": [0, 0, 0], "weight": -1},
+            {"time": 2, "rotation": {"axis": [0, 0, 0], "angle": 1}, "translation": [0, 0, 0]}
+        ],
+        "energy": {"e2": 0, "e1": 0},
+        "closed": true,
+        "discretization": {"steps_per_interval": 0},
+        "samples": {"count": 1},
+        "solver": {"tolerance": -1}
+    });
+    let problem = parse(&job).expect_err("refused");
+    assert_eq!(problem.status, 422);
+    let pointers: Vec<&str> = problem.errors.iter().map(|e| e.pointer.as_str()).collect();
+    assert_eq!(
+        pointers,
+        [
+            "/body/weights/1",
+            "/discretization/steps_per_interval",
+            "/energy",
+            "/keys/0/rotation",
+            "/keys/1/rotation/matrix",
+            "/keys/1/time",
+            "/keys/1/weight",
+            "/keys/2/rotation/axis",
+            "/period",
+            "/samples/count",
+            "/solver/tolerance",
+        ]
+    );
+    assert!(problem.detail.contains("11"));
+}
+
+#[test]
+fn the_problem_document_has_the_rfc_9457_members() {
+    let problem = parse(&with(example(), "/keys/2/time", json!(1.0))).expect_err("refused");
+    let document: Value = serde_json::to_value(&problem).expect("serializes");
+    assert_eq!(document["type"], problem_type::INVALID_JOB);
+    assert_eq!(document["status"], 422);
+    assert!(document["title"].is_string());
+    assert!(
+        document["detail"]
+            .as_str()
+            .is_some_and(|d| d.contains("/keys/2/time"))
+    );
+    assert_eq!(document["errors"][0]["pointer"], "/keys/2/time");
+}
