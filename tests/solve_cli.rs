@@ -321,3 +321,74 @@ fn logs_never_reach_stdout() {
     assert!(output.stdout.is_empty());
     assert_eq!(pointers(&problem(&output)), ["/keys/1/time"]);
 }
+
+/// Solves `job` through stdin: exit code 0, one JSON document on stdout.
+fn solved(output: &Output) -> Value {
+    assert_eq!(
+        output.status.code(),
+        Some(0),
+        "stderr: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let stdout = String::from_utf8(output.stdout.clone()).expect("UTF-8");
+    assert_eq!(
+        stdout.lines().count(),
+        1,
+        "one line of JSON and nothing else"
+    );
+    serde_json::from_str(&stdout).expect("stdout is the result document")
+}
+
+#[test]
+fn the_issues_example_solves_with_only_the_result_on_stdout() {
+    let output = solve_stdin(&[], example().to_string().as_bytes());
+    let result = solved(&output);
+    assert!(output.stderr.is_empty(), "no logs at the default level");
+    assert_eq!(result["convergence"]["reason"], "tolerance");
+    assert_eq!(result["convergence"]["converged"], true);
+    assert_eq!(result["samples"].as_array().map(Vec::len), Some(101));
+    assert_eq!(result["discretization"]["nodes"], 65);
+    assert!(result.get("nodes").is_none() && result.get("feature_paths").is_none());
+}
+
+#[test]
+fn a_job_file_gives_the_same_motion_as_stdin() {
+    let job = set(example(), "/samples", json!({"rate": 10}));
+    let file = JobFile::new("good", job.to_string().as_bytes());
+    let from_file = command()
+        .arg("solve")
+        .arg(&file.0)
+        .stdin(Stdio::null())
+        .output()
+        .expect("runs");
+    let from_stdin = solve_stdin(&["-"], job.to_string().as_bytes());
+    let (from_file, from_stdin) = (solved(&from_file), solved(&from_stdin));
+    assert_eq!(from_file["samples"], from_stdin["samples"]);
+    assert_eq!(from_file["energy"], from_stdin["energy"]);
+    assert_eq!(from_file["samples"].as_array().map(Vec::len), Some(26));
+}
+
+#[test]
+fn info_logs_go_to_stderr_while_stdout_stays_clean() {
+    let output = command()
+        .arg("solve")
+        .env("RUST_LOG", "debug")
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .and_then(|mut child| {
+            child
+                .stdin
+                .take()
+                .expect("stdin")
+                .write_all(example().to_string().as_bytes())?;
+            child.wait_with_output()
+        })
+        .expect("runs");
+    let result = solved(&output);
+    assert_eq!(result["convergence"]["reason"], "tolerance");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("newton iteration"), "{stderr}");
+    assert!(!stderr.contains('\u{1b}'), "no colour codes in a pipe");
+}

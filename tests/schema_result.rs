@@ -1,0 +1,420 @@
+//! The result document of solved jobs: what it contains, and that its
+//! numbers mean what the schema's conventions say (checked against the job's
+//! own poses and by finite differences, not against the code that made them).
+
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
+
+use motion_design::schema::{
+    Limits, MotionResult, QuaternionOut, ReasonOut, parse_job, solve_document,
+};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use serde_json::{Value, json};
+
+fn example() -> Value {
+    json!({
+        "body": {"points": [[0.6, 0, 0], [-0.6, 0, 0], [0, 0.25, 0], [0, 0, 0.9]], "weights": [1, 1, 1, 2]},
+        "keys": [
+            {"time": 0.0, "rotation": {"w": 1, "x": 0, "y": 0, "z": 0}, "translation": [0, 0, 0]},
+            {"time": 1.0, "rotation": {"matrix": [[0, -1, 0], [1, 0, 0], [0, 0, 1]]}, "translation": [1, 0, 0]},
+            {"time": 2.5, "rotation": {"axis": [0, 0, 1], "angle": 1.2}, "translation": [2, 1, 0], "weight": 50}
+        ],
+        "energy": {"e2": 1.0, "e1": 0.05},
+        "closed": false,
+        "period": null,
+        "discretization": {"steps_per_interval": 32},
+        "samples": {"count": 101},
+        "solver": {"tolerance": 1e-10, "max_iterations": 100, "time_limit_ms": 30000},
+        "output": {"nodes": false, "feature_paths": false}
+    })
+}
+
+fn set(mut job: Value, pointer: &str, value: Value) -> Value {
+    *job.pointer_mut(pointer)
+        .unwrap_or_else(|| panic!("{pointer} exists")) = value;
+    job
+}
+
+/// Solves through the shared document path; returns the text and the document.
+fn solve_text(job: &Value) -> (String, MotionResult) {
+    let text = solve_document(job.to_string().as_bytes(), &Limits::default())
+        .unwrap_or_else(|problem| panic!("refused: {problem:#?}"));
+    assert_no_nulls(
+        &serde_json::from_str(&text).expect("the result is JSON"),
+        "",
+    );
+    let result = serde_json::from_str(&text).expect("the result has the documented shape");
+    (text, result)
+}
+
+fn solve(job: &Value) -> MotionResult {
+    solve_text(job).1
+}
+
+/// serde_json writes NaN and infinities as null: a null anywhere is a
+/// number that is not one.
+fn assert_no_nulls(value: &Value, at: &str) {
+    match value {
+        Value::Null => panic!("null (a non-finite number) at {at}"),
+        Value::Array(items) => {
+            for (i, item) in items.iter().enumerate() {
+                assert_no_nulls(item, &format!("{at}/{i}"));
+            }
+        }
+        Value::Object(map) => {
+            for (key, item) in map {
+                assert_no_nulls(item, &format!("{at}/{key}"));
+            }
+        }
+        _ => {}
+    }
+}
+
+fn rotation(q: &QuaternionOut) -> UnitQuaternion<f64> {
+    let q = Quaternion::new(q.w, q.x, q.y, q.z);
+    assert!((q.norm() - 1.0).abs() < 1e-12, "unit quaternions out: {q}");
+    UnitQuaternion::new_unchecked(q)
+}
+
+fn dot(a: &QuaternionOut, b: &QuaternionOut) -> f64 {
+    a.w * b.w + a.x * b.x + a.y * b.y + a.z * b.z
+}
+
+fn vector(v: [f64; 3]) -> Vector3<f64> {
+    Vector3::from(v)
+}
+
+#[test]
+fn the_issues_example_solves_and_reports_every_part() {
+    let (text, result) = solve_text(&example());
+    let c = &result.convergence;
+    assert!(c.converged, "{c:#?}");
+    assert_eq!(c.reason, ReasonOut::Tolerance);
+    assert!(text.contains(r#""reason":"tolerance""#));
+    assert!(c.iterations >= 1 && c.iterations <= 100);
+    assert_eq!(
+        c.history.len(),
+        c.iterations + 1,
+        "the start and every iteration"
+    );
+    assert_eq!(c.history[0].iteration, 0);
+    assert!(c.solve_ms > 0.0 && c.solve_ms < 30_000.0);
+    assert!(c.constraint_violation < 1e-12);
+
+    assert_eq!(result.discretization.nodes, 2 * 32 + 1);
+    assert_eq!(result.samples.len(), 101);
+    assert_eq!(result.keys.len(), 3);
+    let times: Vec<f64> = result.keys.iter().map(|k| k.time).collect();
+    assert_eq!(times, [0.0, 1.0, 2.5]);
+    // Keys without a weight are interpolated; the weighted one is approximated.
+    assert!(result.keys[0].deviation < 1e-9);
+    assert!(result.keys[1].deviation < 1e-9);
+    assert!(result.keys[2].deviation > 1e-9);
+
+    let e = &result.energy;
+    assert!(e.e2 > 0.0 && e.e1 > 0.0 && e.fit > 0.0);
+    assert!((e.objective - (1.0 * e.e2 + 0.05 * e.e1 + e.fit)).abs() < 1e-9 * e.objective);
+    assert!((e.e2 - (e.e2_barycentric + e.e2_rotational)).abs() < 1e-9 * e.e2);
+    // Optional parts are left out unless asked for.
+    let document: Value = serde_json::from_str(&text).expect("JSON");
+    assert!(document.get("nodes").is_none());
+    assert!(document.get("feature_paths").is_none());
+}
+
+#[test]
+fn the_motion_passes_through_the_interpolated_keys_as_given() {
+    let result = solve(&example());
+    let at = |t: f64| {
+        result
+            .samples
+            .iter()
+            .find(|s| (s.time - t).abs() < 1e-12)
+            .unwrap_or_else(|| panic!("a sample at {t}"))
+    };
+    let start = at(0.0);
+    assert!(rotation(&start.rotation).angle() < 1e-9);
+    assert!(vector(start.translation).norm() < 1e-9);
+    // Key 1: the row-major matrix [[0,-1,0],[1,0,0],[0,0,1]], +90 degrees about z.
+    let key = at(1.0);
+    let quarter = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2);
+    assert!(rotation(&key.rotation).angle_to(&quarter) < 1e-9);
+    assert!((vector(key.translation) - Vector3::new(1.0, 0.0, 0.0)).norm() < 1e-9);
+}
+
+#[test]
+fn samples_are_at_the_requested_times_in_the_requested_order() {
+    let times = [2.5, 0.0, 1.3, 0.7, 1.3];
+    let result = solve(&set(example(), "/samples", json!({"times": times})));
+    let got: Vec<f64> = result.samples.iter().map(|s| s.time).collect();
+    assert_eq!(got, times);
+    assert_eq!(result.samples[2], result.samples[4], "one time, one pose");
+}
+
+#[test]
+fn a_rate_gives_frames_one_over_the_rate_apart() {
+    let result = solve(&set(example(), "/samples", json!({"rate": 30})));
+    assert_eq!(
+        result.samples.len(),
+        76,
+        "2.5 time units at 30 frames each, both ends"
+    );
+    for (k, sample) in result.samples.iter().enumerate() {
+        assert!((sample.time - k as f64 / 30.0).abs() < 1e-12, "frame {k}");
+    }
+}
+
+#[test]
+fn velocities_are_those_of_the_body_origin_and_the_world_frame() {
+    // The example's barycenter (0, 0.05, 0.36) is not the body origin, so
+    // the origin's velocity differs from the barycenter's.
+    let t = 1.7;
+    let dt = 1e-6;
+    let result = solve(&set(
+        example(),
+        "/samples",
+        json!({"times": [t - dt, t, t + dt]}),
+    ));
+    let [before, now, after] = [&result.samples[0], &result.samples[1], &result.samples[2]];
+    let velocity = (vector(after.translation) - vector(before.translation)) / (2.0 * dt);
+    assert!(
+        (velocity - vector(now.velocity)).norm() < 1e-6 * velocity.norm().max(1.0),
+        "{velocity} vs {:?}",
+        now.velocity
+    );
+    // World-frame angular velocity: R(t + dt) R(t - dt)^T = exp(2 dt [w]x).
+    let turn = rotation(&after.rotation) * rotation(&before.rotation).inverse();
+    let omega = turn.scaled_axis() / (2.0 * dt);
+    assert!(
+        (omega - vector(now.angular_velocity)).norm() < 1e-6 * omega.norm().max(1.0),
+        "{omega} vs {:?}",
+        now.angular_velocity
+    );
+    assert!(omega.norm() > 0.1, "the body does turn here");
+}
+
+#[test]
+fn consecutive_quaternions_never_flip_sign() {
+    // Three and a half turns about z, with keys given with either sign.
+    let keys: Vec<Value> = (0..8)
+        .map(|i| {
+            let angle = i as f64 * 2.8;
+            let (s, c) = (angle / 2.0).sin_cos();
+            let sign = if i % 2 == 0 { 1.0 } else { -1.0 };
+            json!({
+                "time": i as f64,
+                "rotation": {"w": sign * c, "x": 0.0, "y": sign * 0.0, "z": sign * s},
+                "translation": [i as f64, 0, 0]
+            })
+        })
+        .collect();
+    let job = set(example(), "/keys", Value::Array(keys));
+    let job = set(job, "/output", json!({"nodes": true}));
+    let result = solve(&job);
+    assert!(result.convergence.converged, "{:#?}", result.convergence);
+    for pair in result.samples.windows(2) {
+        assert!(dot(&pair[0].rotation, &pair[1].rotation) > 0.0, "{pair:?}");
+    }
+    let nodes = result.nodes.expect("nodes asked for");
+    for pair in nodes.windows(2) {
+        assert!(dot(&pair[0].rotation, &pair[1].rotation) > 0.0, "{pair:?}");
+    }
+    // The motion does turn through more than pi, so a naive sign would have flipped.
+    let last = result.samples.last().expect("samples");
+    assert!(last.rotation.w < -0.5, "{last:?}");
+}
+
+#[test]
+fn nodes_and_feature_paths_come_only_when_asked() {
+    let job = set(
+        example(),
+        "/output",
+        json!({"nodes": true, "feature_paths": true}),
+    );
+    let job = set(job, "/samples", json!({"times": [0.0, 1.0, 2.0]}));
+    let result = solve(&job);
+
+    let nodes = result.nodes.as_ref().expect("nodes");
+    assert_eq!(nodes.len(), result.discretization.nodes);
+    assert_eq!(
+        (nodes[0].time, nodes[32].time, nodes[64].time),
+        (0.0, 1.0, 2.5)
+    );
+    for (k, pair) in nodes.windows(2).enumerate() {
+        let step = if k < 32 { 1.0 / 32.0 } else { 1.5 / 32.0 };
+        assert!(
+            (pair[1].time - pair[0].time - step).abs() < 1e-12,
+            "step {k}"
+        );
+    }
+    let quarter = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), std::f64::consts::FRAC_PI_2);
+    assert!(rotation(&nodes[32].rotation).angle_to(&quarter) < 1e-9);
+
+    let paths = result.feature_paths.as_ref().expect("feature paths");
+    let points = [
+        [0.6, 0.0, 0.0],
+        [-0.6, 0.0, 0.0],
+        [0.0, 0.25, 0.0],
+        [0.0, 0.0, 0.9],
+    ];
+    assert_eq!(paths.len(), points.len(), "one path per feature point");
+    for (path, point) in paths.iter().zip(points) {
+        assert_eq!(path.len(), 3, "one position per sample time");
+        for (position, sample) in path.iter().zip(&result.samples) {
+            let expected = rotation(&sample.rotation) * vector(point) + vector(sample.translation);
+            assert!((vector(*position) - expected).norm() < 1e-12);
+        }
+    }
+    // At key 1 (+90 degrees about z, then 1 along x) the first point is at (1, 0.6, 0).
+    assert!((vector(paths[0][1]) - Vector3::new(1.0, 0.6, 0.0)).norm() < 1e-9);
+
+    let only_nodes = solve(&set(example(), "/output", json!({"nodes": true})));
+    assert!(only_nodes.nodes.is_some() && only_nodes.feature_paths.is_none());
+    let only_paths = solve(&set(example(), "/output", json!({"feature_paths": true})));
+    assert!(only_paths.nodes.is_none() && only_paths.feature_paths.is_some());
+}
+
+#[test]
+fn a_closed_motion_returns_to_its_start_after_one_period() {
+    let job = set(example(), "/closed", json!(true));
+    let job = set(job, "/period", json!(4.0));
+    let job = set(job, "/output", json!({"nodes": true}));
+    let result = solve(&job);
+    assert!(result.convergence.converged);
+    let nodes = result.nodes.expect("nodes");
+    assert_eq!(
+        nodes.len(),
+        3 * 32,
+        "one period, the first node not repeated"
+    );
+    assert!(nodes.last().expect("nodes").time < 4.0);
+    let first = &result.samples[0];
+    let last = result.samples.last().expect("samples");
+    assert_eq!((first.time, last.time), (0.0, 4.0));
+    assert!(rotation(&first.rotation).angle_to(&rotation(&last.rotation)) < 1e-9);
+    assert!((vector(first.translation) - vector(last.translation)).norm() < 1e-9);
+    assert!((vector(first.velocity) - vector(last.velocity)).norm() < 1e-6);
+}
+
+#[test]
+fn a_mass_distribution_body_reports_its_six_equivalent_feature_paths() {
+    let body = json!({"mass": 5, "barycenter": [0, 0.05, 0.36], "second_moment": [[0.72, 0, 0], [0, 0.3, -0.09], [0, -0.09, 1.5]]});
+    let job = set(example(), "/body", body);
+    let job = set(job, "/output", json!({"feature_paths": true}));
+    let result = solve(&job);
+    assert!(result.convergence.converged);
+    let paths = result.feature_paths.expect("feature paths");
+    assert_eq!(paths.len(), 6);
+    assert!(paths.iter().all(|p| p.len() == 101));
+}
+
+#[test]
+fn a_run_that_stops_early_says_why_and_still_returns_its_motion() {
+    let job = parse_job(example().to_string().as_bytes(), &Limits::default()).expect("valid");
+
+    let cancel = AtomicBool::new(true);
+    let cancelled = job.run(Some(&cancel), None, None);
+    assert_eq!(cancelled.convergence.reason, ReasonOut::Cancelled);
+    assert!(!cancelled.convergence.converged);
+    assert_eq!(cancelled.samples.len(), 101);
+
+    let capped = job.run(None, None, Some(Duration::ZERO));
+    assert_eq!(capped.convergence.reason, ReasonOut::TimeLimit);
+    assert_eq!(capped.samples.len(), 101);
+
+    let one = set(example(), "/solver/max_iterations", json!(1));
+    let (text, result) = solve_text(&one);
+    assert_eq!(result.convergence.reason, ReasonOut::MaxIterations);
+    assert!(text.contains(r#""reason":"max_iterations""#));
+    assert_eq!(result.convergence.iterations, 1);
+}
+
+#[test]
+fn progress_hears_every_iteration() {
+    let job = parse_job(example().to_string().as_bytes(), &Limits::default()).expect("valid");
+    let mut heard = Vec::new();
+    let mut listen = |p: &motion_design::motion::Progress| heard.push(p.iteration);
+    let result = job.run(None, Some(&mut listen), None);
+    let expected: Vec<usize> = (1..=result.convergence.iterations).collect();
+    assert_eq!(heard, expected);
+}
+
+#[test]
+fn the_result_document_has_exactly_the_issues_members() {
+    let job = set(
+        example(),
+        "/output",
+        json!({"nodes": true, "feature_paths": true}),
+    );
+    let (text, _) = solve_text(&job);
+    let document: Value = serde_json::from_str(&text).expect("JSON");
+    let keys = |v: &Value| -> Vec<String> {
+        let mut keys: Vec<String> = v.as_object().expect("an object").keys().cloned().collect();
+        keys.sort();
+        keys
+    };
+    assert_eq!(
+        keys(&document),
+        [
+            "convergence",
+            "discretization",
+            "energy",
+            "feature_paths",
+            "keys",
+            "nodes",
+            "samples"
+        ]
+    );
+    assert_eq!(
+        keys(&document["samples"][0]),
+        [
+            "angular_velocity",
+            "rotation",
+            "time",
+            "translation",
+            "velocity"
+        ]
+    );
+    assert_eq!(
+        keys(&document["samples"][0]["rotation"]),
+        ["w", "x", "y", "z"]
+    );
+    assert_eq!(
+        keys(&document["energy"]),
+        [
+            "e1",
+            "e2",
+            "e2_barycentric",
+            "e2_rotational",
+            "fit",
+            "objective"
+        ]
+    );
+    assert_eq!(keys(&document["keys"][0]), ["deviation", "time"]);
+    assert_eq!(
+        keys(&document["convergence"]),
+        [
+            "constraint_violation",
+            "converged",
+            "gradient_norm",
+            "history",
+            "iterations",
+            "max_imbalance",
+            "reason",
+            "solve_ms"
+        ]
+    );
+    assert_eq!(
+        keys(&document["convergence"]["history"][0]),
+        ["gradient_norm", "iteration", "objective", "step"]
+    );
+    assert_eq!(keys(&document["discretization"]), ["nodes"]);
+    assert_eq!(
+        keys(&document["nodes"][0]),
+        ["rotation", "time", "translation"]
+    );
+    assert!(
+        document["feature_paths"][0][0]
+            .as_array()
+            .is_some_and(|p| p.len() == 3)
+    );
+}
