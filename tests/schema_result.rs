@@ -418,3 +418,81 @@ fn the_result_document_has_exactly_the_issues_members() {
             .is_some_and(|p| p.len() == 3)
     );
 }
+
+/// The example with its times, translations, body size and weights scaled.
+fn scaled(time: f64, translation: f64, size: f64, weight: f64) -> Value {
+    let points: Vec<Vec<f64>> = example()["body"]["points"]
+        .as_array()
+        .expect("points")
+        .iter()
+        .map(|p| {
+            p.as_array()
+                .expect("a point")
+                .iter()
+                .map(|c| c.as_f64().expect("a number") * size)
+                .collect()
+        })
+        .collect();
+    let mut job = set(example(), "/body/points", json!(points));
+    job = set(
+        job,
+        "/body/weights",
+        json!([weight, weight, weight, 2.0 * weight]),
+    );
+    for (i, (t, p)) in [
+        (0.0, [0.0, 0.0, 0.0]),
+        (1.0, [1.0, 0.0, 0.0]),
+        (2.5, [2.0, 1.0, 0.0]),
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        job = set(job, &format!("/keys/{i}/time"), json!(t * time));
+        let p = p.map(|c| c * translation);
+        job = set(job, &format!("/keys/{i}/translation"), json!(p));
+    }
+    job
+}
+
+#[test]
+fn sizable_units_solve_and_extreme_ones_are_refused_never_panic_or_nan() {
+    let sensible = [
+        (1.0, 1.0, 1.0, 1.0),
+        (1e-3, 1e3, 1e3, 1.0),
+        (1e3, 1e-3, 1e-3, 1e3),
+        (1e-9, 1e9, 1e9, 1e-6),
+        (60.0, 1e-2, 1e-2, 1e6),
+    ];
+    for (time, translation, size, weight) in sensible {
+        let job = scaled(time, translation, size, weight);
+        let result = solve(&job);
+        assert!(
+            result.convergence.converged,
+            "{time} {translation} {size} {weight}: {:#?}",
+            result.convergence
+        );
+    }
+    let extreme = [
+        (1e-90, 1.0, 1.0, 1.0),
+        (1e-60, 1.0, 1.0, 1.0),
+        (1.0, 1.0, 1e150, 1.0),
+        (1.0, 1.0, 1.0, 1e300),
+        (1.0, 1e150, 1.0, 1.0),
+        (1e150, 1.0, 1.0, 1.0),
+        (1.0, 1.0, 1e-150, 1.0),
+        (1.0, 1.0, 1.0, 1e-300),
+        (1e-150, 1e150, 1e150, 1e300),
+        (1e150, 1e-150, 1e-150, 1e-300),
+    ];
+    for (time, translation, size, weight) in extreme {
+        let job = scaled(time, translation, size, weight);
+        match parse_job(job.to_string().as_bytes(), &Limits::default()) {
+            Err(problem) => assert_eq!(problem.status, 422, "{problem:?}"),
+            Ok(valid) => {
+                let text = valid.run(None, None, None).to_json().expect("serializes");
+                let document: Value = serde_json::from_str(&text).expect("JSON");
+                assert_no_nulls(&document, "");
+            }
+        }
+    }
+}

@@ -305,6 +305,23 @@ fn a_mass_distribution_is_a_body_and_its_rank_is_checked() {
 }
 
 #[test]
+fn a_body_whose_sums_overflow_is_refused_at_what_was_given() {
+    let heavy = with(
+        example(),
+        "/body/weights",
+        json!([1e308, 1e308, 1e308, 1e308]),
+    );
+    assert_eq!(refused(&heavy), ["/body/weights"]);
+    let far = with(
+        example(),
+        "/body/weights",
+        json!([1e300, 1e300, 1e300, 1e300]),
+    );
+    let far = with(far, "/body/points/0", json!([1e150, 0, 0]));
+    assert_eq!(refused(&far), ["/body/points"]);
+}
+
+#[test]
 fn a_body_needs_exactly_one_form() {
     let both = with(example(), "/body/mass", json!(1));
     assert_eq!(refused(&both), ["/body"]);
@@ -545,6 +562,24 @@ fn node_steps_too_short_for_the_size_of_the_times_are_refused() {
         job = with(job, &format!("/keys/{i}/time"), json!(t));
     }
     assert_eq!(refused(&job), ["/keys/1/time", "/keys/2/time"]);
+}
+
+#[test]
+fn units_that_would_overflow_the_energies_are_refused() {
+    let mut job = example();
+    for (i, t) in [0.0, 1e-90, 2.5e-90].iter().enumerate() {
+        job = with(job, &format!("/keys/{i}/time"), json!(t));
+    }
+    assert_eq!(refused(&job), [""]);
+    assert!(message_at(&job, "").contains("units"));
+    let far = with(example(), "/keys/2/translation", json!([1e150, 0, 0]));
+    assert_eq!(refused(&far), [""]);
+    // Nanometres and nanoseconds are still fine.
+    let mut small = example();
+    for (i, t) in [0.0, 1e-9, 2.5e-9].iter().enumerate() {
+        small = with(small, &format!("/keys/{i}/time"), json!(t));
+    }
+    accepted(&small);
 }
 
 #[test]

@@ -1,12 +1,7 @@
-//! The result document, built from a [`motion::Solution`].
-//!
-//! Conventions (the same as the job's): a pose maps a body point `x0` to
-//! `R x0 + translation`; rotations are unit quaternions `{w, x, y, z}` with
-//! `w` the scalar part; `velocity` is the velocity of the body frame's origin
-//! (the point `translation` moves) and `angular_velocity` is in the fixed
-//! (world) frame, both in the job's units of length and time (radians per
-//! time unit). Consecutive quaternions of `samples`, and of `nodes`, lie in
-//! the same hemisphere, so that animation tools interpolate them the short way.
+//! The result document, built from a [`motion::Solution`], in the units and
+//! conventions of the [schema](super). Consecutive quaternions of `samples`,
+//! and of `nodes`, lie in the same hemisphere, so that animation tools
+//! interpolate between them the short way.
 
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};

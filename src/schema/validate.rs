@@ -146,7 +146,10 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
     };
 
     if problem_errors.is_empty() && range.is_some() && discretization.is_some() {
-        check_time_resolution(&problem, &mut errors);
+        let smallest_step = check_time_resolution(&problem, &mut errors);
+        if let (Some(step), Some(_)) = (smallest_step, &body) {
+            check_scales(&problem, step, &mut errors);
+        }
     }
 
     let sample_times = sample_times(job.samples.as_ref(), range, limits, &mut errors);
@@ -304,6 +307,15 @@ fn body_error(error: &BodyError, form: BodyForm) -> (String, String) {
         BodyError::Point { index } => (
             format!("/body/points/{index}"),
             "coordinates must be finite numbers".into(),
+        ),
+        // In the points form, mass and barycenter are sums that can overflow.
+        BodyError::Mass if form == BodyForm::Points => (
+            "/body/weights".into(),
+            "the weights' sum overflows: the weights are too large".into(),
+        ),
+        BodyError::Barycenter if form == BodyForm::Points => (
+            whole.into(),
+            "the points' barycenter overflows: the coordinates or weights are too large".into(),
         ),
         BodyError::Mass => ("/body/mass".into(), "mass must be positive".into()),
         BodyError::Barycenter => ("/body/barycenter".into(), error.to_string()),
@@ -551,8 +563,9 @@ fn time_range(problem: &Problem, errors: &mut Errors) -> Option<(f64, f64)> {
 }
 
 /// Refuses grids whose node steps would be lost in the rounding of the node
-/// times themselves (the energies divide by the steps).
-fn check_time_resolution(problem: &Problem, errors: &mut Errors) {
+/// times themselves (the energies divide by the steps). Returns the smallest
+/// node step when every step is resolved.
+fn check_time_resolution(problem: &Problem, errors: &mut Errors) -> Option<f64> {
     let keys = &problem.keys;
     let first = keys[0].time;
     let mut intervals: Vec<(f64, f64, String)> = keys
@@ -567,6 +580,7 @@ fn check_time_resolution(problem: &Problem, errors: &mut Errors) {
             "/period".to_string(),
         ));
     }
+    let mut smallest = Some(f64::INFINITY);
     for (start, end, pointer) in intervals {
         let length = end - start;
         let steps = match problem.discretization {
@@ -584,7 +598,58 @@ fn check_time_resolution(problem: &Problem, errors: &mut Errors) {
                      or use fewer steps"
                 ),
             );
+            smallest = None;
         }
+        smallest = smallest.map(|s| s.min(step));
+    }
+    smallest
+}
+
+/// The largest energy a job may be expected to reach, about. The solver
+/// squares energies' derivatives, so this stays far below `f64::MAX` (1.8e308).
+const MAX_ENERGY_SCALE: f64 = 1e100;
+
+/// Refuses jobs whose units make the energies overflow: with mass `m`, a
+/// length `L` by which the keys move the feature points and the smallest node
+/// step `h`, E2 is about `m L^2 / h^3`, E1 about `m L^2 / h` and the fit term
+/// about `rho m L^2`. Worked in logarithms, so the estimate cannot overflow.
+fn check_scales(problem: &Problem, smallest_step: f64, errors: &mut Errors) {
+    let body = &problem.body;
+    let origin = problem.keys[0].pose.translation;
+    let travel = problem
+        .keys
+        .iter()
+        .map(|k| (k.pose.translation - origin).amax())
+        .fold(0.0, f64::max);
+    let radius = (body.second_moment().trace() / body.mass()).sqrt();
+    let length = travel.max(radius).max(body.barycenter().amax());
+    let largest_key_weight = problem
+        .keys
+        .iter()
+        .filter_map(|k| k.weight)
+        .fold(0.0, f64::max);
+    let energy = problem.energy;
+    let ln = |x: f64| if x > 0.0 { x.ln() } else { f64::NEG_INFINITY };
+    let base = ln(body.mass()) + 2.0 * ln(length);
+    let ln_h = ln(smallest_step);
+    let estimate = [
+        ln(energy.e2) + base - 3.0 * ln_h,
+        ln(energy.e1) + base - ln_h,
+        ln(largest_key_weight) + base,
+    ]
+    .into_iter()
+    .fold(f64::NEG_INFINITY, f64::max);
+    if estimate > MAX_ENERGY_SCALE.ln() {
+        errors.push(
+            "",
+            format!(
+                "the job's units are too extreme to compute with: its energies would reach about \
+                 1e{:.0} (mass {:e}, lengths {length:e}, node steps {smallest_step:e}); \
+                 choose units of length, time or mass nearer the job's own sizes",
+                estimate / std::f64::consts::LN_10,
+                body.mass(),
+            ),
+        );
     }
 }
 
