@@ -59,6 +59,7 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
     let mut errors = Errors::default();
 
     let body = body(&job.body, &mut errors);
+    let body_ok = body.is_some();
 
     let mut rotations_ok = true;
     let keys: Vec<Key> = job
@@ -109,7 +110,7 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
     let discretization = discretization(job.discretization.as_ref(), &mut errors);
 
     let problem = Problem {
-        body: body.clone().unwrap_or_else(stand_in_body),
+        body: body.unwrap_or_else(stand_in_body),
         keys,
         energy,
         // Without a usable period, check the rest as an open motion.
@@ -147,7 +148,7 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
 
     if problem_errors.is_empty() && range.is_some() && discretization.is_some() {
         let smallest_step = check_time_resolution(&problem, &mut errors);
-        if let (Some(step), Some(_)) = (smallest_step, &body) {
+        if let (Some(step), true) = (smallest_step, body_ok) {
             check_scales(&problem, step, &mut errors);
         }
     }
@@ -157,7 +158,7 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
     let (tolerance, max_iterations, time_limit) = solver_settings(&solver, &mut errors);
     let output = job.output.clone().unwrap_or_default();
 
-    if errors.0.is_empty() && body.is_some() && rotations_ok {
+    if errors.0.is_empty() && body_ok && rotations_ok {
         Ok(ValidJob {
             problem,
             sample_times: sample_times.unwrap_or_default(),
