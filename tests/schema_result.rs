@@ -312,12 +312,12 @@ fn a_run_that_stops_early_says_why_and_still_returns_its_motion() {
     let job = parse_job(example().to_string().as_bytes(), &Limits::default()).expect("valid");
 
     let cancel = AtomicBool::new(true);
-    let cancelled = job.run(Some(&cancel), None, None);
+    let cancelled = job.run(Some(&cancel), None, None).expect("solves");
     assert_eq!(cancelled.convergence.reason, ReasonOut::Cancelled);
     assert!(!cancelled.convergence.converged);
     assert_eq!(cancelled.samples.len(), 101);
 
-    let capped = job.run(None, None, Some(Duration::ZERO));
+    let capped = job.run(None, None, Some(Duration::ZERO)).expect("solves");
     assert_eq!(capped.convergence.reason, ReasonOut::TimeLimit);
     assert_eq!(capped.samples.len(), 101);
 
@@ -333,7 +333,7 @@ fn progress_hears_every_iteration() {
     let job = parse_job(example().to_string().as_bytes(), &Limits::default()).expect("valid");
     let mut heard = Vec::new();
     let mut listen = |p: &motion_design::motion::Progress| heard.push(p.iteration);
-    let result = job.run(None, Some(&mut listen), None);
+    let result = job.run(None, Some(&mut listen), None).expect("solves");
     let expected: Vec<usize> = (1..=result.convergence.iterations).collect();
     assert_eq!(heard, expected);
 }
@@ -489,7 +489,11 @@ fn sizable_units_solve_and_extreme_ones_are_refused_never_panic_or_nan() {
         match parse_job(job.to_string().as_bytes(), &Limits::default()) {
             Err(problem) => assert_eq!(problem.status, 422, "{problem:?}"),
             Ok(valid) => {
-                let text = valid.run(None, None, None).to_json().expect("serializes");
+                let text = valid
+                    .run(None, None, None)
+                    .expect("solves")
+                    .to_json()
+                    .expect("serializes");
                 let document: Value = serde_json::from_str(&text).expect("JSON");
                 assert_no_nulls(&document, "");
             }

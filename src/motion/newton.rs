@@ -39,7 +39,7 @@ pub struct Control<'a> {
     /// (radians, so the same number fits every body and every unit of length).
     pub tolerance: f64,
     pub max_iterations: usize,
-    /// Wall-clock limit from the start of [`solve`].
+    /// Wall-clock limit from the start of [`crate::motion::solve`].
     pub time_limit: Option<Duration>,
     /// Checked at every iteration; when set, the run stops with `Reason::Cancelled`.
     pub cancel: Option<&'a AtomicBool>,
@@ -107,7 +107,7 @@ pub struct Convergence {
 /// exponential retraction far from its cut locus at pi.
 const MAX_STEP_ROTATION: f64 = 1.0;
 /// Damping below this is switched off, so that steps become pure Newton steps.
-const MIN_DAMPING: f64 = 1e-10;
+const MIN_DAMPING: f64 = 1e-8;
 /// Damping used when an undamped step fails.
 const FIRST_DAMPING: f64 = 1e-9;
 const MAX_DAMPING: f64 = 1e16;
@@ -191,14 +191,14 @@ impl<'p> Setup<'p> {
 
     /// Minimizes the flat quadratic `sum L_kl <x_k, x_l> + sum rho_k |x_k - y_k|^2`
     /// over free nodes, one coordinate triple per node, starting from `x`.
-    fn solve_flat(&self, x: &mut [Vector3<f64>], y: &[Vector3<f64>]) {
+    /// `None` when the matrix, positive definite in exact arithmetic, fails to
+    /// factor in floating point (only at absurd scales).
+    fn solve_flat(&self, x: &mut [Vector3<f64>], y: &[Vector3<f64>]) -> Option<()> {
         if self.free_count() == 0 {
-            return;
+            return Some(());
         }
         let matrix = self.flat_matrix();
-        let factor = matrix
-            .factor()
-            .expect("the energy matrix with keys is positive definite");
+        let factor = matrix.factor().ok()?;
         // Two rounds: the second is iterative refinement of the first's rounding.
         for _ in 0..2 {
             let lx = energy::apply(&self.grid, self.problem.energy, x);
@@ -216,6 +216,9 @@ impl<'p> Setup<'p> {
                 *x += dx;
             }
         }
+        x.iter()
+            .all(|x| x.iter().all(|c| c.is_finite()))
+            .then_some(())
     }
 
     /// `(L + diag(rho)) (x) 1_3` on free nodes, identity on fixed ones.
@@ -241,7 +244,7 @@ impl<'p> Setup<'p> {
     }
 
     /// The barycenter path: the exact minimizer of its quadratic.
-    pub fn barycenters(&self) -> Vec<Vector3<f64>> {
+    pub fn barycenters(&self) -> Option<Vec<Vector3<f64>>> {
         let body = self.body();
         let keys: Vec<Vector3<f64>> = self
             .problem
@@ -256,8 +259,8 @@ impl<'p> Setup<'p> {
             })
             .collect();
         let y: Vec<Vector3<f64>> = self.target.iter().map(|p| body.barycenter_at(p)).collect();
-        self.solve_flat(&mut q, &y);
-        q
+        self.solve_flat(&mut q, &y)?;
+        Some(q)
     }
 
     /// The rotational part of the objective.
@@ -372,7 +375,10 @@ impl<'p> Setup<'p> {
                 .iter()
                 .map(|m| m.column(column).into_owned())
                 .collect();
-            self.solve_flat(&mut x, &t);
+            if self.solve_flat(&mut x, &t).is_none() {
+                // Out of range: the slerp guess stands in.
+                return self.slerp_rotations();
+            }
             for (m, x) in y.iter_mut().zip(&x) {
                 m.set_column(column, x);
             }
@@ -567,7 +573,9 @@ pub(super) fn solve(
     }
     let start = Instant::now();
     let setup = Setup::new(problem);
-    let barycenters = setup.barycenters();
+    let Some(barycenters) = setup.barycenters() else {
+        return Err(vec![ProblemError::OutOfRange]);
+    };
     let initial = [setup.slerp_rotations(), setup.projected_spline_rotations()]
         .into_iter()
         .map(|r| {
@@ -583,7 +591,9 @@ pub(super) fn solve(
         })
         .filter(|x| x.objective.is_finite())
         .min_by(|a, b| a.objective.total_cmp(&b.objective));
-    let mut x = initial.expect("the slerp guess has a finite objective");
+    let Some(mut x) = initial else {
+        return Err(vec![ProblemError::OutOfRange]);
+    };
     let run = newton(&setup, control, start, &mut x);
     let (_, g) = setup.gradient(&x.matrices);
     let max_imbalance = (0..g.len())
@@ -821,17 +831,20 @@ mod tests {
             let solution = crate::motion::solve(&problem, &mut Control::default()).unwrap();
             let c = &solution.convergence;
             assert_eq!(c.reason, Reason::Tolerance, "seed {seed}: {:#?}", c.history);
-            // The last steps shrink at least quadratically (up to a constant).
+            // Once close, each step is at most a constant times the square of
+            // the one before (until steps reach round-off).
             let steps: Vec<f64> = c
                 .history
                 .iter()
                 .map(|h| h.step)
                 .filter(|s| *s > 0.0)
                 .collect();
-            if steps.len() >= 3 {
-                let [a, b] = [steps[steps.len() - 3], steps[steps.len() - 2]];
-                if a < 1e-2 && b > 1e-13 {
-                    assert!(b < 10.0 * a * a, "seed {seed}: {steps:?}");
+            for pair in steps.windows(2) {
+                if pair[0] < 1e-3 && pair[1] > 1e-13 {
+                    assert!(
+                        pair[1] < 100.0 * pair[0] * pair[0],
+                        "seed {seed}: {steps:?}"
+                    );
                 }
             }
         }

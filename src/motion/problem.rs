@@ -91,6 +91,12 @@ pub enum ProblemError {
     TooManyNodes { nodes: usize, max: usize },
     #[error("a closed motion needs at least {min} nodes, the grid has {nodes}: use more steps")]
     TooFewNodes { nodes: usize, min: usize },
+    /// Found while solving, not by [`Problem::check`]: the energies of this
+    /// combination of lengths, masses and times overflow double precision.
+    #[error(
+        "the job's energies overflow double precision at this scale: rescale its units of length, mass or time"
+    )]
+    OutOfRange,
 }
 
 impl Problem {

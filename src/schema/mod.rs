@@ -270,28 +270,10 @@ impl ValidJob {
     }
 
     /// Solves the job. `time_cap` caps the job's own time limit; `cancel` is
-    /// checked at every iteration; `progress` hears every iteration.
-    ///
-    /// A validated job is a problem that passed `Problem::check`, which
-    /// `motion::solve` promises to accept; should it still refuse, this
-    /// panics (a bug, not a bad job). [`ValidJob::try_run`] reports it instead.
+    /// checked at every iteration; `progress` hears every iteration. A run
+    /// that stops early still gives its best motion; an error is only a job
+    /// whose numbers overflow double precision once combined (422).
     pub fn run(
-        &self,
-        cancel: Option<&AtomicBool>,
-        progress: Option<&mut dyn FnMut(&motion::Progress)>,
-        time_cap: Option<Duration>,
-    ) -> MotionResult {
-        match self.try_run(cancel, progress, time_cap) {
-            Ok(result) => result,
-            Err(problem) => panic!(
-                "motion::solve refused a checked problem: {}",
-                problem.detail
-            ),
-        }
-    }
-
-    /// [`ValidJob::run`], with a refusal by the solver as a 500 problem.
-    pub fn try_run(
         &self,
         cancel: Option<&AtomicBool>,
         progress: Option<&mut dyn FnMut(&motion::Progress)>,
@@ -313,11 +295,15 @@ impl ValidJob {
             },
         };
         let solution = motion::solve(&self.problem, &mut control).map_err(|errors| {
-            let reasons: Vec<String> = errors.iter().map(ToString::to_string).collect();
-            ProblemDetails::internal(format!(
-                "the solver refused a validated job: {}",
-                reasons.join("; ")
-            ))
+            ProblemDetails::invalid_job(
+                errors
+                    .iter()
+                    .map(|e| {
+                        let (pointer, message) = validate::problem_error(e, &self.problem.energy);
+                        FieldError { pointer, message }
+                    })
+                    .collect(),
+            )
         })?;
         Ok(MotionResult::new(
             &solution,
@@ -362,7 +348,7 @@ pub fn solve_document(body: &[u8], limits: &Limits) -> Result<String, ProblemDet
             "newton iteration"
         );
     };
-    let result = job.try_run(None, Some(&mut log_progress), None)?;
+    let result = job.run(None, Some(&mut log_progress), None)?;
     let c = &result.convergence;
     tracing::info!(
         reason = ?c.reason,

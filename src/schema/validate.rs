@@ -518,7 +518,7 @@ fn discretization(
 }
 
 /// The pointer and plain-words message of a problem the motion layer found.
-fn problem_error(error: &ProblemError, energy: &EnergyWeights) -> (String, String) {
+pub(crate) fn problem_error(error: &ProblemError, energy: &EnergyWeights) -> (String, String) {
     let message = error.to_string();
     let pointer = match *error {
         ProblemError::TooFewKeys { .. } => "/keys".to_string(),
@@ -542,6 +542,7 @@ fn problem_error(error: &ProblemError, energy: &EnergyWeights) -> (String, Strin
         ProblemError::TooManyNodes { .. } | ProblemError::TooFewNodes { .. } => {
             "/discretization".to_string()
         }
+        ProblemError::OutOfRange => String::new(),
     };
     (pointer, message)
 }
