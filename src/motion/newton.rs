@@ -322,14 +322,16 @@ impl<'p> Setup<'p> {
                 if self.fixed[l] {
                     continue;
                 }
-                let c = r[l].tr_mul(&r[k]);
-                let coupling = 2.0 * self.form.band[k][d - 1];
-                let mut block = Matrix3::zeros();
+                // B is linear and B(1) = I, so B(C) = I + B(C - 1) with
+                // C - 1 = R_l^T (R_k - R_l) formed from the exact difference:
+                // this keeps the small part of the block accurate to its own size.
+                let c_minus_one = r[l].tr_mul(&(r[k] - r[l]));
+                let mut deviation = Matrix3::zeros();
                 for b in 0..3 {
-                    let column = vee(&(j * hat(&Vector3::ith(b, 1.0)) * c)) * (2.0 * coupling);
-                    block.set_column(b, &column);
+                    let column = vee(&(j * hat(&Vector3::ith(b, 1.0)) * c_minus_one)) * 2.0;
+                    deviation.set_column(b, &column);
                 }
-                *h.upper_mut(k, d) = block;
+                *h.upper_mut(k, d) = (self.inertia + deviation) * (2.0 * self.form.band[k][d - 1]);
             }
         }
         h
@@ -523,12 +525,14 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
         let predicted = -(scale * gw + 0.5 * scale * scale * whw);
         let trial = x.retract(setup, &w, scale);
         let actual = x.objective - trial.objective;
-        // At round-off level the actual decrease is noise; a small Newton step
-        // predicted to gain nothing measurable is taken as it is.
-        let negligible = predicted.abs() <= 1e-13 * x.objective.abs().max(f64::MIN_POSITIVE);
+        // The objective sums n terms, each rounded: changes below this level
+        // are noise. A step predicted to gain less than the noise is taken
+        // unless it measurably loses.
+        let noise = 4.0 * f64::EPSILON * x.rotations.len() as f64 * x.objective.abs();
+        let negligible = predicted.abs() <= noise;
         let ratio = if negligible { 1.0 } else { actual / predicted };
-        let accepted = trial.objective.is_finite()
-            && (ratio >= 1e-4 || negligible && actual >= -1e-13 * x.objective.abs());
+        let accepted =
+            trial.objective.is_finite() && (ratio >= 1e-4 || negligible && actual >= -noise);
         if accepted {
             *x = trial;
             (euclidean, g) = setup.gradient(&x.matrices);
