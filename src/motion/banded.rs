@@ -213,9 +213,26 @@ impl BlockBanded {
 }
 
 /// The inverse of the lower Cholesky factor of a 3x3 SPD block.
+/// Written out: this runs once per node and Newton iteration.
 fn cholesky_inverse(s: &Matrix3<f64>) -> Option<Matrix3<f64>> {
-    let l = s.cholesky()?.l();
-    let inverse = l.try_inverse()?;
+    let l00 = s.m11.sqrt();
+    let l10 = s.m21 / l00;
+    let l20 = s.m31 / l00;
+    let l11 = (s.m22 - l10 * l10).sqrt();
+    let l21 = (s.m32 - l20 * l10) / l11;
+    let l22 = (s.m33 - l20 * l20 - l21 * l21).sqrt();
+    // `!(x > 0)` also catches NaN from the square root of a negative pivot.
+    if !(l00 > 0.0 && l11 > 0.0 && l22 > 0.0) {
+        return None;
+    }
+    // The inverse of a lower triangular matrix is lower triangular.
+    let i00 = 1.0 / l00;
+    let i11 = 1.0 / l11;
+    let i22 = 1.0 / l22;
+    let i10 = -l10 * i00 * i11;
+    let i21 = -l21 * i11 * i22;
+    let i20 = -(l20 * i00 + l21 * i10) * i22;
+    let inverse = Matrix3::new(i00, 0.0, 0.0, i10, i11, 0.0, i20, i21, i22);
     inverse.iter().all(|x| x.is_finite()).then_some(inverse)
 }
 
@@ -350,6 +367,15 @@ mod tests {
                 assert!((y - r).norm() < 1e-11);
             }
         }
+    }
+
+    #[test]
+    fn written_out_cholesky_inverts_the_factor() {
+        let a = Matrix3::new(4.0, 1.0, -0.5, 1.0, 3.0, 0.2, -0.5, 0.2, 2.0);
+        let inverse = cholesky_inverse(&a).unwrap();
+        let l = a.cholesky().unwrap().l();
+        assert!((inverse * l - Matrix3::identity()).norm() < 1e-14);
+        assert!(cholesky_inverse(&-a).is_none());
     }
 
     #[test]

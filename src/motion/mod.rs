@@ -24,7 +24,7 @@ mod pose;
 mod problem;
 mod sample;
 
-pub use banded::{BlockBanded, FactorError};
+pub use banded::{BlockBanded, Factor, FactorError};
 pub use body::{Body, BodyError};
 pub use energy::Energies;
 pub use grid::Grid;

@@ -20,12 +20,13 @@
 //! always decreases the objective, near it `nu = 0` and the steps are pure
 //! Newton steps, which converge quadratically.
 
+use std::cell::OnceCell;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
-use super::banded::BlockBanded;
+use super::banded::{BlockBanded, Factor};
 use super::body::Body;
 use super::energy::{self, Energies, QuadraticForm};
 use super::grid::Grid;
@@ -125,6 +126,8 @@ pub(super) struct Setup<'p> {
     pub target: Vec<Pose>,
     pub second_moment: Matrix3<f64>,
     pub inertia: Matrix3<f64>,
+    /// The factored flat matrix, shared by the barycenter and the R^12 guess.
+    flat: OnceCell<Option<Factor>>,
 }
 
 impl<'p> Setup<'p> {
@@ -151,6 +154,7 @@ impl<'p> Setup<'p> {
             second_moment: problem.body.second_moment(),
             inertia: problem.body.inertia(),
             grid,
+            flat: OnceCell::new(),
         }
     }
 
@@ -197,8 +201,10 @@ impl<'p> Setup<'p> {
         if self.free_count() == 0 {
             return Some(());
         }
-        let matrix = self.flat_matrix();
-        let factor = matrix.factor().ok()?;
+        let factor = self
+            .flat
+            .get_or_init(|| self.flat_matrix().factor().ok())
+            .as_ref()?;
         // Two rounds: the second is iterative refinement of the first's rounding.
         for _ in 0..2 {
             let lx = energy::apply(&self.grid, self.problem.energy, x);
@@ -492,15 +498,18 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
         let hessian = setup.hessian(&x.matrices, &euclidean);
         // The damped step; the damping grows until the system is positive definite.
         let (w, used_damping) = loop {
-            let mut system = hessian.clone();
-            if damping > 0.0 {
+            let factor = if damping > 0.0 {
+                let mut system = hessian.clone();
                 for k in 0..system.len() {
                     if !setup.fixed[k] {
                         *system.diag_mut(k) += setup.damping(k) * damping;
                     }
                 }
-            }
-            if let Ok(factor) = system.factor() {
+                system.factor()
+            } else {
+                hessian.factor()
+            };
+            if let Ok(factor) = factor {
                 let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
                 factor.solve_in_place(&mut w);
                 if w.iter().all(|w| w.iter().all(|c| c.is_finite())) {
