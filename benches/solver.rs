@@ -109,7 +109,14 @@ fn main() {
         ] {
             let problem = build(target / intervals);
             let start = Instant::now();
-            let solution = motion::solve(&problem, &mut Control::default()).expect("valid problem");
+            let solution = match motion::solve(&problem, &mut Control::default()) {
+                Ok(solution) => solution,
+                Err(errors) => {
+                    let nodes = motion::Grid::count_nodes(&problem);
+                    println!("{name:<12} {nodes:>9} refused: {}", errors[0]);
+                    continue;
+                }
+            };
             let elapsed = start.elapsed();
             let c = &solution.convergence;
             println!(

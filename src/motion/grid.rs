@@ -51,6 +51,29 @@ impl Grid {
         }
     }
 
+    /// The most steps between two interpolated keys (across approximated
+    /// ones), wrapping around a closed grid.
+    pub fn longest_free_run(problem: &Problem) -> usize {
+        let steps: Vec<usize> = Grid::intervals(problem)
+            .map(|l| Grid::steps_for(problem.discretization, l))
+            .collect();
+        let pinned = |i: usize| problem.keys[i % problem.keys.len()].weight.is_none();
+        if !(0..problem.keys.len()).any(pinned) {
+            return steps.iter().fold(0, |a, &b| a.saturating_add(b));
+        }
+        // Interval i runs from key i to key i + 1 (the seam back to key 0 when closed).
+        let laps = if problem.is_closed() { 2 } else { 1 };
+        let (mut longest, mut run) = (0usize, 0usize);
+        for i in 0..steps.len() * laps {
+            if pinned(i) {
+                run = 0;
+            }
+            run = run.saturating_add(steps[i % steps.len()]);
+            longest = longest.max(run);
+        }
+        longest
+    }
+
     pub fn new(problem: &Problem) -> Grid {
         let closed = problem.is_closed();
         let mut times = Vec::with_capacity(Grid::count_nodes(problem));

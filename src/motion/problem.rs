@@ -64,6 +64,11 @@ pub struct Problem {
 /// Default cap on the number of nodes.
 pub const DEFAULT_MAX_NODES: usize = 1_000_000;
 
+/// The most grid steps an E2 problem may have between interpolated keys: the
+/// E2 matrix's condition number grows like the fourth power of this run, and
+/// at about 10^5 it passes 1/eps, where a Cholesky factorization breaks down.
+pub const MAX_FREE_RUN: usize = 50_000;
+
 /// Why a problem is not well posed; `key` indices refer to `Problem::keys`.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum ProblemError {
@@ -91,6 +96,12 @@ pub enum ProblemError {
     TooManyNodes { nodes: usize, max: usize },
     #[error("a closed motion needs at least {min} nodes, the grid has {nodes}: use more steps")]
     TooFewNodes { nodes: usize, min: usize },
+    #[error(
+        "{run} grid steps between interpolated keys is too fine for double precision with E2 \
+         (its condition number grows like the fourth power of that run): at most {max}; \
+         use fewer steps or more interpolated keys"
+    )]
+    TooFine { run: usize, max: usize },
     /// Found while solving, not by [`Problem::check`]: the energies of this
     /// combination of lengths, masses and times overflow double precision.
     #[error(
@@ -166,6 +177,14 @@ impl Problem {
                     nodes,
                     min: Grid::MIN_CLOSED_NODES,
                 });
+            } else if self.energy.e2 > 0.0 {
+                let run = Grid::longest_free_run(self);
+                if run > MAX_FREE_RUN {
+                    errors.push(ProblemError::TooFine {
+                        run,
+                        max: MAX_FREE_RUN,
+                    });
+                }
             }
         }
         errors
@@ -173,5 +192,57 @@ impl Problem {
 
     pub fn is_closed(&self) -> bool {
         matches!(self.closure, Closure::Closed { .. })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    fn problem(weights: &[Option<f64>], steps: usize, closure: Closure) -> Problem {
+        let body = Body::from_points(&[Vector3::x(), Vector3::y(), -Vector3::x()], None).unwrap();
+        let keys = weights
+            .iter()
+            .enumerate()
+            .map(|(i, &weight)| Key {
+                time: i as f64,
+                pose: Pose::identity(),
+                weight,
+            })
+            .collect();
+        Problem {
+            body,
+            keys,
+            energy: EnergyWeights::default(),
+            closure,
+            discretization: Discretization::StepsPerInterval(steps),
+            max_nodes: DEFAULT_MAX_NODES,
+        }
+    }
+
+    #[test]
+    fn too_fine_counts_steps_between_interpolated_keys() {
+        let fine = |weights: &[Option<f64>], closure| {
+            problem(weights, 30_000, closure)
+                .check()
+                .iter()
+                .find_map(|e| match e {
+                    ProblemError::TooFine { run, .. } => Some(*run),
+                    _ => None,
+                })
+        };
+        assert_eq!(fine(&[None, None, None], Closure::Open), None);
+        assert_eq!(fine(&[None, Some(1.0), None], Closure::Open), Some(60_000));
+        // Closed: the seam joins the last interval to the first.
+        let closed = Closure::Closed { period: 3.0 };
+        assert_eq!(fine(&[None, Some(1.0), Some(1.0)], closed), Some(90_000));
+        assert_eq!(
+            fine(&[Some(1.0), Some(1.0), Some(1.0)], closed),
+            Some(90_000)
+        );
+        let mut e1 = problem(&[None, Some(1.0), None], 30_000, Closure::Open);
+        e1.energy = EnergyWeights { e2: 0.0, e1: 1.0 };
+        assert!(e1.check().is_empty(), "E1 alone is well conditioned");
     }
 }

@@ -539,9 +539,9 @@ pub(crate) fn problem_error(error: &ProblemError, energy: &EnergyWeights) -> (St
         ProblemError::Period { .. } => "/period".to_string(),
         ProblemError::Steps => "/discretization/steps_per_interval".to_string(),
         ProblemError::MaxStep => "/discretization/max_step".to_string(),
-        ProblemError::TooManyNodes { .. } | ProblemError::TooFewNodes { .. } => {
-            "/discretization".to_string()
-        }
+        ProblemError::TooManyNodes { .. }
+        | ProblemError::TooFewNodes { .. }
+        | ProblemError::TooFine { .. } => "/discretization".to_string(),
         ProblemError::OutOfRange => String::new(),
     };
     (pointer, message)
