@@ -24,7 +24,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
-    /// Solve one job: read its JSON, print only the result JSON to stdout.
+    /// Solve one job: read its JSON, print only the result (JSON, or glTF
+    /// when the job's `output.format` is "gltf") to stdout.
     Solve(SolveArgs),
 }
 
@@ -38,6 +39,10 @@ struct SolveArgs {
     /// Refuse jobs that ask for more samples than this.
     #[arg(long, env = "MOTION_DESIGN_MAX_SAMPLES", default_value_t = Limits::default().max_samples)]
     max_samples: usize,
+    /// Also draw the motion as an SVG picture into this file (the result
+    /// still goes to stdout, in the job's `output.format`).
+    #[arg(long, value_name = "OUT.svg")]
+    plot: Option<PathBuf>,
 }
 
 /// Logs to stderr, filtered by `RUST_LOG` (else `default`), so that stdout
@@ -77,7 +82,7 @@ fn solve(args: &SolveArgs) -> ExitCode {
         max_nodes: args.max_nodes,
         max_samples: args.max_samples,
     };
-    match schema::solve_document(&job, &limits) {
+    match answer(&job, &limits, args.plot.as_ref()) {
         Ok(result) => {
             let mut stdout = std::io::stdout().lock();
             match writeln!(stdout, "{result}").and_then(|()| stdout.flush()) {
@@ -98,6 +103,25 @@ fn solve(args: &SolveArgs) -> ExitCode {
             }
         }
     }
+}
+
+/// The answer document; with `plot`, the picture is written there first, so
+/// that a run either gives everything it was asked for or fails.
+fn answer(
+    job: &[u8],
+    limits: &Limits,
+    plot: Option<&PathBuf>,
+) -> Result<String, schema::ProblemDetails> {
+    let Some(plot) = plot else {
+        return schema::solve_document(job, limits);
+    };
+    let (job, result) = schema::solve_job(job, limits)?;
+    let answer = schema::write_result(&job, &result, job.output_format())?;
+    let picture = schema::plot::svg(&job, &result)?;
+    std::fs::write(plot, picture).map_err(|error| {
+        schema::ProblemDetails::internal(format!("cannot write {}: {error}", plot.display()))
+    })?;
+    Ok(answer)
 }
 
 fn read_input(file: Option<&PathBuf>) -> std::io::Result<Vec<u8>> {

@@ -177,6 +177,37 @@ pub struct OutputSpec {
     /// Report each feature point's world position at every sample time.
     #[serde(default)]
     pub feature_paths: bool,
+    /// The document the job answers with: `"json"` (the result document,
+    /// the default) or `"gltf"` (a glTF 2.0 animation of the samples, see
+    /// [`super::gltf`]).
+    #[serde(default)]
+    pub format: OutputFormat,
+    /// The feature point (index into the body's points, or into the six
+    /// equivalent points of a mass distribution) whose path a picture of the
+    /// motion draws, see [`super::plot`]; absent: the first.
+    #[serde(default)]
+    pub plot_point: Option<u64>,
+}
+
+/// The document a job answers with (`output.format`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OutputFormat {
+    /// The result document ([`super::MotionResult`]), `application/json`.
+    #[default]
+    Json,
+    /// A glTF 2.0 document with the motion as an animation, `model/gltf+json`.
+    Gltf,
+}
+
+impl OutputFormat {
+    /// The media type of the document.
+    pub fn media_type(self) -> &'static str {
+        match self {
+            OutputFormat::Json => "application/json",
+            OutputFormat::Gltf => super::gltf::MEDIA_TYPE,
+        }
+    }
 }
 
 pub const DEFAULT_TOLERANCE: f64 = 1e-10;

@@ -18,7 +18,9 @@
 //! and [`ValidJob::run`] are its two halves, for callers that need to report
 //! progress or cancel in between.
 
+pub mod gltf;
 mod job;
+pub mod plot;
 mod result;
 mod validate;
 
@@ -32,7 +34,7 @@ use crate::motion;
 pub use job::{
     BodySpec, DEFAULT_MAX_ITERATIONS, DEFAULT_SAMPLE_COUNT, DEFAULT_STEPS_PER_INTERVAL,
     DEFAULT_TIME_LIMIT_MS, DEFAULT_TOLERANCE, DiscretizationSpec, EnergySpec, Job, KeySpec,
-    OutputSpec, RotationSpec, SamplesSpec, SolverSpec,
+    OutputFormat, OutputSpec, RotationSpec, SamplesSpec, SolverSpec,
 };
 pub use result::{
     ConvergenceOut, DiscretizationOut, EnergyOut, HistoryOut, KeyOut, MotionResult, NodeOut,
@@ -269,6 +271,20 @@ impl ValidJob {
         &self.problem
     }
 
+    /// The document the job asks to be answered with (`output.format`).
+    pub fn output_format(&self) -> OutputFormat {
+        self.output.format
+    }
+
+    /// The feature point whose path a picture draws (`output.plot_point`,
+    /// else 0); validated to be one of the body's feature points.
+    pub fn plot_point(&self) -> usize {
+        self.output
+            .plot_point
+            .and_then(|i| usize::try_from(i).ok())
+            .unwrap_or(0)
+    }
+
     /// Solves the job. `time_cap` caps the job's own time limit; `cancel` is
     /// checked at every iteration; `progress` hears every iteration. A run
     /// that stops early still gives its best motion; an error is only a job
@@ -322,10 +338,33 @@ impl MotionResult {
     }
 }
 
-/// A job document in, the result document out: the one path from bytes to
-/// bytes that the CLI and the service share. Logs the job's size and the
-/// run's outcome; every Newton iteration at debug level.
+/// A job document in, the answer document out, in the format the job asks
+/// for (`output.format`): the one path from bytes to bytes that the CLI and
+/// the service share. Logs as [`solve_job`] does.
 pub fn solve_document(body: &[u8], limits: &Limits) -> Result<String, ProblemDetails> {
+    let (job, result) = solve_job(body, limits)?;
+    write_result(&job, &result, job.output_format())
+}
+
+/// A solved job in `format`: the result document, or the glTF animation of
+/// its samples ([`gltf::document`]). `format` is usually
+/// [`ValidJob::output_format`]; a server may override it from `Accept`.
+pub fn write_result(
+    job: &ValidJob,
+    result: &MotionResult,
+    format: OutputFormat,
+) -> Result<String, ProblemDetails> {
+    match format {
+        OutputFormat::Json => result.to_json(),
+        OutputFormat::Gltf => gltf::document(job, result)?.to_json(),
+    }
+}
+
+/// A job document in, the validated job and its result out, for callers
+/// that want more than one document of the same run (the CLI's `--plot`).
+/// Logs the job's size and the run's outcome; every Newton iteration at
+/// debug level.
+pub fn solve_job(body: &[u8], limits: &Limits) -> Result<(ValidJob, MotionResult), ProblemDetails> {
     let job = parse_job(body, limits).inspect_err(|problem| {
         tracing::info!(
             status = problem.status,
@@ -357,5 +396,5 @@ pub fn solve_document(body: &[u8], limits: &Limits) -> Result<String, ProblemDet
         solve_ms = c.solve_ms,
         "solved"
     );
-    result.to_json()
+    Ok((job, result))
 }

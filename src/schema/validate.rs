@@ -12,7 +12,7 @@ use nalgebra::{Matrix3, Quaternion, Rotation3, Unit, UnitQuaternion, Vector3};
 
 use super::job::{
     BodySpec, DEFAULT_SAMPLE_COUNT, DEFAULT_STEPS_PER_INTERVAL, DiscretizationSpec, Job,
-    RotationSpec, SamplesSpec, SolverSpec,
+    OutputFormat, OutputSpec, RotationSpec, SamplesSpec, SolverSpec,
 };
 use super::{FieldError, Limits, ValidJob};
 use crate::motion::{
@@ -157,6 +157,12 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
     let solver = job.solver.clone().unwrap_or_default();
     let (tolerance, max_iterations, time_limit) = solver_settings(&solver, &mut errors);
     let output = job.output.clone().unwrap_or_default();
+    check_output(
+        &output,
+        body_ok.then_some(&problem.body),
+        sample_times.as_deref(),
+        &mut errors,
+    );
 
     if errors.0.is_empty() && body_ok && rotations_ok {
         Ok(ValidJob {
@@ -758,6 +764,34 @@ fn sample_times(
         }
     }
     (errors.len() == before).then(|| times.to_vec())
+}
+
+/// The output options that depend on the rest of the job: the plotted
+/// feature point must exist, and a glTF animation needs a sample.
+fn check_output(
+    output: &OutputSpec,
+    body: Option<&Body>,
+    sample_times: Option<&[f64]>,
+    errors: &mut Errors,
+) {
+    if let (Some(index), Some(body)) = (output.plot_point, body) {
+        let count = body.feature_points().len();
+        if index >= count as u64 {
+            errors.push(
+                "/output/plot_point",
+                format!(
+                    "the body has {count} feature points (numbered from 0), so there is no point \
+                     {index}"
+                ),
+            );
+        }
+    }
+    if output.format == OutputFormat::Gltf && sample_times.is_some_and(<[f64]>::is_empty) {
+        errors.push(
+            "/samples/times",
+            "a glTF animation needs at least one sample time",
+        );
+    }
 }
 
 /// `count >= 2` times from `first` to `end`, both ends exact.

@@ -1,0 +1,640 @@
+//! The motion as a glTF 2.0 document (`model/gltf+json`), for animation tools
+//! (Blender, three.js, Godot) to open as it is.
+//!
+//! The document has one node, `body`, whose mesh marks the body's feature
+//! points (a small octahedron at each, in body coordinates, and a line from
+//! the barycenter to each) and which carries one animation, `motion`, with a
+//! `translation` and a `rotation` channel sampled at the result's sample
+//! times with LINEAR interpolation. A second, static node draws the
+//! barycenter path in world coordinates. Everything lives in one buffer,
+//! embedded as a base64 `data:` URI.
+//!
+//! Conventions, as glTF needs them and as the [schema](super) defines them:
+//! - The node's transform is the sample's pose: a body point `x0` is drawn at
+//!   `R x0 + translation`, exactly as in the result.
+//! - Rotations are glTF's `[x, y, z, w]` quaternions (the result's
+//!   `{w, x, y, z}` reordered); consecutive ones lie in the same hemisphere so
+//!   that LINEAR (spherical) interpolation takes the short way.
+//! - One time unit of the job is one glTF second and one length unit one
+//!   glTF unit (a metre to most tools). Animation time 0 is the first key's
+//!   time, which `asset.extras.time_offset` records.
+//! - glTF stores 32-bit floats. Samples are written in increasing time (the
+//!   result lists explicit `samples.times` in the job's order); a sample whose
+//!   time equals the previous one's in single precision is left out, since
+//!   glTF animation times must increase strictly. A motion whose numbers do
+//!   not fit single precision is refused (422 at `/output/format`).
+
+use base64::Engine;
+use base64::engine::general_purpose::STANDARD as BASE64;
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use super::{EnergyOut, FieldError, MotionResult, ProblemDetails, ValidJob};
+
+/// The media type of a glTF 2.0 JSON document.
+pub const MEDIA_TYPE: &str = "model/gltf+json";
+
+/// The size of a feature point's marker, as a fraction of the body's radius
+/// (the largest distance of a feature point from the barycenter).
+const MARKER_SIZE: f64 = 0.06;
+
+/// glTF's `componentType` for 32-bit floats.
+const FLOAT: u32 = 5126;
+/// glTF's buffer-view `target` for vertex attributes.
+const ARRAY_BUFFER: u32 = 34962;
+
+/// A glTF 2.0 document: the parts of the schema this export uses.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "camelCase")]
+pub struct Gltf {
+    pub asset: Asset,
+    /// The scene to show: always 0.
+    pub scene: usize,
+    pub scenes: Vec<Scene>,
+    pub nodes: Vec<Node>,
+    pub meshes: Vec<Mesh>,
+    pub materials: Vec<Material>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub animations: Vec<Animation>,
+    pub accessors: Vec<Accessor>,
+    pub buffer_views: Vec<BufferView>,
+    pub buffers: Vec<Buffer>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Asset {
+    /// `"2.0"`.
+    pub version: String,
+    pub generator: String,
+    pub extras: AssetExtras,
+}
+
+/// What a tool cannot know from the glTF alone.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AssetExtras {
+    /// The job's time at animation time 0 (the first key's time).
+    pub time_offset: f64,
+    /// Whether the motion is closed (its last sample is its first pose).
+    pub closed: bool,
+    /// The result's energies.
+    pub energy: EnergyOut,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Scene {
+    pub name: String,
+    pub nodes: Vec<usize>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Node {
+    pub name: String,
+    pub mesh: usize,
+    /// The rest pose: for the body, its pose at the first sample.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub translation: Option<[f64; 3]>,
+    /// `[x, y, z, w]`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rotation: Option<[f64; 4]>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Mesh {
+    pub name: String,
+    pub primitives: Vec<Primitive>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Primitive {
+    pub attributes: Attributes,
+    pub mode: PrimitiveMode,
+    pub material: usize,
+}
+
+/// Vertex attributes: accessor indices.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Attributes {
+    #[serde(rename = "POSITION")]
+    pub position: usize,
+    #[serde(rename = "NORMAL", default, skip_serializing_if = "Option::is_none")]
+    pub normal: Option<usize>,
+}
+
+/// glTF's primitive `mode`, written as its number.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(into = "u32", try_from = "u32")]
+pub enum PrimitiveMode {
+    Lines,
+    LineStrip,
+    Triangles,
+}
+
+impl From<PrimitiveMode> for u32 {
+    fn from(mode: PrimitiveMode) -> u32 {
+        match mode {
+            PrimitiveMode::Lines => 1,
+            PrimitiveMode::LineStrip => 3,
+            PrimitiveMode::Triangles => 4,
+        }
+    }
+}
+
+impl TryFrom<u32> for PrimitiveMode {
+    type Error = String;
+
+    fn try_from(mode: u32) -> Result<Self, String> {
+        match mode {
+            1 => Ok(PrimitiveMode::Lines),
+            3 => Ok(PrimitiveMode::LineStrip),
+            4 => Ok(PrimitiveMode::Triangles),
+            other => Err(format!(
+                "primitive mode {other} is not one this export writes"
+            )),
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "camelCase")]
+pub struct Material {
+    pub name: String,
+    pub pbr_metallic_roughness: PbrMetallicRoughness,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "camelCase")]
+pub struct PbrMetallicRoughness {
+    /// Linear RGBA.
+    pub base_color_factor: [f64; 4],
+    pub metallic_factor: f64,
+    pub roughness_factor: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Animation {
+    pub name: String,
+    pub channels: Vec<Channel>,
+    pub samplers: Vec<AnimationSampler>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Channel {
+    /// Index into the animation's samplers.
+    pub sampler: usize,
+    pub target: ChannelTarget,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ChannelTarget {
+    pub node: usize,
+    pub path: TargetPath,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TargetPath {
+    Translation,
+    Rotation,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AnimationSampler {
+    /// The accessor of the key times (seconds).
+    pub input: usize,
+    /// The accessor of the values at those times.
+    pub output: usize,
+    pub interpolation: Interpolation,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "UPPERCASE")]
+pub enum Interpolation {
+    Linear,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "camelCase")]
+pub struct Accessor {
+    pub name: String,
+    pub buffer_view: usize,
+    /// Always [`FLOAT`] (5126) here.
+    pub component_type: u32,
+    pub count: usize,
+    #[serde(rename = "type")]
+    pub kind: AccessorType,
+    /// Per component, exactly the smallest stored (single-precision) value.
+    pub min: Vec<f64>,
+    pub max: Vec<f64>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "UPPERCASE")]
+pub enum AccessorType {
+    Scalar,
+    Vec3,
+    Vec4,
+}
+
+impl AccessorType {
+    /// The number of components of one element.
+    pub fn components(self) -> usize {
+        match self {
+            AccessorType::Scalar => 1,
+            AccessorType::Vec3 => 3,
+            AccessorType::Vec4 => 4,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "camelCase")]
+pub struct BufferView {
+    pub name: String,
+    pub buffer: usize,
+    pub byte_offset: usize,
+    pub byte_length: usize,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target: Option<u32>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "camelCase")]
+pub struct Buffer {
+    pub byte_length: usize,
+    /// `data:application/octet-stream;base64,...`
+    pub uri: String,
+}
+
+impl Gltf {
+    /// The document as one line of JSON.
+    pub fn to_json(&self) -> Result<String, ProblemDetails> {
+        serde_json::to_string(self).map_err(|error| {
+            ProblemDetails::internal(format!("could not write the glTF document: {error}"))
+        })
+    }
+}
+
+/// The glTF 2.0 document of a solved job: `result` must be what `job.run`
+/// returned (its samples are the animation's frames, `job` gives the body).
+///
+/// Refused (422 at `/output/format`) when the motion's numbers do not fit the
+/// single precision glTF stores, or when there is no sample to animate.
+pub fn document(job: &ValidJob, result: &MotionResult) -> Result<Gltf, ProblemDetails> {
+    let problem = job.problem();
+    let body = &problem.body;
+    let time_offset = problem.keys.first().map_or(0.0, |k| k.time);
+    let frames = frames(result, time_offset);
+    let Some(first) = frames.first() else {
+        return Err(refusal(
+            "a glTF animation needs at least one sample time".into(),
+        ));
+    };
+
+    let barycenter = body.barycenter();
+    let points: Vec<Vector3<f64>> = body.feature_points().iter().map(|(p, _)| *p).collect();
+    let radius = points
+        .iter()
+        .map(|p| (p - barycenter).norm())
+        .fold(0.0, f64::max);
+    let marker = MARKER_SIZE * radius;
+
+    let mut buffer = BufferBuilder::default();
+
+    let (positions, normals) = octahedra(&points, marker);
+    let marker_positions = buffer.push(
+        "feature point markers: positions",
+        AccessorType::Vec3,
+        &flatten(&positions),
+        Some(ARRAY_BUFFER),
+    )?;
+    let marker_normals = buffer.push(
+        "feature point markers: normals",
+        AccessorType::Vec3,
+        &flatten(&normals),
+        Some(ARRAY_BUFFER),
+    )?;
+    let star: Vec<Vector3<f64>> = points.iter().flat_map(|p| [barycenter, *p]).collect();
+    let star_positions = buffer.push(
+        "wireframe: barycenter to each feature point",
+        AccessorType::Vec3,
+        &flatten(&star),
+        Some(ARRAY_BUFFER),
+    )?;
+
+    let times: Vec<f64> = frames.iter().map(|f| f.time).collect();
+    let translations: Vec<Vector3<f64>> = frames.iter().map(|f| f.translation).collect();
+    let rotations: Vec<f64> = frames
+        .iter()
+        .flat_map(|f| {
+            let v = f.rotation.vector();
+            [v[0], v[1], v[2], f.rotation.scalar()]
+        })
+        .collect();
+    let path: Vec<Vector3<f64>> = frames
+        .iter()
+        .map(|f| f.rotation * barycenter + f.translation)
+        .collect();
+
+    let time_input = buffer.push("animation: times (s)", AccessorType::Scalar, &times, None)?;
+    let translation_output = buffer.push(
+        "animation: translations",
+        AccessorType::Vec3,
+        &flatten(&translations),
+        None,
+    )?;
+    let rotation_output = buffer.push(
+        "animation: rotations (x, y, z, w)",
+        AccessorType::Vec4,
+        &rotations,
+        None,
+    )?;
+
+    let mut meshes = vec![Mesh {
+        name: "feature points".into(),
+        primitives: vec![
+            Primitive {
+                attributes: Attributes {
+                    position: marker_positions,
+                    normal: Some(marker_normals),
+                },
+                mode: PrimitiveMode::Triangles,
+                material: 0,
+            },
+            Primitive {
+                attributes: Attributes {
+                    position: star_positions,
+                    normal: None,
+                },
+                mode: PrimitiveMode::Lines,
+                material: 1,
+            },
+        ],
+    }];
+    let mut nodes = vec![Node {
+        name: "body".into(),
+        mesh: 0,
+        translation: Some(array(&first.translation)),
+        rotation: Some({
+            let v = first.rotation.vector();
+            [v[0], v[1], v[2], first.rotation.scalar()]
+        }),
+    }];
+    // A line strip needs two vertices.
+    if path.len() >= 2 {
+        let path_positions = buffer.push(
+            "barycenter path",
+            AccessorType::Vec3,
+            &flatten(&path),
+            Some(ARRAY_BUFFER),
+        )?;
+        meshes.push(Mesh {
+            name: "barycenter path".into(),
+            primitives: vec![Primitive {
+                attributes: Attributes {
+                    position: path_positions,
+                    normal: None,
+                },
+                mode: PrimitiveMode::LineStrip,
+                material: 2,
+            }],
+        });
+        nodes.push(Node {
+            name: "barycenter path".into(),
+            mesh: 1,
+            translation: None,
+            rotation: None,
+        });
+    }
+
+    let animation = Animation {
+        name: "motion".into(),
+        channels: vec![
+            Channel {
+                sampler: 0,
+                target: ChannelTarget {
+                    node: 0,
+                    path: TargetPath::Translation,
+                },
+            },
+            Channel {
+                sampler: 1,
+                target: ChannelTarget {
+                    node: 0,
+                    path: TargetPath::Rotation,
+                },
+            },
+        ],
+        samplers: vec![
+            AnimationSampler {
+                input: time_input,
+                output: translation_output,
+                interpolation: Interpolation::Linear,
+            },
+            AnimationSampler {
+                input: time_input,
+                output: rotation_output,
+                interpolation: Interpolation::Linear,
+            },
+        ],
+    };
+
+    let BufferBuilder {
+        bytes,
+        views,
+        accessors,
+    } = buffer;
+    Ok(Gltf {
+        asset: Asset {
+            version: "2.0".into(),
+            generator: concat!("motion-design ", env!("CARGO_PKG_VERSION")).into(),
+            extras: AssetExtras {
+                time_offset,
+                closed: problem.is_closed(),
+                energy: result.energy,
+            },
+        },
+        scene: 0,
+        scenes: vec![Scene {
+            name: "motion".into(),
+            nodes: (0..nodes.len()).collect(),
+        }],
+        nodes,
+        meshes,
+        materials: vec![
+            material("feature points", [0.9, 0.35, 0.05, 1.0]),
+            material("wireframe", [0.15, 0.15, 0.15, 1.0]),
+            material("barycenter path", [0.05, 0.3, 0.8, 1.0]),
+        ],
+        animations: vec![animation],
+        accessors,
+        buffer_views: views,
+        buffers: vec![Buffer {
+            byte_length: bytes.len(),
+            uri: format!(
+                "data:application/octet-stream;base64,{}",
+                BASE64.encode(&bytes)
+            ),
+        }],
+    })
+}
+
+/// One animation frame: animation time (seconds from the first key) and pose.
+struct Frame {
+    time: f64,
+    rotation: UnitQuaternion<f64>,
+    translation: Vector3<f64>,
+}
+
+/// The result's samples in increasing time, without single-precision
+/// duplicates, their quaternions in one hemisphere from frame to frame.
+fn frames(result: &MotionResult, time_offset: f64) -> Vec<Frame> {
+    let mut samples: Vec<_> = result.samples.iter().collect();
+    samples.sort_by(|a, b| a.time.total_cmp(&b.time));
+    let mut frames: Vec<Frame> = Vec::with_capacity(samples.len());
+    let mut last_time: Option<f32> = None;
+    for sample in samples {
+        let time = sample.time - time_offset;
+        let stored = time as f32;
+        if last_time.is_some_and(|last| stored <= last) {
+            continue;
+        }
+        last_time = Some(stored);
+        let r = sample.rotation;
+        let mut rotation = UnitQuaternion::new_normalize(Quaternion::new(r.w, r.x, r.y, r.z));
+        let flip = match frames.last() {
+            Some(previous) => previous.rotation.coords.dot(&rotation.coords) < 0.0,
+            None => rotation.scalar() < 0.0,
+        };
+        if flip {
+            rotation = UnitQuaternion::new_unchecked(-rotation.into_inner());
+        }
+        frames.push(Frame {
+            time,
+            rotation,
+            translation: Vector3::from(sample.translation),
+        });
+    }
+    frames
+}
+
+/// Eight outward-facing triangles around each point, with their normals.
+fn octahedra(points: &[Vector3<f64>], size: f64) -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
+    let mut positions = Vec::with_capacity(points.len() * 24);
+    let mut normals = Vec::with_capacity(points.len() * 24);
+    for center in points {
+        for sx in [1.0, -1.0] {
+            for sy in [1.0, -1.0] {
+                for sz in [1.0, -1.0] {
+                    let mut corners = [
+                        Vector3::new(sx, 0.0, 0.0),
+                        Vector3::new(0.0, sy, 0.0),
+                        Vector3::new(0.0, 0.0, sz),
+                    ];
+                    let outward = Vector3::new(sx, sy, sz);
+                    // glTF's front faces wind counter-clockwise seen from outside.
+                    if (corners[1] - corners[0])
+                        .cross(&(corners[2] - corners[0]))
+                        .dot(&outward)
+                        < 0.0
+                    {
+                        corners.swap(1, 2);
+                    }
+                    let normal = outward / 3f64.sqrt();
+                    for corner in corners {
+                        positions.push(center + corner * size);
+                        normals.push(normal);
+                    }
+                }
+            }
+        }
+    }
+    (positions, normals)
+}
+
+/// The one buffer, its views (one per accessor) and accessors.
+#[derive(Default)]
+struct BufferBuilder {
+    bytes: Vec<u8>,
+    views: Vec<BufferView>,
+    accessors: Vec<Accessor>,
+}
+
+impl BufferBuilder {
+    /// Appends `values` (components in order) as single-precision floats and
+    /// returns the accessor's index; refuses values beyond single precision.
+    fn push(
+        &mut self,
+        name: &str,
+        kind: AccessorType,
+        values: &[f64],
+        target: Option<u32>,
+    ) -> Result<usize, ProblemDetails> {
+        let components = kind.components();
+        let stored: Vec<f32> = values.iter().map(|&v| v as f32).collect();
+        if let Some(bad) = stored.iter().zip(values).find(|(s, _)| !s.is_finite()) {
+            return Err(refusal(format!(
+                "glTF stores single-precision numbers, and the motion's {name} include {}, \
+                 beyond their range of 3.4e38: choose units nearer the job's own sizes",
+                bad.1
+            )));
+        }
+        let mut min = vec![f64::INFINITY; components];
+        let mut max = vec![f64::NEG_INFINITY; components];
+        for element in stored.chunks_exact(components) {
+            for (c, &v) in element.iter().enumerate() {
+                // Exactly the stored value, as the validator reads it back.
+                min[c] = min[c].min(f64::from(v));
+                max[c] = max[c].max(f64::from(v));
+            }
+        }
+        // Every view starts on a 4-byte boundary: all data here are f32.
+        let byte_offset = self.bytes.len();
+        for v in &stored {
+            self.bytes.extend_from_slice(&v.to_le_bytes());
+        }
+        self.views.push(BufferView {
+            name: name.into(),
+            buffer: 0,
+            byte_offset,
+            byte_length: self.bytes.len() - byte_offset,
+            target,
+        });
+        self.accessors.push(Accessor {
+            name: name.into(),
+            buffer_view: self.views.len() - 1,
+            component_type: FLOAT,
+            count: stored.len() / components,
+            kind,
+            min,
+            max,
+        });
+        Ok(self.accessors.len() - 1)
+    }
+}
+
+fn flatten(vectors: &[Vector3<f64>]) -> Vec<f64> {
+    vectors.iter().flat_map(|v| [v.x, v.y, v.z]).collect()
+}
+
+fn array(v: &Vector3<f64>) -> [f64; 3] {
+    [v.x, v.y, v.z]
+}
+
+fn material(name: &str, base_color_factor: [f64; 4]) -> Material {
+    Material {
+        name: name.into(),
+        pbr_metallic_roughness: PbrMetallicRoughness {
+            base_color_factor,
+            metallic_factor: 0.0,
+            roughness_factor: 0.8,
+        },
+    }
+}
+
+/// A motion this export cannot write: the job's choice of format is at fault.
+fn refusal(message: String) -> ProblemDetails {
+    ProblemDetails::invalid_job(vec![FieldError {
+        pointer: "/output/format".into(),
+        message,
+    }])
+}

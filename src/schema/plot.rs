@@ -1,0 +1,576 @@
+//! A picture of a solved motion as SVG (`image/svg+xml`), drawn like the
+//! seed's Fig. 1: an oblique 3D view with axes; the body (each feature point
+//! joined to the barycenter) at every key pose and at a few sample poses
+//! between; the barycenter path; the path of one feature point; and, for
+//! comparison, the plain cubic spline through that point's key positions
+//! (natural for an open motion, periodic for a closed one). A legend names
+//! each, and the caption gives the energies.
+//!
+//! The paths are drawn through the result's samples (sorted by time), and
+//! the poses between keys are samples too, so the picture shows exactly the
+//! motion the result reports. The body is drawn at each key's own pose (an
+//! approximated key's motion passes near it, not through it).
+//!
+//! The view keeps the world's proportions (the same scale on all axes) with
+//! the world's `z` axis up. Drawing uses plotters' SVG backend without any
+//! font: text goes into the SVG as `<text>` elements for the viewer to set,
+//! and plotters only estimates its extent for the layout, so no font files
+//! or fontconfig are needed on the machine that draws.
+
+pub mod spline;
+
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+use super::{FieldError, MotionResult, ProblemDetails, ValidJob};
+use crate::motion::{Closure, Pose};
+pub use spline::{CubicSpline, SplineError};
+
+/// The media type of the picture.
+pub const MEDIA_TYPE: &str = "image/svg+xml";
+
+/// The colours of the picture's series (`stroke`/`fill` in the SVG, written
+/// `#RRGGBB`), distinct from each other and from the axes' black and grey.
+pub mod colors {
+    /// The body at the key poses.
+    pub const KEY_POSE: [u8; 3] = [0x1B, 0x2A, 0x49];
+    /// The body between keys.
+    pub const BETWEEN_POSE: [u8; 3] = [0x9A, 0xA5, 0xB8];
+    pub const BARYCENTER_PATH: [u8; 3] = [0x1F, 0x77, 0xB4];
+    /// The chosen feature point's path, and its key positions (filled circles).
+    pub const FEATURE_PATH: [u8; 3] = [0xD6, 0x27, 0x28];
+    /// The cubic spline through the feature point's key positions.
+    pub const SPLINE: [u8; 3] = [0x2C, 0xA0, 0x2C];
+}
+
+/// The picture is drawn at this many times its size, then declared at its
+/// size: plotters rounds coordinates to whole pixels, and the finer grid
+/// keeps smooth paths from looking jagged.
+const SUPERSAMPLE: u32 = 2;
+
+/// A length in the picture's pixels as drawn.
+fn px(pixels: u32) -> u32 {
+    pixels * SUPERSAMPLE
+}
+
+/// The spline is drawn through this many points per key interval.
+const SPLINE_POINTS_PER_INTERVAL: usize = 48;
+
+/// What to draw, beyond what the job and its result say.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlotOptions {
+    /// The feature point whose path and spline are drawn.
+    pub feature_point: usize,
+    /// How many sample poses to draw in each key interval (fewer where the
+    /// interval has fewer samples inside it).
+    pub poses_between_keys: usize,
+    /// Picture size in pixels.
+    pub width: u32,
+    pub height: u32,
+}
+
+impl Default for PlotOptions {
+    fn default() -> Self {
+        PlotOptions {
+            feature_point: 0,
+            poses_between_keys: 2,
+            width: 960,
+            height: 760,
+        }
+    }
+}
+
+impl PlotOptions {
+    /// The defaults, with the job's `output.plot_point`.
+    pub fn for_job(job: &ValidJob) -> PlotOptions {
+        PlotOptions {
+            feature_point: job.plot_point(),
+            ..PlotOptions::default()
+        }
+    }
+}
+
+/// The picture of a solved job as an SVG document, with the job's
+/// `output.plot_point`; `result` must be what `job.run` returned.
+pub fn svg(job: &ValidJob, result: &MotionResult) -> Result<String, ProblemDetails> {
+    svg_with(job, result, &PlotOptions::for_job(job))
+}
+
+/// [`svg`] with explicit options. Refused (422) when the feature point does
+/// not exist or the motion's coordinates are too large to draw.
+pub fn svg_with(
+    job: &ValidJob,
+    result: &MotionResult,
+    options: &PlotOptions,
+) -> Result<String, ProblemDetails> {
+    let scene = Scene::new(job, result, options)?;
+    let view = View::fit(&scene.all_points()).ok_or_else(|| {
+        refusal(
+            "",
+            "the motion's coordinates are too large to draw: choose units nearer the job's own \
+             sizes"
+                .into(),
+        )
+    })?;
+    let width = options.width.clamp(200, 8000);
+    let height = options.height.clamp(200, 8000);
+    let mut out = String::new();
+    {
+        let root = SVGBackend::with_string(&mut out, (px(width), px(height))).into_drawing_area();
+        draw(&root, &scene, &view, job, result).map_err(|error| {
+            ProblemDetails::internal(format!("could not draw the motion: {error}"))
+        })?;
+        root.present().map_err(|error| {
+            ProblemDetails::internal(format!("could not draw the motion: {error}"))
+        })?;
+    }
+    // Declare the picture at its size; the view box keeps the drawing's grid.
+    let drawn = format!("<svg width=\"{}\" height=\"{}\" ", px(width), px(height));
+    let declared = format!("<svg width=\"{width}\" height=\"{height}\" ");
+    Ok(match out.strip_prefix(&drawn) {
+        Some(rest) => declared + rest,
+        None => out,
+    })
+}
+
+/// Everything drawn, in world coordinates.
+struct Scene {
+    feature_point: usize,
+    /// The body's wireframe at each key pose.
+    key_bodies: Vec<Vec<Vector3<f64>>>,
+    /// The body's wireframe at the poses between keys.
+    between_bodies: Vec<Vec<Vector3<f64>>>,
+    barycenter_path: Vec<Vector3<f64>>,
+    feature_path: Vec<Vector3<f64>>,
+    /// The feature point at each key.
+    key_positions: Vec<Vector3<f64>>,
+    spline: Vec<Vector3<f64>>,
+    closed: bool,
+}
+
+impl Scene {
+    fn new(
+        job: &ValidJob,
+        result: &MotionResult,
+        options: &PlotOptions,
+    ) -> Result<Scene, ProblemDetails> {
+        let problem = job.problem();
+        let body = &problem.body;
+        let points: Vec<Vector3<f64>> = body.feature_points().iter().map(|(p, _)| *p).collect();
+        let Some(&feature) = points.get(options.feature_point) else {
+            return Err(refusal(
+                "/output/plot_point",
+                format!(
+                    "the body has {} feature points (numbered from 0), so there is no point {}",
+                    points.len(),
+                    options.feature_point
+                ),
+            ));
+        };
+        let barycenter = body.barycenter();
+        let wireframe = |pose: &Pose| -> Vec<Vector3<f64>> {
+            let center = pose.apply(&barycenter);
+            points
+                .iter()
+                .flat_map(|p| [center, pose.apply(p)])
+                .collect()
+        };
+
+        // Samples in time order, each time once.
+        let mut samples: Vec<(f64, Pose)> = result
+            .samples
+            .iter()
+            .map(|s| {
+                let r = s.rotation;
+                let rotation = UnitQuaternion::new_normalize(Quaternion::new(r.w, r.x, r.y, r.z));
+                (s.time, Pose::new(rotation, Vector3::from(s.translation)))
+            })
+            .collect();
+        samples.sort_by(|a, b| a.0.total_cmp(&b.0));
+        samples.dedup_by(|a, b| a.0 == b.0);
+
+        let keys = &problem.keys;
+        let mut intervals: Vec<(f64, f64)> =
+            keys.windows(2).map(|w| (w[0].time, w[1].time)).collect();
+        let period = match problem.closure {
+            Closure::Closed { period } => Some(period),
+            Closure::Open => None,
+        };
+        if let (Some(period), Some(first), Some(last)) = (period, keys.first(), keys.last()) {
+            intervals.push((last.time, first.time + period));
+        }
+        let between_bodies = intervals
+            .iter()
+            .flat_map(|&(start, end)| {
+                poses_between(&samples, start, end, options.poses_between_keys)
+            })
+            .map(|pose| wireframe(&pose))
+            .collect();
+
+        let key_times: Vec<f64> = keys.iter().map(|k| k.time).collect();
+        let key_positions: Vec<Vector3<f64>> =
+            keys.iter().map(|k| k.pose.apply(&feature)).collect();
+        let spline = match period {
+            Some(period) => CubicSpline::periodic(&key_times, &key_positions, period),
+            None => CubicSpline::natural(&key_times, &key_positions),
+        }
+        .map_err(|error| {
+            ProblemDetails::internal(format!("no spline through the key positions: {error}"))
+        })?;
+        let spline_points = intervals
+            .iter()
+            .flat_map(|&(start, end)| {
+                (0..SPLINE_POINTS_PER_INTERVAL).map(move |i| {
+                    start + (end - start) * (i as f64 / SPLINE_POINTS_PER_INTERVAL as f64)
+                })
+            })
+            .chain(intervals.last().map(|&(_, end)| end))
+            .map(|t| spline.value(t))
+            .collect();
+
+        Ok(Scene {
+            feature_point: options.feature_point,
+            key_bodies: keys.iter().map(|k| wireframe(&k.pose)).collect(),
+            between_bodies,
+            barycenter_path: samples.iter().map(|(_, p)| p.apply(&barycenter)).collect(),
+            feature_path: samples.iter().map(|(_, p)| p.apply(&feature)).collect(),
+            key_positions,
+            spline: spline_points,
+            closed: period.is_some(),
+        })
+    }
+
+    fn all_points(&self) -> Vec<Vector3<f64>> {
+        self.key_bodies
+            .iter()
+            .chain(&self.between_bodies)
+            .flatten()
+            .chain(&self.barycenter_path)
+            .chain(&self.feature_path)
+            .chain(&self.key_positions)
+            .chain(&self.spline)
+            .copied()
+            .collect()
+    }
+}
+
+/// Up to `count` sample poses strictly inside `(start, end)`, those nearest
+/// to the times that divide the interval evenly.
+fn poses_between(samples: &[(f64, Pose)], start: f64, end: f64, count: usize) -> Vec<Pose> {
+    let inside: Vec<&(f64, Pose)> = samples
+        .iter()
+        .filter(|(t, _)| *t > start && *t < end)
+        .collect();
+    let mut chosen: Vec<usize> = (1..=count)
+        .filter_map(|j| {
+            let target = start + (end - start) * (j as f64 / (count + 1) as f64);
+            (0..inside.len()).min_by(|&a, &b| {
+                (inside[a].0 - target)
+                    .abs()
+                    .total_cmp(&(inside[b].0 - target).abs())
+            })
+        })
+        .collect();
+    chosen.dedup();
+    chosen.into_iter().map(|i| inside[i].1).collect()
+}
+
+/// From world coordinates to the plot's: world `z` is up (plotters' `y`),
+/// world `y` goes into the picture (plotters' `-z`, which keeps the frame
+/// right-handed), and all three are shifted and scaled by a power of ten so
+/// that plotters only ever sees numbers of order one.
+struct View {
+    /// A round world point near the scene's center.
+    origin: Vector3<f64>,
+    /// A power of ten: one plot unit in world units.
+    unit: f64,
+    /// Plot-coordinate ranges, all of the same length.
+    ranges: [(f64, f64); 3],
+}
+
+impl View {
+    fn fit(points: &[Vector3<f64>]) -> Option<View> {
+        let mut low = Vector3::repeat(f64::INFINITY);
+        let mut high = Vector3::repeat(f64::NEG_INFINITY);
+        for p in points {
+            if !p.iter().all(|c| c.is_finite()) {
+                return None;
+            }
+            low = low.inf(p);
+            high = high.sup(p);
+        }
+        if !low.iter().all(|c| c.is_finite()) {
+            return None;
+        }
+        // Halves first, so that neither sum nor difference overflows.
+        let center = low / 2.0 + high / 2.0;
+        let half = (high / 2.0 - low / 2.0).max() * 1.08;
+        if !(half.is_finite() && center.iter().all(|c| c.is_finite())) {
+            return None;
+        }
+        let half = if half.is_normal() {
+            half
+        } else {
+            // A single point: any size shows it.
+            center.amax().max(1.0) * 0.1
+        };
+        let unit = 10f64.powf(half.log10().floor());
+        let unit = if unit.is_normal() { unit } else { half };
+        let origin = center.map(|c| {
+            let rounded = (c / unit).round() * unit;
+            if (c / unit).abs() < 1e15 && rounded.is_finite() {
+                rounded
+            } else {
+                c
+            }
+        });
+        let plot_center = (center - origin) / unit;
+        let half = half / unit;
+        // Plot axes: x = world x, y = world z, z = -(world y).
+        let axes = [plot_center.x, plot_center.z, -plot_center.y];
+        Some(View {
+            origin,
+            unit,
+            ranges: axes.map(|c| (c - half, c + half)),
+        })
+    }
+
+    fn project(&self, p: &Vector3<f64>) -> (f64, f64, f64) {
+        let u = (p - self.origin) / self.unit;
+        (u.x, u.z, -u.y)
+    }
+
+    /// The world value at `plot_value` on plot axis `axis` (plotters' x, y
+    /// or z: world x, z or y).
+    fn label(&self, axis: usize, plot_value: f64) -> String {
+        let world = match axis {
+            0 => self.origin.x + plot_value * self.unit,
+            1 => self.origin.z + plot_value * self.unit,
+            _ => self.origin.y - plot_value * self.unit,
+        };
+        let world = if world.abs() < self.unit * 1e-9 {
+            0.0
+        } else {
+            world
+        };
+        let decimals = (1.0 - self.unit.log10()).clamp(0.0, 12.0) as usize;
+        if world != 0.0 && (world.abs() >= 1e6 || self.unit < 1e-4) {
+            format!("{world:.2e}")
+        } else {
+            trim_zeros(format!("{world:.decimals$}"))
+        }
+    }
+}
+
+fn rgb(c: [u8; 3]) -> RGBColor {
+    RGBColor(c[0], c[1], c[2])
+}
+
+fn draw(
+    root: &DrawingArea<SVGBackend<'_>, Shift>,
+    scene: &Scene,
+    view: &View,
+    job: &ValidJob,
+    result: &MotionResult,
+) -> Result<(), DrawingAreaErrorKind<std::io::Error>> {
+    root.fill(&WHITE)?;
+    let (_, height) = root.dim_in_pixel();
+    let problem = job.problem();
+    let energy = &result.energy;
+    let weights = problem.energy;
+    let term = |weight: f64, name: &str| {
+        if weight == 1.0 {
+            name.to_string()
+        } else {
+            format!("{} {name}", number(weight))
+        }
+    };
+    let objective_name = match (weights.e2 > 0.0, weights.e1 > 0.0) {
+        (true, true) => format!("{} + {}", term(weights.e2, "E2"), term(weights.e1, "E1")),
+        (true, false) => term(weights.e2, "E2"),
+        _ => term(weights.e1, "E1"),
+    };
+    let mut caption = format!(
+        "E1 = {}, E2 = {}, objective ({objective_name}{}) = {}",
+        number(energy.e1),
+        number(energy.e2),
+        if energy.fit > 0.0 { " + fit" } else { "" },
+        number(energy.objective),
+    );
+    if energy.fit > 0.0 {
+        caption.push_str(&format!(", fit = {}", number(energy.fit)));
+    }
+    let footer = format!(
+        "{} motion through {} key poses; the body at each key (dark) and between keys (light)",
+        if scene.closed { "Closed" } else { "Open" },
+        problem.keys.len(),
+    );
+
+    let (x, y, z) = (view.ranges[0], view.ranges[1], view.ranges[2]);
+    let mut chart = ChartBuilder::on(root)
+        .caption(caption, ("sans-serif", px(20)))
+        .margin(px(16))
+        .build_cartesian_3d(x.0..x.1, y.0..y.1, z.0..z.1)?;
+    chart.with_projection(|mut projection| {
+        projection.yaw = 0.65;
+        projection.pitch = 0.35;
+        projection.scale = 0.8;
+        projection.into_matrix()
+    });
+    let x_labels = |v: &f64| view.label(0, *v);
+    let y_labels = |v: &f64| view.label(1, *v);
+    let z_labels = |v: &f64| view.label(2, *v);
+    chart
+        .configure_axes()
+        .x_labels(5)
+        .y_labels(5)
+        .z_labels(5)
+        .max_light_lines(1)
+        .label_style(("sans-serif", px(12)))
+        .x_formatter(&x_labels)
+        .y_formatter(&y_labels)
+        .z_formatter(&z_labels)
+        .draw()?;
+
+    // Axis names at the far end of each axis.
+    let name_style = TextStyle::from(("sans-serif", px(16)).into_font()).color(&BLACK);
+    let middle = |r: (f64, f64)| r.0 / 2.0 + r.1 / 2.0;
+    let outside = |r: (f64, f64), by: f64| r.1 + (r.1 - r.0) * by;
+    let below = |r: (f64, f64), by: f64| r.0 - (r.1 - r.0) * by;
+    for (name, at) in [
+        ("x", (middle(x), y.0, outside(z, 0.22))),
+        ("y", (outside(x, 0.22), y.0, middle(z))),
+        ("z", (below(x, 0.2), middle(y), z.1)),
+    ] {
+        chart.draw_series(std::iter::once(Text::new(name, at, name_style.clone())))?;
+    }
+
+    let project = |points: &[Vector3<f64>]| -> Vec<(f64, f64, f64)> {
+        points.iter().map(|p| view.project(p)).collect()
+    };
+    let legend_line = |color: RGBColor, width: u32| {
+        move |(x, y): (i32, i32)| {
+            PathElement::new(
+                vec![(x, y), (x + px(24) as i32, y)],
+                color.stroke_width(px(width)),
+            )
+        }
+    };
+
+    let between = rgb(colors::BETWEEN_POSE);
+    for (i, body) in scene.between_bodies.iter().enumerate() {
+        let series =
+            chart.draw_series(LineSeries::new(project(body), between.stroke_width(px(1))))?;
+        if i == 0 {
+            series
+                .label("body between keys (sample poses)")
+                .legend(legend_line(between, 1));
+        }
+    }
+
+    let spline_color = rgb(colors::SPLINE);
+    let spline_name = format!(
+        "{} cubic spline through point {}'s key positions",
+        if scene.closed { "periodic" } else { "natural" },
+        scene.feature_point
+    );
+    chart
+        .draw_series(LineSeries::new(
+            project(&scene.spline),
+            spline_color.stroke_width(px(2)),
+        ))?
+        .label(spline_name)
+        .legend(legend_line(spline_color, 2));
+
+    if !scene.barycenter_path.is_empty() {
+        let color = rgb(colors::BARYCENTER_PATH);
+        chart
+            .draw_series(LineSeries::new(
+                project(&scene.barycenter_path),
+                color.stroke_width(px(2)),
+            ))?
+            .label("barycenter path")
+            .legend(legend_line(color, 2));
+    }
+    let feature_color = rgb(colors::FEATURE_PATH);
+    if !scene.feature_path.is_empty() {
+        chart
+            .draw_series(LineSeries::new(
+                project(&scene.feature_path),
+                feature_color.stroke_width(px(2)),
+            ))?
+            .label(format!("path of feature point {}", scene.feature_point))
+            .legend(legend_line(feature_color, 2));
+    }
+
+    let key = rgb(colors::KEY_POSE);
+    for (i, body) in scene.key_bodies.iter().enumerate() {
+        let series = chart.draw_series(LineSeries::new(project(body), key.stroke_width(px(2))))?;
+        if i == 0 {
+            series
+                .label("body at the key poses")
+                .legend(legend_line(key, 2));
+        }
+    }
+    chart
+        .draw_series(
+            project(&scene.key_positions)
+                .into_iter()
+                .map(|p| Circle::new(p, px(4), feature_color.filled())),
+        )?
+        .label(format!("point {} at the keys", scene.feature_point))
+        .legend(move |(x, y)| Circle::new((x + px(12) as i32, y), px(4), feature_color.filled()));
+
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .label_font(("sans-serif", px(13)))
+        .legend_area_size(px(30))
+        .margin(px(8))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK.mix(0.4))
+        .draw()?;
+
+    root.draw(&Text::new(
+        footer,
+        (px(16) as i32, height as i32 - px(24) as i32),
+        ("sans-serif", px(13)).into_font().color(&BLACK.mix(0.7)),
+    ))?;
+    Ok(())
+}
+
+/// A number as the caption shows it: five significant digits.
+pub fn number(value: f64) -> String {
+    if value == 0.0 || !value.is_finite() {
+        return format!("{value}");
+    }
+    let exponent = value.abs().log10().floor();
+    if (-3.0..6.0).contains(&exponent) {
+        let decimals = (4.0 - exponent).max(0.0) as usize;
+        trim_zeros(format!("{value:.decimals$}"))
+    } else {
+        format!("{value:.4e}")
+    }
+}
+
+/// `1.5000` -> `1.5`, `2.000` -> `2`, `-0.0` -> `0`; integers keep their digits.
+fn trim_zeros(text: String) -> String {
+    let trimmed = if text.contains('.') {
+        text.trim_end_matches('0').trim_end_matches('.')
+    } else {
+        &text
+    };
+    if trimmed == "-0" {
+        "0".into()
+    } else {
+        trimmed.into()
+    }
+}
+
+fn refusal(pointer: &str, message: String) -> ProblemDetails {
+    ProblemDetails::invalid_job(vec![FieldError {
+        pointer: pointer.into(),
+        message,
+    }])
+}
