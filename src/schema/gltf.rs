@@ -370,6 +370,10 @@ pub fn document(job: &ValidJob, result: &MotionResult) -> Result<Gltf, ProblemDe
             },
         ],
     }];
+    let mut materials = vec![
+        material("feature points", [0.9, 0.35, 0.05, 1.0]),
+        material("wireframe", [0.15, 0.15, 0.15, 1.0]),
+    ];
     let mut nodes = vec![Node {
         name: "body".into(),
         mesh: 0,
@@ -395,9 +399,10 @@ pub fn document(job: &ValidJob, result: &MotionResult) -> Result<Gltf, ProblemDe
                     normal: None,
                 },
                 mode: PrimitiveMode::LineStrip,
-                material: 2,
+                material: materials.len(),
             }],
         });
+        materials.push(material("barycenter path", [0.05, 0.3, 0.8, 1.0]));
         nodes.push(Node {
             name: "barycenter path".into(),
             mesh: 1,
@@ -460,11 +465,7 @@ pub fn document(job: &ValidJob, result: &MotionResult) -> Result<Gltf, ProblemDe
         }],
         nodes,
         meshes,
-        materials: vec![
-            material("feature points", [0.9, 0.35, 0.05, 1.0]),
-            material("wireframe", [0.15, 0.15, 0.15, 1.0]),
-            material("barycenter path", [0.05, 0.3, 0.8, 1.0]),
-        ],
+        materials,
         animations: vec![animation],
         accessors,
         buffer_views: views,

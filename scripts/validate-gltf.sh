@@ -1,0 +1,54 @@
+#!/usr/bin/env bash
+# Exports every examples/*.json job as glTF (output.format forced to "gltf")
+# and validates each document with the Khronos glTF validator, which it first
+# installs from the npm registry at a pinned version. Fails on any error the
+# validator reports; warnings and infos are printed.
+#
+# Environment: GLTF_VALIDATOR_DIR (where the validator is installed; default
+# target/gltf-validator), MOTION_DESIGN_BIN (the binary; default: built here
+# with cargo), CARGO_TARGET_DIR as cargo reads it.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+validator_version=2.0.0-dev.3.10
+target_dir=${CARGO_TARGET_DIR:-target}
+validator_dir=${GLTF_VALIDATOR_DIR:-$target_dir/gltf-validator}
+export GLTF_VALIDATOR_DIR=$validator_dir
+
+installed=$(node -p "require('./$validator_dir/node_modules/gltf-validator/package.json').version" 2>/dev/null || true)
+if [ "$installed" != "$validator_version" ]; then
+    mkdir -p "$validator_dir"
+    npm install --prefix "$validator_dir" --no-audit --no-fund --loglevel=error \
+        "gltf-validator@$validator_version" >&2
+fi
+
+binary=${MOTION_DESIGN_BIN:-}
+if [ -z "$binary" ]; then
+    cargo build --locked --quiet --bin motion-design
+    binary=$target_dir/debug/motion-design
+fi
+
+shopt -s nullglob
+jobs=(examples/*.json)
+if [ ${#jobs[@]} -eq 0 ]; then
+    echo "validate-gltf: no examples/*.json jobs to export" >&2
+    exit 1
+fi
+
+out_dir=$target_dir/gltf-export
+mkdir -p "$out_dir"
+exports=()
+for job in "${jobs[@]}"; do
+    name=$(basename "$job" .json)
+    gltf=$out_dir/$name.gltf
+    # The example as it is, but answered as glTF.
+    node -e '
+        const fs = require("fs");
+        const job = JSON.parse(fs.readFileSync(process.argv[1], "utf8"));
+        job.output = { ...(job.output ?? {}), format: "gltf" };
+        process.stdout.write(JSON.stringify(job));
+    ' "$job" | "$binary" solve - > "$gltf"
+    exports+=("$gltf")
+done
+
+node scripts/validate-gltf.mjs "${exports[@]}"

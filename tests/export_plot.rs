@@ -1,0 +1,330 @@
+//! The SVG picture read as XML: one polyline per drawn body pose and path
+//! (told apart by their colours), the key positions as circles, the legend's
+//! names and the energies in the caption.
+
+use motion_design::schema::plot::{self, PlotOptions, colors};
+use motion_design::schema::{Limits, MotionResult, ValidJob, parse_job};
+use serde_json::{Value, json};
+
+fn open_job() -> Value {
+    json!({
+        "body": {"points": [[0.6, 0, 0], [-0.6, 0, 0], [0, 0.25, 0], [0, 0, 0.9]], "weights": [1, 1, 1, 2]},
+        "keys": [
+            {"time": 0.0, "rotation": {"w": 1, "x": 0, "y": 0, "z": 0}, "translation": [0, 0, 0]},
+            {"time": 1.0, "rotation": {"matrix": [[0, -1, 0], [1, 0, 0], [0, 0, 1]]}, "translation": [1, 0, 0]},
+            {"time": 2.5, "rotation": {"axis": [0, 0, 1], "angle": 1.2}, "translation": [2, 1, 0], "weight": 50}
+        ],
+        "energy": {"e2": 1.0, "e1": 0.05},
+        "samples": {"count": 101}
+    })
+}
+
+fn closed_job() -> Value {
+    json!({
+        "body": {"points": [[0.6, 0, 0], [-0.6, 0, 0], [0, 0.25, 0], [0, 0, 0.9]], "weights": [1, 1, 1, 2]},
+        "keys": [
+            {"time": 0, "rotation": {"w": 1, "x": 0, "y": 0, "z": 0}, "translation": [0, 0, 0]},
+            {"time": 1, "rotation": {"axis": [0, 0, 1], "angle": 1.2}, "translation": [3, 1, 0.5]},
+            {"time": 2, "rotation": {"axis": [1, 1, 0], "angle": 0.9}, "translation": [4, 4, 1.5]},
+            {"time": 3, "rotation": {"axis": [0, 1, 1], "angle": -1.0}, "translation": [1, 5, 1]},
+            {"time": 4, "rotation": {"axis": [1, 0, 0], "angle": 0.6}, "translation": [-1, 2, 0.5]}
+        ],
+        "closed": true,
+        "period": 5,
+        "samples": {"rate": 30},
+        "output": {"plot_point": 3}
+    })
+}
+
+fn solve(job: &Value) -> (ValidJob, MotionResult) {
+    let job = parse_job(job.to_string().as_bytes(), &Limits::default()).expect("a valid job");
+    let result = job.run(None, None, None).expect("a solved job");
+    (job, result)
+}
+
+fn hex(color: [u8; 3]) -> String {
+    format!("#{:02X}{:02X}{:02X}", color[0], color[1], color[2])
+}
+
+/// The picture's elements, as an XML reader sees them.
+struct Picture {
+    polylines: Vec<(String, usize)>,
+    circles: Vec<String>,
+    texts: Vec<String>,
+}
+
+impl Picture {
+    fn parse(svg: &str) -> Picture {
+        let document = roxmltree::Document::parse(svg).expect("well-formed XML");
+        let root = document.root_element();
+        assert_eq!(root.tag_name().name(), "svg");
+        assert!(root.attribute("width").is_some() && root.attribute("viewBox").is_some());
+        let mut picture = Picture {
+            polylines: Vec::new(),
+            circles: Vec::new(),
+            texts: Vec::new(),
+        };
+        for node in document.descendants().filter(|n| n.is_element()) {
+            match node.tag_name().name() {
+                "polyline" => {
+                    let points = node.attribute("points").unwrap_or("");
+                    picture.polylines.push((
+                        node.attribute("stroke").unwrap_or("").to_uppercase(),
+                        points.split_whitespace().count(),
+                    ));
+                }
+                "circle" => picture
+                    .circles
+                    .push(node.attribute("fill").unwrap_or("").to_uppercase()),
+                "text" => picture
+                    .texts
+                    .push(node.text().unwrap_or("").trim().to_string()),
+                _ => {}
+            }
+        }
+        picture
+    }
+
+    /// Polylines of a series' colour (one of them is its legend sample).
+    fn lines(&self, color: [u8; 3]) -> Vec<usize> {
+        self.polylines
+            .iter()
+            .filter(|(stroke, _)| *stroke == hex(color))
+            .map(|(_, points)| *points)
+            .collect()
+    }
+
+    fn circles(&self, color: [u8; 3]) -> usize {
+        self.circles
+            .iter()
+            .filter(|fill| **fill == hex(color))
+            .count()
+    }
+
+    fn has_text(&self, needle: &str) -> bool {
+        self.texts.iter().any(|t| t.contains(needle))
+    }
+
+    /// The number after `name = ` in the caption.
+    fn caption_value(&self, name: &str) -> f64 {
+        let marker = format!("{name} = ");
+        let text = self
+            .texts
+            .iter()
+            .find(|t| t.contains(&marker))
+            .unwrap_or_else(|| panic!("a caption with {marker}"));
+        let rest = &text[text.find(&marker).expect("marker") + marker.len()..];
+        let number: String = rest
+            .chars()
+            .take_while(|c| c.is_ascii_digit() || matches!(c, '.' | '-' | 'e' | '+'))
+            .collect();
+        number
+            .parse()
+            .unwrap_or_else(|_| panic!("a number after {marker}: {rest}"))
+    }
+}
+
+fn assert_relative(actual: f64, expected: f64, what: &str) {
+    assert!(
+        (actual - expected).abs() <= 1e-4 * expected.abs().max(1e-12),
+        "{what}: caption {actual} vs result {expected}"
+    );
+}
+
+#[test]
+fn an_open_motion_draws_every_key_pose_poses_between_the_paths_and_the_natural_spline() {
+    let (job, result) = solve(&open_job());
+    let svg = plot::svg(&job, &result).expect("a picture");
+    let picture = Picture::parse(&svg);
+
+    // One polyline per pose or path, plus one legend sample per series.
+    let keys = 3;
+    assert_eq!(picture.lines(colors::KEY_POSE).len(), keys + 1);
+    let between = PlotOptions::default().poses_between_keys * (keys - 1);
+    assert_eq!(picture.lines(colors::BETWEEN_POSE).len(), between + 1);
+    // The star wireframe: barycenter and point, for each of the 4 points.
+    assert!(
+        picture.lines(colors::KEY_POSE)[..keys]
+            .iter()
+            .all(|&n| n == 8)
+    );
+    let barycenter = picture.lines(colors::BARYCENTER_PATH);
+    assert_eq!(barycenter.len(), 2);
+    assert_eq!(barycenter[0], result.samples.len(), "through every sample");
+    let feature = picture.lines(colors::FEATURE_PATH);
+    assert_eq!(feature.len(), 2);
+    assert_eq!(feature[0], result.samples.len());
+    assert_eq!(picture.lines(colors::SPLINE).len(), 2);
+    assert_eq!(
+        picture.circles(colors::FEATURE_PATH),
+        keys + 1,
+        "key positions and legend"
+    );
+
+    for name in [
+        "body at the key poses",
+        "body between keys",
+        "barycenter path",
+        "path of feature point 0",
+        "natural cubic spline through point 0's key positions",
+    ] {
+        assert!(picture.has_text(name), "the legend names {name}");
+    }
+    assert!(picture.has_text("Open motion through 3 key poses"));
+    for axis in ["x", "y", "z"] {
+        assert!(
+            picture.texts.iter().any(|t| t == axis),
+            "axis {axis} is named"
+        );
+    }
+
+    let energy = result.energy;
+    assert_relative(picture.caption_value("E1"), energy.e1, "E1");
+    assert_relative(picture.caption_value("E2"), energy.e2, "E2");
+    assert_relative(picture.caption_value("fit"), energy.fit, "fit");
+    assert!(picture.has_text("objective (E2 + 0.05 E1 + fit) = "));
+    let objective_text = picture
+        .texts
+        .iter()
+        .find(|t| t.contains("objective"))
+        .expect("objective");
+    let objective: f64 = objective_text
+        .split("fit) = ")
+        .nth(1)
+        .and_then(|rest| rest.split(',').next())
+        .and_then(|n| n.parse().ok())
+        .expect("the objective's value");
+    assert_relative(objective, energy.objective, "objective");
+}
+
+#[test]
+fn a_closed_motion_uses_the_periodic_spline_and_the_jobs_plot_point() {
+    let (job, result) = solve(&closed_job());
+    assert_eq!(job.plot_point(), 3);
+    let picture = Picture::parse(&plot::svg(&job, &result).expect("a picture"));
+    let keys = 5;
+    assert_eq!(picture.lines(colors::KEY_POSE).len(), keys + 1);
+    // The closing interval from the last key back to the first has its poses too.
+    let between = PlotOptions::default().poses_between_keys * keys;
+    assert_eq!(picture.lines(colors::BETWEEN_POSE).len(), between + 1);
+    assert!(picture.has_text("periodic cubic spline through point 3's key positions"));
+    assert!(picture.has_text("path of feature point 3"));
+    assert!(picture.has_text("Closed motion through 5 key poses"));
+    assert_relative(picture.caption_value("E2"), result.energy.e2, "E2");
+    assert!(
+        !picture.has_text("fit"),
+        "no fit term without approximated keys"
+    );
+}
+
+#[test]
+fn options_choose_the_point_and_the_poses_between_keys() {
+    let (job, result) = solve(&open_job());
+    let options = PlotOptions {
+        feature_point: 2,
+        poses_between_keys: 5,
+        ..PlotOptions::default()
+    };
+    let picture = Picture::parse(&plot::svg_with(&job, &result, &options).expect("a picture"));
+    assert_eq!(picture.lines(colors::BETWEEN_POSE).len(), 5 * 2 + 1);
+    assert!(picture.has_text("path of feature point 2"));
+
+    let missing = PlotOptions {
+        feature_point: 4,
+        ..PlotOptions::default()
+    };
+    let problem = plot::svg_with(&job, &result, &missing).expect_err("no point 4");
+    assert_eq!(problem.status, 422);
+    assert_eq!(problem.errors[0].pointer, "/output/plot_point");
+}
+
+#[test]
+fn sparse_samples_give_only_the_poses_there_are() {
+    let mut job = open_job();
+    // Interval (0, 1) holds one sample, (1, 2.5) none.
+    job["samples"] = json!({"times": [2.5, 0.5, 0.0, 0.5, 1.0]});
+    let (job, result) = solve(&job);
+    let picture = Picture::parse(&plot::svg(&job, &result).expect("a picture"));
+    assert_eq!(picture.lines(colors::BETWEEN_POSE).len(), 1 + 1);
+    // Sorted, each time once: 0, 0.5, 1, 2.5.
+    assert_eq!(picture.lines(colors::FEATURE_PATH)[0], 4);
+
+    let mut none = open_job();
+    none["samples"] = json!({"times": []});
+    let (job, result) = solve(&none);
+    let picture = Picture::parse(&plot::svg(&job, &result).expect("a picture"));
+    assert!(
+        picture.lines(colors::FEATURE_PATH).is_empty(),
+        "no path without samples"
+    );
+    assert_eq!(picture.lines(colors::KEY_POSE).len(), 3 + 1);
+}
+
+#[test]
+fn a_job_refuses_a_plot_point_its_body_does_not_have() {
+    let mut job = open_job();
+    job["output"] = json!({"plot_point": 4});
+    let problem = parse_job(job.to_string().as_bytes(), &Limits::default()).expect_err("refused");
+    assert_eq!(problem.errors.len(), 1);
+    assert_eq!(problem.errors[0].pointer, "/output/plot_point");
+    // A mass distribution has six equivalent points.
+    let mut moments = open_job();
+    moments["body"] = json!({"mass": 2, "barycenter": [0, 0, 0], "second_moment": [[1, 0, 0], [0, 1, 0], [0, 0, 0]]});
+    moments["output"] = json!({"plot_point": 5});
+    assert!(parse_job(moments.to_string().as_bytes(), &Limits::default()).is_ok());
+    moments["output"] = json!({"plot_point": 6});
+    assert!(parse_job(moments.to_string().as_bytes(), &Limits::default()).is_err());
+}
+
+#[test]
+fn extreme_scales_still_draw_well_formed_pictures_with_their_own_numbers() {
+    for scale in [1e-30, 1e30] {
+        let mut job = open_job();
+        let scaled = |v: &Value| -> Value {
+            json!(
+                v.as_array()
+                    .expect("a vector")
+                    .iter()
+                    .map(|c| c.as_f64().expect("number") * scale)
+                    .collect::<Vec<_>>()
+            )
+        };
+        job["body"]["points"] = json!(
+            job["body"]["points"]
+                .as_array()
+                .expect("points")
+                .iter()
+                .map(scaled)
+                .collect::<Vec<_>>()
+        );
+        for key in job["keys"].as_array_mut().expect("keys") {
+            key["translation"] = scaled(&key["translation"]);
+        }
+        let (job, result) = solve(&job);
+        let svg = plot::svg(&job, &result).expect("a picture");
+        assert!(
+            !svg.contains("NaN") && !svg.contains("inf"),
+            "scale {scale}"
+        );
+        let picture = Picture::parse(&svg);
+        assert_eq!(picture.lines(colors::KEY_POSE).len(), 4, "scale {scale}");
+        assert!(
+            picture
+                .texts
+                .iter()
+                .any(|t| t.contains("e-") || t.contains("e3")),
+            "scale {scale}: tick labels in world units: {:?}",
+            picture.texts
+        );
+    }
+}
+
+#[test]
+fn caption_numbers_have_five_significant_digits() {
+    assert_eq!(plot::number(12.637_21), "12.637");
+    assert_eq!(plot::number(661.492_93), "661.49");
+    assert_eq!(plot::number(2.0), "2");
+    assert_eq!(plot::number(0.05), "0.05");
+    assert_eq!(plot::number(1.234_567e-7), "1.2346e-7");
+    assert_eq!(plot::number(0.0), "0");
+}
