@@ -15,7 +15,8 @@ target_dir=${CARGO_TARGET_DIR:-target}
 validator_dir=${GLTF_VALIDATOR_DIR:-$target_dir/gltf-validator}
 export GLTF_VALIDATOR_DIR=$validator_dir
 
-installed=$(node -p "require('./$validator_dir/node_modules/gltf-validator/package.json').version" 2>/dev/null || true)
+installed=$(node -p 'require(require("path").resolve(process.argv[1])).version' \
+    "$validator_dir/node_modules/gltf-validator/package.json" 2>/dev/null || true)
 if [ "$installed" != "$validator_version" ]; then
     mkdir -p "$validator_dir"
     npm install --prefix "$validator_dir" --no-audit --no-fund --loglevel=error \
@@ -47,7 +48,10 @@ for job in "${jobs[@]}"; do
         const job = JSON.parse(fs.readFileSync(process.argv[1], "utf8"));
         job.output = { ...(job.output ?? {}), format: "gltf" };
         process.stdout.write(JSON.stringify(job));
-    ' "$job" | "$binary" solve - > "$gltf"
+    ' "$job" | "$binary" solve - > "$gltf" || {
+        echo "validate-gltf: $job did not export (the problem is above)" >&2
+        exit 1
+    }
     exports+=("$gltf")
 done
 

@@ -328,3 +328,28 @@ fn caption_numbers_have_five_significant_digits() {
     assert_eq!(plot::number(1.234_567e-7), "1.2346e-7");
     assert_eq!(plot::number(0.0), "0");
 }
+
+#[test]
+fn hundreds_of_keys_draw_every_nth_body_and_a_bounded_spline() {
+    let keys: Vec<Value> = (0..450)
+        .map(|i| {
+            let t = f64::from(i) * 0.1;
+            json!({"time": t, "rotation": {"axis": [0, 0, 1], "angle": t.sin()}, "translation": [t.cos(), t.sin(), 0.1 * t]})
+        })
+        .collect();
+    let job = json!({
+        "body": {"points": [[1, 0, 0], [0, 1, 0], [0, 0, 0]]},
+        "keys": keys,
+        "discretization": {"steps_per_interval": 2},
+        "samples": {"count": 1000}
+    });
+    let (job, result) = solve(&job);
+    let picture = Picture::parse(&plot::svg(&job, &result).expect("a picture"));
+    // 450 keys, at most 200 drawn: every 3rd.
+    assert_eq!(picture.lines(colors::KEY_POSE).len(), 150 + 1);
+    assert!(picture.lines(colors::BETWEEN_POSE).is_empty());
+    assert_eq!(picture.circles(colors::FEATURE_PATH), 150 + 1);
+    let spline = picture.lines(colors::SPLINE);
+    assert!(spline[0] <= 20_000 + 1 && spline[0] > 449, "{}", spline[0]);
+    assert!(picture.has_text("the body at one key pose in 3"));
+}

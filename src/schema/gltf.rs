@@ -217,7 +217,7 @@ pub enum Interpolation {
 pub struct Accessor {
     pub name: String,
     pub buffer_view: usize,
-    /// Always [`FLOAT`] (5126) here.
+    /// Always 5126 (FLOAT) here.
     pub component_type: u32,
     pub count: usize,
     #[serde(rename = "type")]

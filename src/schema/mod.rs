@@ -17,6 +17,12 @@
 //! The one entry point for a whole run is [`solve_document`]; [`parse_job`]
 //! and [`ValidJob::run`] are its two halves, for callers that need to report
 //! progress or cancel in between.
+//!
+//! A solved job (the [`ValidJob`] and the [`MotionResult`] its run gave) is
+//! answered in one of its output formats by [`write_result`]: the result
+//! document, or a glTF 2.0 animation ([`gltf::document`]); [`plot::svg`]
+//! draws it. [`solve_job`] runs a job document and keeps both halves, for
+//! callers that want more than one answer from one run.
 
 pub mod gltf;
 mod job;

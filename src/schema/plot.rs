@@ -54,8 +54,13 @@ fn px(pixels: u32) -> u32 {
     pixels * SUPERSAMPLE
 }
 
-/// The spline is drawn through this many points per key interval.
+/// The spline is drawn through this many points per key interval, and
+/// through at most `MAX_SPLINE_POINTS` (but at least its knots) in all.
 const SPLINE_POINTS_PER_INTERVAL: usize = 48;
+const MAX_SPLINE_POINTS: usize = 20_000;
+
+/// The most key poses drawn; a job with more has every n-th drawn.
+const MAX_DRAWN_KEYS: usize = 200;
 
 /// What to draw, beyond what the job and its result say.
 #[derive(Clone, Debug, PartialEq)]
@@ -65,7 +70,7 @@ pub struct PlotOptions {
     /// How many sample poses to draw in each key interval (fewer where the
     /// interval has fewer samples inside it).
     pub poses_between_keys: usize,
-    /// Picture size in pixels.
+    /// Picture size in pixels, each within 200..=8000.
     pub width: u32,
     pub height: u32,
 }
@@ -137,13 +142,15 @@ pub fn svg_with(
 /// Everything drawn, in world coordinates.
 struct Scene {
     feature_point: usize,
-    /// The body's wireframe at each key pose.
+    /// The body's wireframe at each key pose drawn.
     key_bodies: Vec<Vec<Vector3<f64>>>,
+    /// Every how many keys a key pose is drawn (1: all).
+    key_stride: usize,
     /// The body's wireframe at the poses between keys.
     between_bodies: Vec<Vec<Vector3<f64>>>,
     barycenter_path: Vec<Vector3<f64>>,
     feature_path: Vec<Vector3<f64>>,
-    /// The feature point at each key.
+    /// The feature point at each key drawn.
     key_positions: Vec<Vector3<f64>>,
     spline: Vec<Vector3<f64>>,
     closed: bool,
@@ -200,13 +207,20 @@ impl Scene {
         if let (Some(period), Some(first), Some(last)) = (period, keys.first(), keys.last()) {
             intervals.push((last.time, first.time + period));
         }
-        let between_bodies = intervals
-            .iter()
-            .flat_map(|&(start, end)| {
-                poses_between(&samples, start, end, options.poses_between_keys)
-            })
-            .map(|pose| wireframe(&pose))
-            .collect();
+        // Beyond a few hundred keys the bodies would hide each other and make
+        // the picture huge: then every stride-th key's body, none between.
+        let key_stride = keys.len().div_ceil(MAX_DRAWN_KEYS).max(1);
+        let between_bodies = if key_stride == 1 {
+            intervals
+                .iter()
+                .flat_map(|&(start, end)| {
+                    poses_between(&samples, start, end, options.poses_between_keys)
+                })
+                .map(|pose| wireframe(&pose))
+                .collect()
+        } else {
+            Vec::new()
+        };
 
         let key_times: Vec<f64> = keys.iter().map(|k| k.time).collect();
         let key_positions: Vec<Vector3<f64>> =
@@ -218,12 +232,13 @@ impl Scene {
         .map_err(|error| {
             ProblemDetails::internal(format!("no spline through the key positions: {error}"))
         })?;
+        let per_interval =
+            (MAX_SPLINE_POINTS / intervals.len().max(1)).clamp(1, SPLINE_POINTS_PER_INTERVAL);
         let spline_points = intervals
             .iter()
             .flat_map(|&(start, end)| {
-                (0..SPLINE_POINTS_PER_INTERVAL).map(move |i| {
-                    start + (end - start) * (i as f64 / SPLINE_POINTS_PER_INTERVAL as f64)
-                })
+                (0..per_interval)
+                    .map(move |i| start + (end - start) * (i as f64 / per_interval as f64))
             })
             .chain(intervals.last().map(|&(_, end)| end))
             .map(|t| spline.value(t))
@@ -231,11 +246,16 @@ impl Scene {
 
         Ok(Scene {
             feature_point: options.feature_point,
-            key_bodies: keys.iter().map(|k| wireframe(&k.pose)).collect(),
+            key_bodies: keys
+                .iter()
+                .step_by(key_stride)
+                .map(|k| wireframe(&k.pose))
+                .collect(),
+            key_stride,
             between_bodies,
             barycenter_path: samples.iter().map(|(_, p)| p.apply(&barycenter)).collect(),
             feature_path: samples.iter().map(|(_, p)| p.apply(&feature)).collect(),
-            key_positions,
+            key_positions: key_positions.into_iter().step_by(key_stride).collect(),
             spline: spline_points,
             closed: period.is_some(),
         })
@@ -256,20 +276,21 @@ impl Scene {
 }
 
 /// Up to `count` sample poses strictly inside `(start, end)`, those nearest
-/// to the times that divide the interval evenly.
+/// to the times that divide the interval evenly; `samples` sorted by time.
 fn poses_between(samples: &[(f64, Pose)], start: f64, end: f64, count: usize) -> Vec<Pose> {
-    let inside: Vec<&(f64, Pose)> = samples
-        .iter()
-        .filter(|(t, _)| *t > start && *t < end)
-        .collect();
+    let first = samples.partition_point(|(t, _)| *t <= start);
+    let last = samples.partition_point(|(t, _)| *t < end);
+    let inside = &samples[first..last.max(first)];
+    let count = count.min(inside.len());
     let mut chosen: Vec<usize> = (1..=count)
-        .filter_map(|j| {
+        .map(|j| {
             let target = start + (end - start) * (j as f64 / (count + 1) as f64);
-            (0..inside.len()).min_by(|&a, &b| {
-                (inside[a].0 - target)
-                    .abs()
-                    .total_cmp(&(inside[b].0 - target).abs())
-            })
+            let after = inside.partition_point(|(t, _)| *t < target);
+            match (after.checked_sub(1), inside.get(after)) {
+                (Some(before), Some((t, _))) if target - inside[before].0 <= t - target => before,
+                (Some(before), None) => before,
+                _ => after,
+            }
         })
         .collect();
     chosen.dedup();
@@ -401,11 +422,20 @@ fn draw(
     if energy.fit > 0.0 {
         caption.push_str(&format!(", fit = {}", number(energy.fit)));
     }
-    let footer = format!(
-        "{} motion through {} key poses; the body at each key (dark) and between keys (light)",
-        if scene.closed { "Closed" } else { "Open" },
-        problem.keys.len(),
-    );
+    let footer = if scene.key_stride == 1 {
+        format!(
+            "{} motion through {} key poses; the body at each key (dark) and between keys (light)",
+            if scene.closed { "Closed" } else { "Open" },
+            problem.keys.len(),
+        )
+    } else {
+        format!(
+            "{} motion through {} key poses; the body at one key pose in {}",
+            if scene.closed { "Closed" } else { "Open" },
+            problem.keys.len(),
+            scene.key_stride,
+        )
+    };
 
     let (x, y, z) = (view.ranges[0], view.ranges[1], view.ranges[2]);
     let mut chart = ChartBuilder::on(root)
@@ -433,7 +463,7 @@ fn draw(
         .z_formatter(&z_labels)
         .draw()?;
 
-    // Axis names at the far end of each axis.
+    // Axis names beside the middle of each axis, outside the box.
     let name_style = TextStyle::from(("sans-serif", px(16)).into_font()).color(&BLACK);
     let middle = |r: (f64, f64)| r.0 / 2.0 + r.1 / 2.0;
     let outside = |r: (f64, f64), by: f64| r.1 + (r.1 - r.0) * by;
