@@ -268,13 +268,21 @@ fn the_body_node_rests_at_the_first_frame_and_its_mesh_marks_the_feature_points(
     assert_eq!(json["asset"]["version"], "2.0");
     let scene = &json["scenes"][json["scene"].as_u64().expect("a default scene") as usize];
     let body_node = document.body_node();
+    let roots = scene["nodes"].as_array().expect("scene nodes");
+    assert_eq!(roots.len(), 1, "one root");
+    let root = &json["nodes"][roots[0].as_u64().expect("a node") as usize];
+    assert_eq!(root["name"], gltf::WORLD_NODE);
     assert!(
-        scene["nodes"]
+        root["children"]
             .as_array()
-            .expect("scene nodes")
+            .expect("children")
             .contains(&json!(body_node)),
-        "the body is in the scene"
+        "the body is in the scene, in the job's frame"
     );
+    // -90 degrees about x: the job's z is glTF's y (up).
+    let half = std::f64::consts::FRAC_1_SQRT_2;
+    assert_eq!(root["rotation"], json!([-half, 0.0, 0.0, half]));
+    assert!(root.get("translation").is_none());
     let node = &json["nodes"][body_node as usize];
     let first = &result.samples[0];
     assert_eq!(node["translation"], json!(first.translation));

@@ -6,12 +6,15 @@
 //! the barycenter to each) and which carries one animation, `motion`, with a
 //! `translation` and a `rotation` channel sampled at the result's sample
 //! times with LINEAR interpolation. A second, static node draws the
-//! barycenter path in world coordinates. Everything lives in one buffer,
-//! embedded as a base64 `data:` URI.
+//! barycenter path in world coordinates. Both are children of a root node,
+//! [`WORLD_NODE`], that turns the job's frame, whose `z` axis is taken as up
+//! (as the pictures take it), into glTF's, whose `y` axis is up. Everything
+//! lives in one buffer, embedded as a base64 `data:` URI.
 //!
 //! Conventions, as glTF needs them and as the [schema](super) defines them:
-//! - The node's transform is the sample's pose: a body point `x0` is drawn at
-//!   `R x0 + translation`, exactly as in the result.
+//! - The body node's transform is the sample's pose: a body point `x0` is
+//!   drawn at `R x0 + translation` in the job's frame (the root node's local
+//!   frame), exactly as in the result.
 //! - Rotations are glTF's `[x, y, z, w]` quaternions (the result's
 //!   `{w, x, y, z}` reordered); consecutive ones lie in the same hemisphere so
 //!   that LINEAR (spherical) interpolation takes the short way.
@@ -33,6 +36,10 @@ use super::{EnergyOut, FieldError, MotionResult, ProblemDetails, ValidJob};
 
 /// The media type of a glTF 2.0 JSON document.
 pub const MEDIA_TYPE: &str = "model/gltf+json";
+
+/// The name of the root node that turns the job's z-up frame into glTF's
+/// y-up one.
+pub const WORLD_NODE: &str = "job frame (z up)";
 
 /// The size of a feature point's marker, as a fraction of the body's radius
 /// (the largest distance of a feature point from the barycenter).
@@ -89,7 +96,10 @@ pub struct Scene {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Node {
     pub name: String,
-    pub mesh: usize,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mesh: Option<usize>,
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub children: Vec<usize>,
     /// The rest pose: for the body, its pose at the first sample.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub translation: Option<[f64; 3]>,
@@ -376,7 +386,8 @@ pub fn document(job: &ValidJob, result: &MotionResult) -> Result<Gltf, ProblemDe
     ];
     let mut nodes = vec![Node {
         name: "body".into(),
-        mesh: 0,
+        mesh: Some(0),
+        children: Vec::new(),
         translation: Some(array(&first.translation)),
         rotation: Some({
             let v = first.rotation.vector();
@@ -405,11 +416,29 @@ pub fn document(job: &ValidJob, result: &MotionResult) -> Result<Gltf, ProblemDe
         materials.push(material("barycenter path", [0.05, 0.3, 0.8, 1.0]));
         nodes.push(Node {
             name: "barycenter path".into(),
-            mesh: 1,
+            mesh: Some(1),
+            children: Vec::new(),
             translation: None,
             rotation: None,
         });
     }
+
+    // glTF's +Y is up; the job's (and the pictures') +Z is. The parent node
+    // turns the job's frame to glTF's (x, y, z -> x, z, -y), so that tools
+    // show the job's z up while the body's own channels stay the job's poses.
+    let world = nodes.len();
+    nodes.push(Node {
+        name: WORLD_NODE.into(),
+        mesh: None,
+        children: (0..world).collect(),
+        translation: None,
+        rotation: Some([
+            -std::f64::consts::FRAC_1_SQRT_2,
+            0.0,
+            0.0,
+            std::f64::consts::FRAC_1_SQRT_2,
+        ]),
+    });
 
     let animation = Animation {
         name: "motion".into(),
@@ -461,7 +490,7 @@ pub fn document(job: &ValidJob, result: &MotionResult) -> Result<Gltf, ProblemDe
         scene: 0,
         scenes: vec![Scene {
             name: "motion".into(),
-            nodes: (0..nodes.len()).collect(),
+            nodes: vec![world],
         }],
         nodes,
         meshes,
