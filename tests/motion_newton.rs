@@ -247,7 +247,7 @@ fn approximation_weights_interpolate_as_they_grow_and_smooth_as_they_shrink() {
 fn sweep_case(rng: &mut Rng) -> (String, Problem) {
     let seed = rng.next_u64();
     let key_count = 2 + (rng.next_u64() % 4) as usize;
-    let closed = rng.next_u64() % 2 == 0;
+    let closed = rng.next_u64().is_multiple_of(2);
     let a = 0.1 * 100f64.powf(0.5 * (rng.uniform() + 1.0));
     let b = 0.01 * 1000f64.powf(0.5 * (rng.uniform() + 1.0));
     let energy = match rng.next_u64() % 3 {
@@ -256,7 +256,11 @@ fn sweep_case(rng: &mut Rng) -> (String, Problem) {
         _ => EnergyWeights { e2: a, e1: b },
     };
     let weights: Vec<Option<f64>> = (0..5)
-        .map(|_| (rng.next_u64() % 3 == 0).then(|| 10f64.powf(-1.0 + 2.5 * (rng.uniform() + 1.0))))
+        .map(|_| {
+            rng.next_u64()
+                .is_multiple_of(3)
+                .then(|| 10f64.powf(-1.0 + 2.5 * (rng.uniform() + 1.0)))
+        })
         .collect();
     let steps = 6 + (rng.next_u64() % 19) as usize;
     let (_, problem) = random_problem(seed, key_count, closed, energy, &weights, steps);
