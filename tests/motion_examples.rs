@@ -259,3 +259,18 @@ fn approximation_smooths_noisy_keys() {
             .any(|(p, k)| distance_squared(&points, p, &k.pose) > 1e-4)
     );
 }
+
+#[test]
+#[ignore = "src/motion/newton.rs energies(): the fit term is a `.sum()` over the approximated \
+            keys, and Rust's f64 `Sum` of no terms is -0.0, so a job without approximated keys \
+            reports \"fit\": -0.0 (and the result document prints -0.0)"]
+fn interpolation_reports_a_fit_of_plus_zero() {
+    let (_, problem) = read("fig1-e2");
+    assert!(problem.keys.iter().all(|k| k.weight.is_none()));
+    let fit = solved(&problem).energies.fit;
+    assert!(fit == 0.0 && fit.is_sign_positive(), "fit = {fit:?}");
+    let path = format!("{}/examples/fig1-e2.json", env!("CARGO_MANIFEST_DIR"));
+    let text = solve_document(&std::fs::read(path).unwrap(), &Limits::default()).unwrap();
+    let result: Value = serde_json::from_str(&text).unwrap();
+    assert_eq!(result["energy"]["fit"].to_string(), "0.0");
+}

@@ -578,9 +578,11 @@ fn open_e2_energies_converge_at_o_h_squared_with_their_end_cells() {
 }
 
 #[test]
-#[ignore = "the issue's discrete E2 of an open motion omits the end half-cells; the rotations' \
-            second derivative does not vanish at free ends (seed Theorem 2), so the energy and \
-            the node rotations converge at O(h) only (ratios 3.1, 2.8, 2.5, 2.3 -> 2)"]
+#[ignore = "spec (issue 2's discrete E2, as src/motion/energy.rs implements it): for an open \
+            motion the sum over interior nodes omits the half-cells at both ends, and there the \
+            rotations' second derivative does not vanish (seed Theorem 2: it is only normal to \
+            M^6), so E2 and the node rotations converge at O(h) only: energy-difference ratios \
+            3.09, 2.80, 2.51 and rotation-change ratios 2.07, 2.05, 2.02 under halving"]
 fn open_e2_motion_refines_at_second_order() {
     let (_, solutions) = refinements(51, E2, false);
     let e2: Vec<f64> = solutions.iter().map(|s| s.energies.e2).collect();
