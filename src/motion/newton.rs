@@ -406,7 +406,27 @@ impl<'p> Setup<'p> {
 }
 
 /// The rotation closest to `a` in the Frobenius sense, `argmax_R tr(R^T a)`.
+///
+/// Newton's iteration for the polar factor, `X <- (X + X^-T) / 2`, converges
+/// quadratically from a matrix with positive determinant and costs a few 3x3
+/// inverses; a singular or reflecting `a` (possible with a planar body, whose
+/// `J` has rank 2) takes the SVD with the determinant fixed.
 fn polar_rotation(a: &Matrix3<f64>) -> Matrix3<f64> {
+    let scale = a.norm();
+    if scale > 0.0 && a.determinant() > 1e-6 * scale.powi(3) {
+        let mut x = a / scale;
+        for _ in 0..30 {
+            let Some(inverse) = x.try_inverse() else {
+                break;
+            };
+            let next = (x + inverse.transpose()) * 0.5;
+            let change = (next - x).norm();
+            x = next;
+            if change < 1e-15 {
+                return x;
+            }
+        }
+    }
     let svd = a.svd(true, true);
     match (svd.u, svd.v_t) {
         (Some(u), Some(v_t)) => {
@@ -771,6 +791,23 @@ mod tests {
             .map(|(q, w)| q * UnitQuaternion::from_scaled_axis(*w))
             .collect();
         setup.objective(&matrices(&moved))
+    }
+
+    #[test]
+    fn polar_rotation_is_the_closest_rotation() {
+        let mut rng = Stream(9);
+        for _ in 0..20 {
+            let r = UnitQuaternion::from_scaled_axis(rng.vector(3.0))
+                .to_rotation_matrix()
+                .into_inner();
+            let s = Matrix3::from_fn(|i, j| if i == j { 1.5 + rng.next() } else { 0.0 });
+            let planar = Matrix3::from_diagonal(&Vector3::new(2.0, 0.5, 0.0));
+            for stretch in [s, planar] {
+                // a = R S with S symmetric positive semidefinite: the polar factor is R.
+                let p = polar_rotation(&(r * stretch));
+                assert!((p - r).norm() < 1e-12, "{p} vs {r}");
+            }
+        }
     }
 
     #[test]
