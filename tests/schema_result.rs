@@ -11,23 +11,8 @@ use motion_design::schema::{
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde_json::{Value, json};
 
-fn example() -> Value {
-    json!({
-        "body": {"points": [[0.6, 0, 0], [-0.6, 0, 0], [0, 0.25, 0], [0, 0, 0.9]], "weights": [1, 1, 1, 2]},
-        "keys": [
-            {"time": 0.0, "rotation": {"w": 1, "x": 0, "y": 0, "z": 0}, "translation": [0, 0, 0]},
-            {"time": 1.0, "rotation": {"matrix": [[0, -1, 0], [1, 0, 0], [0, 0, 1]]}, "translation": [1, 0, 0]},
-            {"time": 2.5, "rotation": {"axis": [0, 0, 1], "angle": 1.2}, "translation": [2, 1, 0], "weight": 50}
-        ],
-        "energy": {"e2": 1.0, "e1": 0.05},
-        "closed": false,
-        "period": null,
-        "discretization": {"steps_per_interval": 32},
-        "samples": {"count": 101},
-        "solver": {"tolerance": 1e-10, "max_iterations": 100, "time_limit_ms": 30000},
-        "output": {"nodes": false, "feature_paths": false}
-    })
-}
+mod common;
+use common::example;
 
 fn set(mut job: Value, pointer: &str, value: Value) -> Value {
     *job.pointer_mut(pointer)
