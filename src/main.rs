@@ -26,6 +26,10 @@ struct Cli {
 enum Command {
     /// Solve one job: read its JSON, print only the result JSON to stdout.
     Solve(SolveArgs),
+    /// Serve jobs over HTTP/JSON.
+    Serve(motion_design::service::Config),
+    /// Exit 0 when the server answers on /healthz.
+    Healthcheck(motion_design::service::HealthcheckArgs),
 }
 
 #[derive(Debug, Args)]
@@ -58,6 +62,11 @@ fn main() -> ExitCode {
             init_tracing("warn");
             solve(&args)
         }
+        Command::Serve(config) => {
+            motion_design::service::init_tracing(config.log_format);
+            motion_design::service::run(config)
+        }
+        Command::Healthcheck(args) => motion_design::service::healthcheck(&args),
     }
 }
 

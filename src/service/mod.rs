@@ -1,1 +1,71 @@
-//! The HTTP service.
+//! The HTTP service: motion-design jobs over HTTP/JSON on a bounded solver pool.
+//!
+//! The job and result documents are the schema's ([`crate::schema`]), so a job
+//! that works with `motion-design solve` works here and the other way round.
+//! The contract is `api/openapi.yaml`, served at `GET /v1/openapi.yaml`.
+//!
+//! # Endpoints
+//! - `POST /v1/motions`: solve through the pool, 200 with the result; a client
+//!   that disconnects cancels its job.
+//! - `POST /v1/jobs`: 202, `Location: /v1/jobs/{id}`; `GET /v1/jobs/{id}` polls
+//!   (queued, running with progress, succeeded with the result, failed,
+//!   cancelled); `DELETE /v1/jobs/{id}` cancels.
+//! - `GET /healthz`, `GET /readyz` (503 while draining), `GET /metrics`.
+//!
+//! # Layout
+//! - [`config`]: `serve` and `healthcheck` flags, each with an environment variable.
+//! - [`routes`]: the router factory [`app`] and the handlers.
+//! - [`extract`]: extractors whose rejections are problem documents.
+//! - [`error`]: [`ApiError`], the one error type, as `application/problem+json`.
+//! - [`pool`]: the solver threads and their bounded queue.
+//! - [`runner`]: one job on a solver thread (time cap, serialization, log line).
+//! - [`jobs`]: the asynchronous jobs and their retention.
+//! - [`metrics`]: the Prometheus names and the HTTP middleware.
+//! - [`shutdown`]: serving, signals and the drain.
+//! - [`telemetry`], [`healthcheck`]: logging and the container probe.
+
+pub mod config;
+pub mod error;
+pub mod extract;
+pub mod healthcheck;
+pub mod jobs;
+pub mod metrics;
+pub mod pool;
+pub mod routes;
+pub mod runner;
+pub mod shutdown;
+pub mod state;
+pub mod telemetry;
+
+use std::process::ExitCode;
+
+pub use config::{Config, HealthcheckArgs, LogFormat};
+pub use error::ApiError;
+pub use healthcheck::healthcheck;
+pub use routes::{OPENAPI_YAML, app};
+pub use shutdown::{ServeError, serve, serve_on};
+pub use state::AppState;
+pub use telemetry::init_tracing;
+
+/// `motion-design serve`: runs the server on its own runtime until SIGTERM
+/// or Ctrl-C and the drain are over. Exit 0 after a clean shutdown.
+pub fn run(config: Config) -> ExitCode {
+    let runtime = match tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .thread_name("http")
+        .build()
+    {
+        Ok(runtime) => runtime,
+        Err(error) => {
+            tracing::error!(%error, "cannot start the async runtime");
+            return ExitCode::FAILURE;
+        }
+    };
+    match runtime.block_on(serve(config)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(error) => {
+            tracing::error!(%error, "server failed");
+            ExitCode::FAILURE
+        }
+    }
+}

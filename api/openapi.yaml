@@ -1,0 +1,651 @@
+openapi: 3.1.0
+info:
+  title: motion-design
+  version: 0.1.0
+  summary: Smooth, energy-minimizing rigid-body motions through key poses.
+  description: |
+    A rigid body with feature points moves through key poses at given times;
+    the service computes the motion that minimizes `e2 * E2 + e1 * E1` (seed,
+    "Variational motion design") by a Riemannian Newton method and samples it.
+
+    The job and result documents are exactly those of `motion-design solve`.
+
+    Conventions:
+    - A pose maps a body point `x0` to `R x0 + translation`.
+    - Quaternions are `{"w", "x", "y", "z"}` with named fields; a norm off by
+      more than 1e-6 is an error, never silently normalized.
+    - `velocity` is the velocity of the body frame's origin; `angular_velocity`
+      is in the fixed (world) frame; both in the job's units of length and time.
+
+    Every error is `application/problem+json` (RFC 9457). A route that exists
+    but not with the method used answers 405 with an `Allow` header; an unknown
+    route answers 404. A 500 means a bug.
+  license:
+    name: MIT OR Apache-2.0
+servers:
+  - url: http://127.0.0.1:8080
+tags:
+  - name: motions
+    description: Solving jobs.
+  - name: operations
+    description: Health, readiness, metrics and this document.
+paths:
+  /v1/motions:
+    post:
+      tags: [motions]
+      operationId: solveMotion
+      summary: Solve a job now and answer with its result.
+      description: |
+        The job goes through the bounded solver pool like any other. If the
+        client disconnects, the job is cancelled. Its time limit is its own
+        `solver.time_limit_ms`, capped by the server's maximum.
+      requestBody:
+        $ref: '#/components/requestBodies/Job'
+      responses:
+        '200':
+          description: The solved motion.
+          headers:
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/MotionResult'
+        '400':
+          $ref: '#/components/responses/Malformed'
+        '413':
+          $ref: '#/components/responses/TooLarge'
+        '415':
+          $ref: '#/components/responses/UnsupportedMediaType'
+        '422':
+          $ref: '#/components/responses/InvalidJob'
+        '500':
+          $ref: '#/components/responses/Internal'
+        '503':
+          $ref: '#/components/responses/Unavailable'
+  /v1/jobs:
+    post:
+      tags: [motions]
+      operationId: submitJob
+      summary: Queue a job; poll it at the returned Location.
+      requestBody:
+        $ref: '#/components/requestBodies/Job'
+      responses:
+        '202':
+          description: The job is queued.
+          headers:
+            Location:
+              description: Where to poll the job, `/v1/jobs/{id}`.
+              schema:
+                type: string
+            x-request-id:
+              $ref: '#/components/headers/RequestId'
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Job'
+        '400':
+          $ref: '#/components/responses/Malformed'
+        '413':
+          $ref: '#/components/responses/TooLarge'
+        '415':
+          $ref: '#/components/responses/UnsupportedMediaType'
+        '422':
+          $ref: '#/components/responses/InvalidJob'
+        '503':
+          $ref: '#/components/responses/Unavailable'
+  /v1/jobs/{id}:
+    parameters:
+      - name: id
+        in: path
+        required: true
+        description: The job's id (a random UUID).
+        schema:
+          type: string
+    get:
+      tags: [motions]
+      operationId: getJob
+      summary: A job's status, progress while running, result when done.
+      responses:
+        '200':
+          description: The job.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Job'
+        '404':
+          $ref: '#/components/responses/JobNotFound'
+    delete:
+      tags: [motions]
+      operationId: cancelJob
+      summary: Cancel a queued or running job.
+      description: |
+        A queued job reads `cancelled` at once (200). A running job's solver
+        stops at its next iteration (202); the job then reads `cancelled`,
+        with the best motion found so far as its `result`. A job that had
+        already finished is left as it is (200).
+      responses:
+        '200':
+          description: The job, now cancelled or already finished.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Job'
+        '202':
+          description: The job is running; its solver has been asked to stop.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Job'
+        '404':
+          $ref: '#/components/responses/JobNotFound'
+  /healthz:
+    get:
+      tags: [operations]
+      operationId: healthz
+      summary: Liveness; the process answers.
+      responses:
+        '200':
+          description: Alive.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Health'
+  /readyz:
+    get:
+      tags: [operations]
+      operationId: readyz
+      summary: Readiness to take work; 503 once shutdown has begun.
+      responses:
+        '200':
+          description: Ready.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Readiness'
+        '503':
+          $ref: '#/components/responses/Unavailable'
+  /metrics:
+    get:
+      tags: [operations]
+      operationId: metrics
+      summary: Prometheus metrics (text exposition format).
+      description: |
+        `motion_design_jobs_submitted_total{mode}`,
+        `motion_design_jobs_rejected_total{reason}`,
+        `motion_design_jobs_finished_total{mode,outcome}`,
+        `motion_design_solve_seconds{outcome}` (histogram),
+        `motion_design_queue_depth`, `motion_design_jobs_running`,
+        `motion_design_workers`, `motion_design_queue_capacity`,
+        `motion_design_http_requests_total{method,route,status}`,
+        `motion_design_http_request_duration_seconds{method,route}` (histogram).
+      responses:
+        '200':
+          description: The metrics.
+          content:
+            text/plain:
+              schema:
+                type: string
+  /v1/openapi.yaml:
+    get:
+      tags: [operations]
+      operationId: openapi
+      summary: This document.
+      responses:
+        '200':
+          description: The OpenAPI description of the service.
+          content:
+            application/yaml:
+              schema:
+                type: string
+components:
+  headers:
+    RequestId:
+      description: The request's id; the client's own when it sent one, else generated.
+      schema:
+        type: string
+    RetryAfter:
+      description: Seconds after which a retry may succeed.
+      schema:
+        type: integer
+        minimum: 0
+  requestBodies:
+    Job:
+      required: true
+      description: A job document (the same as `motion-design solve` reads).
+      content:
+        application/json:
+          schema:
+            $ref: '#/components/schemas/JobDocument'
+          examples:
+            threeKeys:
+              summary: Three keys, the last one approximated.
+              value:
+                body:
+                  points: [[0.6, 0, 0], [-0.6, 0, 0], [0, 0.25, 0], [0, 0, 0.9]]
+                  weights: [1, 1, 1, 2]
+                keys:
+                  - time: 0.0
+                    rotation: {w: 1, x: 0, y: 0, z: 0}
+                    translation: [0, 0, 0]
+                  - time: 1.0
+                    rotation:
+                      matrix: [[0, -1, 0], [1, 0, 0], [0, 0, 1]]
+                    translation: [1, 0, 0]
+                  - time: 2.5
+                    rotation: {axis: [0, 0, 1], angle: 1.2}
+                    translation: [2, 1, 0]
+                    weight: 50
+                energy: {e2: 1.0, e1: 0.05}
+                closed: false
+                period: null
+                discretization: {steps_per_interval: 32}
+                samples: {count: 101}
+                solver: {tolerance: 1.0e-10, max_iterations: 100, time_limit_ms: 30000}
+                output: {nodes: false, feature_paths: false}
+  responses:
+    Malformed:
+      description: The body is not JSON, or not a job document (wrong shape, unknown field).
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    TooLarge:
+      description: The body is larger than the server's limit (default 8 MiB).
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    UnsupportedMediaType:
+      description: The body is not sent as `application/json`.
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    InvalidJob:
+      description: |
+        A well-formed but invalid job: `errors` lists every offending field
+        with a JSON pointer (e.g. `/keys/2/rotation`).
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    JobNotFound:
+      description: No such job, or it was forgotten after its retention time.
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    Unavailable:
+      description: The solver queue is full, or the server is shutting down.
+      headers:
+        Retry-After:
+          $ref: '#/components/headers/RetryAfter'
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    Internal:
+      description: A bug in the server (never caused by any input).
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+  schemas:
+    Vector3:
+      type: array
+      items:
+        type: number
+      minItems: 3
+      maxItems: 3
+    Matrix3:
+      description: Row-major 3x3 matrix.
+      type: array
+      items:
+        $ref: '#/components/schemas/Vector3'
+      minItems: 3
+      maxItems: 3
+    Quaternion:
+      description: A unit quaternion `w + x i + y j + z k`.
+      type: object
+      required: [w, x, y, z]
+      additionalProperties: false
+      properties:
+        w: {type: number}
+        x: {type: number}
+        y: {type: number}
+        z: {type: number}
+    Rotation:
+      description: |
+        A unit quaternion, a row-major rotation `matrix` (orthonormal with
+        determinant +1 to 1e-6), or `axis` + `angle` (radians).
+      oneOf:
+        - $ref: '#/components/schemas/Quaternion'
+        - type: object
+          required: [matrix]
+          additionalProperties: false
+          properties:
+            matrix:
+              $ref: '#/components/schemas/Matrix3'
+        - type: object
+          required: [axis, angle]
+          additionalProperties: false
+          properties:
+            axis:
+              $ref: '#/components/schemas/Vector3'
+            angle:
+              type: number
+    Body:
+      description: |
+        Feature points in body coordinates (optional positive weights,
+        default 1), or the mass distribution directly. A body whose second
+        moment has rank < 2 (points on one line) is refused.
+      oneOf:
+        - type: object
+          required: [points]
+          additionalProperties: false
+          properties:
+            points:
+              type: array
+              items:
+                $ref: '#/components/schemas/Vector3'
+            weights:
+              type: array
+              items:
+                type: number
+        - type: object
+          required: [mass, barycenter, second_moment]
+          additionalProperties: false
+          properties:
+            mass:
+              type: number
+            barycenter:
+              $ref: '#/components/schemas/Vector3'
+            second_moment:
+              description: "J = sum w (x - s)(x - s)^T: symmetric, positive semidefinite."
+              allOf:
+                - $ref: '#/components/schemas/Matrix3'
+    Key:
+      type: object
+      required: [time, rotation, translation]
+      additionalProperties: false
+      properties:
+        time:
+          type: number
+          description: Strictly increasing along `keys`.
+        rotation:
+          $ref: '#/components/schemas/Rotation'
+        translation:
+          $ref: '#/components/schemas/Vector3'
+        weight:
+          description: When given (> 0), the key is approximated with this weight instead of interpolated.
+          type: [number, 'null']
+    JobDocument:
+      description: A motion-design job. Unknown fields are rejected.
+      type: object
+      required: [body, keys]
+      additionalProperties: false
+      properties:
+        body:
+          $ref: '#/components/schemas/Body'
+        keys:
+          type: array
+          minItems: 2
+          items:
+            $ref: '#/components/schemas/Key'
+        energy:
+          description: "Weights of the objective e2 * E2 + e1 * E1: non-negative, not both zero. Default e2 = 1, e1 = 0."
+          type: object
+          additionalProperties: false
+          properties:
+            e2: {type: number}
+            e1: {type: number}
+        closed:
+          description: A cyclic motion that returns to the first key at `t_first + period`.
+          type: boolean
+        period:
+          description: Required when `closed`; longer than the keys' time span.
+          type: [number, 'null']
+        discretization:
+          oneOf:
+            - type: object
+              required: [steps_per_interval]
+              additionalProperties: false
+              properties:
+                steps_per_interval: {type: integer, minimum: 1}
+            - type: object
+              required: [max_step]
+              additionalProperties: false
+              properties:
+                max_step: {type: number}
+        samples:
+          oneOf:
+            - type: object
+              required: [count]
+              additionalProperties: false
+              properties:
+                count: {type: integer, minimum: 0}
+            - type: object
+              required: [rate]
+              additionalProperties: false
+              properties:
+                rate: {type: number}
+            - type: object
+              required: [times]
+              additionalProperties: false
+              properties:
+                times:
+                  type: array
+                  items: {type: number}
+        solver:
+          type: object
+          additionalProperties: false
+          properties:
+            tolerance: {type: number}
+            max_iterations: {type: integer, minimum: 0}
+            time_limit_ms:
+              description: Capped by the server's maximum.
+              type: [integer, 'null']
+              minimum: 0
+        output:
+          type: object
+          additionalProperties: false
+          properties:
+            nodes: {type: boolean}
+            feature_paths: {type: boolean}
+    Pose:
+      type: object
+      required: [time, rotation, translation]
+      properties:
+        time: {type: number}
+        rotation:
+          $ref: '#/components/schemas/Quaternion'
+        translation:
+          $ref: '#/components/schemas/Vector3'
+    Sample:
+      description: The motion at one sample time; consecutive quaternions share a hemisphere.
+      type: object
+      required: [time, rotation, translation, velocity, angular_velocity]
+      properties:
+        time: {type: number}
+        rotation:
+          $ref: '#/components/schemas/Quaternion'
+        translation:
+          $ref: '#/components/schemas/Vector3'
+        velocity:
+          $ref: '#/components/schemas/Vector3'
+        angular_velocity:
+          $ref: '#/components/schemas/Vector3'
+    ConvergenceReason:
+      type: string
+      enum: [tolerance, max_iterations, time_limit, cancelled]
+    MotionResult:
+      description: The solved motion (the same document `motion-design solve` writes).
+      type: object
+      required: [samples, energy, keys, convergence, discretization]
+      properties:
+        samples:
+          type: array
+          items:
+            $ref: '#/components/schemas/Sample'
+        energy:
+          type: object
+          required: [objective, e1, e2, e2_barycentric, e2_rotational, fit]
+          properties:
+            objective: {type: number}
+            e1: {type: number}
+            e2: {type: number}
+            e2_barycentric: {type: number}
+            e2_rotational: {type: number}
+            fit: {type: number}
+        keys:
+          type: array
+          items:
+            type: object
+            required: [time, deviation]
+            properties:
+              time: {type: number}
+              deviation:
+                description: RMS feature-point distance from the key.
+                type: number
+        convergence:
+          type: object
+          required: [converged, reason, iterations, gradient_norm, max_imbalance, constraint_violation, solve_ms, history]
+          properties:
+            converged: {type: boolean}
+            reason:
+              $ref: '#/components/schemas/ConvergenceReason'
+            iterations: {type: integer, minimum: 0}
+            gradient_norm: {type: number}
+            max_imbalance:
+              description: The largest moment of the discrete force system at a free node (seed, Theorems 1 and 3).
+              type: number
+            constraint_violation: {type: number}
+            solve_ms: {type: number}
+            history:
+              type: array
+              items:
+                type: object
+                required: [iteration, objective, gradient_norm, step]
+                properties:
+                  iteration: {type: integer, minimum: 0}
+                  objective: {type: number}
+                  gradient_norm: {type: number}
+                  step: {type: number}
+        discretization:
+          type: object
+          required: [nodes]
+          properties:
+            nodes: {type: integer, minimum: 0}
+        nodes:
+          description: Only when `output.nodes`; one period for a closed motion.
+          type: array
+          items:
+            $ref: '#/components/schemas/Pose'
+        feature_paths:
+          description: Only when `output.feature_paths`; one path per feature point, at the sample times.
+          type: array
+          items:
+            type: array
+            items:
+              $ref: '#/components/schemas/Vector3'
+    JobStatus:
+      type: string
+      enum: [queued, running, succeeded, failed, cancelled]
+    Progress:
+      description: The last iteration a running job reported.
+      type: object
+      required: [iteration, objective, gradient_norm]
+      additionalProperties: false
+      properties:
+        iteration: {type: integer, minimum: 0}
+        objective: {type: number}
+        gradient_norm: {type: number}
+    Job:
+      description: An asynchronous job.
+      type: object
+      required: [id, status, nodes, created_at]
+      additionalProperties: false
+      properties:
+        id:
+          type: string
+          format: uuid
+        status:
+          $ref: '#/components/schemas/JobStatus'
+        nodes:
+          description: Grid nodes of the job, a measure of its size.
+          type: integer
+          minimum: 0
+        created_at:
+          type: string
+          format: date-time
+        started_at:
+          type: string
+          format: date-time
+        finished_at:
+          type: string
+          format: date-time
+        progress:
+          description: Only while running.
+          allOf:
+            - $ref: '#/components/schemas/Progress'
+        result:
+          description: When succeeded; when cancelled mid-run, the best motion found so far.
+          allOf:
+            - $ref: '#/components/schemas/MotionResult'
+        error:
+          description: When failed.
+          allOf:
+            - $ref: '#/components/schemas/Problem'
+    FieldError:
+      type: object
+      required: [pointer, message]
+      additionalProperties: false
+      properties:
+        pointer:
+          description: RFC 6901 JSON pointer into the job, e.g. `/keys/2/rotation`.
+          type: string
+        message:
+          type: string
+    Problem:
+      description: An RFC 9457 problem document.
+      type: object
+      required: [type, title, status, detail]
+      additionalProperties: false
+      properties:
+        type:
+          type: string
+          format: uri
+        title:
+          type: string
+        status:
+          type: integer
+          minimum: 400
+          maximum: 599
+        detail:
+          type: string
+        errors:
+          description: For invalid jobs, every offending field.
+          type: array
+          items:
+            $ref: '#/components/schemas/FieldError'
+    Health:
+      type: object
+      required: [status]
+      additionalProperties: false
+      properties:
+        status:
+          type: string
+          enum: [ok]
+    Readiness:
+      type: object
+      required: [status, workers, queue_capacity, queued, running]
+      additionalProperties: false
+      properties:
+        status:
+          type: string
+          enum: [ready]
+        workers: {type: integer, minimum: 1}
+        queue_capacity: {type: integer, minimum: 0}
+        queued: {type: integer, minimum: 0}
+        running: {type: integer, minimum: 0}

@@ -1,0 +1,205 @@
+//! Server configuration: every flag of `motion-design serve` has an
+//! environment variable, and the defaults work with no configuration at all.
+
+use std::net::SocketAddr;
+use std::num::NonZeroUsize;
+use std::time::Duration;
+
+use crate::motion;
+use crate::schema::Limits;
+
+/// How log lines are written to stderr.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    /// One readable line per event.
+    #[default]
+    Human,
+    /// One JSON object per event, for log shippers.
+    Json,
+}
+
+/// Configuration of `motion-design serve`.
+///
+/// Durations are written the human way: `500ms`, `30s`, `15m`, `1h`.
+#[derive(Clone, Debug, PartialEq, clap::Args)]
+pub struct Config {
+    /// Address to listen on.
+    #[arg(long, env = "MOTION_DESIGN_LISTEN", default_value_t = Config::DEFAULT_LISTEN)]
+    pub listen: SocketAddr,
+
+    /// Number of solver worker threads [default: the number of available cores].
+    #[arg(long, env = "MOTION_DESIGN_WORKERS")]
+    pub workers: Option<NonZeroUsize>,
+
+    /// Jobs that may wait for a worker; beyond that a new job gets 503.
+    #[arg(long, env = "MOTION_DESIGN_QUEUE_CAPACITY", default_value_t = Config::DEFAULT_QUEUE_CAPACITY)]
+    pub queue_capacity: usize,
+
+    /// Largest accepted request body, in bytes.
+    #[arg(long, env = "MOTION_DESIGN_MAX_BODY_BYTES", default_value_t = Config::DEFAULT_MAX_BODY_BYTES)]
+    pub max_body_bytes: usize,
+
+    /// Server cap on a job's time limit (`solver.time_limit_ms` is lowered to it).
+    #[arg(long, env = "MOTION_DESIGN_MAX_TIME_LIMIT", default_value = "60s", value_parser = humantime::parse_duration)]
+    pub max_time_limit: Duration,
+
+    /// Largest number of grid nodes a job may ask for.
+    #[arg(long, env = "MOTION_DESIGN_MAX_NODES", default_value_t = motion::DEFAULT_MAX_NODES)]
+    pub max_nodes: usize,
+
+    /// Largest number of sample times a job may ask for.
+    #[arg(long, env = "MOTION_DESIGN_MAX_SAMPLES", default_value_t = Config::DEFAULT_MAX_SAMPLES)]
+    pub max_samples: usize,
+
+    /// How long a finished asynchronous job stays readable.
+    #[arg(long, env = "MOTION_DESIGN_JOB_RETENTION", default_value = "15m", value_parser = humantime::parse_duration)]
+    pub job_retention: Duration,
+
+    /// How many finished asynchronous jobs are kept at most (oldest forgotten first).
+    #[arg(long, env = "MOTION_DESIGN_MAX_FINISHED_JOBS", default_value_t = Config::DEFAULT_MAX_FINISHED_JOBS)]
+    pub max_finished_jobs: usize,
+
+    /// Budget for the serialized results of finished jobs, in bytes (oldest forgotten first).
+    #[arg(long, env = "MOTION_DESIGN_MAX_RETAINED_BYTES", default_value_t = Config::DEFAULT_MAX_RETAINED_BYTES)]
+    pub max_retained_bytes: usize,
+
+    /// On shutdown, how long queued and running jobs may take before they are cancelled.
+    #[arg(long, env = "MOTION_DESIGN_DRAIN_TIMEOUT", default_value = "30s", value_parser = humantime::parse_duration)]
+    pub drain_timeout: Duration,
+
+    /// `Retry-After` sent with a 503, in seconds.
+    #[arg(long, env = "MOTION_DESIGN_RETRY_AFTER_SECS", default_value_t = Config::DEFAULT_RETRY_AFTER_SECS)]
+    pub retry_after_secs: u64,
+
+    /// Log format; the level comes from `RUST_LOG` (default `info`).
+    #[arg(long, env = "MOTION_DESIGN_LOG_FORMAT", value_enum, default_value_t = LogFormat::Human)]
+    pub log_format: LogFormat,
+}
+
+impl Config {
+    pub const DEFAULT_LISTEN: SocketAddr = SocketAddr::V4(std::net::SocketAddrV4::new(
+        std::net::Ipv4Addr::LOCALHOST,
+        8080,
+    ));
+    pub const DEFAULT_QUEUE_CAPACITY: usize = 64;
+    pub const DEFAULT_MAX_BODY_BYTES: usize = 8 * 1024 * 1024;
+    pub const DEFAULT_MAX_TIME_LIMIT: Duration = Duration::from_secs(60);
+    pub const DEFAULT_MAX_SAMPLES: usize = 100_000;
+    pub const DEFAULT_JOB_RETENTION: Duration = Duration::from_secs(15 * 60);
+    pub const DEFAULT_MAX_FINISHED_JOBS: usize = 1000;
+    pub const DEFAULT_MAX_RETAINED_BYTES: usize = 256 * 1024 * 1024;
+    pub const DEFAULT_DRAIN_TIMEOUT: Duration = Duration::from_secs(30);
+    pub const DEFAULT_RETRY_AFTER_SECS: u64 = 1;
+
+    /// The number of solver threads: the configured one, else the available cores.
+    pub fn worker_count(&self) -> usize {
+        self.workers
+            .or_else(|| std::thread::available_parallelism().ok())
+            .map_or(1, NonZeroUsize::get)
+    }
+
+    /// The validation limits handed to the schema.
+    pub fn limits(&self) -> Limits {
+        Limits {
+            max_nodes: self.max_nodes,
+            max_samples: self.max_samples,
+        }
+    }
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Config {
+            listen: Config::DEFAULT_LISTEN,
+            workers: None,
+            queue_capacity: Config::DEFAULT_QUEUE_CAPACITY,
+            max_body_bytes: Config::DEFAULT_MAX_BODY_BYTES,
+            max_time_limit: Config::DEFAULT_MAX_TIME_LIMIT,
+            max_nodes: motion::DEFAULT_MAX_NODES,
+            max_samples: Config::DEFAULT_MAX_SAMPLES,
+            job_retention: Config::DEFAULT_JOB_RETENTION,
+            max_finished_jobs: Config::DEFAULT_MAX_FINISHED_JOBS,
+            max_retained_bytes: Config::DEFAULT_MAX_RETAINED_BYTES,
+            drain_timeout: Config::DEFAULT_DRAIN_TIMEOUT,
+            retry_after_secs: Config::DEFAULT_RETRY_AFTER_SECS,
+            log_format: LogFormat::Human,
+        }
+    }
+}
+
+/// Arguments of `motion-design healthcheck`.
+#[derive(Clone, Debug, PartialEq, clap::Args)]
+pub struct HealthcheckArgs {
+    /// The liveness URL to probe (plain `http://` only).
+    #[arg(
+        long,
+        env = "MOTION_DESIGN_HEALTHCHECK_URL",
+        default_value = "http://127.0.0.1:8080/healthz"
+    )]
+    pub url: String,
+
+    /// Give up after this long.
+    #[arg(long, default_value = "5s", value_parser = humantime::parse_duration)]
+    pub timeout: Duration,
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::Parser;
+
+    use super::*;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        config: Config,
+    }
+
+    #[test]
+    fn no_flags_give_the_documented_defaults() {
+        // Environment variables would override the defaults: this test only
+        // means something where none of MOTION_DESIGN_* is set.
+        if std::env::vars().any(|(k, _)| k.starts_with("MOTION_DESIGN_")) {
+            return;
+        }
+        let parsed = Cli::try_parse_from(["serve"])
+            .expect("no flags parse")
+            .config;
+        assert_eq!(parsed, Config::default());
+        assert_eq!(parsed.listen.to_string(), "127.0.0.1:8080");
+        assert_eq!(parsed.max_body_bytes, 8 * 1024 * 1024);
+        assert!(parsed.worker_count() >= 1);
+    }
+
+    #[test]
+    fn flags_parse_human_durations() {
+        let parsed = Cli::try_parse_from([
+            "serve",
+            "--listen",
+            "0.0.0.0:9000",
+            "--workers",
+            "3",
+            "--queue-capacity",
+            "0",
+            "--drain-timeout",
+            "1500ms",
+            "--job-retention",
+            "2h",
+            "--log-format",
+            "json",
+        ])
+        .expect("flags parse")
+        .config;
+        assert_eq!(parsed.listen.port(), 9000);
+        assert_eq!(parsed.worker_count(), 3);
+        assert_eq!(parsed.queue_capacity, 0);
+        assert_eq!(parsed.drain_timeout, Duration::from_millis(1500));
+        assert_eq!(parsed.job_retention, Duration::from_secs(7200));
+        assert_eq!(parsed.log_format, LogFormat::Json);
+    }
+
+    #[test]
+    fn zero_workers_is_refused() {
+        assert!(Cli::try_parse_from(["serve", "--workers", "0"]).is_err());
+    }
+}

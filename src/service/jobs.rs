@@ -1,0 +1,532 @@
+//! The store of asynchronous jobs: their status, progress and results, and
+//! the retention that forgets finished jobs by age, count and size.
+//!
+//! Unfinished jobs are bounded by the pool's admission (workers + queue), so
+//! only finished ones need a retention rule. Results are kept serialized:
+//! their size is then known for the byte budget, and a poll only copies bytes.
+
+use std::collections::{HashMap, VecDeque};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant, SystemTime};
+
+use serde::{Serialize, Serializer};
+use serde_json::value::RawValue;
+use uuid::Uuid;
+
+use crate::motion;
+use crate::schema::ProblemDetails;
+
+/// Where a job is in its life.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JobStatus {
+    Queued,
+    Running,
+    Succeeded,
+    Failed,
+    Cancelled,
+}
+
+impl JobStatus {
+    pub fn is_finished(self) -> bool {
+        matches!(
+            self,
+            JobStatus::Succeeded | JobStatus::Failed | JobStatus::Cancelled
+        )
+    }
+}
+
+/// The last iteration a running job reported.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct ProgressView {
+    pub iteration: usize,
+    pub objective: f64,
+    pub gradient_norm: f64,
+}
+
+impl From<&motion::Progress> for ProgressView {
+    fn from(progress: &motion::Progress) -> Self {
+        ProgressView {
+            iteration: progress.iteration,
+            objective: progress.objective,
+            gradient_norm: progress.gradient_norm,
+        }
+    }
+}
+
+/// A result document, serialized once by the worker and shared by every poll.
+#[derive(Clone, Debug)]
+pub struct SerializedResult(Arc<RawValue>);
+
+impl SerializedResult {
+    pub fn new(raw: Box<RawValue>) -> Self {
+        SerializedResult(Arc::from(raw))
+    }
+
+    pub fn json(&self) -> &str {
+        self.0.get()
+    }
+
+    pub fn len(&self) -> usize {
+        self.0.get().len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.0.get().is_empty()
+    }
+}
+
+impl Serialize for SerializedResult {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        self.0.serialize(serializer)
+    }
+}
+
+/// How a job ended.
+#[derive(Clone, Debug)]
+pub enum Ending {
+    Succeeded(SerializedResult),
+    /// Cancelled; a run stopped mid-way still returns its best motion.
+    Cancelled(Option<SerializedResult>),
+    Failed(ProblemDetails),
+}
+
+/// The document `GET /v1/jobs/{id}` answers with.
+#[derive(Clone, Debug, Serialize)]
+pub struct JobView {
+    pub id: Uuid,
+    pub status: JobStatus,
+    /// Grid nodes of the job, a measure of its size.
+    pub nodes: usize,
+    pub created_at: Timestamp,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub started_at: Option<Timestamp>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub finished_at: Option<Timestamp>,
+    /// While running: the last iteration reported.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub progress: Option<ProgressView>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub result: Option<SerializedResult>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub error: Option<ProblemDetails>,
+}
+
+/// A wall-clock instant, written as RFC 3339 in UTC with milliseconds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Timestamp(pub SystemTime);
+
+impl Serialize for Timestamp {
+    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.collect_str(&humantime::format_rfc3339_millis(self.0))
+    }
+}
+
+/// One job, shared by the store and the worker that solves it.
+#[derive(Debug)]
+pub struct JobRecord {
+    pub id: Uuid,
+    pub nodes: usize,
+    created_at: SystemTime,
+    cancel: Arc<AtomicBool>,
+    phase: Mutex<Phase>,
+}
+
+#[derive(Debug)]
+struct Phase {
+    status: JobStatus,
+    started_at: Option<SystemTime>,
+    finished_at: Option<SystemTime>,
+    progress: Option<ProgressView>,
+    ending: Option<Ending>,
+}
+
+impl JobRecord {
+    /// The flag the solver checks at every iteration.
+    pub fn cancel_flag(&self) -> Arc<AtomicBool> {
+        Arc::clone(&self.cancel)
+    }
+
+    pub fn status(&self) -> JobStatus {
+        lock(&self.phase).status
+    }
+
+    /// Moves a queued job to running; false if it was cancelled meanwhile.
+    pub fn start(&self) -> bool {
+        let mut phase = lock(&self.phase);
+        if phase.status != JobStatus::Queued || self.cancel.load(Ordering::Relaxed) {
+            return false;
+        }
+        phase.status = JobStatus::Running;
+        phase.started_at = Some(SystemTime::now());
+        true
+    }
+
+    pub fn report(&self, progress: &motion::Progress) {
+        let mut phase = lock(&self.phase);
+        if phase.status == JobStatus::Running {
+            phase.progress = Some(progress.into());
+        }
+    }
+
+    pub fn view(&self) -> JobView {
+        let phase = lock(&self.phase);
+        let (result, error) = match &phase.ending {
+            Some(Ending::Succeeded(result)) => (Some(result.clone()), None),
+            Some(Ending::Cancelled(result)) => (result.clone(), None),
+            Some(Ending::Failed(problem)) => (None, Some(problem.clone())),
+            None => (None, None),
+        };
+        JobView {
+            id: self.id,
+            status: phase.status,
+            nodes: self.nodes,
+            created_at: Timestamp(self.created_at),
+            started_at: phase.started_at.map(Timestamp),
+            finished_at: phase.finished_at.map(Timestamp),
+            progress: phase
+                .progress
+                .filter(|_| phase.status == JobStatus::Running),
+            result,
+            error,
+        }
+    }
+
+    /// Records the ending; false if the job had already ended.
+    fn end(&self, ending: Ending) -> bool {
+        let mut phase = lock(&self.phase);
+        if phase.status.is_finished() {
+            return false;
+        }
+        phase.status = match ending {
+            Ending::Succeeded(_) => JobStatus::Succeeded,
+            Ending::Cancelled(_) => JobStatus::Cancelled,
+            Ending::Failed(_) => JobStatus::Failed,
+        };
+        phase.finished_at = Some(SystemTime::now());
+        phase.ending = Some(ending);
+        true
+    }
+
+    fn retained_bytes(&self) -> usize {
+        match &lock(&self.phase).ending {
+            Some(Ending::Succeeded(result)) | Some(Ending::Cancelled(Some(result))) => result.len(),
+            _ => 0,
+        }
+    }
+}
+
+/// The retention rule for finished jobs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Retention {
+    /// A finished job is forgotten this long after it finished.
+    pub max_age: Duration,
+    /// At most this many finished jobs are kept, the oldest forgotten first.
+    pub max_count: usize,
+    /// At most this many bytes of results are kept (the newest job always is).
+    pub max_bytes: usize,
+}
+
+/// The answer to a cancellation.
+#[derive(Debug)]
+pub enum Cancellation {
+    /// The job was queued and now reads cancelled.
+    Cancelled(JobView),
+    /// The job is running; its solver stops at its next iteration.
+    Requested(JobView),
+    /// The job had already finished; nothing changed.
+    AlreadyFinished(JobView),
+}
+
+pub struct JobStore {
+    retention: Retention,
+    inner: Mutex<Inner>,
+}
+
+#[derive(Default)]
+struct Inner {
+    jobs: HashMap<Uuid, Arc<JobRecord>>,
+    /// Finished jobs in the order they finished, with when and their size.
+    finished: VecDeque<(Uuid, Instant, usize)>,
+    finished_bytes: usize,
+}
+
+impl JobStore {
+    pub fn new(retention: Retention) -> Self {
+        JobStore {
+            retention,
+            inner: Mutex::new(Inner::default()),
+        }
+    }
+
+    /// Registers a new queued job under a fresh random (v4) id.
+    pub fn create(&self, nodes: usize) -> Arc<JobRecord> {
+        let record = Arc::new(JobRecord {
+            id: Uuid::new_v4(),
+            nodes,
+            created_at: SystemTime::now(),
+            cancel: Arc::new(AtomicBool::new(false)),
+            phase: Mutex::new(Phase {
+                status: JobStatus::Queued,
+                started_at: None,
+                finished_at: None,
+                progress: None,
+                ending: None,
+            }),
+        });
+        let mut inner = lock(&self.inner);
+        self.prune(&mut inner, Instant::now());
+        inner.jobs.insert(record.id, Arc::clone(&record));
+        record
+    }
+
+    /// Forgets a job that the pool refused, so it never shows.
+    pub fn discard(&self, id: Uuid) {
+        lock(&self.inner).jobs.remove(&id);
+    }
+
+    pub fn get(&self, id: Uuid) -> Option<Arc<JobRecord>> {
+        let mut inner = lock(&self.inner);
+        self.prune(&mut inner, Instant::now());
+        inner.jobs.get(&id).cloned()
+    }
+
+    /// Records how a job ended and applies the retention rule.
+    pub fn finish(&self, record: &JobRecord, ending: Ending) {
+        if record.end(ending) {
+            self.retire(record.id, record.retained_bytes());
+        }
+    }
+
+    pub fn cancel(&self, id: Uuid) -> Option<Cancellation> {
+        let record = self.get(id)?;
+        record.cancel.store(true, Ordering::Relaxed);
+        Some(match record.status() {
+            JobStatus::Queued => {
+                // The worker that later takes it sees the flag and skips it.
+                self.finish(&record, Ending::Cancelled(None));
+                Cancellation::Cancelled(record.view())
+            }
+            JobStatus::Running => Cancellation::Requested(record.view()),
+            _ => Cancellation::AlreadyFinished(record.view()),
+        })
+    }
+
+    /// Cancels every queued job at once and flags every running one; used
+    /// when the shutdown's drain deadline has passed.
+    pub fn cancel_all(&self) {
+        let records: Vec<_> = lock(&self.inner).jobs.values().cloned().collect();
+        for record in records {
+            if !record.status().is_finished() {
+                let _ = self.cancel(record.id);
+            }
+        }
+    }
+
+    /// How many jobs the store holds, finished or not.
+    pub fn len(&self) -> usize {
+        lock(&self.inner).jobs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    fn retire(&self, id: Uuid, bytes: usize) {
+        let mut inner = lock(&self.inner);
+        if !inner.jobs.contains_key(&id) {
+            return;
+        }
+        inner.finished.push_back((id, Instant::now(), bytes));
+        inner.finished_bytes += bytes;
+        self.prune(&mut inner, Instant::now());
+    }
+
+    fn prune(&self, inner: &mut Inner, now: Instant) {
+        let Retention {
+            max_age,
+            max_count,
+            max_bytes,
+        } = self.retention;
+        while let Some(&(id, finished_at, bytes)) = inner.finished.front() {
+            let expired = now.saturating_duration_since(finished_at) >= max_age;
+            let too_many = inner.finished.len() > max_count;
+            let too_big = inner.finished_bytes > max_bytes && inner.finished.len() > 1;
+            if !(expired || too_many || too_big) {
+                break;
+            }
+            inner.finished.pop_front();
+            inner.finished_bytes -= bytes;
+            inner.jobs.remove(&id);
+        }
+    }
+}
+
+fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
+    mutex
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn retention(max_age: Duration, max_count: usize, max_bytes: usize) -> Retention {
+        Retention {
+            max_age,
+            max_count,
+            max_bytes,
+        }
+    }
+
+    fn result(json: &str) -> Ending {
+        Ending::Succeeded(SerializedResult::new(
+            RawValue::from_string(json.to_owned()).unwrap(),
+        ))
+    }
+
+    const LONG: Duration = Duration::from_secs(3600);
+
+    #[test]
+    fn a_job_goes_queued_running_succeeded_with_timestamps() {
+        let store = JobStore::new(retention(LONG, 10, 1 << 20));
+        let job = store.create(161);
+        let view = job.view();
+        assert_eq!(view.status, JobStatus::Queued);
+        assert!(view.started_at.is_none() && view.finished_at.is_none());
+
+        assert!(job.start());
+        job.report(&motion::Progress {
+            iteration: 2,
+            objective: 1.5,
+            gradient_norm: 1e-3,
+        });
+        let view = job.view();
+        assert_eq!(view.status, JobStatus::Running);
+        assert_eq!(view.progress.map(|p| p.iteration), Some(2));
+
+        store.finish(&job, result(r#"{"samples":[]}"#));
+        let view = store.get(job.id).unwrap().view();
+        assert_eq!(view.status, JobStatus::Succeeded);
+        assert!(
+            view.progress.is_none(),
+            "progress is shown only while running"
+        );
+        assert!(view.created_at <= view.started_at.unwrap());
+        assert!(view.started_at.unwrap() <= view.finished_at.unwrap());
+        let json = serde_json::to_string(&view).unwrap();
+        assert!(json.contains(r#""result":{"samples":[]}"#), "{json}");
+        assert!(json.contains(r#""status":"succeeded""#), "{json}");
+    }
+
+    #[test]
+    fn timestamps_are_rfc3339_utc() {
+        let json = serde_json::to_string(&Timestamp(
+            SystemTime::UNIX_EPOCH + Duration::from_millis(1500),
+        ))
+        .unwrap();
+        assert_eq!(json, r#""1970-01-01T00:00:01.500Z""#);
+    }
+
+    #[test]
+    fn ids_are_random_v4_uuids() {
+        let store = JobStore::new(retention(LONG, 10, 1 << 20));
+        let a = store.create(1).id;
+        let b = store.create(1).id;
+        assert_ne!(a, b);
+        assert_eq!(a.get_version_num(), 4);
+    }
+
+    #[test]
+    fn cancelling_a_queued_job_ends_it_and_the_worker_skips_it() {
+        let store = JobStore::new(retention(LONG, 10, 1 << 20));
+        let job = store.create(1);
+        assert!(matches!(
+            store.cancel(job.id),
+            Some(Cancellation::Cancelled(_))
+        ));
+        assert_eq!(job.status(), JobStatus::Cancelled);
+        assert!(!job.start(), "a cancelled job must not start");
+        // A late report of the worker does not overwrite the cancellation.
+        store.finish(&job, result("{}"));
+        assert_eq!(job.status(), JobStatus::Cancelled);
+    }
+
+    #[test]
+    fn cancelling_a_running_job_sets_its_flag_and_waits_for_the_solver() {
+        let store = JobStore::new(retention(LONG, 10, 1 << 20));
+        let job = store.create(1);
+        assert!(job.start());
+        assert!(matches!(
+            store.cancel(job.id),
+            Some(Cancellation::Requested(_))
+        ));
+        assert!(job.cancel_flag().load(Ordering::Relaxed));
+        assert_eq!(job.status(), JobStatus::Running);
+        store.finish(&job, Ending::Cancelled(None));
+        assert!(matches!(
+            store.cancel(job.id),
+            Some(Cancellation::AlreadyFinished(_))
+        ));
+    }
+
+    #[test]
+    fn unknown_jobs_are_not_found() {
+        let store = JobStore::new(retention(LONG, 10, 1 << 20));
+        assert!(store.get(Uuid::new_v4()).is_none());
+        assert!(store.cancel(Uuid::new_v4()).is_none());
+    }
+
+    #[test]
+    fn finished_jobs_expire_after_the_retention_time() {
+        let store = JobStore::new(retention(Duration::from_millis(30), 10, 1 << 20));
+        let done = store.create(1);
+        store.finish(&done, result("{}"));
+        let waiting = store.create(1);
+        assert!(store.get(done.id).is_some());
+        std::thread::sleep(Duration::from_millis(40));
+        assert!(store.get(done.id).is_none(), "expired");
+        assert!(
+            store.get(waiting.id).is_some(),
+            "unfinished jobs never expire"
+        );
+    }
+
+    #[test]
+    fn only_the_newest_finished_jobs_are_kept() {
+        let store = JobStore::new(retention(LONG, 2, 1 << 20));
+        let jobs: Vec<_> = (0..3).map(|_| store.create(1)).collect();
+        for job in &jobs {
+            store.finish(job, result("{}"));
+        }
+        assert!(store.get(jobs[0].id).is_none());
+        assert!(store.get(jobs[1].id).is_some());
+        assert!(store.get(jobs[2].id).is_some());
+        assert_eq!(store.len(), 2);
+    }
+
+    #[test]
+    fn results_beyond_the_byte_budget_are_forgotten_oldest_first() {
+        let store = JobStore::new(retention(LONG, 100, 25));
+        let big = r#"{"samples":[1,2,3,4,5]}"#; // 23 bytes
+        let first = store.create(1);
+        store.finish(&first, result(big));
+        let second = store.create(1);
+        store.finish(&second, result(big));
+        assert!(store.get(first.id).is_none());
+        assert!(
+            store.get(second.id).is_some(),
+            "the newest job is kept even when over budget"
+        );
+    }
+
+    #[test]
+    fn discarded_jobs_vanish() {
+        let store = JobStore::new(retention(LONG, 10, 1 << 20));
+        let job = store.create(1);
+        store.discard(job.id);
+        assert!(store.is_empty());
+    }
+}

@@ -1,0 +1,146 @@
+//! Prometheus metrics: every name the service exports is written here once.
+//!
+//! | name | kind | labels |
+//! | --- | --- | --- |
+//! | `motion_design_jobs_submitted_total` | counter | `mode` = sync, async |
+//! | `motion_design_jobs_rejected_total` | counter | `reason` = queue_full, shutting_down |
+//! | `motion_design_jobs_finished_total` | counter | `mode`, `outcome` = succeeded, failed, cancelled |
+//! | `motion_design_solve_seconds` | histogram | `outcome` |
+//! | `motion_design_queue_depth` | gauge | |
+//! | `motion_design_jobs_running` | gauge | |
+//! | `motion_design_workers` | gauge | |
+//! | `motion_design_queue_capacity` | gauge | |
+//! | `motion_design_http_requests_total` | counter | `method`, `route`, `status` |
+//! | `motion_design_http_request_duration_seconds` | histogram | `method`, `route` |
+
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use axum::extract::{MatchedPath, Request};
+use axum::middleware::Next;
+use axum::response::Response;
+use metrics::{counter, gauge, histogram};
+use metrics_exporter_prometheus::{Matcher, PrometheusBuilder, PrometheusHandle};
+
+pub const JOBS_SUBMITTED: &str = "motion_design_jobs_submitted_total";
+pub const JOBS_REJECTED: &str = "motion_design_jobs_rejected_total";
+pub const JOBS_FINISHED: &str = "motion_design_jobs_finished_total";
+pub const SOLVE_SECONDS: &str = "motion_design_solve_seconds";
+pub const QUEUE_DEPTH: &str = "motion_design_queue_depth";
+pub const JOBS_RUNNING: &str = "motion_design_jobs_running";
+pub const WORKERS: &str = "motion_design_workers";
+pub const QUEUE_CAPACITY: &str = "motion_design_queue_capacity";
+pub const HTTP_REQUESTS: &str = "motion_design_http_requests_total";
+pub const HTTP_DURATION: &str = "motion_design_http_request_duration_seconds";
+
+/// Solve times span a millisecond (a few keys) to the server's time cap.
+const SOLVE_BUCKETS: &[f64] = &[
+    0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 120.0,
+];
+const HTTP_BUCKETS: &[f64] = &[
+    0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0,
+    60.0,
+];
+
+/// The process-wide Prometheus recorder, installed on first use.
+///
+/// `metrics` has one global recorder per process, so every server started in
+/// the process (tests start many) reports into the same one.
+pub fn recorder() -> PrometheusHandle {
+    static HANDLE: OnceLock<PrometheusHandle> = OnceLock::new();
+    HANDLE
+        .get_or_init(|| {
+            let builder = PrometheusBuilder::new()
+                .set_buckets_for_metric(Matcher::Full(SOLVE_SECONDS.into()), SOLVE_BUCKETS)
+                .and_then(|b| b.set_buckets_for_metric(Matcher::Full(HTTP_DURATION.into()), HTTP_BUCKETS));
+            let builder = match builder {
+                Ok(builder) => builder,
+                Err(error) => {
+                    tracing::error!(%error, "histogram buckets refused; falling back to summaries");
+                    PrometheusBuilder::new()
+                }
+            };
+            let recorder = builder.build_recorder();
+            let handle = recorder.handle();
+            if let Err(error) = metrics::set_global_recorder(recorder) {
+                tracing::warn!(%error, "another metrics recorder is installed; /metrics will be empty");
+            }
+            describe();
+            handle
+        })
+        .clone()
+}
+
+fn describe() {
+    use metrics::{Unit, describe_counter, describe_gauge, describe_histogram};
+    describe_counter!(JOBS_SUBMITTED, "Jobs admitted to the solver pool.");
+    describe_counter!(
+        JOBS_REJECTED,
+        "Jobs refused because the queue was full or the server was shutting down."
+    );
+    describe_counter!(JOBS_FINISHED, "Jobs that left the solver pool, by outcome.");
+    describe_histogram!(
+        SOLVE_SECONDS,
+        Unit::Seconds,
+        "Wall-clock time of one solve."
+    );
+    describe_gauge!(QUEUE_DEPTH, "Jobs waiting for a solver worker.");
+    describe_gauge!(JOBS_RUNNING, "Jobs being solved right now.");
+    describe_gauge!(WORKERS, "Solver worker threads.");
+    describe_gauge!(QUEUE_CAPACITY, "Jobs that may wait for a worker.");
+    describe_counter!(
+        HTTP_REQUESTS,
+        "HTTP requests answered, by route and status."
+    );
+    describe_histogram!(
+        HTTP_DURATION,
+        Unit::Seconds,
+        "Time to the response head, by route."
+    );
+}
+
+/// Renders the Prometheus text format.
+pub fn render(handle: &PrometheusHandle) -> String {
+    handle.run_upkeep();
+    handle.render()
+}
+
+pub(crate) fn pool_sized(workers: usize, queue_capacity: usize) {
+    gauge!(WORKERS).set(workers as f64);
+    gauge!(QUEUE_CAPACITY).set(queue_capacity as f64);
+}
+
+pub(crate) fn pool_load(queued: usize, running: usize) {
+    gauge!(QUEUE_DEPTH).set(queued as f64);
+    gauge!(JOBS_RUNNING).set(running as f64);
+}
+
+pub(crate) fn job_submitted(mode: &'static str) {
+    counter!(JOBS_SUBMITTED, "mode" => mode).increment(1);
+}
+
+pub(crate) fn job_rejected(reason: &'static str) {
+    counter!(JOBS_REJECTED, "reason" => reason).increment(1);
+}
+
+pub(crate) fn job_finished(mode: &'static str, outcome: &'static str, solve_time: Duration) {
+    counter!(JOBS_FINISHED, "mode" => mode, "outcome" => outcome).increment(1);
+    histogram!(SOLVE_SECONDS, "outcome" => outcome).record(solve_time.as_secs_f64());
+}
+
+/// Middleware: counts every answered request by its route template (never
+/// the raw path, which would make one series per job id).
+pub(crate) async fn track_http(request: Request, next: Next) -> Response {
+    let started = Instant::now();
+    let method = request.method().as_str().to_owned();
+    let route = request
+        .extensions()
+        .get::<MatchedPath>()
+        .map_or_else(|| "unmatched".to_owned(), |path| path.as_str().to_owned());
+    let response = next.run(request).await;
+    let status = response.status().as_u16().to_string();
+    histogram!(HTTP_DURATION, "method" => method.clone(), "route" => route.clone())
+        .record(started.elapsed().as_secs_f64());
+    counter!(HTTP_REQUESTS, "method" => method, "route" => route, "status" => status).increment(1);
+    response
+}

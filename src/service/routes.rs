@@ -1,0 +1,461 @@
+//! The router and its handlers.
+
+use std::any::Any;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use axum::extract::{DefaultBodyLimit, Path, Request, State};
+use axum::http::{HeaderValue, Method, StatusCode, Uri, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use axum::{Json, Router, middleware};
+use serde::Serialize;
+use serde_json::value::RawValue;
+use tokio::sync::oneshot;
+use tower::ServiceBuilder;
+use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
+use tower_http::trace::{DefaultOnResponse, TraceLayer};
+use tracing::{Level, Span};
+use uuid::Uuid;
+
+use super::error::{ApiError, problem_response};
+use super::extract::{Admission, JobDocument};
+use super::jobs::{Cancellation, Ending, JobView};
+use super::metrics;
+use super::pool::Refusal;
+use super::runner::{self, Mode, Outcome};
+use super::state::AppState;
+
+/// The contract: served at `/v1/openapi.yaml` and kept equal to the routes by tests.
+pub const OPENAPI_YAML: &str = include_str!("../../api/openapi.yaml");
+
+/// The service's router; tests drive it directly or behind a real listener.
+pub fn app(state: AppState) -> Router {
+    let body_limit = state.config().max_body_bytes;
+    Router::new()
+        .route("/v1/motions", post(solve_now))
+        .route("/v1/jobs", post(submit_job))
+        .route("/v1/jobs/{id}", get(get_job).delete(cancel_job))
+        .route("/v1/openapi.yaml", get(openapi))
+        .route("/healthz", get(healthz))
+        .route("/readyz", get(readyz))
+        .route("/metrics", get(metrics_text))
+        .fallback(route_not_found)
+        .method_not_allowed_fallback(method_not_allowed)
+        .layer(DefaultBodyLimit::max(body_limit))
+        .layer(middleware::from_fn(metrics::track_http))
+        .layer(
+            ServiceBuilder::new()
+                .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
+                .layer(
+                    TraceLayer::new_for_http()
+                        .make_span_with(request_span)
+                        .on_response(DefaultOnResponse::new().level(Level::INFO)),
+                )
+                .layer(PropagateRequestIdLayer::x_request_id())
+                .layer(CatchPanicLayer::custom(panic_response)),
+        )
+        .with_state(state)
+}
+
+/// One span per request, named by its request id so that the job's log
+/// line (logged on a solver thread inside this span) can be traced back.
+fn request_span(request: &Request) -> Span {
+    let request_id = request
+        .headers()
+        .get("x-request-id")
+        .and_then(|value| value.to_str().ok())
+        .unwrap_or_default();
+    tracing::info_span!(
+        "request",
+        method = %request.method(),
+        path = %request.uri().path(),
+        request_id = %request_id,
+    )
+}
+
+fn panic_response(panic: Box<dyn Any + Send + 'static>) -> Response {
+    let message = panic
+        .downcast_ref::<&str>()
+        .map(|s| (*s).to_owned())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_default();
+    ApiError::Internal(format!("handler panicked: {message}")).into_response()
+}
+
+/// Sets a job's cancel flag unless disarmed: held by the synchronous
+/// handler, whose future hyper drops when the client goes away.
+struct CancelOnDrop(Option<Arc<AtomicBool>>);
+
+impl CancelOnDrop {
+    fn disarm(mut self) {
+        self.0 = None;
+    }
+}
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        if let Some(flag) = self.0.take() {
+            flag.store(true, Ordering::Relaxed);
+            tracing::info!("client went away: job cancelled");
+        }
+    }
+}
+
+fn refused(state: &AppState, refusal: Refusal) -> ApiError {
+    match refusal {
+        Refusal::QueueFull => {
+            metrics::job_rejected("queue_full");
+            state.overloaded()
+        }
+        Refusal::Closed => {
+            metrics::job_rejected("shutting_down");
+            state.shutting_down()
+        }
+    }
+}
+
+fn raw_json(status: StatusCode, raw: Box<RawValue>) -> Response {
+    let body: Box<str> = raw.into();
+    (
+        status,
+        [(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static("application/json"),
+        )],
+        String::from(body),
+    )
+        .into_response()
+}
+
+/// `POST /v1/motions`: solve through the pool and answer with the result.
+async fn solve_now(
+    State(state): State<AppState>,
+    _: Admission,
+    JobDocument(job): JobDocument,
+) -> Result<Response, ApiError> {
+    let cancel = Arc::new(AtomicBool::new(false));
+    let (deliver, delivered) = oneshot::channel();
+    let time_cap = state.config().max_time_limit;
+    let span = Span::current();
+    state
+        .pool()
+        .try_submit(
+            Arc::clone(&cancel),
+            Box::new(move |cancel: &AtomicBool| {
+                let _entered = span.enter();
+                let outcome = runner::run(&job, Mode::Sync, cancel, time_cap, &mut |_| {});
+                // The client may have gone; then nobody waits for this.
+                let _ = deliver.send(outcome);
+            }),
+        )
+        .map_err(|refusal| refused(&state, refusal))?;
+    metrics::job_submitted(Mode::Sync.label());
+    let guard = CancelOnDrop(Some(cancel));
+    let outcome = delivered
+        .await
+        .map_err(|_| ApiError::Internal("a solver task ended without an outcome".into()))?;
+    guard.disarm();
+    match outcome {
+        Outcome::Succeeded(result) => Ok(raw_json(StatusCode::OK, result)),
+        // Only the shutdown's deadline cancels a job whose client still waits.
+        Outcome::Cancelled(_) => Err(ApiError::CancelledByShutdown),
+        Outcome::Failed(problem) => Ok(problem_response(&problem)),
+    }
+}
+
+/// `POST /v1/jobs`: queue the job and answer 202 with where to poll.
+async fn submit_job(
+    State(state): State<AppState>,
+    _: Admission,
+    JobDocument(job): JobDocument,
+) -> Result<Response, ApiError> {
+    let record = state.jobs().create(job.nodes());
+    let view = record.view();
+    let store = state.jobs_handle();
+    let worker_record = Arc::clone(&record);
+    let time_cap = state.config().max_time_limit;
+    let span = Span::current();
+    let submitted = state.pool().try_submit(
+        record.cancel_flag(),
+        Box::new(move |cancel: &AtomicBool| {
+            let _entered = span.enter();
+            // A job cancelled while queued fails to start; the run below
+            // then sees its flag and only reports the cancellation.
+            let _ = worker_record.start();
+            let outcome = runner::run(&job, Mode::Async, cancel, time_cap, &mut |progress| {
+                worker_record.report(progress)
+            });
+            let ending = match outcome {
+                Outcome::Succeeded(result) => Ending::Succeeded(result.into()),
+                Outcome::Cancelled(result) => Ending::Cancelled(result.map(Into::into)),
+                Outcome::Failed(problem) => Ending::Failed(problem),
+            };
+            store.finish(&worker_record, ending);
+        }),
+    );
+    if let Err(refusal) = submitted {
+        state.jobs().discard(record.id);
+        return Err(refused(&state, refusal));
+    }
+    metrics::job_submitted(Mode::Async.label());
+    let location = format!("/v1/jobs/{}", record.id);
+    Ok((
+        StatusCode::ACCEPTED,
+        [(header::LOCATION, location)],
+        Json(view),
+    )
+        .into_response())
+}
+
+fn job_id(id: &str) -> Result<Uuid, ApiError> {
+    // An id that is not a UUID names no job: the same 404 as an unknown one.
+    Uuid::try_parse(id).map_err(|_| ApiError::JobNotFound { id: id.to_owned() })
+}
+
+/// `GET /v1/jobs/{id}`
+async fn get_job(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<JobView>, ApiError> {
+    let record = state
+        .jobs()
+        .get(job_id(&id)?)
+        .ok_or(ApiError::JobNotFound { id })?;
+    Ok(Json(record.view()))
+}
+
+/// `DELETE /v1/jobs/{id}`: 200 when the job now reads cancelled (or had
+/// already finished), 202 when its solver has been asked to stop.
+async fn cancel_job(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let cancellation = state
+        .jobs()
+        .cancel(job_id(&id)?)
+        .ok_or(ApiError::JobNotFound { id })?;
+    Ok(match cancellation {
+        Cancellation::Cancelled(view) | Cancellation::AlreadyFinished(view) => {
+            (StatusCode::OK, Json(view)).into_response()
+        }
+        Cancellation::Requested(view) => (StatusCode::ACCEPTED, Json(view)).into_response(),
+    })
+}
+
+#[derive(Serialize)]
+struct Health {
+    status: &'static str,
+}
+
+/// `GET /healthz`: the process is alive and answering.
+async fn healthz() -> Json<Health> {
+    Json(Health { status: "ok" })
+}
+
+#[derive(Serialize)]
+struct Readiness {
+    status: &'static str,
+    workers: usize,
+    queue_capacity: usize,
+    queued: usize,
+    running: usize,
+}
+
+/// `GET /readyz`: ready to take work; 503 once shutdown has begun.
+async fn readyz(State(state): State<AppState>) -> Result<Json<Readiness>, ApiError> {
+    if state.is_draining() {
+        return Err(state.shutting_down());
+    }
+    let pool = state.pool();
+    Ok(Json(Readiness {
+        status: "ready",
+        workers: pool.workers(),
+        queue_capacity: pool.queue_capacity(),
+        queued: pool.queued(),
+        running: pool.running(),
+    }))
+}
+
+/// `GET /metrics`: Prometheus text format.
+async fn metrics_text(State(state): State<AppState>) -> Response {
+    (
+        [(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static("text/plain; version=0.0.4; charset=utf-8"),
+        )],
+        metrics::render(state.metrics()),
+    )
+        .into_response()
+}
+
+/// `GET /v1/openapi.yaml`
+async fn openapi() -> Response {
+    (
+        [(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static("application/yaml"),
+        )],
+        OPENAPI_YAML,
+    )
+        .into_response()
+}
+
+async fn route_not_found(uri: Uri) -> ApiError {
+    ApiError::RouteNotFound {
+        path: uri.path().to_owned(),
+    }
+}
+
+async fn method_not_allowed(method: Method) -> ApiError {
+    ApiError::MethodNotAllowed {
+        method: method.to_string(),
+    }
+}
+
+/// How long the HTTP server may still take, once the pool has drained, to
+/// send the last responses before it stops waiting for connections.
+pub(crate) const RESPONSE_GRACE: Duration = Duration::from_secs(5);
+
+#[cfg(test)]
+mod tests {
+    use axum::body::{Body, to_bytes};
+    use tower::ServiceExt;
+
+    use super::*;
+    use crate::service::Config;
+
+    fn state() -> AppState {
+        AppState::new(Config {
+            workers: std::num::NonZeroUsize::new(1),
+            max_body_bytes: 64,
+            ..Config::default()
+        })
+        .unwrap()
+    }
+
+    async fn call(
+        request: axum::http::Request<Body>,
+    ) -> (StatusCode, axum::http::HeaderMap, serde_json::Value) {
+        let response = app(state()).oneshot(request).await.unwrap();
+        let (parts, body) = response.into_parts();
+        let bytes = to_bytes(body, usize::MAX).await.unwrap();
+        let json = serde_json::from_slice(&bytes).unwrap_or(serde_json::Value::Null);
+        (parts.status, parts.headers, json)
+    }
+
+    fn request(method: &str, uri: &str) -> axum::http::request::Builder {
+        axum::http::Request::builder().method(method).uri(uri)
+    }
+
+    #[tokio::test]
+    async fn unknown_routes_are_404_problems() {
+        let (status, headers, body) =
+            call(request("GET", "/v2/nothing").body(Body::empty()).unwrap()).await;
+        assert_eq!(status, StatusCode::NOT_FOUND);
+        assert_eq!(headers[header::CONTENT_TYPE], "application/problem+json");
+        assert_eq!(body["type"], "urn:motion-design:problem:route-not-found");
+        assert!(
+            headers.contains_key("x-request-id"),
+            "a request id is generated"
+        );
+    }
+
+    #[tokio::test]
+    async fn wrong_methods_are_405_problems_with_allow() {
+        let (status, headers, body) =
+            call(request("GET", "/v1/motions").body(Body::empty()).unwrap()).await;
+        assert_eq!(status, StatusCode::METHOD_NOT_ALLOWED);
+        assert_eq!(headers[header::ALLOW], "POST");
+        assert_eq!(body["status"], 405);
+    }
+
+    #[tokio::test]
+    async fn a_job_that_is_not_json_is_415() {
+        let (status, _, body) = call(
+            request("POST", "/v1/motions")
+                .header("content-type", "text/plain")
+                .body(Body::from("{}"))
+                .unwrap(),
+        )
+        .await;
+        assert_eq!(status, StatusCode::UNSUPPORTED_MEDIA_TYPE);
+        assert_eq!(
+            body["type"],
+            "urn:motion-design:problem:unsupported-media-type"
+        );
+    }
+
+    #[tokio::test]
+    async fn a_body_over_the_limit_is_413() {
+        let (status, _, body) = call(
+            request("POST", "/v1/jobs")
+                .header("content-type", "application/json")
+                .body(Body::from(vec![b' '; 65]))
+                .unwrap(),
+        )
+        .await;
+        assert_eq!(status, StatusCode::PAYLOAD_TOO_LARGE);
+        assert_eq!(body["status"], 413);
+    }
+
+    #[tokio::test]
+    async fn request_ids_are_echoed() {
+        let response = app(state())
+            .oneshot(
+                request("GET", "/healthz")
+                    .header("x-request-id", "abc-123")
+                    .body(Body::empty())
+                    .unwrap(),
+            )
+            .await
+            .unwrap();
+        assert_eq!(response.status(), StatusCode::OK);
+        assert_eq!(response.headers()["x-request-id"], "abc-123");
+    }
+
+    #[tokio::test]
+    async fn a_malformed_job_id_is_an_unknown_job() {
+        let (status, _, body) = call(
+            request("GET", "/v1/jobs/not-a-uuid")
+                .body(Body::empty())
+                .unwrap(),
+        )
+        .await;
+        assert_eq!(status, StatusCode::NOT_FOUND);
+        assert_eq!(body["type"], "urn:motion-design:problem:job-not-found");
+        let (status, _, _) = call(
+            request("DELETE", &format!("/v1/jobs/{}", Uuid::new_v4()))
+                .body(Body::empty())
+                .unwrap(),
+        )
+        .await;
+        assert_eq!(status, StatusCode::NOT_FOUND);
+    }
+
+    #[tokio::test]
+    async fn draining_servers_are_not_ready_and_refuse_jobs() {
+        let state = state();
+        state.begin_drain();
+        let router = app(state);
+        let response = router
+            .clone()
+            .oneshot(request("GET", "/readyz").body(Body::empty()).unwrap())
+            .await
+            .unwrap();
+        assert_eq!(response.status(), StatusCode::SERVICE_UNAVAILABLE);
+        assert!(response.headers().contains_key(header::RETRY_AFTER));
+        let response = router
+            .oneshot(
+                request("POST", "/v1/jobs")
+                    .header("content-type", "application/json")
+                    .body(Body::from("{}"))
+                    .unwrap(),
+            )
+            .await
+            .unwrap();
+        assert_eq!(response.status(), StatusCode::SERVICE_UNAVAILABLE);
+    }
+}

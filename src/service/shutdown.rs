@@ -1,0 +1,148 @@
+//! Serving until a shutdown signal, then the drain: stop taking work, let
+//! queued and running jobs finish within the drain timeout, cancel what is
+//! left (never drop it), and only then stop the HTTP server.
+
+use std::future::Future;
+use std::time::Duration;
+
+use tokio::net::TcpListener;
+use tokio::sync::oneshot;
+use tokio::time::timeout;
+
+use super::config::Config;
+use super::routes::{RESPONSE_GRACE, app};
+use super::state::AppState;
+
+/// After cancellation the solvers stop at their next iteration; this bounds
+/// how long that may take before the server gives up waiting for them.
+const CANCEL_GRACE: Duration = Duration::from_secs(10);
+
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    #[error("cannot listen on {address}: {source}")]
+    Bind {
+        address: std::net::SocketAddr,
+        source: std::io::Error,
+    },
+    #[error("cannot start the solver threads: {0}")]
+    Workers(std::io::Error),
+    #[error("the HTTP server failed: {0}")]
+    Http(std::io::Error),
+    #[error("the HTTP server task failed: {0}")]
+    Task(#[from] tokio::task::JoinError),
+}
+
+/// Serves on `config.listen` until SIGTERM or Ctrl-C, then drains.
+pub async fn serve(config: Config) -> Result<(), ServeError> {
+    let address = config.listen;
+    let listener = TcpListener::bind(address)
+        .await
+        .map_err(|source| ServeError::Bind { address, source })?;
+    serve_on(listener, config, signal()).await
+}
+
+/// Serves on a bound listener until `shutdown` completes, then drains.
+pub async fn serve_on(
+    listener: TcpListener,
+    config: Config,
+    shutdown: impl Future<Output = ()> + Send + 'static,
+) -> Result<(), ServeError> {
+    let state = AppState::new(config).map_err(ServeError::Workers)?;
+    let router = app(state.clone());
+    if let Ok(address) = listener.local_addr() {
+        tracing::info!(
+            %address,
+            workers = state.pool().workers(),
+            queue_capacity = state.pool().queue_capacity(),
+            "listening"
+        );
+    }
+    let (stop_http, http_stopped) = oneshot::channel::<()>();
+    let mut server = tokio::spawn(async move {
+        axum::serve(listener, router)
+            .with_graceful_shutdown(async {
+                let _ = http_stopped.await;
+            })
+            .await
+    });
+
+    tokio::select! {
+        () = shutdown => {}
+        ended = &mut server => {
+            // The server stopped on its own: nothing can reach the pool any more.
+            drain(&state).await;
+            return ended?.map_err(ServeError::Http);
+        }
+    }
+
+    // The listener keeps answering while draining: readyz says 503, new jobs
+    // get 503, and clients can still poll their jobs to the end.
+    drain(&state).await;
+    let _ = stop_http.send(());
+    match timeout(RESPONSE_GRACE, &mut server).await {
+        Ok(ended) => ended?.map_err(ServeError::Http)?,
+        Err(_) => {
+            tracing::warn!("connections still open after the grace period: closing them");
+            server.abort();
+        }
+    }
+    tracing::info!("stopped");
+    Ok(())
+}
+
+/// Stops taking work and waits for the pool, cancelling what is left at the
+/// drain deadline.
+pub async fn drain(state: &AppState) {
+    state.begin_drain();
+    let pool = state.pool();
+    let drain_timeout = state.config().drain_timeout;
+    tracing::info!(
+        queued = pool.queued(),
+        running = pool.running(),
+        ?drain_timeout,
+        "shutting down: draining the solver pool"
+    );
+    if timeout(drain_timeout, pool.wait_idle()).await.is_err() {
+        let cancelled = pool.cancel_all();
+        state.jobs().cancel_all();
+        tracing::warn!(
+            cancelled,
+            "drain deadline passed: unfinished jobs cancelled"
+        );
+        if timeout(CANCEL_GRACE, pool.wait_idle()).await.is_err() {
+            tracing::error!("solver workers did not stop after cancellation");
+            return;
+        }
+    }
+    pool.shut_down().await;
+    tracing::info!("solver pool drained");
+}
+
+/// Completes on SIGTERM or Ctrl-C.
+pub async fn signal() {
+    let interrupt = async {
+        if let Err(error) = tokio::signal::ctrl_c().await {
+            tracing::warn!(%error, "cannot listen for Ctrl-C");
+            std::future::pending::<()>().await;
+        }
+    };
+    #[cfg(unix)]
+    let terminate = async {
+        use tokio::signal::unix::{SignalKind, signal};
+        match signal(SignalKind::terminate()) {
+            Ok(mut terminate) => {
+                terminate.recv().await;
+            }
+            Err(error) => {
+                tracing::warn!(%error, "cannot listen for SIGTERM");
+                std::future::pending::<()>().await;
+            }
+        }
+    };
+    #[cfg(not(unix))]
+    let terminate = std::future::pending::<()>();
+    tokio::select! {
+        () = interrupt => tracing::info!("Ctrl-C received"),
+        () = terminate => tracing::info!("SIGTERM received"),
+    }
+}

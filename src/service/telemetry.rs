@@ -1,0 +1,25 @@
+//! Logging: tracing to stderr, human or JSON, level from `RUST_LOG`.
+
+use tracing_subscriber::EnvFilter;
+
+use super::config::LogFormat;
+
+/// Installs the process's log subscriber (stderr; `RUST_LOG`, default
+/// `info`). A second call, or one after another subscriber was installed,
+/// changes nothing.
+pub fn init_tracing(format: LogFormat) {
+    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    let installed = match format {
+        LogFormat::Human => builder.try_init(),
+        LogFormat::Json => builder
+            .json()
+            .with_current_span(true)
+            .with_span_list(false)
+            .try_init(),
+    };
+    // Failing here only means a subscriber is already in place.
+    let _ = installed;
+}

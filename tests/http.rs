@@ -1,0 +1,1027 @@
+//! The service end to end: the real server on a loopback port, spoken to
+//! with a real HTTP client, every response checked against `api/openapi.yaml`.
+//!
+//! The contract test is of the "validate real responses" kind: the committed
+//! spec is parsed, every route and method in it is probed on the running
+//! server (and every other method must be refused with 405), and every
+//! response a test sees is validated against the schema the spec declares
+//! for its operation, status and media type.
+
+use std::collections::BTreeSet;
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+use motion_design::service::{self, Config, ServeError};
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+use tokio::net::TcpListener;
+use tokio::sync::oneshot;
+use tokio::task::JoinHandle;
+
+// ---------------------------------------------------------------- the server
+
+struct TestApp {
+    base: String,
+    client: reqwest::Client,
+    shutdown: Option<oneshot::Sender<()>>,
+    server: JoinHandle<Result<(), ServeError>>,
+}
+
+fn test_config() -> Config {
+    Config {
+        workers: std::num::NonZeroUsize::new(2),
+        queue_capacity: 8,
+        drain_timeout: Duration::from_secs(10),
+        ..Config::default()
+    }
+}
+
+async fn spawn_app() -> TestApp {
+    spawn_app_with(test_config()).await
+}
+
+/// Starts the real server on 127.0.0.1 with an OS-chosen port; the returned
+/// app's `shut_down` stands in for SIGTERM.
+async fn spawn_app_with(config: Config) -> TestApp {
+    static LOGS: OnceLock<()> = OnceLock::new();
+    LOGS.get_or_init(|| {
+        if std::env::var_os("RUST_LOG").is_some() {
+            service::init_tracing(service::LogFormat::Human);
+        }
+    });
+    let listener = TcpListener::bind("127.0.0.1:0")
+        .await
+        .expect("bind loopback");
+    let address = listener.local_addr().expect("local address");
+    let (shutdown, signal) = oneshot::channel::<()>();
+    let server = tokio::spawn(service::serve_on(listener, config, async {
+        let _ = signal.await;
+    }));
+    TestApp {
+        base: format!("http://{address}"),
+        client: reqwest::Client::builder()
+            .timeout(Duration::from_secs(30))
+            .build()
+            .expect("client"),
+        shutdown: Some(shutdown),
+        server,
+    }
+}
+
+/// A response with its body read, checked against the spec on the way.
+struct Answer {
+    status: StatusCode,
+    headers: reqwest::header::HeaderMap,
+    text: String,
+}
+
+impl Answer {
+    fn json(&self) -> Value {
+        serde_json::from_str(&self.text).unwrap_or_else(|e| panic!("not JSON ({e}): {}", self.text))
+    }
+
+    fn header(&self, name: &str) -> Option<&str> {
+        self.headers.get(name).and_then(|v| v.to_str().ok())
+    }
+
+    fn content_type(&self) -> &str {
+        self.header("content-type").unwrap_or_default()
+    }
+
+    fn problem_type(&self) -> String {
+        self.json()["type"].as_str().unwrap_or_default().to_owned()
+    }
+}
+
+impl TestApp {
+    fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    /// Sends a request and validates the response against the spec's
+    /// operation `template` (the path with `{id}`, as the spec writes it).
+    async fn send(
+        &self,
+        method: &str,
+        path: &str,
+        template: &str,
+        body: Option<(&str, Vec<u8>)>,
+    ) -> Answer {
+        let method = reqwest::Method::from_bytes(method.as_bytes()).expect("method");
+        let mut request = self.client.request(method.clone(), self.url(path));
+        if let Some((content_type, bytes)) = body {
+            request = request.header("content-type", content_type).body(bytes);
+        }
+        let response = request.send().await.expect("the server answers");
+        let answer = Answer {
+            status: response.status(),
+            headers: response.headers().clone(),
+            text: response.text().await.expect("a body"),
+        };
+        spec().check(method.as_str(), template, &answer);
+        answer
+    }
+
+    async fn get(&self, path: &str, template: &str) -> Answer {
+        self.send("GET", path, template, None).await
+    }
+
+    async fn post_json(&self, path: &str, job: &Value) -> Answer {
+        let bytes = serde_json::to_vec(job).expect("serializable");
+        self.send("POST", path, path, Some(("application/json", bytes)))
+            .await
+    }
+
+    async fn job(&self, id: &str) -> Answer {
+        self.get(&format!("/v1/jobs/{id}"), "/v1/jobs/{id}").await
+    }
+
+    async fn cancel(&self, id: &str) -> Answer {
+        self.send("DELETE", &format!("/v1/jobs/{id}"), "/v1/jobs/{id}", None)
+            .await
+    }
+
+    async fn readiness(&self) -> Answer {
+        self.get("/readyz", "/readyz").await
+    }
+
+    /// Polls a job until `done` holds for it, or panics after `limit`.
+    async fn poll_job(&self, id: &str, limit: Duration, done: impl Fn(&Value) -> bool) -> Value {
+        let started = Instant::now();
+        loop {
+            let answer = self.job(id).await;
+            assert_eq!(answer.status, StatusCode::OK, "{}", answer.text);
+            let job = answer.json();
+            if done(&job) {
+                return job;
+            }
+            assert!(started.elapsed() < limit, "job never got there: {job}");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+
+    /// Waits until the pool runs `running` jobs.
+    async fn wait_running(&self, running: u64) {
+        let started = Instant::now();
+        loop {
+            let ready = self.readiness().await.json();
+            if ready["running"] == running {
+                return;
+            }
+            assert!(
+                started.elapsed() < Duration::from_secs(10),
+                "never {running} running: {ready}"
+            );
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    }
+
+    /// Sends the shutdown signal without waiting for the server.
+    fn signal_shutdown(&mut self) {
+        if let Some(shutdown) = self.shutdown.take() {
+            let _ = shutdown.send(());
+        }
+    }
+
+    /// Signals shutdown and waits for the server to stop.
+    async fn shut_down(mut self, limit: Duration) -> Result<(), ServeError> {
+        self.signal_shutdown();
+        tokio::time::timeout(limit, self.server)
+            .await
+            .expect("the server stops in time")
+            .expect("the server task does not panic")
+    }
+}
+
+// ---------------------------------------------------------------- jobs
+
+/// The job of the solver-core issue, as the spec's example carries it.
+fn example_job() -> Value {
+    spec().doc["components"]["requestBodies"]["Job"]["content"]["application/json"]["examples"]["threeKeys"]["value"]
+        .clone()
+}
+
+/// A job big enough to run for about `time_limit_ms` (2 x 100000 steps).
+fn slow_job(time_limit_ms: u64) -> Value {
+    json!({
+        "body": {"points": [[0.6, 0, 0], [-0.6, 0, 0], [0, 0.25, 0], [0, 0, 0.9]]},
+        "keys": [
+            {"time": 0.0, "rotation": {"w": 1, "x": 0, "y": 0, "z": 0}, "translation": [0, 0, 0]},
+            {"time": 1.0, "rotation": {"axis": [0, 0, 1], "angle": 2.5}, "translation": [1, 0, 0]},
+            {"time": 2.0, "rotation": {"axis": [1, 0, 0], "angle": 2.0}, "translation": [2, 1, 0]}
+        ],
+        "energy": {"e2": 1.0, "e1": 0.1},
+        "discretization": {"steps_per_interval": 100000},
+        "samples": {"count": 11},
+        "solver": {"tolerance": 1e-300, "max_iterations": 100000, "time_limit_ms": time_limit_ms}
+    })
+}
+
+// ---------------------------------------------------------------- solving
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_sync_call_answers_with_the_solved_motion() {
+    let app = spawn_app().await;
+    let answer = app.post_json("/v1/motions", &example_job()).await;
+    assert_eq!(answer.status, StatusCode::OK, "{}", answer.text);
+    assert_eq!(answer.content_type(), "application/json");
+    let result = answer.json();
+    assert_eq!(result["samples"].as_array().map(Vec::len), Some(101));
+    assert_eq!(result["convergence"]["converged"], true);
+    assert_eq!(result["convergence"]["reason"], "tolerance");
+    // 32 steps in each of the two key intervals.
+    assert_eq!(result["discretization"]["nodes"], 65);
+    app.shut_down(Duration::from_secs(10)).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_async_job_is_queued_then_polled_to_its_result() {
+    let app = spawn_app().await;
+    let answer = app.post_json("/v1/jobs", &example_job()).await;
+    assert_eq!(answer.status, StatusCode::ACCEPTED, "{}", answer.text);
+    let job = answer.json();
+    let id = job["id"].as_str().expect("an id").to_owned();
+    assert_eq!(uuid::Uuid::parse_str(&id).unwrap().get_version_num(), 4);
+    assert_eq!(job["status"], "queued");
+    assert_eq!(
+        answer.header("location"),
+        Some(format!("/v1/jobs/{id}").as_str())
+    );
+
+    let done = app
+        .poll_job(&id, Duration::from_secs(20), |job| {
+            job["status"] != "queued" && job["status"] != "running"
+        })
+        .await;
+    assert_eq!(done["status"], "succeeded", "{done}");
+    assert_eq!(done["result"]["convergence"]["converged"], true);
+    let time =
+        |field: &str| humantime::parse_rfc3339(done[field].as_str().expect(field)).expect(field);
+    assert!(time("created_at") <= time("started_at"));
+    assert!(time("started_at") <= time("finished_at"));
+
+    // The same job solved synchronously gives the same motion.
+    let sync = app.post_json("/v1/motions", &example_job()).await.json();
+    assert_eq!(sync["samples"], done["result"]["samples"]);
+    app.shut_down(Duration::from_secs(10)).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_long_job_reports_progress_and_stops_when_cancelled() {
+    let app = spawn_app().await;
+    let job = app.post_json("/v1/jobs", &slow_job(30_000)).await.json();
+    let id = job["id"].as_str().unwrap().to_owned();
+    let running = app
+        .poll_job(&id, Duration::from_secs(10), |job| {
+            job.get("progress").is_some()
+        })
+        .await;
+    assert_eq!(running["status"], "running");
+    assert!(running["progress"]["iteration"].is_u64());
+
+    let cancelled_at = Instant::now();
+    let answer = app.cancel(&id).await;
+    assert_eq!(answer.status, StatusCode::ACCEPTED, "{}", answer.text);
+    let cancelled = app
+        .poll_job(&id, Duration::from_secs(10), |job| {
+            job["status"] != "running"
+        })
+        .await;
+    assert_eq!(cancelled["status"], "cancelled");
+    assert!(cancelled_at.elapsed() < Duration::from_secs(10));
+    assert!(cancelled.get("progress").is_none());
+    // A cancelled run still returns its best motion.
+    assert_eq!(cancelled["result"]["convergence"]["reason"], "cancelled");
+    // Cancelling again changes nothing.
+    let again = app.cancel(&id).await;
+    assert_eq!(again.status, StatusCode::OK);
+    assert_eq!(again.json()["status"], "cancelled");
+    app.shut_down(Duration::from_secs(10)).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_queued_job_reads_cancelled_at_once() {
+    let app = spawn_app_with(Config {
+        workers: std::num::NonZeroUsize::new(1),
+        ..test_config()
+    })
+    .await;
+    let blocker = app.post_json("/v1/jobs", &slow_job(30_000)).await.json();
+    let queued = app.post_json("/v1/jobs", &example_job()).await.json();
+    let queued_id = queued["id"].as_str().unwrap();
+    let answer = app.cancel(queued_id).await;
+    assert_eq!(answer.status, StatusCode::OK, "{}", answer.text);
+    assert_eq!(answer.json()["status"], "cancelled");
+    assert!(answer.json().get("started_at").is_none());
+    app.cancel(blocker["id"].as_str().unwrap()).await;
+    app.shut_down(Duration::from_secs(10)).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_client_that_disconnects_cancels_its_job() {
+    let app = spawn_app_with(Config {
+        workers: std::num::NonZeroUsize::new(1),
+        queue_capacity: 0,
+        ..test_config()
+    })
+    .await;
+    let impatient = reqwest::Client::builder()
+        .timeout(Duration::from_millis(500))
+        .build()
+        .unwrap();
+    let gave_up = impatient
+        .post(app.url("/v1/motions"))
+        .json(&slow_job(30_000))
+        .send()
+        .await;
+    assert!(gave_up.is_err(), "the client timed out");
+    // The one worker is free again long before the job's 30 s budget.
+    let freed_at = Instant::now();
+    app.wait_running(0).await;
+    assert!(freed_at.elapsed() < Duration::from_secs(10));
+    let answer = app.post_json("/v1/motions", &example_job()).await;
+    assert_eq!(answer.status, StatusCode::OK, "{}", answer.text);
+    app.shut_down(Duration::from_secs(10)).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_flooded_pool_refuses_at_once_and_finishes_what_it_took() {
+    let app = spawn_app_with(Config {
+        workers: std::num::NonZeroUsize::new(1),
+        queue_capacity: 1,
+        retry_after_secs: 2,
+        ..test_config()
+    })
+    .await;
+    let app = std::sync::Arc::new(app);
+    let flood: Vec<_> = (0..8)
+        .map(|_| {
+            let app = std::sync::Arc::clone(&app);
+            tokio::spawn(async move {
+                let sent = Instant::now();
+                let answer = app.post_json("/v1/motions", &slow_job(400)).await;
+                (answer, sent.elapsed())
+            })
+        })
+        .collect();
+    let mut accepted = 0;
+    let mut refused = 0;
+    for request in flood {
+        let (answer, took) = request.await.unwrap();
+        match answer.status {
+            StatusCode::OK => accepted += 1,
+            StatusCode::SERVICE_UNAVAILABLE => {
+                refused += 1;
+                assert_eq!(answer.header("retry-after"), Some("2"));
+                assert_eq!(answer.content_type(), "application/problem+json");
+                assert_eq!(
+                    answer.problem_type(),
+                    "urn:motion-design:problem:overloaded"
+                );
+                assert!(
+                    took < Duration::from_secs(2),
+                    "refused at once, not after {took:?}"
+                );
+            }
+            other => panic!("unexpected {other}: {}", answer.text),
+        }
+    }
+    assert!(
+        refused >= 1,
+        "a one-worker, one-slot pool cannot take 8 slow jobs"
+    );
+    assert!(accepted >= 2, "the running and the queued job finish");
+    let metrics = app.get("/metrics", "/metrics").await.text;
+    assert!(metrics.contains("motion_design_jobs_rejected_total{reason=\"queue_full\"}"));
+    let app = std::sync::Arc::into_inner(app).expect("all requests done");
+    app.shut_down(Duration::from_secs(10)).await.unwrap();
+}
+
+// ---------------------------------------------------------------- shutdown
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_drains_the_job_in_flight_and_refuses_new_work() {
+    let mut app = spawn_app().await;
+    let in_flight = {
+        let client = app.client.clone();
+        let url = app.url("/v1/motions");
+        tokio::spawn(async move { client.post(url).json(&slow_job(1500)).send().await })
+    };
+    app.wait_running(1).await;
+    app.signal_shutdown();
+
+    let started = Instant::now();
+    loop {
+        let ready = app.readiness().await;
+        if ready.status == StatusCode::SERVICE_UNAVAILABLE {
+            assert_eq!(
+                ready.problem_type(),
+                "urn:motion-design:problem:shutting-down"
+            );
+            break;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(5),
+            "readyz never said 503"
+        );
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let refused = app.post_json("/v1/jobs", &example_job()).await;
+    assert_eq!(refused.status, StatusCode::SERVICE_UNAVAILABLE);
+    assert!(refused.header("retry-after").is_some());
+
+    let finished = in_flight
+        .await
+        .unwrap()
+        .expect("the in-flight job is answered");
+    assert_eq!(finished.status(), StatusCode::OK);
+    let result: Value = finished.json().await.unwrap();
+    assert_eq!(result["convergence"]["reason"], "time_limit");
+    tokio::time::timeout(Duration::from_secs(10), app.server)
+        .await
+        .expect("the server stops after the drain")
+        .unwrap()
+        .expect("a clean exit");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn jobs_left_at_the_drain_deadline_are_cancelled_not_dropped() {
+    let mut app = spawn_app_with(Config {
+        workers: std::num::NonZeroUsize::new(1),
+        drain_timeout: Duration::from_millis(300),
+        ..test_config()
+    })
+    .await;
+    let in_flight = {
+        let client = app.client.clone();
+        let url = app.url("/v1/motions");
+        tokio::spawn(async move { client.post(url).json(&slow_job(30_000)).send().await })
+    };
+    app.wait_running(1).await;
+    let queued = app.post_json("/v1/jobs", &slow_job(30_000)).await.json();
+    assert_eq!(queued["status"], "queued");
+    let stopping = Instant::now();
+    app.signal_shutdown();
+    let answer = in_flight
+        .await
+        .unwrap()
+        .expect("the in-flight job is answered");
+    assert_eq!(answer.status(), StatusCode::SERVICE_UNAVAILABLE);
+    let problem: Value = answer.json().await.unwrap();
+    assert_eq!(
+        problem["type"],
+        "urn:motion-design:problem:cancelled-by-shutdown"
+    );
+    tokio::time::timeout(Duration::from_secs(10), app.server)
+        .await
+        .expect("the server stops")
+        .unwrap()
+        .expect("a clean exit");
+    assert!(
+        stopping.elapsed() < Duration::from_secs(10),
+        "long before the jobs' 30 s budgets"
+    );
+}
+
+// ---------------------------------------------------------------- errors
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn malformed_json_is_400() {
+    let app = spawn_app().await;
+    for path in ["/v1/motions", "/v1/jobs"] {
+        let answer = app
+            .send(
+                "POST",
+                path,
+                path,
+                Some(("application/json", b"{\"keys\": [".to_vec())),
+            )
+            .await;
+        assert_eq!(answer.status, StatusCode::BAD_REQUEST, "{}", answer.text);
+        assert_eq!(answer.content_type(), "application/problem+json");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_invalid_job_is_422_with_every_pointer() {
+    let app = spawn_app().await;
+    let mut job = example_job();
+    job["keys"][1]["time"] = json!(0.0); // not after key 0
+    job["keys"][2]["rotation"] = json!({"w": 2, "x": 0, "y": 0, "z": 0}); // not a unit quaternion
+    let answer = app.post_json("/v1/motions", &job).await;
+    assert_eq!(
+        answer.status,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "{}",
+        answer.text
+    );
+    let pointers: BTreeSet<String> = answer.json()["errors"]
+        .as_array()
+        .expect("field errors")
+        .iter()
+        .filter_map(|e| e["pointer"].as_str().map(str::to_owned))
+        .collect();
+    assert!(
+        pointers.iter().any(|p| p.starts_with("/keys/1")),
+        "{pointers:?}"
+    );
+    assert!(
+        pointers.iter().any(|p| p.starts_with("/keys/2/rotation")),
+        "{pointers:?}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn unknown_jobs_and_routes_are_404() {
+    let app = spawn_app().await;
+    let unknown = uuid::Uuid::new_v4().to_string();
+    let answer = app.job(&unknown).await;
+    assert_eq!(answer.status, StatusCode::NOT_FOUND);
+    assert_eq!(
+        answer.problem_type(),
+        "urn:motion-design:problem:job-not-found"
+    );
+    assert_eq!(app.cancel(&unknown).await.status, StatusCode::NOT_FOUND);
+    assert_eq!(
+        app.job("../../etc/passwd").await.status,
+        StatusCode::NOT_FOUND
+    );
+
+    let answer = app.get("/v1/nothing", "").await;
+    assert_eq!(answer.status, StatusCode::NOT_FOUND);
+    assert_eq!(
+        answer.problem_type(),
+        "urn:motion-design:problem:route-not-found"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_wrong_method_is_405_with_allow() {
+    let app = spawn_app().await;
+    let answer = app.send("PUT", "/v1/jobs", "", None).await;
+    assert_eq!(answer.status, StatusCode::METHOD_NOT_ALLOWED);
+    assert_eq!(answer.header("allow"), Some("POST"));
+    assert_eq!(answer.content_type(), "application/problem+json");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_body_over_the_limit_is_413() {
+    let app = spawn_app_with(Config {
+        max_body_bytes: 1024,
+        ..test_config()
+    })
+    .await;
+    let mut job = example_job();
+    job["samples"] = json!({"times": vec![0.5; 400]});
+    let answer = app.post_json("/v1/jobs", &job).await;
+    assert_eq!(answer.status, StatusCode::PAYLOAD_TOO_LARGE);
+    assert_eq!(
+        answer.problem_type(),
+        "urn:motion-design:problem:body-too-large"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_not_sent_as_json_is_415() {
+    let app = spawn_app().await;
+    let body = serde_json::to_vec(&example_job()).unwrap();
+    let answer = app
+        .send(
+            "POST",
+            "/v1/motions",
+            "/v1/motions",
+            Some(("text/plain", body.clone())),
+        )
+        .await;
+    assert_eq!(answer.status, StatusCode::UNSUPPORTED_MEDIA_TYPE);
+    let answer = app
+        .send(
+            "POST",
+            "/v1/jobs",
+            "/v1/jobs",
+            Some(("application/x-www-form-urlencoded", body)),
+        )
+        .await;
+    assert_eq!(answer.status, StatusCode::UNSUPPORTED_MEDIA_TYPE);
+}
+
+// ---------------------------------------------------------------- operations
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn health_readiness_and_metrics_answer() {
+    let app = spawn_app().await;
+    assert_eq!(app.get("/healthz", "/healthz").await.json()["status"], "ok");
+    let ready = app.readiness().await;
+    assert_eq!(ready.status, StatusCode::OK);
+    assert_eq!(ready.json()["workers"], 2);
+    let metrics = app.get("/metrics", "/metrics").await;
+    assert!(metrics.content_type().starts_with("text/plain"));
+    for name in [
+        "motion_design_http_requests_total{method=\"GET\",route=\"/healthz\",status=\"200\"}",
+        "motion_design_http_request_duration_seconds_bucket",
+        "motion_design_workers",
+        "motion_design_queue_capacity",
+    ] {
+        assert!(
+            metrics.text.contains(name),
+            "{name} missing from\n{}",
+            metrics.text
+        );
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn job_metrics_count_submissions_outcomes_and_solve_times() {
+    let app = spawn_app().await;
+    app.post_json("/v1/motions", &example_job()).await;
+    let metrics = app.get("/metrics", "/metrics").await.text;
+    for name in [
+        "motion_design_jobs_submitted_total{mode=\"sync\"}",
+        "motion_design_jobs_finished_total{mode=\"sync\",outcome=\"succeeded\"}",
+        "motion_design_solve_seconds_bucket",
+        "motion_design_queue_depth",
+        "motion_design_jobs_running",
+    ] {
+        assert!(metrics.contains(name), "{name} missing from\n{metrics}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn request_ids_are_echoed_or_generated() {
+    let app = spawn_app().await;
+    let echoed = app
+        .client
+        .get(app.url("/healthz"))
+        .header("x-request-id", "trace-me-42")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(echoed.headers()["x-request-id"], "trace-me-42");
+    let generated = app.client.get(app.url("/healthz")).send().await.unwrap();
+    let id = generated.headers()["x-request-id"].to_str().unwrap();
+    assert!(uuid::Uuid::parse_str(id).is_ok(), "{id}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_served_spec_is_the_committed_file() {
+    let app = spawn_app().await;
+    let served = app.get("/v1/openapi.yaml", "/v1/openapi.yaml").await;
+    assert_eq!(served.status, StatusCode::OK);
+    assert_eq!(served.content_type(), "application/yaml");
+    assert_eq!(served.text, std::fs::read_to_string(spec_path()).unwrap());
+}
+
+/// Every route and method of the spec is served, every other method on
+/// those routes is refused with 405 and an `Allow` listing exactly the
+/// spec's, and every answer fits the spec (checked inside `send`).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_routes_are_exactly_those_of_the_spec() {
+    let app = spawn_app().await;
+    let paths = spec().doc["paths"].as_object().expect("paths");
+    assert!(paths.len() >= 7);
+    for (template, item) in paths {
+        let path = template.replace("{id}", &uuid::Uuid::new_v4().to_string());
+        let declared: BTreeSet<String> = ["get", "post", "put", "patch", "delete"]
+            .into_iter()
+            .filter(|m| item.get(*m).is_some())
+            .map(str::to_uppercase)
+            .collect();
+        for method in ["GET", "POST", "PUT", "PATCH", "DELETE"] {
+            if declared.contains(method) {
+                // No body: POSTs answer 415, which the spec must declare.
+                let answer = app.send(method, &path, template, None).await;
+                assert_ne!(
+                    answer.status,
+                    StatusCode::METHOD_NOT_ALLOWED,
+                    "{method} {template}"
+                );
+                assert_ne!(
+                    answer.problem_type_if_json(),
+                    "urn:motion-design:problem:route-not-found",
+                    "{method} {template}"
+                );
+            } else {
+                let answer = app.send(method, &path, "", None).await;
+                assert_eq!(
+                    answer.status,
+                    StatusCode::METHOD_NOT_ALLOWED,
+                    "{method} {template}"
+                );
+                let allowed: BTreeSet<String> = answer
+                    .header("allow")
+                    .unwrap_or_default()
+                    .split(',')
+                    .map(|m| m.trim().to_owned())
+                    .filter(|m| m != "HEAD")
+                    .collect();
+                assert_eq!(allowed, declared, "Allow of {template}");
+            }
+        }
+    }
+}
+
+#[test]
+fn the_spec_example_is_a_valid_job_document() {
+    let spec = spec();
+    let schema = &spec.doc["components"]["schemas"]["JobDocument"];
+    let mut errors = Vec::new();
+    spec.validate(schema, &example_job(), "", &mut errors);
+    assert!(errors.is_empty(), "{errors:#?}");
+    // And the validator is not a yes-machine.
+    let mut broken = example_job();
+    broken["keys"] = json!([{"time": 0}]);
+    broken["typo"] = json!(1);
+    spec.validate(schema, &broken, "", &mut errors);
+    assert!(errors.len() >= 3, "{errors:#?}");
+}
+
+impl Answer {
+    fn problem_type_if_json(&self) -> String {
+        if self.content_type().contains("json") {
+            self.problem_type()
+        } else {
+            String::new()
+        }
+    }
+}
+
+// ---------------------------------------------------------------- the binary
+
+fn binary() -> std::process::Command {
+    std::process::Command::new(env!("CARGO_BIN_EXE_motion-design"))
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_binary_serves_answers_its_healthcheck_and_exits_0_on_sigterm() {
+    let port = free_port();
+    let mut server = binary()
+        .args([
+            "serve",
+            "--listen",
+            &format!("127.0.0.1:{port}"),
+            "--workers",
+            "1",
+        ])
+        .env_remove("MOTION_DESIGN_LISTEN")
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("the binary starts");
+    let url = format!("http://127.0.0.1:{port}/healthz");
+    let started = Instant::now();
+    loop {
+        let probe = binary()
+            .args(["healthcheck", "--url", &url])
+            .output()
+            .unwrap();
+        if probe.status.success() {
+            break;
+        }
+        assert!(started.elapsed() < Duration::from_secs(10), "never healthy");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let sent = std::process::Command::new("kill")
+        .args(["-TERM", &server.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+    let exit = tokio::task::spawn_blocking(move || server.wait())
+        .await
+        .unwrap()
+        .unwrap();
+    assert!(exit.success(), "{exit:?}");
+    let probe = binary()
+        .args(["healthcheck", "--url", &url, "--timeout", "1s"])
+        .output()
+        .unwrap();
+    assert!(!probe.status.success(), "nobody answers any more");
+}
+
+// ---------------------------------------------------------------- the spec
+
+fn spec_path() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("api/openapi.yaml")
+}
+
+struct Spec {
+    doc: Value,
+}
+
+fn spec() -> &'static Spec {
+    static SPEC: OnceLock<Spec> = OnceLock::new();
+    SPEC.get_or_init(|| {
+        let text = std::fs::read_to_string(spec_path()).expect("api/openapi.yaml");
+        let doc: Value = serde_yaml_ng::from_str(&text).expect("the spec is YAML");
+        assert_eq!(doc["openapi"], "3.1.0");
+        Spec { doc }
+    })
+}
+
+impl Spec {
+    fn resolve<'a>(&'a self, node: &'a Value) -> &'a Value {
+        match node.get("$ref").and_then(Value::as_str) {
+            Some(reference) => {
+                let pointer = reference.strip_prefix('#').expect("local references only");
+                let target = self
+                    .doc
+                    .pointer(pointer)
+                    .unwrap_or_else(|| panic!("dangling {reference}"));
+                self.resolve(target)
+            }
+            None => node,
+        }
+    }
+
+    /// Checks an answer: the operation exists, declares the status, and the
+    /// body fits the schema of its media type. An empty template means "no
+    /// operation": the answer must then be a problem document.
+    fn check(&self, method: &str, template: &str, answer: &Answer) {
+        let media = answer
+            .content_type()
+            .split(';')
+            .next()
+            .unwrap_or_default()
+            .trim()
+            .to_owned();
+        let schema = if template.is_empty() {
+            assert_eq!(
+                media, "application/problem+json",
+                "{method}: {}",
+                answer.text
+            );
+            &self.doc["components"]["schemas"]["Problem"]
+        } else {
+            let operation = &self.doc["paths"][template][method.to_lowercase()];
+            assert!(
+                operation.is_object(),
+                "{method} {template} is not in the spec"
+            );
+            let status = answer.status.as_str();
+            let response = self.resolve(operation["responses"].get(status).unwrap_or_else(|| {
+                panic!(
+                    "{method} {template} does not declare {status}: {}",
+                    answer.text
+                )
+            }));
+            let content = &response["content"][&media];
+            assert!(
+                content.is_object(),
+                "{method} {template} {status} does not declare {media}: {}",
+                answer.text
+            );
+            for (name, _) in response
+                .get("headers")
+                .and_then(Value::as_object)
+                .into_iter()
+                .flatten()
+            {
+                if name == "Location" || name == "Retry-After" {
+                    assert!(
+                        answer.header(name).is_some(),
+                        "{method} {template} {status} lacks {name}"
+                    );
+                }
+            }
+            &content["schema"]
+        };
+        if media.ends_with("json") {
+            let mut errors = Vec::new();
+            self.validate(schema, &answer.json(), "", &mut errors);
+            assert!(
+                errors.is_empty(),
+                "{method} {template}: {errors:#?}\n{}",
+                answer.text
+            );
+        }
+    }
+
+    /// A JSON Schema (2020-12) validator for the keywords the spec uses.
+    fn validate(&self, schema: &Value, value: &Value, at: &str, errors: &mut Vec<String>) {
+        let schema = self.resolve(schema);
+        let mut fail = |message: String| errors.push(format!("{at}: {message}"));
+        if let Some(types) = schema.get("type") {
+            let types: Vec<&str> = match types {
+                Value::String(one) => vec![one.as_str()],
+                Value::Array(many) => many.iter().filter_map(Value::as_str).collect(),
+                _ => panic!("bad type keyword at {at}"),
+            };
+            let fits = types.iter().any(|t| match *t {
+                "null" => value.is_null(),
+                "boolean" => value.is_boolean(),
+                "string" => value.is_string(),
+                "number" => value.is_number(),
+                "integer" => value.is_i64() || value.is_u64(),
+                "array" => value.is_array(),
+                "object" => value.is_object(),
+                other => panic!("unknown type {other}"),
+            });
+            if !fits {
+                fail(format!("{value} is not {types:?}"));
+                return;
+            }
+        }
+        if let Some(allowed) = schema.get("enum").and_then(Value::as_array) {
+            if !allowed.contains(value) {
+                fail(format!("{value} is not one of {allowed:?}"));
+            }
+        }
+        if let (Some(format), Some(text)) =
+            (schema.get("format").and_then(Value::as_str), value.as_str())
+        {
+            let ok = match format {
+                "uuid" => uuid::Uuid::parse_str(text).is_ok(),
+                "date-time" => humantime::parse_rfc3339(text).is_ok(),
+                "uri" => text.contains(':'),
+                _ => true,
+            };
+            if !ok {
+                fail(format!("{text:?} is not a {format}"));
+            }
+        }
+        if let Some(number) = value.as_f64() {
+            if let Some(min) = schema.get("minimum").and_then(Value::as_f64) {
+                if number < min {
+                    fail(format!("{number} < minimum {min}"));
+                }
+            }
+            if let Some(max) = schema.get("maximum").and_then(Value::as_f64) {
+                if number > max {
+                    fail(format!("{number} > maximum {max}"));
+                }
+            }
+        }
+        if let Some(object) = value.as_object() {
+            let properties = schema.get("properties").and_then(Value::as_object);
+            for name in schema
+                .get("required")
+                .and_then(Value::as_array)
+                .into_iter()
+                .flatten()
+            {
+                let name = name.as_str().unwrap_or_default();
+                if !object.contains_key(name) {
+                    fail(format!("missing required {name}"));
+                }
+            }
+            for (name, item) in object {
+                match properties.and_then(|p| p.get(name)) {
+                    Some(property) => {
+                        self.validate(property, item, &format!("{at}/{name}"), errors)
+                    }
+                    None if schema.get("additionalProperties") == Some(&Value::Bool(false)) => {
+                        errors.push(format!("{at}: unexpected property {name}"))
+                    }
+                    None => {}
+                }
+            }
+        }
+        if let Some(array) = value.as_array() {
+            let mut fail = |message: String| errors.push(format!("{at}: {message}"));
+            if let Some(min) = schema.get("minItems").and_then(Value::as_u64) {
+                if (array.len() as u64) < min {
+                    fail(format!("{} items, fewer than {min}", array.len()));
+                }
+            }
+            if let Some(max) = schema.get("maxItems").and_then(Value::as_u64) {
+                if (array.len() as u64) > max {
+                    fail(format!("{} items, more than {max}", array.len()));
+                }
+            }
+            if let Some(items) = schema.get("items") {
+                for (index, item) in array.iter().enumerate() {
+                    self.validate(items, item, &format!("{at}/{index}"), errors);
+                }
+            }
+        }
+        for part in schema
+            .get("allOf")
+            .and_then(Value::as_array)
+            .into_iter()
+            .flatten()
+        {
+            self.validate(part, value, at, errors);
+        }
+        if let Some(choices) = schema.get("oneOf").and_then(Value::as_array) {
+            let fitting = choices
+                .iter()
+                .filter(|choice| {
+                    let mut trial = Vec::new();
+                    self.validate(choice, value, at, &mut trial);
+                    trial.is_empty()
+                })
+                .count();
+            if fitting != 1 {
+                errors.push(format!(
+                    "{at}: {value} fits {fitting} of the oneOf choices, not exactly one"
+                ));
+            }
+        }
+    }
+}
