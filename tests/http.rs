@@ -927,10 +927,10 @@ impl Spec {
                 return;
             }
         }
-        if let Some(allowed) = schema.get("enum").and_then(Value::as_array) {
-            if !allowed.contains(value) {
-                fail(format!("{value} is not one of {allowed:?}"));
-            }
+        if let Some(allowed) = schema.get("enum").and_then(Value::as_array)
+            && !allowed.contains(value)
+        {
+            fail(format!("{value} is not one of {allowed:?}"));
         }
         if let (Some(format), Some(text)) =
             (schema.get("format").and_then(Value::as_str), value.as_str())
@@ -946,15 +946,15 @@ impl Spec {
             }
         }
         if let Some(number) = value.as_f64() {
-            if let Some(min) = schema.get("minimum").and_then(Value::as_f64) {
-                if number < min {
-                    fail(format!("{number} < minimum {min}"));
-                }
+            if let Some(min) = schema.get("minimum").and_then(Value::as_f64)
+                && number < min
+            {
+                fail(format!("{number} < minimum {min}"));
             }
-            if let Some(max) = schema.get("maximum").and_then(Value::as_f64) {
-                if number > max {
-                    fail(format!("{number} > maximum {max}"));
-                }
+            if let Some(max) = schema.get("maximum").and_then(Value::as_f64)
+                && number > max
+            {
+                fail(format!("{number} > maximum {max}"));
             }
         }
         if let Some(object) = value.as_object() {
@@ -984,15 +984,15 @@ impl Spec {
         }
         if let Some(array) = value.as_array() {
             let mut fail = |message: String| errors.push(format!("{at}: {message}"));
-            if let Some(min) = schema.get("minItems").and_then(Value::as_u64) {
-                if (array.len() as u64) < min {
-                    fail(format!("{} items, fewer than {min}", array.len()));
-                }
+            if let Some(min) = schema.get("minItems").and_then(Value::as_u64)
+                && (array.len() as u64) < min
+            {
+                fail(format!("{} items, fewer than {min}", array.len()));
             }
-            if let Some(max) = schema.get("maxItems").and_then(Value::as_u64) {
-                if (array.len() as u64) > max {
-                    fail(format!("{} items, more than {max}", array.len()));
-                }
+            if let Some(max) = schema.get("maxItems").and_then(Value::as_u64)
+                && (array.len() as u64) > max
+            {
+                fail(format!("{} items, more than {max}", array.len()));
             }
             if let Some(items) = schema.get("items") {
                 for (index, item) in array.iter().enumerate() {
