@@ -201,7 +201,8 @@ fn example_job() -> Value {
         .clone()
 }
 
-/// A job big enough to run for about `time_limit_ms` (2 x 100000 steps).
+/// A job big enough (40001 nodes, ~60 ms a Newton step) to run until its
+/// `time_limit_ms`: its tolerance is out of reach.
 fn slow_job(time_limit_ms: u64) -> Value {
     json!({
         "body": {"points": [[0.6, 0, 0], [-0.6, 0, 0], [0, 0.25, 0], [0, 0, 0.9]]},
@@ -211,9 +212,9 @@ fn slow_job(time_limit_ms: u64) -> Value {
             {"time": 2.0, "rotation": {"axis": [1, 0, 0], "angle": 2.0}, "translation": [2, 1, 0]}
         ],
         "energy": {"e2": 1.0, "e1": 0.1},
-        "discretization": {"steps_per_interval": 100000},
+        "discretization": {"steps_per_interval": 20000},
         "samples": {"count": 11},
-        "solver": {"tolerance": 1e-300, "max_iterations": 100000, "time_limit_ms": time_limit_ms}
+        "solver": {"tolerance": 1e-300, "max_iterations": 10000, "time_limit_ms": time_limit_ms}
     })
 }
 
