@@ -770,9 +770,12 @@ async fn the_binary_serves_answers_its_healthcheck_and_exits_0_on_sigterm() {
             &format!("127.0.0.1:{port}"),
             "--workers",
             "1",
+            "--log-format",
+            "json",
         ])
         .env_remove("MOTION_DESIGN_LISTEN")
-        .stderr(std::process::Stdio::null())
+        .env("RUST_LOG", "info")
+        .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("the binary starts");
     let url = format!("http://127.0.0.1:{port}/healthz");
@@ -793,11 +796,22 @@ async fn the_binary_serves_answers_its_healthcheck_and_exits_0_on_sigterm() {
         .status()
         .unwrap();
     assert!(sent.success());
-    let exit = tokio::task::spawn_blocking(move || server.wait())
+    let exited = tokio::task::spawn_blocking(move || server.wait_with_output())
         .await
         .unwrap()
         .unwrap();
-    assert!(exit.success(), "{exit:?}");
+    assert!(exited.status.success(), "{:?}", exited.status);
+    // --log-format json: every log line is one JSON object.
+    let logs = String::from_utf8(exited.stderr).unwrap();
+    let lines: Vec<Value> = logs
+        .lines()
+        .map(|line| serde_json::from_str(line).unwrap_or_else(|e| panic!("{e}: {line}")))
+        .collect();
+    let said = |message: &str| lines.iter().any(|l| l["fields"]["message"] == message);
+    assert!(
+        said("listening") && said("SIGTERM received") && said("stopped"),
+        "{logs}"
+    );
     let probe = binary()
         .args(["healthcheck", "--url", &url, "--timeout", "1s"])
         .output()
