@@ -763,7 +763,7 @@ fn free_port() -> u16 {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_binary_serves_answers_its_healthcheck_and_exits_0_on_sigterm() {
     let port = free_port();
-    let mut server = binary()
+    let server = binary()
         .args([
             "serve",
             "--listen",
