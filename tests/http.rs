@@ -268,6 +268,31 @@ async fn an_async_job_is_queued_then_polled_to_its_result() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn finished_jobs_are_forgotten_after_their_retention_time() {
+    let app = spawn_app_with(Config {
+        job_retention: Duration::from_millis(300),
+        ..test_config()
+    })
+    .await;
+    let id = app.post_json("/v1/jobs", &example_job()).await.json()["id"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+    app.poll_job(&id, Duration::from_secs(20), |job| {
+        job["status"] == "succeeded"
+    })
+    .await;
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    let answer = app.job(&id).await;
+    assert_eq!(answer.status, StatusCode::NOT_FOUND);
+    assert_eq!(
+        answer.problem_type(),
+        "urn:motion-design:problem:job-not-found"
+    );
+    app.shut_down(Duration::from_secs(10)).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_long_job_reports_progress_and_stops_when_cancelled() {
     let app = spawn_app().await;
     let job = app.post_json("/v1/jobs", &slow_job(30_000)).await.json();

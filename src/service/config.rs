@@ -1,5 +1,24 @@
 //! Server configuration: every flag of `motion-design serve` has an
 //! environment variable, and the defaults work with no configuration at all.
+//!
+//! | flag | environment variable | default |
+//! | --- | --- | --- |
+//! | `--listen` | `MOTION_DESIGN_LISTEN` | `127.0.0.1:8080` |
+//! | `--workers` | `MOTION_DESIGN_WORKERS` | available cores |
+//! | `--queue-capacity` | `MOTION_DESIGN_QUEUE_CAPACITY` | 64 |
+//! | `--max-body-bytes` | `MOTION_DESIGN_MAX_BODY_BYTES` | 8388608 (8 MiB) |
+//! | `--max-time-limit` | `MOTION_DESIGN_MAX_TIME_LIMIT` | `60s` |
+//! | `--max-nodes` | `MOTION_DESIGN_MAX_NODES` | 1000000 |
+//! | `--max-samples` | `MOTION_DESIGN_MAX_SAMPLES` | 100000 |
+//! | `--job-retention` | `MOTION_DESIGN_JOB_RETENTION` | `15m` |
+//! | `--max-finished-jobs` | `MOTION_DESIGN_MAX_FINISHED_JOBS` | 1000 |
+//! | `--max-retained-bytes` | `MOTION_DESIGN_MAX_RETAINED_BYTES` | 268435456 (256 MiB) |
+//! | `--drain-timeout` | `MOTION_DESIGN_DRAIN_TIMEOUT` | `30s` |
+//! | `--retry-after-secs` | `MOTION_DESIGN_RETRY_AFTER_SECS` | 1 |
+//! | `--log-format` | `MOTION_DESIGN_LOG_FORMAT` | `human` (or `json`) |
+//!
+//! `healthcheck --url` reads `MOTION_DESIGN_HEALTHCHECK_URL` (default
+//! `http://127.0.0.1:8080/healthz`). The log level comes from `RUST_LOG`.
 
 use std::net::SocketAddr;
 use std::num::NonZeroUsize;
