@@ -11,7 +11,7 @@ use super::error::ApiError;
 use super::jobs::SerializedResult;
 use super::metrics;
 use crate::motion;
-use crate::schema::{ProblemDetails, ValidJob};
+use crate::schema::{ProblemDetails, ReasonOut, ValidJob};
 
 /// Whether a job was asked for synchronously or asynchronously (a metric label).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -51,8 +51,8 @@ impl Outcome {
 /// Runs a job on the calling (solver) thread.
 ///
 /// `on_progress` hears every iteration. The outcome is `Cancelled` when the
-/// flag was set by the time the run returned, whatever stopped it: the
-/// flag is what the caller asked for, and the result says why it stopped.
+/// solver says it stopped for the cancel flag (a run that converged just
+/// before the flag was set still succeeded).
 pub fn run(
     job: &ValidJob,
     mode: Mode,
@@ -67,22 +67,26 @@ pub fn run(
         return outcome;
     }
     let started = Instant::now();
-    let mut iterations = None;
     let solved = catch_unwind(AssertUnwindSafe(|| {
-        let mut progress = |p: &motion::Progress| {
-            iterations = Some(p.iteration);
-            on_progress(p);
-        };
-        let result = job.run(Some(cancel), Some(&mut progress), Some(time_cap));
-        serde_json::value::to_raw_value(&result)
+        let result = job.run(Some(cancel), Some(on_progress), Some(time_cap))?;
+        let convergence = &result.convergence;
+        let stopped_by_cancel = convergence.reason == ReasonOut::Cancelled;
+        let iterations = convergence.iterations;
+        let raw = serde_json::value::to_raw_value(&result).map_err(|error| {
+            ProblemDetails::internal(format!("could not write the result: {error}"))
+        })?;
+        Ok::<_, ProblemDetails>((raw, stopped_by_cancel, iterations))
     }));
     let solve_time = started.elapsed();
-    let outcome = match solved {
-        Ok(Ok(raw)) if cancel.load(Ordering::Relaxed) => Outcome::Cancelled(Some(raw)),
-        Ok(Ok(raw)) => Outcome::Succeeded(raw),
-        Ok(Err(error)) => {
-            tracing::error!(%error, "a result did not serialize");
-            Outcome::Failed(ApiError::Internal(error.to_string()).problem())
+    let (outcome, iterations) = match solved {
+        Ok(Ok((raw, true, iterations))) => (Outcome::Cancelled(Some(raw)), Some(iterations)),
+        Ok(Ok((raw, false, iterations))) => (Outcome::Succeeded(raw), Some(iterations)),
+        Ok(Err(problem)) => {
+            tracing::error!(detail = %problem.detail, "a job failed");
+            (
+                Outcome::Failed(ApiError::Internal(problem.detail).problem()),
+                None,
+            )
         }
         Err(panic) => {
             let message = panic
@@ -91,7 +95,7 @@ pub fn run(
                 .or_else(|| panic.downcast_ref::<String>().cloned())
                 .unwrap_or_default();
             tracing::error!(panic = %message, "the solver panicked");
-            Outcome::Failed(ApiError::Internal(message).problem())
+            (Outcome::Failed(ApiError::Internal(message).problem()), None)
         }
     };
     finished(mode, &outcome, nodes, iterations, solve_time);
