@@ -401,8 +401,8 @@ components:
             e2: {type: number}
             e1: {type: number}
         closed:
-          description: A cyclic motion that returns to the first key at `t_first + period`.
-          type: boolean
+          description: A cyclic motion that returns to the first key at `t_first + period`. Default false.
+          type: [boolean, 'null']
         period:
           description: Required when `closed`; longer than the keys' time span.
           type: [number, 'null']
@@ -441,11 +441,17 @@ components:
           type: object
           additionalProperties: false
           properties:
-            tolerance: {type: number}
-            max_iterations: {type: integer, minimum: 0}
+            tolerance:
+              description: Converged when a full Newton step rotates no node by more than this (radians). Default 1e-10.
+              type: number
+            max_iterations:
+              description: Default 100.
+              type: integer
+              minimum: 0
+              maximum: 10000
             time_limit_ms:
-              description: Capped by the server's maximum.
-              type: [integer, 'null']
+              description: Default 30000; null for none. Capped by the server's maximum either way.
+              type: [number, 'null']
               minimum: 0
         output:
           type: object
@@ -456,6 +462,7 @@ components:
     Pose:
       type: object
       required: [time, rotation, translation]
+      additionalProperties: false
       properties:
         time: {type: number}
         rotation:
@@ -466,6 +473,7 @@ components:
       description: The motion at one sample time; consecutive quaternions share a hemisphere.
       type: object
       required: [time, rotation, translation, velocity, angular_velocity]
+      additionalProperties: false
       properties:
         time: {type: number}
         rotation:
@@ -483,6 +491,7 @@ components:
       description: The solved motion (the same document `motion-design solve` writes).
       type: object
       required: [samples, energy, keys, convergence, discretization]
+      additionalProperties: false
       properties:
         samples:
           type: array
@@ -491,6 +500,7 @@ components:
         energy:
           type: object
           required: [objective, e1, e2, e2_barycentric, e2_rotational, fit]
+          additionalProperties: false
           properties:
             objective: {type: number}
             e1: {type: number}
@@ -503,6 +513,7 @@ components:
           items:
             type: object
             required: [time, deviation]
+            additionalProperties: false
             properties:
               time: {type: number}
               deviation:
@@ -511,6 +522,7 @@ components:
         convergence:
           type: object
           required: [converged, reason, iterations, gradient_norm, max_imbalance, constraint_violation, solve_ms, history]
+          additionalProperties: false
           properties:
             converged: {type: boolean}
             reason:
@@ -527,6 +539,7 @@ components:
               items:
                 type: object
                 required: [iteration, objective, gradient_norm, step]
+                additionalProperties: false
                 properties:
                   iteration: {type: integer, minimum: 0}
                   objective: {type: number}
@@ -535,6 +548,7 @@ components:
         discretization:
           type: object
           required: [nodes]
+          additionalProperties: false
           properties:
             nodes: {type: integer, minimum: 0}
         nodes:

@@ -232,6 +232,14 @@ async fn the_sync_call_answers_with_the_solved_motion() {
     assert_eq!(result["convergence"]["reason"], "tolerance");
     // 32 steps in each of the two key intervals.
     assert_eq!(result["discretization"]["nodes"], 65);
+
+    // Nodes and feature paths only when asked for (and then as the spec says).
+    assert!(result.get("nodes").is_none() && result.get("feature_paths").is_none());
+    let mut job = example_job();
+    job["output"] = json!({"nodes": true, "feature_paths": true});
+    let result = app.post_json("/v1/motions", &job).await.json();
+    assert_eq!(result["nodes"].as_array().map(Vec::len), Some(65));
+    assert_eq!(result["feature_paths"].as_array().map(Vec::len), Some(4));
     app.shut_down(Duration::from_secs(10)).await.unwrap();
 }
 
