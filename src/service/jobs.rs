@@ -77,6 +77,12 @@ impl SerializedResult {
     }
 }
 
+impl From<Box<RawValue>> for SerializedResult {
+    fn from(raw: Box<RawValue>) -> Self {
+        SerializedResult::new(raw)
+    }
+}
+
 impl Serialize for SerializedResult {
     fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
         self.0.serialize(serializer)

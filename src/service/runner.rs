@@ -8,7 +8,6 @@ use std::time::{Duration, Instant};
 use serde_json::value::RawValue;
 
 use super::error::ApiError;
-use super::jobs::SerializedResult;
 use super::metrics;
 use crate::motion;
 use crate::schema::{ProblemDetails, ReasonOut, ValidJob};
@@ -120,8 +119,77 @@ fn finished(
     );
 }
 
-impl From<Box<RawValue>> for SerializedResult {
-    fn from(raw: Box<RawValue>) -> Self {
-        SerializedResult::new(raw)
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::schema::{Limits, parse_job};
+
+    const JOB: &str = r#"{
+        "body": {"points": [[0.6, 0, 0], [-0.6, 0, 0], [0, 0.25, 0], [0, 0, 0.9]]},
+        "keys": [
+            {"time": 0, "rotation": {"w": 1, "x": 0, "y": 0, "z": 0}, "translation": [0, 0, 0]},
+            {"time": 1, "rotation": {"axis": [0, 0, 1], "angle": 2.5}, "translation": [1, 0, 0]},
+            {"time": 2, "rotation": {"axis": [1, 0, 0], "angle": 2.0}, "translation": [2, 1, 0]}
+        ],
+        "samples": {"count": 5}
+    }"#;
+
+    fn job() -> ValidJob {
+        parse_job(JOB.as_bytes(), &Limits::default()).expect("a valid job")
+    }
+
+    fn result_of(raw: &RawValue) -> serde_json::Value {
+        serde_json::from_str(raw.get()).expect("the result is JSON")
+    }
+
+    #[test]
+    fn a_run_succeeds_with_its_serialized_result() {
+        let cancel = AtomicBool::new(false);
+        let mut heard = 0;
+        let outcome = run(
+            &job(),
+            Mode::Sync,
+            &cancel,
+            Duration::from_secs(30),
+            &mut |_| heard += 1,
+        );
+        let Outcome::Succeeded(raw) = outcome else {
+            panic!("{outcome:?}")
+        };
+        let result = result_of(&raw);
+        assert_eq!(result["convergence"]["reason"], "tolerance");
+        assert_eq!(result["samples"].as_array().map(Vec::len), Some(5));
+        assert!(heard >= 1, "progress heard every iteration");
+    }
+
+    #[test]
+    fn a_job_cancelled_before_it_starts_is_not_solved() {
+        let cancel = AtomicBool::new(true);
+        let mut heard = 0;
+        let outcome = run(
+            &job(),
+            Mode::Async,
+            &cancel,
+            Duration::from_secs(30),
+            &mut |_| heard += 1,
+        );
+        assert!(matches!(outcome, Outcome::Cancelled(None)), "{outcome:?}");
+        assert_eq!(heard, 0);
+    }
+
+    #[test]
+    fn a_job_cancelled_mid_run_keeps_its_best_motion() {
+        let cancel = AtomicBool::new(false);
+        let outcome = run(
+            &job(),
+            Mode::Async,
+            &cancel,
+            Duration::from_secs(30),
+            &mut |_| cancel.store(true, Ordering::Relaxed),
+        );
+        let Outcome::Cancelled(Some(raw)) = outcome else {
+            panic!("{outcome:?}")
+        };
+        assert_eq!(result_of(&raw)["convergence"]["reason"], "cancelled");
     }
 }
