@@ -308,9 +308,13 @@ async fn a_long_job_reports_progress_and_stops_when_cancelled() {
     let running = app
         .poll_job(&id, Duration::from_secs(10), |job| {
             job.get("progress").is_some()
+                || !["queued", "running"].contains(&job["status"].as_str().unwrap_or_default())
         })
         .await;
-    assert_eq!(running["status"], "running");
+    assert_eq!(
+        running["status"], "running",
+        "slow_job finished too soon: make it bigger"
+    );
     assert!(running["progress"]["iteration"].is_u64());
 
     let cancelled_at = Instant::now();
