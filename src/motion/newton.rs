@@ -107,10 +107,11 @@ pub struct Convergence {
 /// The largest rotation (radians) one step may give a node: keeps the
 /// exponential retraction far from its cut locus at pi.
 const MAX_STEP_ROTATION: f64 = 1.0;
-/// Damping below this is switched off, so that steps become pure Newton steps.
+/// Damping (relative to [`Setup::damping_scale`]) below this is switched off,
+/// so that steps become pure Newton steps.
 const MIN_DAMPING: f64 = 1e-8;
 /// Damping used when an undamped step fails.
-const FIRST_DAMPING: f64 = 1e-9;
+const FIRST_DAMPING: f64 = 1e-2;
 const MAX_DAMPING: f64 = 1e16;
 
 /// The fixed data of one problem: grid, energy matrix, keys on nodes.
@@ -343,9 +344,30 @@ impl<'p> Setup<'p> {
         h
     }
 
-    /// The damping metric `D_k = 2 (L_kk + rho_k) I`.
+    /// The length of time node `k` stands for: `c_k`, or half a step at an open end.
+    fn dual_length(&self, k: usize) -> f64 {
+        0.5 * (self.grid.step_before(k).unwrap_or(0.0) + self.grid.step_after(k).unwrap_or(0.0))
+    }
+
+    /// The damping metric `D_k = c_k I`: the motion's own kinetic metric, so
+    /// that damping shifts every mode alike. (The stiffness diagonal would
+    /// damp the smooth, soft modes by a factor of order `h^-4` too much.)
     fn damping(&self, k: usize) -> Matrix3<f64> {
-        self.inertia * (2.0 * (self.form.diag[k] + self.spring[k]))
+        self.inertia * self.dual_length(k)
+    }
+
+    /// The size of damping that matters at `r`: the curvature term per unit
+    /// time and inertia, where indefiniteness comes from; with a floor for
+    /// motions whose curvature term vanishes.
+    fn damping_scale(&self, r: &[Matrix3<f64>], euclidean: &[Matrix3<f64>]) -> f64 {
+        let smallest_inertia = self.inertia.symmetric_eigenvalues().min();
+        let (mut curvature, mut stiffness) = (0.0f64, 0.0f64);
+        for k in (0..r.len()).filter(|&k| !self.fixed[k]) {
+            let c = self.dual_length(k);
+            curvature = curvature.max(euclidean[k].tr_mul(&r[k]).norm() / c);
+            stiffness = stiffness.max(2.0 * (self.form.diag[k] + self.spring[k]) / c);
+        }
+        (curvature / smallest_inertia).max(1e-12 * stiffness)
     }
 
     fn gradient_norm(&self, g: &[Vector3<f64>]) -> f64 {
@@ -517,12 +539,13 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
         iterations += 1;
         let hessian = setup.hessian(&x.matrices, &euclidean);
         // The damped step; the damping grows until the system is positive definite.
+        let damping_unit = setup.damping_scale(&x.matrices, &euclidean);
         let (w, used_damping) = loop {
             let factor = if damping > 0.0 {
                 let mut system = hessian.clone();
                 for k in 0..system.len() {
                     if !setup.fixed[k] {
-                        *system.diag_mut(k) += setup.damping(k) * damping;
+                        *system.diag_mut(k) += setup.damping(k) * (damping * damping_unit);
                     }
                 }
                 system.factor()
@@ -585,6 +608,10 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
         }
         damping = if !accepted {
             (used_damping * 4.0).max(FIRST_DAMPING)
+        } else if ratio > 0.9 {
+            // The quadratic model is trustworthy: head for pure Newton steps.
+            let less = used_damping / 100.0;
+            if less < MIN_DAMPING { 0.0 } else { less }
         } else if ratio > 0.75 {
             let less = used_damping / 10.0;
             if less < MIN_DAMPING { 0.0 } else { less }
