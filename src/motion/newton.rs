@@ -195,10 +195,11 @@ impl<'p> Setup<'p> {
     }
 
     /// Minimizes the flat quadratic `sum L_kl <x_k, x_l> + sum rho_k |x_k - y_k|^2`
-    /// over free nodes, one coordinate triple per node, starting from `x`.
-    /// `None` when the matrix, positive definite in exact arithmetic, fails to
-    /// factor in floating point (only at absurd scales).
-    fn solve_flat(&self, x: &mut [Vector3<f64>], y: &[Vector3<f64>]) -> Option<()> {
+    /// over free nodes, one coordinate triple per node, starting from `x`, in
+    /// `rounds` Newton steps (the second is iterative refinement of the
+    /// first's rounding). `None` when the matrix, positive definite in exact
+    /// arithmetic, fails to factor in floating point (only at absurd scales).
+    fn solve_flat(&self, x: &mut [Vector3<f64>], y: &[Vector3<f64>], rounds: usize) -> Option<()> {
         if self.free_count() == 0 {
             return Some(());
         }
@@ -206,8 +207,7 @@ impl<'p> Setup<'p> {
             .flat
             .get_or_init(|| self.flat_matrix().factor().ok())
             .as_ref()?;
-        // Two rounds: the second is iterative refinement of the first's rounding.
-        for _ in 0..2 {
+        for _ in 0..rounds {
             let lx = energy::apply(&self.grid, self.problem.energy, x);
             let mut r: Vec<Vector3<f64>> = (0..x.len())
                 .map(|k| {
@@ -266,7 +266,7 @@ impl<'p> Setup<'p> {
             })
             .collect();
         let y: Vec<Vector3<f64>> = self.target.iter().map(|p| body.barycenter_at(p)).collect();
-        self.solve_flat(&mut q, &y)?;
+        self.solve_flat(&mut q, &y, 2)?;
         Some(q)
     }
 
@@ -405,7 +405,8 @@ impl<'p> Setup<'p> {
                 .iter()
                 .map(|m| m.column(column).into_owned())
                 .collect();
-            if self.solve_flat(&mut x, &t).is_none() {
+            // A guess: one round is as good as two.
+            if self.solve_flat(&mut x, &t, 1).is_none() {
                 // Out of range: the slerp guess stands in.
                 return self.slerp_rotations();
             }
