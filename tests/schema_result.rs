@@ -11,23 +11,8 @@ use motion_design::schema::{
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde_json::{Value, json};
 
-fn example() -> Value {
-    json!({
-        "body": {"points": [[0.6, 0, 0], [-0.6, 0, 0], [0, 0.25, 0], [0, 0, 0.9]], "weights": [1, 1, 1, 2]},
-        "keys": [
-            {"time": 0.0, "rotation": {"w": 1, "x": 0, "y": 0, "z": 0}, "translation": [0, 0, 0]},
-            {"time": 1.0, "rotation": {"matrix": [[0, -1, 0], [1, 0, 0], [0, 0, 1]]}, "translation": [1, 0, 0]},
-            {"time": 2.5, "rotation": {"axis": [0, 0, 1], "angle": 1.2}, "translation": [2, 1, 0], "weight": 50}
-        ],
-        "energy": {"e2": 1.0, "e1": 0.05},
-        "closed": false,
-        "period": null,
-        "discretization": {"steps_per_interval": 32},
-        "samples": {"count": 101},
-        "solver": {"tolerance": 1e-10, "max_iterations": 100, "time_limit_ms": 30000},
-        "output": {"nodes": false, "feature_paths": false}
-    })
-}
+mod common;
+use common::example;
 
 fn set(mut job: Value, pointer: &str, value: Value) -> Value {
     *job.pointer_mut(pointer)
@@ -312,12 +297,12 @@ fn a_run_that_stops_early_says_why_and_still_returns_its_motion() {
     let job = parse_job(example().to_string().as_bytes(), &Limits::default()).expect("valid");
 
     let cancel = AtomicBool::new(true);
-    let cancelled = job.run(Some(&cancel), None, None);
+    let cancelled = job.run(Some(&cancel), None, None).expect("solves");
     assert_eq!(cancelled.convergence.reason, ReasonOut::Cancelled);
     assert!(!cancelled.convergence.converged);
     assert_eq!(cancelled.samples.len(), 101);
 
-    let capped = job.run(None, None, Some(Duration::ZERO));
+    let capped = job.run(None, None, Some(Duration::ZERO)).expect("solves");
     assert_eq!(capped.convergence.reason, ReasonOut::TimeLimit);
     assert_eq!(capped.samples.len(), 101);
 
@@ -333,7 +318,7 @@ fn progress_hears_every_iteration() {
     let job = parse_job(example().to_string().as_bytes(), &Limits::default()).expect("valid");
     let mut heard = Vec::new();
     let mut listen = |p: &motion_design::motion::Progress| heard.push(p.iteration);
-    let result = job.run(None, Some(&mut listen), None);
+    let result = job.run(None, Some(&mut listen), None).expect("solves");
     let expected: Vec<usize> = (1..=result.convergence.iterations).collect();
     assert_eq!(heard, expected);
 }
@@ -489,7 +474,11 @@ fn sizable_units_solve_and_extreme_ones_are_refused_never_panic_or_nan() {
         match parse_job(job.to_string().as_bytes(), &Limits::default()) {
             Err(problem) => assert_eq!(problem.status, 422, "{problem:?}"),
             Ok(valid) => {
-                let text = valid.run(None, None, None).to_json().expect("serializes");
+                let text = valid
+                    .run(None, None, None)
+                    .expect("solves")
+                    .to_json()
+                    .expect("serializes");
                 let document: Value = serde_json::from_str(&text).expect("JSON");
                 assert_no_nulls(&document, "");
             }

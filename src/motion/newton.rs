@@ -20,12 +20,13 @@
 //! always decreases the objective, near it `nu = 0` and the steps are pure
 //! Newton steps, which converge quadratically.
 
+use std::cell::OnceCell;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
-use super::banded::BlockBanded;
+use super::banded::{BlockBanded, Factor};
 use super::body::Body;
 use super::energy::{self, Energies, QuadraticForm};
 use super::grid::Grid;
@@ -39,7 +40,7 @@ pub struct Control<'a> {
     /// (radians, so the same number fits every body and every unit of length).
     pub tolerance: f64,
     pub max_iterations: usize,
-    /// Wall-clock limit from the start of [`solve`].
+    /// Wall-clock limit from the start of [`crate::motion::solve`].
     pub time_limit: Option<Duration>,
     /// Checked at every iteration; when set, the run stops with `Reason::Cancelled`.
     pub cancel: Option<&'a AtomicBool>,
@@ -106,10 +107,11 @@ pub struct Convergence {
 /// The largest rotation (radians) one step may give a node: keeps the
 /// exponential retraction far from its cut locus at pi.
 const MAX_STEP_ROTATION: f64 = 1.0;
-/// Damping below this is switched off, so that steps become pure Newton steps.
-const MIN_DAMPING: f64 = 1e-10;
+/// Damping (relative to [`Setup::damping_scale`]) below this is switched off,
+/// so that steps become pure Newton steps.
+const MIN_DAMPING: f64 = 1e-8;
 /// Damping used when an undamped step fails.
-const FIRST_DAMPING: f64 = 1e-9;
+const FIRST_DAMPING: f64 = 1e-2;
 const MAX_DAMPING: f64 = 1e16;
 
 /// The fixed data of one problem: grid, energy matrix, keys on nodes.
@@ -125,6 +127,8 @@ pub(super) struct Setup<'p> {
     pub target: Vec<Pose>,
     pub second_moment: Matrix3<f64>,
     pub inertia: Matrix3<f64>,
+    /// The factored flat matrix, shared by the barycenter and the R^12 guess.
+    flat: OnceCell<Option<Factor>>,
 }
 
 impl<'p> Setup<'p> {
@@ -151,6 +155,7 @@ impl<'p> Setup<'p> {
             second_moment: problem.body.second_moment(),
             inertia: problem.body.inertia(),
             grid,
+            flat: OnceCell::new(),
         }
     }
 
@@ -190,17 +195,19 @@ impl<'p> Setup<'p> {
     }
 
     /// Minimizes the flat quadratic `sum L_kl <x_k, x_l> + sum rho_k |x_k - y_k|^2`
-    /// over free nodes, one coordinate triple per node, starting from `x`.
-    fn solve_flat(&self, x: &mut [Vector3<f64>], y: &[Vector3<f64>]) {
+    /// over free nodes, one coordinate triple per node, starting from `x`, in
+    /// `rounds` Newton steps (the second is iterative refinement of the
+    /// first's rounding). `None` when the matrix, positive definite in exact
+    /// arithmetic, fails to factor in floating point (only at absurd scales).
+    fn solve_flat(&self, x: &mut [Vector3<f64>], y: &[Vector3<f64>], rounds: usize) -> Option<()> {
         if self.free_count() == 0 {
-            return;
+            return Some(());
         }
-        let matrix = self.flat_matrix();
-        let factor = matrix
-            .factor()
-            .expect("the energy matrix with keys is positive definite");
-        // Two rounds: the second is iterative refinement of the first's rounding.
-        for _ in 0..2 {
+        let factor = self
+            .flat
+            .get_or_init(|| self.flat_matrix().factor().ok())
+            .as_ref()?;
+        for _ in 0..rounds {
             let lx = energy::apply(&self.grid, self.problem.energy, x);
             let mut r: Vec<Vector3<f64>> = (0..x.len())
                 .map(|k| {
@@ -216,6 +223,9 @@ impl<'p> Setup<'p> {
                 *x += dx;
             }
         }
+        x.iter()
+            .all(|x| x.iter().all(|c| c.is_finite()))
+            .then_some(())
     }
 
     /// `(L + diag(rho)) (x) 1_3` on free nodes, identity on fixed ones.
@@ -241,7 +251,7 @@ impl<'p> Setup<'p> {
     }
 
     /// The barycenter path: the exact minimizer of its quadratic.
-    pub fn barycenters(&self) -> Vec<Vector3<f64>> {
+    pub fn barycenters(&self) -> Option<Vec<Vector3<f64>>> {
         let body = self.body();
         let keys: Vec<Vector3<f64>> = self
             .problem
@@ -256,8 +266,8 @@ impl<'p> Setup<'p> {
             })
             .collect();
         let y: Vec<Vector3<f64>> = self.target.iter().map(|p| body.barycenter_at(p)).collect();
-        self.solve_flat(&mut q, &y);
-        q
+        self.solve_flat(&mut q, &y, 2)?;
+        Some(q)
     }
 
     /// The rotational part of the objective.
@@ -319,22 +329,45 @@ impl<'p> Setup<'p> {
                 if self.fixed[l] {
                     continue;
                 }
-                let c = r[l].tr_mul(&r[k]);
-                let coupling = 2.0 * self.form.band[k][d - 1];
-                let mut block = Matrix3::zeros();
+                // B is linear and B(1) = I, so B(C) = I + B(C - 1) with
+                // C - 1 = R_l^T (R_k - R_l) formed from the exact difference:
+                // this keeps the small part of the block accurate to its own size.
+                let c_minus_one = r[l].tr_mul(&(r[k] - r[l]));
+                let mut deviation = Matrix3::zeros();
                 for b in 0..3 {
-                    let column = vee(&(j * hat(&Vector3::ith(b, 1.0)) * c)) * (2.0 * coupling);
-                    block.set_column(b, &column);
+                    let column = vee(&(j * hat(&Vector3::ith(b, 1.0)) * c_minus_one)) * 2.0;
+                    deviation.set_column(b, &column);
                 }
-                *h.upper_mut(k, d) = block;
+                *h.upper_mut(k, d) = (self.inertia + deviation) * (2.0 * self.form.band[k][d - 1]);
             }
         }
         h
     }
 
-    /// The damping metric `D_k = 2 (L_kk + rho_k) I`.
+    /// The length of time node `k` stands for: `c_k`, or half a step at an open end.
+    fn dual_length(&self, k: usize) -> f64 {
+        0.5 * (self.grid.step_before(k).unwrap_or(0.0) + self.grid.step_after(k).unwrap_or(0.0))
+    }
+
+    /// The damping metric `D_k = c_k I`: the motion's own kinetic metric, so
+    /// that damping shifts every mode alike. (The stiffness diagonal would
+    /// damp the smooth, soft modes by a factor of order `h^-4` too much.)
     fn damping(&self, k: usize) -> Matrix3<f64> {
-        self.inertia * (2.0 * (self.form.diag[k] + self.spring[k]))
+        self.inertia * self.dual_length(k)
+    }
+
+    /// The size of damping that matters at `r`: the curvature term per unit
+    /// time and inertia, where indefiniteness comes from; with a floor for
+    /// motions whose curvature term vanishes.
+    fn damping_scale(&self, r: &[Matrix3<f64>], euclidean: &[Matrix3<f64>]) -> f64 {
+        let smallest_inertia = self.inertia.symmetric_eigenvalues().min();
+        let (mut curvature, mut stiffness) = (0.0f64, 0.0f64);
+        for k in (0..r.len()).filter(|&k| !self.fixed[k]) {
+            let c = self.dual_length(k);
+            curvature = curvature.max(euclidean[k].tr_mul(&r[k]).norm() / c);
+            stiffness = stiffness.max(2.0 * (self.form.diag[k] + self.spring[k]) / c);
+        }
+        (curvature / smallest_inertia).max(1e-12 * stiffness)
     }
 
     fn gradient_norm(&self, g: &[Vector3<f64>]) -> f64 {
@@ -372,7 +405,11 @@ impl<'p> Setup<'p> {
                 .iter()
                 .map(|m| m.column(column).into_owned())
                 .collect();
-            self.solve_flat(&mut x, &t);
+            // A guess: one round is as good as two.
+            if self.solve_flat(&mut x, &t, 1).is_none() {
+                // Out of range: the slerp guess stands in.
+                return self.slerp_rotations();
+            }
             for (m, x) in y.iter_mut().zip(&x) {
                 m.set_column(column, x);
             }
@@ -392,7 +429,27 @@ impl<'p> Setup<'p> {
 }
 
 /// The rotation closest to `a` in the Frobenius sense, `argmax_R tr(R^T a)`.
+///
+/// Newton's iteration for the polar factor, `X <- (X + X^-T) / 2`, converges
+/// quadratically from a matrix with positive determinant and costs a few 3x3
+/// inverses; a singular or reflecting `a` (possible with a planar body, whose
+/// `J` has rank 2) takes the SVD with the determinant fixed.
 fn polar_rotation(a: &Matrix3<f64>) -> Matrix3<f64> {
+    let scale = a.norm();
+    if scale > 0.0 && a.determinant() > 1e-6 * scale.powi(3) {
+        let mut x = a / scale;
+        for _ in 0..30 {
+            let Some(inverse) = x.try_inverse() else {
+                break;
+            };
+            let next = (x + inverse.transpose()) * 0.5;
+            let change = (next - x).norm();
+            x = next;
+            if change < 1e-15 {
+                return x;
+            }
+        }
+    }
     let svd = a.svd(true, true);
     match (svd.u, svd.v_t) {
         (Some(u), Some(v_t)) => {
@@ -483,16 +540,20 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
         iterations += 1;
         let hessian = setup.hessian(&x.matrices, &euclidean);
         // The damped step; the damping grows until the system is positive definite.
+        let damping_unit = setup.damping_scale(&x.matrices, &euclidean);
         let (w, used_damping) = loop {
-            let mut system = hessian.clone();
-            if damping > 0.0 {
+            let factor = if damping > 0.0 {
+                let mut system = hessian.clone();
                 for k in 0..system.len() {
                     if !setup.fixed[k] {
-                        *system.diag_mut(k) += setup.damping(k) * damping;
+                        *system.diag_mut(k) += setup.damping(k) * (damping * damping_unit);
                     }
                 }
-            }
-            if let Ok(factor) = system.factor() {
+                system.factor()
+            } else {
+                hessian.factor()
+            };
+            if let Ok(factor) = factor {
                 let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
                 factor.solve_in_place(&mut w);
                 if w.iter().all(|w| w.iter().all(|c| c.is_finite())) {
@@ -517,12 +578,14 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
         let predicted = -(scale * gw + 0.5 * scale * scale * whw);
         let trial = x.retract(setup, &w, scale);
         let actual = x.objective - trial.objective;
-        // At round-off level the actual decrease is noise; a small Newton step
-        // predicted to gain nothing measurable is taken as it is.
-        let negligible = predicted.abs() <= 1e-13 * x.objective.abs().max(f64::MIN_POSITIVE);
+        // The objective sums n terms, each rounded: changes below this level
+        // are noise. A step predicted to gain less than the noise is taken
+        // unless it measurably loses.
+        let noise = 4.0 * f64::EPSILON * x.rotations.len() as f64 * x.objective.abs();
+        let negligible = predicted.abs() <= noise;
         let ratio = if negligible { 1.0 } else { actual / predicted };
-        let accepted = trial.objective.is_finite()
-            && (ratio >= 1e-4 || negligible && actual >= -1e-13 * x.objective.abs());
+        let accepted =
+            trial.objective.is_finite() && (ratio >= 1e-4 || negligible && actual >= -noise);
         if accepted {
             *x = trial;
             (euclidean, g) = setup.gradient(&x.matrices);
@@ -546,6 +609,10 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
         }
         damping = if !accepted {
             (used_damping * 4.0).max(FIRST_DAMPING)
+        } else if ratio > 0.9 {
+            // The quadratic model is trustworthy: head for pure Newton steps.
+            let less = used_damping / 100.0;
+            if less < MIN_DAMPING { 0.0 } else { less }
         } else if ratio > 0.75 {
             let less = used_damping / 10.0;
             if less < MIN_DAMPING { 0.0 } else { less }
@@ -567,7 +634,9 @@ pub(super) fn solve(
     }
     let start = Instant::now();
     let setup = Setup::new(problem);
-    let barycenters = setup.barycenters();
+    let Some(barycenters) = setup.barycenters() else {
+        return Err(vec![ProblemError::OutOfRange]);
+    };
     let initial = [setup.slerp_rotations(), setup.projected_spline_rotations()]
         .into_iter()
         .map(|r| {
@@ -583,7 +652,9 @@ pub(super) fn solve(
         })
         .filter(|x| x.objective.is_finite())
         .min_by(|a, b| a.objective.total_cmp(&b.objective));
-    let mut x = initial.expect("the slerp guess has a finite objective");
+    let Some(mut x) = initial else {
+        return Err(vec![ProblemError::OutOfRange]);
+    };
     let run = newton(&setup, control, start, &mut x);
     let (_, g) = setup.gradient(&x.matrices);
     let max_imbalance = (0..g.len())
@@ -751,6 +822,23 @@ mod tests {
     }
 
     #[test]
+    fn polar_rotation_is_the_closest_rotation() {
+        let mut rng = Stream(9);
+        for _ in 0..20 {
+            let r = UnitQuaternion::from_scaled_axis(rng.vector(3.0))
+                .to_rotation_matrix()
+                .into_inner();
+            let s = Matrix3::from_fn(|i, j| if i == j { 1.5 + rng.next() } else { 0.0 });
+            let planar = Matrix3::from_diagonal(&Vector3::new(2.0, 0.5, 0.0));
+            for stretch in [s, planar] {
+                // a = R S with S symmetric positive semidefinite: the polar factor is R.
+                let p = polar_rotation(&(r * stretch));
+                assert!((p - r).norm() < 1e-12, "{p} vs {r}");
+            }
+        }
+    }
+
+    #[test]
     fn gradient_and_hessian_match_finite_differences() {
         let energies = [
             EnergyWeights { e2: 1.0, e1: 0.0 },
@@ -821,17 +909,20 @@ mod tests {
             let solution = crate::motion::solve(&problem, &mut Control::default()).unwrap();
             let c = &solution.convergence;
             assert_eq!(c.reason, Reason::Tolerance, "seed {seed}: {:#?}", c.history);
-            // The last steps shrink at least quadratically (up to a constant).
+            // Once close, each step is at most a constant times the square of
+            // the one before (until steps reach round-off).
             let steps: Vec<f64> = c
                 .history
                 .iter()
                 .map(|h| h.step)
                 .filter(|s| *s > 0.0)
                 .collect();
-            if steps.len() >= 3 {
-                let [a, b] = [steps[steps.len() - 3], steps[steps.len() - 2]];
-                if a < 1e-2 && b > 1e-13 {
-                    assert!(b < 10.0 * a * a, "seed {seed}: {steps:?}");
+            for pair in steps.windows(2) {
+                if pair[0] < 1e-3 && pair[1] > 1e-13 {
+                    assert!(
+                        pair[1] < 100.0 * pair[0] * pair[0],
+                        "seed {seed}: {steps:?}"
+                    );
                 }
             }
         }

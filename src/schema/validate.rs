@@ -518,7 +518,7 @@ fn discretization(
 }
 
 /// The pointer and plain-words message of a problem the motion layer found.
-fn problem_error(error: &ProblemError, energy: &EnergyWeights) -> (String, String) {
+pub(crate) fn problem_error(error: &ProblemError, energy: &EnergyWeights) -> (String, String) {
     let message = error.to_string();
     let pointer = match *error {
         ProblemError::TooFewKeys { .. } => "/keys".to_string(),
@@ -539,9 +539,10 @@ fn problem_error(error: &ProblemError, energy: &EnergyWeights) -> (String, Strin
         ProblemError::Period { .. } => "/period".to_string(),
         ProblemError::Steps => "/discretization/steps_per_interval".to_string(),
         ProblemError::MaxStep => "/discretization/max_step".to_string(),
-        ProblemError::TooManyNodes { .. } | ProblemError::TooFewNodes { .. } => {
-            "/discretization".to_string()
-        }
+        ProblemError::TooManyNodes { .. }
+        | ProblemError::TooFewNodes { .. }
+        | ProblemError::TooFine { .. } => "/discretization".to_string(),
+        ProblemError::OutOfRange => String::new(),
     };
     (pointer, message)
 }
