@@ -20,13 +20,19 @@ fn taken_steps(solution: &Solution) -> Vec<f64> {
         .collect()
 }
 
-/// The largest `step_{k+1} / step_k^2` over the steps in the quadratic
-/// regime: only steps well above rounding (a > 1e-6, so C a^2 > 1e-11) can
-/// show it, and only small ones (a < 1e-2) are in Newton's basin.
+/// The largest `step_{k+1} / step_k^2` in the endgame: the final run of
+/// shrinking steps (earlier small steps may be the slow start of an escape
+/// from near a saddle, where the Hessian is indefinite), over steps well
+/// above rounding (a >= 1e-5, so C a^2 >= 1e-8 for C near 1) and small
+/// enough to be in Newton's basin (a <= 1e-2).
 fn newton_constant(steps: &[f64]) -> f64 {
-    steps
+    let start = (1..steps.len())
+        .rev()
+        .find(|&i| steps[i] > steps[i - 1])
+        .unwrap_or(0);
+    steps[start..]
         .windows(2)
-        .filter(|w| (1e-6..=1e-2).contains(&w[0]))
+        .filter(|w| (1e-5..=1e-2).contains(&w[0]))
         .map(|w| w[1] / (w[0] * w[0]))
         .fold(0.0, f64::max)
 }
@@ -103,10 +109,9 @@ fn key_weight_strategy() -> impl Strategy<Value = Option<f64>> {
 }
 
 proptest! {
-    // A fixed seed: the solver's endgame is not quadratic on a few percent of
-    // random problems (see the ignored test below), which would make a
-    // randomly seeded run fail now and then. Make it `RngSeed::Random` once
-    // that is fixed.
+    // A fixed seed: about 1 in 750 random problems still fails (see the
+    // ignored tests below), which would make a randomly seeded run fail now
+    // and then. Make it `RngSeed::Random` once those pass.
     #![proptest_config(ProptestConfig {
         cases: 16,
         rng_seed: proptest::test_runner::RngSeed::Fixed(20_240_611),
@@ -152,7 +157,7 @@ proptest! {
 fn quadratic_convergence_check_rejects_a_linear_history() {
     // The step test above can fail: a linearly converging history (each step
     // a tenth of the one before) violates it, a quadratic one passes.
-    assert!(newton_constant(&[1e-1, 1e-2, 1e-3, 1e-4, 1e-5]) > 50.0);
+    assert!(newton_constant(&[1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6]) > 50.0);
     assert!(newton_constant(&[1e-1, 1e-2, 1e-4, 1e-8, 1e-15]) <= 50.0);
 }
 
@@ -270,18 +275,27 @@ fn sweep_case(rng: &mut Rng) -> (String, Problem) {
     (label, problem)
 }
 
-#[test]
-#[ignore = "src/motion/newton.rs: the Levenberg-Marquardt damping decays only tenfold per \
-            accepted step and the stopping rule needs it to be exactly 0, so after a global \
-            phase that raised it the endgame runs damped: on 10 of these 300 problems \
-            step_k+1 / step_k^2 reaches 60..5500 (superlinear, not quadratic), and on 42 \
-            more than one step is spent at the rounding floor (steps ~3e-16 repeated)"]
-fn newton_endgame_is_quadratic_after_a_damped_global_phase() {
+/// Solves problems `cases` of the deterministic sweep; describes each that
+/// does not converge by the tolerance, whose endgame is not quadratic, or that
+/// spends more than one step at the rounding floor (below 1e-14).
+fn sweep(cases: std::ops::Range<usize>) -> Vec<String> {
     let mut rng = Rng(12345);
     let mut failures = Vec::new();
-    for case in 0..300 {
+    for case in 0..cases.end {
         let (label, problem) = sweep_case(&mut rng);
-        let solution = solved(&problem);
+        if case < cases.start {
+            continue;
+        }
+        let solution = solve(&problem, &mut Control::default()).expect("a well-posed problem");
+        if solution.convergence.reason != Reason::Tolerance {
+            failures.push(format!(
+                "case {case} ({label}): {:?} after {} iterations, gradient norm {:e}",
+                solution.convergence.reason,
+                solution.convergence.iterations,
+                solution.convergence.gradient_norm
+            ));
+            continue;
+        }
         let steps = taken_steps(&solution);
         let c = newton_constant(&steps);
         let floor = steps.iter().filter(|s| **s < 1e-14).count();
@@ -292,6 +306,16 @@ fn newton_endgame_is_quadratic_after_a_damped_global_phase() {
             ));
         }
     }
+    failures
+}
+
+#[test]
+fn newton_endgame_is_quadratic_on_300_random_problems() {
+    // The solver at 34a6a6c failed 44 of these: its damping decayed only
+    // tenfold per step and had to reach exactly 0 before the stopping rule
+    // applied, so endgames ran damped (superlinear, C up to 250) and wasted
+    // steps at the rounding floor.
+    let failures = sweep(0..300);
     assert!(
         failures.is_empty(),
         "{} problems:\n{}",
@@ -301,8 +325,51 @@ fn newton_endgame_is_quadratic_after_a_damped_global_phase() {
 }
 
 #[test]
-#[ignore = "src/motion/newton.rs: same damping schedule; a 2-key closed motion found by proptest"]
+#[ignore = "src/motion/newton.rs: 2 of these 1500 problems fail: case 962 stops at \
+            max_iterations = 100 (gradient norm 2.3e-2; it needs 401 iterations, crawling \
+            away from a saddle with damped steps of ~1e-4 rad for ~390 of them; the solver \
+            at 34a6a6c needed 18), and case 474 spends 3 steps at the rounding floor"]
+fn newton_endgame_is_quadratic_on_1500_random_problems() {
+    let failures = sweep(300..1500);
+    assert!(
+        failures.is_empty(),
+        "{} problems:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
+}
+
+#[test]
+#[ignore = "src/motion/newton.rs: the damped (Levenberg-Marquardt) phase near a saddle takes \
+            ~390 iterations of ~1e-4 rad steps before it escapes, so the default cap of 100 \
+            stops it unconverged (MaxIterations, gradient norm 2.3e-2); 34a6a6c took 18"]
+fn newton_escapes_a_saddle_within_the_default_iteration_cap() {
+    let energy = EnergyWeights {
+        e2: 7.441862783627305,
+        e1: 0.010490837621641961,
+    };
+    let weights = [
+        Some(0.16296586281231942),
+        None,
+        Some(4431.3022067853735),
+        None,
+        None,
+    ];
+    let (_, problem) = random_problem(5610440164305650076, 3, true, energy, &weights, 12);
+    let solution = solve(&problem, &mut Control::default()).expect("a well-posed problem");
+    assert_eq!(
+        solution.convergence.reason,
+        Reason::Tolerance,
+        "{} iterations, gradient norm {:e}",
+        solution.convergence.iterations,
+        solution.convergence.gradient_norm
+    );
+}
+
+#[test]
 fn newton_endgame_is_quadratic_on_a_small_closed_motion() {
+    // Found by proptest against the solver at 34a6a6c (damped endgame: steps
+    // 7.3e-4, 3.8e-6, 2.1e-9, 1.2e-13, then 5.4e-16 and 2.8e-16 three times).
     let energy = EnergyWeights {
         e2: 2.166024092602697,
         e1: 0.01,
@@ -310,8 +377,6 @@ fn newton_endgame_is_quadratic_on_a_small_closed_motion() {
     let (_, problem) = random_problem(838757737322218696, 2, true, energy, &[None; 5], 6);
     let solution = solved(&problem);
     let steps = taken_steps(&solution);
-    // Measured: 7.3e-4, 3.8e-6, 2.1e-9, 1.2e-13, then 5.4e-16 and 2.8e-16 three
-    // times: each step ~1e-1 of the last damping's ratio, not C step^2.
     assert!(newton_constant(&steps) <= 50.0, "{steps:?}");
     assert!(
         steps.iter().filter(|s| **s < 1e-14).count() <= 1,
