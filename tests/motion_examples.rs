@@ -261,9 +261,6 @@ fn approximation_smooths_noisy_keys() {
 }
 
 #[test]
-#[ignore = "src/motion/newton.rs energies(): the fit term is a `.sum()` over the approximated \
-            keys, and Rust's f64 `Sum` of no terms is -0.0, so a job without approximated keys \
-            reports \"fit\": -0.0 (and the result document prints -0.0)"]
 fn interpolation_reports_a_fit_of_plus_zero() {
     let (_, problem) = read("fig1-e2");
     assert!(problem.keys.iter().all(|k| k.weight.is_none()));

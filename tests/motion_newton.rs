@@ -58,7 +58,7 @@ fn assert_quadratic(solution: &Solution, label: &str) -> Result<(), TestCaseErro
     // And it is reached quickly: from the first step below 1e-3 to the end
     // takes at most three more steps above the rounding floor (linear
     // convergence at rate 0.1 would need seven). Steps at the floor are
-    // wasted but not slow convergence; the ignored test below counts them.
+    // wasted but not slow convergence; the 1500-problem sweep below counts them.
     if let Some(first) = steps.iter().position(|s| *s < 1e-3) {
         let more = steps[first + 1..].iter().filter(|s| **s > 1e-14).count();
         prop_assert!(
@@ -109,9 +109,8 @@ fn key_weight_strategy() -> impl Strategy<Value = Option<f64>> {
 }
 
 proptest! {
-    // A fixed seed: about 1 in 750 random problems still fails (see the
-    // ignored tests below), which would make a randomly seeded run fail now
-    // and then. Make it `RngSeed::Random` once those pass.
+    // A fixed seed keeps CI deterministic; the 1500-problem sweep below
+    // covers breadth (it found the saddle and damped-endgame cases, now fixed).
     #![proptest_config(ProptestConfig {
         cases: 16,
         rng_seed: proptest::test_runner::RngSeed::Fixed(20_240_611),
@@ -325,10 +324,6 @@ fn newton_endgame_is_quadratic_on_300_random_problems() {
 }
 
 #[test]
-#[ignore = "src/motion/newton.rs: 2 of these 1500 problems fail: case 962 stops at \
-            max_iterations = 100 (gradient norm 2.3e-2; it needs 401 iterations, crawling \
-            away from a saddle with damped steps of ~1e-4 rad for ~390 of them; the solver \
-            at 34a6a6c needed 18), and case 474 spends 3 steps at the rounding floor"]
 fn newton_endgame_is_quadratic_on_1500_random_problems() {
     let failures = sweep(300..1500);
     assert!(
@@ -340,9 +335,6 @@ fn newton_endgame_is_quadratic_on_1500_random_problems() {
 }
 
 #[test]
-#[ignore = "src/motion/newton.rs: the damped (Levenberg-Marquardt) phase near a saddle takes \
-            ~390 iterations of ~1e-4 rad steps before it escapes, so the default cap of 100 \
-            stops it unconverged (MaxIterations, gradient norm 2.3e-2); 34a6a6c took 18"]
 fn newton_escapes_a_saddle_within_the_default_iteration_cap() {
     let energy = EnergyWeights {
         e2: 7.441862783627305,

@@ -90,13 +90,13 @@ pub fn parts<T: NodeValue>(grid: &Grid, x: &[T], norm_squared: impl Fn(&T) -> f6
         .iter()
         .zip(&grid.steps)
         .map(|(v, h)| norm_squared(v) / h)
-        .sum();
+        .fold(0.0, |a, b| a + b);
     let e2 = (0..grid.len())
         .filter_map(|k| {
             let c = 0.5 * (grid.step_before(k)? + grid.step_after(k)?);
             Some(c * norm_squared(&d[k]))
         })
-        .sum();
+        .fold(0.0, |a, b| a + b);
     Parts { e1, e2 }
 }
 

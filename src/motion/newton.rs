@@ -111,7 +111,7 @@ const MAX_STEP_ROTATION: f64 = 1.0;
 /// so that steps become pure Newton steps.
 const MIN_DAMPING: f64 = 1e-8;
 /// Damping used when an undamped step fails.
-const FIRST_DAMPING: f64 = 1e-2;
+const FIRST_DAMPING: f64 = 1e-4;
 const MAX_DAMPING: f64 = 1e16;
 
 /// The fixed data of one problem: grid, energy matrix, keys on nodes.
@@ -276,7 +276,7 @@ impl<'p> Setup<'p> {
         let fit: f64 = (0..r.len())
             .filter(|&k| self.spring[k] > 0.0)
             .map(|k| self.spring[k] * self.rotational_norm(&(r[k] - self.target[k].matrix())))
-            .sum();
+            .fold(0.0, |a, b| a + b);
         self.problem.energy.e2 * parts.e2 + self.problem.energy.e1 * parts.e1 + fit
     }
 
@@ -560,7 +560,13 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
                     break (w, damping);
                 }
             }
-            damping = (damping * 10.0).max(FIRST_DAMPING);
+            // Grow from where we are: jumping back to a fixed floor would
+            // over-damp the escape from a saddle, where the needed damping is small.
+            damping = if damping == 0.0 {
+                FIRST_DAMPING
+            } else {
+                damping * 10.0
+            };
             if damping > MAX_DAMPING {
                 // Only non-finite data gets here; stop with what we have.
                 return finish(Reason::MaxIterations, iterations, history);
@@ -609,6 +615,9 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
         }
         damping = if !accepted {
             (used_damping * 4.0).max(FIRST_DAMPING)
+        } else if largest * scale <= control.tolerance {
+            // A damped step this small: the pure Newton step decides convergence.
+            0.0
         } else if ratio > 0.9 {
             // The quadratic model is trustworthy: head for pure Newton steps.
             let less = used_damping / 100.0;
@@ -715,7 +724,8 @@ fn energies(setup: &Setup<'_>, q: &[Vector3<f64>], r: &[Matrix3<f64>], nodes: &[
     let fit: f64 = (0..nodes.len())
         .filter(|&k| setup.spring[k] > 0.0)
         .map(|k| setup.spring[k] * body.distance_squared(&nodes[k], &setup.target[k]))
-        .sum();
+        // Not `sum()`: the sum of no f64 terms is -0.0, which a result would print.
+        .fold(0.0, |a, b| a + b);
     let weights = setup.problem.energy;
     let e1 = bary.e1 + rot.e1;
     let e2 = bary.e2 + rot.e2;
