@@ -27,6 +27,10 @@ enum Command {
     /// Solve one job: read its JSON, print only the result (JSON, or glTF
     /// when the job's `output.format` is "gltf") to stdout.
     Solve(SolveArgs),
+    /// Serve jobs over HTTP/JSON.
+    Serve(motion_design::service::Config),
+    /// Exit 0 when the server answers on /healthz.
+    Healthcheck(motion_design::service::HealthcheckArgs),
 }
 
 #[derive(Debug, Args)]
@@ -63,6 +67,11 @@ fn main() -> ExitCode {
             init_tracing("warn");
             solve(&args)
         }
+        Command::Serve(config) => {
+            motion_design::service::init_tracing(config.log_format);
+            motion_design::service::run(config)
+        }
+        Command::Healthcheck(args) => motion_design::service::healthcheck(&args),
     }
 }
 

@@ -107,10 +107,11 @@ pub struct Convergence {
 /// The largest rotation (radians) one step may give a node: keeps the
 /// exponential retraction far from its cut locus at pi.
 const MAX_STEP_ROTATION: f64 = 1.0;
-/// Damping below this is switched off, so that steps become pure Newton steps.
+/// Damping (relative to [`Setup::damping_scale`]) below this is switched off,
+/// so that steps become pure Newton steps.
 const MIN_DAMPING: f64 = 1e-8;
 /// Damping used when an undamped step fails.
-const FIRST_DAMPING: f64 = 1e-9;
+const FIRST_DAMPING: f64 = 1e-4;
 const MAX_DAMPING: f64 = 1e16;
 
 /// The fixed data of one problem: grid, energy matrix, keys on nodes.
@@ -194,10 +195,11 @@ impl<'p> Setup<'p> {
     }
 
     /// Minimizes the flat quadratic `sum L_kl <x_k, x_l> + sum rho_k |x_k - y_k|^2`
-    /// over free nodes, one coordinate triple per node, starting from `x`.
-    /// `None` when the matrix, positive definite in exact arithmetic, fails to
-    /// factor in floating point (only at absurd scales).
-    fn solve_flat(&self, x: &mut [Vector3<f64>], y: &[Vector3<f64>]) -> Option<()> {
+    /// over free nodes, one coordinate triple per node, starting from `x`, in
+    /// `rounds` Newton steps (the second is iterative refinement of the
+    /// first's rounding). `None` when the matrix, positive definite in exact
+    /// arithmetic, fails to factor in floating point (only at absurd scales).
+    fn solve_flat(&self, x: &mut [Vector3<f64>], y: &[Vector3<f64>], rounds: usize) -> Option<()> {
         if self.free_count() == 0 {
             return Some(());
         }
@@ -205,8 +207,7 @@ impl<'p> Setup<'p> {
             .flat
             .get_or_init(|| self.flat_matrix().factor().ok())
             .as_ref()?;
-        // Two rounds: the second is iterative refinement of the first's rounding.
-        for _ in 0..2 {
+        for _ in 0..rounds {
             let lx = energy::apply(&self.grid, self.problem.energy, x);
             let mut r: Vec<Vector3<f64>> = (0..x.len())
                 .map(|k| {
@@ -265,7 +266,7 @@ impl<'p> Setup<'p> {
             })
             .collect();
         let y: Vec<Vector3<f64>> = self.target.iter().map(|p| body.barycenter_at(p)).collect();
-        self.solve_flat(&mut q, &y)?;
+        self.solve_flat(&mut q, &y, 2)?;
         Some(q)
     }
 
@@ -275,7 +276,7 @@ impl<'p> Setup<'p> {
         let fit: f64 = (0..r.len())
             .filter(|&k| self.spring[k] > 0.0)
             .map(|k| self.spring[k] * self.rotational_norm(&(r[k] - self.target[k].matrix())))
-            .sum();
+            .fold(0.0, |a, b| a + b);
         self.problem.energy.e2 * parts.e2 + self.problem.energy.e1 * parts.e1 + fit
     }
 
@@ -343,9 +344,30 @@ impl<'p> Setup<'p> {
         h
     }
 
-    /// The damping metric `D_k = 2 (L_kk + rho_k) I`.
+    /// The length of time node `k` stands for: `c_k`, or half a step at an open end.
+    fn dual_length(&self, k: usize) -> f64 {
+        0.5 * (self.grid.step_before(k).unwrap_or(0.0) + self.grid.step_after(k).unwrap_or(0.0))
+    }
+
+    /// The damping metric `D_k = c_k I`: the motion's own kinetic metric, so
+    /// that damping shifts every mode alike. (The stiffness diagonal would
+    /// damp the smooth, soft modes by a factor of order `h^-4` too much.)
     fn damping(&self, k: usize) -> Matrix3<f64> {
-        self.inertia * (2.0 * (self.form.diag[k] + self.spring[k]))
+        self.inertia * self.dual_length(k)
+    }
+
+    /// The size of damping that matters at `r`: the curvature term per unit
+    /// time and inertia, where indefiniteness comes from; with a floor for
+    /// motions whose curvature term vanishes.
+    fn damping_scale(&self, r: &[Matrix3<f64>], euclidean: &[Matrix3<f64>]) -> f64 {
+        let smallest_inertia = self.inertia.symmetric_eigenvalues().min();
+        let (mut curvature, mut stiffness) = (0.0f64, 0.0f64);
+        for k in (0..r.len()).filter(|&k| !self.fixed[k]) {
+            let c = self.dual_length(k);
+            curvature = curvature.max(euclidean[k].tr_mul(&r[k]).norm() / c);
+            stiffness = stiffness.max(2.0 * (self.form.diag[k] + self.spring[k]) / c);
+        }
+        (curvature / smallest_inertia).max(1e-12 * stiffness)
     }
 
     fn gradient_norm(&self, g: &[Vector3<f64>]) -> f64 {
@@ -383,7 +405,8 @@ impl<'p> Setup<'p> {
                 .iter()
                 .map(|m| m.column(column).into_owned())
                 .collect();
-            if self.solve_flat(&mut x, &t).is_none() {
+            // A guess: one round is as good as two.
+            if self.solve_flat(&mut x, &t, 1).is_none() {
                 // Out of range: the slerp guess stands in.
                 return self.slerp_rotations();
             }
@@ -406,7 +429,27 @@ impl<'p> Setup<'p> {
 }
 
 /// The rotation closest to `a` in the Frobenius sense, `argmax_R tr(R^T a)`.
+///
+/// Newton's iteration for the polar factor, `X <- (X + X^-T) / 2`, converges
+/// quadratically from a matrix with positive determinant and costs a few 3x3
+/// inverses; a singular or reflecting `a` (possible with a planar body, whose
+/// `J` has rank 2) takes the SVD with the determinant fixed.
 fn polar_rotation(a: &Matrix3<f64>) -> Matrix3<f64> {
+    let scale = a.norm();
+    if scale > 0.0 && a.determinant() > 1e-6 * scale.powi(3) {
+        let mut x = a / scale;
+        for _ in 0..30 {
+            let Some(inverse) = x.try_inverse() else {
+                break;
+            };
+            let next = (x + inverse.transpose()) * 0.5;
+            let change = (next - x).norm();
+            x = next;
+            if change < 1e-15 {
+                return x;
+            }
+        }
+    }
     let svd = a.svd(true, true);
     match (svd.u, svd.v_t) {
         (Some(u), Some(v_t)) => {
@@ -497,12 +540,13 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
         iterations += 1;
         let hessian = setup.hessian(&x.matrices, &euclidean);
         // The damped step; the damping grows until the system is positive definite.
+        let damping_unit = setup.damping_scale(&x.matrices, &euclidean);
         let (w, used_damping) = loop {
             let factor = if damping > 0.0 {
                 let mut system = hessian.clone();
                 for k in 0..system.len() {
                     if !setup.fixed[k] {
-                        *system.diag_mut(k) += setup.damping(k) * damping;
+                        *system.diag_mut(k) += setup.damping(k) * (damping * damping_unit);
                     }
                 }
                 system.factor()
@@ -516,7 +560,13 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
                     break (w, damping);
                 }
             }
-            damping = (damping * 10.0).max(FIRST_DAMPING);
+            // Grow from where we are: jumping back to a fixed floor would
+            // over-damp the escape from a saddle, where the needed damping is small.
+            damping = if damping == 0.0 {
+                FIRST_DAMPING
+            } else {
+                damping * 10.0
+            };
             if damping > MAX_DAMPING {
                 // Only non-finite data gets here; stop with what we have.
                 return finish(Reason::MaxIterations, iterations, history);
@@ -565,6 +615,13 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
         }
         damping = if !accepted {
             (used_damping * 4.0).max(FIRST_DAMPING)
+        } else if largest * scale <= control.tolerance {
+            // A damped step this small: the pure Newton step decides convergence.
+            0.0
+        } else if ratio > 0.9 {
+            // The quadratic model is trustworthy: head for pure Newton steps.
+            let less = used_damping / 100.0;
+            if less < MIN_DAMPING { 0.0 } else { less }
         } else if ratio > 0.75 {
             let less = used_damping / 10.0;
             if less < MIN_DAMPING { 0.0 } else { less }
@@ -667,7 +724,8 @@ fn energies(setup: &Setup<'_>, q: &[Vector3<f64>], r: &[Matrix3<f64>], nodes: &[
     let fit: f64 = (0..nodes.len())
         .filter(|&k| setup.spring[k] > 0.0)
         .map(|k| setup.spring[k] * body.distance_squared(&nodes[k], &setup.target[k]))
-        .sum();
+        // Not `sum()`: the sum of no f64 terms is -0.0, which a result would print.
+        .fold(0.0, |a, b| a + b);
     let weights = setup.problem.energy;
     let e1 = bary.e1 + rot.e1;
     let e2 = bary.e2 + rot.e2;
@@ -771,6 +829,23 @@ mod tests {
             .map(|(q, w)| q * UnitQuaternion::from_scaled_axis(*w))
             .collect();
         setup.objective(&matrices(&moved))
+    }
+
+    #[test]
+    fn polar_rotation_is_the_closest_rotation() {
+        let mut rng = Stream(9);
+        for _ in 0..20 {
+            let r = UnitQuaternion::from_scaled_axis(rng.vector(3.0))
+                .to_rotation_matrix()
+                .into_inner();
+            let s = Matrix3::from_fn(|i, j| if i == j { 1.5 + rng.next() } else { 0.0 });
+            let planar = Matrix3::from_diagonal(&Vector3::new(2.0, 0.5, 0.0));
+            for stretch in [s, planar] {
+                // a = R S with S symmetric positive semidefinite: the polar factor is R.
+                let p = polar_rotation(&(r * stretch));
+                assert!((p - r).norm() < 1e-12, "{p} vs {r}");
+            }
+        }
     }
 
     #[test]
