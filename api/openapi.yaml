@@ -39,20 +39,20 @@ paths:
         The job goes through the bounded solver pool like any other. If the
         client disconnects, the job is cancelled. Its time limit is its own
         `solver.time_limit_ms`, capped by the server's maximum.
+
+        The answer is the document the job's `output.format` names (the
+        result, or its glTF animation) unless `Accept` prefers another:
+        `application/json`, `model/gltf+json` or `image/svg+xml` (a picture
+        of the motion). `*/*` or no `Accept` at all takes `output.format`.
       requestBody:
         $ref: '#/components/requestBodies/Job'
       responses:
         '200':
-          description: The solved motion.
-          headers:
-            x-request-id:
-              $ref: '#/components/headers/RequestId'
-          content:
-            application/json:
-              schema:
-                $ref: '#/components/schemas/MotionResult'
+          $ref: '#/components/responses/Motion'
         '400':
           $ref: '#/components/responses/Malformed'
+        '406':
+          $ref: '#/components/responses/NotAcceptable'
         '413':
           $ref: '#/components/responses/TooLarge'
         '415':
@@ -96,12 +96,7 @@ paths:
           $ref: '#/components/responses/Unavailable'
   /v1/jobs/{id}:
     parameters:
-      - name: id
-        in: path
-        required: true
-        description: The job's id (a random UUID).
-        schema:
-          type: string
+      - $ref: '#/components/parameters/JobId'
     get:
       tags: [motions]
       operationId: getJob
@@ -139,6 +134,56 @@ paths:
                 $ref: '#/components/schemas/Job'
         '404':
           $ref: '#/components/responses/JobNotFound'
+  /v1/jobs/{id}/result:
+    parameters:
+      - $ref: '#/components/parameters/JobId'
+    get:
+      tags: [motions]
+      operationId: getJobResult
+      summary: A finished job's motion as a document of its own.
+      description: |
+        The document of the job's `output.format` (as in the job's `result`),
+        or another if `Accept` prefers it, as for `POST /v1/motions`. A job
+        cancelled mid-run answers with its best motion so far.
+      responses:
+        '200':
+          $ref: '#/components/responses/Motion'
+        '404':
+          $ref: '#/components/responses/JobNotFound'
+        '406':
+          $ref: '#/components/responses/NotAcceptable'
+        '409':
+          $ref: '#/components/responses/NoMotionYet'
+        '503':
+          $ref: '#/components/responses/Unavailable'
+  /v1/jobs/{id}/plot.svg:
+    parameters:
+      - $ref: '#/components/parameters/JobId'
+    get:
+      tags: [motions]
+      operationId: getJobPlot
+      summary: A picture of a finished job's motion.
+      description: |
+        The body at every key pose and at a few poses between, the
+        barycenter path, the path of the feature point `output.plot_point`
+        (default the first) and the plain cubic spline through that point's
+        key positions; an oblique 3D view with axes, a legend and the
+        energies in the caption.
+      responses:
+        '200':
+          description: The picture.
+          content:
+            image/svg+xml:
+              schema:
+                type: string
+        '404':
+          $ref: '#/components/responses/JobNotFound'
+        '406':
+          $ref: '#/components/responses/NotAcceptable'
+        '409':
+          $ref: '#/components/responses/NoMotionYet'
+        '503':
+          $ref: '#/components/responses/Unavailable'
   /healthz:
     get:
       tags: [operations]
@@ -199,6 +244,14 @@ paths:
               schema:
                 type: string
 components:
+  parameters:
+    JobId:
+      name: id
+      in: path
+      required: true
+      description: The job's id (a random UUID).
+      schema:
+        type: string
   headers:
     RequestId:
       description: The request's id; the client's own when it sent one, else generated.
@@ -244,6 +297,33 @@ components:
                 solver: {tolerance: 1.0e-10, max_iterations: 100, time_limit_ms: 30000}
                 output: {nodes: false, feature_paths: false}
   responses:
+    Motion:
+      description: The solved motion, as the negotiated document.
+      headers:
+        x-request-id:
+          $ref: '#/components/headers/RequestId'
+      content:
+        application/json:
+          schema:
+            $ref: '#/components/schemas/MotionResult'
+        model/gltf+json:
+          schema:
+            $ref: '#/components/schemas/Gltf'
+        image/svg+xml:
+          schema:
+            type: string
+    NotAcceptable:
+      description: "`Accept` admits none of the documents the route answers with."
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    NoMotionYet:
+      description: The job has no motion yet (queued or running), or never will (failed, cancelled before it ran).
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
     Malformed:
       description: The body is not JSON, or not a job document (wrong shape, unknown field).
       content:
@@ -459,6 +539,14 @@ components:
           properties:
             nodes: {type: boolean}
             feature_paths: {type: boolean}
+            format:
+              description: "The document the job answers with: `json` (the result, default) or `gltf` (a glTF 2.0 animation of the samples)."
+              type: string
+              enum: [json, gltf]
+            plot_point:
+              description: The feature point (index into `body.points`, or into a mass distribution's six equivalent points) whose path a picture draws. Default 0.
+              type: [integer, 'null']
+              minimum: 0
     Pose:
       type: object
       required: [time, rotation, translation]
@@ -604,13 +692,43 @@ components:
           allOf:
             - $ref: '#/components/schemas/Progress'
         result:
-          description: When succeeded; when cancelled mid-run, the best motion found so far.
-          allOf:
+          description: When succeeded; when cancelled mid-run, the best motion found so far. The document of the job's `output.format`.
+          oneOf:
             - $ref: '#/components/schemas/MotionResult'
+            - $ref: '#/components/schemas/Gltf'
         error:
           description: When failed.
           allOf:
             - $ref: '#/components/schemas/Problem'
+    Gltf:
+      description: |
+        A glTF 2.0 document (see the Khronos specification for its full
+        schema): one node `body` whose mesh marks the feature points, carrying
+        the animation `motion` with LINEAR translation and rotation channels
+        at the sample times (quaternions `[x, y, z, w]`, sign-continuous),
+        under a root node that turns the job's z-up frame into glTF's y-up
+        one. One buffer, embedded as a base64 `data:` URI. `asset.extras`
+        holds the time of animation time 0, whether the motion is closed, and
+        the energies.
+      type: object
+      required: [asset, scene, scenes, nodes, meshes, animations, accessors, bufferViews, buffers]
+      properties:
+        asset:
+          type: object
+          required: [version]
+          properties:
+            version:
+              type: string
+              enum: ['2.0']
+        scene: {type: integer, minimum: 0}
+        scenes: {type: array}
+        nodes: {type: array}
+        meshes: {type: array}
+        materials: {type: array}
+        animations: {type: array, minItems: 1}
+        accessors: {type: array}
+        bufferViews: {type: array}
+        buffers: {type: array, minItems: 1, maxItems: 1}
     FieldError:
       type: object
       required: [pointer, message]

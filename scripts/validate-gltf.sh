@@ -25,7 +25,8 @@ fi
 
 binary=${MOTION_DESIGN_BIN:-}
 if [ -z "$binary" ]; then
-    cargo build --locked --quiet --bin motion-design
+    # The test profile: after `cargo test` (as in CI) the binary is already built.
+    cargo build --locked --quiet --profile test --bin motion-design
     binary=$target_dir/debug/motion-design
 fi
 

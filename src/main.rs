@@ -125,8 +125,8 @@ fn answer(
         return schema::solve_document(job, limits);
     };
     let (job, result) = schema::solve_job(job, limits)?;
-    let answer = schema::write_result(&job, &result, job.output_format())?;
-    let picture = schema::plot::svg(&job, &result)?;
+    let answer = schema::write_result(&job, &result, job.output_format().into())?;
+    let picture = schema::write_result(&job, &result, schema::Representation::Svg)?;
     std::fs::write(plot, picture).map_err(|error| {
         schema::ProblemDetails::internal(format!("cannot write {}: {error}", plot.display()))
     })?;

@@ -5,7 +5,8 @@
 use base64::Engine;
 use base64::engine::general_purpose::STANDARD as BASE64;
 use motion_design::schema::{
-    self, Limits, MotionResult, OutputFormat, ProblemDetails, ValidJob, gltf, parse_job,
+    self, Limits, MotionResult, OutputFormat, ProblemDetails, Representation, ValidJob, gltf,
+    parse_job,
 };
 use serde_json::{Value, json};
 
@@ -405,19 +406,26 @@ fn the_job_format_selects_the_document() {
     let (job, result) = solve(&job);
     assert_eq!(job.output_format(), OutputFormat::Json);
     assert_eq!(
-        schema::write_result(&job, &result, OutputFormat::Json).expect("json"),
+        schema::write_result(&job, &result, Representation::Json).expect("json"),
         result.to_json().expect("json")
     );
     let gltf: Value = serde_json::from_str(
-        &schema::write_result(&job, &result, OutputFormat::Gltf).expect("gltf"),
+        &schema::write_result(&job, &result, Representation::Gltf).expect("gltf"),
     )
     .expect("JSON");
     assert_eq!(
         gltf["asset"]["version"], "2.0",
         "a server may override the format"
     );
-    assert_eq!(OutputFormat::Gltf.media_type(), "model/gltf+json");
-    assert_eq!(OutputFormat::Json.media_type(), "application/json");
+    assert_eq!(
+        Representation::from(OutputFormat::Gltf).media_type(),
+        "model/gltf+json"
+    );
+    assert_eq!(
+        Representation::from(OutputFormat::Json).media_type(),
+        "application/json"
+    );
+    assert_eq!(Representation::Svg.media_type(), "image/svg+xml");
 }
 
 fn refusal(job: Value) -> ProblemDetails {

@@ -107,8 +107,24 @@ impl TestApp {
         template: &str,
         body: Option<(&str, Vec<u8>)>,
     ) -> Answer {
+        self.send_accepting(method, path, template, body, None)
+            .await
+    }
+
+    /// As `send`, with an `Accept` header when one is given.
+    async fn send_accepting(
+        &self,
+        method: &str,
+        path: &str,
+        template: &str,
+        body: Option<(&str, Vec<u8>)>,
+        accept: Option<&str>,
+    ) -> Answer {
         let method = reqwest::Method::from_bytes(method.as_bytes()).expect("method");
         let mut request = self.client.request(method.clone(), self.url(path));
+        if let Some(accept) = accept {
+            request = request.header("accept", accept);
+        }
         if let Some((content_type, bytes)) = body {
             request = request.header("content-type", content_type).body(bytes);
         }
@@ -130,6 +146,19 @@ impl TestApp {
         let bytes = serde_json::to_vec(job).expect("serializable");
         self.send("POST", path, path, Some(("application/json", bytes)))
             .await
+    }
+
+    /// Solves `job` now, asking for `accept`.
+    async fn solve_accepting(&self, job: &Value, accept: &str) -> Answer {
+        let bytes = serde_json::to_vec(job).expect("serializable");
+        self.send_accepting(
+            "POST",
+            "/v1/motions",
+            "/v1/motions",
+            Some(("application/json", bytes)),
+            Some(accept),
+        )
+        .await
     }
 
     async fn job(&self, id: &str) -> Answer {
@@ -272,6 +301,254 @@ async fn an_async_job_is_queued_then_polled_to_its_result() {
     // The same job solved synchronously gives the same motion.
     let sync = app.post_json("/v1/motions", &example_job()).await.json();
     assert_eq!(sync["samples"], done["result"]["samples"]);
+    app.shut_down(Duration::from_secs(10)).await.unwrap();
+}
+
+// ---------------------------------------------------------------- exports
+
+/// The glTF animation's sample times and translations, read back from its
+/// embedded buffer as a tool reads them (accessor -> buffer view -> bytes).
+fn gltf_translations(gltf: &Value) -> (Vec<f32>, Vec<[f32; 3]>) {
+    use base64::Engine;
+    let uri = gltf["buffers"][0]["uri"].as_str().expect("a data URI");
+    let data = uri
+        .split_once(";base64,")
+        .map(|(_, data)| data)
+        .expect("base64 data URI");
+    let bytes = base64::engine::general_purpose::STANDARD
+        .decode(data)
+        .expect("base64");
+    let floats = |accessor: &Value| -> Vec<f32> {
+        let view = &gltf["bufferViews"][accessor["bufferView"].as_u64().unwrap() as usize];
+        let start = view["byteOffset"].as_u64().unwrap_or(0) as usize
+            + accessor["byteOffset"].as_u64().unwrap_or(0) as usize;
+        let width = match accessor["type"].as_str().unwrap() {
+            "SCALAR" => 1,
+            "VEC3" => 3,
+            "VEC4" => 4,
+            other => panic!("{other}"),
+        };
+        let count = accessor["count"].as_u64().unwrap() as usize * width;
+        bytes[start..start + 4 * count]
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect()
+    };
+    let animation = &gltf["animations"][0];
+    let channel = animation["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["target"]["path"] == "translation")
+        .expect("a translation channel");
+    let sampler = &animation["samplers"][channel["sampler"].as_u64().unwrap() as usize];
+    let accessor = |i: &Value| &gltf["accessors"][i.as_u64().unwrap() as usize];
+    let times = floats(accessor(&sampler["input"]));
+    let values = floats(accessor(&sampler["output"]));
+    let translations = values.chunks_exact(3).map(|v| [v[0], v[1], v[2]]).collect();
+    (times, translations)
+}
+
+/// The JSON result's sample translations match the glTF's, to single precision.
+fn assert_same_motion(result: &Value, gltf: &Value) {
+    let samples = result["samples"].as_array().expect("samples");
+    let (times, translations) = gltf_translations(gltf);
+    assert_eq!(times.len(), samples.len());
+    let first = samples[0]["time"].as_f64().unwrap();
+    for ((sample, time), translation) in samples.iter().zip(&times).zip(&translations) {
+        let t = sample["time"].as_f64().unwrap() - first;
+        assert!((f64::from(*time) - t).abs() <= 1e-6 * (1.0 + t.abs()));
+        for (axis, value) in translation.iter().enumerate() {
+            let expected = sample["translation"][axis].as_f64().unwrap();
+            assert!(
+                (f64::from(*value) - expected).abs() <= 1e-6 * (1.0 + expected.abs()),
+                "{value} vs {expected}"
+            );
+        }
+    }
+}
+
+fn assert_svg(answer: &Answer) {
+    assert_eq!(answer.status, StatusCode::OK, "{}", answer.text);
+    assert_eq!(answer.content_type(), "image/svg+xml");
+    let text = answer.text.trim();
+    assert!(
+        text.contains("<svg") && text.ends_with("</svg>"),
+        "{text:.200}"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_sync_call_answers_in_the_document_accept_prefers() {
+    let app = spawn_app().await;
+    let json_answer = app
+        .solve_accepting(&example_job(), "application/json")
+        .await;
+    assert_eq!(json_answer.content_type(), "application/json");
+    let result = json_answer.json();
+
+    let gltf = app.solve_accepting(&example_job(), "model/gltf+json").await;
+    assert_eq!(gltf.status, StatusCode::OK, "{}", gltf.text);
+    assert_eq!(gltf.content_type(), "model/gltf+json");
+    assert_eq!(gltf.json()["asset"]["version"], "2.0");
+    assert_same_motion(&result, &gltf.json());
+
+    assert_svg(&app.solve_accepting(&example_job(), "image/svg+xml").await);
+    assert_svg(
+        &app.solve_accepting(&example_job(), "text/html, image/*;q=0.9, */*;q=0.1")
+            .await,
+    );
+
+    // The job's own output.format wins when the client takes anything.
+    let mut job = example_job();
+    job["output"]["format"] = json!("gltf");
+    for accept in ["*/*", "model/*, application/json;q=0.5"] {
+        let answer = app.solve_accepting(&job, accept).await;
+        assert_eq!(answer.content_type(), "model/gltf+json", "{accept}");
+    }
+    let answer = app.post_json("/v1/motions", &job).await;
+    assert_eq!(answer.content_type(), "model/gltf+json", "no Accept at all");
+    assert_same_motion(&result, &answer.json());
+    let answer = app.solve_accepting(&job, "application/json").await;
+    assert_eq!(answer.json()["samples"], result["samples"]);
+
+    // Nothing acceptable: 406 naming what there is, before any solving.
+    let answer = app.solve_accepting(&example_job(), "text/csv").await;
+    assert_eq!(answer.status, StatusCode::NOT_ACCEPTABLE);
+    assert_eq!(
+        answer.problem_type(),
+        "urn:motion-design:problem:not-acceptable"
+    );
+    assert!(
+        answer.json()["detail"]
+            .as_str()
+            .unwrap()
+            .contains("model/gltf+json")
+    );
+    // An invalid job is still 422 whatever the client accepts.
+    let mut invalid = example_job();
+    invalid["keys"][1]["time"] = json!(-1.0);
+    let answer = app.solve_accepting(&invalid, "image/svg+xml").await;
+    assert_eq!(answer.status, StatusCode::UNPROCESSABLE_ENTITY);
+    app.shut_down(Duration::from_secs(10)).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_async_job_answers_as_its_output_format_and_draws_its_picture() {
+    let app = spawn_app().await;
+    let mut job = example_job();
+    job["output"]["format"] = json!("gltf");
+    let id = app.post_json("/v1/jobs", &job).await.json()["id"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+    let result_path = format!("/v1/jobs/{id}/result");
+    let plot_path = format!("/v1/jobs/{id}/plot.svg");
+    let done = app
+        .poll_job(&id, Duration::from_secs(20), |job| {
+            job["status"] == "succeeded"
+        })
+        .await;
+    assert_eq!(done["result"]["asset"]["version"], "2.0", "{done}");
+
+    let alone = app.get(&result_path, "/v1/jobs/{id}/result").await;
+    assert_eq!(alone.status, StatusCode::OK, "{}", alone.text);
+    assert_eq!(alone.content_type(), "model/gltf+json");
+    assert_eq!(alone.json(), done["result"]);
+    let as_json = app
+        .send_accepting(
+            "GET",
+            &result_path,
+            "/v1/jobs/{id}/result",
+            None,
+            Some("application/json"),
+        )
+        .await;
+    assert_eq!(as_json.content_type(), "application/json");
+    assert_same_motion(&as_json.json(), &done["result"]);
+    let sync = app
+        .solve_accepting(&example_job(), "application/json")
+        .await
+        .json();
+    assert_eq!(as_json.json()["samples"], sync["samples"]);
+
+    assert_svg(&app.get(&plot_path, "/v1/jobs/{id}/plot.svg").await);
+    let answer = app
+        .send_accepting(
+            "GET",
+            &plot_path,
+            "/v1/jobs/{id}/plot.svg",
+            None,
+            Some("application/json"),
+        )
+        .await;
+    assert_eq!(answer.status, StatusCode::NOT_ACCEPTABLE);
+    app.shut_down(Duration::from_secs(10)).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_without_a_motion_has_no_result_or_picture_yet() {
+    let app = spawn_app_with(Config {
+        workers: std::num::NonZeroUsize::new(1),
+        ..test_config()
+    })
+    .await;
+    let blocker = app.post_json("/v1/jobs", &slow_job(30_000)).await.json();
+    let blocker_id = blocker["id"].as_str().unwrap().to_owned();
+    let queued = app.post_json("/v1/jobs", &example_job()).await.json();
+    let queued_id = queued["id"].as_str().unwrap().to_owned();
+    for (path, template) in [
+        (
+            format!("/v1/jobs/{queued_id}/result"),
+            "/v1/jobs/{id}/result",
+        ),
+        (
+            format!("/v1/jobs/{queued_id}/plot.svg"),
+            "/v1/jobs/{id}/plot.svg",
+        ),
+    ] {
+        let answer = app.get(&path, template).await;
+        assert_eq!(answer.status, StatusCode::CONFLICT, "{}", answer.text);
+        assert_eq!(
+            answer.problem_type(),
+            "urn:motion-design:problem:no-motion-yet"
+        );
+        assert!(answer.json()["detail"].as_str().unwrap().contains("queued"));
+    }
+    // Cancelled before it ran: never a motion. The blocker, cancelled
+    // mid-run, has its best motion so far.
+    app.cancel(&queued_id).await;
+    let answer = app
+        .get(
+            &format!("/v1/jobs/{queued_id}/plot.svg"),
+            "/v1/jobs/{id}/plot.svg",
+        )
+        .await;
+    assert_eq!(answer.status, StatusCode::CONFLICT);
+    app.poll_job(&blocker_id, Duration::from_secs(10), |job| {
+        job.get("progress").is_some()
+    })
+    .await;
+    app.cancel(&blocker_id).await;
+    app.poll_job(&blocker_id, Duration::from_secs(10), |job| {
+        job["status"] == "cancelled"
+    })
+    .await;
+    assert_svg(
+        &app.get(
+            &format!("/v1/jobs/{blocker_id}/plot.svg"),
+            "/v1/jobs/{id}/plot.svg",
+        )
+        .await,
+    );
+    let unknown = uuid::Uuid::new_v4();
+    let answer = app
+        .get(
+            &format!("/v1/jobs/{unknown}/result"),
+            "/v1/jobs/{id}/result",
+        )
+        .await;
+    assert_eq!(answer.status, StatusCode::NOT_FOUND);
     app.shut_down(Duration::from_secs(10)).await.unwrap();
 }
 

@@ -200,16 +200,6 @@ pub enum OutputFormat {
     Gltf,
 }
 
-impl OutputFormat {
-    /// The media type of the document.
-    pub fn media_type(self) -> &'static str {
-        match self {
-            OutputFormat::Json => "application/json",
-            OutputFormat::Gltf => super::gltf::MEDIA_TYPE,
-        }
-    }
-}
-
 pub const DEFAULT_TOLERANCE: f64 = 1e-10;
 pub const DEFAULT_MAX_ITERATIONS: u64 = 100;
 pub const DEFAULT_TIME_LIMIT_MS: f64 = 30_000.0;

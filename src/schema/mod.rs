@@ -19,9 +19,9 @@
 //! progress or cancel in between.
 //!
 //! A solved job (the [`ValidJob`] and the [`MotionResult`] its run gave) is
-//! answered in one of its output formats by [`write_result`]: the result
-//! document, or a glTF 2.0 animation ([`gltf::document`]); [`plot::svg`]
-//! draws it. [`solve_job`] runs a job document and keeps both halves, for
+//! answered as one of its [`Representation`]s by [`write_result`]: the
+//! result document, a glTF 2.0 animation ([`gltf::document`]) or a picture
+//! ([`plot::svg`]). [`solve_job`] runs a job document and keeps both halves, for
 //! callers that want more than one answer from one run.
 
 pub mod gltf;
@@ -349,20 +349,58 @@ impl MotionResult {
 /// the service share. Logs as [`solve_job`] does.
 pub fn solve_document(body: &[u8], limits: &Limits) -> Result<String, ProblemDetails> {
     let (job, result) = solve_job(body, limits)?;
-    write_result(&job, &result, job.output_format())
+    write_result(&job, &result, job.output_format().into())
 }
 
-/// A solved job in `format`: the result document, or the glTF animation of
-/// its samples ([`gltf::document`]). `format` is usually
-/// [`ValidJob::output_format`]; a server may override it from `Accept`.
+/// A document a solved job can be answered with: the job's own
+/// `output.format` (the result document or its glTF animation), or a
+/// picture of the motion. A server picks one from `Accept`; the CLI from
+/// `output.format` (and `--plot` for the picture).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Representation {
+    /// The result document ([`MotionResult`]), `application/json`.
+    Json,
+    /// A glTF 2.0 animation of the samples ([`gltf::document`]), `model/gltf+json`.
+    Gltf,
+    /// An SVG picture of the motion ([`plot::svg`]), `image/svg+xml`.
+    Svg,
+}
+
+impl Representation {
+    /// The media type of the document.
+    pub fn media_type(self) -> &'static str {
+        match self {
+            Representation::Json => "application/json",
+            Representation::Gltf => gltf::MEDIA_TYPE,
+            Representation::Svg => plot::MEDIA_TYPE,
+        }
+    }
+
+    /// Whether the document is JSON (and so can be embedded in another).
+    pub fn is_json(self) -> bool {
+        self != Representation::Svg
+    }
+}
+
+impl From<OutputFormat> for Representation {
+    fn from(format: OutputFormat) -> Self {
+        match format {
+            OutputFormat::Json => Representation::Json,
+            OutputFormat::Gltf => Representation::Gltf,
+        }
+    }
+}
+
+/// A solved job as the document `representation` names.
 pub fn write_result(
     job: &ValidJob,
     result: &MotionResult,
-    format: OutputFormat,
+    representation: Representation,
 ) -> Result<String, ProblemDetails> {
-    match format {
-        OutputFormat::Json => result.to_json(),
-        OutputFormat::Gltf => gltf::document(job, result)?.to_json(),
+    match representation {
+        Representation::Json => result.to_json(),
+        Representation::Gltf => gltf::document(job, result)?.to_json(),
+        Representation::Svg => plot::svg(job, result),
     }
 }
 

@@ -33,6 +33,18 @@ pub enum ApiError {
     #[error("unsupported content type {found:?}")]
     UnsupportedMediaType { found: Option<String> },
 
+    /// 406: the client's `Accept` header admits none of the documents this
+    /// route can answer with (or cannot be read).
+    #[error("none of {offered:?} is acceptable")]
+    NotAcceptable {
+        accept: String,
+        offered: Vec<&'static str>,
+    },
+
+    /// 409: the job has no motion (yet) to answer with.
+    #[error("job {id} has no motion: it is {status}")]
+    NoMotionYet { id: String, status: &'static str },
+
     /// 404: no such job, or it was forgotten after its retention time.
     #[error("no job {id}")]
     JobNotFound { id: String },
@@ -71,6 +83,8 @@ impl ApiError {
             ApiError::UnreadableBody(_) => StatusCode::BAD_REQUEST,
             ApiError::BodyTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::UnsupportedMediaType { .. } => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            ApiError::NotAcceptable { .. } => StatusCode::NOT_ACCEPTABLE,
+            ApiError::NoMotionYet { .. } => StatusCode::CONFLICT,
             ApiError::JobNotFound { .. } | ApiError::RouteNotFound { .. } => StatusCode::NOT_FOUND,
             ApiError::MethodNotAllowed { .. } => StatusCode::METHOD_NOT_ALLOWED,
             ApiError::Overloaded { .. }
@@ -107,6 +121,22 @@ impl ApiError {
                     Some(found) => format!("a job must be sent as application/json, not {found}"),
                     None => "a job must be sent with Content-Type: application/json".to_owned(),
                 },
+            ),
+            ApiError::NotAcceptable { accept, offered } => own(
+                "not-acceptable",
+                "Not acceptable",
+                format!(
+                    "Accept: {accept} admits none of the documents this route answers with: {}",
+                    offered.join(", ")
+                ),
+            ),
+            ApiError::NoMotionYet { id, status } => own(
+                "no-motion-yet",
+                "No motion yet",
+                format!(
+                    "job {id} is {status}: it has no motion to answer with (a job has one once \
+                     it succeeded, or was cancelled mid-run)"
+                ),
             ),
             ApiError::JobNotFound { id } => own(
                 "job-not-found",

@@ -5,9 +5,12 @@ use axum::extract::{FromRequest, FromRequestParts, Request};
 use axum::http::request::Parts;
 use axum::http::{HeaderMap, StatusCode, header};
 
+use headers_accept::Accept;
+use mediatype::MediaType;
+
 use super::error::ApiError;
 use super::state::AppState;
-use crate::schema::{ValidJob, parse_job};
+use crate::schema::{Representation, ValidJob, parse_job};
 
 /// Bodies above this size are parsed on a blocking thread: validating
 /// megabytes of JSON takes milliseconds the runtime should not lose.
@@ -88,6 +91,57 @@ fn json_content_type(headers: &HeaderMap) -> Result<(), Option<String>> {
     }
 }
 
+/// The request's `Accept` header, for content negotiation (RFC 9110,
+/// 12.5.1): absent, it accepts anything.
+pub struct Accepted(Option<(String, Result<Accept, ()>)>);
+
+impl<S: Send + Sync> FromRequestParts<S> for Accepted {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, _: &S) -> Result<Self, ApiError> {
+        let values: Vec<_> = parts.headers.get_all(header::ACCEPT).iter().collect();
+        if values.is_empty() {
+            return Ok(Accepted(None));
+        }
+        let text = values
+            .iter()
+            .map(|value| String::from_utf8_lossy(value.as_bytes()))
+            .collect::<Vec<_>>()
+            .join(", ");
+        let parsed = text.parse::<Accept>().map_err(|_| ());
+        Ok(Accepted(Some((text, parsed))))
+    }
+}
+
+impl Accepted {
+    /// The document to answer with: the client's most preferred of
+    /// `offered`, ties going to the earlier in `offered` (the server's own
+    /// preference); 406 when it accepts none of them or cannot be read.
+    pub fn choose(&self, offered: &[Representation]) -> Result<Representation, ApiError> {
+        let Some((text, parsed)) = &self.0 else {
+            return Ok(offered.first().copied().unwrap_or(Representation::Json));
+        };
+        let types: Vec<MediaType<'static>> = offered
+            .iter()
+            .filter_map(|r| MediaType::parse(r.media_type()).ok())
+            .collect();
+        let chosen = parsed
+            .as_ref()
+            .ok()
+            .and_then(|accept| accept.negotiate(&types))
+            .and_then(|chosen| {
+                offered
+                    .iter()
+                    .copied()
+                    .find(|r| MediaType::parse(r.media_type()).ok().as_ref() == Some(chosen))
+            });
+        chosen.ok_or_else(|| ApiError::NotAcceptable {
+            accept: text.clone(),
+            offered: offered.iter().map(|r| r.media_type()).collect(),
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use axum::http::HeaderValue;
@@ -98,6 +152,86 @@ mod tests {
         let mut headers = HeaderMap::new();
         headers.insert(header::CONTENT_TYPE, HeaderValue::from_str(value).unwrap());
         headers
+    }
+
+    fn accepted(value: Option<&str>) -> Accepted {
+        let mut parts = axum::http::Request::builder()
+            .body(())
+            .unwrap()
+            .into_parts()
+            .0;
+        if let Some(value) = value {
+            parts
+                .headers
+                .insert(header::ACCEPT, HeaderValue::from_str(value).unwrap());
+        }
+        extract_now(Accepted::from_request_parts(&mut parts, &()))
+    }
+
+    /// The extractor never waits: poll it once.
+    fn extract_now<T>(future: impl std::future::Future<Output = Result<T, ApiError>>) -> T {
+        let runtime = tokio::runtime::Builder::new_current_thread()
+            .build()
+            .unwrap();
+        runtime.block_on(future).ok().unwrap()
+    }
+
+    const ALL: [Representation; 3] = [
+        Representation::Json,
+        Representation::Gltf,
+        Representation::Svg,
+    ];
+
+    #[test]
+    fn no_accept_or_any_takes_the_servers_first_choice() {
+        assert_eq!(accepted(None).choose(&ALL).unwrap(), Representation::Json);
+        let gltf_first = [Representation::Gltf, Representation::Json];
+        assert_eq!(
+            accepted(Some("*/*")).choose(&gltf_first).unwrap(),
+            Representation::Gltf
+        );
+        assert_eq!(
+            accepted(Some("application/*")).choose(&ALL).unwrap(),
+            Representation::Json
+        );
+    }
+
+    #[test]
+    fn the_clients_preference_and_quality_decide() {
+        assert_eq!(
+            accepted(Some("image/svg+xml")).choose(&ALL).unwrap(),
+            Representation::Svg
+        );
+        assert_eq!(
+            accepted(Some("model/gltf+json")).choose(&ALL).unwrap(),
+            Representation::Gltf
+        );
+        assert_eq!(
+            accepted(Some("application/json;q=0.5, model/gltf+json;q=0.9"))
+                .choose(&ALL)
+                .unwrap(),
+            Representation::Gltf
+        );
+        assert_eq!(
+            accepted(Some("image/*, */*;q=0.1")).choose(&ALL).unwrap(),
+            Representation::Svg
+        );
+        assert_eq!(
+            accepted(Some("text/html, image/svg+xml;q=0"))
+                .choose(&ALL)
+                .ok(),
+            None,
+            "q=0 means not acceptable"
+        );
+    }
+
+    #[test]
+    fn nothing_acceptable_or_unreadable_is_406() {
+        for value in ["text/html", "image/png, text/csv", "not a media type"] {
+            let error = accepted(Some(value)).choose(&ALL).unwrap_err();
+            assert_eq!(error.status(), StatusCode::NOT_ACCEPTABLE, "{value}");
+            assert!(error.problem().detail.contains("image/svg+xml"));
+        }
     }
 
     #[test]

@@ -2,8 +2,10 @@
 //! the retention that forgets finished jobs by age, count and size.
 //!
 //! Unfinished jobs are bounded by the pool's admission (workers + queue), so
-//! only finished ones need a retention rule. Results are kept serialized:
-//! their size is then known for the byte budget, and a poll only copies bytes.
+//! only finished ones need a retention rule. A result is kept twice: as the
+//! answer document a poll copies out (serialized once, by the worker), and
+//! as the motion itself, for the documents drawn on request (the picture);
+//! both count against the byte budget.
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -15,7 +17,7 @@ use serde_json::value::RawValue;
 use uuid::Uuid;
 
 use crate::motion;
-use crate::schema::ProblemDetails;
+use crate::schema::{MotionResult, ProblemDetails, ValidJob};
 
 /// Where a job is in its life.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -29,6 +31,17 @@ pub enum JobStatus {
 }
 
 impl JobStatus {
+    /// The status as the job document writes it.
+    pub fn label(self) -> &'static str {
+        match self {
+            JobStatus::Queued => "queued",
+            JobStatus::Running => "running",
+            JobStatus::Succeeded => "succeeded",
+            JobStatus::Failed => "failed",
+            JobStatus::Cancelled => "cancelled",
+        }
+    }
+
     pub fn is_finished(self) -> bool {
         matches!(
             self,
@@ -55,46 +68,75 @@ impl From<&motion::Progress> for ProgressView {
     }
 }
 
-/// A result document, serialized once by the worker and shared by every poll.
+/// A solved job: what was asked and the motion its run gave.
+#[derive(Debug)]
+pub struct Solved {
+    pub job: ValidJob,
+    pub result: MotionResult,
+}
+
+impl Solved {
+    /// About how many bytes the motion holds: its samples, nodes, paths and
+    /// history (the job itself is bounded by the body limit and small beside them).
+    fn bytes(&self) -> usize {
+        use std::mem::{size_of, size_of_val};
+        let result = &self.result;
+        size_of::<Self>()
+            + size_of_val(result.samples.as_slice())
+            + size_of_val(result.keys.as_slice())
+            + result.nodes.as_deref().map_or(0, size_of_val)
+            + result.feature_paths.as_ref().map_or(0, |paths| {
+                paths.iter().map(|path| size_of_val(path.as_slice())).sum()
+            })
+            + size_of_val(result.convergence.history.as_slice())
+            + size_of_val(self.job.sample_times())
+    }
+}
+
+/// A finished run as its readers see it: the answer document in the job's
+/// own output format (JSON or glTF, both JSON), written once by the worker
+/// and shared by every poll, and the motion it was written from.
 #[derive(Clone, Debug)]
-pub struct SerializedResult(Arc<RawValue>);
+pub struct Finished {
+    document: Arc<RawValue>,
+    solved: Arc<Solved>,
+}
 
-impl SerializedResult {
-    pub fn new(raw: Box<RawValue>) -> Self {
-        SerializedResult(Arc::from(raw))
+impl Finished {
+    pub fn new(document: Box<RawValue>, solved: Solved) -> Self {
+        Finished {
+            document: Arc::from(document),
+            solved: Arc::new(solved),
+        }
     }
 
-    pub fn json(&self) -> &str {
-        self.0.get()
+    /// The answer document, as JSON text.
+    pub fn document(&self) -> &str {
+        self.document.get()
     }
 
-    pub fn len(&self) -> usize {
-        self.0.get().len()
+    pub fn solved(&self) -> &Arc<Solved> {
+        &self.solved
     }
 
-    pub fn is_empty(&self) -> bool {
-        self.0.get().is_empty()
+    /// What keeping this costs, for the byte budget.
+    fn bytes(&self) -> usize {
+        self.document.get().len() + self.solved.bytes()
     }
 }
 
-impl From<Box<RawValue>> for SerializedResult {
-    fn from(raw: Box<RawValue>) -> Self {
-        SerializedResult::new(raw)
-    }
-}
-
-impl Serialize for SerializedResult {
+impl Serialize for Finished {
     fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        self.0.serialize(serializer)
+        self.document.serialize(serializer)
     }
 }
 
 /// How a job ended.
 #[derive(Clone, Debug)]
 pub enum Ending {
-    Succeeded(SerializedResult),
+    Succeeded(Finished),
     /// Cancelled; a run stopped mid-way still returns its best motion.
-    Cancelled(Option<SerializedResult>),
+    Cancelled(Option<Finished>),
     Failed(ProblemDetails),
 }
 
@@ -113,8 +155,10 @@ pub struct JobView {
     /// While running: the last iteration reported.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub progress: Option<ProgressView>,
+    /// When finished with a motion: the answer document in the job's
+    /// `output.format` (the result document, or the glTF animation).
     #[serde(skip_serializing_if = "Option::is_none")]
-    pub result: Option<SerializedResult>,
+    pub result: Option<Finished>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub error: Option<ProblemDetails>,
 }
@@ -199,6 +243,17 @@ impl JobRecord {
         }
     }
 
+    /// The finished run with its motion, or the status of a job without one.
+    pub fn finished(&self) -> Result<Finished, JobStatus> {
+        let phase = lock(&self.phase);
+        match &phase.ending {
+            Some(Ending::Succeeded(finished)) | Some(Ending::Cancelled(Some(finished))) => {
+                Ok(finished.clone())
+            }
+            _ => Err(phase.status),
+        }
+    }
+
     /// Records the ending; false if the job had already ended.
     fn end(&self, ending: Ending) -> bool {
         let mut phase = lock(&self.phase);
@@ -217,7 +272,9 @@ impl JobRecord {
 
     fn retained_bytes(&self) -> usize {
         match &lock(&self.phase).ending {
-            Some(Ending::Succeeded(result)) | Some(Ending::Cancelled(Some(result))) => result.len(),
+            Some(Ending::Succeeded(result)) | Some(Ending::Cancelled(Some(result))) => {
+                result.bytes()
+            }
             _ => 0,
         }
     }
@@ -387,10 +444,26 @@ mod tests {
         }
     }
 
-    fn result(json: &str) -> Ending {
-        Ending::Succeeded(SerializedResult::new(
+    /// A finished run whose document is `json`, with a real (tiny) motion.
+    fn finished(json: &str) -> Finished {
+        let job = crate::schema::parse_job(
+            br#"{"body": {"points": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]},
+                 "keys": [
+                   {"time": 0, "rotation": {"w": 1, "x": 0, "y": 0, "z": 0}, "translation": [0, 0, 0]},
+                   {"time": 1, "rotation": {"w": 1, "x": 0, "y": 0, "z": 0}, "translation": [1, 0, 0]}],
+                 "discretization": {"steps_per_interval": 4}, "samples": {"count": 3}}"#,
+            &crate::schema::Limits::default(),
+        )
+        .unwrap();
+        let result = job.run(None, None, None).unwrap();
+        Finished::new(
             RawValue::from_string(json.to_owned()).unwrap(),
-        ))
+            Solved { job, result },
+        )
+    }
+
+    fn result(json: &str) -> Ending {
+        Ending::Succeeded(finished(json))
     }
 
     const LONG: Duration = Duration::from_secs(3600);
@@ -425,6 +498,11 @@ mod tests {
         let json = serde_json::to_string(&view).unwrap();
         assert!(json.contains(r#""result":{"samples":[]}"#), "{json}");
         assert!(json.contains(r#""status":"succeeded""#), "{json}");
+        assert_eq!(job.finished().unwrap().document(), r#"{"samples":[]}"#);
+        for status in [JobStatus::Queued, JobStatus::Cancelled, JobStatus::Failed] {
+            let label = serde_json::to_value(status).unwrap();
+            assert_eq!(label, status.label());
+        }
     }
 
     #[test]
@@ -515,8 +593,9 @@ mod tests {
 
     #[test]
     fn results_beyond_the_byte_budget_are_forgotten_oldest_first() {
-        let store = JobStore::new(retention(LONG, 100, 25));
-        let big = r#"{"samples":[1,2,3,4,5]}"#; // 23 bytes
+        let big = r#"{"samples":[1,2,3,4,5]}"#;
+        let size = finished(big).bytes();
+        let store = JobStore::new(retention(LONG, 100, size + size / 2));
         let first = store.create(1);
         store.finish(&first, result(big));
         let second = store.create(1);

@@ -21,12 +21,13 @@ use tracing::{Level, Span};
 use uuid::Uuid;
 
 use super::error::{ApiError, problem_response};
-use super::extract::{Admission, JobDocument};
-use super::jobs::{Cancellation, Ending, JobView};
+use super::extract::{Accepted, Admission, JobDocument};
+use super::jobs::{Cancellation, Ending, Finished, JobView, Solved};
 use super::metrics;
 use super::pool::Refusal;
-use super::runner::{self, Mode, Outcome};
+use super::runner::{self, Answer, Mode, Outcome};
 use super::state::AppState;
+use crate::schema::{self, OutputFormat, Representation, ValidJob};
 
 /// The contract: served at `/v1/openapi.yaml` and kept equal to the routes by tests.
 pub const OPENAPI_YAML: &str = include_str!("../../api/openapi.yaml");
@@ -38,6 +39,8 @@ pub fn app(state: AppState) -> Router {
         .route("/v1/motions", post(solve_now))
         .route("/v1/jobs", post(submit_job))
         .route("/v1/jobs/{id}", get(get_job).delete(cancel_job))
+        .route("/v1/jobs/{id}/result", get(job_result))
+        .route("/v1/jobs/{id}/plot.svg", get(job_plot))
         .route("/v1/openapi.yaml", get(openapi))
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
@@ -120,25 +123,68 @@ fn refused(state: &AppState, refusal: Refusal) -> ApiError {
     }
 }
 
-fn raw_json(status: StatusCode, raw: Box<RawValue>) -> Response {
-    let body: Box<str> = raw.into();
+/// The documents a solved job can be answered with, the job's own
+/// `output.format` first (it wins whenever the client accepts anything).
+fn offered(format: OutputFormat) -> [Representation; 3] {
+    let own = Representation::from(format);
+    let other = match own {
+        Representation::Gltf => Representation::Json,
+        _ => Representation::Gltf,
+    };
+    [own, other, Representation::Svg]
+}
+
+fn document_response(representation: Representation, document: String) -> Response {
     (
-        status,
+        StatusCode::OK,
         [(
             header::CONTENT_TYPE,
-            HeaderValue::from_static("application/json"),
+            HeaderValue::from_static(representation.media_type()),
         )],
-        String::from(body),
+        document,
     )
         .into_response()
 }
 
-/// `POST /v1/motions`: solve through the pool and answer with the result.
+/// Writes a solved job as `representation` on a solver thread (a picture
+/// takes milliseconds the runtime should not lose), through the same bounded
+/// pool as the jobs.
+async fn render(
+    state: &AppState,
+    solved: Arc<Solved>,
+    representation: Representation,
+) -> Result<Response, ApiError> {
+    let (deliver, delivered) = oneshot::channel();
+    let span = Span::current();
+    state
+        .pool()
+        .try_submit(
+            Arc::new(AtomicBool::new(false)),
+            Box::new(move |_: &AtomicBool| {
+                let _entered = span.enter();
+                let _ = deliver.send(schema::write_result(
+                    &solved.job,
+                    &solved.result,
+                    representation,
+                ));
+            }),
+        )
+        .map_err(|refusal| refused(state, refusal))?;
+    let document = delivered
+        .await
+        .map_err(|_| ApiError::Internal("a rendering task ended without a document".into()))??;
+    Ok(document_response(representation, document))
+}
+
+/// `POST /v1/motions`: solve through the pool and answer with the result,
+/// as the job's `output.format` asks or `Accept` prefers.
 async fn solve_now(
     State(state): State<AppState>,
     _: Admission,
+    accepted: Accepted,
     JobDocument(job): JobDocument,
 ) -> Result<Response, ApiError> {
+    let representation = accepted.choose(&offered(job.output_format()))?;
     let cancel = Arc::new(AtomicBool::new(false));
     let (deliver, delivered) = oneshot::channel();
     let time_cap = state.config().max_time_limit;
@@ -149,7 +195,14 @@ async fn solve_now(
             Arc::clone(&cancel),
             Box::new(move |cancel: &AtomicBool| {
                 let _entered = span.enter();
-                let outcome = runner::run(&job, Mode::Sync, cancel, time_cap, &mut |_| {});
+                let outcome = runner::run(
+                    &job,
+                    Mode::Sync,
+                    representation,
+                    cancel,
+                    time_cap,
+                    &mut |_| {},
+                );
                 // The client may have gone; then nobody waits for this.
                 let _ = deliver.send(outcome);
             }),
@@ -162,7 +215,7 @@ async fn solve_now(
         .map_err(|_| ApiError::Internal("a solver task ended without an outcome".into()))?;
     guard.disarm();
     match outcome {
-        Outcome::Succeeded(result) => Ok(raw_json(StatusCode::OK, result)),
+        Outcome::Succeeded(answer) => Ok(document_response(answer.representation, answer.document)),
         // Only the shutdown's deadline cancels a job whose client still waits.
         Outcome::Cancelled(_) => Err(ApiError::CancelledByShutdown),
         Outcome::Failed(problem) => Ok(problem_response(&problem)),
@@ -188,12 +241,22 @@ async fn submit_job(
             // A job cancelled while queued fails to start; the run below
             // then sees its flag and only reports the cancellation.
             let _ = worker_record.start();
-            let outcome = runner::run(&job, Mode::Async, cancel, time_cap, &mut |progress| {
-                worker_record.report(progress)
-            });
+            let representation = job.output_format().into();
+            let outcome = runner::run(
+                &job,
+                Mode::Async,
+                representation,
+                cancel,
+                time_cap,
+                &mut |progress| worker_record.report(progress),
+            );
             let ending = match outcome {
-                Outcome::Succeeded(result) => Ending::Succeeded(result.into()),
-                Outcome::Cancelled(result) => Ending::Cancelled(result.map(Into::into)),
+                Outcome::Succeeded(answer) => match keep(job, answer) {
+                    Ok(finished) => Ending::Succeeded(finished),
+                    Err(problem) => Ending::Failed(problem),
+                },
+                Outcome::Cancelled(Some(answer)) => Ending::Cancelled(keep(job, answer).ok()),
+                Outcome::Cancelled(None) => Ending::Cancelled(None),
                 Outcome::Failed(problem) => Ending::Failed(problem),
             };
             store.finish(&worker_record, ending);
@@ -213,6 +276,21 @@ async fn submit_job(
         .into_response())
 }
 
+/// An answer kept for the job's readers; its document is one of the JSON
+/// formats an async job can ask for.
+fn keep(job: ValidJob, answer: Answer) -> Result<Finished, schema::ProblemDetails> {
+    let document = RawValue::from_string(answer.document).map_err(|error| {
+        ApiError::Internal(format!("the answer is not JSON: {error}")).problem()
+    })?;
+    Ok(Finished::new(
+        document,
+        Solved {
+            job,
+            result: answer.result,
+        },
+    ))
+}
+
 fn job_id(id: &str) -> Result<Uuid, ApiError> {
     // An id that is not a UUID names no job: the same 404 as an unknown one.
     Uuid::try_parse(id).map_err(|_| ApiError::JobNotFound { id: id.to_owned() })
@@ -228,6 +306,48 @@ async fn get_job(
         .get(job_id(&id)?)
         .ok_or(ApiError::JobNotFound { id })?;
     Ok(Json(record.view()))
+}
+
+/// A job's finished run, or 409 while it has none (404 for no such job).
+fn finished_job(state: &AppState, id: String) -> Result<Finished, ApiError> {
+    let record = state
+        .jobs()
+        .get(job_id(&id)?)
+        .ok_or_else(|| ApiError::JobNotFound { id: id.clone() })?;
+    record.finished().map_err(|status| ApiError::NoMotionYet {
+        id,
+        status: status.label(),
+    })
+}
+
+/// `GET /v1/jobs/{id}/result`: the answer document alone, in the job's
+/// `output.format`, or another representation if `Accept` prefers it.
+async fn job_result(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    accepted: Accepted,
+) -> Result<Response, ApiError> {
+    let finished = finished_job(&state, id)?;
+    let format = finished.solved().job.output_format();
+    let representation = accepted.choose(&offered(format))?;
+    if representation == Representation::from(format) {
+        return Ok(document_response(
+            representation,
+            finished.document().to_owned(),
+        ));
+    }
+    render(&state, Arc::clone(finished.solved()), representation).await
+}
+
+/// `GET /v1/jobs/{id}/plot.svg`: a picture of the job's motion.
+async fn job_plot(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    accepted: Accepted,
+) -> Result<Response, ApiError> {
+    let representation = accepted.choose(&[Representation::Svg])?;
+    let finished = finished_job(&state, id)?;
+    render(&state, Arc::clone(finished.solved()), representation).await
 }
 
 /// `DELETE /v1/jobs/{id}`: 200 when the job now reads cancelled (or had

@@ -1,16 +1,14 @@
-//! One job on a solver thread: run it under the server's time cap, serialize
-//! its result there (off the async runtime), count it and log it.
+//! One job on a solver thread: run it under the server's time cap, write its
+//! answer document there (off the async runtime), count it and log it.
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use serde_json::value::RawValue;
-
 use super::error::ApiError;
 use super::metrics;
 use crate::motion;
-use crate::schema::{ProblemDetails, ReasonOut, ValidJob};
+use crate::schema::{self, MotionResult, ProblemDetails, ReasonOut, Representation, ValidJob};
 
 /// Whether a job was asked for synchronously or asynchronously (a metric label).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -31,10 +29,18 @@ impl Mode {
 /// How one run ended.
 #[derive(Debug)]
 pub enum Outcome {
-    Succeeded(Box<RawValue>),
+    Succeeded(Answer),
     /// The cancel flag was set; a run stopped mid-way keeps its best motion.
-    Cancelled(Option<Box<RawValue>>),
+    Cancelled(Option<Answer>),
     Failed(ProblemDetails),
+}
+
+/// A run's motion and the document it was asked for.
+#[derive(Debug)]
+pub struct Answer {
+    pub representation: Representation,
+    pub document: String,
+    pub result: MotionResult,
 }
 
 impl Outcome {
@@ -47,7 +53,8 @@ impl Outcome {
     }
 }
 
-/// Runs a job on the calling (solver) thread.
+/// Runs a job on the calling (solver) thread and writes its result as
+/// `representation`.
 ///
 /// `on_progress` hears every iteration. The outcome is `Cancelled` when the
 /// solver says it stopped for the cancel flag (a run that converged just
@@ -55,6 +62,7 @@ impl Outcome {
 pub fn run(
     job: &ValidJob,
     mode: Mode,
+    representation: Representation,
     cancel: &AtomicBool,
     time_cap: Duration,
     on_progress: &mut dyn FnMut(&motion::Progress),
@@ -71,15 +79,21 @@ pub fn run(
         let convergence = &result.convergence;
         let stopped_by_cancel = convergence.reason == ReasonOut::Cancelled;
         let iterations = convergence.iterations;
-        let raw = serde_json::value::to_raw_value(&result).map_err(|error| {
-            ProblemDetails::internal(format!("could not write the result: {error}"))
-        })?;
-        Ok::<_, ProblemDetails>((raw, stopped_by_cancel, iterations))
+        let document = schema::write_result(job, &result, representation)?;
+        let answer = Answer {
+            representation,
+            document,
+            result,
+        };
+        Ok::<_, ProblemDetails>((answer, stopped_by_cancel, iterations))
     }));
     let solve_time = started.elapsed();
     let (outcome, iterations) = match solved {
-        Ok(Ok((raw, true, iterations))) => (Outcome::Cancelled(Some(raw)), Some(iterations)),
-        Ok(Ok((raw, false, iterations))) => (Outcome::Succeeded(raw), Some(iterations)),
+        Ok(Ok((answer, true, iterations))) => (Outcome::Cancelled(Some(answer)), Some(iterations)),
+        Ok(Ok((answer, false, iterations))) => (Outcome::Succeeded(answer), Some(iterations)),
+        // A motion that cannot be written as asked (a glTF whose numbers do
+        // not fit single precision) is the job's own problem, a 4xx.
+        Ok(Err(problem)) if problem.status < 500 => (Outcome::Failed(problem), None),
         Ok(Err(problem)) => {
             tracing::error!(detail = %problem.detail, "a job failed");
             (
@@ -138,8 +152,9 @@ mod tests {
         parse_job(JOB.as_bytes(), &Limits::default()).expect("a valid job")
     }
 
-    fn result_of(raw: &RawValue) -> serde_json::Value {
-        serde_json::from_str(raw.get()).expect("the result is JSON")
+    fn result_of(answer: &Answer) -> serde_json::Value {
+        assert_eq!(answer.representation, Representation::Json);
+        serde_json::from_str(&answer.document).expect("the result is JSON")
     }
 
     #[test]
@@ -149,14 +164,15 @@ mod tests {
         let outcome = run(
             &job(),
             Mode::Sync,
+            Representation::Json,
             &cancel,
             Duration::from_secs(30),
             &mut |_| heard += 1,
         );
-        let Outcome::Succeeded(raw) = outcome else {
+        let Outcome::Succeeded(answer) = outcome else {
             panic!("{outcome:?}")
         };
-        let result = result_of(&raw);
+        let result = result_of(&answer);
         assert_eq!(result["convergence"]["reason"], "tolerance");
         assert_eq!(result["samples"].as_array().map(Vec::len), Some(5));
         assert!(heard >= 1, "progress heard every iteration");
@@ -169,6 +185,7 @@ mod tests {
         let outcome = run(
             &job(),
             Mode::Async,
+            Representation::Json,
             &cancel,
             Duration::from_secs(30),
             &mut |_| heard += 1,
@@ -183,13 +200,14 @@ mod tests {
         let outcome = run(
             &job(),
             Mode::Async,
+            Representation::Json,
             &cancel,
             Duration::from_secs(30),
             &mut |_| cancel.store(true, Ordering::Relaxed),
         );
-        let Outcome::Cancelled(Some(raw)) = outcome else {
+        let Outcome::Cancelled(Some(answer)) = outcome else {
             panic!("{outcome:?}")
         };
-        assert_eq!(result_of(&raw)["convergence"]["reason"], "cancelled");
+        assert_eq!(result_of(&answer)["convergence"]["reason"], "cancelled");
     }
 }

@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# Sends every example job to a running server with curl and prints its
+# energies and convergence, one line per job.
+#
+# Usage: examples/send.sh [BASE_URL]   (default http://127.0.0.1:8080;
+#        start the server first: cargo run --release -- serve)
+set -euo pipefail
+base=${1:-http://127.0.0.1:8080}
+cd "$(dirname "$0")"
+
+printf '%-20s %14s %14s %14s %12s %6s %s\n' job objective e2 e1 fit iters reason
+for job in *.json; do
+    # Ask for the result document whatever the job's output.format says.
+    answer=$(curl --silent --show-error --fail-with-body \
+        --header 'content-type: application/json' --header 'accept: application/json' \
+        --data-binary "@$job" "$base/v1/motions") || {
+        echo "$job: $answer" >&2
+        exit 1
+    }
+    python3 -c '
+import json, sys
+name, result = sys.argv[1], json.load(sys.stdin)
+e, c = result["energy"], result["convergence"]
+print(f"{name:<20} {e[\"objective\"]:14.8g} {e[\"e2\"]:14.8g} {e[\"e1\"]:14.8g} "
+      f"{e[\"fit\"]:12.4g} {c[\"iterations\"]:6d} {c[\"reason\"]}")
+' "$job" <<<"$answer"
+done
