@@ -42,6 +42,15 @@ print(json.dumps(job))
 PY
 start --workers 1 --queue-capacity 2
 echo "server RSS before: $(rss_mib "$server") MiB"
-JOB_FILE=target/slow-job.json wrk -t2 -c256 -d"$duration" --timeout 10s -s bench/post.lua "http://127.0.0.1:$port/v1/motions" | grep -E "Requests/sec|answers|latency_ms"
+# Memory is sampled every second while the flood runs: flat means the
+# samples stop growing once every connection is open.
+JOB_FILE=target/slow-job.json wrk -t2 -c256 -d"$duration" --timeout 10s -s bench/post.lua \
+  "http://127.0.0.1:$port/v1/motions" > target/overload.txt &
+flood=$!
+samples=()
+while kill -0 "$flood" 2>/dev/null; do samples+=("$(rss_mib "$server")"); sleep 1; done
+wait "$flood" || true
+grep -E "Requests/sec|answers|latency_ms" target/overload.txt
+echo "server RSS each second under overload (MiB): ${samples[*]}"
 echo "server RSS after:  $(rss_mib "$server") MiB"
 stop

@@ -2,6 +2,8 @@
 //! embedded buffer decoded, the accessors sliced out of it. Its animation must
 //! be the JSON result's motion.
 
+mod common;
+
 use base64::Engine;
 use base64::engine::general_purpose::STANDARD as BASE64;
 use motion_design::schema::{
@@ -10,18 +12,11 @@ use motion_design::schema::{
 };
 use serde_json::{Value, json};
 
+/// The job of issue 2 (mixed rotation forms, one approximated key, tension).
 fn gripper_job() -> Value {
-    json!({
-        "body": {"points": [[0.6, 0, 0], [-0.6, 0, 0], [0, 0.25, 0], [0, 0, 0.9]], "weights": [1, 1, 1, 2]},
-        "keys": [
-            {"time": 0.0, "rotation": {"w": 1, "x": 0, "y": 0, "z": 0}, "translation": [0, 0, 0]},
-            {"time": 1.0, "rotation": {"matrix": [[0, -1, 0], [1, 0, 0], [0, 0, 1]]}, "translation": [1, 0, 0]},
-            {"time": 2.5, "rotation": {"axis": [0, 0, 1], "angle": 1.2}, "translation": [2, 1, 0], "weight": 50}
-        ],
-        "energy": {"e2": 1.0, "e1": 0.05},
-        "samples": {"count": 101},
-        "output": {"format": "gltf"}
-    })
+    let mut job = common::example();
+    job["output"]["format"] = json!("gltf");
+    job
 }
 
 /// A closed motion that turns by more than pi between keys, so that the

@@ -2,21 +2,15 @@
 //! (told apart by their colours), the key positions as circles, the legend's
 //! names and the energies in the caption.
 
+mod common;
+
 use motion_design::schema::plot::{self, PlotOptions, colors};
 use motion_design::schema::{Limits, MotionResult, ValidJob, parse_job};
 use serde_json::{Value, json};
 
+/// The job of issue 2 (mixed rotation forms, one approximated key, tension).
 fn open_job() -> Value {
-    json!({
-        "body": {"points": [[0.6, 0, 0], [-0.6, 0, 0], [0, 0.25, 0], [0, 0, 0.9]], "weights": [1, 1, 1, 2]},
-        "keys": [
-            {"time": 0.0, "rotation": {"w": 1, "x": 0, "y": 0, "z": 0}, "translation": [0, 0, 0]},
-            {"time": 1.0, "rotation": {"matrix": [[0, -1, 0], [1, 0, 0], [0, 0, 1]]}, "translation": [1, 0, 0]},
-            {"time": 2.5, "rotation": {"axis": [0, 0, 1], "angle": 1.2}, "translation": [2, 1, 0], "weight": 50}
-        ],
-        "energy": {"e2": 1.0, "e1": 0.05},
-        "samples": {"count": 101}
-    })
+    common::example()
 }
 
 fn closed_job() -> Value {
