@@ -52,5 +52,25 @@ while kill -0 "$flood" 2>/dev/null; do samples+=("$(rss_mib "$server")"); sleep 
 wait "$flood" || true
 grep -E "Requests/sec|answers|latency_ms" target/overload.txt
 echo "server RSS each second under overload (MiB): ${samples[*]}"
+# The refusals' own time in the server (request in to response head), from
+# its histogram; wrk's latency above also holds the wait of 256 connections
+# for their turn on a CPU the load generator shares.
+curl --silent "http://127.0.0.1:$port/metrics" | python3 -c '
+import re, sys
+buckets = []
+for line in sys.stdin:
+    m = re.match(r"motion_design_http_request_duration_seconds_bucket\{(.*)\} (\S+)", line)
+    if m and "route=\"/v1/motions\"" in m[1] and "status=\"503\"" in m[1]:
+        le = re.search(r"le=\"([^\"]+)\"", m[1])[1]
+        buckets.append((float("inf") if le == "+Inf" else float(le), float(m[2])))
+buckets.sort()
+total = buckets[-1][1] if buckets else 0
+def quantile(q):
+    return next(le for le, n in buckets if n >= q * total)
+if total:
+    print(f"503 in the server: {int(total)} refusals, p50 <= {quantile(0.5) * 1e3:g} ms, "
+          f"p99 <= {quantile(0.99) * 1e3:g} ms (histogram bucket bounds)")
+'
+
 echo "server RSS after:  $(rss_mib "$server") MiB"
 stop

@@ -32,7 +32,9 @@ impl FromRequestParts<AppState> for Admission {
 }
 
 /// A job document: `application/json`, within the body limit, and valid by
-/// the schema (the same `parse_job` as `motion-design solve`).
+/// the schema (the same `parse_job` as `motion-design solve`). When the
+/// solver pool is full the job is refused (503) as soon as its body is read,
+/// without validating it: under overload refusals must stay cheap.
 pub struct JobDocument(pub ValidJob);
 
 impl FromRequest<AppState> for JobDocument {
@@ -53,6 +55,10 @@ impl FromRequest<AppState> for JobDocument {
                     ApiError::UnreadableBody(rejection.body_text())
                 }
             })?;
+        if !state.pool().has_room() {
+            super::metrics::job_rejected("queue_full");
+            return Err(state.overloaded());
+        }
         let job = if body.len() <= PARSE_INLINE_MAX {
             parse_job(&body, state.limits())
         } else {

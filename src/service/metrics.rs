@@ -11,7 +11,7 @@
 //! | `motion_design_workers` | gauge | |
 //! | `motion_design_queue_capacity` | gauge | |
 //! | `motion_design_http_requests_total` | counter | `method`, `route`, `status` |
-//! | `motion_design_http_request_duration_seconds` | histogram | `method`, `route` |
+//! | `motion_design_http_request_duration_seconds` | histogram | `method`, `route`, `status` |
 
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
@@ -37,9 +37,10 @@ pub const HTTP_DURATION: &str = "motion_design_http_request_duration_seconds";
 const SOLVE_BUCKETS: &[f64] = &[
     0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 120.0,
 ];
+/// From 100 us: an overload refusal takes tens of microseconds in the server.
 const HTTP_BUCKETS: &[f64] = &[
-    0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0,
-    60.0,
+    0.0001, 0.00025, 0.0005, 0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5,
+    5.0, 10.0, 30.0, 60.0,
 ];
 
 /// The process-wide Prometheus recorder, installed on first use.
@@ -95,7 +96,7 @@ fn describe() {
     describe_histogram!(
         HTTP_DURATION,
         Unit::Seconds,
-        "Time to the response head, by route."
+        "Time from the request to the response head in the server, by route and status."
     );
 }
 
@@ -139,8 +140,13 @@ pub(crate) async fn track_http(request: Request, next: Next) -> Response {
         .map_or_else(|| "unmatched".to_owned(), |path| path.as_str().to_owned());
     let response = next.run(request).await;
     let status = response.status().as_u16().to_string();
-    histogram!(HTTP_DURATION, "method" => method.clone(), "route" => route.clone())
-        .record(started.elapsed().as_secs_f64());
+    histogram!(
+        HTTP_DURATION,
+        "method" => method.clone(),
+        "route" => route.clone(),
+        "status" => status.clone()
+    )
+    .record(started.elapsed().as_secs_f64());
     counter!(HTTP_REQUESTS, "method" => method, "route" => route, "status" => status).increment(1);
     response
 }

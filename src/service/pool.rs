@@ -170,6 +170,13 @@ impl SolverPool {
         self.shared.workers
     }
 
+    /// Whether a task submitted now would be taken (it may not be, a moment
+    /// later): lets a server refuse at once, before it validates the job.
+    pub fn has_room(&self) -> bool {
+        let state = lock(&self.shared.state);
+        state.queue.len() + state.running.len() < self.shared.workers + self.shared.queue_capacity
+    }
+
     pub fn queue_capacity(&self) -> usize {
         self.shared.queue_capacity
     }
