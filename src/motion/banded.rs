@@ -237,7 +237,7 @@ fn cholesky_inverse(s: &Matrix3<f64>) -> Option<Matrix3<f64>> {
 }
 
 #[derive(Clone, Debug)]
-struct Border {
+pub(super) struct Border {
     /// `W = L_B^-1 C`, one 3 x 6 block row per interior node.
     w: Vec<BorderRow>,
     /// The lower Cholesky factor of the Schur complement `D - W^T W`.
@@ -247,13 +247,13 @@ struct Border {
 /// A Cholesky factorization `A = L L^T` of a [`BlockBanded`] matrix.
 #[derive(Clone, Debug)]
 pub struct Factor {
-    n: usize,
-    bandwidth: usize,
+    pub(super) n: usize,
+    pub(super) bandwidth: usize,
     /// `lower[k][d - 1] = L(k, k - d)`.
-    lower: Vec<[Matrix3<f64>; 2]>,
+    pub(super) lower: Vec<[Matrix3<f64>; 2]>,
     /// `L(k, k)^-1`.
-    diag_inverse: Vec<Matrix3<f64>>,
-    border: Option<Border>,
+    pub(super) diag_inverse: Vec<Matrix3<f64>>,
+    pub(super) border: Option<Border>,
 }
 
 impl Factor {

@@ -51,6 +51,14 @@ impl Grid {
         }
     }
 
+    /// The most steps in one key interval.
+    pub fn max_interval_steps(problem: &Problem) -> usize {
+        Grid::intervals(problem)
+            .map(|l| Grid::steps_for(problem.discretization, l))
+            .max()
+            .unwrap_or(0)
+    }
+
     /// The most steps between two interpolated keys (across approximated
     /// ones), wrapping around a closed grid.
     pub fn longest_free_run(problem: &Problem) -> usize {

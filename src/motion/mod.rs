@@ -23,6 +23,8 @@ mod newton;
 mod pose;
 mod problem;
 mod sample;
+mod square_root;
+mod systems;
 
 pub use banded::{BlockBanded, Factor, FactorError};
 pub use body::{Body, BodyError};

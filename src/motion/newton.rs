@@ -26,13 +26,14 @@ use std::time::{Duration, Instant};
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
-use super::banded::{BlockBanded, Factor};
+use super::banded::{BlockBanded, Factor, FactorError};
 use super::body::Body;
 use super::energy::{self, Energies, QuadraticForm};
 use super::grid::Grid;
 use super::pose::{Pose, hat, so3_exp, so3_log, vee};
-use super::problem::{Problem, ProblemError};
+use super::problem::{Discretization, EnergyWeights, Problem, ProblemError};
 use super::sample::Solution;
+use super::systems::{self, FlatSystem, Frame, Order, OrderedFactor, RotationSystem};
 
 /// How a caller steers and observes a run.
 pub struct Control<'a> {
@@ -91,6 +92,9 @@ pub struct Convergence {
     pub converged: bool,
     pub reason: Reason,
     pub iterations: usize,
+    /// Newton iterations on the coarser grids that gave a fine grid its
+    /// initial motion (grid sequencing; zero for grids of moderate size).
+    pub coarse_iterations: usize,
     /// The norm of the Riemannian gradient of the objective in the J-metric,
     /// `sqrt(sum_k g_k^T I^-1 g_k)`.
     pub gradient_norm: f64,
@@ -127,8 +131,52 @@ pub(super) struct Setup<'p> {
     pub target: Vec<Pose>,
     pub second_moment: Matrix3<f64>,
     pub inertia: Matrix3<f64>,
+    /// The E1 part of the form alone, for the square-root systems.
+    e1_form: Option<QuadraticForm>,
+    /// With E2, the node order of the square-root systems (see
+    /// [`super::square_root`]); `None` where the matrices are formed and
+    /// Cholesky-factored (E1 alone, or a closed grid with no interpolated key).
+    order: Option<Order>,
+    /// `[e_b]x J^1/2` and `I^1/2`.
+    hat_root: [Matrix3<f64>; 3],
+    inertia_root: Matrix3<f64>,
     /// The factored flat matrix, shared by the barycenter and the R^12 guess.
-    flat: OnceCell<Option<Factor>>,
+    flat: OnceCell<Option<FlatFactor>>,
+}
+
+/// The flat matrix, formed or from its square root.
+enum FlatFactor {
+    Formed(Factor),
+    SquareRoot(OrderedFactor),
+}
+
+impl FlatFactor {
+    fn solve_in_place(&self, x: &mut [Vector3<f64>]) {
+        match self {
+            FlatFactor::Formed(f) => f.solve_in_place(x),
+            FlatFactor::SquareRoot(f) => f.solve_in_place(x),
+        }
+    }
+}
+
+/// The Newton matrix at one iterate: formed, or as a square root.
+enum NewtonMatrix<'s> {
+    Formed(BlockBanded),
+    SquareRoot(RotationSystem<'s>),
+}
+
+enum NewtonFactor {
+    Formed(Factor),
+    SquareRoot(OrderedFactor),
+}
+
+impl NewtonFactor {
+    fn solve_in_place(&self, x: &mut [Vector3<f64>]) {
+        match self {
+            NewtonFactor::Formed(f) => f.solve_in_place(x),
+            NewtonFactor::SquareRoot(f) => f.solve_in_place(x),
+        }
+    }
 }
 
 impl<'p> Setup<'p> {
@@ -146,16 +194,82 @@ impl<'p> Setup<'p> {
                 None => fixed[node] = true,
             }
         }
+        let e1_form = (problem.energy.e1 != 0.0).then(|| {
+            QuadraticForm::new(
+                &grid,
+                EnergyWeights {
+                    e2: 0.0,
+                    e1: problem.energy.e1,
+                },
+            )
+        });
+        let order = if problem.energy.e2 != 0.0 {
+            Order::new(&grid, &fixed)
+        } else {
+            None
+        };
+        let second_moment = problem.body.second_moment();
+        let inertia = problem.body.inertia();
         Setup {
             problem,
             form,
             fixed,
             spring,
             target,
-            second_moment: problem.body.second_moment(),
-            inertia: problem.body.inertia(),
+            second_moment,
+            inertia,
+            e1_form,
+            order,
+            hat_root: RotationSystem::hat_root(&second_moment),
+            inertia_root: systems::symmetric_root(&inertia),
             grid,
             flat: OnceCell::new(),
+        }
+    }
+
+    fn frame(&self, order: Order) -> Frame<'_> {
+        Frame {
+            grid: &self.grid,
+            fixed: &self.fixed,
+            spring: &self.spring,
+            e2: self.problem.energy.e2,
+            e1_form: self.e1_form.as_ref(),
+            order,
+        }
+    }
+
+    fn flat_factor(&self) -> Option<FlatFactor> {
+        match self.order {
+            Some(order) => {
+                let system = FlatSystem {
+                    frame: self.frame(order),
+                };
+                OrderedFactor::new(&system, order)
+                    .ok()
+                    .map(FlatFactor::SquareRoot)
+            }
+            None => self.flat_matrix().factor().ok().map(FlatFactor::Formed),
+        }
+    }
+
+    /// The Newton matrix at `r`: as a square root where E2 makes the formed
+    /// matrix too ill-conditioned to factor at fine grids.
+    fn newton_matrix<'s>(
+        &'s self,
+        r: &'s [Matrix3<f64>],
+        euclidean: &'s [Matrix3<f64>],
+    ) -> NewtonMatrix<'s> {
+        match self.order {
+            Some(order) => NewtonMatrix::SquareRoot(RotationSystem {
+                frame: self.frame(order),
+                r,
+                euclidean,
+                inertia: self.inertia,
+                hat_root: self.hat_root,
+                inertia_root: self.inertia_root,
+                damping: 0.0,
+            }),
+            None => NewtonMatrix::Formed(self.hessian(r, euclidean)),
         }
     }
 
@@ -203,10 +317,7 @@ impl<'p> Setup<'p> {
         if self.free_count() == 0 {
             return Some(());
         }
-        let factor = self
-            .flat
-            .get_or_init(|| self.flat_matrix().factor().ok())
-            .as_ref()?;
+        let factor = self.flat.get_or_init(|| self.flat_factor()).as_ref()?;
         for _ in 0..rounds {
             let lx = energy::apply(&self.grid, self.problem.energy, x);
             let mut r: Vec<Vector3<f64>> = (0..x.len())
@@ -499,6 +610,48 @@ impl Iterate {
     }
 }
 
+impl NewtonMatrix<'_> {
+    /// Factors `H + damping D`.
+    fn factor(&mut self, setup: &Setup<'_>, damping: f64) -> Result<NewtonFactor, FactorError> {
+        match self {
+            NewtonMatrix::Formed(hessian) => {
+                let factor = if damping > 0.0 {
+                    let mut system = hessian.clone();
+                    for k in 0..system.len() {
+                        if !setup.fixed[k] {
+                            *system.diag_mut(k) += setup.damping(k) * damping;
+                        }
+                    }
+                    system.factor()
+                } else {
+                    hessian.factor()
+                };
+                factor.map(NewtonFactor::Formed)
+            }
+            NewtonMatrix::SquareRoot(system) => {
+                system.damping = damping;
+                let order = system.frame.order;
+                OrderedFactor::new(&*system, order).map(NewtonFactor::SquareRoot)
+            }
+        }
+    }
+
+    /// `w^T H w`, undamped.
+    fn quadratic(&mut self, w: &[Vector3<f64>]) -> f64 {
+        match self {
+            NewtonMatrix::Formed(hessian) => {
+                let hw = hessian.mul(w);
+                w.iter().zip(&hw).map(|(w, hw)| w.dot(hw)).sum()
+            }
+            NewtonMatrix::SquareRoot(system) => {
+                system.damping = 0.0;
+                let order = system.frame.order;
+                systems::quadratic(&*system, &order, w)
+            }
+        }
+    }
+}
+
 /// What the loop reports besides the final iterate.
 struct Run {
     reason: Reason,
@@ -538,21 +691,11 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
             return finish(Reason::MaxIterations, iterations, history);
         }
         iterations += 1;
-        let hessian = setup.hessian(&x.matrices, &euclidean);
+        let mut hessian = setup.newton_matrix(&x.matrices, &euclidean);
         // The damped step; the damping grows until the system is positive definite.
         let damping_unit = setup.damping_scale(&x.matrices, &euclidean);
         let (w, used_damping) = loop {
-            let factor = if damping > 0.0 {
-                let mut system = hessian.clone();
-                for k in 0..system.len() {
-                    if !setup.fixed[k] {
-                        *system.diag_mut(k) += setup.damping(k) * (damping * damping_unit);
-                    }
-                }
-                system.factor()
-            } else {
-                hessian.factor()
-            };
+            let factor = hessian.factor(setup, damping * damping_unit);
             if let Ok(factor) = factor {
                 let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
                 factor.solve_in_place(&mut w);
@@ -578,9 +721,8 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
         } else {
             1.0
         };
-        let hw = hessian.mul(&w);
         let gw: f64 = g.iter().zip(&w).map(|(g, w)| g.dot(w)).sum();
-        let whw: f64 = w.iter().zip(&hw).map(|(w, hw)| w.dot(hw)).sum();
+        let whw = hessian.quadratic(&w);
         let predicted = -(scale * gw + 0.5 * scale * scale * whw);
         let trial = x.retract(setup, &w, scale);
         let actual = x.objective - trial.objective;
@@ -646,22 +788,7 @@ pub(super) fn solve(
     let Some(barycenters) = setup.barycenters() else {
         return Err(vec![ProblemError::OutOfRange]);
     };
-    let initial = [setup.slerp_rotations(), setup.projected_spline_rotations()]
-        .into_iter()
-        .map(|r| {
-            let q: Vec<UnitQuaternion<f64>> = r
-                .iter()
-                .map(|m| {
-                    UnitQuaternion::from_rotation_matrix(
-                        &nalgebra::Rotation3::from_matrix_unchecked(*m),
-                    )
-                })
-                .collect();
-            Iterate::new(&setup, q)
-        })
-        .filter(|x| x.objective.is_finite())
-        .min_by(|a, b| a.objective.total_cmp(&b.objective));
-    let Some(mut x) = initial else {
+    let Some((mut x, coarse_iterations)) = initial_iterate(&setup, control, start) else {
         return Err(vec![ProblemError::OutOfRange]);
     };
     let run = newton(&setup, control, start, &mut x);
@@ -700,6 +827,7 @@ pub(super) fn solve(
         converged: run.reason == Reason::Tolerance,
         reason: run.reason,
         iterations: run.iterations,
+        coarse_iterations,
         gradient_norm: setup.gradient_norm(&g),
         max_imbalance,
         constraint_violation,
@@ -714,6 +842,105 @@ pub(super) fn solve(
         key_deviations,
         convergence,
     ))
+}
+
+/// Grids with more steps than this in a key interval start from the motion
+/// solved on a grid [`COARSENING`] times coarser, interpolated: the fine grid
+/// then needs only the last, quadratically convergent Newton steps.
+const SEQUENCE_ABOVE_STEPS: usize = 4000;
+const COARSENING: usize = 10;
+
+/// The same problem on a grid [`COARSENING`] times coarser, if it is fine
+/// enough to be worth it.
+fn coarser(problem: &Problem) -> Option<Problem> {
+    if Grid::max_interval_steps(problem) <= SEQUENCE_ABOVE_STEPS {
+        return None;
+    }
+    let discretization = match problem.discretization {
+        Discretization::StepsPerInterval(s) => {
+            Discretization::StepsPerInterval(s.div_ceil(COARSENING))
+        }
+        Discretization::MaxStep(h) => Discretization::MaxStep(h * COARSENING as f64),
+    };
+    Some(Problem {
+        discretization,
+        ..problem.clone()
+    })
+}
+
+/// The initial iterate and the Newton iterations spent on coarser grids:
+/// the interpolated coarse solution on a fine grid, else the better of the
+/// slerp and projected-spline guesses.
+fn initial_iterate(
+    setup: &Setup<'_>,
+    control: &mut Control<'_>,
+    start: Instant,
+) -> Option<(Iterate, usize)> {
+    if let Some(problem) = coarser(setup.problem) {
+        let coarse = Setup::new(&problem);
+        if let Some((mut x, mut count)) = initial_iterate(&coarse, control, start) {
+            let mut quiet = Control {
+                tolerance: control.tolerance,
+                max_iterations: control.max_iterations,
+                time_limit: control.time_limit,
+                cancel: control.cancel,
+                progress: None,
+            };
+            count += newton(&coarse, &mut quiet, start, &mut x).iterations;
+            let fine = Iterate::new(setup, interpolate(&coarse, &x.rotations, setup));
+            if fine.objective.is_finite() {
+                return Some((fine, count));
+            }
+        }
+    }
+    [setup.slerp_rotations(), setup.projected_spline_rotations()]
+        .into_iter()
+        .map(|r| {
+            let q: Vec<UnitQuaternion<f64>> = r
+                .iter()
+                .map(|m| {
+                    UnitQuaternion::from_rotation_matrix(
+                        &nalgebra::Rotation3::from_matrix_unchecked(*m),
+                    )
+                })
+                .collect();
+            Iterate::new(setup, q)
+        })
+        .filter(|x| x.objective.is_finite())
+        .min_by(|a, b| a.objective.total_cmp(&b.objective))
+        .map(|x| (x, 0))
+}
+
+/// Rotations on a coarse grid carried to a fine one along the geodesic
+/// between neighboring coarse nodes (key nodes are shared and kept exact).
+fn interpolate(
+    coarse: &Setup<'_>,
+    q: &[UnitQuaternion<f64>],
+    fine: &Setup<'_>,
+) -> Vec<UnitQuaternion<f64>> {
+    let times = &coarse.grid.times;
+    let end = coarse.grid.range().1;
+    fine.grid
+        .times
+        .iter()
+        .enumerate()
+        .map(|(k, &t)| {
+            if fine.fixed[k] {
+                return fine.target[k].rotation;
+            }
+            let a = times.partition_point(|&c| c <= t).saturating_sub(1);
+            let (b, tb) = if a + 1 < times.len() {
+                (a + 1, times[a + 1])
+            } else if coarse.grid.closed {
+                (0, end)
+            } else {
+                return q[a];
+            };
+            let s = ((t - times[a]) / (tb - times[a])).clamp(0.0, 1.0);
+            let d = (q[a].inverse() * q[b]).scaled_axis();
+            q[a] * UnitQuaternion::from_scaled_axis(d * s)
+        })
+        .collect()
 }
 
 fn energies(setup: &Setup<'_>, q: &[Vector3<f64>], r: &[Matrix3<f64>], nodes: &[Pose]) -> Energies {
@@ -902,6 +1129,55 @@ mod tests {
                         "seed {seed} hessian {i},{j}: {fd} vs {exact}"
                     );
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn square_root_newton_system_is_the_formed_hessian() {
+        let energies = [
+            EnergyWeights { e2: 1.0, e1: 0.0 },
+            EnergyWeights { e2: 1.0, e1: 0.3 },
+        ];
+        for (seed, closed, energy) in [
+            (11, false, 0),
+            (12, true, 0),
+            (13, false, 1),
+            (14, true, 1),
+        ] {
+            let mut problem = random_problem(seed, closed, energies[energy]);
+            if seed == 14 {
+                // Cut the loop at an inner key: key 0 is approximated.
+                problem.keys[0].weight = Some(2.0);
+                problem.keys[1].weight = None;
+            }
+            let setup = Setup::new(&problem);
+            let mut rng = Stream(seed + 100);
+            let r = matrices(&perturbed(&setup, &mut rng));
+            let (euclidean, g) = setup.gradient(&r);
+            let mut formed = NewtonMatrix::Formed(setup.hessian(&r, &euclidean));
+            let mut root = setup.newton_matrix(&r, &euclidean);
+            assert!(matches!(root, NewtonMatrix::SquareRoot(_)), "seed {seed}");
+            for _ in 0..3 {
+                let w: Vec<Vector3<f64>> = setup
+                    .fixed
+                    .iter()
+                    .map(|&f| if f { Vector3::zeros() } else { rng.vector(1.0) })
+                    .collect();
+                let (a, b) = (formed.quadratic(&w), root.quadratic(&w));
+                assert!((a - b).abs() < 1e-10 * a.abs(), "seed {seed}: {a} vs {b}");
+            }
+            // Damped enough to be positive definite at this perturbed point.
+            let damping = 100.0 * setup.damping_scale(&r, &euclidean);
+            let solve = |m: &mut NewtonMatrix<'_>| {
+                let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
+                m.factor(&setup, damping).unwrap().solve_in_place(&mut w);
+                w
+            };
+            let (a, b) = (solve(&mut formed), solve(&mut root));
+            let scale = a.iter().map(|v| v.amax()).fold(0.0, f64::max);
+            for (a, b) in a.iter().zip(&b) {
+                assert!((a - b).amax() < 1e-9 * scale, "seed {seed}: {a} vs {b}");
             }
         }
     }

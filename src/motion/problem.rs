@@ -64,10 +64,19 @@ pub struct Problem {
 /// Default cap on the number of nodes.
 pub const DEFAULT_MAX_NODES: usize = 1_000_000;
 
-/// The most grid steps an E2 problem may have between interpolated keys: the
-/// E2 matrix's condition number grows like the fourth power of this run, and
-/// at about 10^5 it passes 1/eps, where a Cholesky factorization breaks down.
-pub const MAX_FREE_RUN: usize = 50_000;
+/// The most grid steps an E2 problem may have between interpolated keys.
+/// The E2 matrix's condition number grows like the fourth power of this run
+/// and passes 1/eps at about 10^5, so the solver never forms it: it factors
+/// its square root, whose condition number grows like the square (see
+/// `square_root.rs`). Verified up to here: Newton converges quadratically to
+/// the tolerance (benches/solver.rs at 10^6 nodes: 142 857 steps per open
+/// interval, 200 000 per closed one); beyond it, untested.
+pub const MAX_FREE_RUN: usize = 200_000;
+
+/// The same limit for a closed E2 motion without an interpolated key, whose
+/// matrix is still formed and Cholesky-factored (there is no node to cut the
+/// loop at): beyond this, the Newton steps lose their accuracy.
+pub const MAX_FREE_LOOP: usize = 50_000;
 
 /// Why a problem is not well posed; `key` indices refer to `Problem::keys`.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -97,9 +106,8 @@ pub enum ProblemError {
     #[error("a closed motion needs at least {min} nodes, the grid has {nodes}: use more steps")]
     TooFewNodes { nodes: usize, min: usize },
     #[error(
-        "{run} grid steps between interpolated keys is too fine for double precision with E2 \
-         (its condition number grows like the fourth power of that run): at most {max}; \
-         use fewer steps or more interpolated keys"
+        "{run} grid steps between interpolated keys is finer than the E2 solver is verified for \
+         in double precision: at most {max}; use fewer steps or more interpolated keys"
     )]
     TooFine { run: usize, max: usize },
     /// Found while solving, not by [`Problem::check`]: the energies of this
@@ -179,11 +187,14 @@ impl Problem {
                 });
             } else if self.energy.e2 > 0.0 {
                 let run = Grid::longest_free_run(self);
-                if run > MAX_FREE_RUN {
-                    errors.push(ProblemError::TooFine {
-                        run,
-                        max: MAX_FREE_RUN,
-                    });
+                let pinned = self.keys.iter().any(|k| k.weight.is_none());
+                let max = if self.is_closed() && !pinned {
+                    MAX_FREE_LOOP
+                } else {
+                    MAX_FREE_RUN
+                };
+                if run > max {
+                    errors.push(ProblemError::TooFine { run, max });
                 }
             }
         }
@@ -223,25 +234,35 @@ mod tests {
 
     #[test]
     fn too_fine_counts_steps_between_interpolated_keys() {
-        let fine = |weights: &[Option<f64>], closure| {
-            problem(weights, 30_000, closure)
+        let fine = |weights: &[Option<f64>], steps, closure| {
+            problem(weights, steps, closure)
                 .check()
                 .iter()
                 .find_map(|e| match e {
-                    ProblemError::TooFine { run, .. } => Some(*run),
+                    ProblemError::TooFine { run, max } => Some((*run, *max)),
                     _ => None,
                 })
         };
-        assert_eq!(fine(&[None, None, None], Closure::Open), None);
-        assert_eq!(fine(&[None, Some(1.0), None], Closure::Open), Some(60_000));
+        let open = Closure::Open;
+        assert_eq!(fine(&[None, None, None], 120_000, open), None);
+        assert_eq!(
+            fine(&[None, Some(1.0), None], 120_000, open),
+            Some((240_000, MAX_FREE_RUN))
+        );
+        assert_eq!(fine(&[None, Some(1.0), None], 100_000, open), None);
         // Closed: the seam joins the last interval to the first.
         let closed = Closure::Closed { period: 3.0 };
-        assert_eq!(fine(&[None, Some(1.0), Some(1.0)], closed), Some(90_000));
         assert_eq!(
-            fine(&[Some(1.0), Some(1.0), Some(1.0)], closed),
-            Some(90_000)
+            fine(&[None, Some(1.0), Some(1.0)], 120_000, closed),
+            Some((360_000, MAX_FREE_RUN))
         );
-        let mut e1 = problem(&[None, Some(1.0), None], 30_000, Closure::Open);
+        assert_eq!(fine(&[None, Some(1.0), Some(1.0)], 60_000, closed), None);
+        // Without an interpolated key there is no node to cut the loop at.
+        assert_eq!(
+            fine(&[Some(1.0), Some(1.0), Some(1.0)], 20_000, closed),
+            Some((60_000, MAX_FREE_LOOP))
+        );
+        let mut e1 = problem(&[None, Some(1.0), None], 120_000, Closure::Open);
         e1.energy = EnergyWeights { e2: 0.0, e1: 1.0 };
         assert!(e1.check().is_empty(), "E1 alone is well conditioned");
     }
