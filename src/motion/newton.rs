@@ -911,15 +911,31 @@ fn initial_iterate(
         .map(|x| (x, 0))
 }
 
-/// Rotations on a coarse grid carried to a fine one along the geodesic
-/// between neighboring coarse nodes (key nodes are shared and kept exact).
+/// Rotations on a coarse grid carried to a fine one: cubic Lagrange
+/// interpolation through the four nearest coarse nodes in the tangent space
+/// at the one before (key nodes are shared and kept exact). A piecewise
+/// geodesic would not do: its kinks cost E2 of order one on the fine grid.
 fn interpolate(
     coarse: &Setup<'_>,
     q: &[UnitQuaternion<f64>],
     fine: &Setup<'_>,
 ) -> Vec<UnitQuaternion<f64>> {
     let times = &coarse.grid.times;
-    let end = coarse.grid.range().1;
+    let n = times.len();
+    let closed = coarse.grid.closed;
+    let (start, end) = coarse.grid.range();
+    let period = end - start;
+    // Coarse node `i` (any integer when closed) and its time.
+    let node = |i: isize| -> (usize, f64) {
+        if closed {
+            let laps = i.div_euclid(n as isize);
+            let k = i.rem_euclid(n as isize) as usize;
+            (k, times[k] + laps as f64 * period)
+        } else {
+            let k = i.clamp(0, n as isize - 1) as usize;
+            (k, times[k])
+        }
+    };
     fine.grid
         .times
         .iter()
@@ -928,17 +944,31 @@ fn interpolate(
             if fine.fixed[k] {
                 return fine.target[k].rotation;
             }
-            let a = times.partition_point(|&c| c <= t).saturating_sub(1);
-            let (b, tb) = if a + 1 < times.len() {
-                (a + 1, times[a + 1])
-            } else if coarse.grid.closed {
-                (0, end)
+            let a = times.partition_point(|&c| c <= t).saturating_sub(1) as isize;
+            // The stencil a-1..a+2, shifted inside an open grid.
+            let first = if closed {
+                a - 1
             } else {
-                return q[a];
+                (a - 1).clamp(0, (n as isize - 4).max(0))
             };
-            let s = ((t - times[a]) / (tb - times[a])).clamp(0.0, 1.0);
-            let d = (q[a].inverse() * q[b]).scaled_axis();
-            q[a] * UnitQuaternion::from_scaled_axis(d * s)
+            let (base, _) = node(a);
+            let stencil: Vec<(f64, Vector3<f64>)> = (first..first + 4)
+                .map(|i| {
+                    let (j, tj) = node(i);
+                    (tj, (q[base].inverse() * q[j]).scaled_axis())
+                })
+                .collect();
+            let mut v = Vector3::zeros();
+            for (i, (ti, vi)) in stencil.iter().enumerate() {
+                let weight: f64 = stencil
+                    .iter()
+                    .enumerate()
+                    .filter(|(j, _)| *j != i)
+                    .map(|(_, (tj, _))| (t - tj) / (ti - tj))
+                    .product();
+                v += vi * weight;
+            }
+            q[base] * UnitQuaternion::from_scaled_axis(v)
         })
         .collect()
 }
