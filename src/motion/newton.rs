@@ -636,17 +636,28 @@ impl NewtonMatrix<'_> {
         }
     }
 
-    /// `w^T H w`, undamped.
-    fn quadratic(&mut self, w: &[Vector3<f64>]) -> f64 {
+    /// `w^T H w` (undamped) for the step `w` that solved `(H + damping D) w = -g`.
+    /// The formed matrix is multiplied out; the square root's `H` is never
+    /// formed, and `w^T (H + damping D) w = -g^T w` to the solve's accuracy.
+    fn quadratic(
+        &self,
+        setup: &Setup<'_>,
+        w: &[Vector3<f64>],
+        g: &[Vector3<f64>],
+        damping: f64,
+    ) -> f64 {
         match self {
             NewtonMatrix::Formed(hessian) => {
                 let hw = hessian.mul(w);
                 w.iter().zip(&hw).map(|(w, hw)| w.dot(hw)).sum()
             }
-            NewtonMatrix::SquareRoot(system) => {
-                system.damping = 0.0;
-                let order = system.frame.order;
-                systems::quadratic(&*system, &order, w)
+            NewtonMatrix::SquareRoot(_) => {
+                let gw: f64 = g.iter().zip(w).map(|(g, w)| g.dot(w)).sum();
+                let dw: f64 = (0..w.len())
+                    .filter(|&k| !setup.fixed[k])
+                    .map(|k| w[k].dot(&(setup.damping(k) * w[k])))
+                    .sum();
+                -gw - damping * dw
             }
         }
     }
@@ -722,7 +733,7 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
             1.0
         };
         let gw: f64 = g.iter().zip(&w).map(|(g, w)| g.dot(w)).sum();
-        let whw = hessian.quadratic(&w);
+        let whw = hessian.quadratic(setup, &w, &g, used_damping * damping_unit);
         let predicted = -(scale * gw + 0.5 * scale * scale * whw);
         let trial = x.retract(setup, &w, scale);
         let actual = x.objective - trial.objective;
@@ -1188,13 +1199,18 @@ mod tests {
             let mut formed = NewtonMatrix::Formed(setup.hessian(&r, &euclidean));
             let mut root = setup.newton_matrix(&r, &euclidean);
             assert!(matches!(root, NewtonMatrix::SquareRoot(_)), "seed {seed}");
+            let NewtonMatrix::SquareRoot(system) = &root else {
+                unreachable!()
+            };
+            let order = system.frame.order;
             for _ in 0..3 {
                 let w: Vec<Vector3<f64>> = setup
                     .fixed
                     .iter()
                     .map(|&f| if f { Vector3::zeros() } else { rng.vector(1.0) })
                     .collect();
-                let (a, b) = (formed.quadratic(&w), root.quadratic(&w));
+                let a = formed.quadratic(&setup, &w, &g, 0.0);
+                let b = crate::motion::square_root::quadratic(system, &order.gather(&w));
                 assert!((a - b).abs() < 1e-10 * a.abs(), "seed {seed}: {a} vs {b}");
             }
             // Damped enough to be positive definite at this perturbed point.
@@ -1209,6 +1225,11 @@ mod tests {
             for (a, b) in a.iter().zip(&b) {
                 assert!((a - b).amax() < 1e-9 * scale, "seed {seed}: {a} vs {b}");
             }
+            let (qa, qb) = (
+                formed.quadratic(&setup, &a, &g, damping),
+                root.quadratic(&setup, &b, &g, damping),
+            );
+            assert!((qa - qb).abs() < 1e-9 * qa.abs(), "seed {seed}: {qa} vs {qb}");
         }
     }
 

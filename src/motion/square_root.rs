@@ -54,37 +54,50 @@ pub trait SquareRoot {
     }
 }
 
-/// Householder QR of `a[..rows]` (9 columns) in place: on return the first
-/// `min(rows, 9)` rows hold the upper triangular factor, the rest are zero.
-fn householder(a: &mut [[f64; 9]], rows: usize) {
+/// The most rows of the window: the carried triangle, two row blocks (at
+/// the first column) and the diagonal rows.
+const STACK: usize = 6 + 2 * MAX_ROWS + 3;
+
+/// The window's rows, column by column (so that the reflections run along
+/// contiguous memory).
+type Stack = [[f64; STACK]; 9];
+
+/// Householder QR of the window's `rows` rows in place: on return its first
+/// `min(rows, 9)` rows hold the upper triangular factor. Rows `0..6` must be
+/// upper triangular on entry (the carried triangle), so that the reflection
+/// of column `j < 6` touches only row `j` and rows `6..`.
+fn householder(a: &mut Stack, rows: usize) {
     for j in 0..9.min(rows) {
-        let norm = (j..rows).map(|i| a[i][j] * a[i][j]).sum::<f64>().sqrt();
-        if norm == 0.0 {
+        let tail = 6.max(j + 1).min(rows);
+        let (left, right) = a.split_at_mut(j + 1);
+        let column = &mut left[j];
+        let head = column[j];
+        let tail_norm2: f64 = column[tail..rows].iter().map(|x| x * x).sum();
+        if tail_norm2 == 0.0 {
+            // Already triangular in this column.
             continue;
         }
-        let alpha = if a[j][j] > 0.0 { -norm } else { norm };
-        // v = x - alpha e_1, stored in place of the column.
-        let v0 = a[j][j] - alpha;
-        let v_norm2 = v0 * v0 + (j + 1..rows).map(|i| a[i][j] * a[i][j]).sum::<f64>();
-        if v_norm2 == 0.0 {
-            continue;
-        }
-        for c in j + 1..9 {
-            let dot = v0 * a[j][c] + (j + 1..rows).map(|i| a[i][j] * a[i][c]).sum::<f64>();
+        let norm = (head * head + tail_norm2).sqrt();
+        let alpha = if head > 0.0 { -norm } else { norm };
+        // v = x - alpha e_j: `v0` at row j, the column's own tail below.
+        let v0 = head - alpha;
+        let v_norm2 = v0 * v0 + tail_norm2;
+        let v = &column[tail..rows];
+        for other in right.iter_mut() {
+            let dot = v0 * other[j]
+                + v
+                    .iter()
+                    .zip(&other[tail..rows])
+                    .map(|(a, b)| a * b)
+                    .sum::<f64>();
             let f = 2.0 * dot / v_norm2;
-            if f == 0.0 {
-                continue;
-            }
-            a[j][c] -= f * v0;
-            for i in j + 1..rows {
-                let vi = a[i][j];
-                a[i][c] -= f * vi;
+            other[j] -= f * v0;
+            for (o, v) in other[tail..rows].iter_mut().zip(v) {
+                *o -= f * v;
             }
         }
-        a[j][j] = alpha;
-        for row in a.iter_mut().take(rows).skip(j + 1) {
-            row[j] = 0.0;
-        }
+        column[j] = alpha;
+        column[tail..rows].fill(0.0);
     }
 }
 
@@ -129,39 +142,44 @@ pub fn factor<S: SquareRoot + ?Sized>(system: &S) -> Result<SquareRootFactor, Fa
     // k, k + 1 and the explicit small part `E` of their Schur complement.
     let mut carry = [[0.0f64; 6]; 6];
     let mut small = Matrix6::<f64>::zeros();
-    let mut stack = [[0.0f64; 9]; 6 + 2 * MAX_ROWS + 3];
+    let mut stack: Stack = [[0.0; STACK]; 9];
     let mut block: RowBlock = [[0.0; 9]; MAX_ROWS];
     for k in 0..n {
-        let mut rows = 0;
-        for row in &carry {
-            stack[rows] = [row[0], row[1], row[2], row[3], row[4], row[5], 0.0, 0.0, 0.0];
-            rows += 1;
+        for (i, row) in carry.iter().enumerate() {
+            for (j, c) in row.iter().enumerate() {
+                stack[j][i] = *c;
+            }
+            for column in &mut stack[6..] {
+                column[i] = 0.0;
+            }
         }
+        let mut rows = 6;
+        let mut push = |rows: &mut usize, row: &[f64], shift: usize| {
+            for (j, column) in stack.iter_mut().enumerate() {
+                column[*rows] = row.get(j + shift).copied().unwrap_or(0.0);
+            }
+            *rows += 1;
+        };
         if k == 0 {
             // Row block 0 starts at column block -1, which does not exist.
             let count = system.row_block(0, &mut block);
             for row in &block[..count] {
-                stack[rows] = [
-                    row[3], row[4], row[5], row[6], row[7], row[8], 0.0, 0.0, 0.0,
-                ];
-                rows += 1;
+                push(&mut rows, row, 3);
             }
         }
         if k + 1 < n {
             let count = system.row_block(k + 1, &mut block);
             for row in &block[..count] {
-                stack[rows] = *row;
-                rows += 1;
+                push(&mut rows, row, 0);
             }
         }
         let mut diagonal = [[0.0; 3]; 3];
         let count = system.diagonal_rows(k, &mut diagonal);
         for row in &diagonal[..count] {
-            stack[rows] = [row[0], row[1], row[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
-            rows += 1;
+            push(&mut rows, row, 0);
         }
         householder(&mut stack, rows);
-        let r = |i: usize, j: usize| if i < rows { stack[i][j] } else { 0.0 };
+        let r = |i: usize, j: usize| if i < rows { stack[j][i] } else { 0.0 };
         let r11 = Matrix3::from_fn(|i, j| r(i, j));
         let z = Matrix3x6::from_fn(|i, j| r(i, j + 3));
         // The small part of the window: E, plus S(k, k) and S(k, k + 1).
@@ -315,6 +333,7 @@ impl SquareRootFactor {
 }
 
 /// `w^T H w` from the square root (no rounding against large entries).
+#[cfg(test)]
 pub fn quadratic<S: SquareRoot + ?Sized>(system: &S, w: &[Vector3<f64>]) -> f64 {
     let n = system.len();
     let mut block: RowBlock = [[0.0; 9]; MAX_ROWS];

@@ -354,8 +354,3 @@ impl OrderedFactor {
         self.order.scatter(&y, x);
     }
 }
-
-/// `w^T H w` for node-ordered `w`.
-pub fn quadratic<S: SquareRoot>(system: &S, order: &Order, w: &[Vector3<f64>]) -> f64 {
-    square_root::quadratic(system, &order.gather(w))
-}
