@@ -147,8 +147,8 @@ pub(super) struct Setup<'p> {
 
 /// The flat matrix, formed or from its square root.
 enum FlatFactor {
-    Formed(Factor),
-    SquareRoot(OrderedFactor),
+    Formed(Box<Factor>),
+    SquareRoot(Box<OrderedFactor>),
 }
 
 impl FlatFactor {
@@ -163,12 +163,12 @@ impl FlatFactor {
 /// The Newton matrix at one iterate: formed, or as a square root.
 enum NewtonMatrix<'s> {
     Formed(BlockBanded),
-    SquareRoot(RotationSystem<'s>),
+    SquareRoot(Box<RotationSystem<'s>>),
 }
 
 enum NewtonFactor {
-    Formed(Factor),
-    SquareRoot(OrderedFactor),
+    Formed(Box<Factor>),
+    SquareRoot(Box<OrderedFactor>),
 }
 
 impl NewtonFactor {
@@ -249,9 +249,13 @@ impl<'p> Setup<'p> {
                 };
                 OrderedFactor::new(&system, order)
                     .ok()
-                    .map(FlatFactor::SquareRoot)
+                    .map(|f| FlatFactor::SquareRoot(Box::new(f)))
             }
-            None => self.flat_matrix().factor().ok().map(FlatFactor::Formed),
+            None => self
+                .flat_matrix()
+                .factor()
+                .ok()
+                .map(|f| FlatFactor::Formed(Box::new(f))),
         }
     }
 
@@ -263,7 +267,7 @@ impl<'p> Setup<'p> {
         euclidean: &'s [Matrix3<f64>],
     ) -> NewtonMatrix<'s> {
         match self.order {
-            Some(order) => NewtonMatrix::SquareRoot(RotationSystem {
+            Some(order) => NewtonMatrix::SquareRoot(Box::new(RotationSystem {
                 frame: self.frame(order),
                 r,
                 euclidean,
@@ -272,7 +276,7 @@ impl<'p> Setup<'p> {
                 hat_basis: self.hat_basis,
                 inertia_root: self.inertia_root,
                 damping: 0.0,
-            }),
+            })),
             None => NewtonMatrix::Formed(self.hessian(r, euclidean)),
         }
     }
@@ -630,12 +634,12 @@ impl NewtonMatrix<'_> {
                 } else {
                     hessian.factor()
                 };
-                factor.map(NewtonFactor::Formed)
+                factor.map(|f| NewtonFactor::Formed(Box::new(f)))
             }
             NewtonMatrix::SquareRoot(system) => {
                 system.damping = damping;
                 let order = system.frame.order;
-                OrderedFactor::new(&*system, order).map(NewtonFactor::SquareRoot)
+                OrderedFactor::new(&**system, order).map(|f| NewtonFactor::SquareRoot(Box::new(f)))
             }
         }
     }
@@ -1184,12 +1188,8 @@ mod tests {
             EnergyWeights { e2: 1.0, e1: 0.0 },
             EnergyWeights { e2: 1.0, e1: 0.3 },
         ];
-        for (seed, closed, energy) in [
-            (11, false, 0),
-            (12, true, 0),
-            (13, false, 1),
-            (14, true, 1),
-        ] {
+        for (seed, closed, energy) in [(11, false, 0), (12, true, 0), (13, false, 1), (14, true, 1)]
+        {
             let mut problem = random_problem(seed, closed, energies[energy]);
             if seed == 14 {
                 // Cut the loop at an inner key: key 0 is approximated.
@@ -1214,7 +1214,7 @@ mod tests {
                     .map(|&f| if f { Vector3::zeros() } else { rng.vector(1.0) })
                     .collect();
                 let a = formed.quadratic(&setup, &w, &g, 0.0);
-                let b = crate::motion::square_root::quadratic(system, &order.gather(&w));
+                let b = crate::motion::square_root::quadratic(&**system, &order.gather(&w));
                 assert!((a - b).abs() < 1e-10 * a.abs(), "seed {seed}: {a} vs {b}");
             }
             // Damped enough to be positive definite at this perturbed point.
@@ -1233,7 +1233,10 @@ mod tests {
                 formed.quadratic(&setup, &a, &g, damping),
                 root.quadratic(&setup, &b, &g, damping),
             );
-            assert!((qa - qb).abs() < 1e-9 * qa.abs(), "seed {seed}: {qa} vs {qb}");
+            assert!(
+                (qa - qb).abs() < 1e-9 * qa.abs(),
+                "seed {seed}: {qa} vs {qb}"
+            );
         }
     }
 

@@ -84,16 +84,15 @@ fn householder(a: &mut Stack, rows: usize) {
         let alpha = if head > 0.0 { -norm } else { norm };
         // v = x - alpha e_j: `v0` at row j, the column's own tail below.
         let v0 = head - alpha;
-        let v_norm2 = v0 * v0 + tail_norm2;
+        let twice_inverse = 2.0 / (v0 * v0 + tail_norm2);
         let v = &column[tail..rows];
         for other in right.iter_mut() {
             let dot = v0 * other[j]
-                + v
-                    .iter()
+                + v.iter()
                     .zip(&other[tail..rows])
                     .map(|(a, b)| a * b)
                     .sum::<f64>();
-            let f = 2.0 * dot / v_norm2;
+            let f = dot * twice_inverse;
             other[j] -= f * v0;
             for (o, v) in other[tail..rows].iter_mut().zip(v) {
                 *o -= f * v;
@@ -188,7 +187,7 @@ pub fn factor<S: SquareRoot + ?Sized>(system: &S) -> Result<SquareRootFactor, Fa
         }
         householder(&mut stack, rows);
         let r = |i: usize, j: usize| if i < rows { stack[j][i] } else { 0.0 };
-        let r11 = Matrix3::from_fn(|i, j| r(i, j));
+        let r11 = Matrix3::from_fn(&r);
         let z = Matrix3x6::from_fn(|i, j| r(i, j + 3));
         // The small part of the window: E, plus S(k, k) and S(k, k + 1).
         let mut e = SMatrix::<f64, 9, 9>::zeros();
@@ -216,7 +215,11 @@ pub fn factor<S: SquareRoot + ?Sized>(system: &S) -> Result<SquareRootFactor, Fa
         // Pivot: R11^T (1 + X) R11 with X = R11^-T E11 R11^-1.
         let x = r11_inverse.transpose() * e11 * r11_inverse;
         let x = (x + x.transpose()) * 0.5;
-        let u = (Matrix3::identity() + x).cholesky().ok_or(error)?.l().transpose();
+        let u = (Matrix3::identity() + x)
+            .cholesky()
+            .ok_or(error)?
+            .l()
+            .transpose();
         let u_inverse = upper_inverse(&u).ok_or(error)?;
         let pivot = u * r11;
         diag_inverse[k] = upper_inverse(&pivot).ok_or(error)?.transpose();
@@ -255,10 +258,9 @@ pub fn factor<S: SquareRoot + ?Sized>(system: &S) -> Result<SquareRootFactor, Fa
         Some((last, rows)) => {
             assert!(last > 0 && last < n, "the cut's second block is inside");
             let z = inverse_blocks(&factor, last);
-            let capacitance = SMatrix::<f64, MAX_ROWS, MAX_ROWS>::identity() + rows * z * rows.transpose();
-            let cholesky = capacitance
-                .cholesky()
-                .ok_or(FactorError { block: last })?;
+            let capacitance =
+                SMatrix::<f64, MAX_ROWS, MAX_ROWS>::identity() + rows * z * rows.transpose();
+            let cholesky = capacitance.cholesky().ok_or(FactorError { block: last })?;
             Some(Wrap {
                 last,
                 rows,
@@ -329,9 +331,8 @@ impl SquareRootFactor {
         self.factor.solve_in_place(x);
         let Some(wrap) = &self.wrap else { return };
         // (P + U^T U)^-1 b = P^-1 (b - U^T t), (1 + U Z U^T) t = U P^-1 b.
-        let ends = SVector::<f64, 6>::from_iterator(
-            x[0].iter().chain(x[wrap.last].iter()).copied(),
-        );
+        let ends =
+            SVector::<f64, 6>::from_iterator(x[0].iter().chain(x[wrap.last].iter()).copied());
         let s = wrap.rows * ends;
         let l = &wrap.capacitance;
         let t = l
@@ -615,7 +616,10 @@ mod tests {
             let flat = DMatrix::from_iterator(3 * n, 1, x.iter().flat_map(|v| v.iter().copied()));
             let exact = (flat.transpose() * &dense * &flat)[(0, 0)];
             let q = quadratic(&system, &x);
-            assert!((q - exact).abs() < 1e-10 * exact.abs().max(1.0), "{q} vs {exact}");
+            assert!(
+                (q - exact).abs() < 1e-10 * exact.abs().max(1.0),
+                "{q} vs {exact}"
+            );
         }
     }
 

@@ -72,11 +72,7 @@ impl Frame<'_> {
         let hb = self.grid.step_before(m)?;
         let ha = self.grid.step_after(m)?;
         let c = 0.5 * (hb + ha);
-        let nodes = [
-            self.grid.neighbor(m, -1),
-            Some(m),
-            self.grid.neighbor(m, 1),
-        ];
+        let nodes = [self.grid.neighbor(m, -1), Some(m), self.grid.neighbor(m, 1)];
         Some((
             nodes,
             [1.0 / hb, -(1.0 / hb + 1.0 / ha), 1.0 / ha],
@@ -224,7 +220,13 @@ impl<'a> RotationSystem<'a> {
 
     /// The E1 block `H(k, l)` for neighbors `l = k + 1`.
     fn e1_coupling(&self, k: usize, l: usize, weight: f64) -> Matrix3<f64> {
-        rotation_coupling(&self.r[k], &self.r[l], &self.inertia, &self.hat_root, weight)
+        rotation_coupling(
+            &self.r[k],
+            &self.r[l],
+            &self.inertia,
+            &self.hat_root,
+            weight,
+        )
     }
 }
 
