@@ -118,6 +118,11 @@ const MIN_DAMPING: f64 = 1e-8;
 const FIRST_DAMPING: f64 = 1e-4;
 const MAX_DAMPING: f64 = 1e16;
 
+/// The longest run of steps between interpolated keys of a closed E2 grid
+/// whose Newton matrix is still formed and Cholesky-factored: its relative
+/// solve error, about eps N^3.5, is below 1e-4 here.
+const FORMED_CLOSED_RUN: usize = 2000;
+
 /// The fixed data of one problem: grid, energy matrix, keys on nodes.
 pub(super) struct Setup<'p> {
     pub problem: &'p Problem,
@@ -204,7 +209,16 @@ impl<'p> Setup<'p> {
                 },
             )
         });
-        let order = if problem.energy.e2 != 0.0 {
+        // A closed grid is cut at an interpolated node and the wrapping row
+        // block added back by Woodbury's formula, which needs the rest to be
+        // positive definite by itself: near the limit of definiteness (far
+        // from the optimum, or on coarse grids with strong curvature) that
+        // asks for more damping than the whole matrix would. So closed grids
+        // take the square root only where the formed matrix is too
+        // ill-conditioned (see `FORMED_CLOSED_RUN`).
+        let wanted = problem.energy.e2 != 0.0
+            && (!grid.closed || Grid::longest_free_run(problem) > FORMED_CLOSED_RUN);
+        let order = if wanted {
             Order::new(&grid, &fixed)
         } else {
             None
@@ -267,18 +281,27 @@ impl<'p> Setup<'p> {
         euclidean: &'s [Matrix3<f64>],
     ) -> NewtonMatrix<'s> {
         match self.order {
-            Some(order) => NewtonMatrix::SquareRoot(Box::new(RotationSystem {
-                frame: self.frame(order),
-                r,
-                euclidean,
-                inertia: self.inertia,
-                hat_root: self.hat_root,
-                hat_basis: self.hat_basis,
-                inertia_root: self.inertia_root,
-                damping: 0.0,
-            })),
+            Some(order) => self.square_root_matrix(order, r, euclidean),
             None => NewtonMatrix::Formed(self.hessian(r, euclidean)),
         }
+    }
+
+    fn square_root_matrix<'s>(
+        &'s self,
+        order: Order,
+        r: &'s [Matrix3<f64>],
+        euclidean: &'s [Matrix3<f64>],
+    ) -> NewtonMatrix<'s> {
+        NewtonMatrix::SquareRoot(Box::new(RotationSystem {
+            frame: self.frame(order),
+            r,
+            euclidean,
+            inertia: self.inertia,
+            hat_root: self.hat_root,
+            hat_basis: self.hat_basis,
+            inertia_root: self.inertia_root,
+            damping: 0.0,
+        }))
     }
 
     fn body(&self) -> &Body {
@@ -868,6 +891,10 @@ pub(super) fn solve(
 /// then needs only the last, quadratically convergent Newton steps.
 const SEQUENCE_ABOVE_STEPS: usize = 4000;
 const COARSENING: usize = 10;
+/// A coarse grid's run stops at steps this small (or the caller's tolerance,
+/// if larger): with quadratic convergence its error is then far below the
+/// difference between the coarse and the fine discrete motions.
+const COARSE_TOLERANCE: f64 = 1e-8;
 
 /// The same problem on a grid [`COARSENING`] times coarser, if it is fine
 /// enough to be worth it.
@@ -899,7 +926,7 @@ fn initial_iterate(
         let coarse = Setup::new(&problem);
         if let Some((mut x, mut count)) = initial_iterate(&coarse, control, start) {
             let mut quiet = Control {
-                tolerance: control.tolerance,
+                tolerance: control.tolerance.max(COARSE_TOLERANCE),
                 max_iterations: control.max_iterations,
                 time_limit: control.time_limit,
                 cancel: control.cancel,
@@ -1201,12 +1228,11 @@ mod tests {
             let r = matrices(&perturbed(&setup, &mut rng));
             let (euclidean, g) = setup.gradient(&r);
             let mut formed = NewtonMatrix::Formed(setup.hessian(&r, &euclidean));
-            let mut root = setup.newton_matrix(&r, &euclidean);
-            assert!(matches!(root, NewtonMatrix::SquareRoot(_)), "seed {seed}");
+            let order = Order::new(&setup.grid, &setup.fixed).expect("an interpolated key");
+            let mut root = setup.square_root_matrix(order, &r, &euclidean);
             let NewtonMatrix::SquareRoot(system) = &root else {
                 unreachable!()
             };
-            let order = system.frame.order;
             for _ in 0..3 {
                 let w: Vec<Vector3<f64>> = setup
                     .fixed

@@ -75,30 +75,43 @@ fn householder(a: &mut Stack, rows: usize) {
         let (left, right) = a.split_at_mut(j + 1);
         let column = &mut left[j];
         let head = column[j];
-        let tail_norm2: f64 = column[tail..rows].iter().map(|x| x * x).sum();
-        if tail_norm2 == 0.0 {
+        // The norm scaled by the largest entry, so that squares of entries
+        // near the ends of the exponent range neither overflow nor vanish.
+        let largest = column[tail..rows]
+            .iter()
+            .fold(0.0f64, |m, x| m.max(x.abs()));
+        if largest == 0.0 {
             // Already triangular in this column.
             continue;
         }
-        let norm = (head * head + tail_norm2).sqrt();
-        let alpha = if head > 0.0 { -norm } else { norm };
-        // v = x - alpha e_j: `v0` at row j, the column's own tail below.
-        let v0 = head - alpha;
-        let twice_inverse = 2.0 / (v0 * v0 + tail_norm2);
+        let scale = largest.max(head.abs());
+        let scaled: f64 = (head / scale).powi(2)
+            + column[tail..rows]
+                .iter()
+                .map(|x| (x / scale).powi(2))
+                .sum::<f64>();
+        let norm = scale * scaled.sqrt();
+        let beta = if head > 0.0 { -norm } else { norm };
+        // The reflection 1 - tau v v^T with v = (1, x_tail / (head - beta)).
+        let tau = (beta - head) / beta;
+        let inverse = 1.0 / (head - beta);
+        for x in &mut column[tail..rows] {
+            *x *= inverse;
+        }
         let v = &column[tail..rows];
         for other in right.iter_mut() {
-            let dot = v0 * other[j]
+            let dot = other[j]
                 + v.iter()
                     .zip(&other[tail..rows])
                     .map(|(a, b)| a * b)
                     .sum::<f64>();
-            let f = dot * twice_inverse;
-            other[j] -= f * v0;
+            let f = tau * dot;
+            other[j] -= f;
             for (o, v) in other[tail..rows].iter_mut().zip(v) {
                 *o -= f * v;
             }
         }
-        column[j] = alpha;
+        column[j] = beta;
         column[tail..rows].fill(0.0);
     }
 }
