@@ -33,7 +33,7 @@ use super::grid::Grid;
 use super::pose::{Pose, hat, so3_exp, so3_log, vee};
 use super::problem::{Discretization, EnergyWeights, Problem, ProblemError};
 use super::sample::Solution;
-use super::systems::{self, FlatSystem, Frame, HatBasis, Order, OrderedFactor, RotationSystem};
+use super::systems::{self, FlatSystem, Frame, Order, OrderedFactor, RotationSystem};
 
 /// How a caller steers and observes a run.
 pub struct Control<'a> {
@@ -144,7 +144,6 @@ pub(super) struct Setup<'p> {
     order: Option<Order>,
     /// `[e_b]x J^1/2` and `I^1/2`.
     hat_root: [Matrix3<f64>; 3],
-    hat_basis: HatBasis,
     inertia_root: Matrix3<f64>,
     /// The factored flat matrix, shared by the barycenter and the R^12 guess.
     flat: OnceCell<Option<FlatFactor>>,
@@ -225,7 +224,6 @@ impl<'p> Setup<'p> {
         };
         let second_moment = problem.body.second_moment();
         let inertia = problem.body.inertia();
-        let hat_root = RotationSystem::hat_root(&second_moment);
         Setup {
             problem,
             form,
@@ -236,8 +234,7 @@ impl<'p> Setup<'p> {
             inertia,
             e1_form,
             order,
-            hat_root,
-            hat_basis: HatBasis::new(&hat_root),
+            hat_root: RotationSystem::hat_root(&second_moment),
             inertia_root: systems::symmetric_root(&inertia),
             grid,
             flat: OnceCell::new(),
@@ -298,7 +295,6 @@ impl<'p> Setup<'p> {
             euclidean,
             inertia: self.inertia,
             hat_root: self.hat_root,
-            hat_basis: self.hat_basis,
             inertia_root: self.inertia_root,
             damping: 0.0,
         }))

@@ -40,11 +40,8 @@ type WrapRows = SMatrix<f64, MAX_ROWS, 6>;
 pub trait SquareRoot {
     fn len(&self) -> usize;
     /// Writes the row block `Y_m` (columns: blocks `m - 1, m, m + 1`, zero
-    /// where a block does not exist) and returns its row count. Rows whose
-    /// entries are small (of the order of the small part's) may instead be
-    /// given by their Gram matrix on blocks `m - 1, m + 1`: `gram` = its
-    /// blocks `(m-1, m-1), (m-1, m+1), (m+1, m+1)`, zero on entry.
-    fn row_block(&self, m: usize, out: &mut RowBlock, gram: &mut [Matrix3<f64>; 3]) -> usize;
+    /// where a block does not exist) and returns its row count.
+    fn row_block(&self, m: usize, out: &mut RowBlock) -> usize;
     /// Writes rows that touch only column block `k` (3 columns) and returns
     /// their count (at most 3).
     fn diagonal_rows(&self, k: usize, out: &mut [[f64; 3]; 3]) -> usize;
@@ -175,20 +172,15 @@ pub fn factor<S: SquareRoot + ?Sized>(system: &S) -> Result<SquareRootFactor, Fa
             }
             *rows += 1;
         };
-        // Gram parts of the row blocks, on the window's blocks 0 and 2.
-        let mut gram_window = [Matrix3::zeros(); 3];
-        let mut gram_first = Matrix3::zeros();
         if k == 0 {
             // Row block 0 starts at column block -1, which does not exist.
-            let mut gram = [Matrix3::zeros(); 3];
-            let count = system.row_block(0, &mut block, &mut gram);
+            let count = system.row_block(0, &mut block);
             for row in &block[..count] {
                 push(&mut rows, row, 3);
             }
-            gram_first = gram[2];
         }
         if k + 1 < n {
-            let count = system.row_block(k + 1, &mut block, &mut gram_window);
+            let count = system.row_block(k + 1, &mut block);
             for row in &block[..count] {
                 push(&mut rows, row, 0);
             }
@@ -206,23 +198,14 @@ pub fn factor<S: SquareRoot + ?Sized>(system: &S) -> Result<SquareRootFactor, Fa
         let mut e = SMatrix::<f64, 9, 9>::zeros();
         e.fixed_view_mut::<6, 6>(0, 0).copy_from(&small);
         let (s_kk, s_kl) = system.small(k);
-        let [g00, g02, g22] = gram_window;
-        let mut e11 = e.fixed_view::<3, 3>(0, 0) + s_kk + g00;
+        let mut e11 = e.fixed_view::<3, 3>(0, 0) + s_kk;
         e11 = (e11 + e11.transpose()) * 0.5;
         let mut e12 = e.fixed_view::<3, 6>(0, 3).into_owned();
         if k + 1 < n {
             let mut left = e12.fixed_view_mut::<3, 3>(0, 0);
             left += s_kl;
         }
-        let mut e22 = e.fixed_view::<6, 6>(3, 3).into_owned();
-        {
-            let mut right = e12.fixed_view_mut::<3, 3>(0, 3);
-            right += g02;
-            let mut far = e22.fixed_view_mut::<3, 3>(3, 3);
-            far += g22;
-            let mut near = e22.fixed_view_mut::<3, 3>(0, 0);
-            near += gram_first;
-        }
+        let e22 = e.fixed_view::<6, 6>(3, 3).into_owned();
         let error = FactorError { block: k };
         let r11_inverse = upper_inverse(&r11).ok_or(error)?;
         // Pivot: R11^T (1 + X) R11 with X = R11^-T E11 R11^-1.
@@ -377,12 +360,7 @@ pub fn quadratic<S: SquareRoot + ?Sized>(system: &S, w: &[Vector3<f64>]) -> f64 
         }
     };
     for m in 0..n {
-        let mut gram = [Matrix3::zeros(); 3];
-        let count = system.row_block(m, &mut block, &mut gram);
-        let (before, after) = (at(m as isize - 1), at(m as isize + 1));
-        total += before.dot(&(gram[0] * before))
-            + 2.0 * before.dot(&(gram[1] * after))
-            + after.dot(&(gram[2] * after));
+        let count = system.row_block(m, &mut block);
         let x: [f64; 9] = {
             let (a, b, c) = (at(m as isize - 1), at(m as isize), at(m as isize + 1));
             [a.x, a.y, a.z, b.x, b.y, b.z, c.x, c.y, c.z]
@@ -432,7 +410,6 @@ mod tests {
     /// A random system stored explicitly.
     struct Random {
         blocks: Vec<(RowBlock, usize)>,
-        grams: Vec<[Matrix3<f64>; 3]>,
         diagonal: Vec<([[f64; 3]; 3], usize)>,
         small: Vec<(Matrix3<f64>, Matrix3<f64>)>,
         wrap: Option<(usize, WrapRows)>,
@@ -453,24 +430,6 @@ mod tests {
                         }
                     }
                     (b, rows)
-                })
-                .collect();
-            // Gram parts of extra rows on blocks m - 1 and m + 1.
-            let grams = (0..n)
-                .map(|m| {
-                    let mut b = SMatrix::<f64, 4, 6>::from_fn(|_, _| 0.3 * rng.next());
-                    if m == 0 {
-                        b.fixed_view_mut::<4, 3>(0, 0).fill(0.0);
-                    }
-                    if m + 1 >= n {
-                        b.fixed_view_mut::<4, 3>(0, 3).fill(0.0);
-                    }
-                    let g = b.transpose() * b;
-                    [
-                        g.fixed_view::<3, 3>(0, 0).into_owned(),
-                        g.fixed_view::<3, 3>(0, 3).into_owned(),
-                        g.fixed_view::<3, 3>(3, 3).into_owned(),
-                    ]
                 })
                 .collect();
             let diagonal = (0..n)
@@ -496,7 +455,6 @@ mod tests {
             let wrap = wrap.then(|| (n - 2, WrapRows::from_fn(|_, _| rng.next())));
             Random {
                 blocks,
-                grams,
                 diagonal,
                 small,
                 wrap,
@@ -508,22 +466,7 @@ mod tests {
             let mut h = DMatrix::zeros(3 * n, 3 * n);
             let mut block = [[0.0; 9]; MAX_ROWS];
             for m in 0..n {
-                let mut gram = [Matrix3::zeros(); 3];
-                let count = self.row_block(m, &mut block, &mut gram);
-                for (a, b, g) in [(0, 0, gram[0]), (0, 2, gram[1]), (2, 2, gram[2])] {
-                    let (ra, rb) = (3 * m + 3 * a, 3 * m + 3 * b);
-                    if g == Matrix3::zeros() {
-                        continue;
-                    }
-                    for i in 0..3 {
-                        for j in 0..3 {
-                            h[(ra + i - 3, rb + j - 3)] += g[(i, j)];
-                            if a != b {
-                                h[(rb + j - 3, ra + i - 3)] += g[(i, j)];
-                            }
-                        }
-                    }
-                }
+                let count = self.row_block(m, &mut block);
                 for row in &block[..count] {
                     let mut full = DMatrix::zeros(1, 3 * n);
                     for (j, c) in row.iter().enumerate() {
@@ -574,9 +517,8 @@ mod tests {
         fn len(&self) -> usize {
             self.blocks.len()
         }
-        fn row_block(&self, m: usize, out: &mut RowBlock, gram: &mut [Matrix3<f64>; 3]) -> usize {
+        fn row_block(&self, m: usize, out: &mut RowBlock) -> usize {
             *out = self.blocks[m].0;
-            *gram = self.grams[m];
             self.blocks[m].1
         }
         fn diagonal_rows(&self, k: usize, out: &mut [[f64; 3]; 3]) -> usize {
@@ -656,7 +598,7 @@ mod tests {
         fn len(&self) -> usize {
             self.n
         }
-        fn row_block(&self, m: usize, out: &mut RowBlock, _: &mut [Matrix3<f64>; 3]) -> usize {
+        fn row_block(&self, m: usize, out: &mut RowBlock) -> usize {
             // Nodes 0..n are the free nodes 1..n of a grid with fixed ends;
             // the row at free node m is the second difference there.
             let s = self.h.sqrt() / (self.h * self.h);

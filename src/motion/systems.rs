@@ -95,8 +95,6 @@ pub struct RotationSystem<'a> {
     pub inertia: Matrix3<f64>,
     /// `[e_b]x J^1/2`, b = 0..3.
     pub hat_root: [Matrix3<f64>; 3],
-    /// The map `w -> vec([w]x J^1/2)` as `K = U R` (QR: `U` 9x3 orthonormal).
-    pub hat_basis: HatBasis,
     /// `I^1/2`.
     pub inertia_root: Matrix3<f64>,
     /// Added to the diagonal: `damping * c_k I`.
@@ -110,38 +108,6 @@ pub fn symmetric_root(a: &Matrix3<f64>) -> Matrix3<f64> {
     eigen.eigenvectors * Matrix3::from_diagonal(&roots) * eigen.eigenvectors.transpose()
 }
 
-/// The orthonormal basis of the range of `K: w -> vec([w]x J^1/2)`.
-#[derive(Clone, Copy, Debug)]
-pub struct HatBasis {
-    /// `U`, 9x3 with orthonormal columns.
-    u: SMatrix<f64, 9, 3>,
-    /// `R` with `K = U R` (so `R^T R = I`, the inertia).
-    r: Matrix3<f64>,
-}
-
-/// `vec(A)` (row by row) for a 3x3 matrix, as a column of a 9x3 matrix.
-fn set_vec(m: &mut SMatrix<f64, 9, 3>, column: usize, a: &Matrix3<f64>) {
-    for i in 0..3 {
-        for j in 0..3 {
-            m[(3 * i + j, column)] = a[(i, j)];
-        }
-    }
-}
-
-impl HatBasis {
-    pub fn new(hat_root: &[Matrix3<f64>; 3]) -> HatBasis {
-        let mut k = SMatrix::<f64, 9, 3>::zeros();
-        for (b, a) in hat_root.iter().enumerate() {
-            set_vec(&mut k, b, a);
-        }
-        let qr = k.qr();
-        HatBasis {
-            u: qr.q(),
-            r: qr.r(),
-        }
-    }
-}
-
 impl<'a> RotationSystem<'a> {
     pub fn hat_root(second_moment: &Matrix3<f64>) -> [Matrix3<f64>; 3] {
         let root = symmetric_root(second_moment);
@@ -149,73 +115,38 @@ impl<'a> RotationSystem<'a> {
     }
 
     /// The row block at node `m` with its columns for the nodes before, at
-    /// and after `m` (zero at fixed nodes): nine rows `vec(R_m^T dD_m J^1/2)`,
-    /// or, with `gram`, the three rows along `U` and the Gram matrix of the
-    /// rest. The rest is small: `K` itself lies along `U`, so only the
-    /// deviations `(R_m^T R_l - 1) [w_l]x J^1/2`, of the order of a step,
-    /// leave it, and they are projected off `U` without cancellation.
-    fn node_rows(
-        &self,
-        m: usize,
-        out: &mut RowBlock,
-        gram: Option<&mut [Matrix3<f64>; 3]>,
-    ) -> usize {
+    /// and after `m` (zero at fixed nodes).
+    fn node_rows(&self, m: usize, out: &mut RowBlock) -> usize {
         let Some((nodes, stencil, weight)) = self.frame.stencil(m) else {
             return 0;
         };
         let scale = (2.0 * weight).sqrt();
         *out = [[0.0; 9]; MAX_ROWS];
         let rm = &self.r[m];
-        let basis = &self.hat_basis;
-        let mut rest = [SMatrix::<f64, 9, 3>::zeros(); 3];
         for (slot, (node, s)) in nodes.iter().zip(stencil).enumerate() {
             let Some(l) = *node else { continue };
             if self.frame.fixed[l] {
                 continue;
             }
-            let weight = scale * s;
-            // R_m^T R_l = 1 + E, E = R_m^T (R_l - R_m) from the exact difference.
-            let mut ek = SMatrix::<f64, 9, 3>::zeros();
-            if l != m {
-                let e = rm.tr_mul(&(self.r[l] - rm));
-                for (b, k) in self.hat_root.iter().enumerate() {
-                    set_vec(&mut ek, b, &(e * k));
-                }
-            }
-            if gram.is_some() {
-                // Along U: R + U^T E K; off U: E K - U (U^T E K).
-                let along = basis.u.tr_mul(&ek);
-                let big = (basis.r + along) * weight;
-                for i in 0..3 {
-                    for b in 0..3 {
-                        out[i][3 * slot + b] = big[(i, b)];
-                    }
-                }
-                if l != m {
-                    rest[slot] = (ek - basis.u * along) * weight;
-                }
+            // R_m^T R_l = 1 + R_m^T (R_l - R_m), from the exact difference.
+            let p = if l == m {
+                None
             } else {
-                for b in 0..3 {
-                    let block = self.hat_root[b] + ek_column(&ek, b);
-                    for i in 0..3 {
-                        for j in 0..3 {
-                            out[3 * i + j][3 * slot + b] = weight * block[(i, j)];
-                        }
+                Some(Matrix3::identity() + rm.tr_mul(&(self.r[l] - rm)))
+            };
+            for (b, k) in self.hat_root.iter().enumerate() {
+                let block = match &p {
+                    Some(p) => p * k,
+                    None => *k,
+                };
+                for i in 0..3 {
+                    for j in 0..3 {
+                        out[3 * i + j][3 * slot + b] = scale * s * block[(i, j)];
                     }
                 }
             }
         }
-        match gram {
-            Some(gram) => {
-                *gram = [
-                    rest[0].tr_mul(&rest[0]),
-                    rest[0].tr_mul(&rest[2]),
-                    rest[2].tr_mul(&rest[2]),
-                ];
-                3
-            }
-            None => MAX_ROWS,
-        }
+        MAX_ROWS
     }
 
     /// The E1 block `H(k, l)` for neighbors `l = k + 1`.
@@ -228,11 +159,6 @@ impl<'a> RotationSystem<'a> {
             weight,
         )
     }
-}
-
-/// Column `b` of a 9x3 matrix as the 3x3 matrix it vectorizes.
-fn ek_column(m: &SMatrix<f64, 9, 3>, b: usize) -> Matrix3<f64> {
-    Matrix3::from_fn(|i, j| m[(3 * i + j, b)])
 }
 
 /// `2 weight B(R_l^T R_k)`, the Hessian block of `weight <R_k, R_l>_J`
@@ -261,12 +187,12 @@ impl SquareRoot for RotationSystem<'_> {
         self.frame.order.n
     }
 
-    fn row_block(&self, p: usize, out: &mut RowBlock, gram: &mut [Matrix3<f64>; 3]) -> usize {
+    fn row_block(&self, p: usize, out: &mut RowBlock) -> usize {
         let m = self.frame.order.node(p);
         if self.frame.is_cut(m) {
             return 0;
         }
-        self.node_rows(m, out, Some(gram))
+        self.node_rows(m, out)
     }
 
     fn diagonal_rows(&self, p: usize, out: &mut [[f64; 3]; 3]) -> usize {
@@ -313,7 +239,7 @@ impl SquareRoot for RotationSystem<'_> {
 
     fn wrap_rows(&self) -> Option<(usize, SMatrix<f64, MAX_ROWS, 6>)> {
         let k0 = self.frame.order.cut?;
-        wrap_from(|out| self.node_rows(k0, out, None), self.frame.order.n)
+        wrap_from(|out| self.node_rows(k0, out), self.frame.order.n)
     }
 }
 
@@ -366,7 +292,7 @@ impl SquareRoot for FlatSystem<'_> {
         self.frame.order.n
     }
 
-    fn row_block(&self, p: usize, out: &mut RowBlock, _: &mut [Matrix3<f64>; 3]) -> usize {
+    fn row_block(&self, p: usize, out: &mut RowBlock) -> usize {
         let m = self.frame.order.node(p);
         if self.frame.is_cut(m) {
             return 0;
