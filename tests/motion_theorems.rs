@@ -87,6 +87,32 @@ fn theorem3_closed_barycenter_path_is_the_periodic_cubic_spline() {
 }
 
 #[test]
+fn theorem3_holds_at_fifty_thousand_steps_per_interval() {
+    // Far beyond where the formed E2 matrix can be factored (its condition
+    // number grows like the fourth power of the steps between interpolated
+    // keys, about 10^19 here): the barycenter path is still the spline, to
+    // the discretization's O(h^2) (about 1e-10 here; 1e-11 at 200 000 steps). The keys share one rotation, so that the
+    // rotations' part is trivial and the test stays fast.
+    let mut rng = Rng(21);
+    let points = random_points(&mut rng, 5);
+    let mut keys = random_keys(&mut rng, 4, 0.0);
+    for key in &mut keys {
+        key.pose.rotation = keys_rotation();
+    }
+    for period in [None, Some(keys[3].time - keys[0].time + 1.1)] {
+        let mut fine = problem(&points, keys.clone(), E2, period, 50_000);
+        fine.max_nodes = 1_000_000;
+        let (error, size) = spline_error(&points, &fine);
+        assert!(size > 0.5, "the spline is not trivial: {size}");
+        assert!(error < 1e-9, "closed {}: {error}", period.is_some());
+    }
+}
+
+fn keys_rotation() -> UnitQuaternion<f64> {
+    UnitQuaternion::from_scaled_axis(Vector3::new(0.3, -0.2, 0.5))
+}
+
+#[test]
 fn theorem3_spline_boundary_conditions_matter() {
     // The spline check has teeth: the closed motion's barycenter path is far
     // from the natural spline through the same keys (first key repeated at

@@ -337,14 +337,18 @@ impl<'p> Setup<'p> {
 
     /// Minimizes the flat quadratic `sum L_kl <x_k, x_l> + sum rho_k |x_k - y_k|^2`
     /// over free nodes, one coordinate triple per node, starting from `x`, in
-    /// `rounds` Newton steps (the second is iterative refinement of the
-    /// first's rounding). `None` when the matrix, positive definite in exact
-    /// arithmetic, fails to factor in floating point (only at absurd scales).
+    /// up to `rounds` Newton steps: each after the first is iterative
+    /// refinement of the one before, from the residual formed by differences
+    /// (accurate however fine the grid), and rounds stop once a correction
+    /// is at the rounding level or no longer shrinks tenfold. `None` when the matrix, positive definite
+    /// in exact arithmetic, fails to factor in floating point (only at absurd
+    /// scales).
     fn solve_flat(&self, x: &mut [Vector3<f64>], y: &[Vector3<f64>], rounds: usize) -> Option<()> {
         if self.free_count() == 0 {
             return Some(());
         }
         let factor = self.flat.get_or_init(|| self.flat_factor()).as_ref()?;
+        let mut previous = f64::INFINITY;
         for _ in 0..rounds {
             let lx = energy::apply(&self.grid, self.problem.energy, x);
             let mut r: Vec<Vector3<f64>> = (0..x.len())
@@ -357,9 +361,15 @@ impl<'p> Setup<'p> {
                 })
                 .collect();
             factor.solve_in_place(&mut r);
+            let correction = r.iter().map(|v| v.amax()).fold(0.0, f64::max);
             for (x, dx) in x.iter_mut().zip(&r) {
                 *x += dx;
             }
+            let size = x.iter().map(|v| v.amax()).fold(0.0, f64::max);
+            if !(correction < 0.1 * previous) || correction <= 1e-14 * size {
+                break;
+            }
+            previous = correction;
         }
         x.iter()
             .all(|x| x.iter().all(|c| c.is_finite()))
@@ -404,7 +414,7 @@ impl<'p> Setup<'p> {
             })
             .collect();
         let y: Vec<Vector3<f64>> = self.target.iter().map(|p| body.barycenter_at(p)).collect();
-        self.solve_flat(&mut q, &y, 2)?;
+        self.solve_flat(&mut q, &y, 6)?;
         Some(q)
     }
 

@@ -622,6 +622,85 @@ mod tests {
         }
     }
 
+    /// The periodic version: nodes 0..n of a loop, node n - 1 fixed (the
+    /// cut), positions 0..n - 1 the free nodes; the second difference at the
+    /// fixed node wraps around.
+    struct PeriodicBiharmonic {
+        n: usize,
+        h: f64,
+    }
+
+    impl PeriodicBiharmonic {
+        fn s(&self) -> f64 {
+            self.h.sqrt() / (self.h * self.h)
+        }
+    }
+
+    impl SquareRoot for PeriodicBiharmonic {
+        fn len(&self) -> usize {
+            self.n
+        }
+        fn row_block(&self, m: usize, out: &mut RowBlock) -> usize {
+            *out = [[0.0; 9]; MAX_ROWS];
+            if m + 1 == self.n {
+                return 0;
+            }
+            let s = self.s();
+            for axis in 0..3 {
+                if m > 0 {
+                    out[axis][axis] = s;
+                }
+                out[axis][3 + axis] = -2.0 * s;
+                if m + 2 < self.n {
+                    out[axis][6 + axis] = s;
+                }
+            }
+            3
+        }
+        fn diagonal_rows(&self, k: usize, out: &mut [[f64; 3]; 3]) -> usize {
+            if k + 1 == self.n {
+                *out = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+                3
+            } else {
+                0
+            }
+        }
+        fn small(&self, _: usize) -> (Matrix3<f64>, Matrix3<f64>) {
+            (Matrix3::zeros(), Matrix3::zeros())
+        }
+        fn wrap_rows(&self) -> Option<(usize, WrapRows)> {
+            let mut u = WrapRows::zeros();
+            for axis in 0..3 {
+                u[(axis, axis)] = self.s();
+                u[(axis, 3 + axis)] = self.s();
+            }
+            Some((self.n - 2, u))
+        }
+    }
+
+    #[test]
+    fn fine_periodic_fourth_order_problem_keeps_its_digits() {
+        for n in [1000, 20_000, 200_000] {
+            let h = 1.0 / n as f64;
+            let system = PeriodicBiharmonic { n, h };
+            let theta = std::f64::consts::TAU * h;
+            let symbol = (2.0 - 2.0 * theta.cos()).powi(2) / h.powi(4);
+            // Position p is node p + 1 of the loop whose node 0 is fixed.
+            let u: Vec<f64> = (0..n)
+                .map(|p| (theta * ((p + 1) % n) as f64).sin())
+                .collect();
+            let mut x: Vec<Vector3<f64>> =
+                u.iter().map(|u| Vector3::repeat(h * symbol * u)).collect();
+            factor(&system).unwrap().solve_in_place(&mut x);
+            let error = x
+                .iter()
+                .zip(&u)
+                .map(|(x, u)| (x - Vector3::repeat(*u)).amax())
+                .fold(0.0, f64::max);
+            assert!(error < 1e-4, "{error}");
+        }
+    }
+
     #[test]
     fn fine_fourth_order_problem_keeps_its_digits() {
         // u'''' - 2u = f on (0, 1), u = u'' = 0 at the ends, u = sin(pi t):
