@@ -366,7 +366,9 @@ impl<'p> Setup<'p> {
                 *x += dx;
             }
             let size = x.iter().map(|v| v.amax()).fold(0.0, f64::max);
-            if !(correction < 0.1 * previous) || correction <= 1e-14 * size {
+            // (A NaN correction is not shrinking either.)
+            let shrinking = correction < 0.1 * previous;
+            if !shrinking || correction <= 1e-14 * size {
                 break;
             }
             previous = correction;
