@@ -20,7 +20,7 @@
 //! always decreases the objective, near it `nu = 0` and the steps are pure
 //! Newton steps, which converge quadratically.
 
-use std::cell::OnceCell;
+use std::sync::OnceLock;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -146,7 +146,7 @@ pub(super) struct Setup<'p> {
     hat_root: [Matrix3<f64>; 3],
     inertia_root: Matrix3<f64>,
     /// The factored flat matrix, shared by the barycenter and the R^12 guess.
-    flat: OnceCell<Option<FlatFactor>>,
+    flat: OnceLock<Option<FlatFactor>>,
 }
 
 /// The flat matrix, formed or from its square root.
@@ -237,7 +237,7 @@ impl<'p> Setup<'p> {
             hat_root: RotationSystem::hat_root(&second_moment),
             inertia_root: systems::symmetric_root(&inertia),
             grid,
-            flat: OnceCell::new(),
+            flat: OnceLock::new(),
         }
     }
 
@@ -835,13 +835,31 @@ pub(super) fn solve(
     }
     let start = Instant::now();
     let setup = Setup::new(problem);
-    let Some(barycenters) = setup.barycenters() else {
+    let rotations = |control: &mut Control<'_>| {
+        let (mut x, coarse_iterations) = initial_iterate(&setup, control, start)?;
+        let run = newton(&setup, control, start, &mut x);
+        Some((x, coarse_iterations, run))
+    };
+    // The barycenter path does not depend on the rotations: on large grids
+    // it is solved on a second thread meanwhile.
+    let (barycenters, rotations) = if setup.grid.len() >= PARALLEL_NODES {
+        std::thread::scope(|scope| {
+            let flat = scope.spawn(|| setup.barycenters());
+            let rotations = rotations(control);
+            let barycenters = flat
+                .join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+            (barycenters, rotations)
+        })
+    } else {
+        match setup.barycenters() {
+            Some(b) => (Some(b), rotations(control)),
+            None => (None, None),
+        }
+    };
+    let (Some(barycenters), Some((x, coarse_iterations, run))) = (barycenters, rotations) else {
         return Err(vec![ProblemError::OutOfRange]);
     };
-    let Some((mut x, coarse_iterations)) = initial_iterate(&setup, control, start) else {
-        return Err(vec![ProblemError::OutOfRange]);
-    };
-    let run = newton(&setup, control, start, &mut x);
     let (_, g) = setup.gradient(&x.matrices);
     let max_imbalance = (0..g.len())
         .filter(|&k| !setup.fixed[k])
@@ -893,6 +911,9 @@ pub(super) fn solve(
         convergence,
     ))
 }
+
+/// Grids with this many nodes solve the barycenter path on a second thread.
+const PARALLEL_NODES: usize = 50_000;
 
 /// Grids with more steps than this in a key interval start from the motion
 /// solved on a grid [`COARSENING`] times coarser, interpolated: the fine grid
