@@ -72,22 +72,28 @@ fn householder(a: &mut Stack, rows: usize) {
         let (left, right) = a.split_at_mut(j + 1);
         let column = &mut left[j];
         let head = column[j];
-        // The norm scaled by the largest entry, so that squares of entries
-        // near the ends of the exponent range neither overflow nor vanish.
-        let largest = column[tail..rows]
-            .iter()
-            .fold(0.0f64, |m, x| m.max(x.abs()));
-        if largest == 0.0 {
-            // Already triangular in this column.
-            continue;
-        }
-        let scale = largest.max(head.abs());
-        let scaled: f64 = (head / scale).powi(2)
-            + column[tail..rows]
+        let tail_squares: f64 = column[tail..rows].iter().map(|x| x * x).sum();
+        let squares = head * head + tail_squares;
+        let norm = if squares.is_finite() && tail_squares > 1e-280 {
+            squares.sqrt()
+        } else {
+            // Entries near the ends of the exponent range: the norm scaled by
+            // the largest entry, so that their squares neither overflow nor vanish.
+            let largest = column[tail..rows]
                 .iter()
-                .map(|x| (x / scale).powi(2))
-                .sum::<f64>();
-        let norm = scale * scaled.sqrt();
+                .fold(0.0f64, |m, x| m.max(x.abs()));
+            if largest == 0.0 {
+                // Already triangular in this column.
+                continue;
+            }
+            let scale = largest.max(head.abs());
+            let scaled: f64 = (head / scale).powi(2)
+                + column[tail..rows]
+                    .iter()
+                    .map(|x| (x / scale).powi(2))
+                    .sum::<f64>();
+            scale * scaled.sqrt()
+        };
         let beta = if head > 0.0 { -norm } else { norm };
         // The reflection 1 - tau v v^T with v = (1, x_tail / (head - beta)).
         let tau = (beta - head) / beta;
