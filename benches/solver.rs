@@ -1,7 +1,9 @@
 //! Solver scaling: an 8-key open E2 motion and a 5-key closed motion at
 //! 10^3 .. 10^6 nodes. Prints time, Newton iterations and peak memory.
 //!
-//! `cargo bench --bench solver` (add `-- --max-nodes 100000` for a quick run).
+//! `cargo bench --bench solver` (add `-- --max-nodes 100000` for a quick run;
+//! `MOTION_DESIGN_BENCH_HISTORY=1` prints each run's Newton history on the
+//! requested grid: iteration, objective, gradient norm, step in radians).
 
 use std::time::Instant;
 
@@ -130,6 +132,10 @@ fn main() {
                 peak_memory_mib()
             );
             if std::env::var_os("MOTION_DESIGN_BENCH_HISTORY").is_some() {
+                println!(
+                    "    (after {} Newton iterations on coarser grids)",
+                    c.coarse_iterations
+                );
                 for h in &c.history {
                     println!(
                         "    {:>3} {:.15e} {:.3e} {:.3e}",

@@ -19,6 +19,15 @@
 //! predicted decrease: far from the optimum this is a trust-region method that
 //! always decreases the objective, near it `nu = 0` and the steps are pure
 //! Newton steps, which converge quadratically.
+//!
+//! With E2 the Hessian is never formed on fine grids: its entries reach
+//! `h^-3` while its smallest eigenvalues are of order `h`, so at 10^5 steps
+//! between interpolated keys the formed matrix has lost them to rounding.
+//! It is factored from its square root instead ([`super::square_root`], rows
+//! built in [`super::systems`]), which keeps the steps accurate to about
+//! `eps N^2`. Large grids also start from the solution on a grid ten times
+//! coarser (grid sequencing), so that they need only the last two or three
+//! Newton steps.
 
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicBool, Ordering};
