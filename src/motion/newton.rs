@@ -1305,6 +1305,38 @@ mod tests {
     }
 
     #[test]
+    fn fine_grids_start_from_the_coarse_solution() {
+        for closed in [false, true] {
+            let mut problem = random_problem(31, closed, EnergyWeights { e2: 1.0, e1: 0.1 });
+            problem.discretization = Discretization::StepsPerInterval(5000);
+            problem.max_nodes = 100_000;
+            let solution = crate::motion::solve(&problem, &mut Control::default()).unwrap();
+            let c = &solution.convergence;
+            assert_eq!(
+                c.reason,
+                Reason::Tolerance,
+                "closed {closed}: {:#?}",
+                c.history
+            );
+            assert!(c.coarse_iterations > 0, "closed {closed}");
+            // The interpolated coarse motion is within Newton's basin: two
+            // or three steps, each about the square of the one before.
+            assert!(c.iterations <= 3, "closed {closed}: {:#?}", c.history);
+            let first = c.history[1].step;
+            assert!(first < 1e-3, "closed {closed}: {first}");
+            let steps: Vec<f64> = c.history[1..].iter().map(|h| h.step).collect();
+            for pair in steps.windows(2) {
+                if pair[1] > 1e-13 {
+                    assert!(
+                        pair[1] < 50.0 * pair[0] * pair[0],
+                        "closed {closed}: {steps:?}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
     fn newton_converges_quadratically_on_random_problems() {
         for seed in 0..12 {
             let energy = [
