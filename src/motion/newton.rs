@@ -127,10 +127,10 @@ const MIN_DAMPING: f64 = 1e-8;
 const FIRST_DAMPING: f64 = 1e-4;
 const MAX_DAMPING: f64 = 1e16;
 
-/// The longest run of steps between interpolated keys of a closed E2 grid
-/// whose Newton matrix is still formed and Cholesky-factored: its relative
-/// solve error, about eps N^3.5, is below 1e-4 here.
-const FORMED_CLOSED_RUN: usize = 2000;
+/// The longest run of steps between interpolated keys of an E2 grid whose
+/// Newton and flat matrices are still formed and Cholesky-factored: their
+/// relative solve error, about eps N^3.5, is below 1e-4 here.
+const FORMED_RUN: usize = 2000;
 
 /// The fixed data of one problem: grid, energy matrix, keys on nodes.
 pub(super) struct Setup<'p> {
@@ -217,15 +217,13 @@ impl<'p> Setup<'p> {
                 },
             )
         });
-        // A closed grid is cut at an interpolated node and the wrapping row
-        // block added back by Woodbury's formula, which needs the rest to be
-        // positive definite by itself: near the limit of definiteness (far
-        // from the optimum, or on coarse grids with strong curvature) that
-        // asks for more damping than the whole matrix would. So closed grids
-        // take the square root only where the formed matrix is too
-        // ill-conditioned (see `FORMED_CLOSED_RUN`).
-        let wanted = problem.energy.e2 != 0.0
-            && (!grid.closed || Grid::longest_free_run(problem) > FORMED_CLOSED_RUN);
+        // The square root only where the formed matrix is too ill-conditioned
+        // (see `FORMED_RUN`): it costs about twice as much per factorization,
+        // and a closed grid's cut (Woodbury's formula for the wrapping row
+        // block) needs the uncut rest positive definite by itself, which near
+        // the limit of definiteness (far from the optimum, or on coarse grids
+        // with strong curvature) asks for more damping than the whole matrix.
+        let wanted = problem.energy.e2 != 0.0 && Grid::longest_free_run(problem) > FORMED_RUN;
         let order = if wanted {
             Order::new(&grid, &fixed)
         } else {
