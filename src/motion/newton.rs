@@ -677,7 +677,18 @@ impl NewtonMatrix<'_> {
             NewtonMatrix::SquareRoot(system) => {
                 system.damping = damping;
                 let order = system.frame.order;
-                OrderedFactor::new(&**system, order).map(|f| NewtonFactor::SquareRoot(Box::new(f)))
+                let factor = OrderedFactor::new(&**system, order);
+                if factor.is_err() && setup.grid.closed {
+                    // The cut needs the uncut rest positive definite by
+                    // itself; where only the whole matrix is, factor it
+                    // formed (less accurate on long runs, but a step).
+                    let mut formed =
+                        NewtonMatrix::Formed(setup.hessian(system.r, system.euclidean));
+                    if let Ok(factor) = formed.factor(setup, damping) {
+                        return Ok(factor);
+                    }
+                }
+                factor.map(|f| NewtonFactor::SquareRoot(Box::new(f)))
             }
         }
     }
@@ -933,9 +944,14 @@ const COARSENING: usize = 10;
 const COARSE_TOLERANCE: f64 = 1e-8;
 
 /// The same problem on a grid [`COARSENING`] times coarser, if it is fine
-/// enough to be worth it.
+/// enough to be worth it, or if its Newton matrix would not be formed (so
+/// that the coarsest grid, solved from the slerp or projected-spline guess,
+/// always takes the formed matrix, and the square root with its cut only
+/// ever starts near the optimum).
 fn coarser(problem: &Problem) -> Option<Problem> {
-    if Grid::max_interval_steps(problem) <= SEQUENCE_ABOVE_STEPS {
+    let steps = Grid::max_interval_steps(problem);
+    let square_root = problem.energy.e2 != 0.0 && Grid::longest_free_run(problem) > FORMED_RUN;
+    if !(steps > SEQUENCE_ABOVE_STEPS || square_root && steps >= 8 * COARSENING) {
         return None;
     }
     let discretization = match problem.discretization {
