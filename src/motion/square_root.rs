@@ -55,8 +55,8 @@ pub trait SquareRoot {
 }
 
 /// The most rows of the window: the carried triangle, two row blocks (at
-/// the first column) and the diagonal rows.
-const STACK: usize = 6 + 2 * MAX_ROWS + 3;
+/// the first column), the diagonal rows and the cut's penalty rows.
+const STACK: usize = 6 + 2 * MAX_ROWS + 6;
 
 /// The window's rows, column by column (so that the reflections run along
 /// contiguous memory).
@@ -145,10 +145,19 @@ pub struct SquareRootFactor {
 #[derive(Clone, Debug)]
 struct Wrap {
     last: usize,
-    /// The cut's rows `U` (columns: block 0, block `last`).
-    rows: WrapRows,
-    /// The Cholesky factor of `1 + U Z U^T`, `Z` the 6x6 block of `P^-1`.
-    capacitance: SMatrix<f64, MAX_ROWS, MAX_ROWS>,
+    /// `V = U^T U - beta 1` on blocks 0 and `last`: the cut's rows `U`, less
+    /// the penalty rows `sqrt(beta) 1` the banded part `P` got in their place.
+    v: Matrix6<f64>,
+    /// `L` with `L L^T = Z`, the 6x6 block of `P^-1`.
+    z_root: Matrix6<f64>,
+    /// The Cholesky factor of `K = 1 + L^T V L` (positive definite exactly
+    /// when `P + E V E^T` is).
+    k_root: Matrix6<f64>,
+}
+
+/// The penalty `beta` for the cut's rows `U`: their mean squared column.
+fn cut_penalty(rows: &WrapRows) -> f64 {
+    rows.norm_squared() / 6.0
 }
 
 /// Factors `H` from its square root; fails where `H` is not positive definite.
@@ -161,6 +170,13 @@ pub fn factor<S: SquareRoot + ?Sized>(system: &S) -> Result<SquareRootFactor, Fa
     let mut carry = [[0.0f64; 6]; 6];
     let mut small = Matrix6::<f64>::zeros();
     let mut stack: Stack = [[0.0; STACK]; 9];
+    // A closed motion's cut: its rows are left out of the band, and penalty
+    // rows `sqrt(beta) 1` on the two blocks they couple keep the band as
+    // stiff there as the whole matrix (so that it stays positive definite
+    // where the whole does, and its inverse has no soft hinge at the cut).
+    let cut = system.wrap_rows();
+    let cut_last = cut.map(|(last, _)| last);
+    let penalty = cut.map(|(_, rows)| cut_penalty(&rows).sqrt());
     let mut block: RowBlock = [[0.0; 9]; MAX_ROWS];
     for k in 0..n {
         for (i, row) in carry.iter().enumerate() {
@@ -195,6 +211,13 @@ pub fn factor<S: SquareRoot + ?Sized>(system: &S) -> Result<SquareRootFactor, Fa
         let count = system.diagonal_rows(k, &mut diagonal);
         for row in &diagonal[..count] {
             push(&mut rows, row, 0);
+        }
+        if let Some(root) = penalty.filter(|_| k == 0 || Some(k) == cut_last) {
+            for i in 0..3 {
+                let mut row = [0.0; 3];
+                row[i] = root;
+                push(&mut rows, &row, 0);
+            }
         }
         householder(&mut stack, rows);
         let r = |i: usize, j: usize| if i < rows { stack[j][i] } else { 0.0 };
@@ -255,18 +278,22 @@ pub fn factor<S: SquareRoot + ?Sized>(system: &S) -> Result<SquareRootFactor, Fa
         diag_inverse,
         border: None,
     };
-    let wrap = match system.wrap_rows() {
+    let wrap = match cut {
         None => None,
         Some((last, rows)) => {
             assert!(last > 0 && last < n, "the cut's second block is inside");
+            let error = FactorError { block: last };
             let z = inverse_blocks(&factor, last);
-            let capacitance =
-                SMatrix::<f64, MAX_ROWS, MAX_ROWS>::identity() + rows * z * rows.transpose();
-            let cholesky = capacitance.cholesky().ok_or(FactorError { block: last })?;
+            let z_root = z.cholesky().ok_or(error)?.l();
+            let v = rows.transpose() * rows - Matrix6::identity() * cut_penalty(&rows);
+            let k = Matrix6::identity() + z_root.transpose() * v * z_root;
+            let k = (k + k.transpose()) * 0.5;
+            let k_root = k.cholesky().ok_or(error)?.l();
             Some(Wrap {
                 last,
-                rows,
-                capacitance: cholesky.l(),
+                v,
+                z_root,
+                k_root,
             })
         }
     };
@@ -332,16 +359,17 @@ impl SquareRootFactor {
     pub fn solve_in_place(&self, x: &mut [Vector3<f64>]) {
         self.factor.solve_in_place(x);
         let Some(wrap) = &self.wrap else { return };
-        // (P + U^T U)^-1 b = P^-1 (b - U^T t), (1 + U Z U^T) t = U P^-1 b.
-        let ends =
-            SVector::<f64, 6>::from_iterator(x[0].iter().chain(x[wrap.last].iter()).copied());
-        let s = wrap.rows * ends;
-        let l = &wrap.capacitance;
-        let t = l
-            .solve_lower_triangular(&s)
-            .and_then(|y| l.tr_solve_lower_triangular(&y))
+        // (P + E V E^T)^-1 = P^-1 - P^-1 E V (1 + Z V)^-1 E^T P^-1, and
+        // 1 + Z V = L K L^-1.
+        let s = SVector::<f64, 6>::from_iterator(x[0].iter().chain(x[wrap.last].iter()).copied());
+        let lower = |m: &Matrix6<f64>, b: &SVector<f64, 6>| m.solve_lower_triangular(b);
+        let upper = |m: &Matrix6<f64>, b: &SVector<f64, 6>| m.tr_solve_lower_triangular(b);
+        let y = lower(&wrap.z_root, &s)
+            .and_then(|a| lower(&wrap.k_root, &a))
+            .and_then(|a| upper(&wrap.k_root, &a))
+            .map(|a| wrap.z_root * a)
             .unwrap_or(s);
-        let back = wrap.rows.transpose() * t;
+        let back = wrap.v * y;
         let mut correction = vec![Vector3::zeros(); x.len()];
         correction[0] = back.fixed_rows::<3>(0).into_owned();
         correction[wrap.last] = back.fixed_rows::<3>(3).into_owned();
