@@ -218,11 +218,9 @@ impl<'p> Setup<'p> {
             )
         });
         // The square root only where the formed matrix is too ill-conditioned
-        // (see `FORMED_RUN`): it costs about twice as much per factorization,
-        // and a closed grid's cut (Woodbury's formula for the wrapping row
-        // block) needs the uncut rest positive definite by itself, which near
-        // the limit of definiteness (far from the optimum, or on coarse grids
-        // with strong curvature) asks for more damping than the whole matrix.
+        // (see `FORMED_RUN`): it costs about twice as much per factorization.
+        // (The random-problem sweeps of tests/motion_newton.rs also pass with
+        // the square root everywhere.)
         let wanted = problem.energy.e2 != 0.0 && Grid::longest_free_run(problem) > FORMED_RUN;
         let order = if wanted {
             Order::new(&grid, &fixed)
@@ -679,9 +677,10 @@ impl NewtonMatrix<'_> {
                 let order = system.frame.order;
                 let factor = OrderedFactor::new(&**system, order);
                 if factor.is_err() && setup.grid.closed {
-                    // The cut needs the uncut rest positive definite by
-                    // itself; where only the whole matrix is, factor it
-                    // formed (less accurate on long runs, but a step).
+                    // A safety net: the cut's banded part (with its penalty
+                    // rows) should be positive definite wherever the whole
+                    // matrix is; should it not be, factor the whole formed
+                    // (less accurate on long runs, but a step).
                     let mut formed =
                         NewtonMatrix::Formed(setup.hessian(system.r, system.euclidean));
                     if let Ok(factor) = formed.factor(setup, damping) {

@@ -70,11 +70,9 @@ pub const DEFAULT_MAX_NODES: usize = 1_000_000;
 /// its square root, whose condition number grows like the square (see
 /// `square_root.rs`). Verified up to here: Newton converges quadratically to
 /// the tolerance (benches/solver.rs at 10^6 nodes: 142 857 steps per open
-/// interval, 200 000 per closed one); beyond it, untested. One exception is
-/// known: a closed motion is cut at an interpolated key, and where the uncut
-/// rest is not positive definite by itself at the optimum (strong curvature
-/// next to a long, weakly pinned run) the step falls back to the formed
-/// matrix, which converges only up to about 10^4 steps in that run.
+/// interval, 200 000 per closed one; and a closed motion with strong
+/// curvature next to a run through a weakly pinned key, 90 000 steps in
+/// that run); beyond it, untested.
 pub const MAX_FREE_RUN: usize = 200_000;
 
 /// The same limit for a closed E2 motion without an interpolated key, whose
