@@ -375,3 +375,26 @@ fn newton_endgame_is_quadratic_on_a_small_closed_motion() {
         "{steps:?}"
     );
 }
+
+#[test]
+fn newton_endgame_is_quadratic_on_a_fine_strongly_curved_closed_motion() {
+    // Closed, cut at an interpolated key next to a 90 000-step run through a
+    // weakly pinned key: without its cut's penalty rows the banded part of
+    // the square-root solve was indefinite at the optimum (damping never
+    // reached zero and the run stopped at max_iterations).
+    let energy = EnergyWeights {
+        e2: 1.764876862709765,
+        e1: 0.02968782723284127,
+    };
+    let weights = [Some(0.36544985969301585), None, None, None, None];
+    let (_, mut problem) = random_problem(15985658026365446380, 3, true, energy, &weights, 30_000);
+    problem.max_nodes = 1_000_000;
+    let solution = solved(&problem);
+    let steps = taken_steps(&solution);
+    assert!(solution.convergence.iterations <= 3, "{steps:?}");
+    // From the interpolated coarse motion each step is about the square of
+    // the one before (above the rounding floor).
+    for pair in steps.windows(2).filter(|w| w[1] > 1e-14) {
+        assert!(pair[1] <= 50.0 * pair[0] * pair[0], "{steps:?}");
+    }
+}
