@@ -3,7 +3,9 @@
 //! faer and nalgebra have dense and general sparse Cholesky factorizations but
 //! no banded one; this is the small piece that exploits the structure of the
 //! Newton systems: 3x3 blocks, block bandwidth 1 (E1) or 2 (E2), plus corner
-//! blocks for a closed motion. Factor and solve are O(n).
+//! blocks for a closed motion. Factor and solve are O(n). (The E2 Newton
+//! systems on fine grids are factored from their square root instead, see
+//! `square_root.rs`, into the same [`Factor`].)
 //!
 //! A periodic matrix is factored as an arrow: the first `n - b` nodes form a
 //! plain banded matrix `B`, the last `b` nodes a dense border,
@@ -237,7 +239,7 @@ fn cholesky_inverse(s: &Matrix3<f64>) -> Option<Matrix3<f64>> {
 }
 
 #[derive(Clone, Debug)]
-struct Border {
+pub(super) struct Border {
     /// `W = L_B^-1 C`, one 3 x 6 block row per interior node.
     w: Vec<BorderRow>,
     /// The lower Cholesky factor of the Schur complement `D - W^T W`.
@@ -247,13 +249,13 @@ struct Border {
 /// A Cholesky factorization `A = L L^T` of a [`BlockBanded`] matrix.
 #[derive(Clone, Debug)]
 pub struct Factor {
-    n: usize,
-    bandwidth: usize,
+    pub(super) n: usize,
+    pub(super) bandwidth: usize,
     /// `lower[k][d - 1] = L(k, k - d)`.
-    lower: Vec<[Matrix3<f64>; 2]>,
+    pub(super) lower: Vec<[Matrix3<f64>; 2]>,
     /// `L(k, k)^-1`.
-    diag_inverse: Vec<Matrix3<f64>>,
-    border: Option<Border>,
+    pub(super) diag_inverse: Vec<Matrix3<f64>>,
+    pub(super) border: Option<Border>,
 }
 
 impl Factor {

@@ -19,20 +19,30 @@
 //! predicted decrease: far from the optimum this is a trust-region method that
 //! always decreases the objective, near it `nu = 0` and the steps are pure
 //! Newton steps, which converge quadratically.
+//!
+//! With E2 the Hessian is never formed on fine grids: its entries reach
+//! `h^-3` while its smallest eigenvalues are of order `h`, so at 10^5 steps
+//! between interpolated keys the formed matrix has lost them to rounding.
+//! It is factored from its square root instead ([`super::square_root`], rows
+//! built in [`super::systems`]), which keeps the steps accurate to about
+//! `eps N^2`. Large grids also start from the solution on a grid ten times
+//! coarser (grid sequencing), so that they need only the last two or three
+//! Newton steps.
 
-use std::cell::OnceCell;
+use std::sync::OnceLock;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
-use super::banded::{BlockBanded, Factor};
+use super::banded::{BlockBanded, Factor, FactorError};
 use super::body::Body;
 use super::energy::{self, Energies, QuadraticForm};
 use super::grid::Grid;
 use super::pose::{Pose, hat, so3_exp, so3_log, vee};
-use super::problem::{Problem, ProblemError};
+use super::problem::{Discretization, EnergyWeights, Problem, ProblemError};
 use super::sample::Solution;
+use super::systems::{self, FlatSystem, Frame, Order, OrderedFactor, RotationSystem};
 
 /// How a caller steers and observes a run.
 pub struct Control<'a> {
@@ -91,6 +101,9 @@ pub struct Convergence {
     pub converged: bool,
     pub reason: Reason,
     pub iterations: usize,
+    /// Newton iterations on the coarser grids that gave a fine grid its
+    /// initial motion (grid sequencing; zero for grids of moderate size).
+    pub coarse_iterations: usize,
     /// The norm of the Riemannian gradient of the objective in the J-metric,
     /// `sqrt(sum_k g_k^T I^-1 g_k)`.
     pub gradient_norm: f64,
@@ -114,6 +127,11 @@ const MIN_DAMPING: f64 = 1e-8;
 const FIRST_DAMPING: f64 = 1e-4;
 const MAX_DAMPING: f64 = 1e16;
 
+/// The longest run of steps between interpolated keys of an E2 grid whose
+/// Newton and flat matrices are still formed and Cholesky-factored: their
+/// relative solve error, about eps N^3.5, is below 1e-4 here.
+const FORMED_RUN: usize = 2000;
+
 /// The fixed data of one problem: grid, energy matrix, keys on nodes.
 pub(super) struct Setup<'p> {
     pub problem: &'p Problem,
@@ -127,8 +145,52 @@ pub(super) struct Setup<'p> {
     pub target: Vec<Pose>,
     pub second_moment: Matrix3<f64>,
     pub inertia: Matrix3<f64>,
+    /// The E1 part of the form alone, for the square-root systems.
+    e1_form: Option<QuadraticForm>,
+    /// With E2, the node order of the square-root systems (see
+    /// [`super::square_root`]); `None` where the matrices are formed and
+    /// Cholesky-factored (E1 alone, or a closed grid with no interpolated key).
+    order: Option<Order>,
+    /// `[e_b]x J^1/2` and `I^1/2`.
+    hat_root: [Matrix3<f64>; 3],
+    inertia_root: Matrix3<f64>,
     /// The factored flat matrix, shared by the barycenter and the R^12 guess.
-    flat: OnceCell<Option<Factor>>,
+    flat: OnceLock<Option<FlatFactor>>,
+}
+
+/// The flat matrix, formed or from its square root.
+enum FlatFactor {
+    Formed(Box<Factor>),
+    SquareRoot(Box<OrderedFactor>),
+}
+
+impl FlatFactor {
+    fn solve_in_place(&self, x: &mut [Vector3<f64>]) {
+        match self {
+            FlatFactor::Formed(f) => f.solve_in_place(x),
+            FlatFactor::SquareRoot(f) => f.solve_in_place(x),
+        }
+    }
+}
+
+/// The Newton matrix at one iterate: formed, or as a square root.
+enum NewtonMatrix<'s> {
+    Formed(BlockBanded),
+    SquareRoot(Box<RotationSystem<'s>>),
+}
+
+enum NewtonFactor {
+    Formed(Box<Factor>),
+    SquareRoot(Box<OrderedFactor>),
+}
+
+impl NewtonFactor {
+    fn solve_in_place(&self, x: &mut [Vector3<f64>]) {
+        match self {
+            NewtonFactor::Formed(f) => f.solve_in_place(x),
+            NewtonFactor::SquareRoot(f) => f.solve_in_place(x),
+        }
+    }
 }
 
 impl<'p> Setup<'p> {
@@ -146,17 +208,101 @@ impl<'p> Setup<'p> {
                 None => fixed[node] = true,
             }
         }
+        let e1_form = (problem.energy.e1 != 0.0).then(|| {
+            QuadraticForm::new(
+                &grid,
+                EnergyWeights {
+                    e2: 0.0,
+                    e1: problem.energy.e1,
+                },
+            )
+        });
+        // The square root only where the formed matrix is too ill-conditioned
+        // (see `FORMED_RUN`): it costs about twice as much per factorization.
+        // (The random-problem sweeps of tests/motion_newton.rs also pass with
+        // the square root everywhere.)
+        let wanted = problem.energy.e2 != 0.0 && Grid::longest_free_run(problem) > FORMED_RUN;
+        let order = if wanted {
+            Order::new(&grid, &fixed)
+        } else {
+            None
+        };
+        let second_moment = problem.body.second_moment();
+        let inertia = problem.body.inertia();
         Setup {
             problem,
             form,
             fixed,
             spring,
             target,
-            second_moment: problem.body.second_moment(),
-            inertia: problem.body.inertia(),
+            second_moment,
+            inertia,
+            e1_form,
+            order,
+            hat_root: RotationSystem::hat_root(&second_moment),
+            inertia_root: systems::symmetric_root(&inertia),
             grid,
-            flat: OnceCell::new(),
+            flat: OnceLock::new(),
         }
+    }
+
+    fn frame(&self, order: Order) -> Frame<'_> {
+        Frame {
+            grid: &self.grid,
+            fixed: &self.fixed,
+            spring: &self.spring,
+            e2: self.problem.energy.e2,
+            e1_form: self.e1_form.as_ref(),
+            order,
+        }
+    }
+
+    fn flat_factor(&self) -> Option<FlatFactor> {
+        match self.order {
+            Some(order) => {
+                let system = FlatSystem {
+                    frame: self.frame(order),
+                };
+                OrderedFactor::new(&system, order)
+                    .ok()
+                    .map(|f| FlatFactor::SquareRoot(Box::new(f)))
+            }
+            None => self
+                .flat_matrix()
+                .factor()
+                .ok()
+                .map(|f| FlatFactor::Formed(Box::new(f))),
+        }
+    }
+
+    /// The Newton matrix at `r`: as a square root where E2 makes the formed
+    /// matrix too ill-conditioned to factor at fine grids.
+    fn newton_matrix<'s>(
+        &'s self,
+        r: &'s [Matrix3<f64>],
+        euclidean: &'s [Matrix3<f64>],
+    ) -> NewtonMatrix<'s> {
+        match self.order {
+            Some(order) => self.square_root_matrix(order, r, euclidean),
+            None => NewtonMatrix::Formed(self.hessian(r, euclidean)),
+        }
+    }
+
+    fn square_root_matrix<'s>(
+        &'s self,
+        order: Order,
+        r: &'s [Matrix3<f64>],
+        euclidean: &'s [Matrix3<f64>],
+    ) -> NewtonMatrix<'s> {
+        NewtonMatrix::SquareRoot(Box::new(RotationSystem {
+            frame: self.frame(order),
+            r,
+            euclidean,
+            inertia: self.inertia,
+            hat_root: self.hat_root,
+            inertia_root: self.inertia_root,
+            damping: 0.0,
+        }))
     }
 
     fn body(&self) -> &Body {
@@ -196,17 +342,18 @@ impl<'p> Setup<'p> {
 
     /// Minimizes the flat quadratic `sum L_kl <x_k, x_l> + sum rho_k |x_k - y_k|^2`
     /// over free nodes, one coordinate triple per node, starting from `x`, in
-    /// `rounds` Newton steps (the second is iterative refinement of the
-    /// first's rounding). `None` when the matrix, positive definite in exact
-    /// arithmetic, fails to factor in floating point (only at absurd scales).
+    /// up to `rounds` Newton steps: each after the first is iterative
+    /// refinement of the one before, from the residual formed by differences
+    /// (accurate however fine the grid), and rounds stop once a correction
+    /// is at the rounding level or no longer shrinks tenfold. `None` when the matrix, positive definite
+    /// in exact arithmetic, fails to factor in floating point (only at absurd
+    /// scales).
     fn solve_flat(&self, x: &mut [Vector3<f64>], y: &[Vector3<f64>], rounds: usize) -> Option<()> {
         if self.free_count() == 0 {
             return Some(());
         }
-        let factor = self
-            .flat
-            .get_or_init(|| self.flat_matrix().factor().ok())
-            .as_ref()?;
+        let factor = self.flat.get_or_init(|| self.flat_factor()).as_ref()?;
+        let mut previous = f64::INFINITY;
         for _ in 0..rounds {
             let lx = energy::apply(&self.grid, self.problem.energy, x);
             let mut r: Vec<Vector3<f64>> = (0..x.len())
@@ -219,9 +366,17 @@ impl<'p> Setup<'p> {
                 })
                 .collect();
             factor.solve_in_place(&mut r);
+            let correction = r.iter().map(|v| v.amax()).fold(0.0, f64::max);
             for (x, dx) in x.iter_mut().zip(&r) {
                 *x += dx;
             }
+            let size = x.iter().map(|v| v.amax()).fold(0.0, f64::max);
+            // (A NaN correction is not shrinking either.)
+            let shrinking = correction < 0.1 * previous;
+            if !shrinking || correction <= 1e-14 * size {
+                break;
+            }
+            previous = correction;
         }
         x.iter()
             .all(|x| x.iter().all(|c| c.is_finite()))
@@ -266,7 +421,7 @@ impl<'p> Setup<'p> {
             })
             .collect();
         let y: Vec<Vector3<f64>> = self.target.iter().map(|p| body.barycenter_at(p)).collect();
-        self.solve_flat(&mut q, &y, 2)?;
+        self.solve_flat(&mut q, &y, 6)?;
         Some(q)
     }
 
@@ -499,6 +654,71 @@ impl Iterate {
     }
 }
 
+impl NewtonMatrix<'_> {
+    /// Factors `H + damping D`.
+    fn factor(&mut self, setup: &Setup<'_>, damping: f64) -> Result<NewtonFactor, FactorError> {
+        match self {
+            NewtonMatrix::Formed(hessian) => {
+                let factor = if damping > 0.0 {
+                    let mut system = hessian.clone();
+                    for k in 0..system.len() {
+                        if !setup.fixed[k] {
+                            *system.diag_mut(k) += setup.damping(k) * damping;
+                        }
+                    }
+                    system.factor()
+                } else {
+                    hessian.factor()
+                };
+                factor.map(|f| NewtonFactor::Formed(Box::new(f)))
+            }
+            NewtonMatrix::SquareRoot(system) => {
+                system.damping = damping;
+                let order = system.frame.order;
+                let factor = OrderedFactor::new(&**system, order);
+                if factor.is_err() && setup.grid.closed {
+                    // A safety net: the cut's banded part (with its penalty
+                    // rows) should be positive definite wherever the whole
+                    // matrix is; should it not be, factor the whole formed
+                    // (less accurate on long runs, but a step).
+                    let mut formed =
+                        NewtonMatrix::Formed(setup.hessian(system.r, system.euclidean));
+                    if let Ok(factor) = formed.factor(setup, damping) {
+                        return Ok(factor);
+                    }
+                }
+                factor.map(|f| NewtonFactor::SquareRoot(Box::new(f)))
+            }
+        }
+    }
+
+    /// `w^T H w` (undamped) for the step `w` that solved `(H + damping D) w = -g`.
+    /// The formed matrix is multiplied out; the square root's `H` is never
+    /// formed, and `w^T (H + damping D) w = -g^T w` to the solve's accuracy.
+    fn quadratic(
+        &self,
+        setup: &Setup<'_>,
+        w: &[Vector3<f64>],
+        g: &[Vector3<f64>],
+        damping: f64,
+    ) -> f64 {
+        match self {
+            NewtonMatrix::Formed(hessian) => {
+                let hw = hessian.mul(w);
+                w.iter().zip(&hw).map(|(w, hw)| w.dot(hw)).sum()
+            }
+            NewtonMatrix::SquareRoot(_) => {
+                let gw: f64 = g.iter().zip(w).map(|(g, w)| g.dot(w)).sum();
+                let dw: f64 = (0..w.len())
+                    .filter(|&k| !setup.fixed[k])
+                    .map(|k| w[k].dot(&(setup.damping(k) * w[k])))
+                    .sum();
+                -gw - damping * dw
+            }
+        }
+    }
+}
+
 /// What the loop reports besides the final iterate.
 struct Run {
     reason: Reason,
@@ -538,21 +758,11 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
             return finish(Reason::MaxIterations, iterations, history);
         }
         iterations += 1;
-        let hessian = setup.hessian(&x.matrices, &euclidean);
+        let mut hessian = setup.newton_matrix(&x.matrices, &euclidean);
         // The damped step; the damping grows until the system is positive definite.
         let damping_unit = setup.damping_scale(&x.matrices, &euclidean);
         let (w, used_damping) = loop {
-            let factor = if damping > 0.0 {
-                let mut system = hessian.clone();
-                for k in 0..system.len() {
-                    if !setup.fixed[k] {
-                        *system.diag_mut(k) += setup.damping(k) * (damping * damping_unit);
-                    }
-                }
-                system.factor()
-            } else {
-                hessian.factor()
-            };
+            let factor = hessian.factor(setup, damping * damping_unit);
             if let Ok(factor) = factor {
                 let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
                 factor.solve_in_place(&mut w);
@@ -578,9 +788,8 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
         } else {
             1.0
         };
-        let hw = hessian.mul(&w);
         let gw: f64 = g.iter().zip(&w).map(|(g, w)| g.dot(w)).sum();
-        let whw: f64 = w.iter().zip(&hw).map(|(w, hw)| w.dot(hw)).sum();
+        let whw = hessian.quadratic(setup, &w, &g, used_damping * damping_unit);
         let predicted = -(scale * gw + 0.5 * scale * scale * whw);
         let trial = x.retract(setup, &w, scale);
         let actual = x.objective - trial.objective;
@@ -643,28 +852,31 @@ pub(super) fn solve(
     }
     let start = Instant::now();
     let setup = Setup::new(problem);
-    let Some(barycenters) = setup.barycenters() else {
-        return Err(vec![ProblemError::OutOfRange]);
+    let rotations = |control: &mut Control<'_>| {
+        let (mut x, coarse_iterations) = initial_iterate(&setup, control, start)?;
+        let run = newton(&setup, control, start, &mut x);
+        Some((x, coarse_iterations, run))
     };
-    let initial = [setup.slerp_rotations(), setup.projected_spline_rotations()]
-        .into_iter()
-        .map(|r| {
-            let q: Vec<UnitQuaternion<f64>> = r
-                .iter()
-                .map(|m| {
-                    UnitQuaternion::from_rotation_matrix(
-                        &nalgebra::Rotation3::from_matrix_unchecked(*m),
-                    )
-                })
-                .collect();
-            Iterate::new(&setup, q)
+    // The barycenter path does not depend on the rotations: on large grids
+    // it is solved on a second thread meanwhile.
+    let (barycenters, rotations) = if setup.grid.len() >= PARALLEL_NODES {
+        std::thread::scope(|scope| {
+            let flat = scope.spawn(|| setup.barycenters());
+            let rotations = rotations(control);
+            let barycenters = flat
+                .join()
+                .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+            (barycenters, rotations)
         })
-        .filter(|x| x.objective.is_finite())
-        .min_by(|a, b| a.objective.total_cmp(&b.objective));
-    let Some(mut x) = initial else {
+    } else {
+        match setup.barycenters() {
+            Some(b) => (Some(b), rotations(control)),
+            None => (None, None),
+        }
+    };
+    let (Some(barycenters), Some((x, coarse_iterations, run))) = (barycenters, rotations) else {
         return Err(vec![ProblemError::OutOfRange]);
     };
-    let run = newton(&setup, control, start, &mut x);
     let (_, g) = setup.gradient(&x.matrices);
     let max_imbalance = (0..g.len())
         .filter(|&k| !setup.fixed[k])
@@ -700,6 +912,7 @@ pub(super) fn solve(
         converged: run.reason == Reason::Tolerance,
         reason: run.reason,
         iterations: run.iterations,
+        coarse_iterations,
         gradient_norm: setup.gradient_norm(&g),
         max_imbalance,
         constraint_violation,
@@ -714,6 +927,147 @@ pub(super) fn solve(
         key_deviations,
         convergence,
     ))
+}
+
+/// Grids with this many nodes solve the barycenter path on a second thread.
+const PARALLEL_NODES: usize = 50_000;
+
+/// Grids with more steps than this in a key interval start from the motion
+/// solved on a grid [`COARSENING`] times coarser, interpolated: the fine grid
+/// then needs only the last, quadratically convergent Newton steps.
+const SEQUENCE_ABOVE_STEPS: usize = 4000;
+const COARSENING: usize = 10;
+/// A coarse grid's run stops at steps this small (or the caller's tolerance,
+/// if larger): with quadratic convergence its error is then far below the
+/// difference between the coarse and the fine discrete motions.
+const COARSE_TOLERANCE: f64 = 1e-8;
+
+/// The same problem on a grid [`COARSENING`] times coarser, if it is fine
+/// enough to be worth it, or if its Newton matrix would not be formed (so
+/// that the coarsest grid, solved from the slerp or projected-spline guess,
+/// always takes the formed matrix, and the square root with its cut only
+/// ever starts near the optimum).
+fn coarser(problem: &Problem) -> Option<Problem> {
+    let steps = Grid::max_interval_steps(problem);
+    let square_root = problem.energy.e2 != 0.0 && Grid::longest_free_run(problem) > FORMED_RUN;
+    if !(steps > SEQUENCE_ABOVE_STEPS || square_root && steps >= 8 * COARSENING) {
+        return None;
+    }
+    let discretization = match problem.discretization {
+        Discretization::StepsPerInterval(s) => {
+            Discretization::StepsPerInterval(s.div_ceil(COARSENING))
+        }
+        Discretization::MaxStep(h) => Discretization::MaxStep(h * COARSENING as f64),
+    };
+    Some(Problem {
+        discretization,
+        ..problem.clone()
+    })
+}
+
+/// The initial iterate and the Newton iterations spent on coarser grids:
+/// the interpolated coarse solution on a fine grid, else the better of the
+/// slerp and projected-spline guesses.
+fn initial_iterate(
+    setup: &Setup<'_>,
+    control: &mut Control<'_>,
+    start: Instant,
+) -> Option<(Iterate, usize)> {
+    if let Some(problem) = coarser(setup.problem) {
+        let coarse = Setup::new(&problem);
+        if let Some((mut x, mut count)) = initial_iterate(&coarse, control, start) {
+            let mut quiet = Control {
+                tolerance: control.tolerance.max(COARSE_TOLERANCE),
+                max_iterations: control.max_iterations,
+                time_limit: control.time_limit,
+                cancel: control.cancel,
+                progress: None,
+            };
+            count += newton(&coarse, &mut quiet, start, &mut x).iterations;
+            let fine = Iterate::new(setup, interpolate(&coarse, &x.rotations, setup));
+            if fine.objective.is_finite() {
+                return Some((fine, count));
+            }
+        }
+    }
+    [setup.slerp_rotations(), setup.projected_spline_rotations()]
+        .into_iter()
+        .map(|r| {
+            let q: Vec<UnitQuaternion<f64>> = r
+                .iter()
+                .map(|m| {
+                    UnitQuaternion::from_rotation_matrix(
+                        &nalgebra::Rotation3::from_matrix_unchecked(*m),
+                    )
+                })
+                .collect();
+            Iterate::new(setup, q)
+        })
+        .filter(|x| x.objective.is_finite())
+        .min_by(|a, b| a.objective.total_cmp(&b.objective))
+        .map(|x| (x, 0))
+}
+
+/// Rotations on a coarse grid carried to a fine one: cubic Lagrange
+/// interpolation through the four nearest coarse nodes in the tangent space
+/// at the one before (key nodes are shared and kept exact). A piecewise
+/// geodesic would not do: its kinks cost E2 of order one on the fine grid.
+fn interpolate(
+    coarse: &Setup<'_>,
+    q: &[UnitQuaternion<f64>],
+    fine: &Setup<'_>,
+) -> Vec<UnitQuaternion<f64>> {
+    let times = &coarse.grid.times;
+    let n = times.len();
+    let closed = coarse.grid.closed;
+    let (start, end) = coarse.grid.range();
+    let period = end - start;
+    // Coarse node `i` (any integer when closed) and its time.
+    let node = |i: isize| -> (usize, f64) {
+        if closed {
+            let laps = i.div_euclid(n as isize);
+            let k = i.rem_euclid(n as isize) as usize;
+            (k, times[k] + laps as f64 * period)
+        } else {
+            let k = i.clamp(0, n as isize - 1) as usize;
+            (k, times[k])
+        }
+    };
+    fine.grid
+        .times
+        .iter()
+        .enumerate()
+        .map(|(k, &t)| {
+            if fine.fixed[k] {
+                return fine.target[k].rotation;
+            }
+            let a = times.partition_point(|&c| c <= t).saturating_sub(1) as isize;
+            // The stencil a-1..a+2, shifted inside an open grid.
+            let first = if closed {
+                a - 1
+            } else {
+                (a - 1).clamp(0, (n as isize - 4).max(0))
+            };
+            let (base, _) = node(a);
+            let stencil: Vec<(f64, Vector3<f64>)> = (first..first + 4)
+                .map(|i| {
+                    let (j, tj) = node(i);
+                    (tj, (q[base].inverse() * q[j]).scaled_axis())
+                })
+                .collect();
+            let mut v = Vector3::zeros();
+            for (i, (ti, vi)) in stencil.iter().enumerate() {
+                let weight: f64 = stencil
+                    .iter()
+                    .enumerate()
+                    .filter(|(j, _)| *j != i)
+                    .map(|(_, (tj, _))| (t - tj) / (ti - tj))
+                    .product();
+                v += vi * weight;
+            }
+            q[base] * UnitQuaternion::from_scaled_axis(v)
+        })
+        .collect()
 }
 
 fn energies(setup: &Setup<'_>, q: &[Vector3<f64>], r: &[Matrix3<f64>], nodes: &[Pose]) -> Energies {
@@ -900,6 +1254,95 @@ mod tests {
                     assert!(
                         (fd - exact).abs() < 1e-5 * scale,
                         "seed {seed} hessian {i},{j}: {fd} vs {exact}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn square_root_newton_system_is_the_formed_hessian() {
+        let energies = [
+            EnergyWeights { e2: 1.0, e1: 0.0 },
+            EnergyWeights { e2: 1.0, e1: 0.3 },
+        ];
+        for (seed, closed, energy) in [(11, false, 0), (12, true, 0), (13, false, 1), (14, true, 1)]
+        {
+            let mut problem = random_problem(seed, closed, energies[energy]);
+            if seed == 14 {
+                // Cut the loop at an inner key: key 0 is approximated.
+                problem.keys[0].weight = Some(2.0);
+                problem.keys[1].weight = None;
+            }
+            let setup = Setup::new(&problem);
+            let mut rng = Stream(seed + 100);
+            let r = matrices(&perturbed(&setup, &mut rng));
+            let (euclidean, g) = setup.gradient(&r);
+            let mut formed = NewtonMatrix::Formed(setup.hessian(&r, &euclidean));
+            let order = Order::new(&setup.grid, &setup.fixed).expect("an interpolated key");
+            let mut root = setup.square_root_matrix(order, &r, &euclidean);
+            let NewtonMatrix::SquareRoot(system) = &root else {
+                unreachable!()
+            };
+            for _ in 0..3 {
+                let w: Vec<Vector3<f64>> = setup
+                    .fixed
+                    .iter()
+                    .map(|&f| if f { Vector3::zeros() } else { rng.vector(1.0) })
+                    .collect();
+                let a = formed.quadratic(&setup, &w, &g, 0.0);
+                let b = crate::motion::square_root::quadratic(&**system, &order.gather(&w));
+                assert!((a - b).abs() < 1e-10 * a.abs(), "seed {seed}: {a} vs {b}");
+            }
+            // Damped enough to be positive definite at this perturbed point.
+            let damping = 100.0 * setup.damping_scale(&r, &euclidean);
+            let solve = |m: &mut NewtonMatrix<'_>| {
+                let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
+                m.factor(&setup, damping).unwrap().solve_in_place(&mut w);
+                w
+            };
+            let (a, b) = (solve(&mut formed), solve(&mut root));
+            let scale = a.iter().map(|v| v.amax()).fold(0.0, f64::max);
+            for (a, b) in a.iter().zip(&b) {
+                assert!((a - b).amax() < 1e-9 * scale, "seed {seed}: {a} vs {b}");
+            }
+            let (qa, qb) = (
+                formed.quadratic(&setup, &a, &g, damping),
+                root.quadratic(&setup, &b, &g, damping),
+            );
+            assert!(
+                (qa - qb).abs() < 1e-9 * qa.abs(),
+                "seed {seed}: {qa} vs {qb}"
+            );
+        }
+    }
+
+    #[test]
+    fn fine_grids_start_from_the_coarse_solution() {
+        for closed in [false, true] {
+            let mut problem = random_problem(31, closed, EnergyWeights { e2: 1.0, e1: 0.1 });
+            problem.discretization = Discretization::StepsPerInterval(5000);
+            problem.max_nodes = 100_000;
+            let solution = crate::motion::solve(&problem, &mut Control::default()).unwrap();
+            let c = &solution.convergence;
+            assert_eq!(
+                c.reason,
+                Reason::Tolerance,
+                "closed {closed}: {:#?}",
+                c.history
+            );
+            assert!(c.coarse_iterations > 0, "closed {closed}");
+            // The interpolated coarse motion is within Newton's basin: two
+            // or three steps, each about the square of the one before.
+            assert!(c.iterations <= 3, "closed {closed}: {:#?}", c.history);
+            let first = c.history[1].step;
+            assert!(first < 1e-3, "closed {closed}: {first}");
+            let steps: Vec<f64> = c.history[1..].iter().map(|h| h.step).collect();
+            for pair in steps.windows(2) {
+                if pair[1] > 1e-13 {
+                    assert!(
+                        pair[1] < 50.0 * pair[0] * pair[0],
+                        "closed {closed}: {steps:?}"
                     );
                 }
             }
