@@ -609,13 +609,20 @@ components:
                 type: number
         convergence:
           type: object
-          required: [converged, reason, iterations, gradient_norm, max_imbalance, constraint_violation, solve_ms, history]
+          required: [converged, reason, iterations, coarse_iterations, gradient_norm, max_imbalance, constraint_violation, solve_ms, history]
           additionalProperties: false
           properties:
             converged: {type: boolean}
             reason:
               $ref: '#/components/schemas/ConvergenceReason'
-            iterations: {type: integer, minimum: 0}
+            iterations:
+              description: Newton iterations on the job's own grid (those in `history`).
+              type: integer
+              minimum: 0
+            coarse_iterations:
+              description: Newton iterations first spent on coarser grids (grid sequencing, for more than a few thousand steps per key interval), whose interpolated solution started the job's own grid.
+              type: integer
+              minimum: 0
             gradient_norm: {type: number}
             max_imbalance:
               description: The largest moment of the discrete force system at a free node (seed, Theorems 1 and 3).

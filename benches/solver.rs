@@ -97,8 +97,8 @@ fn main() {
         .and_then(|i| args.get(i + 1)?.parse().ok())
         .unwrap_or(1_000_000usize);
     println!(
-        "{:<12} {:>9} {:>11} {:>6} {:>13} {:>11} {:>10}",
-        "problem", "nodes", "time_ms", "iters", "reason", "grad_norm", "peak_MiB"
+        "{:<12} {:>9} {:>11} {:>6} {:>7} {:>13} {:>11} {:>10}",
+        "problem", "nodes", "time_ms", "iters", "coarse", "reason", "grad_norm", "peak_MiB"
     );
     // Ascending sizes, so that the process's peak memory belongs to the last run.
     for target in [1_000usize, 10_000, 100_000, 1_000_000] {
@@ -122,11 +122,12 @@ fn main() {
             let elapsed = start.elapsed();
             let c = &solution.convergence;
             println!(
-                "{:<12} {:>9} {:>11.1} {:>6} {:>13} {:>11.2e} {:>10.0}",
+                "{:<12} {:>9} {:>11.1} {:>6} {:>7} {:>13} {:>11.2e} {:>10.0}",
                 name,
                 solution.nodes.len(),
                 elapsed.as_secs_f64() * 1e3,
                 c.iterations,
+                c.coarse_iterations,
                 format!("{:?}", c.reason),
                 c.gradient_norm,
                 peak_memory_mib()

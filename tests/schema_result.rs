@@ -378,6 +378,7 @@ fn the_result_document_has_exactly_the_issues_members() {
     assert_eq!(
         keys(&document["convergence"]),
         [
+            "coarse_iterations",
             "constraint_violation",
             "converged",
             "gradient_norm",

@@ -29,7 +29,7 @@
 //! coarser (grid sequencing), so that they need only the last two or three
 //! Newton steps.
 
-use std::sync::OnceLock;
+use std::cell::OnceCell;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -155,7 +155,7 @@ pub(super) struct Setup<'p> {
     hat_root: [Matrix3<f64>; 3],
     inertia_root: Matrix3<f64>,
     /// The factored flat matrix, shared by the barycenter and the R^12 guess.
-    flat: OnceLock<Option<FlatFactor>>,
+    flat: OnceCell<Option<FlatFactor>>,
 }
 
 /// The flat matrix, formed or from its square root.
@@ -242,7 +242,7 @@ impl<'p> Setup<'p> {
             hat_root: RotationSystem::hat_root(&second_moment),
             inertia_root: systems::symmetric_root(&inertia),
             grid,
-            flat: OnceLock::new(),
+            flat: OnceCell::new(),
         }
     }
 
@@ -852,31 +852,15 @@ pub(super) fn solve(
     }
     let start = Instant::now();
     let setup = Setup::new(problem);
-    let rotations = |control: &mut Control<'_>| {
-        let (mut x, coarse_iterations) = initial_iterate(&setup, control, start)?;
-        let run = newton(&setup, control, start, &mut x);
-        Some((x, coarse_iterations, run))
-    };
-    // The barycenter path does not depend on the rotations: on large grids
-    // it is solved on a second thread meanwhile.
-    let (barycenters, rotations) = if setup.grid.len() >= PARALLEL_NODES {
-        std::thread::scope(|scope| {
-            let flat = scope.spawn(|| setup.barycenters());
-            let rotations = rotations(control);
-            let barycenters = flat
-                .join()
-                .unwrap_or_else(|panic| std::panic::resume_unwind(panic));
-            (barycenters, rotations)
-        })
-    } else {
-        match setup.barycenters() {
-            Some(b) => (Some(b), rotations(control)),
-            None => (None, None),
-        }
-    };
-    let (Some(barycenters), Some((x, coarse_iterations, run))) = (barycenters, rotations) else {
+    // One job is one thread (the service runs jobs side by side): the
+    // barycenter path first, then the rotations.
+    let Some(barycenters) = setup.barycenters() else {
         return Err(vec![ProblemError::OutOfRange]);
     };
+    let Some((mut x, coarse_iterations)) = initial_iterate(&setup, control, start) else {
+        return Err(vec![ProblemError::OutOfRange]);
+    };
+    let run = newton(&setup, control, start, &mut x);
     let (_, g) = setup.gradient(&x.matrices);
     let max_imbalance = (0..g.len())
         .filter(|&k| !setup.fixed[k])
@@ -929,9 +913,6 @@ pub(super) fn solve(
     ))
 }
 
-/// Grids with this many nodes solve the barycenter path on a second thread.
-const PARALLEL_NODES: usize = 50_000;
-
 /// Grids with more steps than this in a key interval start from the motion
 /// solved on a grid [`COARSENING`] times coarser, interpolated: the fine grid
 /// then needs only the last, quadratically convergent Newton steps.
@@ -976,14 +957,19 @@ fn initial_iterate(
     if let Some(problem) = coarser(setup.problem) {
         let coarse = Setup::new(&problem);
         if let Some((mut x, mut count)) = initial_iterate(&coarse, control, start) {
-            let mut quiet = Control {
+            // The caller hears the coarse iterations too: a large job is
+            // seen to be alive (and can be stopped) from its first second.
+            let mut coarse_control = Control {
                 tolerance: control.tolerance.max(COARSE_TOLERANCE),
                 max_iterations: control.max_iterations,
                 time_limit: control.time_limit,
                 cancel: control.cancel,
-                progress: None,
+                progress: match control.progress.as_mut() {
+                    Some(progress) => Some(&mut **progress),
+                    None => None,
+                },
             };
-            count += newton(&coarse, &mut quiet, start, &mut x).iterations;
+            count += newton(&coarse, &mut coarse_control, start, &mut x).iterations;
             let fine = Iterate::new(setup, interpolate(&coarse, &x.rotations, setup));
             if fine.objective.is_finite() {
                 return Some((fine, count));

@@ -121,7 +121,12 @@ impl From<Reason> for ReasonOut {
 pub struct ConvergenceOut {
     pub converged: bool,
     pub reason: ReasonOut,
+    /// Newton iterations on the job's own grid (those `history` lists).
     pub iterations: usize,
+    /// Newton iterations spent first on coarser grids, whose interpolated
+    /// solution started a fine grid's iteration (0 for grids with at most a
+    /// few thousand steps per key interval).
+    pub coarse_iterations: usize,
     /// Norm of the objective's Riemannian gradient.
     pub gradient_norm: f64,
     /// Seed, Theorems 1 and 3: the largest imbalance of the force system at a
@@ -254,6 +259,7 @@ impl MotionResult {
                 converged: c.converged,
                 reason: c.reason.into(),
                 iterations: c.iterations,
+                coarse_iterations: c.coarse_iterations,
                 gradient_norm: c.gradient_norm,
                 max_imbalance: c.max_imbalance,
                 constraint_violation: c.constraint_violation,
