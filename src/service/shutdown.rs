@@ -57,6 +57,9 @@ pub async fn serve_on(
             "listening"
         );
     }
+    let _upkeep = AbortOnDrop(tokio::spawn(super::metrics::upkeep(
+        state.metrics().clone(),
+    )));
     let (stop_http, http_stopped) = oneshot::channel::<()>();
     let mut server = tokio::spawn(async move {
         axum::serve(listener, router)
@@ -144,5 +147,14 @@ pub async fn signal() {
     tokio::select! {
         () = interrupt => tracing::info!("Ctrl-C received"),
         () = terminate => tracing::info!("SIGTERM received"),
+    }
+}
+
+/// Stops a background task when the server that started it returns.
+struct AbortOnDrop(tokio::task::JoinHandle<()>);
+
+impl Drop for AbortOnDrop {
+    fn drop(&mut self) {
+        self.0.abort();
     }
 }
