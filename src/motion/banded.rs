@@ -302,18 +302,12 @@ impl Factor {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use faer::Side;
-    use faer::linalg::solvers::Solve;
+    use crate::motion::testing::{Stream, dense_cholesky_solve};
 
     /// A random SPD block-banded matrix: diagonally dominant by construction.
     fn random_spd(n: usize, bandwidth: usize, periodic: bool, seed: u64) -> BlockBanded {
-        let mut state = seed;
-        let mut next = || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        };
+        let mut stream = Stream(seed);
+        let mut next = || stream.next();
         let mut a = BlockBanded::zeros(n, bandwidth, periodic);
         for k in 0..n {
             for d in 1..=bandwidth {
@@ -325,15 +319,6 @@ mod tests {
             *a.diag_mut(k) = s * s.transpose() + Matrix3::identity() * 20.0;
         }
         a
-    }
-
-    fn faer_solve(a: &BlockBanded, rhs: &[Vector3<f64>]) -> Vec<f64> {
-        let dense = a.to_dense();
-        let m = faer::Mat::from_fn(dense.nrows(), dense.ncols(), |i, j| dense[(i, j)]);
-        let mut x = faer::Mat::from_fn(dense.nrows(), 1, |i, _| rhs[i / 3][i % 3]);
-        let llt = m.llt(Side::Lower).expect("reference matrix is SPD");
-        llt.solve_in_place(x.as_mut());
-        (0..dense.nrows()).map(|i| x[(i, 0)]).collect()
     }
 
     #[test]
@@ -354,7 +339,7 @@ mod tests {
                 .collect();
             let mut x = rhs.clone();
             a.factor().unwrap().solve_in_place(&mut x);
-            let reference = faer_solve(&a, &rhs);
+            let reference = dense_cholesky_solve(&a.to_dense(), &rhs);
             for (k, v) in x.iter().enumerate() {
                 for i in 0..3 {
                     let err = (v[i] - reference[3 * k + i]).abs();

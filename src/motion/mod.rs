@@ -25,6 +25,8 @@ mod problem;
 mod sample;
 mod square_root;
 mod systems;
+#[cfg(test)]
+mod testing;
 
 pub use banded::{BlockBanded, Factor, FactorError};
 pub use body::{Body, BodyError};

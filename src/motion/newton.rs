@@ -1093,24 +1093,8 @@ pub fn projected_spline_rotations(problem: &Problem) -> Vec<Matrix3<f64>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::motion::testing::Stream;
     use crate::motion::{Closure, Discretization, EnergyWeights, Key};
-
-    /// A deterministic pseudo-random stream in [-1, 1).
-    struct Stream(u64);
-
-    impl Stream {
-        fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        }
-
-        fn vector(&mut self, scale: f64) -> Vector3<f64> {
-            Vector3::new(self.next(), self.next(), self.next()) * scale
-        }
-    }
 
     fn random_problem(seed: u64, closed: bool, energy: EnergyWeights) -> Problem {
         let mut rng = Stream(seed);

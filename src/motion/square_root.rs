@@ -425,21 +425,8 @@ pub fn quadratic<S: SquareRoot + ?Sized>(system: &S, w: &[Vector3<f64>]) -> f64 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use faer::Side;
-    use faer::linalg::solvers::Solve;
+    use crate::motion::testing::{Stream, dense_cholesky_solve};
     use nalgebra::DMatrix;
-
-    struct Stream(u64);
-
-    impl Stream {
-        fn next(&mut self) -> f64 {
-            self.0 = self
-                .0
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        }
-    }
 
     /// A random system stored explicitly.
     struct Random {
@@ -567,14 +554,6 @@ mod tests {
         }
     }
 
-    fn faer_solve(dense: &DMatrix<f64>, rhs: &[Vector3<f64>]) -> Vec<f64> {
-        let m = faer::Mat::from_fn(dense.nrows(), dense.ncols(), |i, j| dense[(i, j)]);
-        let mut x = faer::Mat::from_fn(dense.nrows(), 1, |i, _| rhs[i / 3][i % 3]);
-        let llt = m.llt(Side::Lower).expect("reference matrix is SPD");
-        llt.solve_in_place(x.as_mut());
-        (0..dense.nrows()).map(|i| x[(i, 0)]).collect()
-    }
-
     #[test]
     fn square_root_solve_agrees_with_faer_dense_cholesky() {
         for (n, rows, wrap) in [
@@ -594,7 +573,7 @@ mod tests {
                 .collect();
             let mut x = rhs.clone();
             factor(&system).unwrap().solve_in_place(&mut x);
-            let reference = faer_solve(&dense, &rhs);
+            let reference = dense_cholesky_solve(&dense, &rhs);
             let scale = reference.iter().fold(1.0f64, |a, b| a.max(b.abs()));
             for (k, v) in x.iter().enumerate() {
                 for i in 0..3 {

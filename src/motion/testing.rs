@@ -1,0 +1,32 @@
+//! What the module's unit tests share: a deterministic random stream and
+//! the general dense solve that the banded factorizations are checked against.
+
+use faer::Side;
+use faer::linalg::solvers::Solve;
+use nalgebra::{DMatrix, Vector3};
+
+/// A deterministic pseudo-random stream in [-1, 1) (a 64-bit LCG's high bits).
+pub struct Stream(pub u64);
+
+impl Stream {
+    pub fn next(&mut self) -> f64 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((self.0 >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+    }
+
+    pub fn vector(&mut self, scale: f64) -> Vector3<f64> {
+        Vector3::new(self.next(), self.next(), self.next()) * scale
+    }
+}
+
+/// `dense x = rhs` by faer's dense Cholesky, `rhs` as 3-vectors per node.
+pub fn dense_cholesky_solve(dense: &DMatrix<f64>, rhs: &[Vector3<f64>]) -> Vec<f64> {
+    let m = faer::Mat::from_fn(dense.nrows(), dense.ncols(), |i, j| dense[(i, j)]);
+    let mut x = faer::Mat::from_fn(dense.nrows(), 1, |i, _| rhs[i / 3][i % 3]);
+    let llt = m.llt(Side::Lower).expect("reference matrix is SPD");
+    llt.solve_in_place(x.as_mut());
+    (0..dense.nrows()).map(|i| x[(i, 0)]).collect()
+}
