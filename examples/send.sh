@@ -21,7 +21,7 @@ for job in *.json; do
 import json, sys
 name, result = sys.argv[1], json.load(sys.stdin)
 e, c = result["energy"], result["convergence"]
-print(f"{name:<20} {e[\"objective\"]:14.8g} {e[\"e2\"]:14.8g} {e[\"e1\"]:14.8g} "
-      f"{e[\"fit\"]:12.4g} {c[\"iterations\"]:6d} {c[\"reason\"]}")
+print("%-20s %14.8g %14.8g %14.8g %12.4g %6d %s" % (
+    name, e["objective"], e["e2"], e["e1"], e["fit"], c["iterations"], c["reason"]))
 ' "$job" <<<"$answer"
 done
