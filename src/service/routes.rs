@@ -56,9 +56,11 @@ pub fn app(state: AppState) -> Router {
                     TraceLayer::new_for_http()
                         .make_span_with(request_span)
                         .on_response(DefaultOnResponse::new().level(Level::INFO))
-                        // A 503 under overload is the design working, not an
-                        // error; real bugs are logged as errors where they occur.
-                        .on_failure(DefaultOnFailure::new().level(Level::WARN)),
+                        // The response line above already has every status;
+                        // a 503 under overload is the design working, and real
+                        // bugs are logged as errors where they occur. A second
+                        // line per refusal cost a tenth of the refusal rate.
+                        .on_failure(DefaultOnFailure::new().level(Level::DEBUG)),
                 )
                 .layer(PropagateRequestIdLayer::x_request_id())
                 .layer(CatchPanicLayer::custom(panic_response)),
