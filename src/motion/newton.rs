@@ -14,8 +14,10 @@
 //!   `I = tr(J) 1 - J` is the inertia tensor and the `M_k` term is the curvature
 //!   term from the retraction's second order (`exp([w]x) = 1 + [w]x + [w]x^2 / 2 + ...`).
 //!
-//! Newton steps solve `(H + nu D) w = -g`, `D = diag(2 (L_kk + rho_k) I)`, with
-//! the damping `nu` adapted Levenberg-Marquardt style by the ratio of actual to
+//! Newton steps solve `(H + nu D) w = -g`, `D = diag(c_k I)` with `c_k` the
+//! node's dual length (the motion's kinetic metric, so that damping shifts
+//! every mode alike) and `nu` in units of the curvature term, with the
+//! damping `nu` adapted Levenberg-Marquardt style by the ratio of actual to
 //! predicted decrease: far from the optimum this is a trust-region method that
 //! always decreases the objective, near it `nu = 0` and the steps are pure
 //! Newton steps, which converge quadratically.
