@@ -82,7 +82,10 @@ impl SolverPool {
             let shared = Arc::clone(&pool.shared);
             let thread = std::thread::Builder::new()
                 .name(format!("solver-{index}"))
-                .spawn(move || shared.work_loop())?;
+                .spawn(move || {
+                    yield_to_http();
+                    shared.work_loop()
+                })?;
             lock(&pool.shared.threads).push(thread);
         }
         metrics::pool_sized(workers, queue_capacity);
@@ -179,6 +182,31 @@ impl SolverPool {
 
     pub fn queue_capacity(&self) -> usize {
         self.shared.queue_capacity
+    }
+}
+
+/// The niceness of the solver threads, the lowest priority: answers (a
+/// refusal under overload above all) never wait for a solver's time slice,
+/// and the solvers still have every cycle the HTTP runtime leaves. With wrk
+/// at concurrency 256 on 2 cores and one busy solver (30-s runs), refusals
+/// went from 22k/s with p99 about 100 ms to 28.7k/s with p99 22 ms (at
+/// niceness 10: 27k/s, p99 60-190 ms); small jobs from 2 450/s to 2 650/s.
+const SOLVER_NICENESS: libc::c_int = 19;
+
+/// Lowers the calling thread's priority to [`SOLVER_NICENESS`] (on Linux,
+/// `setpriority` with `who = 0` applies to the calling thread alone).
+/// Raising one's niceness needs no privilege; a failure only costs latency.
+fn yield_to_http() {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: setpriority takes plain integers and touches no memory of ours.
+        let status = unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, SOLVER_NICENESS) };
+        if status != 0 {
+            tracing::warn!(
+                error = %std::io::Error::last_os_error(),
+                "could not lower the solver thread's priority"
+            );
+        }
     }
 }
 
@@ -332,6 +360,31 @@ mod tests {
         let mut names: Vec<_> = named.try_iter().flatten().collect();
         names.sort();
         assert_eq!(names, ["solver-0", "solver-1"]);
+        pool.shut_down().await;
+    }
+
+    #[cfg(target_os = "linux")]
+    #[tokio::test]
+    async fn solver_threads_run_below_the_http_threads_priority() {
+        let pool = SolverPool::start(1, 0).unwrap();
+        let (sender, received) = mpsc::channel();
+        pool.try_submit(
+            flag(),
+            Box::new(move |_: &AtomicBool| {
+                // SAFETY: getpriority takes plain integers.
+                let _ = sender.send(unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) });
+            }),
+        )
+        .unwrap();
+        pool.wait_idle().await;
+        // SAFETY: as above; this is the test's own thread.
+        let own = unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) };
+        let solver = received.try_recv().unwrap();
+        // (A process already nicer than that keeps its niceness.)
+        assert!(
+            solver >= SOLVER_NICENESS.max(own),
+            "solver niceness {solver}, this thread's {own}"
+        );
         pool.shut_down().await;
     }
 
