@@ -83,6 +83,13 @@ impl Frame<'_> {
     fn is_cut(&self, m: usize) -> bool {
         self.order.cut == Some(m)
     }
+
+    /// The node whose second-difference rows sit at position `p`; `None` at
+    /// the cut, whose wrapping rows the Woodbury correction carries instead.
+    fn row_node(&self, p: usize) -> Option<usize> {
+        let m = self.order.node(p);
+        (!self.is_cut(m)).then_some(m)
+    }
 }
 
 /// The Newton system of the rotations at `r`: `H = Y^T Y + S`, Y the
@@ -188,11 +195,7 @@ impl SquareRoot for RotationSystem<'_> {
     }
 
     fn row_block(&self, p: usize, out: &mut RowBlock) -> usize {
-        let m = self.frame.order.node(p);
-        if self.frame.is_cut(m) {
-            return 0;
-        }
-        self.node_rows(m, out)
+        self.frame.row_node(p).map_or(0, |m| self.node_rows(m, out))
     }
 
     fn diagonal_rows(&self, p: usize, out: &mut [[f64; 3]; 3]) -> usize {
@@ -293,11 +296,7 @@ impl SquareRoot for FlatSystem<'_> {
     }
 
     fn row_block(&self, p: usize, out: &mut RowBlock) -> usize {
-        let m = self.frame.order.node(p);
-        if self.frame.is_cut(m) {
-            return 0;
-        }
-        self.node_rows(m, out)
+        self.frame.row_node(p).map_or(0, |m| self.node_rows(m, out))
     }
 
     fn diagonal_rows(&self, p: usize, out: &mut [[f64; 3]; 3]) -> usize {

@@ -375,11 +375,6 @@ impl Representation {
             Representation::Svg => plot::MEDIA_TYPE,
         }
     }
-
-    /// Whether the document is JSON (and so can be embedded in another).
-    pub fn is_json(self) -> bool {
-        self != Representation::Svg
-    }
 }
 
 impl From<OutputFormat> for Representation {
