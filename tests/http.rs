@@ -14,7 +14,6 @@ use std::time::{Duration, Instant};
 use motion_design::service::{self, Config, ServeError};
 use reqwest::StatusCode;
 use serde_json::{Value, json};
-use tokio::net::TcpListener;
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
 
@@ -49,9 +48,7 @@ async fn spawn_app_with(config: Config) -> TestApp {
             service::init_tracing(service::LogFormat::Human);
         }
     });
-    let listener = TcpListener::bind("127.0.0.1:0")
-        .await
-        .expect("bind loopback");
+    let listener = service::listen("127.0.0.1:0".parse().unwrap()).expect("bind loopback");
     let address = listener.local_addr().expect("local address");
     let (shutdown, signal) = oneshot::channel::<()>();
     let server = tokio::spawn(service::serve_on(listener, config, async {
@@ -877,6 +874,23 @@ async fn a_wrong_method_is_405_with_allow() {
     assert_eq!(answer.status, StatusCode::METHOD_NOT_ALLOWED);
     assert_eq!(answer.header("allow"), Some("POST"));
     assert_eq!(answer.content_type(), "application/problem+json");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn invented_methods_are_405_and_share_one_metrics_series() {
+    let app = spawn_app().await;
+    for method in ["BREW", "BREW2", "XYZZY"] {
+        let answer = app.send(method, "/healthz", "", None).await;
+        assert_eq!(answer.status, StatusCode::METHOD_NOT_ALLOWED, "{method}");
+    }
+    let metrics = app.get("/metrics", "/metrics").await.text;
+    let other =
+        "motion_design_http_requests_total{method=\"other\",route=\"/healthz\",status=\"405\"}";
+    assert!(metrics.contains(other), "{other} missing from\n{metrics}");
+    assert!(
+        !metrics.contains("BREW") && !metrics.contains("XYZZY"),
+        "{metrics}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -17,9 +17,10 @@ use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 use axum::extract::{MatchedPath, Request};
+use axum::http::Method;
 use axum::middleware::Next;
 use axum::response::Response;
-use metrics::{counter, gauge, histogram};
+use metrics::{Label, SharedString, counter, gauge, histogram};
 use metrics_exporter_prometheus::{Matcher, PrometheusBuilder, PrometheusHandle};
 
 pub const JOBS_SUBMITTED: &str = "motion_design_jobs_submitted_total";
@@ -149,20 +150,57 @@ pub(crate) fn job_finished(mode: &'static str, outcome: &'static str, solve_time
 /// the raw path, which would make one series per job id).
 pub(crate) async fn track_http(request: Request, next: Next) -> Response {
     let started = Instant::now();
-    let method = request.method().as_str().to_owned();
-    let route = request
+    let method = method_label(request.method());
+    let route: SharedString = request
         .extensions()
         .get::<MatchedPath>()
-        .map_or_else(|| "unmatched".to_owned(), |path| path.as_str().to_owned());
+        .map_or(SharedString::const_str("unmatched"), |path| {
+            SharedString::from_owned(path.as_str().to_owned())
+        });
     let response = next.run(request).await;
-    let status = response.status().as_u16().to_string();
-    histogram!(
-        HTTP_DURATION,
-        "method" => method.clone(),
-        "route" => route.clone(),
-        "status" => status.clone()
-    )
-    .record(started.elapsed().as_secs_f64());
-    counter!(HTTP_REQUESTS, "method" => method, "route" => route, "status" => status).increment(1);
+    let status = SharedString::from_owned(response.status().as_str().to_owned());
+    let labels = [
+        Label::from_static_parts("method", method),
+        Label::new("route", route),
+        Label::new("status", status),
+    ];
+    histogram!(HTTP_DURATION, labels.iter()).record(started.elapsed().as_secs_f64());
+    counter!(HTTP_REQUESTS, labels.iter()).increment(1);
     response
+}
+
+/// The `method` label: the methods of RFC 9110 and PATCH by name, any other
+/// as `other`. HTTP lets a client invent methods; each would otherwise be a
+/// new series the recorder keeps for as long as the process lives.
+fn method_label(method: &Method) -> &'static str {
+    const KNOWN: [(Method, &str); 9] = [
+        (Method::GET, "GET"),
+        (Method::POST, "POST"),
+        (Method::PUT, "PUT"),
+        (Method::DELETE, "DELETE"),
+        (Method::HEAD, "HEAD"),
+        (Method::OPTIONS, "OPTIONS"),
+        (Method::PATCH, "PATCH"),
+        (Method::TRACE, "TRACE"),
+        (Method::CONNECT, "CONNECT"),
+    ];
+    KNOWN
+        .iter()
+        .find(|(known, _)| known == method)
+        .map_or("other", |(_, name)| name)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn invented_methods_share_one_label() {
+        assert_eq!(method_label(&Method::POST), "POST");
+        assert_eq!(method_label(&Method::PATCH), "PATCH");
+        for invented in ["FOO", "BAR1", "post"] {
+            let method = Method::from_bytes(invented.as_bytes()).unwrap();
+            assert_eq!(method_label(&method), "other", "{invented}");
+        }
+    }
 }

@@ -43,7 +43,7 @@ pub use config::{Config, HealthcheckArgs, LogFormat};
 pub use error::ApiError;
 pub use healthcheck::healthcheck;
 pub use routes::{OPENAPI_YAML, app};
-pub use shutdown::{ServeError, serve, serve_on};
+pub use shutdown::{ServeError, listen, serve, serve_on};
 pub use state::AppState;
 pub use telemetry::init_tracing;
 

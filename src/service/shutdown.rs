@@ -3,9 +3,10 @@
 //! left (never drop it), and only then stop the HTTP server.
 
 use std::future::Future;
+use std::net::SocketAddr;
 use std::time::Duration;
 
-use tokio::net::TcpListener;
+use tokio::net::{TcpListener, TcpSocket};
 use tokio::sync::oneshot;
 use tokio::time::timeout;
 
@@ -32,12 +33,30 @@ pub enum ServeError {
     Task(#[from] tokio::task::JoinError),
 }
 
+/// Connections the kernel completes before the server accepts them. The
+/// standard library's 128 is too few for a burst: the kernel drops the SYN
+/// of every connection beyond it, and that client waits a second for its
+/// retransmission (seen as 1-s outliers when 256 clients connect at once).
+/// Linux lowers it to `net.core.somaxconn` (4096 by default).
+pub const ACCEPT_BACKLOG: u32 = 1024;
+
+/// A listener on `address` with [`ACCEPT_BACKLOG`]; `SO_REUSEADDR` as the
+/// standard library sets it, so that a restarted server can bind at once.
+pub fn listen(address: SocketAddr) -> std::io::Result<TcpListener> {
+    let socket = if address.is_ipv4() {
+        TcpSocket::new_v4()?
+    } else {
+        TcpSocket::new_v6()?
+    };
+    socket.set_reuseaddr(true)?;
+    socket.bind(address)?;
+    socket.listen(ACCEPT_BACKLOG)
+}
+
 /// Serves on `config.listen` until SIGTERM or Ctrl-C, then drains.
 pub async fn serve(config: Config) -> Result<(), ServeError> {
     let address = config.listen;
-    let listener = TcpListener::bind(address)
-        .await
-        .map_err(|source| ServeError::Bind { address, source })?;
+    let listener = listen(address).map_err(|source| ServeError::Bind { address, source })?;
     serve_on(listener, config, signal()).await
 }
 
@@ -156,5 +175,28 @@ struct AbortOnDrop(tokio::task::JoinHandle<()>);
 impl Drop for AbortOnDrop {
     fn drop(&mut self) {
         self.0.abort();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::net::TcpStream;
+
+    use super::*;
+
+    /// A burst of connections beyond the standard library's backlog of 128
+    /// completes while the server accepts none of them.
+    #[tokio::test]
+    async fn a_burst_of_connections_fits_the_accept_queue() {
+        let listener = listen("127.0.0.1:0".parse().unwrap()).unwrap();
+        let address = listener.local_addr().unwrap();
+        let burst = tokio::task::spawn_blocking(move || {
+            (0..300)
+                .map(|_| TcpStream::connect_timeout(&address, Duration::from_millis(300)))
+                .collect::<Result<Vec<_>, _>>()
+        });
+        let connections = burst.await.unwrap().expect("every connection completes");
+        assert_eq!(connections.len(), 300);
+        drop(listener);
     }
 }
