@@ -53,6 +53,8 @@ paths:
           $ref: '#/components/responses/Malformed'
         '406':
           $ref: '#/components/responses/NotAcceptable'
+        '408':
+          $ref: '#/components/responses/BodyTimedOut'
         '413':
           $ref: '#/components/responses/TooLarge'
         '415':
@@ -86,6 +88,8 @@ paths:
                 $ref: '#/components/schemas/Job'
         '400':
           $ref: '#/components/responses/Malformed'
+        '408':
+          $ref: '#/components/responses/BodyTimedOut'
         '413':
           $ref: '#/components/responses/TooLarge'
         '415':
@@ -326,6 +330,14 @@ components:
             $ref: '#/components/schemas/Problem'
     Malformed:
       description: The body is not JSON, or not a job document (wrong shape, unknown field).
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
+    BodyTimedOut:
+      description: >-
+        The body did not arrive within the server's body read timeout
+        (default 60 s from the request's head on); the connection is closed.
       content:
         application/problem+json:
           schema:

@@ -893,6 +893,90 @@ async fn invented_methods_are_405_and_share_one_metrics_series() {
     );
 }
 
+/// Sends `head` and the start of a body on a raw connection, then waits;
+/// returns what the server wrote until it closed the connection, and when.
+async fn send_and_stall(app: &TestApp, head: &str, limit: Duration) -> (String, Duration) {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let address = app.base.trim_start_matches("http://");
+    let mut stream = tokio::net::TcpStream::connect(address)
+        .await
+        .expect("connect");
+    let started = Instant::now();
+    stream.write_all(head.as_bytes()).await.expect("write");
+    let mut written = Vec::new();
+    tokio::time::timeout(limit, stream.read_to_end(&mut written))
+        .await
+        .expect("the server closes the connection")
+        .expect("read");
+    (
+        String::from_utf8_lossy(&written).into_owned(),
+        started.elapsed(),
+    )
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_client_too_slow_with_its_head_is_disconnected() {
+    let app = spawn_app_with(Config {
+        header_read_timeout: Duration::from_millis(300),
+        ..test_config()
+    })
+    .await;
+    let (written, elapsed) = send_and_stall(
+        &app,
+        "POST /v1/motions HTTP/1.1\r\nHost: test\r\nContent-Type: appl",
+        Duration::from_secs(5),
+    )
+    .await;
+    assert!(elapsed >= Duration::from_millis(300), "{elapsed:?}");
+    // hyper may say 408 before it closes; it must never answer otherwise.
+    assert!(
+        written.is_empty() || written.starts_with("HTTP/1.1 408"),
+        "{written}"
+    );
+    // The server still serves everybody else.
+    assert_eq!(app.get("/healthz", "/healthz").await.status, StatusCode::OK);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_body_too_slow_is_408_and_the_connection_closes() {
+    let app = spawn_app_with(Config {
+        body_read_timeout: Duration::from_millis(300),
+        ..test_config()
+    })
+    .await;
+    for (path, template) in [("/v1/motions", "/v1/motions"), ("/v1/jobs", "/v1/jobs")] {
+        let head = format!(
+            "POST {path} HTTP/1.1\r\nHost: test\r\nContent-Type: application/json\r\n\
+             Content-Length: 1000\r\n\r\n{{\"body\": "
+        );
+        let (written, elapsed) = send_and_stall(&app, &head, Duration::from_secs(5)).await;
+        assert!(elapsed >= Duration::from_millis(300), "{elapsed:?}");
+        let (head, body) = written.split_once("\r\n\r\n").expect("a response");
+        let mut lines = head.lines();
+        let status = lines.next().unwrap_or_default();
+        assert!(status.starts_with("HTTP/1.1 408"), "{written}");
+        let mut headers = reqwest::header::HeaderMap::new();
+        for line in lines {
+            let (name, value) = line.split_once(':').expect("a header line");
+            headers.append(
+                reqwest::header::HeaderName::from_bytes(name.trim().as_bytes()).unwrap(),
+                value.trim().parse().unwrap(),
+            );
+        }
+        let answer = Answer {
+            status: StatusCode::REQUEST_TIMEOUT,
+            headers,
+            text: body.to_owned(),
+        };
+        spec().check("POST", template, &answer);
+        assert_eq!(answer.header("connection"), Some("close"));
+        assert_eq!(
+            answer.problem_type(),
+            "urn:motion-design:problem:body-timed-out"
+        );
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_body_over_the_limit_is_413() {
     let app = spawn_app_with(Config {

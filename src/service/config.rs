@@ -13,6 +13,8 @@
 //! | `--job-retention` | `MOTION_DESIGN_JOB_RETENTION` | `15m` |
 //! | `--max-finished-jobs` | `MOTION_DESIGN_MAX_FINISHED_JOBS` | 1000 |
 //! | `--max-retained-bytes` | `MOTION_DESIGN_MAX_RETAINED_BYTES` | 268435456 (256 MiB) |
+//! | `--header-read-timeout` | `MOTION_DESIGN_HEADER_READ_TIMEOUT` | `30s` |
+//! | `--body-read-timeout` | `MOTION_DESIGN_BODY_READ_TIMEOUT` | `60s` |
 //! | `--drain-timeout` | `MOTION_DESIGN_DRAIN_TIMEOUT` | `30s` |
 //! | `--retry-after-secs` | `MOTION_DESIGN_RETRY_AFTER_SECS` | 1 |
 //! | `--log-format` | `MOTION_DESIGN_LOG_FORMAT` | `human` (or `json`) |
@@ -82,6 +84,14 @@ pub struct Config {
     #[arg(long, env = "MOTION_DESIGN_MAX_RETAINED_BYTES", default_value_t = Config::DEFAULT_MAX_RETAINED_BYTES)]
     pub max_retained_bytes: usize,
 
+    /// How long a client may take to send a request's head; then the connection is closed.
+    #[arg(long, env = "MOTION_DESIGN_HEADER_READ_TIMEOUT", default_value = "30s", value_parser = humantime::parse_duration)]
+    pub header_read_timeout: Duration,
+
+    /// How long a client may take to send a request's body, from its head on (408 after).
+    #[arg(long, env = "MOTION_DESIGN_BODY_READ_TIMEOUT", default_value = "60s", value_parser = humantime::parse_duration)]
+    pub body_read_timeout: Duration,
+
     /// On shutdown, how long queued and running jobs may take before they are cancelled.
     #[arg(long, env = "MOTION_DESIGN_DRAIN_TIMEOUT", default_value = "30s", value_parser = humantime::parse_duration)]
     pub drain_timeout: Duration,
@@ -107,6 +117,8 @@ impl Config {
     pub const DEFAULT_JOB_RETENTION: Duration = Duration::from_secs(15 * 60);
     pub const DEFAULT_MAX_FINISHED_JOBS: usize = 1000;
     pub const DEFAULT_MAX_RETAINED_BYTES: usize = 256 * 1024 * 1024;
+    pub const DEFAULT_HEADER_READ_TIMEOUT: Duration = Duration::from_secs(30);
+    pub const DEFAULT_BODY_READ_TIMEOUT: Duration = Duration::from_secs(60);
     pub const DEFAULT_DRAIN_TIMEOUT: Duration = Duration::from_secs(30);
     pub const DEFAULT_RETRY_AFTER_SECS: u64 = 1;
 
@@ -139,6 +151,8 @@ impl Default for Config {
             job_retention: Config::DEFAULT_JOB_RETENTION,
             max_finished_jobs: Config::DEFAULT_MAX_FINISHED_JOBS,
             max_retained_bytes: Config::DEFAULT_MAX_RETAINED_BYTES,
+            header_read_timeout: Config::DEFAULT_HEADER_READ_TIMEOUT,
+            body_read_timeout: Config::DEFAULT_BODY_READ_TIMEOUT,
             drain_timeout: Config::DEFAULT_DRAIN_TIMEOUT,
             retry_after_secs: Config::DEFAULT_RETRY_AFTER_SECS,
             log_format: LogFormat::Human,

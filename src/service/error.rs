@@ -25,6 +25,10 @@ pub enum ApiError {
     #[error("the request body could not be read: {0}")]
     UnreadableBody(String),
 
+    /// 408: the body did not arrive within `--body-read-timeout`.
+    #[error("the request body did not arrive within {limit:?}")]
+    BodyTimedOut { limit: std::time::Duration },
+
     /// 413: the body is longer than `--max-body-bytes`.
     #[error("the request body is larger than the limit of {limit} bytes")]
     BodyTooLarge { limit: usize },
@@ -81,6 +85,7 @@ impl ApiError {
                 StatusCode::from_u16(problem.status).unwrap_or(StatusCode::UNPROCESSABLE_ENTITY)
             }
             ApiError::UnreadableBody(_) => StatusCode::BAD_REQUEST,
+            ApiError::BodyTimedOut { .. } => StatusCode::REQUEST_TIMEOUT,
             ApiError::BodyTooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::UnsupportedMediaType { .. } => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::NotAcceptable { .. } => StatusCode::NOT_ACCEPTABLE,
@@ -111,6 +116,9 @@ impl ApiError {
                 "Unreadable request body",
                 self.to_string(),
             ),
+            ApiError::BodyTimedOut { .. } => {
+                own("body-timed-out", "Request body timed out", self.to_string())
+            }
             ApiError::BodyTooLarge { .. } => {
                 own("body-too-large", "Request body too large", self.to_string())
             }
@@ -218,6 +226,13 @@ impl IntoResponse for ApiError {
             response
                 .headers_mut()
                 .insert(header::RETRY_AFTER, HeaderValue::from(secs));
+        }
+        if matches!(self, ApiError::BodyTimedOut { .. }) {
+            // The rest of the body may still come; this connection is done
+            // (RFC 9110, 15.5.9).
+            response
+                .headers_mut()
+                .insert(header::CONNECTION, HeaderValue::from_static("close"));
         }
         response
     }

@@ -7,6 +7,7 @@ use axum::http::{HeaderMap, StatusCode, header};
 
 use headers_accept::Accept;
 use mediatype::MediaType;
+use tower_http::timeout::TimeoutError;
 
 use super::error::ApiError;
 use super::state::AppState;
@@ -51,6 +52,10 @@ impl FromRequest<AppState> for JobDocument {
                     ApiError::BodyTooLarge {
                         limit: state.config().max_body_bytes,
                     }
+                } else if caused_by_timeout(&rejection) {
+                    ApiError::BodyTimedOut {
+                        limit: state.config().body_read_timeout,
+                    }
                 } else {
                     ApiError::UnreadableBody(rejection.body_text())
                 }
@@ -69,6 +74,18 @@ impl FromRequest<AppState> for JobDocument {
         };
         Ok(JobDocument(job?))
     }
+}
+
+/// Whether the body failed because the body deadline of the router passed.
+fn caused_by_timeout(rejection: &(dyn std::error::Error + 'static)) -> bool {
+    let mut cause = Some(rejection);
+    while let Some(error) = cause {
+        if error.is::<TimeoutError>() {
+            return true;
+        }
+        cause = error.source();
+    }
+    false
 }
 
 /// `Ok` for `application/json` or any `application/*+json`, parameters

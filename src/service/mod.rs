@@ -21,10 +21,12 @@
 //! - [`runner`]: one job on a solver thread (time cap, serialization, log line).
 //! - [`jobs`]: the asynchronous jobs and their retention.
 //! - [`metrics`]: the Prometheus names and the HTTP middleware.
+//! - [`connections`]: the listener and the HTTP/1.1 connections, with their read timeouts.
 //! - [`shutdown`]: serving, signals and the drain.
 //! - [`telemetry`], [`healthcheck`]: logging and the container probe.
 
 pub mod config;
+pub mod connections;
 pub mod error;
 pub mod extract;
 pub mod healthcheck;
@@ -40,10 +42,11 @@ pub mod telemetry;
 use std::process::ExitCode;
 
 pub use config::{Config, HealthcheckArgs, LogFormat};
+pub use connections::{ACCEPT_BACKLOG, listen};
 pub use error::ApiError;
 pub use healthcheck::healthcheck;
 pub use routes::{OPENAPI_YAML, app};
-pub use shutdown::{ServeError, listen, serve, serve_on};
+pub use shutdown::{ServeError, serve, serve_on};
 pub use state::AppState;
 pub use telemetry::init_tracing;
 

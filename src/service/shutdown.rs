@@ -3,14 +3,14 @@
 //! left (never drop it), and only then stop the HTTP server.
 
 use std::future::Future;
-use std::net::SocketAddr;
 use std::time::Duration;
 
-use tokio::net::{TcpListener, TcpSocket};
+use tokio::net::TcpListener;
 use tokio::sync::oneshot;
 use tokio::time::timeout;
 
 use super::config::Config;
+use super::connections::{listen, serve_connections};
 use super::routes::{RESPONSE_GRACE, app};
 use super::state::AppState;
 
@@ -27,30 +27,8 @@ pub enum ServeError {
     },
     #[error("cannot start the solver threads: {0}")]
     Workers(std::io::Error),
-    #[error("the HTTP server failed: {0}")]
-    Http(std::io::Error),
     #[error("the HTTP server task failed: {0}")]
     Task(#[from] tokio::task::JoinError),
-}
-
-/// Connections the kernel completes before the server accepts them. The
-/// standard library's 128 is too few for a burst: the kernel drops the SYN
-/// of every connection beyond it, and that client waits a second for its
-/// retransmission (seen as 1-s outliers when 256 clients connect at once).
-/// Linux lowers it to `net.core.somaxconn` (4096 by default).
-pub const ACCEPT_BACKLOG: u32 = 1024;
-
-/// A listener on `address` with [`ACCEPT_BACKLOG`]; `SO_REUSEADDR` as the
-/// standard library sets it, so that a restarted server can bind at once.
-pub fn listen(address: SocketAddr) -> std::io::Result<TcpListener> {
-    let socket = if address.is_ipv4() {
-        TcpSocket::new_v4()?
-    } else {
-        TcpSocket::new_v6()?
-    };
-    socket.set_reuseaddr(true)?;
-    socket.bind(address)?;
-    socket.listen(ACCEPT_BACKLOG)
 }
 
 /// Serves on `config.listen` until SIGTERM or Ctrl-C, then drains.
@@ -80,20 +58,24 @@ pub async fn serve_on(
         state.metrics().clone(),
     )));
     let (stop_http, http_stopped) = oneshot::channel::<()>();
-    let mut server = tokio::spawn(async move {
-        axum::serve(listener, router)
-            .with_graceful_shutdown(async {
-                let _ = http_stopped.await;
-            })
-            .await
-    });
+    let header_read_timeout = state.config().header_read_timeout;
+    let mut server = tokio::spawn(serve_connections(
+        listener,
+        router,
+        header_read_timeout,
+        async {
+            let _ = http_stopped.await;
+        },
+    ));
 
     tokio::select! {
         () = shutdown => {}
         ended = &mut server => {
-            // The server stopped on its own: nothing can reach the pool any more.
+            // The accept loop ends only when told to, so this is a panic in
+            // it: nothing can reach the pool any more.
             drain(&state).await;
-            return ended?.map_err(ServeError::Http);
+            ended?;
+            return Ok(());
         }
     }
 
@@ -102,7 +84,7 @@ pub async fn serve_on(
     drain(&state).await;
     let _ = stop_http.send(());
     match timeout(RESPONSE_GRACE, &mut server).await {
-        Ok(ended) => ended?.map_err(ServeError::Http)?,
+        Ok(ended) => ended?,
         Err(_) => {
             tracing::warn!("connections still open after the grace period: closing them");
             server.abort();
@@ -175,28 +157,5 @@ struct AbortOnDrop(tokio::task::JoinHandle<()>);
 impl Drop for AbortOnDrop {
     fn drop(&mut self) {
         self.0.abort();
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use std::net::TcpStream;
-
-    use super::*;
-
-    /// A burst of connections beyond the standard library's backlog of 128
-    /// completes while the server accepts none of them.
-    #[tokio::test]
-    async fn a_burst_of_connections_fits_the_accept_queue() {
-        let listener = listen("127.0.0.1:0".parse().unwrap()).unwrap();
-        let address = listener.local_addr().unwrap();
-        let burst = tokio::task::spawn_blocking(move || {
-            (0..300)
-                .map(|_| TcpStream::connect_timeout(&address, Duration::from_millis(300)))
-                .collect::<Result<Vec<_>, _>>()
-        });
-        let connections = burst.await.unwrap().expect("every connection completes");
-        assert_eq!(connections.len(), 300);
-        drop(listener);
     }
 }
