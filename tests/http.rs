@@ -915,7 +915,7 @@ async fn send_and_stall(app: &TestApp, head: &str, limit: Duration) -> (String, 
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_client_too_slow_with_its_head_is_disconnected() {
+async fn a_client_too_slow_with_its_head_or_idle_is_disconnected() {
     let app = spawn_app_with(Config {
         header_read_timeout: Duration::from_millis(300),
         ..test_config()
@@ -933,6 +933,15 @@ async fn a_client_too_slow_with_its_head_is_disconnected() {
         written.is_empty() || written.starts_with("HTTP/1.1 408"),
         "{written}"
     );
+    // A connection left idle after its answer is closed the same way.
+    let (written, elapsed) = send_and_stall(
+        &app,
+        "GET /healthz HTTP/1.1\r\nHost: test\r\n\r\n",
+        Duration::from_secs(5),
+    )
+    .await;
+    assert!(written.starts_with("HTTP/1.1 200"), "{written}");
+    assert!(elapsed >= Duration::from_millis(300), "{elapsed:?}");
     // The server still serves everybody else.
     assert_eq!(app.get("/healthz", "/healthz").await.status, StatusCode::OK);
 }

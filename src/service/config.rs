@@ -84,7 +84,8 @@ pub struct Config {
     #[arg(long, env = "MOTION_DESIGN_MAX_RETAINED_BYTES", default_value_t = Config::DEFAULT_MAX_RETAINED_BYTES)]
     pub max_retained_bytes: usize,
 
-    /// How long a client may take to send a request's head; then the connection is closed.
+    /// How long a client may take to send a request's head, or stay idle
+    /// between requests; then the connection is closed.
     #[arg(long, env = "MOTION_DESIGN_HEADER_READ_TIMEOUT", default_value = "30s", value_parser = humantime::parse_duration)]
     pub header_read_timeout: Duration,
 

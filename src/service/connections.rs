@@ -1,6 +1,7 @@
 //! The listener and the connections: HTTP/1.1 by hyper, one task per
 //! connection, each bounded in how long a client may take to send a
-//! request's head (the body's deadline is a layer of the router).
+//! request's head or stay idle between requests (the body's deadline is a
+//! layer of the router).
 //!
 //! A client that opens a connection and sends its head a byte at a time
 //! (slowloris) would otherwise hold the connection, its task and its buffer
