@@ -25,7 +25,7 @@ fi
 
 binary=${MOTION_DESIGN_BIN:-}
 if [ -z "$binary" ]; then
-    # The test profile: after `cargo test` (as in CI) the binary is already built.
+    # Optimized enough for the examples; CI passes the binary `cargo test` built.
     cargo build --locked --quiet --profile test --bin motion-design
     binary=$target_dir/debug/motion-design
 fi
