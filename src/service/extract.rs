@@ -7,7 +7,6 @@ use axum::http::{HeaderMap, StatusCode, header};
 
 use headers_accept::Accept;
 use mediatype::MediaType;
-use tower_http::timeout::TimeoutError;
 
 use super::error::ApiError;
 use super::state::AppState;
@@ -45,16 +44,16 @@ impl FromRequest<AppState> for JobDocument {
         if let Err(found) = json_content_type(request.headers()) {
             return Err(ApiError::UnsupportedMediaType { found });
         }
-        let body = Bytes::from_request(request, state)
+        // The deadline is polled only if the body is not all there at once:
+        // a small job arriving with its head costs no timer.
+        let limit = state.config().body_read_timeout;
+        let body = tokio::time::timeout(limit, Bytes::from_request(request, state))
             .await
+            .map_err(|_| ApiError::BodyTimedOut { limit })?
             .map_err(|rejection| {
                 if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
                     ApiError::BodyTooLarge {
                         limit: state.config().max_body_bytes,
-                    }
-                } else if caused_by_timeout(&rejection) {
-                    ApiError::BodyTimedOut {
-                        limit: state.config().body_read_timeout,
                     }
                 } else {
                     ApiError::UnreadableBody(rejection.body_text())
@@ -74,18 +73,6 @@ impl FromRequest<AppState> for JobDocument {
         };
         Ok(JobDocument(job?))
     }
-}
-
-/// Whether the body failed because the body deadline of the router passed.
-fn caused_by_timeout(rejection: &(dyn std::error::Error + 'static)) -> bool {
-    let mut cause = Some(rejection);
-    while let Some(error) = cause {
-        if error.is::<TimeoutError>() {
-            return true;
-        }
-        cause = error.source();
-    }
-    false
 }
 
 /// `Ok` for `application/json` or any `application/*+json`, parameters

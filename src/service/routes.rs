@@ -16,7 +16,6 @@ use tokio::sync::oneshot;
 use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
-use tower_http::timeout::RequestBodyDeadlineLayer;
 use tower_http::trace::{DefaultOnFailure, DefaultOnResponse, TraceLayer};
 use tracing::{Level, Span};
 use uuid::Uuid;
@@ -36,7 +35,6 @@ pub const OPENAPI_YAML: &str = include_str!("../../api/openapi.yaml");
 /// The service's router; tests drive it directly or behind a real listener.
 pub fn app(state: AppState) -> Router {
     let body_limit = state.config().max_body_bytes;
-    let body_deadline = state.config().body_read_timeout;
     Router::new()
         .route("/v1/motions", post(solve_now))
         .route("/v1/jobs", post(submit_job))
@@ -50,7 +48,6 @@ pub fn app(state: AppState) -> Router {
         .fallback(route_not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(body_limit))
-        .layer(RequestBodyDeadlineLayer::new(body_deadline))
         .layer(middleware::from_fn(metrics::track_http))
         .layer(
             ServiceBuilder::new()
