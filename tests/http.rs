@@ -987,6 +987,43 @@ async fn a_body_too_slow_is_408_and_the_connection_closes() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn connections_beyond_the_limit_wait_for_a_free_one() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    use tokio::net::TcpStream;
+    let app = spawn_app_with(Config {
+        max_connections: std::num::NonZeroUsize::new(2).unwrap(),
+        ..test_config()
+    })
+    .await;
+    let address = app.base.trim_start_matches("http://").to_owned();
+    // Two idle clients hold both connections the server may serve.
+    let first = TcpStream::connect(&address).await.expect("connect");
+    let _second = TcpStream::connect(&address).await.expect("connect");
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    // A third is queued by the kernel, not served...
+    let mut third = TcpStream::connect(&address).await.expect("connect");
+    third
+        .write_all(b"GET /healthz HTTP/1.1\r\nHost: test\r\nConnection: close\r\n\r\n")
+        .await
+        .expect("write");
+    let mut written = Vec::new();
+    let early =
+        tokio::time::timeout(Duration::from_millis(300), third.read_to_end(&mut written)).await;
+    assert!(
+        early.is_err() && written.is_empty(),
+        "served beyond the limit"
+    );
+    // ...until one of the two goes away.
+    drop(first);
+    tokio::time::timeout(Duration::from_secs(5), third.read_to_end(&mut written))
+        .await
+        .expect("served once a connection is free")
+        .expect("read");
+    let written = String::from_utf8_lossy(&written);
+    assert!(written.starts_with("HTTP/1.1 200"), "{written}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_body_over_the_limit_is_413() {
     let app = spawn_app_with(Config {
         max_body_bytes: 1024,
@@ -1041,6 +1078,7 @@ async fn health_readiness_and_metrics_answer() {
     for name in [
         "motion_design_http_requests_total{method=\"GET\",route=\"/healthz\",status=\"200\"}",
         "motion_design_http_request_duration_seconds_bucket",
+        "motion_design_http_connections",
         "motion_design_workers",
         "motion_design_queue_capacity",
     ] {

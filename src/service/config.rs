@@ -13,6 +13,7 @@
 //! | `--job-retention` | `MOTION_DESIGN_JOB_RETENTION` | `15m` |
 //! | `--max-finished-jobs` | `MOTION_DESIGN_MAX_FINISHED_JOBS` | 1000 |
 //! | `--max-retained-bytes` | `MOTION_DESIGN_MAX_RETAINED_BYTES` | 268435456 (256 MiB) |
+//! | `--max-connections` | `MOTION_DESIGN_MAX_CONNECTIONS` | 1024 |
 //! | `--header-read-timeout` | `MOTION_DESIGN_HEADER_READ_TIMEOUT` | `30s` |
 //! | `--body-read-timeout` | `MOTION_DESIGN_BODY_READ_TIMEOUT` | `60s` |
 //! | `--drain-timeout` | `MOTION_DESIGN_DRAIN_TIMEOUT` | `30s` |
@@ -84,6 +85,10 @@ pub struct Config {
     #[arg(long, env = "MOTION_DESIGN_MAX_RETAINED_BYTES", default_value_t = Config::DEFAULT_MAX_RETAINED_BYTES)]
     pub max_retained_bytes: usize,
 
+    /// Connections served at once; further clients wait in the accept queue.
+    #[arg(long, env = "MOTION_DESIGN_MAX_CONNECTIONS", default_value_t = Config::DEFAULT_MAX_CONNECTIONS)]
+    pub max_connections: NonZeroUsize,
+
     /// How long a client may take to send a request's head, or stay idle
     /// between requests; then the connection is closed.
     #[arg(long, env = "MOTION_DESIGN_HEADER_READ_TIMEOUT", default_value = "30s", value_parser = humantime::parse_duration)]
@@ -118,6 +123,7 @@ impl Config {
     pub const DEFAULT_JOB_RETENTION: Duration = Duration::from_secs(15 * 60);
     pub const DEFAULT_MAX_FINISHED_JOBS: usize = 1000;
     pub const DEFAULT_MAX_RETAINED_BYTES: usize = 256 * 1024 * 1024;
+    pub const DEFAULT_MAX_CONNECTIONS: NonZeroUsize = NonZeroUsize::new(1024).unwrap();
     pub const DEFAULT_HEADER_READ_TIMEOUT: Duration = Duration::from_secs(30);
     pub const DEFAULT_BODY_READ_TIMEOUT: Duration = Duration::from_secs(60);
     pub const DEFAULT_DRAIN_TIMEOUT: Duration = Duration::from_secs(30);
@@ -152,6 +158,7 @@ impl Default for Config {
             job_retention: Config::DEFAULT_JOB_RETENTION,
             max_finished_jobs: Config::DEFAULT_MAX_FINISHED_JOBS,
             max_retained_bytes: Config::DEFAULT_MAX_RETAINED_BYTES,
+            max_connections: Config::DEFAULT_MAX_CONNECTIONS,
             header_read_timeout: Config::DEFAULT_HEADER_READ_TIMEOUT,
             body_read_timeout: Config::DEFAULT_BODY_READ_TIMEOUT,
             drain_timeout: Config::DEFAULT_DRAIN_TIMEOUT,

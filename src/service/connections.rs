@@ -8,6 +8,7 @@
 //! for as long as it likes; enough of them and nobody else can connect.
 
 use std::net::SocketAddr;
+use std::sync::Arc;
 use std::time::Duration;
 
 use axum::Router;
@@ -15,7 +16,11 @@ use hyper::server::conn::http1;
 use hyper_util::rt::{TokioIo, TokioTimer};
 use hyper_util::server::graceful::GracefulShutdown;
 use hyper_util::service::TowerToHyperService;
-use tokio::net::{TcpListener, TcpSocket};
+use tokio::net::{TcpListener, TcpSocket, TcpStream};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore};
+
+use super::config::Config;
+use super::metrics;
 
 /// Connections the kernel completes before the server accepts them. The
 /// standard library's 128 is too few for a burst: the kernel drops the SYN
@@ -41,35 +46,56 @@ pub fn listen(address: SocketAddr) -> std::io::Result<TcpListener> {
     socket.listen(ACCEPT_BACKLOG)
 }
 
+/// What one client may hold.
+#[derive(Clone, Copy, Debug)]
+pub struct Limits {
+    /// Connections served at once; the next waits in the accept queue
+    /// until one ends, so memory stays bounded whatever clients open.
+    pub max_connections: usize,
+    /// How long a request's head may take, or a connection stay idle.
+    pub header_read_timeout: Duration,
+}
+
+impl Limits {
+    pub fn of(config: &Config) -> Limits {
+        Limits {
+            max_connections: config.max_connections.get(),
+            header_read_timeout: config.header_read_timeout,
+        }
+    }
+}
+
 /// Accepts connections and serves `router` on each until `stop` completes;
 /// then stops accepting, asks every connection to close once its request in
 /// flight is answered (idle ones at once), and returns when all have.
 pub async fn serve_connections(
     listener: TcpListener,
     router: Router,
-    header_read_timeout: Duration,
+    limits: Limits,
     stop: impl Future<Output = ()>,
 ) {
     let mut builder = http1::Builder::new();
     builder
         .timer(TokioTimer::new())
-        .header_read_timeout(header_read_timeout);
+        .header_read_timeout(limits.header_read_timeout);
     let service = TowerToHyperService::new(router);
     let graceful = GracefulShutdown::new();
+    let slots = Arc::new(Semaphore::new(limits.max_connections));
     let mut stop = std::pin::pin!(stop);
     loop {
-        let stream = tokio::select! {
+        let accepted = tokio::select! {
             () = &mut stop => break,
-            accepted = listener.accept() => match accepted {
-                Ok((stream, _)) => stream,
-                // The client gave up between its SYN and our accept.
-                Err(error) if is_connection_error(&error) => continue,
-                Err(error) => {
-                    tracing::error!(%error, "cannot accept a connection");
-                    tokio::time::sleep(ACCEPT_RETRY).await;
-                    continue;
-                }
-            },
+            accepted = accept(&listener, &slots) => accepted,
+        };
+        let (stream, slot) = match accepted {
+            Ok(accepted) => accepted,
+            // The client gave up between its SYN and our accept.
+            Err(error) if is_connection_error(&error) => continue,
+            Err(error) => {
+                tracing::error!(%error, "cannot accept a connection");
+                tokio::time::sleep(ACCEPT_RETRY).await;
+                continue;
+            }
         };
         // A response's last segment must not wait for the client's delayed
         // ACK of the one before (Nagle), which can add 40 ms to a large one.
@@ -78,16 +104,32 @@ pub async fn serve_connections(
         }
         let connection = builder.serve_connection(TokioIo::new(stream), service.clone());
         let connection = graceful.watch(connection);
+        metrics::connection_opened();
         tokio::spawn(async move {
             // A client that goes away or times out ends its connection;
             // nothing is lost that its own request did not hold.
             if let Err(error) = connection.await {
                 tracing::debug!(%error, "connection ended with an error");
             }
+            metrics::connection_closed();
+            drop(slot);
         });
     }
     drop(listener);
     graceful.shutdown().await;
+}
+
+/// The next connection, once a slot is free for it.
+async fn accept(
+    listener: &TcpListener,
+    slots: &Arc<Semaphore>,
+) -> std::io::Result<(TcpStream, OwnedSemaphorePermit)> {
+    let slot = Arc::clone(slots)
+        .acquire_owned()
+        .await
+        .map_err(|_| std::io::Error::other("the connection slots were closed"))?;
+    let (stream, _) = listener.accept().await?;
+    Ok((stream, slot))
 }
 
 fn is_connection_error(error: &std::io::Error) -> bool {

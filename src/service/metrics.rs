@@ -10,6 +10,7 @@
 //! | `motion_design_jobs_running` | gauge | |
 //! | `motion_design_workers` | gauge | |
 //! | `motion_design_queue_capacity` | gauge | |
+//! | `motion_design_http_connections` | gauge | |
 //! | `motion_design_http_requests_total` | counter | `method`, `route`, `status` |
 //! | `motion_design_http_request_duration_seconds` | histogram | `method`, `route`, `status` |
 
@@ -31,6 +32,7 @@ pub const QUEUE_DEPTH: &str = "motion_design_queue_depth";
 pub const JOBS_RUNNING: &str = "motion_design_jobs_running";
 pub const WORKERS: &str = "motion_design_workers";
 pub const QUEUE_CAPACITY: &str = "motion_design_queue_capacity";
+pub const HTTP_CONNECTIONS: &str = "motion_design_http_connections";
 pub const HTTP_REQUESTS: &str = "motion_design_http_requests_total";
 pub const HTTP_DURATION: &str = "motion_design_http_request_duration_seconds";
 
@@ -90,6 +92,7 @@ fn describe() {
     describe_gauge!(JOBS_RUNNING, "Jobs being solved right now.");
     describe_gauge!(WORKERS, "Solver worker threads.");
     describe_gauge!(QUEUE_CAPACITY, "Jobs that may wait for a worker.");
+    describe_gauge!(HTTP_CONNECTIONS, "HTTP connections open now.");
     describe_counter!(
         HTTP_REQUESTS,
         "HTTP requests answered, by route and status."
@@ -131,6 +134,14 @@ pub(crate) fn pool_sized(workers: usize, queue_capacity: usize) {
 pub(crate) fn pool_load(queued: usize, running: usize) {
     gauge!(QUEUE_DEPTH).set(queued as f64);
     gauge!(JOBS_RUNNING).set(running as f64);
+}
+
+pub(crate) fn connection_opened() {
+    gauge!(HTTP_CONNECTIONS).increment(1.0);
+}
+
+pub(crate) fn connection_closed() {
+    gauge!(HTTP_CONNECTIONS).decrement(1.0);
 }
 
 pub(crate) fn job_submitted(mode: &'static str) {

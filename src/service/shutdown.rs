@@ -10,7 +10,7 @@ use tokio::sync::oneshot;
 use tokio::time::timeout;
 
 use super::config::Config;
-use super::connections::{listen, serve_connections};
+use super::connections::{Limits, listen, serve_connections};
 use super::routes::{RESPONSE_GRACE, app};
 use super::state::AppState;
 
@@ -58,11 +58,10 @@ pub async fn serve_on(
         state.metrics().clone(),
     )));
     let (stop_http, http_stopped) = oneshot::channel::<()>();
-    let header_read_timeout = state.config().header_read_timeout;
     let mut server = tokio::spawn(serve_connections(
         listener,
         router,
-        header_read_timeout,
+        Limits::of(state.config()),
         async {
             let _ = http_stopped.await;
         },
