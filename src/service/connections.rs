@@ -48,7 +48,7 @@ pub fn listen(address: SocketAddr) -> std::io::Result<TcpListener> {
 
 /// What one client may hold.
 #[derive(Clone, Copy, Debug)]
-pub struct Limits {
+pub struct ConnectionLimits {
     /// Connections served at once; the next waits in the accept queue
     /// until one ends, so memory stays bounded whatever clients open.
     pub max_connections: usize,
@@ -56,9 +56,9 @@ pub struct Limits {
     pub header_read_timeout: Duration,
 }
 
-impl Limits {
-    pub fn of(config: &Config) -> Limits {
-        Limits {
+impl ConnectionLimits {
+    pub fn of(config: &Config) -> ConnectionLimits {
+        ConnectionLimits {
             max_connections: config.max_connections.get(),
             header_read_timeout: config.header_read_timeout,
         }
@@ -71,7 +71,7 @@ impl Limits {
 pub async fn serve_connections(
     listener: TcpListener,
     router: Router,
-    limits: Limits,
+    limits: ConnectionLimits,
     stop: impl Future<Output = ()>,
 ) {
     let mut builder = http1::Builder::new();

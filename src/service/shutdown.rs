@@ -10,7 +10,7 @@ use tokio::sync::oneshot;
 use tokio::time::timeout;
 
 use super::config::Config;
-use super::connections::{Limits, listen, serve_connections};
+use super::connections::{ConnectionLimits, listen, serve_connections};
 use super::routes::{RESPONSE_GRACE, app};
 use super::state::AppState;
 
@@ -61,7 +61,7 @@ pub async fn serve_on(
     let mut server = tokio::spawn(serve_connections(
         listener,
         router,
-        Limits::of(state.config()),
+        ConnectionLimits::of(state.config()),
         async {
             let _ = http_stopped.await;
         },
