@@ -1,7 +1,7 @@
 //! The listener and the connections: HTTP/1.1 by hyper, one task per
-//! connection, each bounded in how long a client may take to send a
-//! request's head or stay idle between requests (the body's deadline is a
-//! layer of the router).
+//! connection, at most `--max-connections` of them, each bounded in how
+//! long a client may take to send a request's head or stay idle between
+//! requests (the body's deadline is the job extractor's, in `extract`).
 //!
 //! A client that opens a connection and sends its head a byte at a time
 //! (slowloris) would otherwise hold the connection, its task and its buffer
@@ -46,7 +46,7 @@ pub fn listen(address: SocketAddr) -> std::io::Result<TcpListener> {
     socket.listen(ACCEPT_BACKLOG)
 }
 
-/// What one client may hold.
+/// What the clients together may make the server hold.
 #[derive(Clone, Copy, Debug)]
 pub struct ConnectionLimits {
     /// Connections served at once; the next waits in the accept queue

@@ -42,7 +42,7 @@ pub mod telemetry;
 use std::process::ExitCode;
 
 pub use config::{Config, HealthcheckArgs, LogFormat};
-pub use connections::{ACCEPT_BACKLOG, listen};
+pub use connections::listen;
 pub use error::ApiError;
 pub use healthcheck::healthcheck;
 pub use routes::{OPENAPI_YAML, app};
