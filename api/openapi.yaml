@@ -116,22 +116,39 @@ paths:
           $ref: '#/components/responses/JobNotFound'
     delete:
       tags: [motions]
-      operationId: cancelJob
-      summary: Cancel a queued or running job.
+      operationId: deleteJob
+      summary: Forget a job, cancelling it first if it has not finished.
       description: |
-        A queued job reads `cancelled` at once (200). A running job's solver
-        stops at its next iteration (202); the job then reads `cancelled`,
-        with the best motion found so far as its `result`. A job that had
-        already finished is left as it is (200).
+        The job is cancelled if it is queued or running (its solver stops at
+        its next iteration) and forgotten at once: from then on its id
+        answers 404. To stop a job and still read it, use
+        `POST /v1/jobs/{id}/cancel`.
+      responses:
+        '204':
+          description: The job is gone.
+        '404':
+          $ref: '#/components/responses/JobNotFound'
+  /v1/jobs/{id}/cancel:
+    parameters:
+      - $ref: '#/components/parameters/JobId'
+    post:
+      tags: [motions]
+      operationId: cancelJob
+      summary: Cancel a queued or running job; it stays readable.
+      description: |
+        A queued job reads `cancelled` at once. A running job's solver stops
+        at its next iteration; the job then reads `cancelled`, with the best
+        motion found so far as its `result`. Both answer 202 with the job as
+        it reads now. A job that had already finished is left as it is (200).
       responses:
         '200':
-          description: The job, now cancelled or already finished.
+          description: The job had already finished; nothing changed.
           content:
             application/json:
               schema:
                 $ref: '#/components/schemas/Job'
         '202':
-          description: The job is running; its solver has been asked to stop.
+          description: The job is cancelled, or its solver has been asked to stop.
           content:
             application/json:
               schema:
@@ -363,7 +380,12 @@ components:
           schema:
             $ref: '#/components/schemas/Problem'
     JobNotFound:
-      description: No such job, or it was forgotten after its retention time.
+      description: |
+        No such job. The detail says which of three cases it is: the id was
+        never issued by this server; it was issued before the server last
+        (re)started (job ids are UUIDv7, so their time tells), and the
+        embedded job store does not outlive the process; or the job finished
+        and was forgotten after its retention time, or was deleted.
       content:
         application/problem+json:
           schema:

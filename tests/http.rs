@@ -31,6 +31,7 @@ fn test_config() -> Config {
         workers: std::num::NonZeroUsize::new(2),
         queue_capacity: 8,
         drain_timeout: Duration::from_secs(10),
+        shutdown_grace: Duration::from_millis(100),
         ..Config::default()
     }
 }
@@ -163,6 +164,16 @@ impl TestApp {
     }
 
     async fn cancel(&self, id: &str) -> Answer {
+        self.send(
+            "POST",
+            &format!("/v1/jobs/{id}/cancel"),
+            "/v1/jobs/{id}/cancel",
+            None,
+        )
+        .await
+    }
+
+    async fn delete(&self, id: &str) -> Answer {
         self.send("DELETE", &format!("/v1/jobs/{id}"), "/v1/jobs/{id}", None)
             .await
     }
@@ -276,7 +287,8 @@ async fn an_async_job_is_queued_then_polled_to_its_result() {
     assert_eq!(answer.status, StatusCode::ACCEPTED, "{}", answer.text);
     let job = answer.json();
     let id = job["id"].as_str().expect("an id").to_owned();
-    assert_eq!(uuid::Uuid::parse_str(&id).unwrap().get_version_num(), 4);
+    // A UUIDv7: its time tells a later 404 whether it was issued before a restart.
+    assert_eq!(uuid::Uuid::parse_str(&id).unwrap().get_version_num(), 7);
     assert_eq!(job["status"], "queued");
     assert_eq!(
         answer.header("location"),
@@ -571,6 +583,8 @@ async fn finished_jobs_are_forgotten_after_their_retention_time() {
         answer.problem_type(),
         "urn:motion-design:problem:job-not-found"
     );
+    let detail = answer.json()["detail"].as_str().unwrap().to_owned();
+    assert!(detail.contains("retention time (300ms)"), "{detail}");
     app.shut_down(Duration::from_secs(10)).await.unwrap();
 }
 
@@ -622,11 +636,75 @@ async fn a_queued_job_reads_cancelled_at_once() {
     let queued = app.post_json("/v1/jobs", &example_job()).await.json();
     let queued_id = queued["id"].as_str().unwrap();
     let answer = app.cancel(queued_id).await;
-    assert_eq!(answer.status, StatusCode::OK, "{}", answer.text);
+    assert_eq!(answer.status, StatusCode::ACCEPTED, "{}", answer.text);
     assert_eq!(answer.json()["status"], "cancelled");
     assert!(answer.json().get("started_at").is_none());
+    // Cancelled, it stays readable.
+    assert_eq!(app.job(queued_id).await.json()["status"], "cancelled");
     app.cancel(blocker["id"].as_str().unwrap()).await;
     app.shut_down(Duration::from_secs(10)).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn delete_cancels_a_running_job_and_forgets_it() {
+    let app = spawn_app_with(Config {
+        workers: std::num::NonZeroUsize::new(1),
+        ..test_config()
+    })
+    .await;
+    let running = app.post_json("/v1/jobs", &slow_job(30_000)).await.json();
+    let running_id = running["id"].as_str().unwrap();
+    app.wait_running(1).await;
+    let answer = app.delete(running_id).await;
+    assert_eq!(answer.status, StatusCode::NO_CONTENT, "{}", answer.text);
+    assert!(answer.text.is_empty(), "204 has no body");
+    let gone = app.job(running_id).await;
+    assert_eq!(gone.status, StatusCode::NOT_FOUND);
+    assert!(gone.json()["detail"].as_str().unwrap().contains("deleted"));
+    // Its solver stopped: the pool is free again long before the job's
+    // own 30-s limit.
+    let started = Instant::now();
+    app.wait_running(0).await;
+    assert!(started.elapsed() < Duration::from_secs(5));
+    // A finished job is deleted the same way.
+    let done = app.post_json("/v1/jobs", &example_job()).await.json();
+    let done_id = done["id"].as_str().unwrap();
+    app.poll_job(done_id, Duration::from_secs(10), |job| {
+        job["status"] == "succeeded"
+    })
+    .await;
+    assert_eq!(app.delete(done_id).await.status, StatusCode::NO_CONTENT);
+    assert_eq!(app.delete(done_id).await.status, StatusCode::NOT_FOUND);
+    app.shut_down(Duration::from_secs(10)).await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_404_tells_a_job_lost_in_a_restart_from_one_never_issued() {
+    let first = spawn_app().await;
+    let job = first.post_json("/v1/jobs", &example_job()).await.json();
+    let id = job["id"].as_str().unwrap().to_owned();
+    first.shut_down(Duration::from_secs(10)).await.unwrap();
+    // The ids' time has millisecond resolution.
+    tokio::time::sleep(Duration::from_millis(5)).await;
+    let restarted = spawn_app().await;
+    let lost = restarted.job(&id).await;
+    assert_eq!(lost.status, StatusCode::NOT_FOUND);
+    let detail = lost.json()["detail"].as_str().unwrap().to_owned();
+    assert!(detail.contains("restarted at"), "{detail}");
+    assert!(!detail.contains("retention"), "{detail}");
+    for never in [uuid::Uuid::new_v4().to_string(), "not-an-id".to_owned()] {
+        let answer = restarted.job(&never).await;
+        assert_eq!(answer.status, StatusCode::NOT_FOUND);
+        let detail = answer.json()["detail"].as_str().unwrap().to_owned();
+        assert!(detail.contains("never issued"), "{detail}");
+    }
+    // A huge id is quoted only in part.
+    let huge = "x".repeat(5000);
+    let answer = restarted.job(&huge).await;
+    assert_eq!(answer.status, StatusCode::NOT_FOUND);
+    assert!(answer.text.len() < 1000, "{} bytes", answer.text.len());
+    assert!(answer.text.contains("5000 characters"), "{}", answer.text);
+    restarted.shut_down(Duration::from_secs(10)).await.unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -793,6 +871,47 @@ async fn jobs_left_at_the_drain_deadline_are_cancelled_not_dropped() {
         stopping.elapsed() < Duration::from_secs(10),
         "long before the jobs' 30 s budgets"
     );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn clients_polling_at_shutdown_see_their_jobs_end_state() {
+    let mut app = spawn_app_with(Config {
+        workers: std::num::NonZeroUsize::new(1),
+        drain_timeout: Duration::from_millis(300),
+        shutdown_grace: Duration::from_secs(2),
+        ..test_config()
+    })
+    .await;
+    let running = app.post_json("/v1/jobs", &slow_job(30_000)).await.json();
+    app.wait_running(1).await;
+    let queued = app.post_json("/v1/jobs", &slow_job(30_000)).await.json();
+    let ids = [
+        running["id"].as_str().unwrap(),
+        queued["id"].as_str().unwrap(),
+    ];
+    app.signal_shutdown();
+    // Polling every 100 ms, as a client would: both jobs are seen to end.
+    let started = Instant::now();
+    let mut seen = [false, false];
+    while !(seen[0] && seen[1]) {
+        assert!(started.elapsed() < Duration::from_secs(5), "{seen:?}");
+        for (index, id) in ids.iter().enumerate() {
+            let answer = app.job(id).await;
+            assert_eq!(answer.status, StatusCode::OK, "{}", answer.text);
+            seen[index] |= answer.json()["status"] == "cancelled";
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    // Still answering, and not ready.
+    assert_eq!(
+        app.readiness().await.status,
+        StatusCode::SERVICE_UNAVAILABLE
+    );
+    tokio::time::timeout(Duration::from_secs(10), app.server)
+        .await
+        .expect("the server stops after its grace period")
+        .unwrap()
+        .expect("a clean exit");
 }
 
 // ---------------------------------------------------------------- errors
@@ -986,41 +1105,289 @@ async fn a_body_too_slow_is_408_and_the_connection_closes() {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn connections_beyond_the_limit_wait_for_a_free_one() {
+/// Writes a raw request on a new connection and reads until the server
+/// closes it (or `limit` passes: then what came so far, and false).
+async fn raw_exchange(address: &str, request: &[u8], limit: Duration) -> (String, bool) {
     use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    use tokio::net::TcpStream;
+    let mut stream = tokio::net::TcpStream::connect(address)
+        .await
+        .expect("connect");
+    stream.write_all(request).await.expect("write");
+    let mut written = Vec::new();
+    let closed = tokio::time::timeout(limit, stream.read_to_end(&mut written))
+        .await
+        .is_ok();
+    (String::from_utf8_lossy(&written).into_owned(), closed)
+}
+
+const HEALTH_AND_CLOSE: &[u8] = b"GET /healthz HTTP/1.1\r\nHost: test\r\nConnection: close\r\n\r\n";
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn connections_beyond_the_limit_wait_while_all_are_busy() {
     let app = spawn_app_with(Config {
         max_connections: std::num::NonZeroUsize::new(2).unwrap(),
         ..test_config()
     })
     .await;
     let address = app.base.trim_start_matches("http://").to_owned();
-    // Two idle clients hold both connections the server may serve.
-    let first = TcpStream::connect(&address).await.expect("connect");
-    let _second = TcpStream::connect(&address).await.expect("connect");
-    tokio::time::sleep(Duration::from_millis(100)).await;
-    // A third is queued by the kernel, not served...
-    let mut third = TcpStream::connect(&address).await.expect("connect");
-    third
-        .write_all(b"GET /healthz HTTP/1.1\r\nHost: test\r\nConnection: close\r\n\r\n")
+    // Two clients whose jobs are being solved hold both connections.
+    let busy: Vec<_> = (0..2)
+        .map(|_| {
+            let client = reqwest::Client::new();
+            let url = app.url("/v1/motions");
+            tokio::spawn(async move { client.post(url).json(&slow_job(1500)).send().await })
+        })
+        .collect();
+    // Both heads are in once their jobs run (the pool is idle otherwise).
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    // A third is held, not served...
+    let started = Instant::now();
+    let third = {
+        let address = address.clone();
+        tokio::spawn(async move {
+            raw_exchange(&address, HEALTH_AND_CLOSE, Duration::from_secs(10)).await
+        })
+    };
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert!(!third.is_finished(), "served beyond the limit");
+    // ...until one of the two is answered.
+    let (written, closed) = third.await.unwrap();
+    assert!(closed && written.starts_with("HTTP/1.1 200"), "{written}");
+    assert!(started.elapsed() >= Duration::from_millis(900));
+    for job in busy {
+        assert_eq!(job.await.unwrap().unwrap().status(), StatusCode::OK);
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn at_the_cap_the_longest_waiting_connection_makes_room() {
+    use tokio::io::AsyncReadExt;
+    let app = spawn_app_with(Config {
+        max_connections: std::num::NonZeroUsize::new(2).unwrap(),
+        ..test_config()
+    })
+    .await;
+    let address = app.base.trim_start_matches("http://").to_owned();
+    // Two clients that send nothing hold both connections...
+    let mut oldest = tokio::net::TcpStream::connect(&address).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    let _newer = tokio::net::TcpStream::connect(&address).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    // ...and a client with a whole request is served at once: the one that
+    // waited longest for a head is closed to make room.
+    let started = Instant::now();
+    let (written, closed) = raw_exchange(&address, HEALTH_AND_CLOSE, Duration::from_secs(5)).await;
+    assert!(closed && written.starts_with("HTTP/1.1 200"), "{written}");
+    assert!(started.elapsed() < Duration::from_secs(1));
+    let mut buffer = [0u8; 16];
+    let read = tokio::time::timeout(Duration::from_secs(1), oldest.read(&mut buffer))
         .await
-        .expect("write");
-    let mut written = Vec::new();
-    let early =
-        tokio::time::timeout(Duration::from_millis(300), third.read_to_end(&mut written)).await;
+        .expect("the oldest is closed");
+    assert!(matches!(read, Ok(0) | Err(_)), "{read:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn slow_header_clients_over_the_cap_do_not_lock_others_out() {
+    use tokio::io::AsyncWriteExt;
+    let app = spawn_app_with(Config {
+        max_connections: std::num::NonZeroUsize::new(64).unwrap(),
+        // Only the cap's rule at work here; the rate rule has its own test.
+        min_header_rate: 0,
+        ..test_config()
+    })
+    .await;
+    let address = app.base.trim_start_matches("http://").to_owned();
+    let attack_ends = Instant::now() + Duration::from_secs(6);
+    // 200 clients that send a header line every half second, reconnecting
+    // when they are closed, as a slowloris tool does.
+    let attackers: Vec<_> = (0..200)
+        .map(|_| {
+            let address = address.clone();
+            tokio::spawn(async move {
+                while Instant::now() < attack_ends {
+                    let Ok(mut stream) = tokio::net::TcpStream::connect(&address).await else {
+                        tokio::time::sleep(Duration::from_millis(50)).await;
+                        continue;
+                    };
+                    if stream
+                        .write_all(b"GET /healthz HTTP/1.1\r\n")
+                        .await
+                        .is_err()
+                    {
+                        continue;
+                    }
+                    while Instant::now() < attack_ends {
+                        tokio::time::sleep(Duration::from_millis(500)).await;
+                        if stream.write_all(b"X-Slow: 1\r\n").await.is_err() {
+                            break;
+                        }
+                    }
+                }
+            })
+        })
+        .collect();
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    // Meanwhile another client's health check is answered every time.
+    let probe = reqwest::Client::builder()
+        .pool_max_idle_per_host(0)
+        .build()
+        .unwrap();
+    let mut slowest = Duration::ZERO;
+    while Instant::now() + Duration::from_secs(1) < attack_ends {
+        let asked = Instant::now();
+        let answer = tokio::time::timeout(
+            Duration::from_secs(2),
+            probe.get(app.url("/healthz")).send(),
+        )
+        .await
+        .expect("answered within 2 s")
+        .expect("answered");
+        assert_eq!(answer.status(), StatusCode::OK);
+        slowest = slowest.max(asked.elapsed());
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+    assert!(slowest < Duration::from_secs(2), "{slowest:?}");
+    for attacker in attackers {
+        attacker.await.unwrap();
+    }
+    let metrics = app.get("/metrics", "/metrics").await.text;
     assert!(
-        early.is_err() && written.is_empty(),
-        "served beyond the limit"
+        metrics.contains("motion_design_http_connections_refused_total{reason=\"waiting_at_cap\"}"),
+        "{metrics}"
     );
-    // ...until one of the two goes away.
-    drop(first);
-    tokio::time::timeout(Duration::from_secs(5), third.read_to_end(&mut written))
-        .await
-        .expect("served once a connection is free")
-        .expect("read");
-    let written = String::from_utf8_lossy(&written);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_head_trickling_below_the_minimum_rate_is_closed() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let app = spawn_app_with(Config {
+        min_header_rate: 128,
+        ..test_config()
+    })
+    .await;
+    let address = app.base.trim_start_matches("http://").to_owned();
+    let mut slow = tokio::net::TcpStream::connect(&address).await.unwrap();
+    slow.write_all(b"GET /healthz HTTP/1.1\r\n").await.unwrap();
+    let started = Instant::now();
+    // About 20 bytes a second: the connection is closed within a few seconds
+    // (long before the 30-s header timeout).
+    let closed = loop {
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        if slow.write_all(b"X-Slow: 1\r\n").await.is_err() {
+            break started.elapsed();
+        }
+        let mut buffer = [0u8; 64];
+        if let Ok(Ok(0) | Err(_)) =
+            tokio::time::timeout(Duration::from_millis(1), slow.read(&mut buffer)).await
+        {
+            break started.elapsed();
+        }
+        assert!(started.elapsed() < Duration::from_secs(6), "never closed");
+    };
+    assert!(closed >= Duration::from_secs(1), "{closed:?}");
+    // An idle connection is not slow: it is only subject to the timeout.
+    let mut idle = tokio::net::TcpStream::connect(&address).await.unwrap();
+    tokio::time::sleep(Duration::from_millis(2500)).await;
+    idle.write_all(HEALTH_AND_CLOSE).await.unwrap();
+    let mut written = Vec::new();
+    idle.read_to_end(&mut written).await.unwrap();
+    assert!(String::from_utf8_lossy(&written).starts_with("HTTP/1.1 200"));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_address_over_its_share_of_connections_gets_429() {
+    let app = spawn_app_with(Config {
+        max_connections_per_ip: std::num::NonZeroUsize::new(3),
+        ..test_config()
+    })
+    .await;
+    let address = app.base.trim_start_matches("http://").to_owned();
+    let mut held = Vec::new();
+    for _ in 0..3 {
+        held.push(tokio::net::TcpStream::connect(&address).await.unwrap());
+    }
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let (written, closed) = raw_exchange(&address, HEALTH_AND_CLOSE, Duration::from_secs(5)).await;
+    assert!(closed, "{written}");
+    assert!(written.starts_with("HTTP/1.1 429"), "{written}");
+    assert!(written.to_ascii_lowercase().contains("connection: close"));
+    let body = written.split_once("\r\n\r\n").unwrap().1;
+    let problem: Value = serde_json::from_str(body).unwrap();
+    assert_eq!(problem["status"], 429);
+    assert!(problem["detail"].as_str().unwrap().contains('3'));
+    // Once one is given back, the address is served again.
+    held.pop();
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let (written, _) = raw_exchange(&address, HEALTH_AND_CLOSE, Duration::from_secs(5)).await;
     assert!(written.starts_with("HTTP/1.1 200"), "{written}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_refused_body_closes_its_connection_cleanly_and_says_so() {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let app = spawn_app_with(Config {
+        max_body_bytes: 1024,
+        ..test_config()
+    })
+    .await;
+    let address = app.base.trim_start_matches("http://").to_owned();
+    // The whole over-long body is sent before the answer is read: its rest
+    // is unread when the server answers 413.
+    let body = vec![b' '; 256 * 1024];
+    let mut stream = tokio::net::TcpStream::connect(&address).await.unwrap();
+    let head = format!(
+        "POST /v1/jobs HTTP/1.1\r\nHost: test\r\nContent-Type: application/json\r\n\
+         Content-Length: {}\r\n\r\n",
+        body.len()
+    );
+    stream.write_all(head.as_bytes()).await.unwrap();
+    let _ = stream.write_all(&body).await;
+    let mut written = Vec::new();
+    let read = tokio::time::timeout(Duration::from_secs(5), stream.read_to_end(&mut written))
+        .await
+        .expect("the server closes the connection");
+    // A clean end of stream, not a reset that could lose the answer.
+    assert!(read.is_ok(), "{read:?}");
+    let written = String::from_utf8_lossy(&written);
+    assert!(written.starts_with("HTTP/1.1 413"), "{written}");
+    assert!(
+        written
+            .to_ascii_lowercase()
+            .contains("\r\nconnection: close\r\n"),
+        "{written}"
+    );
+    // A keep-alive client's next request after a 413 is answered, every
+    // time, whether the server read the whole body (and keeps the
+    // connection) or not (and says `Connection: close`).
+    let client = reqwest::Client::new();
+    for size in [4096, 1 << 20].into_iter().cycle().take(10) {
+        let refused = client
+            .post(app.url("/v1/jobs"))
+            .header("content-type", "application/json")
+            .body(vec![b' '; size])
+            .send()
+            .await
+            .expect("answered");
+        assert_eq!(refused.status(), StatusCode::PAYLOAD_TOO_LARGE);
+        let health = client
+            .get(app.url("/healthz"))
+            .send()
+            .await
+            .expect("the next request is answered");
+        assert_eq!(health.status(), StatusCode::OK);
+    }
+    // A body the route never reads (415) closes the connection the same way.
+    let (written, closed) = raw_exchange(
+        &address,
+        b"POST /v1/motions HTTP/1.1\r\nHost: test\r\nContent-Type: text/plain\r\nContent-Length: 5\r\n\r\nhello",
+        Duration::from_secs(5),
+    )
+    .await;
+    assert!(closed && written.starts_with("HTTP/1.1 415"), "{written}");
+    assert!(
+        written.to_ascii_lowercase().contains("connection: close"),
+        "{written}"
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -1344,6 +1711,15 @@ impl Spec {
                     answer.text
                 )
             }));
+            if response.get("content").is_none() {
+                // A response declared without content (204) has none.
+                assert!(
+                    answer.text.is_empty() && media.is_empty(),
+                    "{method} {template} {status} declares no content: {media} {}",
+                    answer.text
+                );
+                return;
+            }
             let content = &response["content"][&media];
             assert!(
                 content.is_object(),

@@ -408,7 +408,7 @@ pub fn solve_job(body: &[u8], limits: &Limits) -> Result<(ValidJob, MotionResult
         tracing::info!(
             status = problem.status,
             errors = problem.errors.len(),
-            detail = %problem.detail,
+            detail = ?problem.detail,
             "job refused"
         );
     })?;

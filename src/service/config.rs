@@ -14,9 +14,12 @@
 //! | `--max-finished-jobs` | `MOTION_DESIGN_MAX_FINISHED_JOBS` | 1000 |
 //! | `--max-retained-bytes` | `MOTION_DESIGN_MAX_RETAINED_BYTES` | 268435456 (256 MiB) |
 //! | `--max-connections` | `MOTION_DESIGN_MAX_CONNECTIONS` | 1024 |
+//! | `--max-connections-per-ip` | `MOTION_DESIGN_MAX_CONNECTIONS_PER_IP` | none |
+//! | `--min-header-rate` | `MOTION_DESIGN_MIN_HEADER_RATE` | 128 (bytes/s) |
 //! | `--header-read-timeout` | `MOTION_DESIGN_HEADER_READ_TIMEOUT` | `30s` |
 //! | `--body-read-timeout` | `MOTION_DESIGN_BODY_READ_TIMEOUT` | `60s` |
 //! | `--drain-timeout` | `MOTION_DESIGN_DRAIN_TIMEOUT` | `30s` |
+//! | `--shutdown-grace` | `MOTION_DESIGN_SHUTDOWN_GRACE` | `2s` |
 //! | `--retry-after-secs` | `MOTION_DESIGN_RETRY_AFTER_SECS` | 1 |
 //! | `--log-format` | `MOTION_DESIGN_LOG_FORMAT` | `human` (or `json`) |
 //!
@@ -89,6 +92,17 @@ pub struct Config {
     #[arg(long, env = "MOTION_DESIGN_MAX_CONNECTIONS", default_value_t = Config::DEFAULT_MAX_CONNECTIONS)]
     pub max_connections: NonZeroUsize,
 
+    /// Connections one client address may hold at once; beyond, a new one is
+    /// answered 429 and closed [default: no limit: behind a proxy that
+    /// terminates connections every client has the proxy's address].
+    #[arg(long, env = "MOTION_DESIGN_MAX_CONNECTIONS_PER_IP")]
+    pub max_connections_per_ip: Option<NonZeroUsize>,
+
+    /// Bytes a second a request head must average once its first byte has
+    /// come (checked after a second; 0 turns the rule off).
+    #[arg(long, env = "MOTION_DESIGN_MIN_HEADER_RATE", default_value_t = Config::DEFAULT_MIN_HEADER_RATE)]
+    pub min_header_rate: u64,
+
     /// How long a client may take to send a request's head, or stay idle
     /// between requests; then the connection is closed.
     #[arg(long, env = "MOTION_DESIGN_HEADER_READ_TIMEOUT", default_value = "30s", value_parser = humantime::parse_duration)]
@@ -101,6 +115,11 @@ pub struct Config {
     /// On shutdown, how long queued and running jobs may take before they are cancelled.
     #[arg(long, env = "MOTION_DESIGN_DRAIN_TIMEOUT", default_value = "30s", value_parser = humantime::parse_duration)]
     pub drain_timeout: Duration,
+
+    /// After the drain, how long the server still answers (readyz 503) so
+    /// that clients polling their jobs see how they ended.
+    #[arg(long, env = "MOTION_DESIGN_SHUTDOWN_GRACE", default_value = "2s", value_parser = humantime::parse_duration)]
+    pub shutdown_grace: Duration,
 
     /// `Retry-After` sent with a 503, in seconds.
     #[arg(long, env = "MOTION_DESIGN_RETRY_AFTER_SECS", default_value_t = Config::DEFAULT_RETRY_AFTER_SECS)]
@@ -124,9 +143,11 @@ impl Config {
     pub const DEFAULT_MAX_FINISHED_JOBS: usize = 1000;
     pub const DEFAULT_MAX_RETAINED_BYTES: usize = 256 * 1024 * 1024;
     pub const DEFAULT_MAX_CONNECTIONS: NonZeroUsize = NonZeroUsize::new(1024).unwrap();
+    pub const DEFAULT_MIN_HEADER_RATE: u64 = 128;
     pub const DEFAULT_HEADER_READ_TIMEOUT: Duration = Duration::from_secs(30);
     pub const DEFAULT_BODY_READ_TIMEOUT: Duration = Duration::from_secs(60);
     pub const DEFAULT_DRAIN_TIMEOUT: Duration = Duration::from_secs(30);
+    pub const DEFAULT_SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
     pub const DEFAULT_RETRY_AFTER_SECS: u64 = 1;
 
     /// The number of solver threads: the configured one, else the available cores.
@@ -159,9 +180,12 @@ impl Default for Config {
             max_finished_jobs: Config::DEFAULT_MAX_FINISHED_JOBS,
             max_retained_bytes: Config::DEFAULT_MAX_RETAINED_BYTES,
             max_connections: Config::DEFAULT_MAX_CONNECTIONS,
+            max_connections_per_ip: None,
+            min_header_rate: Config::DEFAULT_MIN_HEADER_RATE,
             header_read_timeout: Config::DEFAULT_HEADER_READ_TIMEOUT,
             body_read_timeout: Config::DEFAULT_BODY_READ_TIMEOUT,
             drain_timeout: Config::DEFAULT_DRAIN_TIMEOUT,
+            shutdown_grace: Config::DEFAULT_SHUTDOWN_GRACE,
             retry_after_secs: Config::DEFAULT_RETRY_AFTER_SECS,
             log_format: LogFormat::Human,
         }

@@ -4,6 +4,7 @@
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 
+use super::jobs::Absence;
 use crate::schema::{FieldError, ProblemDetails};
 
 /// The media type of every error body.
@@ -49,9 +50,10 @@ pub enum ApiError {
     #[error("job {id} has no motion: it is {status}")]
     NoMotionYet { id: String, status: &'static str },
 
-    /// 404: no such job, or it was forgotten after its retention time.
+    /// 404: no such job; `absence` says whether it was never issued, lost
+    /// in a restart, or forgotten.
     #[error("no job {id}")]
-    JobNotFound { id: String },
+    JobNotFound { id: String, absence: Absence },
 
     /// 404: no such route.
     #[error("no route {path}")]
@@ -126,7 +128,10 @@ impl ApiError {
                 "unsupported-media-type",
                 "Unsupported media type",
                 match found {
-                    Some(found) => format!("a job must be sent as application/json, not {found}"),
+                    Some(found) => format!(
+                        "a job must be sent as application/json, not {}",
+                        excerpt(found)
+                    ),
                     None => "a job must be sent with Content-Type: application/json".to_owned(),
                 },
             ),
@@ -134,7 +139,8 @@ impl ApiError {
                 "not-acceptable",
                 "Not acceptable",
                 format!(
-                    "Accept: {accept} admits none of the documents this route answers with: {}",
+                    "Accept: {} admits none of the documents this route answers with: {}",
+                    excerpt(accept),
                     offered.join(", ")
                 ),
             ),
@@ -146,22 +152,20 @@ impl ApiError {
                      it succeeded, or was cancelled mid-run)"
                 ),
             ),
-            ApiError::JobNotFound { id } => own(
+            ApiError::JobNotFound { id, absence } => own(
                 "job-not-found",
                 "Job not found",
-                format!(
-                    "there is no job {id}: it never existed or was forgotten after its retention time"
-                ),
+                not_found_detail(&excerpt(id), *absence),
             ),
             ApiError::RouteNotFound { path } => own(
                 "route-not-found",
                 "Not found",
-                format!("there is no route {path}"),
+                format!("there is no route {}", excerpt(path)),
             ),
             ApiError::MethodNotAllowed { method } => own(
                 "method-not-allowed",
                 "Method not allowed",
-                format!("this route does not take {method}"),
+                format!("this route does not take {}", excerpt(method)),
             ),
             ApiError::Overloaded { .. } => own(
                 "overloaded",
@@ -196,6 +200,40 @@ impl ApiError {
         }
     }
 }
+
+/// Why job `id` is not there, in words a client can act on.
+fn not_found_detail(id: &str, absence: Absence) -> String {
+    match absence {
+        Absence::NeverIssued => format!("there is no job {id}: this server never issued that id"),
+        Absence::BeforeRestart { started_at } => format!(
+            "job {id} is not known to this server: it was submitted before the server \
+             restarted at {}, and jobs kept in memory do not outlive the process",
+            humantime::format_rfc3339_millis(started_at)
+        ),
+        Absence::Forgotten { retention } => format!(
+            "there is no job {id} any more: it finished and was forgotten after its \
+             retention time ({}), or was deleted",
+            humantime::format_duration(retention)
+        ),
+    }
+}
+
+/// At most the first [`EXCERPT_CHARS`] characters of a client's value, for
+/// an error document: the rest is only counted, so that a huge value is
+/// not echoed back.
+pub fn excerpt(value: &str) -> String {
+    match value.char_indices().nth(EXCERPT_CHARS) {
+        None => value.to_owned(),
+        Some((cut, _)) => format!(
+            "{}... ({} characters)",
+            &value[..cut],
+            value.chars().count()
+        ),
+    }
+}
+
+/// How much of a client's value an error document quotes.
+pub const EXCERPT_CHARS: usize = 100;
 
 /// The response for a problem document, with its status and media type.
 pub fn problem_response(problem: &ProblemDetails) -> Response {

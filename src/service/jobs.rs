@@ -304,7 +304,24 @@ pub enum Cancellation {
 
 pub struct JobStore {
     retention: Retention,
+    /// When this store, and so this process's jobs, began: an id whose
+    /// time is earlier was issued by an earlier run.
+    started_at: SystemTime,
     inner: Mutex<Inner>,
+}
+
+/// Why an id names no job here, for a 404 that tells a lost job from an
+/// expired one.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Absence {
+    /// No job of this server ever had this id (not a UUIDv7 of its time).
+    NeverIssued,
+    /// Issued before this server (re)started; the embedded store does not
+    /// outlive its process.
+    BeforeRestart { started_at: SystemTime },
+    /// Issued by this run: the job finished and was forgotten after its
+    /// retention time, or was deleted.
+    Forgotten { retention: Duration },
 }
 
 #[derive(Default)]
@@ -319,16 +336,29 @@ impl JobStore {
     pub fn new(retention: Retention) -> Self {
         JobStore {
             retention,
+            started_at: SystemTime::now(),
             inner: Mutex::new(Inner::default()),
         }
     }
 
-    /// Registers a new queued job under a fresh random (v4) id.
+    /// Registers a new queued job under a fresh id: a UUIDv7, whose first
+    /// 48 bits are its creation time in milliseconds (so that a later 404
+    /// can tell an id of an earlier run) and whose other 74 bits are all
+    /// random (no counter: ids stay unguessable from one another).
     pub fn create(&self, nodes: usize) -> Arc<JobRecord> {
+        let now = SystemTime::now();
+        let since_epoch = now
+            .duration_since(SystemTime::UNIX_EPOCH)
+            .unwrap_or_default();
+        let timestamp = uuid::Timestamp::from_unix(
+            uuid::NoContext,
+            since_epoch.as_secs(),
+            since_epoch.subsec_nanos(),
+        );
         let record = Arc::new(JobRecord {
-            id: Uuid::new_v4(),
+            id: Uuid::new_v7(timestamp),
             nodes,
-            created_at: SystemTime::now(),
+            created_at: now,
             cancel: Arc::new(AtomicBool::new(false)),
             phase: Mutex::new(Phase {
                 status: JobStatus::Queued,
@@ -349,6 +379,43 @@ impl JobStore {
         lock(&self.inner).jobs.remove(&id);
     }
 
+    /// Cancels a job that has not finished (its solver stops at its next
+    /// iteration) and forgets it at once.
+    pub fn delete(&self, record: &JobRecord) {
+        let id = record.id;
+        record.cancel.store(true, Ordering::Relaxed);
+        let mut inner = lock(&self.inner);
+        inner.jobs.remove(&id);
+        if let Some(index) = inner.finished.iter().position(|entry| entry.0 == id)
+            && let Some((_, _, bytes)) = inner.finished.remove(index)
+        {
+            inner.finished_bytes -= bytes;
+        }
+    }
+
+    /// Why `id` names no job of this store (call it when `get` found none).
+    pub fn absence(&self, id: Uuid) -> Absence {
+        let issued_at = id
+            .get_version()
+            .filter(|version| *version == uuid::Version::SortRand)
+            .and_then(|_| id.get_timestamp())
+            .map(|timestamp| {
+                let (secs, nanos) = timestamp.to_unix();
+                SystemTime::UNIX_EPOCH + Duration::new(secs, nanos)
+            });
+        let now = SystemTime::now();
+        match issued_at {
+            // The id's time has millisecond resolution.
+            Some(at) if at + Duration::from_millis(1) < self.started_at => Absence::BeforeRestart {
+                started_at: self.started_at,
+            },
+            Some(at) if at <= now => Absence::Forgotten {
+                retention: self.retention.max_age,
+            },
+            _ => Absence::NeverIssued,
+        }
+    }
+
     pub fn get(&self, id: Uuid) -> Option<Arc<JobRecord>> {
         let mut inner = lock(&self.inner);
         self.prune(&mut inner, Instant::now());
@@ -362,18 +429,20 @@ impl JobStore {
         }
     }
 
-    pub fn cancel(&self, id: Uuid) -> Option<Cancellation> {
-        let record = self.get(id)?;
+    pub fn cancel(&self, record: &JobRecord) -> Cancellation {
+        if record.status().is_finished() {
+            return Cancellation::AlreadyFinished(record.view());
+        }
         record.cancel.store(true, Ordering::Relaxed);
-        Some(match record.status() {
+        match record.status() {
             JobStatus::Queued => {
                 // The worker that later takes it sees the flag and skips it.
-                self.finish(&record, Ending::Cancelled(None));
+                self.finish(record, Ending::Cancelled(None));
                 Cancellation::Cancelled(record.view())
             }
             JobStatus::Running => Cancellation::Requested(record.view()),
             _ => Cancellation::AlreadyFinished(record.view()),
-        })
+        }
     }
 
     /// Cancels every queued job at once and flags every running one; used
@@ -382,7 +451,7 @@ impl JobStore {
         let records: Vec<_> = lock(&self.inner).jobs.values().cloned().collect();
         for record in records {
             if !record.status().is_finished() {
-                let _ = self.cancel(record.id);
+                let _ = self.cancel(&record);
             }
         }
     }
@@ -515,22 +584,10 @@ mod tests {
     }
 
     #[test]
-    fn ids_are_random_v4_uuids() {
-        let store = JobStore::new(retention(LONG, 10, 1 << 20));
-        let a = store.create(1).id;
-        let b = store.create(1).id;
-        assert_ne!(a, b);
-        assert_eq!(a.get_version_num(), 4);
-    }
-
-    #[test]
     fn cancelling_a_queued_job_ends_it_and_the_worker_skips_it() {
         let store = JobStore::new(retention(LONG, 10, 1 << 20));
         let job = store.create(1);
-        assert!(matches!(
-            store.cancel(job.id),
-            Some(Cancellation::Cancelled(_))
-        ));
+        assert!(matches!(store.cancel(&job), Cancellation::Cancelled(_)));
         assert_eq!(job.status(), JobStatus::Cancelled);
         assert!(!job.start(), "a cancelled job must not start");
         // A late report of the worker does not overwrite the cancellation.
@@ -543,16 +600,13 @@ mod tests {
         let store = JobStore::new(retention(LONG, 10, 1 << 20));
         let job = store.create(1);
         assert!(job.start());
-        assert!(matches!(
-            store.cancel(job.id),
-            Some(Cancellation::Requested(_))
-        ));
+        assert!(matches!(store.cancel(&job), Cancellation::Requested(_)));
         assert!(job.cancel_flag().load(Ordering::Relaxed));
         assert_eq!(job.status(), JobStatus::Running);
         store.finish(&job, Ending::Cancelled(None));
         assert!(matches!(
-            store.cancel(job.id),
-            Some(Cancellation::AlreadyFinished(_))
+            store.cancel(&job),
+            Cancellation::AlreadyFinished(_)
         ));
     }
 
@@ -560,7 +614,58 @@ mod tests {
     fn unknown_jobs_are_not_found() {
         let store = JobStore::new(retention(LONG, 10, 1 << 20));
         assert!(store.get(Uuid::new_v4()).is_none());
-        assert!(store.cancel(Uuid::new_v4()).is_none());
+    }
+
+    #[test]
+    fn ids_are_v7_with_random_bits_and_tell_an_earlier_run() {
+        let store = JobStore::new(retention(LONG, 10, 1 << 20));
+        let a = store.create(1).id;
+        let b = store.create(1).id;
+        assert_eq!(a.get_version_num(), 7);
+        // 74 random bits each: two ids of the same millisecond differ in
+        // more than a counter's last bits.
+        let (a_low, b_low) = (a.as_u128() & ((1 << 74) - 1), b.as_u128() & ((1 << 74) - 1));
+        assert!((a_low ^ b_low).count_ones() > 8, "{a} {b}");
+        // A v4 id, or one of the future, was never issued here.
+        assert_eq!(store.absence(Uuid::new_v4()), Absence::NeverIssued);
+        let future = Uuid::new_v7(uuid::Timestamp::from_unix(
+            uuid::NoContext,
+            4_102_444_800,
+            0,
+        ));
+        assert_eq!(store.absence(future), Absence::NeverIssued);
+        // An id of this run that is gone was forgotten.
+        store.delete(&store.get(a).unwrap());
+        assert!(matches!(store.absence(a), Absence::Forgotten { .. }));
+        // A store started later (a restarted server) knows it came before.
+        std::thread::sleep(Duration::from_millis(5));
+        let restarted = JobStore::new(retention(LONG, 10, 1 << 20));
+        assert!(matches!(
+            restarted.absence(b),
+            Absence::BeforeRestart { .. }
+        ));
+    }
+
+    #[test]
+    fn a_deleted_job_is_forgotten_and_its_solver_told_to_stop() {
+        let store = JobStore::new(retention(LONG, 10, 1 << 20));
+        let running = store.create(1);
+        assert!(running.start());
+        store.delete(&running);
+        assert!(store.get(running.id).is_none());
+        assert!(running.cancel_flag().load(Ordering::Relaxed));
+        // The worker's late report changes nothing in the store.
+        store.finish(&running, result("{}"));
+        assert!(store.is_empty());
+        let done = store.create(1);
+        store.finish(&done, result(r#"{"samples":[1]}"#));
+        store.delete(&done);
+        assert!(store.is_empty());
+        assert_eq!(
+            lock(&store.inner).finished_bytes,
+            0,
+            "its bytes are released"
+        );
     }
 
     #[test]

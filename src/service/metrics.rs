@@ -11,6 +11,7 @@
 //! | `motion_design_workers` | gauge | |
 //! | `motion_design_queue_capacity` | gauge | |
 //! | `motion_design_http_connections` | gauge | |
+//! | `motion_design_http_connections_refused_total` | counter | `reason` = waiting_at_cap, slow_head, per_address |
 //! | `motion_design_http_requests_total` | counter | `method`, `route`, `status` |
 //! | `motion_design_http_request_duration_seconds` | histogram | `method`, `route`, `status` |
 
@@ -33,6 +34,7 @@ pub const JOBS_RUNNING: &str = "motion_design_jobs_running";
 pub const WORKERS: &str = "motion_design_workers";
 pub const QUEUE_CAPACITY: &str = "motion_design_queue_capacity";
 pub const HTTP_CONNECTIONS: &str = "motion_design_http_connections";
+pub const HTTP_CONNECTIONS_REFUSED: &str = "motion_design_http_connections_refused_total";
 pub const HTTP_REQUESTS: &str = "motion_design_http_requests_total";
 pub const HTTP_DURATION: &str = "motion_design_http_request_duration_seconds";
 
@@ -94,6 +96,10 @@ fn describe() {
     describe_gauge!(QUEUE_CAPACITY, "Jobs that may wait for a worker.");
     describe_gauge!(HTTP_CONNECTIONS, "HTTP connections open now.");
     describe_counter!(
+        HTTP_CONNECTIONS_REFUSED,
+        "Connections the server closed or refused to protect the others, by reason."
+    );
+    describe_counter!(
         HTTP_REQUESTS,
         "HTTP requests answered, by route and status."
     );
@@ -142,6 +148,14 @@ pub(crate) fn connection_opened() {
 
 pub(crate) fn connection_closed() {
     gauge!(HTTP_CONNECTIONS).decrement(1.0);
+}
+
+/// A connection closed by the server to protect the others: `reason` is
+/// `waiting_at_cap` (it waited longest for a head when the cap was
+/// reached), `slow_head` (its head came below the minimum rate) or
+/// `per_address` (its address held its share already).
+pub(crate) fn connection_refused(reason: &'static str) {
+    counter!(HTTP_CONNECTIONS_REFUSED, "reason" => reason).increment(1);
 }
 
 pub(crate) fn job_submitted(mode: &'static str) {

@@ -21,6 +21,7 @@
 //! - [`runner`]: one job on a solver thread (time cap, serialization, log line).
 //! - [`jobs`]: the asynchronous jobs and their retention.
 //! - [`metrics`]: the Prometheus names and the HTTP middleware.
+//! - [`request_id`]: which client request ids are echoed and logged.
 //! - [`connections`]: the listener and the HTTP/1.1 connections, with their read timeouts.
 //! - [`shutdown`]: serving, signals and the drain.
 //! - [`telemetry`], [`healthcheck`]: logging and the container probe.
@@ -33,6 +34,7 @@ pub mod healthcheck;
 pub mod jobs;
 pub mod metrics;
 pub mod pool;
+pub mod request_id;
 pub mod routes;
 pub mod runner;
 pub mod shutdown;

@@ -20,11 +20,13 @@ use tower_http::trace::{DefaultOnFailure, DefaultOnResponse, TraceLayer};
 use tracing::{Level, Span};
 use uuid::Uuid;
 
+use super::connections::requests::close_if_body_unread;
 use super::error::{ApiError, problem_response};
 use super::extract::{Accepted, Admission, JobDocument};
-use super::jobs::{Cancellation, Ending, Finished, JobView, Solved};
+use super::jobs::{Absence, Cancellation, Ending, Finished, JobRecord, JobView, Solved};
 use super::metrics;
 use super::pool::Refusal;
+use super::request_id;
 use super::runner::{self, Answer, Mode, Outcome};
 use super::state::AppState;
 use crate::schema::{self, OutputFormat, Representation, ValidJob};
@@ -38,7 +40,8 @@ pub fn app(state: AppState) -> Router {
     Router::new()
         .route("/v1/motions", post(solve_now))
         .route("/v1/jobs", post(submit_job))
-        .route("/v1/jobs/{id}", get(get_job).delete(cancel_job))
+        .route("/v1/jobs/{id}", get(get_job).delete(delete_job))
+        .route("/v1/jobs/{id}/cancel", post(cancel_job))
         .route("/v1/jobs/{id}/result", get(job_result))
         .route("/v1/jobs/{id}/plot.svg", get(job_plot))
         .route("/v1/openapi.yaml", get(openapi))
@@ -51,6 +54,7 @@ pub fn app(state: AppState) -> Router {
         .layer(middleware::from_fn(metrics::track_http))
         .layer(
             ServiceBuilder::new()
+                .layer(middleware::from_fn(request_id::drop_unsafe))
                 .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
                 .layer(
                     TraceLayer::new_for_http()
@@ -63,6 +67,7 @@ pub fn app(state: AppState) -> Router {
                         .on_failure(DefaultOnFailure::new().level(Level::DEBUG)),
                 )
                 .layer(PropagateRequestIdLayer::x_request_id())
+                .layer(middleware::from_fn(close_if_body_unread))
                 .layer(CatchPanicLayer::custom(panic_response)),
         )
         .with_state(state)
@@ -70,16 +75,20 @@ pub fn app(state: AppState) -> Router {
 
 /// One span per request, named by its request id so that the job's log
 /// line (logged on a solver thread inside this span) can be traced back.
+/// The path is the client's own text, so it is quoted and escaped (`?`):
+/// in the human format a `%` field is written as it is, and a path could
+/// then write fields of its own into the line. The request id needs no
+/// quotes: only ids of a safe alphabet are kept ([`request_id::is_safe`]).
 fn request_span(request: &Request) -> Span {
     let request_id = request
         .headers()
-        .get("x-request-id")
+        .get(request_id::HEADER)
         .and_then(|value| value.to_str().ok())
         .unwrap_or_default();
     tracing::info_span!(
         "request",
         method = %request.method(),
-        path = %request.uri().path(),
+        path = ?request.uri().path(),
         request_id = %request_id,
     )
 }
@@ -293,9 +302,18 @@ fn keep(job: ValidJob, answer: Answer) -> Result<Finished, schema::ProblemDetail
     ))
 }
 
-fn job_id(id: &str) -> Result<Uuid, ApiError> {
-    // An id that is not a UUID names no job: the same 404 as an unknown one.
-    Uuid::try_parse(id).map_err(|_| ApiError::JobNotFound { id: id.to_owned() })
+/// The job `id` names, or the 404 that says why there is none.
+fn job_record(state: &AppState, id: &str) -> Result<Arc<JobRecord>, ApiError> {
+    let not_found = |absence| ApiError::JobNotFound {
+        id: id.to_owned(),
+        absence,
+    };
+    // An id that is not a UUID was never issued here.
+    let uuid = Uuid::try_parse(id).map_err(|_| not_found(Absence::NeverIssued))?;
+    state
+        .jobs()
+        .get(uuid)
+        .ok_or_else(|| not_found(state.jobs().absence(uuid)))
 }
 
 /// `GET /v1/jobs/{id}`
@@ -303,19 +321,12 @@ async fn get_job(
     State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<JobView>, ApiError> {
-    let record = state
-        .jobs()
-        .get(job_id(&id)?)
-        .ok_or(ApiError::JobNotFound { id })?;
-    Ok(Json(record.view()))
+    Ok(Json(job_record(&state, &id)?.view()))
 }
 
 /// A job's finished run, or 409 while it has none (404 for no such job).
 fn finished_job(state: &AppState, id: String) -> Result<Finished, ApiError> {
-    let record = state
-        .jobs()
-        .get(job_id(&id)?)
-        .ok_or_else(|| ApiError::JobNotFound { id: id.clone() })?;
+    let record = job_record(state, &id)?;
     record.finished().map_err(|status| ApiError::NoMotionYet {
         id,
         status: status.label(),
@@ -352,22 +363,30 @@ async fn job_plot(
     render(&state, Arc::clone(finished.solved()), representation).await
 }
 
-/// `DELETE /v1/jobs/{id}`: 200 when the job now reads cancelled (or had
-/// already finished), 202 when its solver has been asked to stop.
+/// `POST /v1/jobs/{id}/cancel`: 202 when the job now reads cancelled or
+/// its solver has been asked to stop, 200 when it had already finished.
 async fn cancel_job(
     State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let cancellation = state
-        .jobs()
-        .cancel(job_id(&id)?)
-        .ok_or(ApiError::JobNotFound { id })?;
-    Ok(match cancellation {
-        Cancellation::Cancelled(view) | Cancellation::AlreadyFinished(view) => {
-            (StatusCode::OK, Json(view)).into_response()
+    let record = job_record(&state, &id)?;
+    Ok(match state.jobs().cancel(&record) {
+        Cancellation::Cancelled(view) | Cancellation::Requested(view) => {
+            (StatusCode::ACCEPTED, Json(view)).into_response()
         }
-        Cancellation::Requested(view) => (StatusCode::ACCEPTED, Json(view)).into_response(),
+        Cancellation::AlreadyFinished(view) => (StatusCode::OK, Json(view)).into_response(),
     })
+}
+
+/// `DELETE /v1/jobs/{id}`: cancels the job if it has not finished and
+/// forgets it (204; its id then answers 404).
+async fn delete_job(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<StatusCode, ApiError> {
+    let record = job_record(&state, &id)?;
+    state.jobs().delete(&record);
+    Ok(StatusCode::NO_CONTENT)
 }
 
 #[derive(Serialize)]

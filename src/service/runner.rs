@@ -95,7 +95,7 @@ pub fn run(
         // not fit single precision) is the job's own problem, a 4xx.
         Ok(Err(problem)) if problem.status < 500 => (Outcome::Failed(problem), None),
         Ok(Err(problem)) => {
-            tracing::error!(detail = %problem.detail, "a job failed");
+            tracing::error!(detail = ?problem.detail, "a job failed");
             (
                 Outcome::Failed(ApiError::Internal(problem.detail).problem()),
                 None,
@@ -107,7 +107,7 @@ pub fn run(
                 .map(|s| (*s).to_owned())
                 .or_else(|| panic.downcast_ref::<String>().cloned())
                 .unwrap_or_default();
-            tracing::error!(panic = %message, "the solver panicked");
+            tracing::error!(panic = ?message, "the solver panicked");
             (Outcome::Failed(ApiError::Internal(message).problem()), None)
         }
     };

@@ -1,6 +1,7 @@
 //! Serving until a shutdown signal, then the drain: stop taking work, let
 //! queued and running jobs finish within the drain timeout, cancel what is
-//! left (never drop it), and only then stop the HTTP server.
+//! left (never drop it), keep answering for `--shutdown-grace`, and only
+//! then stop the HTTP server.
 
 use std::future::Future;
 use std::time::Duration;
@@ -79,8 +80,11 @@ pub async fn serve_on(
     }
 
     // The listener keeps answering while draining: readyz says 503, new jobs
-    // get 503, and clients can still poll their jobs to the end.
+    // get 503, and clients can still poll their jobs to the end, for a
+    // grace period after the last one ended so that a client polling every
+    // so often sees how its job ended (the embedded store dies with us).
     drain(&state).await;
+    tokio::time::sleep(state.config().shutdown_grace).await;
     let _ = stop_http.send(());
     match timeout(RESPONSE_GRACE, &mut server).await {
         Ok(ended) => ended?,
