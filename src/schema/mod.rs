@@ -43,8 +43,8 @@ pub use job::{
     OutputFormat, OutputSpec, RotationSpec, SamplesSpec, SolverSpec,
 };
 pub use result::{
-    ConvergenceOut, DiscretizationOut, EnergyOut, HistoryOut, KeyOut, MotionResult, NodeOut,
-    QuaternionOut, ReasonOut, SampleOut,
+    AnswerShape, ConvergenceOut, DiscretizationOut, EnergyOut, HistoryOut, JSON_CHUNK_BYTES,
+    JsonChunks, KeyOut, MotionResult, NodeOut, QuaternionOut, ReasonOut, SampleOut,
 };
 pub use validate::{MAX_ITERATIONS_LIMIT, ROTATION_TOLERANCE};
 
@@ -270,6 +270,22 @@ impl ValidJob {
     /// The times at which the result reports the motion, in the job's order.
     pub fn sample_times(&self) -> &[f64] {
         &self.sample_times
+    }
+
+    /// What the job's result document will hold, for a bound on its size
+    /// before any work is done.
+    pub fn answer_shape(&self) -> AnswerShape {
+        AnswerShape {
+            samples: self.sample_times.len(),
+            feature_paths: if self.output.feature_paths {
+                self.problem.body.feature_points().len()
+            } else {
+                0
+            },
+            nodes: if self.output.nodes { self.nodes() } else { 0 },
+            keys: self.problem.keys.len(),
+            iterations: self.max_iterations,
+        }
     }
 
     /// The well-posed problem the job describes.

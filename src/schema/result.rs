@@ -284,6 +284,271 @@ impl MotionResult {
     }
 }
 
+/// The most characters serde_json writes for one number: an `f64` at its
+/// longest (`-2.2250738585072014e-308`); integers here are `usize`, at most 20.
+const MAX_NUMBER_CHARS: usize = 24;
+
+/// An upper bound on the length of any document shaped like `template`:
+/// its text with every number written at its longest. Strings (the stop
+/// reason) get some slack for their longest variant.
+fn widest<T: Serialize>(template: &T) -> usize {
+    fn numbers(value: &serde_json::Value) -> usize {
+        match value {
+            serde_json::Value::Number(_) => 1,
+            serde_json::Value::Array(items) => items.iter().map(numbers).sum(),
+            serde_json::Value::Object(members) => members.values().map(numbers).sum(),
+            _ => 0,
+        }
+    }
+    let value = serde_json::to_value(template).unwrap_or_default();
+    let text = serde_json::to_string(&value).unwrap_or_default();
+    text.len() + numbers(&value) * MAX_NUMBER_CHARS + 16
+}
+
+/// What an answer document holds, counted before any work is done.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct AnswerShape {
+    pub samples: usize,
+    /// Feature points whose paths are reported (0 unless asked for).
+    pub feature_paths: usize,
+    /// Node poses reported (0 unless asked for).
+    pub nodes: usize,
+    pub keys: usize,
+    /// The most history entries (Newton iterations on the job's grid).
+    pub iterations: usize,
+}
+
+impl AnswerShape {
+    /// An upper bound on the result document's length in bytes, from the
+    /// widest text of each of its parts times how many there are.
+    pub fn max_json_bytes(&self) -> usize {
+        let quaternion = QuaternionOut {
+            w: 0.0,
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+        };
+        let sample = widest(&SampleOut {
+            time: 0.0,
+            rotation: quaternion,
+            translation: [0.0; 3],
+            velocity: [0.0; 3],
+            angular_velocity: [0.0; 3],
+        });
+        let node = widest(&NodeOut {
+            time: 0.0,
+            rotation: quaternion,
+            translation: [0.0; 3],
+        });
+        let point = widest(&[0.0f64; 3]);
+        let key = widest(&KeyOut {
+            time: 0.0,
+            deviation: 0.0,
+        });
+        let history = widest(&HistoryOut {
+            iteration: 0,
+            objective: 0.0,
+            gradient_norm: 0.0,
+            step: 0.0,
+        });
+        let frame = widest(&MotionResult {
+            samples: Vec::new(),
+            energy: EnergyOut {
+                objective: 0.0,
+                e1: 0.0,
+                e2: 0.0,
+                e2_barycentric: 0.0,
+                e2_rotational: 0.0,
+                fit: 0.0,
+            },
+            keys: Vec::new(),
+            convergence: ConvergenceOut {
+                converged: false,
+                reason: ReasonOut::MaxIterations,
+                iterations: 0,
+                coarse_iterations: 0,
+                gradient_norm: 0.0,
+                max_imbalance: 0.0,
+                constraint_violation: 0.0,
+                solve_ms: 0.0,
+                history: Vec::new(),
+            },
+            discretization: DiscretizationOut { nodes: 0 },
+            nodes: Some(Vec::new()),
+            feature_paths: Some(Vec::new()),
+        });
+        // Each element is followed by a comma, each path has its brackets.
+        let paths = self
+            .feature_paths
+            .saturating_mul(self.samples.saturating_mul(point + 1).saturating_add(3));
+        frame
+            .saturating_add(self.samples.saturating_mul(sample + 1))
+            .saturating_add(paths)
+            .saturating_add(self.nodes.saturating_mul(node + 1))
+            .saturating_add(self.keys.saturating_mul(key + 1))
+            .saturating_add(self.iterations.saturating_mul(history + 1))
+    }
+}
+
+/// How much text [`JsonChunks`] writes at a time.
+pub const JSON_CHUNK_BYTES: usize = 64 * 1024;
+
+/// The result document as a sequence of chunks of about
+/// [`JSON_CHUNK_BYTES`], written one at a time as they are asked for, so
+/// that a server can stream a large answer without ever holding its text:
+/// the samples, nodes and feature paths an element at a time, the rest at
+/// once. Concatenated, the chunks are exactly `serde_json::to_string` of the
+/// result.
+pub struct JsonChunks {
+    result: std::sync::Arc<MotionResult>,
+    stage: Stage,
+}
+
+#[derive(Clone, Copy)]
+enum Stage {
+    Start,
+    Samples(usize),
+    Rest,
+    Nodes(usize),
+    Path { path: usize, sample: usize },
+    End,
+    Done,
+}
+
+impl JsonChunks {
+    pub fn new(result: std::sync::Arc<MotionResult>) -> JsonChunks {
+        JsonChunks {
+            result,
+            stage: Stage::Start,
+        }
+    }
+
+    /// Writes the next element into `out` and moves on.
+    fn step(&mut self, out: &mut Vec<u8>) -> serde_json::Result<()> {
+        let result = &*self.result;
+        self.stage = match self.stage {
+            Stage::Start => {
+                out.extend_from_slice(b"{\"samples\":[");
+                Stage::Samples(0)
+            }
+            Stage::Samples(i) if i < result.samples.len() => {
+                if i > 0 {
+                    out.push(b',');
+                }
+                serde_json::to_writer(&mut *out, &result.samples[i])?;
+                Stage::Samples(i + 1)
+            }
+            Stage::Samples(_) => {
+                out.push(b']');
+                Stage::Rest
+            }
+            Stage::Rest => {
+                let rest = serde_json::to_vec(&Rest {
+                    energy: &result.energy,
+                    keys: &result.keys,
+                    convergence: &result.convergence,
+                    discretization: &result.discretization,
+                })?;
+                out.push(b',');
+                // The members of `{...}`, without its braces.
+                out.extend_from_slice(&rest[1..rest.len() - 1]);
+                match (&result.nodes, &result.feature_paths) {
+                    (Some(_), _) => {
+                        out.extend_from_slice(b",\"nodes\":[");
+                        Stage::Nodes(0)
+                    }
+                    (None, Some(_)) => {
+                        out.extend_from_slice(b",\"feature_paths\":[");
+                        Stage::Path { path: 0, sample: 0 }
+                    }
+                    (None, None) => Stage::End,
+                }
+            }
+            Stage::Nodes(i) => {
+                let nodes = result.nodes.as_deref().unwrap_or_default();
+                if i < nodes.len() {
+                    if i > 0 {
+                        out.push(b',');
+                    }
+                    serde_json::to_writer(&mut *out, &nodes[i])?;
+                    Stage::Nodes(i + 1)
+                } else {
+                    out.push(b']');
+                    if result.feature_paths.is_some() {
+                        out.extend_from_slice(b",\"feature_paths\":[");
+                        Stage::Path { path: 0, sample: 0 }
+                    } else {
+                        Stage::End
+                    }
+                }
+            }
+            Stage::Path { path, sample } => {
+                let paths = result.feature_paths.as_deref().unwrap_or_default();
+                match paths.get(path) {
+                    None => {
+                        out.push(b']');
+                        Stage::End
+                    }
+                    Some(points) => {
+                        if sample == 0 {
+                            if path > 0 {
+                                out.push(b',');
+                            }
+                            out.push(b'[');
+                        }
+                        if let Some(point) = points.get(sample) {
+                            if sample > 0 {
+                                out.push(b',');
+                            }
+                            serde_json::to_writer(&mut *out, point)?;
+                            Stage::Path {
+                                path,
+                                sample: sample + 1,
+                            }
+                        } else {
+                            out.push(b']');
+                            Stage::Path {
+                                path: path + 1,
+                                sample: 0,
+                            }
+                        }
+                    }
+                }
+            }
+            Stage::End => {
+                out.push(b'}');
+                Stage::Done
+            }
+            Stage::Done => Stage::Done,
+        };
+        Ok(())
+    }
+}
+
+/// The result's members other than its long lists, in the document's order.
+#[derive(Serialize)]
+struct Rest<'a> {
+    energy: &'a EnergyOut,
+    keys: &'a [KeyOut],
+    convergence: &'a ConvergenceOut,
+    discretization: &'a DiscretizationOut,
+}
+
+impl Iterator for JsonChunks {
+    type Item = serde_json::Result<Vec<u8>>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        let mut out = Vec::with_capacity(JSON_CHUNK_BYTES + 1024);
+        while out.len() < JSON_CHUNK_BYTES && !matches!(self.stage, Stage::Done) {
+            if let Err(error) = self.step(&mut out) {
+                self.stage = Stage::Done;
+                return Some(Err(error));
+            }
+        }
+        (!out.is_empty()).then_some(Ok(out))
+    }
+}
+
 /// The pose a sample or node reports, as the job would give it.
 impl From<&NodeOut> for Pose {
     fn from(node: &NodeOut) -> Pose {
@@ -298,6 +563,135 @@ impl From<&NodeOut> for Pose {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    use std::sync::Arc;
+
+    /// A result with `samples` samples, `paths` feature paths and `nodes`
+    /// nodes, its numbers spread over many magnitudes.
+    fn result_of_shape(samples: usize, paths: usize, nodes: usize) -> MotionResult {
+        let number = |i: usize| (i as f64 * 0.7373).sin() * 10f64.powi((i % 40) as i32 - 20);
+        let quaternion = |i: usize| QuaternionOut {
+            w: number(i),
+            x: number(i + 1),
+            y: -number(i + 2),
+            z: number(i + 3),
+        };
+        MotionResult {
+            samples: (0..samples)
+                .map(|i| SampleOut {
+                    time: number(i),
+                    rotation: quaternion(i),
+                    translation: [number(i + 4), -number(i + 5), number(i + 6)],
+                    velocity: [number(i + 7), 0.0, -0.0],
+                    angular_velocity: [f64::MIN_POSITIVE, -f64::MAX, number(i)],
+                })
+                .collect(),
+            energy: EnergyOut {
+                objective: 1.0,
+                e1: -2.2250738585072014e-308,
+                e2: 3.0,
+                e2_barycentric: 4.0,
+                e2_rotational: 5.0,
+                fit: 0.0,
+            },
+            keys: (0..3)
+                .map(|i| KeyOut {
+                    time: number(i),
+                    deviation: number(i + 9),
+                })
+                .collect(),
+            convergence: ConvergenceOut {
+                converged: false,
+                reason: ReasonOut::MaxIterations,
+                iterations: usize::MAX,
+                coarse_iterations: 7,
+                gradient_norm: 1e-300,
+                max_imbalance: -1e300,
+                constraint_violation: 0.5,
+                solve_ms: 12.25,
+                history: (0..5)
+                    .map(|i| HistoryOut {
+                        iteration: usize::MAX - i,
+                        objective: number(i),
+                        gradient_norm: -number(i + 1),
+                        step: number(i + 2),
+                    })
+                    .collect(),
+            },
+            discretization: DiscretizationOut { nodes: usize::MAX },
+            nodes: (nodes > 0).then(|| {
+                (0..nodes)
+                    .map(|i| NodeOut {
+                        time: number(i),
+                        rotation: quaternion(i + 3),
+                        translation: [number(i), number(i + 1), -1e-308],
+                    })
+                    .collect()
+            }),
+            feature_paths: (paths > 0).then(|| {
+                (0..paths)
+                    .map(|j| {
+                        (0..samples)
+                            .map(|i| [number(i + j), -number(i), 1e22])
+                            .collect()
+                    })
+                    .collect()
+            }),
+        }
+    }
+
+    fn streamed(result: &MotionResult) -> (String, Vec<usize>) {
+        let chunks: Vec<Vec<u8>> = JsonChunks::new(Arc::new(result.clone()))
+            .collect::<Result<_, _>>()
+            .unwrap();
+        let sizes = chunks.iter().map(Vec::len).collect();
+        (String::from_utf8(chunks.concat()).unwrap(), sizes)
+    }
+
+    #[test]
+    fn the_streamed_document_is_exactly_serde_jsons() {
+        for (samples, paths, nodes) in [
+            (0, 0, 0),
+            (1, 0, 0),
+            (3, 2, 0),
+            (0, 0, 4),
+            (5, 0, 6),
+            (2, 3, 2),
+            (4000, 5, 3000),
+        ] {
+            let result = result_of_shape(samples, paths, nodes);
+            let (text, sizes) = streamed(&result);
+            assert_eq!(
+                text,
+                serde_json::to_string(&result).unwrap(),
+                "{samples} {paths} {nodes}"
+            );
+            // Chunks are about the chunk size, never the whole of a large answer.
+            assert!(
+                sizes.iter().all(|&size| size < JSON_CHUNK_BYTES + 4096),
+                "{sizes:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_answer_bound_is_never_below_the_document() {
+        for (samples, paths, nodes) in [(0, 0, 0), (1, 1, 1), (17, 4, 33), (500, 9, 200)] {
+            let result = result_of_shape(samples, paths, nodes);
+            let length = serde_json::to_string(&result).unwrap().len();
+            let shape = AnswerShape {
+                samples,
+                feature_paths: paths,
+                nodes,
+                keys: result.keys.len(),
+                iterations: result.convergence.history.len(),
+            };
+            let bound = shape.max_json_bytes();
+            assert!(bound >= length, "{bound} < {length}");
+            // And not wildly above: at most twice plus a constant.
+            assert!(bound <= 2 * length + 4096, "{bound} vs {length}");
+        }
+    }
 
     #[test]
     fn hemisphere_flips_only_across_the_equator() {
