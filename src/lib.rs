@@ -5,13 +5,19 @@
 //! - [`motion`]: the mathematics (seed "Variational motion design"): bodies,
 //!   poses, the time grid, the discrete energies, the block-banded solve and
 //!   the Riemannian Newton method. Pure and synchronous.
-//! - [`schema`]: the JSON job and result, validation with JSON pointers,
-//!   conversion into `motion` types and back. Shared by the CLI and HTTP.
+//! - [`schema`]: the wire format only: the JSON job and result, validation
+//!   with JSON pointers, conversion into `motion` types and back. Shared by
+//!   the CLI and HTTP.
+//! - [`export`]: what draws a solved job: the glTF 2.0 animation and the SVG
+//!   picture (with the plain cubic spline it compares against), and the
+//!   choice among the documents a job can be answered with.
 //! - [`service`]: the HTTP face: router, handlers, job store, solver pool,
 //!   metrics, shutdown.
 //!
-//! Arrows point down: `service -> schema -> motion`.
+//! Arrows point down: `service -> export -> schema -> motion` (the service
+//! also calls `schema`).
 
+pub mod export;
 pub mod motion;
 pub mod schema;
 pub mod service;

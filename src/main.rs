@@ -8,6 +8,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
+use motion_design::export::{self, Representation};
 use motion_design::schema::{self, Limits};
 use tracing_subscriber::EnvFilter;
 
@@ -122,11 +123,11 @@ fn answer(
     plot: Option<&PathBuf>,
 ) -> Result<String, schema::ProblemDetails> {
     let Some(plot) = plot else {
-        return schema::solve_document(job, limits);
+        return export::solve_document(job, limits);
     };
     let (job, result) = schema::solve_job(job, limits)?;
-    let answer = schema::write_result(&job, &result, job.output_format().into())?;
-    let picture = schema::write_result(&job, &result, schema::Representation::Svg)?;
+    let answer = export::write_result(&job, &result, job.output_format().into())?;
+    let picture = export::write_result(&job, &result, Representation::Svg)?;
     std::fs::write(plot, picture).map_err(|error| {
         schema::ProblemDetails::internal(format!("cannot write {}: {error}", plot.display()))
     })?;

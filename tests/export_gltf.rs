@@ -6,9 +6,9 @@ mod common;
 
 use base64::Engine;
 use base64::engine::general_purpose::STANDARD as BASE64;
+use motion_design::export::{self, Representation, gltf};
 use motion_design::schema::{
-    self, Limits, MotionResult, OutputFormat, ProblemDetails, Representation, ValidJob, gltf,
-    parse_job,
+    Limits, MotionResult, OutputFormat, ProblemDetails, ValidJob, parse_job,
 };
 use serde_json::{Value, json};
 
@@ -389,7 +389,7 @@ fn the_barycenter_path_node_follows_the_samples() {
 #[test]
 fn the_job_format_selects_the_document() {
     let body = gripper_job().to_string();
-    let answer = schema::solve_document(body.as_bytes(), &Limits::default()).expect("solved");
+    let answer = export::solve_document(body.as_bytes(), &Limits::default()).expect("solved");
     let answer: Value = serde_json::from_str(&answer).expect("JSON");
     assert_eq!(
         answer["asset"]["version"], "2.0",
@@ -401,11 +401,11 @@ fn the_job_format_selects_the_document() {
     let (job, result) = solve(&job);
     assert_eq!(job.output_format(), OutputFormat::Json);
     assert_eq!(
-        schema::write_result(&job, &result, Representation::Json).expect("json"),
+        export::write_result(&job, &result, Representation::Json).expect("json"),
         result.to_json().expect("json")
     );
     let gltf: Value = serde_json::from_str(
-        &schema::write_result(&job, &result, Representation::Gltf).expect("gltf"),
+        &export::write_result(&job, &result, Representation::Gltf).expect("gltf"),
     )
     .expect("JSON");
     assert_eq!(

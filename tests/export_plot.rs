@@ -4,7 +4,7 @@
 
 mod common;
 
-use motion_design::schema::plot::{self, PlotOptions, colors};
+use motion_design::export::plot::{self, PlotOptions, colors};
 use motion_design::schema::{Limits, MotionResult, ValidJob, parse_job};
 use serde_json::{Value, json};
 

@@ -1,6 +1,6 @@
 //! The plain cubic spline the pictures compare the motion with.
 
-use motion_design::schema::plot::{CubicSpline, SplineError};
+use motion_design::export::plot::{CubicSpline, SplineError};
 use nalgebra::Vector3;
 
 /// A cubic per coordinate, with its first and second derivatives.

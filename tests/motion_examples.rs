@@ -6,10 +6,11 @@
 
 mod motion_support;
 
+use motion_design::export::solve_document;
 use motion_design::motion::{
     Closure, Control, Discretization, Pose, Problem, Reason, Solution, solve,
 };
-use motion_design::schema::{Limits, parse_job, solve_document};
+use motion_design::schema::{Limits, parse_job};
 use motion_support::*;
 use nalgebra::Vector3;
 use serde_json::Value;

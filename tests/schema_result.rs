@@ -5,9 +5,8 @@
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
-use motion_design::schema::{
-    Limits, MotionResult, QuaternionOut, ReasonOut, parse_job, solve_document,
-};
+use motion_design::export::solve_document;
+use motion_design::schema::{Limits, MotionResult, QuaternionOut, ReasonOut, parse_job};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde_json::{Value, json};
 

@@ -179,12 +179,12 @@ pub struct OutputSpec {
     pub feature_paths: bool,
     /// The document the job answers with: `"json"` (the result document,
     /// the default) or `"gltf"` (a glTF 2.0 animation of the samples, see
-    /// [`super::gltf`]).
+    /// [`crate::export::gltf`]).
     #[serde(default)]
     pub format: OutputFormat,
     /// The feature point (index into the body's points, or into the six
     /// equivalent points of a mass distribution) whose path a picture of the
-    /// motion draws, see [`super::plot`]; absent: the first.
+    /// motion draws, see [`crate::export::plot`]; absent: the first.
     #[serde(default)]
     pub plot_point: Option<u64>,
 }

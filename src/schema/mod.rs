@@ -14,19 +14,12 @@
 //! - `velocity` is the velocity of the body frame's origin; `angular_velocity`
 //!   is in the fixed (world) frame; both in the job's units of length and time.
 //!
-//! The one entry point for a whole run is [`solve_document`]; [`parse_job`]
-//! and [`ValidJob::run`] are its two halves, for callers that need to report
-//! progress or cancel in between.
-//!
-//! A solved job (the [`ValidJob`] and the [`MotionResult`] its run gave) is
-//! answered as one of its [`Representation`]s by [`write_result`]: the
-//! result document, a glTF 2.0 animation ([`gltf::document`]) or a picture
-//! ([`plot::svg`]). [`solve_job`] runs a job document and keeps both halves, for
-//! callers that want more than one answer from one run.
+//! A whole run is [`solve_job`]: [`parse_job`] and [`ValidJob::run`] are its
+//! two halves, for callers that need to report progress or cancel in
+//! between. What a solved job is drawn as (glTF, SVG) is
+//! [`crate::export`]'s business, not the wire format's.
 
-pub mod gltf;
 mod job;
-pub mod plot;
 mod result;
 mod validate;
 
@@ -344,63 +337,9 @@ impl MotionResult {
     }
 }
 
-/// A job document in, the answer document out, in the format the job asks
-/// for (`output.format`): the one path from bytes to bytes that the CLI and
-/// the service share. Logs as [`solve_job`] does.
-pub fn solve_document(body: &[u8], limits: &Limits) -> Result<String, ProblemDetails> {
-    let (job, result) = solve_job(body, limits)?;
-    write_result(&job, &result, job.output_format().into())
-}
-
-/// A document a solved job can be answered with: the job's own
-/// `output.format` (the result document or its glTF animation), or a
-/// picture of the motion. A server picks one from `Accept`; the CLI from
-/// `output.format` (and `--plot` for the picture).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Representation {
-    /// The result document ([`MotionResult`]), `application/json`.
-    Json,
-    /// A glTF 2.0 animation of the samples ([`gltf::document`]), `model/gltf+json`.
-    Gltf,
-    /// An SVG picture of the motion ([`plot::svg`]), `image/svg+xml`.
-    Svg,
-}
-
-impl Representation {
-    /// The media type of the document.
-    pub fn media_type(self) -> &'static str {
-        match self {
-            Representation::Json => "application/json",
-            Representation::Gltf => gltf::MEDIA_TYPE,
-            Representation::Svg => plot::MEDIA_TYPE,
-        }
-    }
-}
-
-impl From<OutputFormat> for Representation {
-    fn from(format: OutputFormat) -> Self {
-        match format {
-            OutputFormat::Json => Representation::Json,
-            OutputFormat::Gltf => Representation::Gltf,
-        }
-    }
-}
-
-/// A solved job as the document `representation` names.
-pub fn write_result(
-    job: &ValidJob,
-    result: &MotionResult,
-    representation: Representation,
-) -> Result<String, ProblemDetails> {
-    match representation {
-        Representation::Json => result.to_json(),
-        Representation::Gltf => gltf::document(job, result)?.to_json(),
-        Representation::Svg => plot::svg(job, result),
-    }
-}
-
 /// A job document in, the validated job and its result out, for callers
-/// that want more than one document of the same run (the CLI's `--plot`).
+/// that want one or more documents of the same run (see
+/// [`crate::export::solve_document`]).
 /// Logs the job's size and the run's outcome; every Newton iteration at
 /// debug level.
 pub fn solve_job(body: &[u8], limits: &Limits) -> Result<(ValidJob, MotionResult), ProblemDetails> {

@@ -10,7 +10,8 @@ use mediatype::MediaType;
 
 use super::error::ApiError;
 use super::state::AppState;
-use crate::schema::{Representation, ValidJob, parse_job};
+use crate::export::Representation;
+use crate::schema::{ValidJob, parse_job};
 
 /// Bodies above this size are parsed on a blocking thread: validating
 /// megabytes of JSON takes milliseconds the runtime should not lose.

@@ -27,7 +27,8 @@ use super::metrics;
 use super::pool::Refusal;
 use super::runner::{self, Answer, Mode, Outcome};
 use super::state::AppState;
-use crate::schema::{self, OutputFormat, Representation, ValidJob};
+use crate::export::{self, Representation};
+use crate::schema::{self, OutputFormat, ValidJob};
 
 /// The contract: served at `/v1/openapi.yaml` and kept equal to the routes by tests.
 pub const OPENAPI_YAML: &str = include_str!("../../api/openapi.yaml");
@@ -164,7 +165,7 @@ async fn render(
             Arc::new(AtomicBool::new(false)),
             Box::new(move |_: &AtomicBool| {
                 let _entered = span.enter();
-                let _ = deliver.send(schema::write_result(
+                let _ = deliver.send(export::write_result(
                     &solved.job,
                     &solved.result,
                     representation,

@@ -7,8 +7,9 @@ use std::time::{Duration, Instant};
 
 use super::error::ApiError;
 use super::metrics;
+use crate::export::{self, Representation};
 use crate::motion;
-use crate::schema::{self, MotionResult, ProblemDetails, ReasonOut, Representation, ValidJob};
+use crate::schema::{MotionResult, ProblemDetails, ReasonOut, ValidJob};
 
 /// Whether a job was asked for synchronously or asynchronously (a metric label).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -79,7 +80,7 @@ pub fn run(
         let convergence = &result.convergence;
         let stopped_by_cancel = convergence.reason == ReasonOut::Cancelled;
         let iterations = convergence.iterations;
-        let document = schema::write_result(job, &result, representation)?;
+        let document = export::write_result(job, &result, representation)?;
         let answer = Answer {
             representation,
             document,

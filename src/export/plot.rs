@@ -21,10 +21,12 @@ pub mod spline;
 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use plotters::coord::Shift;
+use plotters::coord::ranged3d::Cartesian3d;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
-use super::{FieldError, MotionResult, ProblemDetails, ValidJob};
 use crate::motion::{Closure, Pose};
+use crate::schema::{FieldError, MotionResult, ProblemDetails, ValidJob};
 pub use spline::{CubicSpline, SplineError};
 
 /// The media type of the picture.
@@ -388,18 +390,51 @@ fn rgb(c: [u8; 3]) -> RGBColor {
     RGBColor(c[0], c[1], c[2])
 }
 
+/// plotters' 3D chart on the picture's SVG.
+type Chart<'a, 'b> =
+    ChartContext<'a, SVGBackend<'b>, Cartesian3d<RangedCoordf64, RangedCoordf64, RangedCoordf64>>;
+
+type Drawn = Result<(), DrawingAreaErrorKind<std::io::Error>>;
+
+/// The whole picture: caption, axes, the motion's series, legend and footer.
 fn draw(
     root: &DrawingArea<SVGBackend<'_>, Shift>,
     scene: &Scene,
     view: &View,
     job: &ValidJob,
     result: &MotionResult,
-) -> Result<(), DrawingAreaErrorKind<std::io::Error>> {
+) -> Drawn {
     root.fill(&WHITE)?;
+    let (x, y, z) = (view.ranges[0], view.ranges[1], view.ranges[2]);
+    let mut chart = ChartBuilder::on(root)
+        .caption(caption(job, result), ("sans-serif", px(20)))
+        .margin(px(16))
+        .build_cartesian_3d(x.0..x.1, y.0..y.1, z.0..z.1)?;
+    chart.with_projection(|mut projection| {
+        projection.yaw = 0.65;
+        projection.pitch = 0.35;
+        projection.scale = 0.8;
+        projection.into_matrix()
+    });
+    draw_axes(&mut chart, view)?;
+    draw_bodies_between_keys(&mut chart, scene, view)?;
+    draw_spline(&mut chart, scene, view)?;
+    draw_paths(&mut chart, scene, view)?;
+    draw_key_poses(&mut chart, scene, view)?;
+    draw_legend(&mut chart)?;
     let (_, height) = root.dim_in_pixel();
-    let problem = job.problem();
+    root.draw(&Text::new(
+        footer(scene, job.problem().keys.len()),
+        (px(16) as i32, height as i32 - px(24) as i32),
+        ("sans-serif", px(13)).into_font().color(&BLACK.mix(0.7)),
+    ))?;
+    Ok(())
+}
+
+/// The energies, and the objective named by its weighted terms.
+fn caption(job: &ValidJob, result: &MotionResult) -> String {
     let energy = &result.energy;
-    let weights = problem.energy;
+    let weights = job.problem().energy;
     let term = |weight: f64, name: &str| {
         if weight == 1.0 {
             name.to_string()
@@ -422,32 +457,28 @@ fn draw(
     if energy.fit > 0.0 {
         caption.push_str(&format!(", fit = {}", number(energy.fit)));
     }
-    let footer = if scene.key_stride == 1 {
+    caption
+}
+
+/// What kind of motion it is and which bodies are drawn.
+fn footer(scene: &Scene, keys: usize) -> String {
+    let kind = if scene.closed { "Closed" } else { "Open" };
+    if scene.key_stride == 1 {
         format!(
-            "{} motion through {} key poses; the body at each key (dark) and between keys (light)",
-            if scene.closed { "Closed" } else { "Open" },
-            problem.keys.len(),
+            "{kind} motion through {keys} key poses; the body at each key (dark) and between keys \
+             (light)"
         )
     } else {
         format!(
-            "{} motion through {} key poses; the body at one key pose in {}",
-            if scene.closed { "Closed" } else { "Open" },
-            problem.keys.len(),
+            "{kind} motion through {keys} key poses; the body at one key pose in {}",
             scene.key_stride,
         )
-    };
+    }
+}
 
-    let (x, y, z) = (view.ranges[0], view.ranges[1], view.ranges[2]);
-    let mut chart = ChartBuilder::on(root)
-        .caption(caption, ("sans-serif", px(20)))
-        .margin(px(16))
-        .build_cartesian_3d(x.0..x.1, y.0..y.1, z.0..z.1)?;
-    chart.with_projection(|mut projection| {
-        projection.yaw = 0.65;
-        projection.pitch = 0.35;
-        projection.scale = 0.8;
-        projection.into_matrix()
-    });
+/// The axes with ticks in world units, and their names beside the middle of
+/// each axis, outside the box.
+fn draw_axes(chart: &mut Chart<'_, '_>, view: &View) -> Drawn {
     let x_labels = |v: &f64| view.label(0, *v);
     let y_labels = |v: &f64| view.label(1, *v);
     let z_labels = |v: &f64| view.label(2, *v);
@@ -463,7 +494,7 @@ fn draw(
         .z_formatter(&z_labels)
         .draw()?;
 
-    // Axis names beside the middle of each axis, outside the box.
+    let (x, y, z) = (view.ranges[0], view.ranges[1], view.ranges[2]);
     let name_style = TextStyle::from(("sans-serif", px(16)).into_font()).color(&BLACK);
     let middle = |r: (f64, f64)| r.0 / 2.0 + r.1 / 2.0;
     let outside = |r: (f64, f64), by: f64| r.1 + (r.1 - r.0) * by;
@@ -475,83 +506,114 @@ fn draw(
     ] {
         chart.draw_series(std::iter::once(Text::new(name, at, name_style.clone())))?;
     }
+    Ok(())
+}
 
-    let project = |points: &[Vector3<f64>]| -> Vec<(f64, f64, f64)> {
-        points.iter().map(|p| view.project(p)).collect()
-    };
-    let legend_line = |color: RGBColor, width: u32| {
-        move |(x, y): (i32, i32)| {
-            PathElement::new(
-                vec![(x, y), (x + px(24) as i32, y)],
-                color.stroke_width(px(width)),
-            )
-        }
-    };
+fn project(view: &View, points: &[Vector3<f64>]) -> Vec<(f64, f64, f64)> {
+    points.iter().map(|p| view.project(p)).collect()
+}
 
+/// A legend entry's sample: a short line.
+fn legend_line(color: RGBColor, width: u32) -> impl Fn((i32, i32)) -> PathElement<(i32, i32)> {
+    move |(x, y): (i32, i32)| {
+        PathElement::new(
+            vec![(x, y), (x + px(24) as i32, y)],
+            color.stroke_width(px(width)),
+        )
+    }
+}
+
+/// The body at the sample poses between keys, light and thin.
+fn draw_bodies_between_keys(chart: &mut Chart<'_, '_>, scene: &Scene, view: &View) -> Drawn {
     let between = rgb(colors::BETWEEN_POSE);
     for (i, body) in scene.between_bodies.iter().enumerate() {
-        let series =
-            chart.draw_series(LineSeries::new(project(body), between.stroke_width(px(1))))?;
+        let series = chart.draw_series(LineSeries::new(
+            project(view, body),
+            between.stroke_width(px(1)),
+        ))?;
         if i == 0 {
             series
                 .label("body between keys (sample poses)")
                 .legend(legend_line(between, 1));
         }
     }
+    Ok(())
+}
 
-    let spline_color = rgb(colors::SPLINE);
-    let spline_name = format!(
+/// The plain cubic spline through the feature point's key positions.
+fn draw_spline(chart: &mut Chart<'_, '_>, scene: &Scene, view: &View) -> Drawn {
+    let color = rgb(colors::SPLINE);
+    let name = format!(
         "{} cubic spline through point {}'s key positions",
         if scene.closed { "periodic" } else { "natural" },
         scene.feature_point
     );
     chart
         .draw_series(LineSeries::new(
-            project(&scene.spline),
-            spline_color.stroke_width(px(2)),
+            project(view, &scene.spline),
+            color.stroke_width(px(2)),
         ))?
-        .label(spline_name)
-        .legend(legend_line(spline_color, 2));
+        .label(name)
+        .legend(legend_line(color, 2));
+    Ok(())
+}
 
-    if !scene.barycenter_path.is_empty() {
-        let color = rgb(colors::BARYCENTER_PATH);
+/// The barycenter's and the feature point's paths through the samples.
+fn draw_paths(chart: &mut Chart<'_, '_>, scene: &Scene, view: &View) -> Drawn {
+    for (path, color, name) in [
+        (
+            &scene.barycenter_path,
+            colors::BARYCENTER_PATH,
+            "barycenter path".to_string(),
+        ),
+        (
+            &scene.feature_path,
+            colors::FEATURE_PATH,
+            format!("path of feature point {}", scene.feature_point),
+        ),
+    ] {
+        if path.is_empty() {
+            continue;
+        }
+        let color = rgb(color);
         chart
             .draw_series(LineSeries::new(
-                project(&scene.barycenter_path),
+                project(view, path),
                 color.stroke_width(px(2)),
             ))?
-            .label("barycenter path")
+            .label(name)
             .legend(legend_line(color, 2));
     }
-    let feature_color = rgb(colors::FEATURE_PATH);
-    if !scene.feature_path.is_empty() {
-        chart
-            .draw_series(LineSeries::new(
-                project(&scene.feature_path),
-                feature_color.stroke_width(px(2)),
-            ))?
-            .label(format!("path of feature point {}", scene.feature_point))
-            .legend(legend_line(feature_color, 2));
-    }
+    Ok(())
+}
 
+/// The body at the key poses, dark, and the feature point at each key.
+fn draw_key_poses(chart: &mut Chart<'_, '_>, scene: &Scene, view: &View) -> Drawn {
     let key = rgb(colors::KEY_POSE);
     for (i, body) in scene.key_bodies.iter().enumerate() {
-        let series = chart.draw_series(LineSeries::new(project(body), key.stroke_width(px(2))))?;
+        let series = chart.draw_series(LineSeries::new(
+            project(view, body),
+            key.stroke_width(px(2)),
+        ))?;
         if i == 0 {
             series
                 .label("body at the key poses")
                 .legend(legend_line(key, 2));
         }
     }
+    let feature_color = rgb(colors::FEATURE_PATH);
     chart
         .draw_series(
-            project(&scene.key_positions)
+            project(view, &scene.key_positions)
                 .into_iter()
                 .map(|p| Circle::new(p, px(4), feature_color.filled())),
         )?
         .label(format!("point {} at the keys", scene.feature_point))
         .legend(move |(x, y)| Circle::new((x + px(12) as i32, y), px(4), feature_color.filled()));
+    Ok(())
+}
 
+fn draw_legend<'b>(chart: &mut Chart<'b, 'b>) -> Drawn {
     chart
         .configure_series_labels()
         .position(SeriesLabelPosition::UpperLeft)
@@ -560,14 +622,7 @@ fn draw(
         .margin(px(8))
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK.mix(0.4))
-        .draw()?;
-
-    root.draw(&Text::new(
-        footer,
-        (px(16) as i32, height as i32 - px(24) as i32),
-        ("sans-serif", px(13)).into_font().color(&BLACK.mix(0.7)),
-    ))?;
-    Ok(())
+        .draw()
 }
 
 /// A number as the caption shows it: five significant digits.

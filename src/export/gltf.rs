@@ -11,7 +11,7 @@
 //! (as the pictures take it), into glTF's, whose `y` axis is up. Everything
 //! lives in one buffer, embedded as a base64 `data:` URI.
 //!
-//! Conventions, as glTF needs them and as the [schema](super) defines them:
+//! Conventions, as glTF needs them and as the [schema](crate::schema) defines them:
 //! - The body node's transform is the sample's pose: a body point `x0` is
 //!   drawn at `R x0 + translation` in the job's frame (the root node's local
 //!   frame), exactly as in the result.
@@ -32,7 +32,8 @@ use base64::engine::general_purpose::STANDARD as BASE64;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::{EnergyOut, FieldError, MotionResult, ProblemDetails, ValidJob};
+use crate::motion::Body;
+use crate::schema::{EnergyOut, FieldError, MotionResult, ProblemDetails, ValidJob};
 
 /// The media type of a glTF 2.0 JSON document.
 pub const MEDIA_TYPE: &str = "model/gltf+json";
@@ -291,7 +292,6 @@ impl Gltf {
 /// single precision glTF stores, or when there is no sample to animate.
 pub fn document(job: &ValidJob, result: &MotionResult) -> Result<Gltf, ProblemDetails> {
     let problem = job.problem();
-    let body = &problem.body;
     let time_offset = problem.keys.first().map_or(0.0, |k| k.time);
     let frames = frames(result, time_offset);
     let Some(first) = frames.first() else {
@@ -299,18 +299,72 @@ pub fn document(job: &ValidJob, result: &MotionResult) -> Result<Gltf, ProblemDe
             "a glTF animation needs at least one sample time".into(),
         ));
     };
+    let barycenter = problem.body.barycenter();
 
+    let mut buffer = BufferBuilder::default();
+    let mut meshes = vec![feature_point_mesh(&mut buffer, &problem.body)?];
+    let mut materials = vec![
+        material("feature points", [0.9, 0.35, 0.05, 1.0]),
+        material("wireframe", [0.15, 0.15, 0.15, 1.0]),
+    ];
+    let mut nodes = vec![body_node(first, 0)];
+    let animation = motion_animation(&mut buffer, &frames, 0)?;
+    if let Some(path) = barycenter_path_mesh(&mut buffer, &frames, &barycenter, materials.len())? {
+        nodes.push(Node {
+            name: "barycenter path".into(),
+            mesh: Some(meshes.len()),
+            children: Vec::new(),
+            translation: None,
+            rotation: None,
+        });
+        meshes.push(path);
+        materials.push(material("barycenter path", [0.05, 0.3, 0.8, 1.0]));
+    }
+    let world = nodes.len();
+    nodes.push(world_node((0..world).collect()));
+
+    let (buffer, buffer_views, accessors) = buffer.finish();
+    Ok(Gltf {
+        asset: asset(time_offset, problem.is_closed(), result),
+        scene: 0,
+        scenes: vec![Scene {
+            name: "motion".into(),
+            nodes: vec![world],
+        }],
+        nodes,
+        meshes,
+        materials,
+        animations: vec![animation],
+        accessors,
+        buffer_views,
+        buffers: vec![buffer],
+    })
+}
+
+/// What the document says about itself and what a tool cannot know from the
+/// glTF alone.
+fn asset(time_offset: f64, closed: bool, result: &MotionResult) -> Asset {
+    Asset {
+        version: "2.0".into(),
+        generator: concat!("motion-design ", env!("CARGO_PKG_VERSION")).into(),
+        extras: AssetExtras {
+            time_offset,
+            closed,
+            energy: result.energy,
+        },
+    }
+}
+
+/// The body's mesh, in body coordinates: a small octahedron at each feature
+/// point (material 0) and a line from the barycenter to each (material 1).
+fn feature_point_mesh(buffer: &mut BufferBuilder, body: &Body) -> Result<Mesh, ProblemDetails> {
     let barycenter = body.barycenter();
     let points: Vec<Vector3<f64>> = body.feature_points().iter().map(|(p, _)| *p).collect();
     let radius = points
         .iter()
         .map(|p| (p - barycenter).norm())
         .fold(0.0, f64::max);
-    let marker = MARKER_SIZE * radius;
-
-    let mut buffer = BufferBuilder::default();
-
-    let (positions, normals) = octahedra(&points, marker);
+    let (positions, normals) = octahedra(&points, MARKER_SIZE * radius);
     let marker_positions = buffer.push(
         "feature point markers: positions",
         AccessorType::Vec3,
@@ -330,36 +384,7 @@ pub fn document(job: &ValidJob, result: &MotionResult) -> Result<Gltf, ProblemDe
         &flatten(&star),
         Some(ARRAY_BUFFER),
     )?;
-
-    let times: Vec<f64> = frames.iter().map(|f| f.time).collect();
-    let translations: Vec<Vector3<f64>> = frames.iter().map(|f| f.translation).collect();
-    let rotations: Vec<f64> = frames
-        .iter()
-        .flat_map(|f| {
-            let v = f.rotation.vector();
-            [v[0], v[1], v[2], f.rotation.scalar()]
-        })
-        .collect();
-    let path: Vec<Vector3<f64>> = frames
-        .iter()
-        .map(|f| f.rotation * barycenter + f.translation)
-        .collect();
-
-    let time_input = buffer.push("animation: times (s)", AccessorType::Scalar, &times, None)?;
-    let translation_output = buffer.push(
-        "animation: translations",
-        AccessorType::Vec3,
-        &flatten(&translations),
-        None,
-    )?;
-    let rotation_output = buffer.push(
-        "animation: rotations (x, y, z, w)",
-        AccessorType::Vec4,
-        &rotations,
-        None,
-    )?;
-
-    let mut meshes = vec![Mesh {
+    Ok(Mesh {
         name: "feature points".into(),
         primitives: vec![
             Primitive {
@@ -379,58 +404,106 @@ pub fn document(job: &ValidJob, result: &MotionResult) -> Result<Gltf, ProblemDe
                 material: 1,
             },
         ],
-    }];
-    let mut materials = vec![
-        material("feature points", [0.9, 0.35, 0.05, 1.0]),
-        material("wireframe", [0.15, 0.15, 0.15, 1.0]),
-    ];
-    let mut nodes = vec![Node {
+    })
+}
+
+/// The body node (mesh `mesh`), resting at the first frame's pose.
+fn body_node(first: &Frame, mesh: usize) -> Node {
+    Node {
         name: "body".into(),
-        mesh: Some(0),
+        mesh: Some(mesh),
         children: Vec::new(),
         translation: Some(array(&first.translation)),
-        rotation: Some({
-            let v = first.rotation.vector();
-            [v[0], v[1], v[2], first.rotation.scalar()]
-        }),
-    }];
-    // A line strip needs two vertices.
-    if path.len() >= 2 {
-        let path_positions = buffer.push(
-            "barycenter path",
-            AccessorType::Vec3,
-            &flatten(&path),
-            Some(ARRAY_BUFFER),
-        )?;
-        meshes.push(Mesh {
-            name: "barycenter path".into(),
-            primitives: vec![Primitive {
-                attributes: Attributes {
-                    position: path_positions,
-                    normal: None,
-                },
-                mode: PrimitiveMode::LineStrip,
-                material: materials.len(),
-            }],
-        });
-        materials.push(material("barycenter path", [0.05, 0.3, 0.8, 1.0]));
-        nodes.push(Node {
-            name: "barycenter path".into(),
-            mesh: Some(1),
-            children: Vec::new(),
-            translation: None,
-            rotation: None,
-        });
+        rotation: Some(xyzw(&first.rotation)),
     }
+}
 
-    // glTF's +Y is up; the job's (and the pictures') +Z is. The parent node
-    // turns the job's frame to glTF's (x, y, z -> x, z, -y), so that tools
-    // show the job's z up while the body's own channels stay the job's poses.
-    let world = nodes.len();
-    nodes.push(Node {
+/// The animation `motion`: LINEAR translation and rotation channels of node
+/// `body` at the frames' times.
+fn motion_animation(
+    buffer: &mut BufferBuilder,
+    frames: &[Frame],
+    body: usize,
+) -> Result<Animation, ProblemDetails> {
+    let times: Vec<f64> = frames.iter().map(|f| f.time).collect();
+    let translations: Vec<Vector3<f64>> = frames.iter().map(|f| f.translation).collect();
+    let rotations: Vec<f64> = frames.iter().flat_map(|f| xyzw(&f.rotation)).collect();
+    let time_input = buffer.push("animation: times (s)", AccessorType::Scalar, &times, None)?;
+    let translation_output = buffer.push(
+        "animation: translations",
+        AccessorType::Vec3,
+        &flatten(&translations),
+        None,
+    )?;
+    let rotation_output = buffer.push(
+        "animation: rotations (x, y, z, w)",
+        AccessorType::Vec4,
+        &rotations,
+        None,
+    )?;
+    let channel = |sampler: usize, path: TargetPath| Channel {
+        sampler,
+        target: ChannelTarget { node: body, path },
+    };
+    let sampler = |output: usize| AnimationSampler {
+        input: time_input,
+        output,
+        interpolation: Interpolation::Linear,
+    };
+    Ok(Animation {
+        name: "motion".into(),
+        channels: vec![
+            channel(0, TargetPath::Translation),
+            channel(1, TargetPath::Rotation),
+        ],
+        samplers: vec![sampler(translation_output), sampler(rotation_output)],
+    })
+}
+
+/// The barycenter's path through the frames as a line strip in world
+/// coordinates (material `material`); none for a single frame, since a line
+/// strip needs two vertices.
+fn barycenter_path_mesh(
+    buffer: &mut BufferBuilder,
+    frames: &[Frame],
+    barycenter: &Vector3<f64>,
+    material: usize,
+) -> Result<Option<Mesh>, ProblemDetails> {
+    if frames.len() < 2 {
+        return Ok(None);
+    }
+    let path: Vec<Vector3<f64>> = frames
+        .iter()
+        .map(|f| f.rotation * barycenter + f.translation)
+        .collect();
+    let positions = buffer.push(
+        "barycenter path",
+        AccessorType::Vec3,
+        &flatten(&path),
+        Some(ARRAY_BUFFER),
+    )?;
+    Ok(Some(Mesh {
+        name: "barycenter path".into(),
+        primitives: vec![Primitive {
+            attributes: Attributes {
+                position: positions,
+                normal: None,
+            },
+            mode: PrimitiveMode::LineStrip,
+            material,
+        }],
+    }))
+}
+
+/// The root node over `children`: glTF's +Y is up; the job's (and the
+/// pictures') +Z is. It turns the job's frame to glTF's (x, y, z -> x, z,
+/// -y), so that tools show the job's z up while the body's own channels stay
+/// the job's poses.
+fn world_node(children: Vec<usize>) -> Node {
+    Node {
         name: WORLD_NODE.into(),
         mesh: None,
-        children: (0..world).collect(),
+        children,
         translation: None,
         rotation: Some([
             -std::f64::consts::FRAC_1_SQRT_2,
@@ -438,74 +511,7 @@ pub fn document(job: &ValidJob, result: &MotionResult) -> Result<Gltf, ProblemDe
             0.0,
             std::f64::consts::FRAC_1_SQRT_2,
         ]),
-    });
-
-    let animation = Animation {
-        name: "motion".into(),
-        channels: vec![
-            Channel {
-                sampler: 0,
-                target: ChannelTarget {
-                    node: 0,
-                    path: TargetPath::Translation,
-                },
-            },
-            Channel {
-                sampler: 1,
-                target: ChannelTarget {
-                    node: 0,
-                    path: TargetPath::Rotation,
-                },
-            },
-        ],
-        samplers: vec![
-            AnimationSampler {
-                input: time_input,
-                output: translation_output,
-                interpolation: Interpolation::Linear,
-            },
-            AnimationSampler {
-                input: time_input,
-                output: rotation_output,
-                interpolation: Interpolation::Linear,
-            },
-        ],
-    };
-
-    let BufferBuilder {
-        bytes,
-        views,
-        accessors,
-    } = buffer;
-    Ok(Gltf {
-        asset: Asset {
-            version: "2.0".into(),
-            generator: concat!("motion-design ", env!("CARGO_PKG_VERSION")).into(),
-            extras: AssetExtras {
-                time_offset,
-                closed: problem.is_closed(),
-                energy: result.energy,
-            },
-        },
-        scene: 0,
-        scenes: vec![Scene {
-            name: "motion".into(),
-            nodes: vec![world],
-        }],
-        nodes,
-        meshes,
-        materials,
-        animations: vec![animation],
-        accessors,
-        buffer_views: views,
-        buffers: vec![Buffer {
-            byte_length: bytes.len(),
-            uri: format!(
-                "data:application/octet-stream;base64,{}",
-                BASE64.encode(&bytes)
-            ),
-        }],
-    })
+    }
 }
 
 /// One animation frame: animation time (seconds from the first key) and pose.
@@ -590,6 +596,18 @@ struct BufferBuilder {
 }
 
 impl BufferBuilder {
+    /// The buffer, embedded as a base64 `data:` URI, its views and accessors.
+    fn finish(self) -> (Buffer, Vec<BufferView>, Vec<Accessor>) {
+        let buffer = Buffer {
+            byte_length: self.bytes.len(),
+            uri: format!(
+                "data:application/octet-stream;base64,{}",
+                BASE64.encode(&self.bytes)
+            ),
+        };
+        (buffer, self.views, self.accessors)
+    }
+
     /// Appends `values` (components in order) as single-precision floats and
     /// returns the accessor's index; refuses values beyond single precision.
     fn push(
@@ -648,6 +666,12 @@ fn flatten(vectors: &[Vector3<f64>]) -> Vec<f64> {
 
 fn array(v: &Vector3<f64>) -> [f64; 3] {
     [v.x, v.y, v.z]
+}
+
+/// glTF's order of a quaternion's components.
+fn xyzw(q: &UnitQuaternion<f64>) -> [f64; 4] {
+    let v = q.vector();
+    [v[0], v[1], v[2], q.scalar()]
 }
 
 fn material(name: &str, base_color_factor: [f64; 4]) -> Material {
