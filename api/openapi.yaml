@@ -559,6 +559,16 @@ components:
               description: The feature point (index into `body.points`, or into a mass distribution's six equivalent points) whose path a picture draws. Default 0.
               type: [integer, 'null']
               minimum: 0
+            gltf:
+              description: How a glTF answer is written, whether `format` or `Accept` chose glTF.
+              type: object
+              additionalProperties: false
+              properties:
+                time:
+                  description: |
+                    `relative` (default): animation time 0 is the first key's time, recorded in `asset.extras.time_offset`. `absolute`: the animation times are the job's times (`asset.extras.time_offset` is 0), so that a tool playing at `fps` frames per second shows job time `t` at frame `t * fps`; the sample times must then be non-negative (422 at `/output/gltf/time`).
+                  type: string
+                  enum: [relative, absolute]
     Pose:
       type: object
       required: [time, rotation, translation]
@@ -725,10 +735,12 @@ components:
         schema): one node `body` whose mesh marks the feature points, carrying
         the animation `motion` with LINEAR translation and rotation channels
         at the sample times (quaternions `[x, y, z, w]`, sign-continuous),
-        under a root node that turns the job's z-up frame into glTF's y-up
-        one. One buffer, embedded as a base64 `data:` URI. `asset.extras`
-        holds the time of animation time 0, whether the motion is closed, and
-        the energies.
+        and a node drawing the barycenter path. Everything is written in
+        glTF's own y-up frame: a job vector `(x, y, z)` (z up) is written
+        `(x, z, -y)`, and the poses are conjugated by that turn, with no
+        parent node. One buffer, embedded as a base64 `data:` URI.
+        `asset.extras` holds the job time of animation time 0 (see
+        `output.gltf.time`), whether the motion is closed, and the energies.
       type: object
       required: [asset, scene, scenes, nodes, meshes, animations, accessors, bufferViews, buffers]
       properties:

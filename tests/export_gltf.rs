@@ -1,5 +1,6 @@
 //! The glTF export read back as a tool reads it: the JSON as plain values, the
-//! embedded buffer decoded, the accessors sliced out of it. Its animation must
+//! embedded buffer decoded, the accessors sliced out of it. Its animation,
+//! turned back by hand from glTF's y-up frame into the job's z-up one, must
 //! be the JSON result's motion.
 
 mod common;
@@ -10,7 +11,28 @@ use motion_design::export::{self, Representation, gltf};
 use motion_design::schema::{
     Limits, MotionResult, OutputFormat, ProblemDetails, ValidJob, parse_job,
 };
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde_json::{Value, json};
+
+/// glTF's frame (y up) back to the job's (z up), written out by hand: the
+/// export writes a job vector (x, y, z) as (x, z, -y), so glTF's (x, y, z)
+/// is the job's (x, -z, y).
+fn gltf_to_job(v: &[f32]) -> Vector3<f64> {
+    Vector3::new(f64::from(v[0]), -f64::from(v[2]), f64::from(v[1]))
+}
+
+/// A glTF quaternion `[x, y, z, w]` as a rotation of glTF's frame.
+fn gltf_rotation(q: &[f32]) -> UnitQuaternion<f64> {
+    let [x, y, z, w] = [q[0], q[1], q[2], q[3]].map(f64::from);
+    UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z))
+}
+
+/// A result sample's pose applied to a body point (job frame).
+fn sample_pose_applied(sample: &motion_design::schema::SampleOut, x0: &Vector3<f64>) -> Vector3<f64> {
+    let r = sample.rotation;
+    UnitQuaternion::from_quaternion(Quaternion::new(r.w, r.x, r.y, r.z)) * x0
+        + Vector3::from(sample.translation)
+}
 
 /// The job of issue 2 (mixed rotation forms, one approximated key, tension).
 fn gripper_job() -> Value {
@@ -130,6 +152,30 @@ impl Document {
         elements
     }
 
+    /// The centres of the body mesh's feature point markers (glTF frame, body
+    /// coordinates): the mean of each octahedron's 24 vertices.
+    fn marker_centres(&self) -> Vec<[f32; 3]> {
+        let node = &self.json["nodes"][self.body_node() as usize];
+        let mesh = &self.json["meshes"][node["mesh"].as_u64().expect("a mesh") as usize];
+        let triangles = mesh["primitives"]
+            .as_array()
+            .expect("primitives")
+            .iter()
+            .find(|p| p["mode"] == 4)
+            .expect("marker triangles");
+        let positions = self.accessor(
+            triangles["attributes"]["POSITION"]
+                .as_u64()
+                .expect("positions"),
+        );
+        positions
+            .chunks(24)
+            .map(|marker| {
+                [0, 1, 2].map(|c| marker.iter().map(|v| v[c]).sum::<f32>() / 24.0)
+            })
+            .collect()
+    }
+
     fn body_node(&self) -> u64 {
         let nodes = self.json["nodes"].as_array().expect("nodes");
         nodes
@@ -180,10 +226,14 @@ fn close(a: f64, b: f64, scale: f64) -> bool {
     (a - b).abs() <= 1e-6 * scale.max(1.0)
 }
 
-/// Each glTF frame is the result's sample at the same time: the same
-/// translation and the same rotation up to the quaternion's sign.
+/// Each glTF frame, evaluated independently (its quaternion and translation
+/// applied to the mesh's feature points, then turned back into the job's
+/// frame by hand), puts the feature points where the result's sample at the
+/// same time does.
 fn assert_frames_are_the_samples(document: &Document, result: &MotionResult, time_offset: f64) {
     let (times, translations, rotations) = document.frames();
+    let centres = document.marker_centres();
+    assert!(!centres.is_empty());
     for (i, &time) in times.iter().enumerate() {
         let job_time = f64::from(time) + time_offset;
         let sample = result
@@ -191,24 +241,21 @@ fn assert_frames_are_the_samples(document: &Document, result: &MotionResult, tim
             .iter()
             .find(|s| close(s.time, job_time, s.time.abs()))
             .unwrap_or_else(|| panic!("frame {i} at {job_time} is a sample time"));
-        for c in 0..3 {
-            assert!(
-                close(f64::from(translations[i][c]), sample.translation[c], 10.0),
-                "frame {i}: translation {:?} vs {:?}",
-                translations[i],
-                sample.translation
-            );
+        let rotation = gltf_rotation(&rotations[i]);
+        let translation = Vector3::from_iterator(translations[i].iter().map(|&c| f64::from(c)));
+        for (j, centre) in centres.iter().enumerate() {
+            let drawn = rotation * Vector3::from(centre.map(f64::from)) + translation;
+            let drawn = gltf_to_job(&drawn.map(|c| c as f32).as_slice());
+            let expected = sample_pose_applied(sample, &gltf_to_job(centre));
+            for c in 0..3 {
+                assert!(
+                    (drawn[c] - expected[c]).abs() <= 1e-5 * expected.norm().max(1.0),
+                    "frame {i}, point {j}: drawn at {drawn:?} (job frame), the sample puts it \
+                     at {expected:?}"
+                );
+            }
         }
-        let r = sample.rotation;
         let q = &rotations[i];
-        let dot = f64::from(q[0]) * r.x
-            + f64::from(q[1]) * r.y
-            + f64::from(q[2]) * r.z
-            + f64::from(q[3]) * r.w;
-        assert!(
-            dot.abs() > 1.0 - 1e-6,
-            "frame {i}: rotation [x, y, z, w] {q:?} is not the sample's {r:?} up to sign"
-        );
         let norm: f32 = q.iter().map(|c| c * c).sum::<f32>().sqrt();
         assert!((norm - 1.0).abs() < 1e-6, "frame {i}: unit quaternion");
     }
@@ -265,27 +312,28 @@ fn the_body_node_rests_at_the_first_frame_and_its_mesh_marks_the_feature_points(
     let scene = &json["scenes"][json["scene"].as_u64().expect("a default scene") as usize];
     let body_node = document.body_node();
     let roots = scene["nodes"].as_array().expect("scene nodes");
-    assert_eq!(roots.len(), 1, "one root");
-    let root = &json["nodes"][roots[0].as_u64().expect("a node") as usize];
-    assert_eq!(root["name"], gltf::WORLD_NODE);
     assert!(
-        root["children"]
-            .as_array()
-            .expect("children")
-            .contains(&json!(body_node)),
-        "the body is in the scene, in the job's frame"
+        roots.contains(&json!(body_node)),
+        "the body is a root: no parent turns its frame"
     );
-    // -90 degrees about x: the job's z is glTF's y (up).
-    let half = std::f64::consts::FRAC_1_SQRT_2;
-    assert_eq!(root["rotation"], json!([-half, 0.0, 0.0, half]));
-    assert!(root.get("translation").is_none());
+    for node in json["nodes"].as_array().expect("nodes") {
+        assert!(node.get("children").is_none(), "no hierarchy: {node}");
+    }
     let node = &json["nodes"][body_node as usize];
     let first = &result.samples[0];
-    assert_eq!(node["translation"], json!(first.translation));
-    let r = first.rotation;
-    let rest: Vec<f64> = serde_json::from_value(node["rotation"].clone()).expect("rotation");
-    let dot = rest[0] * r.x + rest[1] * r.y + rest[2] * r.z + rest[3] * r.w;
-    assert!(dot.abs() > 1.0 - 1e-12, "the rest pose is the first sample");
+    let rest_translation: Vec<f32> =
+        serde_json::from_value(node["translation"].clone()).expect("translation");
+    let rest_rotation: Vec<f32> =
+        serde_json::from_value(node["rotation"].clone()).expect("rotation");
+    let (_, translations, rotations) = document.frames();
+    assert_eq!(rest_translation, translations[0], "the rest pose is the first frame");
+    let dot: f32 = rest_rotation.iter().zip(&rotations[0]).map(|(a, b)| a * b).sum();
+    assert!(dot.abs() > 1.0 - 1e-6, "the rest pose is the first frame");
+    // The job's translation of the first sample, in glTF's frame: (x, z, -y).
+    let p = first.translation;
+    for (c, expected) in [p[0], p[2], -p[1]].into_iter().enumerate() {
+        assert!(close(f64::from(rest_translation[c]), expected, 1.0));
+    }
 
     let points = [
         [0.6, 0.0, 0.0],
@@ -314,13 +362,15 @@ fn the_body_node_rests_at_the_first_frame_and_its_mesh_marks_the_feature_points(
     assert_eq!(normals.len(), positions.len());
     for (j, point) in points.iter().enumerate() {
         let marker = &positions[24 * j..24 * (j + 1)];
+        let centre = gltf_to_job(&document.marker_centres()[j]);
         for c in 0..3 {
-            let mean: f64 = marker.iter().map(|v| f64::from(v[c])).sum::<f64>() / 24.0;
             assert!(
-                close(mean, point[c], 1.0),
-                "marker {j} is centred on its point"
+                close(centre[c], point[c], 1.0),
+                "marker {j} is centred on its point (in the job's frame)"
             );
         }
+        // The faces' check below is in glTF's frame.
+        let point = &[0, 1, 2].map(|c| f64::from(document.marker_centres()[j][c]));
         for (k, face) in marker.chunks(3).enumerate() {
             let [a, b, c] =
                 [&face[0], &face[1], &face[2]].map(|v| [0, 1, 2].map(|i| f64::from(v[i])));
@@ -348,9 +398,10 @@ fn the_body_node_rests_at_the_first_frame_and_its_mesh_marks_the_feature_points(
     let segments = document.accessor(lines["attributes"]["POSITION"].as_u64().expect("positions"));
     assert_eq!(segments.len(), 2 * points.len());
     for (j, point) in points.iter().enumerate() {
+        let (from, to) = (gltf_to_job(&segments[2 * j]), gltf_to_job(&segments[2 * j + 1]));
         for c in 0..3 {
-            assert!(close(f64::from(segments[2 * j][c]), barycenter[c], 1.0));
-            assert!(close(f64::from(segments[2 * j + 1][c]), point[c], 1.0));
+            assert!(close(from[c], barycenter[c], 1.0));
+            assert!(close(to[c], point[c], 1.0));
         }
     }
 }
@@ -374,14 +425,10 @@ fn the_barycenter_path_node_follows_the_samples() {
     assert_eq!(path.len(), result.samples.len());
     // The barycenter (0, 0.05, 0.36) in body coordinates, moved by each sample.
     for (vertex, sample) in path.iter().zip(&result.samples) {
-        let r = sample.rotation;
-        let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
-            r.w, r.x, r.y, r.z,
-        ));
-        let world = q * nalgebra::Vector3::new(0.0, 0.05, 0.36)
-            + nalgebra::Vector3::from(sample.translation);
+        let world = sample_pose_applied(sample, &Vector3::new(0.0, 0.05, 0.36));
+        let drawn = gltf_to_job(vertex);
         for c in 0..3 {
-            assert!(close(f64::from(vertex[c]), world[c], 10.0));
+            assert!(close(drawn[c], world[c], 10.0));
         }
     }
 }
@@ -469,4 +516,49 @@ fn coordinates_beyond_single_precision_are_refused_not_written_as_infinities() {
     assert_eq!(problem.status, 422);
     assert_eq!(problem.errors[0].pointer, "/output/format");
     assert!(problem.errors[0].message.contains("single-precision"));
+}
+
+#[test]
+fn absolute_time_keeps_the_jobs_times_as_animation_times() {
+    let mut job = tumbling_job();
+    job["output"]["gltf"] = json!({"time": "absolute"});
+    let (job, result) = solve(&job);
+    let json = export(&job, &result);
+    assert_eq!(json["asset"]["extras"]["time_offset"], 0.0);
+    let document = Document::new(json);
+    let (times, _, _) = document.frames();
+    assert_eq!(times[0], 10.0, "the first sample's own time");
+    assert_frames_are_the_samples(&document, &result, 0.0);
+
+    let mut relative = tumbling_job();
+    relative["output"]["gltf"] = json!({"time": "relative"});
+    let (job, result) = solve(&relative);
+    assert_eq!(export(&job, &result)["asset"]["extras"]["time_offset"], 10.0);
+}
+
+#[test]
+fn absolute_time_refuses_negative_sample_times_and_unknown_gltf_options() {
+    let mut job = gripper_job();
+    for (key, time) in job["keys"]
+        .as_array_mut()
+        .expect("keys")
+        .iter_mut()
+        .zip([-1.0, 0.5, 2.0])
+    {
+        key["time"] = json!(time);
+    }
+    job["output"]["gltf"] = json!({"time": "absolute"});
+    let problem = refusal(job.clone());
+    assert_eq!(problem.errors.len(), 1, "{problem:?}");
+    assert_eq!(problem.errors[0].pointer, "/output/gltf/time");
+    assert!(problem.errors[0].message.contains("-1"), "{problem:?}");
+    // The same job is fine with relative times, and so whatever format it asks.
+    job["output"]["gltf"] = json!({"time": "relative"});
+    assert!(parse_job(job.to_string().as_bytes(), &Limits::default()).is_ok());
+
+    let mut unknown = gripper_job();
+    unknown["output"]["gltf"] = json!({"time": "frames"});
+    assert_eq!(refusal(unknown.clone()).errors[0].pointer, "/output/gltf/time");
+    unknown["output"]["gltf"] = json!({"fps": 24});
+    assert_eq!(refusal(unknown).errors[0].pointer, "/output/gltf/fps");
 }

@@ -346,7 +346,9 @@ fn gltf_translations(gltf: &Value) -> (Vec<f32>, Vec<[f32; 3]>) {
     (times, translations)
 }
 
-/// The JSON result's sample translations match the glTF's, to single precision.
+/// The JSON result's sample translations match the glTF's, to single
+/// precision, once glTF's y-up (x, y, z) is turned back into the job's z-up
+/// (x, -z, y).
 fn assert_same_motion(result: &Value, gltf: &Value) {
     let samples = result["samples"].as_array().expect("samples");
     let (times, translations) = gltf_translations(gltf);
@@ -355,7 +357,8 @@ fn assert_same_motion(result: &Value, gltf: &Value) {
     for ((sample, time), translation) in samples.iter().zip(&times).zip(&translations) {
         let t = sample["time"].as_f64().unwrap() - first;
         assert!((f64::from(*time) - t).abs() <= 1e-6 * (1.0 + t.abs()));
-        for (axis, value) in translation.iter().enumerate() {
+        let job_frame = [translation[0], -translation[2], translation[1]];
+        for (axis, value) in job_frame.iter().enumerate() {
             let expected = sample["translation"][axis].as_f64().unwrap();
             assert!(
                 (f64::from(*value) - expected).abs() <= 1e-6 * (1.0 + expected.abs()),

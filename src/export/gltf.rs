@@ -6,21 +6,27 @@
 //! the barycenter to each) and which carries one animation, `motion`, with a
 //! `translation` and a `rotation` channel sampled at the result's sample
 //! times with LINEAR interpolation. A second, static node draws the
-//! barycenter path in world coordinates. Both are children of a root node,
-//! [`WORLD_NODE`], that turns the job's frame, whose `z` axis is taken as up
-//! (as the pictures take it), into glTF's, whose `y` axis is up. Everything
-//! lives in one buffer, embedded as a base64 `data:` URI.
+//! barycenter path in world coordinates. Everything lives in one buffer,
+//! embedded as a base64 `data:` URI.
 //!
 //! Conventions, as glTF needs them and as the [schema](crate::schema) defines them:
-//! - The body node's transform is the sample's pose: a body point `x0` is
-//!   drawn at `R x0 + translation` in the job's frame (the root node's local
-//!   frame), exactly as in the result.
-//! - Rotations are glTF's `[x, y, z, w]` quaternions (the result's
-//!   `{w, x, y, z}` reordered); consecutive ones lie in the same hemisphere so
-//!   that LINEAR (spherical) interpolation takes the short way.
+//! - Everything is written in glTF's own frame, whose `y` axis is up, while
+//!   the job's `z` axis is taken as up (as the pictures take it): a job
+//!   vector `(x, y, z)` is written `(x, z, -y)` ([`job_to_gltf`], a turn by
+//!   -90 degrees about `x`). Poses are conjugated by that turn: rotation
+//!   `C R C^T`, translation `C p`, body points `C x0`, so the body node's
+//!   transform is the sample's pose seen in glTF's frame, and no parent node
+//!   is needed. An importer that turns glTF's y-up into z-up (Blender) thus
+//!   shows the job's own values on the body itself; a y-up viewer (three.js)
+//!   shows the job's z up.
+//! - Rotations are glTF's `[x, y, z, w]` quaternions; consecutive ones lie in
+//!   the same hemisphere so that LINEAR (spherical) interpolation takes the
+//!   short way.
 //! - One time unit of the job is one glTF second and one length unit one
-//!   glTF unit (a metre to most tools). Animation time 0 is the first key's
-//!   time, which `asset.extras.time_offset` records.
+//!   glTF unit (a metre to most tools). By default (`output.gltf.time`
+//!   `"relative"`) animation time 0 is the first key's time, which
+//!   `asset.extras.time_offset` records; with `"absolute"` the animation
+//!   times are the job's times and the offset is 0.
 //! - glTF stores 32-bit floats. Samples are written in increasing time (the
 //!   result lists explicit `samples.times` in the job's order); a sample whose
 //!   time equals the previous one's in single precision is left out, since
@@ -33,14 +39,10 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::motion::Body;
-use crate::schema::{EnergyOut, FieldError, MotionResult, ProblemDetails, ValidJob};
+use crate::schema::{EnergyOut, FieldError, GltfTime, MotionResult, ProblemDetails, ValidJob};
 
 /// The media type of a glTF 2.0 JSON document.
 pub const MEDIA_TYPE: &str = "model/gltf+json";
-
-/// The name of the root node that turns the job's z-up frame into glTF's
-/// y-up one.
-pub const WORLD_NODE: &str = "job frame (z up)";
 
 /// The size of a feature point's marker, as a fraction of the body's radius
 /// (the largest distance of a feature point from the barycenter).
@@ -292,14 +294,17 @@ impl Gltf {
 /// single precision glTF stores, or when there is no sample to animate.
 pub fn document(job: &ValidJob, result: &MotionResult) -> Result<Gltf, ProblemDetails> {
     let problem = job.problem();
-    let time_offset = problem.keys.first().map_or(0.0, |k| k.time);
+    let time_offset = match job.gltf_time() {
+        GltfTime::Relative => problem.keys.first().map_or(0.0, |k| k.time),
+        GltfTime::Absolute => 0.0,
+    };
     let frames = frames(result, time_offset);
     let Some(first) = frames.first() else {
         return Err(refusal(
             "a glTF animation needs at least one sample time".into(),
         ));
     };
-    let barycenter = problem.body.barycenter();
+    let barycenter = job_to_gltf(&problem.body.barycenter());
 
     let mut buffer = BufferBuilder::default();
     let mut meshes = vec![feature_point_mesh(&mut buffer, &problem.body)?];
@@ -320,8 +325,7 @@ pub fn document(job: &ValidJob, result: &MotionResult) -> Result<Gltf, ProblemDe
         meshes.push(path);
         materials.push(material("barycenter path", [0.05, 0.3, 0.8, 1.0]));
     }
-    let world = nodes.len();
-    nodes.push(world_node((0..world).collect()));
+    let roots = (0..nodes.len()).collect();
 
     let (buffer, buffer_views, accessors) = buffer.finish();
     Ok(Gltf {
@@ -329,7 +333,7 @@ pub fn document(job: &ValidJob, result: &MotionResult) -> Result<Gltf, ProblemDe
         scene: 0,
         scenes: vec![Scene {
             name: "motion".into(),
-            nodes: vec![world],
+            nodes: roots,
         }],
         nodes,
         meshes,
@@ -358,8 +362,12 @@ fn asset(time_offset: f64, closed: bool, result: &MotionResult) -> Asset {
 /// The body's mesh, in body coordinates: a small octahedron at each feature
 /// point (material 0) and a line from the barycenter to each (material 1).
 fn feature_point_mesh(buffer: &mut BufferBuilder, body: &Body) -> Result<Mesh, ProblemDetails> {
-    let barycenter = body.barycenter();
-    let points: Vec<Vector3<f64>> = body.feature_points().iter().map(|(p, _)| *p).collect();
+    let barycenter = job_to_gltf(&body.barycenter());
+    let points: Vec<Vector3<f64>> = body
+        .feature_points()
+        .iter()
+        .map(|(p, _)| job_to_gltf(p))
+        .collect();
     let radius = points
         .iter()
         .map(|p| (p - barycenter).norm())
@@ -495,34 +503,16 @@ fn barycenter_path_mesh(
     }))
 }
 
-/// The root node over `children`: glTF's +Y is up; the job's (and the
-/// pictures') +Z is. It turns the job's frame to glTF's (x, y, z -> x, z,
-/// -y), so that tools show the job's z up while the body's own channels stay
-/// the job's poses.
-fn world_node(children: Vec<usize>) -> Node {
-    Node {
-        name: WORLD_NODE.into(),
-        mesh: None,
-        children,
-        translation: None,
-        rotation: Some([
-            -std::f64::consts::FRAC_1_SQRT_2,
-            0.0,
-            0.0,
-            std::f64::consts::FRAC_1_SQRT_2,
-        ]),
-    }
-}
-
-/// One animation frame: animation time (seconds from the first key) and pose.
+/// One animation frame: animation time and pose, in glTF's frame.
 struct Frame {
     time: f64,
     rotation: UnitQuaternion<f64>,
     translation: Vector3<f64>,
 }
 
-/// The result's samples in increasing time, without single-precision
-/// duplicates, their quaternions in one hemisphere from frame to frame.
+/// The result's samples in increasing time (less `time_offset`), without
+/// single-precision duplicates, their quaternions in one hemisphere from
+/// frame to frame, in glTF's frame.
 fn frames(result: &MotionResult, time_offset: f64) -> Vec<Frame> {
     let mut samples: Vec<_> = result.samples.iter().collect();
     samples.sort_by(|a, b| a.time.total_cmp(&b.time));
@@ -546,11 +536,25 @@ fn frames(result: &MotionResult, time_offset: f64) -> Vec<Frame> {
         }
         frames.push(Frame {
             time,
-            rotation,
-            translation: Vector3::from(sample.translation),
+            rotation: rotation_to_gltf(&rotation),
+            translation: job_to_gltf(&Vector3::from(sample.translation)),
         });
     }
     frames
+}
+
+/// The axis change from the job's frame (z up) to glTF's (y up):
+/// `(x, y, z) -> (x, z, -y)`, the turn `C` by -90 degrees about `x`.
+pub fn job_to_gltf(v: &Vector3<f64>) -> Vector3<f64> {
+    Vector3::new(v.x, v.z, -v.y)
+}
+
+/// A rotation `R` of the job's frame as glTF's frame sees it, `C R C^T`: the
+/// same angle about the turned axis, so the quaternion's vector part turns
+/// and its scalar part stays (the hemisphere is kept).
+fn rotation_to_gltf(rotation: &UnitQuaternion<f64>) -> UnitQuaternion<f64> {
+    let axis = job_to_gltf(&rotation.vector().into_owned());
+    UnitQuaternion::new_unchecked(Quaternion::from_parts(rotation.scalar(), axis))
 }
 
 /// Eight outward-facing triangles around each point, with their normals.

@@ -187,6 +187,31 @@ pub struct OutputSpec {
     /// motion draws, see [`crate::export::plot`]; absent: the first.
     #[serde(default)]
     pub plot_point: Option<u64>,
+    /// How a glTF answer is written; absent: the defaults.
+    #[serde(default, deserialize_with = "optional_object")]
+    pub gltf: Option<GltfSpec>,
+}
+
+/// How a glTF answer is written (`output.gltf`), whichever way glTF was
+/// chosen (`output.format` or `Accept`).
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GltfSpec {
+    #[serde(default)]
+    pub time: GltfTime,
+}
+
+/// Which times the glTF animation keeps (`output.gltf.time`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GltfTime {
+    /// Animation time 0 is the first key's time (recorded in
+    /// `asset.extras.time_offset`, which tools ignore).
+    #[default]
+    Relative,
+    /// Animation times are the job's times, so that a tool's frame
+    /// `time * fps` is the job's time; they must not be negative.
+    Absolute,
 }
 
 /// The document a job answers with (`output.format`).

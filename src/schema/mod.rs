@@ -32,8 +32,8 @@ use crate::motion;
 
 pub use job::{
     BodySpec, DEFAULT_MAX_ITERATIONS, DEFAULT_SAMPLE_COUNT, DEFAULT_STEPS_PER_INTERVAL,
-    DEFAULT_TIME_LIMIT_MS, DEFAULT_TOLERANCE, DiscretizationSpec, EnergySpec, Job, KeySpec,
-    OutputFormat, OutputSpec, RotationSpec, SamplesSpec, SolverSpec,
+    DEFAULT_TIME_LIMIT_MS, DEFAULT_TOLERANCE, DiscretizationSpec, EnergySpec, GltfSpec, GltfTime,
+    Job, KeySpec, OutputFormat, OutputSpec, RotationSpec, SamplesSpec, SolverSpec,
 };
 pub use result::{
     ConvergenceOut, DiscretizationOut, EnergyOut, HistoryOut, KeyOut, MotionResult, NodeOut,
@@ -282,6 +282,11 @@ impl ValidJob {
             .plot_point
             .and_then(|i| usize::try_from(i).ok())
             .unwrap_or(0)
+    }
+
+    /// Which times a glTF answer keeps (`output.gltf.time`, else relative).
+    pub fn gltf_time(&self) -> GltfTime {
+        self.output.gltf.as_ref().map_or_else(GltfTime::default, |g| g.time)
     }
 
     /// Solves the job. `time_cap` caps the job's own time limit; `cancel` is

@@ -792,6 +792,28 @@ fn check_output(
             "a glTF animation needs at least one sample time",
         );
     }
+    check_gltf_time(output, sample_times, errors);
+}
+
+/// glTF animation times cannot be negative, so absolute times need samples
+/// at times >= 0 (checked whatever `format` is: `Accept` may ask for glTF).
+fn check_gltf_time(output: &OutputSpec, sample_times: Option<&[f64]>, errors: &mut Errors) {
+    let absolute = output
+        .gltf
+        .as_ref()
+        .is_some_and(|g| g.time == super::job::GltfTime::Absolute);
+    let earliest = sample_times.and_then(|t| t.iter().copied().reduce(f64::min));
+    if let (true, Some(earliest)) = (absolute, earliest)
+        && earliest < 0.0
+    {
+        errors.push(
+            "/output/gltf/time",
+            format!(
+                "glTF animation times cannot be negative, and a sample is at {earliest}: use \
+                 \"relative\" (times from the first key) or shift the job's times"
+            ),
+        );
+    }
 }
 
 /// `count >= 2` times from `first` to `end`, both ends exact.
