@@ -1,26 +1,33 @@
 #!/usr/bin/env bash
 # Exports every examples/*.json job as glTF (output.format forced to "gltf")
-# and validates each document with the Khronos glTF validator, which it first
-# installs from the npm registry at a pinned version. Fails on any error the
-# validator reports; warnings and infos are printed.
+# and validates each document with the Khronos glTF validator; then loads
+# each with three.js's GLTFLoader under Node, plays it and compares the body's
+# pose at every sample time with the job's JSON result (scripts/three-check.mjs).
+# Both npm packages are installed at pinned versions. Fails on any error the
+# validator reports or any pose off by more than 1e-5; warnings and infos are
+# printed.
 #
-# Environment: GLTF_VALIDATOR_DIR (where the validator is installed; default
+# Environment: GLTF_VALIDATOR_DIR (where the npm packages go; default
 # target/gltf-validator), MOTION_DESIGN_BIN (the binary; default: built here
 # with cargo), CARGO_TARGET_DIR as cargo reads it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 validator_version=2.0.0-dev.3.10
+three_version=0.187.0
 target_dir=${CARGO_TARGET_DIR:-target}
 validator_dir=${GLTF_VALIDATOR_DIR:-$target_dir/gltf-validator}
 export GLTF_VALIDATOR_DIR=$validator_dir
 
-installed=$(node -p 'require(require("path").resolve(process.argv[1])).version' \
-    "$validator_dir/node_modules/gltf-validator/package.json" 2>/dev/null || true)
-if [ "$installed" != "$validator_version" ]; then
+installed() {
+    node -p 'require(require("path").resolve(process.argv[1])).version' \
+        "$validator_dir/node_modules/$1/package.json" 2>/dev/null || true
+}
+if [ "$(installed gltf-validator)" != "$validator_version" ] ||
+    [ "$(installed three)" != "$three_version" ]; then
     mkdir -p "$validator_dir"
     npm install --prefix "$validator_dir" --no-audit --no-fund --loglevel=error \
-        "gltf-validator@$validator_version" >&2
+        "gltf-validator@$validator_version" "three@$three_version" >&2
 fi
 
 binary=${MOTION_DESIGN_BIN:-}
@@ -53,7 +60,15 @@ for job in "${jobs[@]}"; do
         echo "validate-gltf: $job did not export (the problem is above)" >&2
         exit 1
     }
+    # The same job's result document, for three-check.mjs to compare with.
+    node -e '
+        const fs = require("fs");
+        const job = JSON.parse(fs.readFileSync(process.argv[1], "utf8"));
+        job.output = { ...(job.output ?? {}), format: "json" };
+        process.stdout.write(JSON.stringify(job));
+    ' "$job" | "$binary" solve - > "$out_dir/$name.result.json"
     exports+=("$gltf")
 done
 
 node scripts/validate-gltf.mjs "${exports[@]}"
+node scripts/three-check.mjs "${exports[@]}"
