@@ -345,6 +345,30 @@ pub fn document(job: &ValidJob, result: &MotionResult) -> Result<Gltf, ProblemDe
     })
 }
 
+/// Buffer bytes per feature point: an octahedron marker (8 faces of 3
+/// vertices, a position and a normal each) and a wireframe line from the
+/// barycenter (two positions), 3 single-precision floats a vertex.
+const BYTES_PER_FEATURE_POINT: usize = (8 * 3 * 2 + 2) * 3 * 4;
+/// Buffer bytes per sample: its time, translation and rotation, and its
+/// vertex of the barycenter path.
+const BYTES_PER_SAMPLE: usize = (1 + 3 + 4 + 3) * 4;
+/// The document's JSON around the buffer: nodes, meshes, accessors with
+/// their bounds, materials, the asset with its energies (widest numbers).
+const FRAME_BYTES: usize = 16 * 1024;
+
+/// An upper bound on the length of [`document`]'s JSON for a body of
+/// `feature_points` points sampled `samples` times, known before solving:
+/// the buffer, base64-encoded (4 characters per 3 bytes), and its frame.
+pub fn max_bytes(feature_points: usize, samples: usize) -> usize {
+    let buffer = feature_points
+        .saturating_mul(BYTES_PER_FEATURE_POINT)
+        .saturating_add(samples.saturating_mul(BYTES_PER_SAMPLE));
+    buffer
+        .div_ceil(3)
+        .saturating_mul(4)
+        .saturating_add(FRAME_BYTES)
+}
+
 /// What the document says about itself and what a tool cannot know from the
 /// glTF alone.
 fn asset(time_offset: f64, closed: bool, result: &MotionResult) -> Asset {

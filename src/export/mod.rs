@@ -11,7 +11,9 @@
 pub mod gltf;
 pub mod plot;
 
-use crate::schema::{Limits, MotionResult, OutputFormat, ProblemDetails, ValidJob, solve_job};
+use crate::schema::{
+    FieldError, Limits, MotionResult, OutputFormat, ProblemDetails, ValidJob, solve_job,
+};
 
 /// A document a solved job can be answered with: the job's own
 /// `output.format` (the result document or its glTF animation), or a
@@ -45,6 +47,68 @@ impl From<OutputFormat> for Representation {
             OutputFormat::Gltf => Representation::Gltf,
         }
     }
+}
+
+/// An upper bound on the length in bytes of the document `representation`
+/// of `job`'s answer, known before any work is done.
+pub fn answer_bytes(job: &ValidJob, representation: Representation) -> usize {
+    let samples = job.sample_count();
+    let points = job.problem().body.feature_points().len();
+    match representation {
+        Representation::Json => job.answer_shape().max_json_bytes(),
+        Representation::Gltf => gltf::max_bytes(points, samples),
+        Representation::Svg => plot::max_bytes(job),
+    }
+}
+
+/// Refuses (422, with a pointer at what makes it large) a job whose answer
+/// as `representation` could exceed `cap` bytes; else its bound.
+pub fn check_answer_size(
+    job: &ValidJob,
+    representation: Representation,
+    cap: usize,
+) -> Result<usize, ProblemDetails> {
+    let bound = answer_bytes(job, representation);
+    if bound <= cap {
+        return Ok(bound);
+    }
+    let shape = job.answer_shape();
+    let samples = job.sample_count();
+    let points = job.problem().body.feature_points().len();
+    let (pointer, what) = match representation {
+        Representation::Json if shape.feature_paths > 0 => (
+            "/output/feature_paths",
+            format!(
+                "{samples} samples of {} feature paths{}",
+                shape.feature_paths,
+                if shape.nodes > 0 {
+                    format!(" and {} nodes", shape.nodes)
+                } else {
+                    String::new()
+                }
+            ),
+        ),
+        Representation::Json if shape.nodes > samples => {
+            ("/output/nodes", format!("{} nodes", shape.nodes))
+        }
+        Representation::Json => ("/samples", format!("{samples} samples")),
+        Representation::Gltf | Representation::Svg if points > samples => {
+            ("/body", format!("a body of {points} feature points"))
+        }
+        Representation::Gltf | Representation::Svg => (
+            "/samples",
+            format!("{samples} samples of a body of {points} feature points"),
+        ),
+    };
+    Err(ProblemDetails::invalid_job(vec![FieldError {
+        pointer: pointer.into(),
+        message: format!(
+            "the answer ({}, {what}) could take up to {bound} bytes, more than this server's \
+             limit of {cap} bytes (--max-answer-bytes): ask for fewer samples, fewer feature \
+             points or fewer optional parts",
+            representation.media_type()
+        ),
+    }]))
 }
 
 /// A solved job as the document `representation` names.

@@ -64,6 +64,41 @@ const MAX_SPLINE_POINTS: usize = 20_000;
 /// The most key poses drawn; a job with more has every n-th drawn.
 const MAX_DRAWN_KEYS: usize = 200;
 
+/// Bytes of SVG per drawn vertex at most: two coordinates with their
+/// decimals and separators.
+const SVG_BYTES_PER_VERTEX: usize = 40;
+/// Bytes of SVG besides the drawn vertices: axes, legend, caption, labels.
+const SVG_FRAME_BYTES: usize = 256 * 1024;
+
+/// An upper bound on the length of [`svg`]'s picture of `job`, known before
+/// solving: the bodies drawn (at most [`MAX_DRAWN_KEYS`] key poses and,
+/// when every key is drawn, the default poses between keys), each a line
+/// from the barycenter to every feature point; the two sampled paths; the
+/// spline; a label and a marker per drawn key.
+pub fn max_bytes(job: &ValidJob) -> usize {
+    let problem = job.problem();
+    let points = problem.body.feature_points().len();
+    let keys = problem.keys.len();
+    let drawn_keys = keys.min(MAX_DRAWN_KEYS);
+    let intervals = keys;
+    let between = if keys <= MAX_DRAWN_KEYS {
+        intervals.saturating_mul(PlotOptions::default().poses_between_keys)
+    } else {
+        0
+    };
+    let body_vertices = drawn_keys
+        .saturating_add(between)
+        .saturating_mul(points.saturating_mul(2).saturating_add(1));
+    let path_vertices = job.sample_count().saturating_mul(2);
+    let spline_vertices = MAX_SPLINE_POINTS + SPLINE_POINTS_PER_INTERVAL + 1;
+    body_vertices
+        .saturating_add(path_vertices)
+        .saturating_add(spline_vertices)
+        .saturating_add(drawn_keys.saturating_mul(8))
+        .saturating_mul(SVG_BYTES_PER_VERTEX)
+        .saturating_add(SVG_FRAME_BYTES)
+}
+
 /// What to draw, beyond what the job and its result say.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PlotOptions {

@@ -10,6 +10,8 @@
 //! | `--max-time-limit` | `MOTION_DESIGN_MAX_TIME_LIMIT` | `60s` |
 //! | `--max-nodes` | `MOTION_DESIGN_MAX_NODES` | 1000000 |
 //! | `--max-samples` | `MOTION_DESIGN_MAX_SAMPLES` | 100000 |
+//! | `--max-answer-bytes` | `MOTION_DESIGN_MAX_ANSWER_BYTES` | 67108864 (64 MiB) |
+//! | `--max-memory` | `MOTION_DESIGN_MAX_MEMORY` | half the machine's or cgroup's memory |
 //! | `--job-retention` | `MOTION_DESIGN_JOB_RETENTION` | `15m` |
 //! | `--max-finished-jobs` | `MOTION_DESIGN_MAX_FINISHED_JOBS` | 1000 |
 //! | `--max-retained-bytes` | `MOTION_DESIGN_MAX_RETAINED_BYTES` | 268435456 (256 MiB) |
@@ -76,6 +78,17 @@ pub struct Config {
     #[arg(long, env = "MOTION_DESIGN_MAX_SAMPLES", default_value_t = Config::DEFAULT_MAX_SAMPLES)]
     pub max_samples: usize,
 
+    /// Largest answer a job may ask for, in bytes: a job whose answer could
+    /// be larger (samples x feature points, nodes, glTF, SVG) is refused (422).
+    #[arg(long, env = "MOTION_DESIGN_MAX_ANSWER_BYTES", default_value_t = Config::DEFAULT_MAX_ANSWER_BYTES)]
+    pub max_answer_bytes: usize,
+
+    /// Memory the server may reserve for jobs (input, solve, answer) and
+    /// finished jobs kept, in bytes; beyond it a new job gets 503
+    /// [default: half the memory of the machine or of the container's cgroup].
+    #[arg(long, env = "MOTION_DESIGN_MAX_MEMORY")]
+    pub max_memory: Option<usize>,
+
     /// How long a finished asynchronous job stays readable.
     #[arg(long, env = "MOTION_DESIGN_JOB_RETENTION", default_value = "15m", value_parser = humantime::parse_duration)]
     pub job_retention: Duration,
@@ -139,6 +152,7 @@ impl Config {
     pub const DEFAULT_MAX_BODY_BYTES: usize = 8 * 1024 * 1024;
     pub const DEFAULT_MAX_TIME_LIMIT: Duration = Duration::from_secs(60);
     pub const DEFAULT_MAX_SAMPLES: usize = 100_000;
+    pub const DEFAULT_MAX_ANSWER_BYTES: usize = 64 * 1024 * 1024;
     pub const DEFAULT_JOB_RETENTION: Duration = Duration::from_secs(15 * 60);
     pub const DEFAULT_MAX_FINISHED_JOBS: usize = 1000;
     pub const DEFAULT_MAX_RETAINED_BYTES: usize = 256 * 1024 * 1024;
@@ -155,6 +169,11 @@ impl Config {
         self.workers
             .or_else(|| std::thread::available_parallelism().ok())
             .map_or(1, NonZeroUsize::get)
+    }
+
+    /// The memory budget: `--max-memory`, else the default share.
+    pub fn memory_limit(&self) -> usize {
+        self.max_memory.unwrap_or_else(super::budget::default_limit)
     }
 
     /// The validation limits handed to the schema.
@@ -176,6 +195,8 @@ impl Default for Config {
             max_time_limit: Config::DEFAULT_MAX_TIME_LIMIT,
             max_nodes: motion::DEFAULT_MAX_NODES,
             max_samples: Config::DEFAULT_MAX_SAMPLES,
+            max_answer_bytes: Config::DEFAULT_MAX_ANSWER_BYTES,
+            max_memory: None,
             job_retention: Config::DEFAULT_JOB_RETENTION,
             max_finished_jobs: Config::DEFAULT_MAX_FINISHED_JOBS,
             max_retained_bytes: Config::DEFAULT_MAX_RETAINED_BYTES,

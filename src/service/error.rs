@@ -67,6 +67,14 @@ pub enum ApiError {
     #[error("the solver queue is full")]
     Overloaded { retry_after_secs: u64 },
 
+    /// 503 with `Retry-After`: the job's memory would pass the budget now.
+    #[error("the job needs {needed} bytes beyond the memory budget")]
+    OutOfMemory {
+        needed: usize,
+        budget: usize,
+        retry_after_secs: u64,
+    },
+
     /// 503 with `Retry-After`: the server is shutting down and takes no new work.
     #[error("the server is shutting down")]
     ShuttingDown { retry_after_secs: u64 },
@@ -95,6 +103,7 @@ impl ApiError {
             ApiError::JobNotFound { .. } | ApiError::RouteNotFound { .. } => StatusCode::NOT_FOUND,
             ApiError::MethodNotAllowed { .. } => StatusCode::METHOD_NOT_ALLOWED,
             ApiError::Overloaded { .. }
+            | ApiError::OutOfMemory { .. }
             | ApiError::ShuttingDown { .. }
             | ApiError::CancelledByShutdown => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
@@ -172,6 +181,15 @@ impl ApiError {
                 "Solver queue full",
                 "every solver worker is busy and the queue is full; retry later".to_owned(),
             ),
+            ApiError::OutOfMemory { needed, budget, .. } => own(
+                "memory-budget",
+                "Memory budget full",
+                format!(
+                    "the job needs up to {needed} bytes (its input, its solve and its answer) and \
+                     the server's memory budget of {budget} bytes has no room for them now; \
+                     retry later"
+                ),
+            ),
             ApiError::ShuttingDown { .. } => own(
                 "shutting-down",
                 "Shutting down",
@@ -195,6 +213,9 @@ impl ApiError {
     fn retry_after_secs(&self) -> Option<u64> {
         match self {
             ApiError::Overloaded { retry_after_secs }
+            | ApiError::OutOfMemory {
+                retry_after_secs, ..
+            }
             | ApiError::ShuttingDown { retry_after_secs } => Some(*retry_after_secs),
             _ => None,
         }

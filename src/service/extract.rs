@@ -17,6 +17,11 @@ use crate::schema::{ValidJob, parse_job};
 /// megabytes of JSON takes milliseconds the runtime should not lose.
 const PARSE_INLINE_MAX: usize = 64 * 1024;
 
+/// Memory a job body takes while it is read and parsed, per byte of body:
+/// the bytes themselves, the first pass's JSON tree (a number of a few
+/// characters becomes a tree node of 32 bytes and more) and the typed job.
+const PARSE_BYTES_PER_BODY_BYTE: usize = 16;
+
 /// Refuses new work with 503 once the server is draining, before the body is read.
 pub struct Admission;
 
@@ -45,6 +50,20 @@ impl FromRequest<AppState> for JobDocument {
         if let Err(found) = json_content_type(request.headers()) {
             return Err(ApiError::UnsupportedMediaType { found });
         }
+        // Reading and parsing the body takes memory of its own: its bytes,
+        // and while parsing a multiple of them, counted in the budget until
+        // the job is parsed (the job then reserves what it holds itself).
+        let max_body = state.config().max_body_bytes;
+        let declared = request
+            .headers()
+            .get(header::CONTENT_LENGTH)
+            .and_then(|value| value.to_str().ok()?.parse::<usize>().ok());
+        let reading = declared.unwrap_or(max_body).min(max_body);
+        let parsing = reading.saturating_mul(PARSE_BYTES_PER_BODY_BYTE);
+        let _reading = state.budget().try_reserve(parsing).ok_or_else(|| {
+            super::metrics::job_rejected("memory_budget");
+            state.out_of_memory(parsing)
+        })?;
         // The deadline is polled only if the body is not all there at once:
         // a small job arriving with its head costs no timer.
         let limit = state.config().body_read_timeout;

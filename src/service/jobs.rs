@@ -2,10 +2,11 @@
 //! the retention that forgets finished jobs by age, count and size.
 //!
 //! Unfinished jobs are bounded by the pool's admission (workers + queue), so
-//! only finished ones need a retention rule. A result is kept twice: as the
-//! answer document a poll copies out (serialized once, by the worker), and
-//! as the motion itself, for the documents drawn on request (the picture);
-//! both count against the byte budget.
+//! only finished ones need a retention rule. A finished job keeps its motion
+//! (the result document is written from it on every read, as it is sent),
+//! the job it solved (to draw the other documents on request) and, for a
+//! glTF job, its answer's text; all of it counts against the retention's
+//! byte budget and the server's memory budget.
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -13,9 +14,9 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant, SystemTime};
 
 use serde::{Serialize, Serializer};
-use serde_json::value::RawValue;
 use uuid::Uuid;
 
+use super::budget::Reservation;
 use crate::motion;
 use crate::schema::{MotionResult, ProblemDetails, ValidJob};
 
@@ -68,66 +69,41 @@ impl From<&motion::Progress> for ProgressView {
     }
 }
 
-/// A solved job: what was asked and the motion its run gave.
+/// A solved job: what was asked, the motion its run gave, the answer's
+/// text when it is not the result document itself (a glTF animation), and
+/// the memory all this holds, reserved in the server's budget until the
+/// last reader lets go.
 #[derive(Debug)]
 pub struct Solved {
     pub job: ValidJob,
-    pub result: MotionResult,
+    pub result: Arc<MotionResult>,
+    /// The answer in the job's `output.format` when that is not the result
+    /// document (which is written from `result` as it is sent).
+    pub text: Option<axum::body::Bytes>,
+    pub memory: Reservation,
 }
 
-impl Solved {
-    /// About how many bytes the motion holds: its samples, nodes, paths and
-    /// history (the job itself is bounded by the body limit and small beside them).
-    fn bytes(&self) -> usize {
-        use std::mem::{size_of, size_of_val};
-        let result = &self.result;
-        size_of::<Self>()
-            + size_of_val(result.samples.as_slice())
-            + size_of_val(result.keys.as_slice())
-            + result.nodes.as_deref().map_or(0, size_of_val)
-            + result.feature_paths.as_ref().map_or(0, |paths| {
-                paths.iter().map(|path| size_of_val(path.as_slice())).sum()
-            })
-            + size_of_val(result.convergence.history.as_slice())
-            + size_of_val(self.job.sample_times())
-    }
-}
-
-/// A finished run as its readers see it: the answer document in the job's
-/// own output format (JSON or glTF, both JSON), written once by the worker
-/// and shared by every poll, and the motion it was written from.
+/// A finished run as its readers see it, shared by every poll.
 #[derive(Clone, Debug)]
 pub struct Finished {
-    document: Arc<RawValue>,
     solved: Arc<Solved>,
 }
 
 impl Finished {
-    pub fn new(document: Box<RawValue>, solved: Solved) -> Self {
+    pub fn new(solved: Solved) -> Self {
         Finished {
-            document: Arc::from(document),
             solved: Arc::new(solved),
         }
-    }
-
-    /// The answer document, as JSON text.
-    pub fn document(&self) -> &str {
-        self.document.get()
     }
 
     pub fn solved(&self) -> &Arc<Solved> {
         &self.solved
     }
 
-    /// What keeping this costs, for the byte budget.
+    /// What keeping this costs, for the retention's byte budget: what it
+    /// reserved in the memory budget.
     fn bytes(&self) -> usize {
-        self.document.get().len() + self.solved.bytes()
-    }
-}
-
-impl Serialize for Finished {
-    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        self.document.serialize(serializer)
+        self.solved.memory.bytes()
     }
 }
 
@@ -156,8 +132,9 @@ pub struct JobView {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub progress: Option<ProgressView>,
     /// When finished with a motion: the answer document in the job's
-    /// `output.format` (the result document, or the glTF animation).
-    #[serde(skip_serializing_if = "Option::is_none")]
+    /// `output.format` (the result document, or the glTF animation),
+    /// written after the other members as the document is sent.
+    #[serde(skip)]
     pub result: Option<Finished>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub error: Option<ProblemDetails>,
@@ -513,8 +490,8 @@ mod tests {
         }
     }
 
-    /// A finished run whose document is `json`, with a real (tiny) motion.
-    fn finished(json: &str) -> Finished {
+    /// A finished run with a real (tiny) motion that reserved `bytes`.
+    fn finished(bytes: usize) -> Finished {
         let job = crate::schema::parse_job(
             br#"{"body": {"points": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]},
                  "keys": [
@@ -524,15 +501,20 @@ mod tests {
             &crate::schema::Limits::default(),
         )
         .unwrap();
-        let result = job.run(None, None, None).unwrap();
-        Finished::new(
-            RawValue::from_string(json.to_owned()).unwrap(),
-            Solved { job, result },
-        )
+        let result = Arc::new(job.run(None, None, None).unwrap());
+        let memory = crate::service::budget::MemoryBudget::new(usize::MAX)
+            .try_reserve(bytes)
+            .unwrap();
+        Finished::new(Solved {
+            job,
+            result,
+            text: None,
+            memory,
+        })
     }
 
-    fn result(json: &str) -> Ending {
-        Ending::Succeeded(finished(json))
+    fn result(bytes: usize) -> Ending {
+        Ending::Succeeded(finished(bytes))
     }
 
     const LONG: Duration = Duration::from_secs(3600);
@@ -555,7 +537,7 @@ mod tests {
         assert_eq!(view.status, JobStatus::Running);
         assert_eq!(view.progress.map(|p| p.iteration), Some(2));
 
-        store.finish(&job, result(r#"{"samples":[]}"#));
+        store.finish(&job, result(100));
         let view = store.get(job.id).unwrap().view();
         assert_eq!(view.status, JobStatus::Succeeded);
         assert!(
@@ -564,10 +546,14 @@ mod tests {
         );
         assert!(view.created_at <= view.started_at.unwrap());
         assert!(view.started_at.unwrap() <= view.finished_at.unwrap());
+        assert!(view.result.is_some());
         let json = serde_json::to_string(&view).unwrap();
-        assert!(json.contains(r#""result":{"samples":[]}"#), "{json}");
         assert!(json.contains(r#""status":"succeeded""#), "{json}");
-        assert_eq!(job.finished().unwrap().document(), r#"{"samples":[]}"#);
+        assert!(
+            !json.contains("result"),
+            "written apart, as it is sent: {json}"
+        );
+        assert_eq!(job.finished().unwrap().bytes(), 100);
         for status in [JobStatus::Queued, JobStatus::Cancelled, JobStatus::Failed] {
             let label = serde_json::to_value(status).unwrap();
             assert_eq!(label, status.label());
@@ -591,7 +577,7 @@ mod tests {
         assert_eq!(job.status(), JobStatus::Cancelled);
         assert!(!job.start(), "a cancelled job must not start");
         // A late report of the worker does not overwrite the cancellation.
-        store.finish(&job, result("{}"));
+        store.finish(&job, result(10));
         assert_eq!(job.status(), JobStatus::Cancelled);
     }
 
@@ -655,10 +641,10 @@ mod tests {
         assert!(store.get(running.id).is_none());
         assert!(running.cancel_flag().load(Ordering::Relaxed));
         // The worker's late report changes nothing in the store.
-        store.finish(&running, result("{}"));
+        store.finish(&running, result(10));
         assert!(store.is_empty());
         let done = store.create(1);
-        store.finish(&done, result(r#"{"samples":[1]}"#));
+        store.finish(&done, result(64));
         store.delete(&done);
         assert!(store.is_empty());
         assert_eq!(
@@ -672,7 +658,7 @@ mod tests {
     fn finished_jobs_expire_after_the_retention_time() {
         let store = JobStore::new(retention(Duration::from_millis(30), 10, 1 << 20));
         let done = store.create(1);
-        store.finish(&done, result("{}"));
+        store.finish(&done, result(10));
         let waiting = store.create(1);
         assert!(store.get(done.id).is_some());
         std::thread::sleep(Duration::from_millis(40));
@@ -688,7 +674,7 @@ mod tests {
         let store = JobStore::new(retention(LONG, 2, 1 << 20));
         let jobs: Vec<_> = (0..3).map(|_| store.create(1)).collect();
         for job in &jobs {
-            store.finish(job, result("{}"));
+            store.finish(job, result(10));
         }
         assert!(store.get(jobs[0].id).is_none());
         assert!(store.get(jobs[1].id).is_some());
@@ -698,8 +684,8 @@ mod tests {
 
     #[test]
     fn results_beyond_the_byte_budget_are_forgotten_oldest_first() {
-        let big = r#"{"samples":[1,2,3,4,5]}"#;
-        let size = finished(big).bytes();
+        let size = 1000;
+        let big = size;
         let store = JobStore::new(retention(LONG, 100, size + size / 2));
         let first = store.create(1);
         store.finish(&first, result(big));

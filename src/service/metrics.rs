@@ -3,7 +3,7 @@
 //! | name | kind | labels |
 //! | --- | --- | --- |
 //! | `motion_design_jobs_submitted_total` | counter | `mode` = sync, async |
-//! | `motion_design_jobs_rejected_total` | counter | `reason` = queue_full, shutting_down |
+//! | `motion_design_jobs_rejected_total` | counter | `reason` = queue_full, memory_budget, shutting_down |
 //! | `motion_design_jobs_finished_total` | counter | `mode`, `outcome` = succeeded, failed, cancelled |
 //! | `motion_design_solve_seconds` | histogram | `outcome` |
 //! | `motion_design_queue_depth` | gauge | |
@@ -11,6 +11,8 @@
 //! | `motion_design_workers` | gauge | |
 //! | `motion_design_queue_capacity` | gauge | |
 //! | `motion_design_http_connections` | gauge | |
+//! | `motion_design_memory_budget_bytes` | gauge | |
+//! | `motion_design_memory_reserved_bytes` | gauge | |
 //! | `motion_design_http_connections_refused_total` | counter | `reason` = waiting_at_cap, slow_head, per_address |
 //! | `motion_design_http_requests_total` | counter | `method`, `route`, `status` |
 //! | `motion_design_http_request_duration_seconds` | histogram | `method`, `route`, `status` |
@@ -34,6 +36,8 @@ pub const JOBS_RUNNING: &str = "motion_design_jobs_running";
 pub const WORKERS: &str = "motion_design_workers";
 pub const QUEUE_CAPACITY: &str = "motion_design_queue_capacity";
 pub const HTTP_CONNECTIONS: &str = "motion_design_http_connections";
+pub const MEMORY_BUDGET: &str = "motion_design_memory_budget_bytes";
+pub const MEMORY_RESERVED: &str = "motion_design_memory_reserved_bytes";
 pub const HTTP_CONNECTIONS_REFUSED: &str = "motion_design_http_connections_refused_total";
 pub const HTTP_REQUESTS: &str = "motion_design_http_requests_total";
 pub const HTTP_DURATION: &str = "motion_design_http_request_duration_seconds";
@@ -95,6 +99,11 @@ fn describe() {
     describe_gauge!(WORKERS, "Solver worker threads.");
     describe_gauge!(QUEUE_CAPACITY, "Jobs that may wait for a worker.");
     describe_gauge!(HTTP_CONNECTIONS, "HTTP connections open now.");
+    describe_gauge!(MEMORY_BUDGET, "The memory budget (--max-memory), in bytes.");
+    describe_gauge!(
+        MEMORY_RESERVED,
+        "Bytes reserved now for jobs, answers being written and finished jobs kept."
+    );
     describe_counter!(
         HTTP_CONNECTIONS_REFUSED,
         "Connections the server closed or refused to protect the others, by reason."
@@ -140,6 +149,14 @@ pub(crate) fn pool_sized(workers: usize, queue_capacity: usize) {
 pub(crate) fn pool_load(queued: usize, running: usize) {
     gauge!(QUEUE_DEPTH).set(queued as f64);
     gauge!(JOBS_RUNNING).set(running as f64);
+}
+
+pub(crate) fn memory_budget(bytes: usize) {
+    gauge!(MEMORY_BUDGET).set(bytes as f64);
+}
+
+pub(crate) fn memory_reserved(bytes: usize) {
+    gauge!(MEMORY_RESERVED).set(bytes as f64);
 }
 
 pub(crate) fn connection_opened() {

@@ -13,6 +13,8 @@
 //! - `GET /healthz`, `GET /readyz` (503 while draining), `GET /metrics`.
 //!
 //! # Layout
+//! - [`answers`]: answers' cost before solving, and bodies that stream them.
+//! - [`budget`]: the process-wide memory budget.
 //! - [`config`]: `serve` and `healthcheck` flags, each with an environment variable.
 //! - [`routes`]: the router factory [`app`] and the handlers.
 //! - [`extract`]: extractors whose rejections are problem documents.
@@ -26,6 +28,8 @@
 //! - [`shutdown`]: serving, signals and the drain.
 //! - [`telemetry`], [`healthcheck`]: logging and the container probe.
 
+pub mod answers;
+pub mod budget;
 pub mod config;
 pub mod connections;
 pub mod error;

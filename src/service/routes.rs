@@ -5,13 +5,13 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+use axum::body::Bytes;
 use axum::extract::{DefaultBodyLimit, Path, Request, State};
 use axum::http::{HeaderValue, Method, StatusCode, Uri, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router, middleware};
 use serde::Serialize;
-use serde_json::value::RawValue;
 use tokio::sync::oneshot;
 use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
@@ -20,17 +20,18 @@ use tower_http::trace::{DefaultOnFailure, DefaultOnResponse, TraceLayer};
 use tracing::{Level, Span};
 use uuid::Uuid;
 
+use super::answers;
 use super::connections::requests::close_if_body_unread;
 use super::error::{ApiError, problem_response};
 use super::extract::{Accepted, Admission, JobDocument};
-use super::jobs::{Absence, Cancellation, Ending, Finished, JobRecord, JobView, Solved};
+use super::jobs::{Absence, Cancellation, Ending, Finished, JobRecord, Solved};
 use super::metrics;
 use super::pool::Refusal;
 use super::request_id;
 use super::runner::{self, Answer, Mode, Outcome};
 use super::state::AppState;
 use crate::export::{self, Representation};
-use crate::schema::{self, OutputFormat, ValidJob};
+use crate::schema::{OutputFormat, ValidJob};
 
 /// The contract: served at `/v1/openapi.yaml` and kept equal to the routes by tests.
 pub const OPENAPI_YAML: &str = include_str!("../../api/openapi.yaml");
@@ -146,28 +147,18 @@ fn offered(format: OutputFormat) -> [Representation; 3] {
     [own, other, Representation::Svg]
 }
 
-fn document_response(representation: Representation, document: String) -> Response {
-    (
-        StatusCode::OK,
-        [(
-            header::CONTENT_TYPE,
-            HeaderValue::from_static(representation.media_type()),
-        )],
-        document,
-    )
-        .into_response()
-}
-
-/// Writes a solved job as `representation` on a solver thread (a picture
+/// Draws a kept job as `representation` on a solver thread (a picture
 /// takes milliseconds the runtime should not lose), through the same bounded
-/// pool as the jobs.
+/// pool as the jobs, within the memory budget.
 async fn render(
     state: &AppState,
     solved: Arc<Solved>,
     representation: Representation,
 ) -> Result<Response, ApiError> {
+    let memory = answers::admit_drawing(state, &solved.job, representation)?;
     let (deliver, delivered) = oneshot::channel();
     let span = Span::current();
+    let drawn = Arc::clone(&solved);
     state
         .pool()
         .try_submit(
@@ -175,17 +166,31 @@ async fn render(
             Box::new(move |_: &AtomicBool| {
                 let _entered = span.enter();
                 let _ = deliver.send(export::write_result(
-                    &solved.job,
-                    &solved.result,
+                    &drawn.job,
+                    &drawn.result,
                     representation,
                 ));
             }),
         )
         .map_err(|refusal| refused(state, refusal))?;
-    let document = delivered
+    let text = delivered
         .await
         .map_err(|_| ApiError::Internal("a rendering task ended without a document".into()))??;
-    Ok(document_response(representation, document))
+    let result = Arc::clone(&solved.result);
+    Ok(answers::answer_response(
+        representation,
+        Some(Bytes::from(text)),
+        result,
+        (memory, solved),
+    ))
+}
+
+/// What a finished run keeps of its memory reservation: the job (to draw
+/// it), its motion and the answer's text.
+fn kept_bytes(job: &ValidJob, answer: &Answer) -> usize {
+    answers::job_bytes(job)
+        + answers::result_bytes(&answer.result)
+        + answer.text.as_ref().map_or(0, String::len)
 }
 
 /// `POST /v1/motions`: solve through the pool and answer with the result,
@@ -197,6 +202,7 @@ async fn solve_now(
     JobDocument(job): JobDocument,
 ) -> Result<Response, ApiError> {
     let representation = accepted.choose(&offered(job.output_format()))?;
+    let mut memory = answers::admit(&state, &job, representation)?;
     let cancel = Arc::new(AtomicBool::new(false));
     let (deliver, delivered) = oneshot::channel();
     let time_cap = state.config().max_time_limit;
@@ -215,19 +221,28 @@ async fn solve_now(
                     time_cap,
                     &mut |_| {},
                 );
+                // The solve's working set is gone; its answer stays until sent.
+                if let Outcome::Succeeded(answer) = &outcome {
+                    memory.shrink_to(kept_bytes(&job, answer));
+                }
                 // The client may have gone; then nobody waits for this.
-                let _ = deliver.send(outcome);
+                let _ = deliver.send((outcome, memory));
             }),
         )
         .map_err(|refusal| refused(&state, refusal))?;
     metrics::job_submitted(Mode::Sync.label());
     let guard = CancelOnDrop(Some(cancel));
-    let outcome = delivered
+    let (outcome, memory) = delivered
         .await
         .map_err(|_| ApiError::Internal("a solver task ended without an outcome".into()))?;
     guard.disarm();
     match outcome {
-        Outcome::Succeeded(answer) => Ok(document_response(answer.representation, answer.document)),
+        Outcome::Succeeded(answer) => Ok(answers::answer_response(
+            answer.representation,
+            answer.text.map(Bytes::from),
+            answer.result,
+            memory,
+        )),
         // Only the shutdown's deadline cancels a job whose client still waits.
         Outcome::Cancelled(_) => Err(ApiError::CancelledByShutdown),
         Outcome::Failed(problem) => Ok(problem_response(&problem)),
@@ -240,6 +255,8 @@ async fn submit_job(
     _: Admission,
     JobDocument(job): JobDocument,
 ) -> Result<Response, ApiError> {
+    let representation = Representation::from(job.output_format());
+    let mut memory = answers::admit(&state, &job, representation)?;
     let record = state.jobs().create(job.nodes());
     let view = record.view();
     let store = state.jobs_handle();
@@ -253,7 +270,6 @@ async fn submit_job(
             // A job cancelled while queued fails to start; the run below
             // then sees its flag and only reports the cancellation.
             let _ = worker_record.start();
-            let representation = job.output_format().into();
             let outcome = runner::run(
                 &job,
                 Mode::Async,
@@ -262,13 +278,18 @@ async fn submit_job(
                 time_cap,
                 &mut |progress| worker_record.report(progress),
             );
+            let keep = |answer: Answer| {
+                memory.shrink_to(kept_bytes(&job, &answer));
+                Finished::new(Solved {
+                    job,
+                    result: answer.result,
+                    text: answer.text.map(Bytes::from),
+                    memory,
+                })
+            };
             let ending = match outcome {
-                Outcome::Succeeded(answer) => match keep(job, answer) {
-                    Ok(finished) => Ending::Succeeded(finished),
-                    Err(problem) => Ending::Failed(problem),
-                },
-                Outcome::Cancelled(Some(answer)) => Ending::Cancelled(keep(job, answer).ok()),
-                Outcome::Cancelled(None) => Ending::Cancelled(None),
+                Outcome::Succeeded(answer) => Ending::Succeeded(keep(answer)),
+                Outcome::Cancelled(answer) => Ending::Cancelled(answer.map(keep)),
                 Outcome::Failed(problem) => Ending::Failed(problem),
             };
             store.finish(&worker_record, ending);
@@ -280,27 +301,11 @@ async fn submit_job(
     }
     metrics::job_submitted(Mode::Async.label());
     let location = format!("/v1/jobs/{}", record.id);
-    Ok((
-        StatusCode::ACCEPTED,
-        [(header::LOCATION, location)],
-        Json(view),
-    )
-        .into_response())
-}
-
-/// An answer kept for the job's readers; its document is one of the JSON
-/// formats an async job can ask for.
-fn keep(job: ValidJob, answer: Answer) -> Result<Finished, schema::ProblemDetails> {
-    let document = RawValue::from_string(answer.document).map_err(|error| {
-        ApiError::Internal(format!("the answer is not JSON: {error}")).problem()
-    })?;
-    Ok(Finished::new(
-        document,
-        Solved {
-            job,
-            result: answer.result,
-        },
-    ))
+    let mut response = answers::job_response(StatusCode::ACCEPTED, view);
+    if let Ok(location) = HeaderValue::from_str(&location) {
+        response.headers_mut().insert(header::LOCATION, location);
+    }
+    Ok(response)
 }
 
 /// The job `id` names, or the 404 that says why there is none.
@@ -321,8 +326,9 @@ fn job_record(state: &AppState, id: &str) -> Result<Arc<JobRecord>, ApiError> {
 async fn get_job(
     State(state): State<AppState>,
     Path(id): Path<String>,
-) -> Result<Json<JobView>, ApiError> {
-    Ok(Json(job_record(&state, &id)?.view()))
+) -> Result<Response, ApiError> {
+    let view = job_record(&state, &id)?.view();
+    Ok(answers::job_response(StatusCode::OK, view))
 }
 
 /// A job's finished run, or 409 while it has none (404 for no such job).
@@ -342,15 +348,21 @@ async fn job_result(
     accepted: Accepted,
 ) -> Result<Response, ApiError> {
     let finished = finished_job(&state, id)?;
-    let format = finished.solved().job.output_format();
+    let solved = Arc::clone(finished.solved());
+    let format = solved.job.output_format();
     let representation = accepted.choose(&offered(format))?;
     if representation == Representation::from(format) {
-        return Ok(document_response(
+        // Its text when already written (glTF, shared), else streamed.
+        let text = solved.text.clone();
+        let result = Arc::clone(&solved.result);
+        return Ok(answers::answer_response(
             representation,
-            finished.document().to_owned(),
+            text,
+            result,
+            solved,
         ));
     }
-    render(&state, Arc::clone(finished.solved()), representation).await
+    render(&state, solved, representation).await
 }
 
 /// `GET /v1/jobs/{id}/plot.svg`: a picture of the job's motion.
@@ -373,9 +385,9 @@ async fn cancel_job(
     let record = job_record(&state, &id)?;
     Ok(match state.jobs().cancel(&record) {
         Cancellation::Cancelled(view) | Cancellation::Requested(view) => {
-            (StatusCode::ACCEPTED, Json(view)).into_response()
+            answers::job_response(StatusCode::ACCEPTED, view)
         }
-        Cancellation::AlreadyFinished(view) => (StatusCode::OK, Json(view)).into_response(),
+        Cancellation::AlreadyFinished(view) => answers::job_response(StatusCode::OK, view),
     })
 }
 

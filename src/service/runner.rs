@@ -2,6 +2,7 @@
 //! answer document there (off the async runtime), count it and log it.
 
 use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -36,12 +37,13 @@ pub enum Outcome {
     Failed(ProblemDetails),
 }
 
-/// A run's motion and the document it was asked for.
+/// A run's motion and the document it was asked for: its text when that is
+/// not the result document (which is written from `result` as it is sent).
 #[derive(Debug)]
 pub struct Answer {
     pub representation: Representation,
-    pub document: String,
-    pub result: MotionResult,
+    pub text: Option<String>,
+    pub result: Arc<MotionResult>,
 }
 
 impl Outcome {
@@ -80,11 +82,14 @@ pub fn run(
         let convergence = &result.convergence;
         let stopped_by_cancel = convergence.reason == ReasonOut::Cancelled;
         let iterations = convergence.iterations;
-        let document = export::write_result(job, &result, representation)?;
+        let text = match representation {
+            Representation::Json => None,
+            other => Some(export::write_result(job, &result, other)?),
+        };
         let answer = Answer {
             representation,
-            document,
-            result,
+            text,
+            result: Arc::new(result),
         };
         Ok::<_, ProblemDetails>((answer, stopped_by_cancel, iterations))
     }));
@@ -155,7 +160,11 @@ mod tests {
 
     fn result_of(answer: &Answer) -> serde_json::Value {
         assert_eq!(answer.representation, Representation::Json);
-        serde_json::from_str(&answer.document).expect("the result is JSON")
+        assert!(
+            answer.text.is_none(),
+            "the result document is written as it is sent"
+        );
+        serde_json::to_value(&*answer.result).expect("the result is JSON")
     }
 
     #[test]

@@ -5,6 +5,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use metrics_exporter_prometheus::PrometheusHandle;
 
+use super::budget::MemoryBudget;
 use super::config::Config;
 use super::error::ApiError;
 use super::jobs::{JobStore, Retention};
@@ -23,6 +24,7 @@ struct Inner {
     limits: Limits,
     pool: SolverPool,
     jobs: Arc<JobStore>,
+    budget: Arc<MemoryBudget>,
     metrics: PrometheusHandle,
     draining: AtomicBool,
 }
@@ -36,8 +38,10 @@ impl AppState {
             max_count: config.max_finished_jobs,
             max_bytes: config.max_retained_bytes,
         }));
+        let budget = MemoryBudget::new(config.memory_limit());
         Ok(AppState {
             inner: Arc::new(Inner {
+                budget,
                 limits: config.limits(),
                 config,
                 pool,
@@ -70,6 +74,11 @@ impl AppState {
         Arc::clone(&self.inner.jobs)
     }
 
+    /// The memory budget every job, answer and kept result reserves from.
+    pub fn budget(&self) -> &Arc<MemoryBudget> {
+        &self.inner.budget
+    }
+
     pub fn metrics(&self) -> &PrometheusHandle {
         &self.inner.metrics
     }
@@ -88,6 +97,15 @@ impl AppState {
     /// The 503 for a job that arrives while draining.
     pub(crate) fn shutting_down(&self) -> ApiError {
         ApiError::ShuttingDown {
+            retry_after_secs: self.inner.config.retry_after_secs,
+        }
+    }
+
+    /// The 503 for a job whose memory would pass the budget now.
+    pub(crate) fn out_of_memory(&self, bytes: usize) -> ApiError {
+        ApiError::OutOfMemory {
+            needed: bytes,
+            budget: self.inner.budget.limit(),
             retry_after_secs: self.inner.config.retry_after_secs,
         }
     }
