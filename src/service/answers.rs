@@ -24,18 +24,17 @@ use super::jobs::JobView;
 use super::metrics;
 use super::state::AppState;
 use crate::export::{self, Representation};
-use crate::motion;
 use crate::schema::{JsonChunks, MotionResult, ValidJob};
 
 /// Bytes a validated job holds in memory: its body's feature points, its
 /// keys and its sample times (a raw body is dropped once parsed).
 pub fn job_bytes(job: &ValidJob) -> usize {
-    use std::mem::size_of;
+    use std::mem::{size_of, size_of_val};
     let problem = job.problem();
     size_of::<ValidJob>()
-        + problem.body.feature_points().len() * size_of::<(nalgebra::Vector3<f64>, f64)>()
-        + problem.keys.len() * size_of::<motion::Key>()
-        + job.sample_count() * size_of::<f64>()
+        + size_of_val(problem.body.feature_points())
+        + size_of_val(problem.keys.as_slice())
+        + size_of_val(job.sample_times())
 }
 
 /// Bytes a result holds in memory: its samples, nodes, paths and history.
