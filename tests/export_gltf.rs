@@ -246,7 +246,7 @@ fn assert_frames_are_the_samples(document: &Document, result: &MotionResult, tim
         let translation = Vector3::from_iterator(translations[i].iter().map(|&c| f64::from(c)));
         for (j, centre) in centres.iter().enumerate() {
             let drawn = rotation * Vector3::from(centre.map(f64::from)) + translation;
-            let drawn = gltf_to_job(&drawn.map(|c| c as f32).as_slice());
+            let drawn = gltf_to_job(drawn.map(|c| c as f32).as_slice());
             let expected = sample_pose_applied(sample, &gltf_to_job(centre));
             for c in 0..3 {
                 assert!(
