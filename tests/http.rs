@@ -1393,6 +1393,165 @@ async fn a_refused_body_closes_its_connection_cleanly_and_says_so() {
     );
 }
 
+/// A body of `points` feature points (on a helix, so never collinear).
+fn many_points(points: usize) -> Value {
+    let coordinates: Vec<Value> = (0..points)
+        .map(|i| {
+            let angle = i as f64 * 0.37;
+            json!([angle.cos(), angle.sin(), i as f64 / points as f64])
+        })
+        .collect();
+    json!({ "points": coordinates })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_whose_answer_could_be_too_large_is_refused_before_solving() {
+    let app = spawn_app().await;
+    // The attack's 25-kB job: 1000 feature paths of 10^5 samples.
+    let mut job = example_job();
+    job["body"] = many_points(1000);
+    job["samples"] = json!({"count": 100_000});
+    job["output"] = json!({"feature_paths": true});
+    let started = Instant::now();
+    let answer = app.post_json("/v1/motions", &job).await;
+    assert_eq!(
+        answer.status,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "{}",
+        answer.text
+    );
+    assert!(
+        started.elapsed() < Duration::from_secs(2),
+        "refused before any work"
+    );
+    let problem = answer.json();
+    assert_eq!(problem["errors"][0]["pointer"], "/output/feature_paths");
+    let message = problem["errors"][0]["message"].as_str().unwrap().to_owned();
+    assert!(
+        message.contains("100000 samples of 1000 feature paths"),
+        "{message}"
+    );
+    assert!(
+        message.contains(&format!("{}", Config::DEFAULT_MAX_ANSWER_BYTES)),
+        "{message}"
+    );
+    // The same job as an asynchronous one is refused the same way.
+    let answer = app.post_json("/v1/jobs", &job).await;
+    assert_eq!(answer.status, StatusCode::UNPROCESSABLE_ENTITY);
+    // A body of many points is too large as glTF (its markers), not as JSON.
+    let mut job = example_job();
+    job["body"] = many_points(100_000);
+    job["samples"] = json!({"count": 11});
+    let answer = app.solve_accepting(&job, "model/gltf+json").await;
+    assert_eq!(
+        answer.status,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "{}",
+        answer.text
+    );
+    assert_eq!(answer.json()["errors"][0]["pointer"], "/body");
+    let answer = app.solve_accepting(&job, "application/json").await;
+    assert_eq!(
+        answer.status,
+        StatusCode::OK,
+        "{}",
+        &answer.text[..200.min(answer.text.len())]
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_large_result_is_streamed_as_it_is_written() {
+    let app = spawn_app().await;
+    let mut job = example_job();
+    job["body"] = many_points(20);
+    job["samples"] = json!({"count": 20_000});
+    job["output"] = json!({"feature_paths": true});
+    let response = app
+        .client
+        .post(app.url("/v1/motions"))
+        .json(&job)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(response.status(), StatusCode::OK);
+    // Streamed: no length known in advance, sent in chunks.
+    assert!(response.headers().get("content-length").is_none());
+    assert_eq!(response.headers()["transfer-encoding"], "chunked");
+    let text = response.text().await.unwrap();
+    assert!(text.len() > 10_000_000, "{} bytes", text.len());
+    let result: Value = serde_json::from_str(&text).expect("one JSON document");
+    let paths = result["feature_paths"].as_array().unwrap();
+    assert_eq!(paths.len(), 20);
+    assert!(paths.iter().all(|p| p.as_array().unwrap().len() == 20_000));
+    assert_eq!(result["samples"].as_array().unwrap().len(), 20_000);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn jobs_beyond_the_memory_budget_wait_for_room() {
+    let app = spawn_app_with(Config {
+        max_memory: Some(32 << 20),
+        ..test_config()
+    })
+    .await;
+    // A job whose solve alone would pass the budget (40001 nodes of about
+    // 1 KiB each) is refused now, with Retry-After.
+    let answer = app.post_json("/v1/motions", &slow_job(1000)).await;
+    assert_eq!(
+        answer.status,
+        StatusCode::SERVICE_UNAVAILABLE,
+        "{}",
+        answer.text
+    );
+    assert_eq!(
+        answer.problem_type(),
+        "urn:motion-design:problem:memory-budget"
+    );
+    assert!(answer.header("retry-after").is_some());
+    // Small jobs fit.
+    assert_eq!(
+        app.post_json("/v1/motions", &example_job()).await.status,
+        StatusCode::OK
+    );
+    // Finished jobs keep their reservation: kept results fill the budget
+    // until some are deleted.
+    let mut job = example_job();
+    job["samples"] = json!({"count": 10_000});
+    let mut kept = Vec::new();
+    let refused = loop {
+        let answer = app.post_json("/v1/jobs", &job).await;
+        if answer.status != StatusCode::ACCEPTED {
+            break answer;
+        }
+        let id = answer.json()["id"].as_str().unwrap().to_owned();
+        app.poll_job(&id, Duration::from_secs(20), |job| {
+            job["status"] == "succeeded"
+        })
+        .await;
+        kept.push(id);
+        assert!(kept.len() < 100, "the budget never filled");
+    };
+    assert_eq!(refused.status, StatusCode::SERVICE_UNAVAILABLE);
+    assert_eq!(
+        refused.problem_type(),
+        "urn:motion-design:problem:memory-budget"
+    );
+    assert!(kept.len() >= 6, "{} kept", kept.len());
+    // Each kept job holds about a fifth of what a new one reserves for its
+    // answer's bound while it runs.
+    for id in &kept[..6] {
+        assert_eq!(app.delete(id).await.status, StatusCode::NO_CONTENT);
+    }
+    let answer = app.post_json("/v1/jobs", &job).await;
+    assert_eq!(answer.status, StatusCode::ACCEPTED, "{}", answer.text);
+    let metrics = app.get("/metrics", "/metrics").await.text;
+    // (Every server of this test process shares one recorder: the gauge is
+    // the last server's budget.)
+    assert!(
+        metrics.contains("motion_design_memory_reserved_bytes"),
+        "{metrics}"
+    );
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_body_over_the_limit_is_413() {
     let app = spawn_app_with(Config {
