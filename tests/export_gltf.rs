@@ -28,7 +28,10 @@ fn gltf_rotation(q: &[f32]) -> UnitQuaternion<f64> {
 }
 
 /// A result sample's pose applied to a body point (job frame).
-fn sample_pose_applied(sample: &motion_design::schema::SampleOut, x0: &Vector3<f64>) -> Vector3<f64> {
+fn sample_pose_applied(
+    sample: &motion_design::schema::SampleOut,
+    x0: &Vector3<f64>,
+) -> Vector3<f64> {
     let r = sample.rotation;
     UnitQuaternion::from_quaternion(Quaternion::new(r.w, r.x, r.y, r.z)) * x0
         + Vector3::from(sample.translation)
@@ -170,9 +173,7 @@ impl Document {
         );
         positions
             .chunks(24)
-            .map(|marker| {
-                [0, 1, 2].map(|c| marker.iter().map(|v| v[c]).sum::<f32>() / 24.0)
-            })
+            .map(|marker| [0, 1, 2].map(|c| marker.iter().map(|v| v[c]).sum::<f32>() / 24.0))
             .collect()
     }
 
@@ -245,7 +246,7 @@ fn assert_frames_are_the_samples(document: &Document, result: &MotionResult, tim
         let translation = Vector3::from_iterator(translations[i].iter().map(|&c| f64::from(c)));
         for (j, centre) in centres.iter().enumerate() {
             let drawn = rotation * Vector3::from(centre.map(f64::from)) + translation;
-            let drawn = gltf_to_job(&drawn.map(|c| c as f32).as_slice());
+            let drawn = gltf_to_job(drawn.map(|c| c as f32).as_slice());
             let expected = sample_pose_applied(sample, &gltf_to_job(centre));
             for c in 0..3 {
                 assert!(
@@ -326,8 +327,15 @@ fn the_body_node_rests_at_the_first_frame_and_its_mesh_marks_the_feature_points(
     let rest_rotation: Vec<f32> =
         serde_json::from_value(node["rotation"].clone()).expect("rotation");
     let (_, translations, rotations) = document.frames();
-    assert_eq!(rest_translation, translations[0], "the rest pose is the first frame");
-    let dot: f32 = rest_rotation.iter().zip(&rotations[0]).map(|(a, b)| a * b).sum();
+    assert_eq!(
+        rest_translation, translations[0],
+        "the rest pose is the first frame"
+    );
+    let dot: f32 = rest_rotation
+        .iter()
+        .zip(&rotations[0])
+        .map(|(a, b)| a * b)
+        .sum();
     assert!(dot.abs() > 1.0 - 1e-6, "the rest pose is the first frame");
     // The job's translation of the first sample, in glTF's frame: (x, z, -y).
     let p = first.translation;
@@ -398,7 +406,10 @@ fn the_body_node_rests_at_the_first_frame_and_its_mesh_marks_the_feature_points(
     let segments = document.accessor(lines["attributes"]["POSITION"].as_u64().expect("positions"));
     assert_eq!(segments.len(), 2 * points.len());
     for (j, point) in points.iter().enumerate() {
-        let (from, to) = (gltf_to_job(&segments[2 * j]), gltf_to_job(&segments[2 * j + 1]));
+        let (from, to) = (
+            gltf_to_job(&segments[2 * j]),
+            gltf_to_job(&segments[2 * j + 1]),
+        );
         for c in 0..3 {
             assert!(close(from[c], barycenter[c], 1.0));
             assert!(close(to[c], point[c], 1.0));
@@ -533,7 +544,10 @@ fn absolute_time_keeps_the_jobs_times_as_animation_times() {
     let mut relative = tumbling_job();
     relative["output"]["gltf"] = json!({"time": "relative"});
     let (job, result) = solve(&relative);
-    assert_eq!(export(&job, &result)["asset"]["extras"]["time_offset"], 10.0);
+    assert_eq!(
+        export(&job, &result)["asset"]["extras"]["time_offset"],
+        10.0
+    );
 }
 
 #[test]
@@ -558,7 +572,10 @@ fn absolute_time_refuses_negative_sample_times_and_unknown_gltf_options() {
 
     let mut unknown = gripper_job();
     unknown["output"]["gltf"] = json!({"time": "frames"});
-    assert_eq!(refusal(unknown.clone()).errors[0].pointer, "/output/gltf/time");
+    assert_eq!(
+        refusal(unknown.clone()).errors[0].pointer,
+        "/output/gltf/time"
+    );
     unknown["output"]["gltf"] = json!({"fps": 24});
     assert_eq!(refusal(unknown).errors[0].pointer, "/output/gltf/fps");
 }

@@ -1,6 +1,7 @@
 //! The SVG picture read as XML: one polyline per drawn body pose and path
-//! (told apart by their colours), the key positions as circles, the legend's
-//! names and the energies in the caption.
+//! (told apart by their colours), the key positions as circles (filled or
+//! hollow), arrowheads as polygons, the legend's names, the keys' time labels
+//! and the energies in the caption.
 
 mod common;
 
@@ -40,11 +41,34 @@ fn hex(color: [u8; 3]) -> String {
     format!("#{:02X}{:02X}{:02X}", color[0], color[1], color[2])
 }
 
-/// The picture's elements, as an XML reader sees them.
+/// A circle of the picture, in declared pixels.
+struct CircleMark {
+    fill: String,
+    stroke: String,
+    centre: (f64, f64),
+    radius: f64,
+}
+
+/// The picture's elements, as an XML reader sees them; coordinates in the
+/// picture's declared pixels (the view box's units scaled to `width`).
 struct Picture {
     polylines: Vec<(String, usize)>,
+    /// Every polyline's vertices, by stroke colour.
+    vertices: Vec<(String, Vec<(f64, f64)>)>,
     circles: Vec<String>,
+    marks: Vec<CircleMark>,
+    /// Filled polygons: fill colour and vertices.
+    polygons: Vec<(String, Vec<(f64, f64)>)>,
     texts: Vec<String>,
+    /// View-box units per declared pixel.
+    resolution: f64,
+}
+
+fn numbers(text: &str) -> Vec<f64> {
+    text.split([' ', ','])
+        .filter(|t| !t.is_empty())
+        .map(|t| t.parse().expect("a number"))
+        .collect()
 }
 
 impl Picture {
@@ -52,24 +76,60 @@ impl Picture {
         let document = roxmltree::Document::parse(svg).expect("well-formed XML");
         let root = document.root_element();
         assert_eq!(root.tag_name().name(), "svg");
-        assert!(root.attribute("width").is_some() && root.attribute("viewBox").is_some());
+        let width: f64 = root
+            .attribute("width")
+            .expect("width")
+            .parse()
+            .expect("a number");
+        let view_box = numbers(root.attribute("viewBox").expect("a view box"));
+        let resolution = view_box[2] / width;
+        let pair = |values: Vec<f64>| -> Vec<(f64, f64)> {
+            values
+                .chunks_exact(2)
+                .map(|p| (p[0] / resolution, p[1] / resolution))
+                .collect()
+        };
         let mut picture = Picture {
             polylines: Vec::new(),
+            vertices: Vec::new(),
             circles: Vec::new(),
+            marks: Vec::new(),
+            polygons: Vec::new(),
             texts: Vec::new(),
+            resolution,
         };
+        let upper =
+            |node: &roxmltree::Node, name| node.attribute(name).unwrap_or("").to_uppercase();
         for node in document.descendants().filter(|n| n.is_element()) {
             match node.tag_name().name() {
                 "polyline" => {
                     let points = node.attribute("points").unwrap_or("");
-                    picture.polylines.push((
-                        node.attribute("stroke").unwrap_or("").to_uppercase(),
-                        points.split_whitespace().count(),
-                    ));
+                    picture
+                        .polylines
+                        .push((upper(&node, "stroke"), points.split_whitespace().count()));
+                    picture
+                        .vertices
+                        .push((upper(&node, "stroke"), pair(numbers(points))));
                 }
-                "circle" => picture
-                    .circles
-                    .push(node.attribute("fill").unwrap_or("").to_uppercase()),
+                "polygon" => picture.polygons.push((
+                    upper(&node, "fill"),
+                    pair(numbers(node.attribute("points").unwrap_or(""))),
+                )),
+                "circle" => {
+                    picture.circles.push(upper(&node, "fill"));
+                    let at = |name| -> f64 {
+                        node.attribute(name)
+                            .expect("circle geometry")
+                            .parse()
+                            .expect("a number")
+                    };
+                    picture.marks.push(CircleMark {
+                        fill: upper(&node, "fill"),
+                        stroke: upper(&node, "stroke"),
+                        centre: (at("cx") / resolution, at("cy") / resolution),
+                        radius: at("r") / resolution,
+                    });
+                }
                 "text" => picture
                     .texts
                     .push(node.text().unwrap_or("").trim().to_string()),
@@ -131,17 +191,16 @@ fn an_open_motion_draws_every_key_pose_poses_between_the_paths_and_the_natural_s
     let svg = plot::svg(&job, &result).expect("a picture");
     let picture = Picture::parse(&svg);
 
-    // One polyline per pose or path, plus one legend sample per series.
+    // One polyline per pose or path, plus one legend sample per series; the
+    // third key is approximated, drawn as a target.
     let keys = 3;
-    assert_eq!(picture.lines(colors::KEY_POSE).len(), keys + 1);
+    assert_eq!(picture.lines(colors::KEY_POSE).len(), 2 + 1);
+    assert_eq!(picture.lines(colors::KEY_TARGET).len(), 1 + 1);
     let between = PlotOptions::default().poses_between_keys * (keys - 1);
     assert_eq!(picture.lines(colors::BETWEEN_POSE).len(), between + 1);
     // The star wireframe: barycenter and point, for each of the 4 points.
-    assert!(
-        picture.lines(colors::KEY_POSE)[..keys]
-            .iter()
-            .all(|&n| n == 8)
-    );
+    assert!(picture.lines(colors::KEY_POSE)[..2].iter().all(|&n| n == 8));
+    assert_eq!(picture.lines(colors::KEY_TARGET)[0], 8);
     let barycenter = picture.lines(colors::BARYCENTER_PATH);
     assert_eq!(barycenter.len(), 2);
     assert_eq!(barycenter[0], result.samples.len(), "through every sample");
@@ -151,8 +210,9 @@ fn an_open_motion_draws_every_key_pose_poses_between_the_paths_and_the_natural_s
     assert_eq!(picture.lines(colors::SPLINE).len(), 2);
     assert_eq!(
         picture.circles(colors::FEATURE_PATH),
-        keys + 1,
-        "key positions and legend"
+        2 + 1 + 2,
+        "interpolated key positions, where the point passes at the approximated key, and their \
+         legend samples"
     );
 
     for name in [
@@ -251,7 +311,16 @@ fn sparse_samples_give_only_the_poses_there_are() {
         picture.lines(colors::FEATURE_PATH).is_empty(),
         "no path without samples"
     );
-    assert_eq!(picture.lines(colors::KEY_POSE).len(), 3 + 1);
+    assert_eq!(picture.lines(colors::KEY_POSE).len(), 2 + 1);
+    assert_eq!(picture.lines(colors::KEY_TARGET).len(), 1 + 1);
+    assert!(
+        picture.polygons.iter().all(|(fill, _)| *fill == "#000000"),
+        "no arrowheads"
+    );
+    assert!(
+        picture.marks.iter().all(|m| m.radius > 3.0),
+        "no dot where the point passes: there is no sample to say"
+    );
 }
 
 #[test]
@@ -301,7 +370,8 @@ fn extreme_scales_still_draw_well_formed_pictures_with_their_own_numbers() {
             "scale {scale}"
         );
         let picture = Picture::parse(&svg);
-        assert_eq!(picture.lines(colors::KEY_POSE).len(), 4, "scale {scale}");
+        assert_eq!(picture.lines(colors::KEY_POSE).len(), 3, "scale {scale}");
+        assert_eq!(picture.lines(colors::KEY_TARGET).len(), 2, "scale {scale}");
         assert!(
             picture
                 .texts
@@ -346,4 +416,158 @@ fn hundreds_of_keys_draw_every_nth_body_and_a_bounded_spline() {
     let spline = picture.lines(colors::SPLINE);
     assert!(spline[0] <= 20_000 + 1 && spline[0] > 449, "{}", spline[0]);
     assert!(picture.has_text("the body at one key pose in 3"));
+    // 150 keys drawn, at most 40 labelled: every 4th drawn key.
+    let labels = picture
+        .texts
+        .iter()
+        .filter(|t| t.starts_with("t = "))
+        .count();
+    assert_eq!(labels, 38);
+    // Drawn: keys 0, 3, 6, ... (every 0.3); labelled: drawn 0, 4, 8, ...
+    let labelled = |label: &str| picture.texts.iter().any(|t| t == label);
+    assert!(labelled("t = 0") && labelled("t = 1.2") && labelled("t = 2.4"));
+    assert!(!labelled("t = 0.3"), "drawn but not labelled");
+}
+
+/// The polyline vertices of `color` with the most points (the path itself,
+/// not its legend sample).
+fn path_of(picture: &Picture, color: [u8; 3]) -> Vec<(f64, f64)> {
+    picture
+        .vertices
+        .iter()
+        .filter(|(stroke, _)| *stroke == hex(color))
+        .map(|(_, points)| points.clone())
+        .max_by_key(Vec::len)
+        .expect("a path")
+}
+
+fn distance(a: (f64, f64), b: (f64, f64)) -> f64 {
+    (a.0 - b.0).hypot(a.1 - b.1)
+}
+
+#[test]
+fn key_poses_carry_their_times_and_approximated_keys_are_hollow_targets_apart_from_the_path() {
+    let (job, result) = solve(&open_job());
+    let picture = Picture::parse(&plot::svg(&job, &result).expect("a picture"));
+    for time in ["0", "1", "2.5"] {
+        assert!(
+            picture.texts.iter().any(|t| *t == format!("t = {time}")),
+            "key at {time} is labelled: {:?}",
+            picture.texts
+        );
+    }
+    let red = hex(colors::FEATURE_PATH);
+    let hollow: Vec<&CircleMark> = picture
+        .marks
+        .iter()
+        .filter(|m| m.fill == "NONE" && m.stroke == red)
+        .collect();
+    assert_eq!(
+        hollow.len(),
+        1 + 1,
+        "the approximated key's target and its legend sample"
+    );
+    let filled: Vec<&CircleMark> = picture.marks.iter().filter(|m| m.fill == red).collect();
+    // The key at 2.5 is approximated; a sample is at 2.5, so the point's
+    // actual position there is a vertex of its drawn path.
+    let path = path_of(&picture, colors::FEATURE_PATH);
+    let last = *path.last().expect("a vertex");
+    let passes: Vec<_> = filled
+        .iter()
+        .filter(|m| m.radius < 3.0 && distance(m.centre, last) < 0.05)
+        .collect();
+    assert_eq!(passes.len(), 1, "a dot where the point passes at t = 2.5");
+    let target = hollow
+        .iter()
+        .map(|m| m.centre)
+        .min_by(|a, b| distance(*a, last).total_cmp(&distance(*b, last)))
+        .expect("a target");
+    assert!(
+        distance(target, last) > 1.0,
+        "the target is drawn where the key puts the point, apart from the path's end"
+    );
+    assert!(picture.has_text("point 0 at approximated keys (targets)"));
+    assert!(picture.has_text("approximated key poses (targets)"));
+
+    // Without approximated keys, no hollow marks.
+    let (job, result) = solve(&closed_job());
+    let picture = Picture::parse(&plot::svg(&job, &result).expect("a picture"));
+    assert!(!picture.marks.iter().any(|m| m.fill == "NONE"));
+    assert!(picture.lines(colors::KEY_TARGET).is_empty());
+}
+
+/// An arrowhead's tip (its sharpest corner, the one farthest from the
+/// other two's midpoint) and its axis from that midpoint to the tip.
+fn arrow_axis(head: &[(f64, f64)]) -> ((f64, f64), (f64, f64)) {
+    assert_eq!(head.len(), 3, "a triangle");
+    let base_of = |i: usize| {
+        let (a, b) = (head[(i + 1) % 3], head[(i + 2) % 3]);
+        ((a.0 + b.0) / 2.0, (a.1 + b.1) / 2.0)
+    };
+    let tip = (0..3)
+        .max_by(|&i, &j| distance(head[i], base_of(i)).total_cmp(&distance(head[j], base_of(j))))
+        .expect("three corners");
+    let base = base_of(tip);
+    (head[tip], (head[tip].0 - base.0, head[tip].1 - base.1))
+}
+
+#[test]
+fn arrowheads_on_the_paths_point_the_way_the_body_moves() {
+    for (job, intervals) in [(open_job(), 2), (closed_job(), 5)] {
+        let (job, result) = solve(&job);
+        let picture = Picture::parse(&plot::svg(&job, &result).expect("a picture"));
+        for color in [colors::FEATURE_PATH, colors::BARYCENTER_PATH] {
+            let heads: Vec<_> = picture
+                .polygons
+                .iter()
+                .filter(|(fill, _)| *fill == hex(color))
+                .map(|(_, points)| points.clone())
+                .collect();
+            assert_eq!(heads.len(), intervals, "one arrowhead per key interval");
+            // The path's vertices are the samples in time order.
+            let path = path_of(&picture, color);
+            for head in &heads {
+                let (tip, axis) = arrow_axis(head);
+                let k = (1..path.len() - 1)
+                    .min_by(|&i, &j| distance(path[i], tip).total_cmp(&distance(path[j], tip)))
+                    .expect("an inner vertex");
+                assert!(
+                    distance(path[k], tip) < 12.0,
+                    "the arrowhead sits on its path"
+                );
+                let forward = (path[k + 1].0 - path[k - 1].0, path[k + 1].1 - path[k - 1].1);
+                let cos = (axis.0 * forward.0 + axis.1 * forward.1)
+                    / (axis.0.hypot(axis.1) * forward.0.hypot(forward.1));
+                assert!(
+                    cos > 0.9,
+                    "the arrowhead points along the motion: cos {cos}"
+                );
+            }
+        }
+        assert!(picture.has_text("arrows point the way it moves"));
+    }
+}
+
+#[test]
+fn path_coordinates_are_finer_than_whole_pixels() {
+    let (job, result) = solve(&closed_job());
+    let picture = Picture::parse(&plot::svg(&job, &result).expect("a picture"));
+    assert!(
+        picture.resolution >= 16.0,
+        "{} units per pixel",
+        picture.resolution
+    );
+    let path = path_of(&picture, colors::FEATURE_PATH);
+    let mut fractions: Vec<u64> = path
+        .iter()
+        .flat_map(|&(x, y)| [x, y])
+        .map(|c| ((c - c.floor()) * 1024.0).round() as u64)
+        .collect();
+    fractions.sort_unstable();
+    fractions.dedup();
+    assert!(
+        fractions.len() >= 16,
+        "the path's coordinates take {} distinct fractions of a pixel, not whole or half pixels",
+        fractions.len()
+    );
 }

@@ -8,8 +8,12 @@
 //!
 //! The paths are drawn through the result's samples (sorted by time), and
 //! the poses between keys are samples too, so the picture shows exactly the
-//! motion the result reports. The body is drawn at each key's own pose (an
-//! approximated key's motion passes near it, not through it).
+//! motion the result reports. Each key pose is labelled with its time. The
+//! body is drawn at each key's own pose; an approximated key's pose is a
+//! target the motion passes near, not through, so it is drawn thin in its own
+//! colour, the feature point there as a hollow ring, with a dot where the
+//! point actually is at that time. Arrowheads on both paths, one per key
+//! interval, show the direction of motion.
 //!
 //! The view keeps the world's proportions (the same scale on all axes) with
 //! the world's `z` axis up. Drawing uses plotters' SVG backend without any
@@ -40,16 +44,24 @@ pub mod colors {
     /// The body between keys.
     pub const BETWEEN_POSE: [u8; 3] = [0x9A, 0xA5, 0xB8];
     pub const BARYCENTER_PATH: [u8; 3] = [0x1F, 0x77, 0xB4];
-    /// The chosen feature point's path, and its key positions (filled circles).
+    /// The chosen feature point's path, its key positions (filled circles
+    /// at interpolated keys, hollow at approximated keys' targets, with a
+    /// filled dot where the point passes at that time), and the arrowheads
+    /// on its path.
     pub const FEATURE_PATH: [u8; 3] = [0xD6, 0x27, 0x28];
+    /// The body at an approximated key's pose: a target the motion passes
+    /// near, not through.
+    pub const KEY_TARGET: [u8; 3] = [0x8C, 0x56, 0x4B];
     /// The cubic spline through the feature point's key positions.
     pub const SPLINE: [u8; 3] = [0x2C, 0xA0, 0x2C];
 }
 
 /// The picture is drawn at this many times its size, then declared at its
-/// size: plotters rounds coordinates to whole pixels, and the finer grid
-/// keeps smooth paths from looking jagged.
-const SUPERSAMPLE: u32 = 2;
+/// size (the view box keeps the drawing's grid): plotters' SVG backend writes
+/// whole numbers only (its coordinates are `i32`), and on this grid a
+/// coordinate is a multiple of 1/32 of a pixel, so that curves stay smooth
+/// zoomed in 32 times.
+const SUPERSAMPLE: u32 = 32;
 
 /// A length in the picture's pixels as drawn.
 fn px(pixels: u32) -> u32 {
@@ -63,6 +75,9 @@ const MAX_SPLINE_POINTS: usize = 20_000;
 
 /// The most key poses drawn; a job with more has every n-th drawn.
 const MAX_DRAWN_KEYS: usize = 200;
+
+/// The most key poses labelled with their times; beyond, every n-th drawn.
+const MAX_KEY_LABELS: usize = 40;
 
 /// What to draw, beyond what the job and its result say.
 #[derive(Clone, Debug, PartialEq)]
@@ -146,6 +161,14 @@ struct Scene {
     feature_point: usize,
     /// The body's wireframe at each key pose drawn.
     key_bodies: Vec<Vec<Vector3<f64>>>,
+    /// Each drawn key's time.
+    key_times: Vec<f64>,
+    /// Where the feature point passes at each drawn key's time, for an
+    /// approximated key (its pose is a target); `None` for an interpolated
+    /// key (the motion goes through it) or beyond the samples.
+    key_passes: Vec<Option<Vector3<f64>>>,
+    /// Whether each drawn key is approximated.
+    key_approximated: Vec<bool>,
     /// Every how many keys a key pose is drawn (1: all).
     key_stride: usize,
     /// The body's wireframe at the poses between keys.
@@ -155,7 +178,30 @@ struct Scene {
     /// The feature point at each key drawn.
     key_positions: Vec<Vector3<f64>>,
     spline: Vec<Vector3<f64>>,
+    /// Indices `i` into the paths where an arrowhead shows the direction of
+    /// motion, from point `i` towards point `i + 1`: one per drawn interval.
+    direction_marks: Vec<usize>,
     closed: bool,
+}
+
+/// One sample of the motion, as the picture reads it.
+struct Moment {
+    time: f64,
+    pose: Pose,
+    velocity: Vector3<f64>,
+    angular_velocity: Vector3<f64>,
+}
+
+impl Moment {
+    /// Where body point `x0` is and how fast it moves (origin's velocity plus
+    /// the world angular velocity crossed with the point's offset).
+    fn point(&self, x0: &Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
+        let offset = self.pose.rotation * x0;
+        (
+            offset + self.pose.translation,
+            self.velocity + self.angular_velocity.cross(&offset),
+        )
+    }
 }
 
 impl Scene {
@@ -187,17 +233,22 @@ impl Scene {
         };
 
         // Samples in time order, each time once.
-        let mut samples: Vec<(f64, Pose)> = result
+        let mut samples: Vec<Moment> = result
             .samples
             .iter()
             .map(|s| {
                 let r = s.rotation;
                 let rotation = UnitQuaternion::new_normalize(Quaternion::new(r.w, r.x, r.y, r.z));
-                (s.time, Pose::new(rotation, Vector3::from(s.translation)))
+                Moment {
+                    time: s.time,
+                    pose: Pose::new(rotation, Vector3::from(s.translation)),
+                    velocity: Vector3::from(s.velocity),
+                    angular_velocity: Vector3::from(s.angular_velocity),
+                }
             })
             .collect();
-        samples.sort_by(|a, b| a.0.total_cmp(&b.0));
-        samples.dedup_by(|a, b| a.0 == b.0);
+        samples.sort_by(|a, b| a.time.total_cmp(&b.time));
+        samples.dedup_by(|a, b| a.time == b.time);
 
         let keys = &problem.keys;
         let mut intervals: Vec<(f64, f64)> =
@@ -246,19 +297,31 @@ impl Scene {
             .map(|t| spline.value(t))
             .collect();
 
+        let drawn_keys = || keys.iter().step_by(key_stride);
+        let direction_marks = intervals
+            .iter()
+            .step_by(key_stride)
+            .filter_map(|&(start, end)| direction_mark(&samples, start, end))
+            .collect();
+
         Ok(Scene {
             feature_point: options.feature_point,
-            key_bodies: keys
-                .iter()
-                .step_by(key_stride)
-                .map(|k| wireframe(&k.pose))
+            key_bodies: drawn_keys().map(|k| wireframe(&k.pose)).collect(),
+            key_times: drawn_keys().map(|k| k.time).collect(),
+            key_passes: drawn_keys()
+                .map(|k| {
+                    k.weight
+                        .and_then(|_| passes_at(&samples, k.time, period, &feature))
+                })
                 .collect(),
+            key_approximated: drawn_keys().map(|k| k.weight.is_some()).collect(),
             key_stride,
             between_bodies,
-            barycenter_path: samples.iter().map(|(_, p)| p.apply(&barycenter)).collect(),
-            feature_path: samples.iter().map(|(_, p)| p.apply(&feature)).collect(),
+            barycenter_path: samples.iter().map(|m| m.pose.apply(&barycenter)).collect(),
+            feature_path: samples.iter().map(|m| m.pose.apply(&feature)).collect(),
             key_positions: key_positions.into_iter().step_by(key_stride).collect(),
             spline: spline_points,
+            direction_marks,
             closed: period.is_some(),
         })
     }
@@ -271,6 +334,7 @@ impl Scene {
             .chain(&self.barycenter_path)
             .chain(&self.feature_path)
             .chain(&self.key_positions)
+            .chain(self.key_passes.iter().flatten())
             .chain(&self.spline)
             .copied()
             .collect()
@@ -279,24 +343,78 @@ impl Scene {
 
 /// Up to `count` sample poses strictly inside `(start, end)`, those nearest
 /// to the times that divide the interval evenly; `samples` sorted by time.
-fn poses_between(samples: &[(f64, Pose)], start: f64, end: f64, count: usize) -> Vec<Pose> {
-    let first = samples.partition_point(|(t, _)| *t <= start);
-    let last = samples.partition_point(|(t, _)| *t < end);
+fn poses_between(samples: &[Moment], start: f64, end: f64, count: usize) -> Vec<Pose> {
+    let first = samples.partition_point(|m| m.time <= start);
+    let last = samples.partition_point(|m| m.time < end);
     let inside = &samples[first..last.max(first)];
     let count = count.min(inside.len());
     let mut chosen: Vec<usize> = (1..=count)
         .map(|j| {
-            let target = start + (end - start) * (j as f64 / (count + 1) as f64);
-            let after = inside.partition_point(|(t, _)| *t < target);
-            match (after.checked_sub(1), inside.get(after)) {
-                (Some(before), Some((t, _))) if target - inside[before].0 <= t - target => before,
-                (Some(before), None) => before,
-                _ => after,
-            }
+            nearest(
+                inside,
+                start + (end - start) * (j as f64 / (count + 1) as f64),
+            )
         })
         .collect();
     chosen.dedup();
-    chosen.into_iter().map(|i| inside[i].1).collect()
+    chosen.into_iter().map(|i| inside[i].pose).collect()
+}
+
+/// The index of the sample nearest to `time` (the earlier on a tie);
+/// `samples` sorted by time and not empty.
+fn nearest(samples: &[Moment], time: f64) -> usize {
+    let after = samples.partition_point(|m| m.time < time);
+    match (after.checked_sub(1), samples.get(after)) {
+        (Some(before), Some(next)) if time - samples[before].time <= next.time - time => before,
+        (Some(before), None) => before,
+        _ => after,
+    }
+}
+
+/// Where an arrowhead marks the direction of motion in `(start, end)`: the
+/// sample nearest the middle that has a next sample inside the interval.
+fn direction_mark(samples: &[Moment], start: f64, end: f64) -> Option<usize> {
+    if samples.is_empty() {
+        return None;
+    }
+    let i = nearest(samples, start / 2.0 + end / 2.0);
+    let next = samples.get(i + 1)?;
+    (samples[i].time >= start && next.time <= end).then_some(i)
+}
+
+/// Where body point `x0` is at `time`, between the samples around it: the
+/// cubic Hermite curve through their positions and velocities (exact at a
+/// sample, and off by O(h^4) between samples h apart, far below a pixel).
+/// A closed motion's times are taken modulo its period. `None` beyond the
+/// samples.
+fn passes_at(
+    samples: &[Moment],
+    time: f64,
+    period: Option<f64>,
+    x0: &Vector3<f64>,
+) -> Option<Vector3<f64>> {
+    let (first, last) = (samples.first()?, samples.last()?);
+    let time = match period {
+        Some(period) if time < first.time => time + period,
+        Some(period) if time > last.time => time - period,
+        _ => time,
+    };
+    let after = samples.partition_point(|m| m.time < time);
+    let next = samples.get(after)?;
+    if next.time == time {
+        return Some(next.point(x0).0);
+    }
+    let previous = &samples[after.checked_sub(1)?];
+    let h = next.time - previous.time;
+    let s = (time - previous.time) / h;
+    let ((p0, v0), (p1, v1)) = (previous.point(x0), next.point(x0));
+    let (s2, s3) = (s * s, s * s * s);
+    Some(
+        p0 * (2.0 * s3 - 3.0 * s2 + 1.0)
+            + v0 * (h * (s3 - 2.0 * s2 + s))
+            + p1 * (3.0 * s2 - 2.0 * s3)
+            + v1 * (h * (s3 - s2)),
+    )
 }
 
 /// From world coordinates to the plot's: world `z` is up (plotters' `y`),
@@ -421,6 +539,9 @@ fn draw(
     draw_spline(&mut chart, scene, view)?;
     draw_paths(&mut chart, scene, view)?;
     draw_key_poses(&mut chart, scene, view)?;
+    draw_key_positions(&mut chart, scene, view)?;
+    draw_key_labels(&mut chart, scene, view)?;
+    draw_direction_of_motion(root, &chart, scene, view)?;
     draw_legend(&mut chart)?;
     let (_, height) = root.dim_in_pixel();
     root.draw(&Text::new(
@@ -466,11 +587,12 @@ fn footer(scene: &Scene, keys: usize) -> String {
     if scene.key_stride == 1 {
         format!(
             "{kind} motion through {keys} key poses; the body at each key (dark) and between keys \
-             (light)"
+             (light); arrows point the way it moves"
         )
     } else {
         format!(
-            "{kind} motion through {keys} key poses; the body at one key pose in {}",
+            "{kind} motion through {keys} key poses; the body at one key pose in {}; arrows point \
+             the way it moves",
             scene.key_stride,
         )
     }
@@ -587,29 +709,151 @@ fn draw_paths(chart: &mut Chart<'_, '_>, scene: &Scene, view: &View) -> Drawn {
     Ok(())
 }
 
-/// The body at the key poses, dark, and the feature point at each key.
+/// The body at the key poses: dark at interpolated keys, which the motion
+/// goes through; in the target colour, thin, at approximated keys, which it
+/// only passes near.
 fn draw_key_poses(chart: &mut Chart<'_, '_>, scene: &Scene, view: &View) -> Drawn {
-    let key = rgb(colors::KEY_POSE);
-    for (i, body) in scene.key_bodies.iter().enumerate() {
+    let mut named = [false; 2];
+    for (body, &approximated) in scene.key_bodies.iter().zip(&scene.key_approximated) {
+        let (color, width, name) = if approximated {
+            (
+                rgb(colors::KEY_TARGET),
+                1,
+                "approximated key poses (targets)",
+            )
+        } else {
+            (rgb(colors::KEY_POSE), 2, "body at the key poses")
+        };
         let series = chart.draw_series(LineSeries::new(
             project(view, body),
-            key.stroke_width(px(2)),
+            color.stroke_width(px(width)),
         ))?;
-        if i == 0 {
-            series
-                .label("body at the key poses")
-                .legend(legend_line(key, 2));
+        if !std::mem::replace(&mut named[usize::from(approximated)], true) {
+            series.label(name).legend(legend_line(color, width));
         }
     }
-    let feature_color = rgb(colors::FEATURE_PATH);
-    chart
-        .draw_series(
-            project(view, &scene.key_positions)
-                .into_iter()
-                .map(|p| Circle::new(p, px(4), feature_color.filled())),
-        )?
-        .label(format!("point {} at the keys", scene.feature_point))
-        .legend(move |(x, y)| Circle::new((x + px(12) as i32, y), px(4), feature_color.filled()));
+    Ok(())
+}
+
+/// The feature point at each key: a filled circle where the motion goes
+/// through it, a hollow ring (a target) at an approximated key with a small
+/// filled dot where the point actually is at that time.
+fn draw_key_positions(chart: &mut Chart<'_, '_>, scene: &Scene, view: &View) -> Drawn {
+    let color = rgb(colors::FEATURE_PATH);
+    let point = scene.feature_point;
+    let at = |approximated: bool| {
+        scene
+            .key_positions
+            .iter()
+            .zip(&scene.key_approximated)
+            .filter(move |(_, a)| **a == approximated)
+            .map(|(p, _)| view.project(p))
+    };
+    let through: Vec<_> = at(false).collect();
+    if !through.is_empty() {
+        chart
+            .draw_series(
+                through
+                    .into_iter()
+                    .map(|p| Circle::new(p, px(4), color.filled())),
+            )?
+            .label(format!("point {point} at the keys"))
+            .legend(move |(x, y)| Circle::new((x + px(12) as i32, y), px(4), color.filled()));
+    }
+    let targets: Vec<_> = at(true).collect();
+    if !targets.is_empty() {
+        let ring = color.stroke_width(px(2));
+        chart
+            .draw_series(targets.into_iter().map(|p| Circle::new(p, px(5), ring)))?
+            .label(format!("point {point} at approximated keys (targets)"))
+            .legend(move |(x, y)| Circle::new((x + px(12) as i32, y), px(5), ring));
+        let passes: Vec<_> = scene
+            .key_passes
+            .iter()
+            .flatten()
+            .map(|p| view.project(p))
+            .collect();
+        if !passes.is_empty() {
+            chart
+                .draw_series(
+                    passes
+                        .into_iter()
+                        .map(|p| Circle::new(p, px(2), color.filled())),
+                )?
+                .label(format!("where point {point} passes at those keys' times"))
+                .legend(move |(x, y)| Circle::new((x + px(12) as i32, y), px(2), color.filled()));
+        }
+    }
+    Ok(())
+}
+
+/// Each drawn key's time beside its feature point position (at most
+/// [`MAX_KEY_LABELS`] labels, evenly chosen).
+fn draw_key_labels(chart: &mut Chart<'_, '_>, scene: &Scene, view: &View) -> Drawn {
+    let stride = scene.key_times.len().div_ceil(MAX_KEY_LABELS).max(1);
+    let color = rgb(colors::KEY_POSE);
+    let style = TextStyle::from(("sans-serif", px(12)).into_font()).color(&color);
+    let offset = (px(7) as i32, -(px(14) as i32));
+    chart.draw_series(
+        scene
+            .key_times
+            .iter()
+            .zip(&scene.key_positions)
+            .step_by(stride)
+            .map(|(time, position)| {
+                EmptyElement::at(view.project(position))
+                    + Text::new(format!("t = {}", number(*time)), offset, style.clone())
+            }),
+    )?;
+    Ok(())
+}
+
+/// Arrowheads on the barycenter's and the feature point's paths, one per
+/// drawn key interval, pointing the way the body moves: from the projected
+/// sample towards the next one. Drawn on `root` in its own pixels, since an
+/// arrowhead's shape belongs to the picture plane, not to the 3D scene.
+fn draw_direction_of_motion(
+    root: &DrawingArea<SVGBackend<'_>, Shift>,
+    chart: &Chart<'_, '_>,
+    scene: &Scene,
+    view: &View,
+) -> Drawn {
+    let area = chart.plotting_area();
+    for (path, color) in [
+        (&scene.barycenter_path, colors::BARYCENTER_PATH),
+        (&scene.feature_path, colors::FEATURE_PATH),
+    ] {
+        for &i in &scene.direction_marks {
+            let (Some(at), Some(next)) = (path.get(i), path.get(i + 1)) else {
+                continue;
+            };
+            let (x0, y0) = area.map_coordinate(&view.project(at));
+            let (x1, y1) = area.map_coordinate(&view.project(next));
+            let (dx, dy) = (f64::from(x1 - x0), f64::from(y1 - y0));
+            let length = dx.hypot(dy);
+            if length < 1.0 {
+                continue;
+            }
+            let (ux, uy) = (dx / length, dy / length);
+            let (long, wide) = (f64::from(px(11)), f64::from(px(4)));
+            let tip = (
+                f64::from(x0) + ux * long / 2.0,
+                f64::from(y0) + uy * long / 2.0,
+            );
+            let corner = |side: f64| {
+                (
+                    (tip.0 - ux * long - uy * wide * side).round() as i32,
+                    (tip.1 - uy * long + ux * wide * side).round() as i32,
+                )
+            };
+            let head = vec![
+                (tip.0.round() as i32, tip.1.round() as i32),
+                corner(1.0),
+                corner(-1.0),
+            ];
+            root.draw(&Polygon::new(head, rgb(color).filled()))?;
+        }
+    }
     Ok(())
 }
 
@@ -658,4 +902,56 @@ fn refusal(pointer: &str, message: String) -> ProblemDetails {
         pointer: pointer.into(),
         message,
     }])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A body turning about z at angular speed 1 while its origin moves along
+    /// x at speed 2, sampled every `h`.
+    fn turning(h: f64, count: usize) -> Vec<Moment> {
+        (0..count)
+            .map(|i| {
+                let time = i as f64 * h;
+                Moment {
+                    time,
+                    pose: Pose::new(
+                        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), time),
+                        Vector3::new(2.0 * time, 0.0, 0.0),
+                    ),
+                    velocity: Vector3::new(2.0, 0.0, 0.0),
+                    angular_velocity: Vector3::new(0.0, 0.0, 1.0),
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn where_a_point_passes_between_samples_follows_the_motion_to_fourth_order() {
+        let x0 = Vector3::new(1.0, 0.0, 0.5);
+        let exact = |t: f64| Vector3::new(2.0 * t + t.cos(), t.sin(), 0.5);
+        let error = |h: f64| {
+            let samples = turning(h, 4);
+            let t = 1.3 * h;
+            (passes_at(&samples, t, None, &x0).expect("inside") - exact(t)).norm()
+        };
+        let (coarse, fine) = (error(0.2), error(0.1));
+        assert!(coarse < 1e-4, "{coarse}");
+        // Halving the spacing divides a fourth-order error by about 16.
+        assert!(coarse / fine > 12.0, "{coarse} / {fine}");
+        let samples = turning(0.2, 4);
+        assert_eq!(
+            passes_at(&samples, 0.4, None, &x0),
+            Some(samples[2].point(&x0).0),
+            "exact at a sample"
+        );
+        assert_eq!(
+            passes_at(&samples, 0.7, None, &x0),
+            None,
+            "beyond the samples"
+        );
+        // A closed motion's time one period later is the same moment.
+        assert!(passes_at(&samples, 0.3 + 10.0, Some(10.0), &x0).is_some());
+    }
 }

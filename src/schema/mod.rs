@@ -286,7 +286,10 @@ impl ValidJob {
 
     /// Which times a glTF answer keeps (`output.gltf.time`, else relative).
     pub fn gltf_time(&self) -> GltfTime {
-        self.output.gltf.as_ref().map_or_else(GltfTime::default, |g| g.time)
+        self.output
+            .gltf
+            .as_ref()
+            .map_or_else(GltfTime::default, |g| g.time)
     }
 
     /// Solves the job. `time_cap` caps the job's own time limit; `cancel` is
