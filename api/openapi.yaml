@@ -12,8 +12,12 @@ info:
 
     Conventions:
     - A pose maps a body point `x0` to `R x0 + translation`.
-    - Quaternions are `{"w", "x", "y", "z"}` with named fields; a norm off by
-      more than 1e-6 is an error, never silently normalized.
+    - Quaternions are `{"w", "x", "y", "z"}` with named fields. A norm within
+      1e-3 of 1 (a quaternion rounded to 4 digits) is normalized, and the
+      result's `warnings` says so; further off is an error. Rotation matrices
+      likewise, replaced by the nearest rotation.
+    - `null` for an optional member means the member is absent; only
+      `solver.time_limit_ms: null` means something else ("no limit").
     - `velocity` is the velocity of the body frame's origin; `angular_velocity`
       is in the fixed (world) frame; both in the job's units of length and time.
 
@@ -329,7 +333,7 @@ components:
           schema:
             $ref: '#/components/schemas/Problem'
     Malformed:
-      description: The body is not JSON, or not a job document (wrong shape, unknown field).
+      description: The body is not JSON (a JSON document that is not a valid job is a 422).
       content:
         application/problem+json:
           schema:
@@ -357,7 +361,13 @@ components:
     InvalidJob:
       description: |
         A well-formed but invalid job: `errors` lists every offending field
-        with a JSON pointer (e.g. `/keys/2/rotation`).
+        with a JSON pointer (e.g. `/keys/2/rotation`): every unknown member,
+        value of the wrong type and missing member at once (a missing one at
+        the pointer it would have), and, when those are only unknown
+        members, every finding of the validation too. Messages quote at most
+        the first 100 characters of a value or key of the job (then `...`
+        and its length); an unknown key longer than that is reported at its
+        object's pointer.
       content:
         application/problem+json:
           schema:
@@ -409,54 +419,68 @@ components:
         z: {type: number}
     Rotation:
       description: |
-        A unit quaternion, a row-major rotation `matrix` (orthonormal with
-        determinant +1 to 1e-6), or `axis` + `angle` (radians).
+        One of four forms: a unit quaternion `{w, x, y, z}` (norm within 1e-3
+        of 1, normalized), a row-major rotation `{matrix}` (orthonormal with
+        determinant +1 to within 1e-3, replaced by the nearest rotation),
+        `{axis, angle}` (radians) or `{axis, degrees}`. Normalizing, and an
+        `angle` beyond 2 pi (usually degrees meant), give a warning in the
+        result. Any other form, an array `[x, y, z, w]` for one, is refused
+        with a message naming these.
+      type: object
+      additionalProperties: false
+      properties:
+        w: {type: [number, 'null']}
+        x: {type: [number, 'null']}
+        y: {type: [number, 'null']}
+        z: {type: [number, 'null']}
+        matrix:
+          oneOf:
+            - $ref: '#/components/schemas/Matrix3'
+            - type: 'null'
+        axis:
+          oneOf:
+            - $ref: '#/components/schemas/Vector3'
+            - type: 'null'
+        angle:
+          description: Radians.
+          type: [number, 'null']
+        degrees:
+          type: [number, 'null']
       oneOf:
-        - $ref: '#/components/schemas/Quaternion'
-        - type: object
-          required: [matrix]
-          additionalProperties: false
-          properties:
-            matrix:
-              $ref: '#/components/schemas/Matrix3'
-        - type: object
-          required: [axis, angle]
-          additionalProperties: false
-          properties:
-            axis:
-              $ref: '#/components/schemas/Vector3'
-            angle:
-              type: number
+        - required: [w, x, y, z]
+        - required: [matrix]
+        - required: [axis, angle]
+        - required: [axis, degrees]
     Body:
       description: |
         Feature points in body coordinates (optional positive weights,
         default 1), or the mass distribution directly. A body whose second
         moment has rank < 2 (points on one line) is refused.
+      type: object
+      additionalProperties: false
+      properties:
+        points:
+          type: [array, 'null']
+          items:
+            $ref: '#/components/schemas/Vector3'
+        weights:
+          type: [array, 'null']
+          items:
+            type: number
+        mass:
+          type: [number, 'null']
+        barycenter:
+          oneOf:
+            - $ref: '#/components/schemas/Vector3'
+            - type: 'null'
+        second_moment:
+          description: "J = sum w (x - s)(x - s)^T: symmetric, positive semidefinite."
+          oneOf:
+            - $ref: '#/components/schemas/Matrix3'
+            - type: 'null'
       oneOf:
-        - type: object
-          required: [points]
-          additionalProperties: false
-          properties:
-            points:
-              type: array
-              items:
-                $ref: '#/components/schemas/Vector3'
-            weights:
-              type: array
-              items:
-                type: number
-        - type: object
-          required: [mass, barycenter, second_moment]
-          additionalProperties: false
-          properties:
-            mass:
-              type: number
-            barycenter:
-              $ref: '#/components/schemas/Vector3'
-            second_moment:
-              description: "J = sum w (x - s)(x - s)^T: symmetric, positive semidefinite."
-              allOf:
-                - $ref: '#/components/schemas/Matrix3'
+        - required: [points]
+        - required: [mass, barycenter, second_moment]
     Key:
       type: object
       required: [time, rotation, translation]
@@ -487,11 +511,11 @@ components:
             $ref: '#/components/schemas/Key'
         energy:
           description: "Weights of the objective e2 * E2 + e1 * E1: non-negative, not both zero. Default e2 = 1, e1 = 0."
-          type: object
+          type: [object, 'null']
           additionalProperties: false
           properties:
-            e2: {type: number}
-            e1: {type: number}
+            e2: {type: [number, 'null']}
+            e1: {type: [number, 'null']}
         closed:
           description: A cyclic motion that returns to the first key at `t_first + period`. Default false.
           type: [boolean, 'null']
@@ -499,62 +523,62 @@ components:
           description: Required when `closed`; longer than the keys' time span.
           type: [number, 'null']
         discretization:
+          description: Default `{steps_per_interval: 32}`.
+          type: [object, 'null']
+          additionalProperties: false
+          properties:
+            steps_per_interval: {type: [integer, 'null'], minimum: 1}
+            max_step: {type: [number, 'null']}
           oneOf:
-            - type: object
-              required: [steps_per_interval]
-              additionalProperties: false
-              properties:
-                steps_per_interval: {type: integer, minimum: 1}
-            - type: object
-              required: [max_step]
-              additionalProperties: false
-              properties:
-                max_step: {type: number}
+            - type: 'null'
+            - required: [steps_per_interval]
+            - required: [max_step]
         samples:
+          description: |
+            Default `{count: 101}`. Consecutive sample quaternions lie in one
+            hemisphere (sign-continuous, for interpolation), so the last
+            sample of a closed motion may be `-q` where the first key is `q`:
+            the same rotation. Compare rotations, not quaternions, to check
+            that a motion closes.
+          type: [object, 'null']
+          additionalProperties: false
+          properties:
+            count: {type: [integer, 'null'], minimum: 0}
+            rate: {type: [number, 'null']}
+            times:
+              type: [array, 'null']
+              items: {type: number}
           oneOf:
-            - type: object
-              required: [count]
-              additionalProperties: false
-              properties:
-                count: {type: integer, minimum: 0}
-            - type: object
-              required: [rate]
-              additionalProperties: false
-              properties:
-                rate: {type: number}
-            - type: object
-              required: [times]
-              additionalProperties: false
-              properties:
-                times:
-                  type: array
-                  items: {type: number}
+            - type: 'null'
+            - required: [count]
+            - required: [rate]
+            - required: [times]
         solver:
-          type: object
+          type: [object, 'null']
           additionalProperties: false
           properties:
             tolerance:
               description: Converged when a full Newton step rotates no node by more than this (radians). Default 1e-10.
-              type: number
+              type: [number, 'null']
             max_iterations:
               description: Default 100.
-              type: integer
+              type: [integer, 'null']
               minimum: 0
               maximum: 10000
             time_limit_ms:
-              description: Default 30000; null for none. Capped by the server's maximum either way.
+              description: Default 30000 (also when absent); null for none. Capped by the server's maximum either way.
               type: [number, 'null']
               minimum: 0
         output:
-          type: object
+          type: [object, 'null']
           additionalProperties: false
           properties:
-            nodes: {type: boolean}
-            feature_paths: {type: boolean}
+            nodes: {type: [boolean, 'null']}
+            feature_paths: {type: [boolean, 'null']}
             format:
               description: "The document the job answers with: `json` (the result, default) or `gltf` (a glTF 2.0 animation of the samples)."
-              type: string
-              enum: [json, gltf]
+              type: [string, 'null']
+              enum: [json, gltf, null]
             plot_point:
               description: The feature point (index into `body.points`, or into a mass distribution's six equivalent points) whose path a picture draws. Default 0.
               type: [integer, 'null']
@@ -570,7 +594,10 @@ components:
         translation:
           $ref: '#/components/schemas/Vector3'
     Sample:
-      description: The motion at one sample time; consecutive quaternions share a hemisphere.
+      description: |
+        The motion at one sample time. Consecutive quaternions share a
+        hemisphere (sign-continuous), so a closed motion's last sample may be
+        `-q` where its first key is `q`, the same rotation.
       type: object
       required: [time, rotation, translation, velocity, angular_velocity]
       additionalProperties: false
@@ -590,13 +617,23 @@ components:
     MotionResult:
       description: The solved motion (the same document `motion-design solve` writes).
       type: object
-      required: [samples, energy, keys, convergence, discretization]
+      required: [samples, energy, keys, convergence, discretization, warnings]
       additionalProperties: false
       properties:
         samples:
+          description: At the job's sample times; sign-continuous quaternions (see `Sample`).
           type: array
           items:
             $ref: '#/components/schemas/Sample'
+        warnings:
+          description: |
+            What was changed in the job, or looks like a mistake in it, each
+            at its pointer into the job: a quaternion normalized, a matrix
+            replaced by the nearest rotation, an `angle` beyond 2 pi. Always
+            present; empty when the job was taken as written.
+          type: array
+          items:
+            $ref: '#/components/schemas/FieldError'
         energy:
           type: object
           required: [objective, e1, e2, e2_barycentric, e2_rotational, fit]
@@ -642,6 +679,7 @@ components:
             constraint_violation: {type: number}
             solve_ms: {type: number}
             history:
+              description: Each iteration's whole objective (the same as `energy.objective` at the end), its gradient norm and step.
               type: array
               items:
                 type: object
@@ -754,7 +792,7 @@ components:
       additionalProperties: false
       properties:
         pointer:
-          description: RFC 6901 JSON pointer into the job, e.g. `/keys/2/rotation`.
+          description: RFC 6901 JSON pointer into the job, e.g. `/keys/2/rotation`; empty for the whole job.
           type: string
         message:
           type: string

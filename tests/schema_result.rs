@@ -9,6 +9,7 @@ use motion_design::schema::{
     Limits, MotionResult, QuaternionOut, ReasonOut, parse_job, solve_document,
 };
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use proptest::prelude::*;
 use serde_json::{Value, json};
 
 mod common;
@@ -346,9 +347,11 @@ fn the_result_document_has_exactly_the_issues_members() {
             "feature_paths",
             "keys",
             "nodes",
-            "samples"
+            "samples",
+            "warnings"
         ]
     );
+    assert_eq!(document["warnings"], json!([]));
     assert_eq!(
         keys(&document["samples"][0]),
         [
@@ -484,5 +487,111 @@ fn sizable_units_solve_and_extreme_ones_are_refused_never_panic_or_nan() {
                 assert_no_nulls(&document, "");
             }
         }
+    }
+}
+
+#[test]
+fn the_history_reports_the_same_objective_as_the_energy() {
+    // E2 and E1 both, an approximated key (the example's last), and an
+    // off-centre body whose barycenter path carries much of the objective.
+    for job in [
+        example(),
+        set(example(), "/body/points/0", json!([0.6, 0.4, 0.2])),
+        set(
+            set(example(), "/closed", json!(true)),
+            "/period",
+            json!(4.0),
+        ),
+    ] {
+        let result = solve(&job);
+        let e = &result.energy;
+        assert!(e.fit > 0.0 && e.e1 > 0.0 && e.e2_barycentric > 0.0, "{e:?}");
+        let last = result.convergence.history.last().expect("a history");
+        let scale = e.objective.abs().max(1.0);
+        assert!(
+            (last.objective - e.objective).abs() <= 1e-9 * scale,
+            "history {} against energy {}",
+            last.objective,
+            e.objective
+        );
+        // The objective, recomputed from its parts.
+        let weights = job["energy"].clone();
+        let (e2, e1) = (weights["e2"].as_f64().unwrap(), weights["e1"].as_f64().unwrap());
+        let sum = e2 * e.e2 + e1 * e.e1 + e.fit;
+        assert!((sum - e.objective).abs() <= 1e-12 * scale, "{e:?}");
+        // The iteration only lowers it.
+        for pair in result.convergence.history.windows(2) {
+            assert!(pair[1].objective <= pair[0].objective * (1.0 + 1e-12));
+        }
+    }
+}
+
+/// A small closed or open version of the example, its sizes scaled by
+/// powers of ten: every number in the job spans 1e-150..1e150.
+fn extreme_job() -> impl Strategy<Value = Value> {
+    let exponent = || -150i32..=150;
+    (
+        (exponent(), exponent(), exponent(), exponent()),
+        (exponent(), exponent(), exponent()),
+        any::<bool>(),
+        1u64..=4,
+    )
+        .prop_map(
+            |((time, translation, size, weight), (period, key_weight, energy), closed, steps)| {
+                let p = |e: i32| 10f64.powi(e);
+                let mut job = scaled(p(time), p(translation), p(size), p(weight));
+                job = set(job, "/keys/2/weight", json!(p(key_weight)));
+                job = set(job, "/energy", json!({"e2": 1.0, "e1": p(energy)}));
+                job = set(job, "/discretization", json!({"steps_per_interval": steps}));
+                job = set(job, "/samples", json!({"count": 7}));
+                job = set(job, "/solver/max_iterations", json!(8));
+                if closed {
+                    job = set(job, "/closed", json!(true));
+                    // Longer than the keys' span (2.5 time units), by a factor
+                    // of 1..1e150.
+                    job = set(job, "/period", json!(2.6 * p(time) * p(period.abs())));
+                }
+                job
+            },
+        )
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: 48,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(20_261_215),
+        failure_persistence: None,
+        ..ProptestConfig::default()
+    })]
+
+    /// Issue 12: a job either is refused, with a pointer, or answers with
+    /// finite numbers only; never a 200 with null in it.
+    #[test]
+    fn jobs_at_extreme_scales_are_refused_or_give_only_finite_numbers(job in extreme_job()) {
+        match solve_document(job.to_string().as_bytes(), &Limits::default()) {
+            Err(problem) => {
+                prop_assert_eq!(problem.status, 422, "{:?}", problem);
+                prop_assert!(!problem.errors.is_empty());
+            }
+            Ok(text) => {
+                let document: Value = serde_json::from_str(&text).expect("JSON");
+                assert_no_nulls(&document, "");
+            }
+        }
+    }
+}
+
+#[test]
+fn a_closed_motion_with_a_huge_period_is_refused_before_solving() {
+    // Issue 12's finding: period 1e160 answered 200 with null samples.
+    for period in [1e160, 1e200, 1e300] {
+        let job = set(set(example(), "/closed", json!(true)), "/period", json!(period));
+        let problem = parse_job(job.to_string().as_bytes(), &Limits::default())
+            .expect_err("refused before solving");
+        assert_eq!(problem.status, 422);
+        assert!(
+            problem.errors.iter().any(|e| e.pointer == "/period"),
+            "{problem:#?}"
+        );
     }
 }

@@ -130,21 +130,43 @@ fn the_three_rotation_forms_give_the_same_rotations_a_person_means() {
 }
 
 #[test]
-fn a_quaternion_within_1e_6_of_unit_norm_is_normalized() {
-    let s = (1.0 + 5e-7) / 2f64.sqrt();
+fn a_quaternion_rounded_to_four_digits_is_normalized_with_a_warning() {
+    // As a GUI shows a quarter turn about z: norm 0.99999041.
     let job = with(
+        example(),
+        "/keys/0/rotation",
+        json!({"w": 0.7071, "x": 0, "y": 0, "z": 0.7071}),
+    );
+    let valid = accepted(&job);
+    let rotation = valid.problem().keys[0].pose.rotation;
+    assert!((rotation.quaternion().norm() - 1.0).abs() < 1e-15);
+    assert!((rotation.angle() - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+    let warnings = valid.warnings();
+    assert_eq!(warnings.len(), 1, "{warnings:?}");
+    assert_eq!(warnings[0].pointer, "/keys/0/rotation");
+    assert!(warnings[0].message.contains("0.99999"), "{warnings:?}");
+    assert!(warnings[0].message.contains("normalized"), "{warnings:?}");
+    // Within 1e-3 still; a unit quaternion to double precision warns of nothing.
+    let s = (1.0 + 9e-4) / 2f64.sqrt();
+    let near = with(
         example(),
         "/keys/0/rotation",
         json!({"w": s, "x": 0, "y": 0, "z": s}),
     );
-    let rotation = accepted(&job).problem().keys[0].pose.rotation;
-    assert!((rotation.quaternion().norm() - 1.0).abs() < 1e-15);
-    assert!((rotation.angle() - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+    assert_eq!(accepted(&near).warnings().len(), 1);
+    let h = std::f64::consts::FRAC_1_SQRT_2;
+    let exact = with(
+        example(),
+        "/keys/0/rotation",
+        json!({"w": h, "x": 0, "y": 0, "z": h}),
+    );
+    assert_eq!(accepted(&exact).warnings(), []);
+    assert_eq!(accepted(&example()).warnings(), []);
 }
 
 #[test]
 fn a_quaternion_off_unit_norm_is_refused_not_normalized() {
-    for w in [2.0, 1.0 + 2e-6, 0.0] {
+    for w in [2.0, 1.0 + 2e-3, 1.0 - 1.1e-3, 0.0] {
         let job = with(
             example(),
             "/keys/0/rotation",
@@ -200,6 +222,76 @@ fn an_almost_orthonormal_matrix_is_accepted() {
     );
     let rotation = accepted(&job).problem().keys[1].pose.rotation;
     assert!((rotation.angle() - 0.3).abs() < 1e-6);
+}
+
+#[test]
+fn a_rounded_matrix_is_replaced_by_the_nearest_rotation_with_a_warning() {
+    // A rotation by 0.3 about z, rounded to 4 digits; and one scaled by
+    // 1 + 4e-4 along x (M^T M off by 8e-4).
+    let rounded = json!([[0.9553, -0.2955, 0], [0.2955, 0.9553, 0], [0, 0, 1]]);
+    let (c, s) = (0.3f64.cos(), 0.3f64.sin());
+    let stretched = json!([[c * 1.0004, -s, 0], [s * 1.0004, c, 0], [0, 0, 1]]);
+    for matrix in [rounded, stretched] {
+        let job = with(example(), "/keys/1/rotation/matrix", matrix.clone());
+        let valid = accepted(&job);
+        let rotation = valid.problem().keys[1].pose.rotation;
+        // The nearest rotation of a matrix this close to Rz(0.3) is Rz(a)
+        // with a within its rounding of 0.3; polar decomposition keeps the axis.
+        assert!((rotation.angle() - 0.3).abs() < 2e-4, "{matrix}");
+        let axis = rotation.axis().expect("a rotation").into_inner();
+        assert!((axis.z - 1.0).abs() < 1e-12, "{matrix}: {axis}");
+        let m = rotation.to_rotation_matrix().into_inner();
+        assert!((m.transpose() * m - nalgebra::Matrix3::identity()).amax() < 1e-14);
+        let warnings = valid.warnings();
+        assert_eq!(warnings.len(), 1, "{warnings:?}");
+        assert_eq!(warnings[0].pointer, "/keys/1/rotation/matrix");
+        assert!(warnings[0].message.contains("nearest rotation"));
+    }
+    let off = json!([[1.002, 0, 0], [0, 1, 0], [0, 0, 1]]);
+    assert_eq!(
+        refused(&with(example(), "/keys/1/rotation/matrix", off)),
+        ["/keys/1/rotation/matrix"]
+    );
+}
+
+#[test]
+fn an_angle_may_be_given_in_degrees_and_an_angle_beyond_a_turn_is_warned_about() {
+    let degrees = with(
+        example(),
+        "/keys/2/rotation",
+        json!({"axis": [0, 0, 1], "degrees": 90}),
+    );
+    let valid = accepted(&degrees);
+    let rotation = valid.problem().keys[2].pose.rotation;
+    assert!((rotation.angle() - std::f64::consts::FRAC_PI_2).abs() < 1e-15);
+    assert_eq!(valid.warnings(), []);
+
+    let both = with(example(), "/keys/2/rotation/degrees", json!(90));
+    assert_eq!(refused(&both), ["/keys/2/rotation"]);
+    assert!(message_at(&both, "/keys/2/rotation").contains("not both"));
+    let neither = without(example(), "/keys/2/rotation/angle");
+    assert!(message_at(&neither, "/keys/2/rotation").contains("degrees"));
+
+    let ninety = with(example(), "/keys/2/rotation/angle", json!(90));
+    let valid = accepted(&ninety);
+    let warnings = valid.warnings();
+    assert_eq!(warnings.len(), 1, "{warnings:?}");
+    assert_eq!(warnings[0].pointer, "/keys/2/rotation/angle");
+    assert!(warnings[0].message.contains("degrees"));
+    // Up to a full turn, radians are taken as they are.
+    let turn = with(example(), "/keys/2/rotation/angle", json!(-6.28));
+    assert_eq!(accepted(&turn).warnings(), []);
+}
+
+#[test]
+fn a_rotation_written_as_an_array_is_told_the_accepted_forms() {
+    let job = with(example(), "/keys/0/rotation", json!([0, 0, 0, 1]));
+    assert_eq!(refused(&job), ["/keys/0/rotation"]);
+    let message = message_at(&job, "/keys/0/rotation");
+    for form in ["{w, x, y, z}", "{matrix}", "{axis, angle}", "{axis, degrees}"] {
+        assert!(message.contains(form), "{message}");
+    }
+    assert!(message.contains("an array of 4 items"), "{message}");
 }
 
 #[test]
@@ -663,15 +755,97 @@ fn a_value_of_the_wrong_type_is_refused_at_its_pointer() {
         ["/keys/0/rotation"]
     );
     assert_eq!(refused(&json!([1, 2])), [""]);
+    // A member given twice is refused, not the last one taken.
+    let text = example()
+        .to_string()
+        .replacen("\"closed\":false", "\"closed\":false,\"closed\":true", 1);
+    let problem = parse_job(text.as_bytes(), &Limits::default()).expect_err("refused");
+    assert_eq!(problem.errors[0].pointer, "/closed");
 }
 
 #[test]
-fn a_missing_required_field_is_refused_at_its_object() {
+fn a_missing_required_field_is_refused_at_the_pointer_it_would_have() {
     assert_eq!(
         refused(&without(example(), "/keys/1/translation")),
-        ["/keys/1"]
+        ["/keys/1/translation"]
     );
-    assert_eq!(refused(&without(example(), "/body")), [""]);
+    assert_eq!(refused(&without(example(), "/body")), ["/body"]);
+    assert_eq!(
+        refused(&with(example(), "/keys/1/time", Value::Null)),
+        ["/keys/1/time"]
+    );
+}
+
+#[test]
+fn every_structural_error_is_reported_at_once() {
+    // Two misspelled members.
+    let mut job = example();
+    let samples = job.as_object_mut().unwrap().remove("samples").unwrap();
+    job["sampels"] = samples;
+    let translation = job["keys"][0].as_object_mut().unwrap().remove("translation");
+    job["keys"][0]["translaton"] = translation.unwrap();
+    assert_eq!(
+        refused(&job),
+        ["/keys/0/translation", "/keys/0/translaton", "/sampels"]
+    );
+
+    // Unknown members, wrong types and missing members of every kind.
+    let mut job = with(example(), "/colsed", json!(true));
+    job = with(job, "/keys/1/time", json!("1.0"));
+    job = with(job, "/keys/2/rotation/axis", json!([0, 1]));
+    job = without(job, "/keys/0/rotation");
+    job = with(job, "/output/format", json!("png"));
+    job = with(job, "/discretization/steps_per_interval", json!(-3));
+    job = with(job, "/body/points/1/2", json!(true));
+    assert_eq!(
+        refused(&job),
+        [
+            "/body/points/1/2",
+            "/colsed",
+            "/discretization/steps_per_interval",
+            "/keys/0/rotation",
+            "/keys/1/time",
+            "/keys/2/rotation/axis",
+            "/output/format",
+        ]
+    );
+    assert!(message_at(&job, "/output/format").contains("\"gltf\""));
+    assert!(message_at(&job, "/keys/2/rotation/axis").contains("3 numbers"));
+    assert!(message_at(&job, "/keys/0/rotation").contains("missing"));
+}
+
+#[test]
+fn unknown_members_and_invalid_values_are_reported_together() {
+    let job = with(example(), "/solver/tol", json!(1e-8));
+    let job = with(job, "/keys/0/rotation/w", json!(0.5));
+    let job = with(job, "/keys/2/time", json!(1.0));
+    assert_eq!(
+        refused(&job),
+        ["/keys/0/rotation", "/keys/2/time", "/solver/tol"]
+    );
+}
+
+#[test]
+fn error_documents_quote_at_most_100_characters_of_a_value_or_key() {
+    let huge = "x".repeat(1 << 20);
+    for job in [
+        with(example(), "/keys/1/time", json!(huge)),
+        with(example(), &format!("/keys/1/{huge}"), json!(huge)),
+        with(example(), &format!("/{huge}"), json!(1)),
+    ] {
+        let problem = parse(&job).expect_err("refused");
+        let document = serde_json::to_string(&problem).unwrap();
+        assert!(document.len() < 1000, "{} bytes", document.len());
+        assert_eq!(problem.errors.len(), 1);
+        let message = &problem.errors[0].message;
+        assert!(message.contains(&"x".repeat(100)), "{message}");
+        assert!(!message.contains(&"x".repeat(101)), "{message}");
+        assert!(message.contains(&format!("... ({} characters)", 1 << 20)));
+        assert!(problem.detail.len() < 500);
+    }
+    // A key too long to repeat is reported at its object.
+    let job = with(example(), &format!("/keys/1/{huge}"), json!(1));
+    assert_eq!(refused(&job), ["/keys/1"]);
 }
 
 #[test]

@@ -377,3 +377,24 @@ fn info_logs_go_to_stderr_while_stdout_stays_clean() {
     assert!(stderr.contains("newton iteration"), "{stderr}");
     assert!(!stderr.contains('\u{1b}'), "no colour codes in a pipe");
 }
+
+#[test]
+fn a_rounded_quaternion_is_solved_with_a_warning_on_stderr_and_in_the_result() {
+    let job = set(
+        example(),
+        "/keys/0/rotation",
+        json!({"w": 0.7071, "x": 0, "y": 0, "z": 0.7071}),
+    );
+    let output = solve_stdin(&["-"], job.to_string().as_bytes());
+    assert!(output.status.success(), "{output:?}");
+    let result: Value = serde_json::from_slice(&output.stdout).expect("the result");
+    assert_eq!(result["warnings"][0]["pointer"], "/keys/0/rotation");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("normalized"), "{stderr}");
+}
+
+#[test]
+fn a_huge_period_exits_2_instead_of_answering_null_samples() {
+    let job = set(set(example(), "/closed", json!(true)), "/period", json!(1e160));
+    assert_eq!(refused(&job), ["/period"]);
+}

@@ -427,6 +427,22 @@ impl<'p> Setup<'p> {
         Some(q)
     }
 
+    /// The barycenter path's part of the objective (seed, Theorem 3: it
+    /// splits off the rotations' part and is fixed before their iteration),
+    /// fit included: `m |q_k - q(P_k)|^2` is the barycentric half of `d^2`.
+    pub fn barycentric_objective(&self, q: &[Vector3<f64>]) -> f64 {
+        let body = self.body();
+        let m = body.mass();
+        let parts = energy::parts(&self.grid, q, |v| m * v.norm_squared());
+        let fit: f64 = (0..q.len())
+            .filter(|&k| self.spring[k] > 0.0)
+            .map(|k| {
+                self.spring[k] * m * (q[k] - body.barycenter_at(&self.target[k])).norm_squared()
+            })
+            .fold(0.0, |a, b| a + b);
+        self.problem.energy.e2 * parts.e2 + self.problem.energy.e1 * parts.e1 + fit
+    }
+
     /// The rotational part of the objective.
     pub fn objective(&self, r: &[Matrix3<f64>]) -> f64 {
         let parts = energy::parts(&self.grid, r, |v| self.rotational_norm(v));
@@ -728,11 +744,20 @@ struct Run {
     history: Vec<HistoryEntry>,
 }
 
-fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut Iterate) -> Run {
+/// The iteration on the rotations. `barycentric` is the barycenter path's
+/// part of the objective, a constant here, added to what the history and
+/// the progress report so that they name the whole objective.
+fn newton(
+    setup: &Setup<'_>,
+    control: &mut Control<'_>,
+    start: Instant,
+    x: &mut Iterate,
+    barycentric: f64,
+) -> Run {
     let (mut euclidean, mut g) = setup.gradient(&x.matrices);
     let mut history = vec![HistoryEntry {
         iteration: 0,
-        objective: x.objective,
+        objective: barycentric + x.objective,
         gradient_norm: setup.gradient_norm(&g),
         step: 0.0,
     }];
@@ -810,14 +835,14 @@ fn newton(setup: &Setup<'_>, control: &mut Control<'_>, start: Instant, x: &mut 
         let gradient_norm = setup.gradient_norm(&g);
         history.push(HistoryEntry {
             iteration: iterations,
-            objective: x.objective,
+            objective: barycentric + x.objective,
             gradient_norm,
             step: if accepted { largest * scale } else { 0.0 },
         });
         if let Some(progress) = control.progress.as_mut() {
             progress(&Progress {
                 iteration: iterations,
-                objective: x.objective,
+                objective: barycentric + x.objective,
                 gradient_norm,
             });
         }
@@ -862,7 +887,13 @@ pub(super) fn solve(
     let Some((mut x, coarse_iterations)) = initial_iterate(&setup, control, start) else {
         return Err(vec![ProblemError::OutOfRange]);
     };
-    let run = newton(&setup, control, start, &mut x);
+    let run = newton(
+        &setup,
+        control,
+        start,
+        &mut x,
+        setup.barycentric_objective(&barycenters),
+    );
     let (_, g) = setup.gradient(&x.matrices);
     let max_imbalance = (0..g.len())
         .filter(|&k| !setup.fixed[k])
@@ -971,7 +1002,13 @@ fn initial_iterate(
                     None => None,
                 },
             };
-            count += newton(&coarse, &mut coarse_control, start, &mut x).iterations;
+            // The coarse grid's own barycenter part, so that its progress
+            // reports are its whole objective too (0 if it cannot be solved:
+            // the fine grid's own solve then refuses the job).
+            let barycentric = coarse
+                .barycenters()
+                .map_or(0.0, |q| coarse.barycentric_objective(&q));
+            count += newton(&coarse, &mut coarse_control, start, &mut x, barycentric).iterations;
             let fine = Iterate::new(setup, interpolate(&coarse, &x.rotations, setup));
             if fine.objective.is_finite() {
                 return Some((fine, count));

@@ -1,7 +1,9 @@
 //! The job document as it arrives: serde types that mirror the JSON exactly.
 //!
 //! Every object rejects unknown fields, so a typo is an error instead of a
-//! silently ignored setting. Objects that come in one of several forms
+//! silently ignored setting ([`super::shape`] finds them all first). `null`
+//! for an optional member is the member left out; only
+//! `solver.time_limit_ms` gives `null` a meaning of its own. Objects that come in one of several forms
 //! (rotation, body, discretization, samples) are read as a struct of optional
 //! fields; [`super::validate`] then checks that exactly one form is present, so
 //! that the error can name the object by its JSON pointer (an untagged enum
@@ -84,11 +86,15 @@ pub struct KeySpec {
 
 /// A rotation (body to world) in one of three forms:
 /// - a unit quaternion `{"w", "x", "y", "z"}` (`w` the scalar part; its norm
-///   must be 1 to within 1e-6; it is then normalized, never more);
+///   must be 1 to within 1e-3, as a quaternion rounded to 4 digits is; it is
+///   then normalized, with a warning in the result if it was not 1);
 /// - `{"matrix": [[..], [..], [..]]}`, row-major: `matrix[i][j]` is row `i`,
-///   column `j`; orthonormal with determinant +1 to within 1e-6;
-/// - `{"axis": [x, y, z], "angle": a}`: a right-handed rotation by `a` radians
-///   about the (non-zero, not necessarily unit) axis.
+///   column `j`; orthonormal with determinant +1 to within 1e-3, then
+///   replaced by the nearest rotation (with a warning if it was not one);
+/// - `{"axis": [x, y, z], "angle": a}` or `{"axis": [x, y, z], "degrees": d}`:
+///   a right-handed rotation by `a` radians (or `d` degrees) about the
+///   (non-zero, not necessarily unit) axis. An angle beyond a full turn
+///   (2 pi) is warned about: it is usually degrees written as radians.
 #[derive(Clone, Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RotationSpec {
@@ -99,6 +105,7 @@ pub struct RotationSpec {
     pub matrix: Option<[[f64; 3]; 3]>,
     pub axis: Option<[f64; 3]>,
     pub angle: Option<f64>,
+    pub degrees: Option<f64>,
 }
 
 /// The objective `e2 E2 + e1 E1` (+ the fit term of approximated keys):
@@ -108,9 +115,9 @@ pub struct RotationSpec {
 #[derive(Clone, Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EnergySpec {
-    #[serde(default)]
+    #[serde(default, deserialize_with = "or_default")]
     pub e2: f64,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "or_default")]
     pub e1: f64,
 }
 
@@ -147,9 +154,12 @@ pub struct SamplesSpec {
 pub struct SolverSpec {
     /// Converged when a full Newton step rotates no node by more than this
     /// many radians.
-    #[serde(default = "default_tolerance")]
+    #[serde(default = "default_tolerance", deserialize_with = "tolerance_or_default")]
     pub tolerance: f64,
-    #[serde(default = "default_max_iterations")]
+    #[serde(
+        default = "default_max_iterations",
+        deserialize_with = "max_iterations_or_default"
+    )]
     pub max_iterations: u64,
     /// Wall-clock limit in milliseconds; `null` for none of the job's own
     /// (a server still applies its cap).
@@ -172,15 +182,15 @@ impl Default for SolverSpec {
 #[serde(deny_unknown_fields)]
 pub struct OutputSpec {
     /// Report the node poses of the grid.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "or_default")]
     pub nodes: bool,
     /// Report each feature point's world position at every sample time.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "or_default")]
     pub feature_paths: bool,
     /// The document the job answers with: `"json"` (the result document,
     /// the default) or `"gltf"` (a glTF 2.0 animation of the samples, see
     /// [`super::gltf`]).
-    #[serde(default)]
+    #[serde(default, deserialize_with = "or_default")]
     pub format: OutputFormat,
     /// The feature point (index into the body's points, or into the six
     /// equivalent points of a mass distribution) whose path a picture of the
@@ -216,6 +226,21 @@ fn default_max_iterations() -> u64 {
 
 fn default_time_limit_ms() -> Option<f64> {
     Some(DEFAULT_TIME_LIMIT_MS)
+}
+
+/// A member whose `null` is its absence: its default.
+fn or_default<'de, D: Deserializer<'de>, T: Deserialize<'de> + Default>(
+    deserializer: D,
+) -> Result<T, D::Error> {
+    Option::<T>::deserialize(deserializer).map(Option::unwrap_or_default)
+}
+
+fn tolerance_or_default<'de, D: Deserializer<'de>>(deserializer: D) -> Result<f64, D::Error> {
+    Option::<f64>::deserialize(deserializer).map(|t| t.unwrap_or(DEFAULT_TOLERANCE))
+}
+
+fn max_iterations_or_default<'de, D: Deserializer<'de>>(deserializer: D) -> Result<u64, D::Error> {
+    Option::<u64>::deserialize(deserializer).map(|n| n.unwrap_or(DEFAULT_MAX_ITERATIONS))
 }
 
 /// A field whose absence means its default but whose `null` means "none".

@@ -28,6 +28,7 @@ pub mod gltf;
 mod job;
 pub mod plot;
 mod result;
+mod shape;
 mod validate;
 
 use std::sync::atomic::AtomicBool;
@@ -48,13 +49,15 @@ pub use result::{
 };
 pub use validate::{MAX_ITERATIONS_LIMIT, ROTATION_TOLERANCE};
 
-/// One offending field of a job.
+/// A field of a job and what is said about it: why it is refused (in a
+/// problem's `errors`), or what was changed in it (in a result's `warnings`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FieldError {
     /// RFC 6901 JSON pointer into the job, e.g. `/keys/2/rotation`; `""` is
     /// the whole document.
     pub pointer: String,
-    /// The reason, in plain words.
+    /// The reason, in plain words. It quotes at most the first 100
+    /// characters of any value or key of the job.
     pub message: String,
 }
 
@@ -94,8 +97,11 @@ impl ProblemDetails {
         }
     }
 
-    /// Status 422: a JSON document that is not a valid job.
-    pub fn invalid_job(errors: Vec<FieldError>) -> ProblemDetails {
+    /// Status 422: a JSON document that is not a valid job. The errors are
+    /// listed in the order of their pointers, each once.
+    pub fn invalid_job(mut errors: Vec<FieldError>) -> ProblemDetails {
+        errors.sort_by(|a, b| validate::compare_pointers(&a.pointer, &b.pointer));
+        errors.dedup();
         let detail = match errors.as_slice() {
             [one] => format!("{}: {}", display_pointer(&one.pointer), one.message),
             many => format!("the job has {} problems, listed in errors", many.len()),
@@ -163,31 +169,71 @@ pub struct ValidJob {
     max_iterations: usize,
     time_limit: Option<Duration>,
     output: OutputSpec,
+    /// What validation changed in the job (a rounded quaternion normalized,
+    /// say), reported in the result's `warnings`.
+    warnings: Vec<FieldError>,
 }
 
 /// Parses and validates a job document. Malformed JSON gives a 400 problem,
 /// a well-formed but invalid job a 422 problem listing every offending field.
 ///
-/// Type errors (a string where a number goes, a missing or unknown field)
-/// stop the parse, so only the first is reported; every check after parsing
-/// reports all of its findings at once.
+/// Every unknown member, wrong type and missing member is reported at once
+/// (a first pass over the document's shape). When those are only unknown
+/// members, the rest of the job is still validated and its findings are
+/// added; a wrong type or missing member stops there.
 pub fn parse_job(body: &[u8], limits: &Limits) -> Result<ValidJob, ProblemDetails> {
-    let job = read_job(body)?;
-    validate::validate(job, limits).map_err(ProblemDetails::invalid_job)
+    let (job, unknown) = read(body)?;
+    match validate::validate(job, limits) {
+        Ok(job) if unknown.is_empty() => Ok(job),
+        Ok(_) => Err(ProblemDetails::invalid_job(unknown)),
+        Err(mut errors) => {
+            errors.extend(unknown);
+            Err(ProblemDetails::invalid_job(errors))
+        }
+    }
 }
 
 /// Parses a job document without validating it.
 pub fn read_job(body: &[u8]) -> Result<Job, ProblemDetails> {
+    match read(body)? {
+        (job, unknown) if unknown.is_empty() => Ok(job),
+        (_, unknown) => Err(ProblemDetails::invalid_job(unknown)),
+    }
+}
+
+/// The typed job with its unknown members left out, and those members; a
+/// problem when the body is not JSON or its shape is wrong otherwise.
+fn read(body: &[u8]) -> Result<(Job, Vec<FieldError>), ProblemDetails> {
     let mut deserializer = serde_json::Deserializer::from_slice(body);
-    let job: job::Object<Job> =
-        serde_path_to_error::deserialize(&mut deserializer).map_err(|error| {
-            let pointer = json_pointer(error.path());
-            deserialize_problem(error.inner(), pointer)
-        })?;
+    let mut document: serde_json::Value = serde_path_to_error::deserialize(&mut deserializer)
+        .map_err(|error| deserialize_problem(error.inner(), json_pointer(error.path())))?;
     deserializer
         .end()
         .map_err(|error| ProblemDetails::malformed_json(error.to_string()))?;
-    Ok(job.0)
+    let shape::Findings { unknown, malformed } = shape::check(&mut document);
+    if !malformed.is_empty() {
+        return Err(ProblemDetails::invalid_job([malformed, unknown].concat()));
+    }
+    let job = if unknown.is_empty() {
+        // From the bytes again: a member given twice is refused there, where
+        // the parsed document would only keep the last.
+        typed_job(&mut serde_json::Deserializer::from_slice(body))
+    } else {
+        typed_job(document)
+    }?;
+    Ok((job, unknown))
+}
+
+/// The typed parse of a document whose shape was checked: only a member
+/// given twice (or a disagreement between the shape and the types, a bug)
+/// is left for it to find.
+fn typed_job<'de, D>(deserializer: D) -> Result<Job, ProblemDetails>
+where
+    D: serde::Deserializer<'de, Error = serde_json::Error>,
+{
+    serde_path_to_error::deserialize::<_, job::Object<Job>>(deserializer)
+        .map(|job| job.0)
+        .map_err(|error| deserialize_problem(error.inner(), json_pointer(error.path())))
 }
 
 /// A syntax error is a 400; a type error in well-formed JSON a 422 at `pointer`.
@@ -203,7 +249,7 @@ fn deserialize_problem(error: &serde_json::Error, pointer: String) -> ProblemDet
         }]),
         Category::Data => ProblemDetails::invalid_job(vec![FieldError {
             pointer,
-            message: plain_words(error),
+            message: shape::quoted(&plain_words(error)),
         }]),
         Category::Io | Category::Syntax | Category::Eof => {
             ProblemDetails::malformed_json(error.to_string())
@@ -243,7 +289,7 @@ fn json_pointer(path: &serde_path_to_error::Path) -> String {
             }
             Segment::Map { key } | Segment::Enum { variant: key } => {
                 pointer.push('/');
-                pointer.push_str(&key.replace('~', "~0").replace('/', "~1"));
+                pointer.push_str(&shape::escape(key));
             }
             Segment::Unknown => {}
         }
@@ -270,6 +316,12 @@ impl ValidJob {
     /// The times at which the result reports the motion, in the job's order.
     pub fn sample_times(&self) -> &[f64] {
         &self.sample_times
+    }
+
+    /// What validation changed in the job, or found questionable, each at
+    /// its pointer (the result's `warnings`).
+    pub fn warnings(&self) -> &[FieldError] {
+        &self.warnings
     }
 
     /// The well-posed problem the job describes.
@@ -327,11 +379,12 @@ impl ValidJob {
                     .collect(),
             )
         })?;
-        Ok(MotionResult::new(
+        MotionResult::new(
             &solution,
             &self.sample_times,
             &self.output,
-        ))
+            &self.warnings,
+        )
     }
 }
 
@@ -412,6 +465,10 @@ pub fn solve_job(body: &[u8], limits: &Limits) -> Result<(ValidJob, MotionResult
             "job refused"
         );
     })?;
+    // The result document lists these too; a glTF or a picture cannot.
+    for warning in &job.warnings {
+        tracing::warn!(pointer = %warning.pointer, "{}", warning.message);
+    }
     tracing::info!(
         nodes = job.nodes(),
         samples = job.sample_count(),

@@ -1,12 +1,17 @@
 //! The result document, built from a [`motion::Solution`], in the units and
 //! conventions of the [schema](super). Consecutive quaternions of `samples`,
 //! and of `nodes`, lie in the same hemisphere, so that animation tools
-//! interpolate between them the short way.
+//! interpolate between them the short way. So the last sample of a closed
+//! motion may be `-q` where the first key is `q`: the same rotation.
+//!
+//! Every number of a result is finite: one that is not makes the run fail
+//! (JSON has no infinity or NaN; serde would write `null`).
 
 use nalgebra::{UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::job::OutputSpec;
+use super::{FieldError, ProblemDetails};
 use crate::motion::{self, Pose, Reason};
 
 /// The solved motion, as the CLI prints it and the service returns it.
@@ -28,6 +33,12 @@ pub struct MotionResult {
     /// given as a mass distribution has the six equivalent points of seed eq. (5).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub feature_paths: Option<Vec<Vec<[f64; 3]>>>,
+    /// What was changed in the job or looks like a mistake in it, each at
+    /// its pointer into the job: a rounded quaternion normalized, a matrix
+    /// replaced by the nearest rotation, an angle beyond a full turn. Always
+    /// present, empty when the job was taken as written.
+    #[serde(default)]
+    pub warnings: Vec<FieldError>,
 }
 
 /// A unit quaternion; `w` is the scalar part.
@@ -184,11 +195,15 @@ fn array(v: &Vector3<f64>) -> [f64; 3] {
 }
 
 impl MotionResult {
+    /// The result of a solution; a 422 problem if a number in it is not
+    /// finite (validation refuses the jobs known to overflow; this is the
+    /// last line of defence, so that no answer ever holds a `null` number).
     pub(super) fn new(
         solution: &motion::Solution,
         sample_times: &[f64],
         output: &OutputSpec,
-    ) -> MotionResult {
+        warnings: &[FieldError],
+    ) -> Result<MotionResult, ProblemDetails> {
         let samples: Vec<motion::Sample> =
             sample_times.iter().map(|&t| solution.sample(t)).collect();
 
@@ -236,7 +251,7 @@ impl MotionResult {
 
         let e = &solution.energies;
         let c = &solution.convergence;
-        MotionResult {
+        let result = MotionResult {
             samples: samples_out,
             energy: EnergyOut {
                 objective: e.objective,
@@ -280,7 +295,97 @@ impl MotionResult {
             },
             nodes,
             feature_paths,
+            warnings: warnings.to_vec(),
+        };
+        match result.first_non_finite() {
+            None => Ok(result),
+            Some(at) => Err(ProblemDetails::invalid_job(vec![FieldError {
+                pointer: String::new(),
+                message: format!(
+                    "the job's numbers overflow double precision once combined: the result \
+                     would hold a non-finite number at {at}; choose units of length and time \
+                     nearer the job's own sizes"
+                ),
+            }])),
         }
+    }
+
+    /// The pointer (into the result) of its first non-finite number.
+    fn first_non_finite(&self) -> Option<String> {
+        fn finite(numbers: &[f64]) -> bool {
+            numbers.iter().all(|x| x.is_finite())
+        }
+        /// The first of `parts` (named numbers of the item at `at`) that is
+        /// not finite, as a pointer.
+        fn first(at: &str, parts: &[(&str, &[f64])]) -> Option<String> {
+            parts
+                .iter()
+                .find(|(_, numbers)| !finite(numbers))
+                .map(|(name, _)| format!("{at}/{name}"))
+        }
+        for (i, s) in self.samples.iter().enumerate() {
+            let q = s.rotation;
+            let parts: [(&str, &[f64]); 5] = [
+                ("time", &[s.time]),
+                ("rotation", &[q.w, q.x, q.y, q.z]),
+                ("translation", &s.translation),
+                ("velocity", &s.velocity),
+                ("angular_velocity", &s.angular_velocity),
+            ];
+            if let found @ Some(_) = first(&format!("/samples/{i}"), &parts) {
+                return found;
+            }
+        }
+        let e = &self.energy;
+        let c = &self.convergence;
+        let scalars: [(&str, &[f64]); 10] = [
+            ("energy/objective", &[e.objective]),
+            ("energy/e1", &[e.e1]),
+            ("energy/e2", &[e.e2]),
+            ("energy/e2_barycentric", &[e.e2_barycentric]),
+            ("energy/e2_rotational", &[e.e2_rotational]),
+            ("energy/fit", &[e.fit]),
+            ("convergence/gradient_norm", &[c.gradient_norm]),
+            ("convergence/max_imbalance", &[c.max_imbalance]),
+            ("convergence/constraint_violation", &[c.constraint_violation]),
+            ("convergence/solve_ms", &[c.solve_ms]),
+        ];
+        if let found @ Some(_) = first("", &scalars) {
+            return found;
+        }
+        for (i, k) in self.keys.iter().enumerate() {
+            let parts: [(&str, &[f64]); 2] = [("time", &[k.time]), ("deviation", &[k.deviation])];
+            if let found @ Some(_) = first(&format!("/keys/{i}"), &parts) {
+                return found;
+            }
+        }
+        for (i, h) in c.history.iter().enumerate() {
+            let parts: [(&str, &[f64]); 3] = [
+                ("objective", &[h.objective]),
+                ("gradient_norm", &[h.gradient_norm]),
+                ("step", &[h.step]),
+            ];
+            if let found @ Some(_) = first(&format!("/convergence/history/{i}"), &parts) {
+                return found;
+            }
+        }
+        for (i, n) in self.nodes.iter().flatten().enumerate() {
+            let q = n.rotation;
+            let parts: [(&str, &[f64]); 3] = [
+                ("time", &[n.time]),
+                ("rotation", &[q.w, q.x, q.y, q.z]),
+                ("translation", &n.translation),
+            ];
+            if let found @ Some(_) = first(&format!("/nodes/{i}"), &parts) {
+                return found;
+            }
+        }
+        for (j, path) in self.feature_paths.iter().flatten().enumerate() {
+            if let Some(i) = path.iter().position(|p| !finite(p)) {
+                return Some(format!("/feature_paths/{j}/{i}"));
+            }
+        }
+        None
     }
 }
 

@@ -14,14 +14,26 @@ use super::job::{
     BodySpec, DEFAULT_SAMPLE_COUNT, DEFAULT_STEPS_PER_INTERVAL, DiscretizationSpec, Job,
     OutputFormat, OutputSpec, RotationSpec, SamplesSpec, SolverSpec,
 };
+use super::result::QuaternionOut;
+use super::shape::ROTATION_FORMS;
 use super::{FieldError, Limits, ValidJob};
 use crate::motion::{
     Body, BodyError, Closure, Discretization, EnergyWeights, Key, Pose, Problem, ProblemError,
 };
 
 /// How far a quaternion's norm, or a matrix's orthonormality and determinant,
-/// may be off before the rotation is refused rather than normalized.
-pub const ROTATION_TOLERANCE: f64 = 1e-6;
+/// may be off before the rotation is refused rather than normalized: a
+/// quaternion or matrix rounded to 4 decimals, as a GUI shows it, is within
+/// about 1e-4.
+pub const ROTATION_TOLERANCE: f64 = 1e-3;
+
+/// Below this, a rotation's departure from unit norm or orthonormality is
+/// rounding of double-precision numbers (a few thousand ulps), and its
+/// normalization changes nothing a job means; above it, a warning says so.
+const ROUNDING_LEVEL: f64 = 1e-12;
+
+/// An angle beyond a full turn is allowed, but it is usually degrees.
+const FULL_TURN: f64 = std::f64::consts::TAU;
 
 /// The most Newton iterations a job may ask for (a quadratically convergent
 /// method needs tens; this only keeps a typo from meaning "forever").
@@ -31,20 +43,40 @@ pub const MAX_ITERATIONS_LIMIT: u64 = 10_000;
 /// so that consecutive node times stay distinct floating-point numbers.
 const TIME_RESOLUTION: f64 = 1e-12;
 
-/// Every offending field of a job, in the order found.
-#[derive(Default)]
-struct Errors(Vec<FieldError>);
+/// The longest and shortest node step, in the job's time unit: E2 divides by
+/// the steps' cubes and the samples' Hermite cubics multiply by them, so a
+/// step's cube and its reciprocal must both stay finite and non-zero
+/// (1e-300..1e300, inside f64's 2.2e-308..1.8e308).
+const STEP_RANGE: (f64, f64) = (1e-100, 1e100);
 
-impl Errors {
+/// Every offending field of a job, and every change made to one, in the
+/// order found.
+#[derive(Default)]
+struct Findings {
+    errors: Vec<FieldError>,
+    warnings: Vec<FieldError>,
+}
+
+impl Findings {
+    /// The field is refused.
     fn push(&mut self, pointer: impl Into<String>, message: impl Into<String>) {
-        self.0.push(FieldError {
+        self.errors.push(FieldError {
             pointer: pointer.into(),
             message: message.into(),
         });
     }
 
+    /// The field is taken, changed or questionable as the message says.
+    fn warn(&mut self, pointer: impl Into<String>, message: impl Into<String>) {
+        self.warnings.push(FieldError {
+            pointer: pointer.into(),
+            message: message.into(),
+        });
+    }
+
+    /// How many refusals so far.
     fn len(&self) -> usize {
-        self.0.len()
+        self.errors.len()
     }
 }
 
@@ -56,7 +88,7 @@ enum BodyForm {
 }
 
 pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldError>> {
-    let mut errors = Errors::default();
+    let mut errors = Findings::default();
 
     let body = body(&job.body, &mut errors);
     let body_ok = body.is_some();
@@ -164,7 +196,7 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
         &mut errors,
     );
 
-    if errors.0.is_empty() && body_ok && rotations_ok {
+    if errors.errors.is_empty() && body_ok && rotations_ok {
         Ok(ValidJob {
             problem,
             sample_times: sample_times.unwrap_or_default(),
@@ -172,12 +204,10 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
             max_iterations,
             time_limit,
             output,
+            warnings: errors.warnings,
         })
     } else {
-        let mut errors = errors.0;
-        errors.sort_by(|a, b| compare_pointers(&a.pointer, &b.pointer));
-        errors.dedup();
-        Err(errors)
+        Err(errors.errors)
     }
 }
 
@@ -188,7 +218,7 @@ fn stand_in_body() -> Body {
     Body::from_points(&points, None).unwrap_or_else(|_| unreachable!("a tetrahedron has full rank"))
 }
 
-fn body(spec: &BodySpec, errors: &mut Errors) -> Option<Body> {
+fn body(spec: &BodySpec, errors: &mut Findings) -> Option<Body> {
     let has_points = spec.points.is_some() || spec.weights.is_some();
     let has_moments =
         spec.mass.is_some() || spec.barycenter.is_some() || spec.second_moment.is_some();
@@ -213,7 +243,7 @@ fn body(spec: &BodySpec, errors: &mut Errors) -> Option<Body> {
     }
 }
 
-fn points_body(spec: &BodySpec, errors: &mut Errors) -> Option<Body> {
+fn points_body(spec: &BodySpec, errors: &mut Findings) -> Option<Body> {
     let before = errors.len();
     let Some(points) = &spec.points else {
         errors.push(
@@ -264,7 +294,7 @@ fn points_body(spec: &BodySpec, errors: &mut Errors) -> Option<Body> {
     }
 }
 
-fn moments_body(spec: &BodySpec, errors: &mut Errors) -> Option<Body> {
+fn moments_body(spec: &BodySpec, errors: &mut Findings) -> Option<Body> {
     let missing: Vec<&str> = [
         ("mass", spec.mass.is_none()),
         ("barycenter", spec.barycenter.is_none()),
@@ -354,7 +384,7 @@ fn body_error(error: &BodyError, form: BodyForm) -> (String, String) {
 fn rotation(
     spec: &RotationSpec,
     pointer: &str,
-    errors: &mut Errors,
+    errors: &mut Findings,
 ) -> Option<UnitQuaternion<f64>> {
     let quaternion = [spec.w, spec.x, spec.y, spec.z];
     let forms = [
@@ -365,7 +395,7 @@ fn rotation(
         ("matrix", spec.matrix.is_some()),
         (
             "axis and angle",
-            spec.axis.is_some() || spec.angle.is_some(),
+            spec.axis.is_some() || spec.angle.is_some() || spec.degrees.is_some(),
         ),
     ];
     let given: Vec<&str> = forms.iter().filter(|f| f.1).map(|f| f.0).collect();
@@ -373,7 +403,7 @@ fn rotation(
         0 => {
             errors.push(
                 pointer,
-                "a rotation needs a quaternion {w, x, y, z}, a matrix, or an axis and an angle",
+                format!("a rotation needs one of the forms {ROTATION_FORMS}"),
             );
             return None;
         }
@@ -394,12 +424,38 @@ fn rotation(
         return rotation_matrix(&matrix, &format!("{pointer}/matrix"), errors);
     }
 
-    if spec.axis.is_some() || spec.angle.is_some() {
-        let (Some(axis), Some(angle)) = (spec.axis, spec.angle) else {
-            let missing = if spec.axis.is_none() { "axis" } else { "angle" };
+    if spec.axis.is_some() || spec.angle.is_some() || spec.degrees.is_some() {
+        let angle = match (spec.angle, spec.degrees) {
+            (Some(_), Some(_)) => {
+                errors.push(
+                    pointer,
+                    "give the angle either in radians (angle) or in degrees (degrees), not both",
+                );
+                return None;
+            }
+            (Some(radians), None) => {
+                if radians.abs() > FULL_TURN {
+                    errors.warn(
+                        format!("{pointer}/angle"),
+                        format!(
+                            "angle {radians} is more than a full turn (2 pi radians); angle is \
+                             in radians: for {radians} degrees write \"degrees\": {radians}"
+                        ),
+                    );
+                }
+                Some(radians)
+            }
+            (None, degrees) => degrees.map(f64::to_radians),
+        };
+        let (Some(axis), Some(angle)) = (spec.axis, angle) else {
+            let missing = if spec.axis.is_none() {
+                "`axis`"
+            } else {
+                "`angle` (radians) or `degrees`"
+            };
             errors.push(
                 pointer,
-                format!("missing field `{missing}`: give both axis and angle"),
+                format!("missing field {missing}: give an axis and an angle"),
             );
             return None;
         };
@@ -416,9 +472,13 @@ fn rotation(
             ok = false;
         }
         if !angle.is_finite() {
+            let (name, unit) = match spec.angle {
+                Some(_) => ("angle", "radians"),
+                None => ("degrees", "degrees"),
+            };
             errors.push(
-                format!("{pointer}/angle"),
-                "angle must be a finite number of radians",
+                format!("{pointer}/{name}"),
+                format!("{name} must be a finite number of {unit}"),
             );
             ok = false;
         }
@@ -445,22 +505,35 @@ fn rotation(
     let [w, x, y, z] = quaternion.map(|c| c.unwrap_or(0.0));
     let q = Quaternion::new(w, x, y, z);
     let norm = q.norm();
-    if !norm.is_finite() || (norm - 1.0).abs() > ROTATION_TOLERANCE {
+    if !at_most((norm - 1.0).abs(), ROTATION_TOLERANCE) {
         errors.push(
             pointer,
             format!(
-                "the quaternion's norm is {norm}, not 1 (to within 1e-6): give a unit quaternion"
+                "the quaternion's norm is {norm}, not 1 (to within {ROTATION_TOLERANCE:e}): give \
+                 a unit quaternion"
             ),
         );
         return None;
     }
-    Some(UnitQuaternion::new_normalize(q))
+    let unit = UnitQuaternion::new_normalize(q);
+    if (norm - 1.0).abs() > ROUNDING_LEVEL {
+        let u = QuaternionOut::from(&unit);
+        errors.warn(
+            pointer,
+            format!(
+                "the quaternion's norm is {norm}, not 1: it was normalized to \
+                 {{w: {}, x: {}, y: {}, z: {}}}",
+                u.w, u.x, u.y, u.z
+            ),
+        );
+    }
+    Some(unit)
 }
 
 fn rotation_matrix(
     rows: &[[f64; 3]; 3],
     pointer: &str,
-    errors: &mut Errors,
+    errors: &mut Findings,
 ) -> Option<UnitQuaternion<f64>> {
     let m = Matrix3::from_fn(|i, j| rows[i][j]);
     if !m.iter().all(|c| c.is_finite()) {
@@ -472,8 +545,8 @@ fn rotation_matrix(
         errors.push(
             pointer,
             format!(
-                "the matrix is not orthonormal (M^T M differs from the identity by {orthonormality:e}, \
-                 more than 1e-6): give a rotation matrix"
+                "the matrix is not orthonormal (M^T M differs from the identity by \
+                 {orthonormality:e}, more than {ROTATION_TOLERANCE:e}): give a rotation matrix"
             ),
         );
         return None;
@@ -486,15 +559,42 @@ fn rotation_matrix(
         );
         return None;
     }
-    // Within 1e-6 of a rotation, so the quaternion is accurate to the input's
-    // own precision once normalized.
-    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m));
+    let rotation = nearest_rotation(&m);
+    let moved = (rotation - m).amax();
+    if moved > ROUNDING_LEVEL {
+        let rows: Vec<String> = rotation
+            .row_iter()
+            .map(|r| format!("[{}, {}, {}]", r[0], r[1], r[2]))
+            .collect();
+        errors.warn(
+            pointer,
+            format!(
+                "the matrix is not exactly a rotation (M^T M differs from the identity by \
+                 {orthonormality:e}): it was replaced by the nearest rotation [{}], whose \
+                 entries differ by up to {moved:e}",
+                rows.join(", ")
+            ),
+        );
+    }
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rotation));
     Some(UnitQuaternion::new_normalize(q.into_inner()))
+}
+
+/// The rotation nearest `m` in the Frobenius norm: the orthogonal factor
+/// `U V^T` of its polar decomposition, from the SVD `m = U S V^T`. For `m`
+/// near a rotation (determinant near +1, as checked) it is itself a rotation.
+fn nearest_rotation(m: &Matrix3<f64>) -> Matrix3<f64> {
+    let svd = m.svd(true, true);
+    match (svd.u, svd.v_t) {
+        (Some(u), Some(v_t)) => u * v_t,
+        // nalgebra computes both factors when asked; keep m if it ever did not.
+        _ => *m,
+    }
 }
 
 fn discretization(
     spec: Option<&DiscretizationSpec>,
-    errors: &mut Errors,
+    errors: &mut Findings,
 ) -> Option<Discretization> {
     let Some(spec) = spec else {
         return Some(Discretization::StepsPerInterval(
@@ -555,7 +655,7 @@ pub(crate) fn problem_error(error: &ProblemError, energy: &EnergyWeights) -> (St
 
 /// `[t_first, t_last]`, or `[t_first, t_first + period]`, of a problem whose
 /// times passed `Problem::check`; `None` (with an error) if it overflows.
-fn time_range(problem: &Problem, errors: &mut Errors) -> Option<(f64, f64)> {
+fn time_range(problem: &Problem, errors: &mut Findings) -> Option<(f64, f64)> {
     let first = problem.keys.first()?.time;
     let last = problem.keys.last()?.time;
     let (end, pointer) = match problem.closure {
@@ -573,7 +673,7 @@ fn time_range(problem: &Problem, errors: &mut Errors) -> Option<(f64, f64)> {
 /// Refuses grids whose node steps would be lost in the rounding of the node
 /// times themselves (the energies divide by the steps). Returns the smallest
 /// node step when every step is resolved.
-fn check_time_resolution(problem: &Problem, errors: &mut Errors) -> Option<f64> {
+fn check_time_resolution(problem: &Problem, errors: &mut Findings) -> Option<f64> {
     let keys = &problem.keys;
     let first = keys[0].time;
     let mut intervals: Vec<(f64, f64, String)> = keys
@@ -597,6 +697,18 @@ fn check_time_resolution(problem: &Problem, errors: &mut Errors) -> Option<f64> 
         };
         let step = length / steps;
         let resolution = TIME_RESOLUTION * start.abs().max(end.abs());
+        let (shortest, longest) = STEP_RANGE;
+        if step > longest {
+            errors.push(
+                pointer,
+                format!(
+                    "the interval [{start}, {end}] gives node steps of {step:e} time units, longer \
+                     than {longest:e}: their cubes overflow; choose a larger unit of time"
+                ),
+            );
+            smallest = None;
+            continue;
+        }
         if !(step > resolution && step.is_normal()) {
             errors.push(
                 pointer,
@@ -604,6 +716,16 @@ fn check_time_resolution(problem: &Problem, errors: &mut Errors) -> Option<f64> 
                     "the interval [{start}, {end}] split into {steps} steps gives steps of {step:e}, \
                      too short to resolve at times of this size: move the times toward 0, \
                      or use fewer steps"
+                ),
+            );
+            smallest = None;
+        } else if step < shortest {
+            errors.push(
+                pointer,
+                format!(
+                    "the interval [{start}, {end}] split into {steps} steps gives steps of {step:e} \
+                     time units, shorter than {shortest:e}: their cubes underflow; choose a smaller \
+                     unit of time, or use fewer steps"
                 ),
             );
             smallest = None;
@@ -621,7 +743,7 @@ const MAX_ENERGY_SCALE: f64 = 1e100;
 /// length `L` by which the keys move the feature points and the smallest node
 /// step `h`, E2 is about `m L^2 / h^3`, E1 about `m L^2 / h` and the fit term
 /// about `rho m L^2`. Worked in logarithms, so the estimate cannot overflow.
-fn check_scales(problem: &Problem, smallest_step: f64, errors: &mut Errors) {
+fn check_scales(problem: &Problem, smallest_step: f64, errors: &mut Findings) {
     let body = &problem.body;
     let origin = problem.keys[0].pose.translation;
     let travel = problem
@@ -666,7 +788,7 @@ fn sample_times(
     spec: Option<&SamplesSpec>,
     range: Option<(f64, f64)>,
     limits: &Limits,
-    errors: &mut Errors,
+    errors: &mut Findings,
 ) -> Option<Vec<f64>> {
     let default = SamplesSpec {
         count: Some(DEFAULT_SAMPLE_COUNT),
@@ -772,7 +894,7 @@ fn check_output(
     output: &OutputSpec,
     body: Option<&Body>,
     sample_times: Option<&[f64]>,
-    errors: &mut Errors,
+    errors: &mut Findings,
 ) {
     if let (Some(index), Some(body)) = (output.plot_point, body) {
         let count = body.feature_points().len();
@@ -808,7 +930,7 @@ pub(super) fn evenly_spaced(first: f64, end: f64, count: usize) -> Vec<f64> {
         .collect()
 }
 
-fn solver_settings(spec: &SolverSpec, errors: &mut Errors) -> (f64, usize, Option<Duration>) {
+fn solver_settings(spec: &SolverSpec, errors: &mut Findings) -> (f64, usize, Option<Duration>) {
     if !(spec.tolerance.is_finite() && spec.tolerance > 0.0) {
         errors.push(
             "/solver/tolerance",
@@ -851,7 +973,7 @@ fn at_most(x: f64, bound: f64) -> bool {
 
 /// Orders pointers segment by segment, array indices numerically, so that
 /// `/keys/2` comes before `/keys/10`.
-fn compare_pointers(a: &str, b: &str) -> Ordering {
+pub(super) fn compare_pointers(a: &str, b: &str) -> Ordering {
     let mut a = a.split('/');
     let mut b = b.split('/');
     loop {

@@ -1,0 +1,414 @@
+//! The job schema of `api/openapi.yaml` against the parser, case by case
+//! from the spec (in the manner of schemathesis's negative cases): for every
+//! object the spec declares inside a job, an unknown member, a value of a
+//! type the spec does not allow, and a missing required member must each be
+//! refused (422) with a pointer at that member; `null` for a member the spec
+//! makes optional must be taken as the member left out.
+
+use std::collections::BTreeSet;
+use std::sync::OnceLock;
+
+use motion_design::schema::{Limits, ProblemDetails, ValidJob, parse_job};
+use serde_json::{Value, json};
+
+mod common;
+
+fn spec() -> &'static Value {
+    static SPEC: OnceLock<Value> = OnceLock::new();
+    SPEC.get_or_init(|| {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("api/openapi.yaml");
+        let text = std::fs::read_to_string(path).expect("api/openapi.yaml");
+        serde_yaml_ng::from_str(&text).expect("the spec is YAML")
+    })
+}
+
+/// The schema at `at` (a JSON pointer into the spec), following `$ref`s,
+/// and where it was found.
+fn resolve(at: String) -> (&'static Value, String) {
+    let doc = spec();
+    let mut node: &Value = doc
+        .pointer(&at)
+        .unwrap_or_else(|| panic!("no schema at {at}"));
+    let mut at = at;
+    while let Some(reference) = node.get("$ref").and_then(Value::as_str) {
+        at = reference.trim_start_matches('#').to_string();
+        node = doc
+            .pointer(&at)
+            .unwrap_or_else(|| panic!("dangling {reference}"));
+    }
+    (node, at)
+}
+
+/// The JSON types a schema admits (through `type`, `oneOf`, `allOf`).
+fn types(at: &str) -> BTreeSet<String> {
+    let (node, at) = resolve(at.to_string());
+    let mut found = BTreeSet::new();
+    match node.get("type") {
+        Some(Value::String(one)) => {
+            found.insert(one.clone());
+        }
+        Some(Value::Array(many)) => {
+            found.extend(many.iter().filter_map(Value::as_str).map(String::from));
+        }
+        _ => {}
+    }
+    for keyword in ["oneOf", "allOf", "anyOf"] {
+        for (i, part) in node
+            .get(keyword)
+            .and_then(Value::as_array)
+            .into_iter()
+            .flatten()
+            .enumerate()
+        {
+            // A `required`-only branch names a form, not a type.
+            if part.get("type").is_some() || part.get("$ref").is_some() {
+                found.extend(types(&format!("{at}/{keyword}/{i}")));
+            }
+        }
+    }
+    found
+}
+
+/// The object schema of `at` (itself, or its branch of a `oneOf`/`allOf`).
+fn object_schema(at: &str) -> Option<(&'static Value, String)> {
+    let (node, at) = resolve(at.to_string());
+    if node.get("properties").is_some() {
+        return Some((node, at));
+    }
+    for keyword in ["oneOf", "allOf"] {
+        for (i, _) in node
+            .get(keyword)
+            .and_then(Value::as_array)
+            .into_iter()
+            .flatten()
+            .enumerate()
+        {
+            if let Some(found) = object_schema(&format!("{at}/{keyword}/{i}")) {
+                return Some(found);
+            }
+        }
+    }
+    None
+}
+
+/// The schema of an array's items, if `at` is an array schema.
+fn items_schema(at: &str) -> Option<String> {
+    let (node, at) = resolve(at.to_string());
+    if node.get("items").is_some() {
+        return Some(format!("{at}/items"));
+    }
+    for keyword in ["oneOf", "allOf"] {
+        for (i, _) in node
+            .get(keyword)
+            .and_then(Value::as_array)
+            .into_iter()
+            .flatten()
+            .enumerate()
+        {
+            if let Some(found) = items_schema(&format!("{at}/{keyword}/{i}")) {
+                return Some(found);
+            }
+        }
+    }
+    None
+}
+
+/// The members an object must have: its own `required`, and those of the
+/// form (`oneOf` branch of `required` lists) the instance is written in.
+/// The second says whether they come from a form.
+fn required_members(schema: &Value, instance: &Value) -> Vec<(String, bool)> {
+    let names = |v: &Value| -> Vec<String> {
+        v.get("required")
+            .and_then(Value::as_array)
+            .into_iter()
+            .flatten()
+            .filter_map(Value::as_str)
+            .map(String::from)
+            .collect()
+    };
+    let mut required: Vec<(String, bool)> = names(schema).into_iter().map(|n| (n, false)).collect();
+    let forms: Vec<Vec<String>> = schema
+        .get("oneOf")
+        .and_then(Value::as_array)
+        .into_iter()
+        .flatten()
+        .filter(|branch| branch.get("type").is_none() && branch.get("$ref").is_none())
+        .map(names)
+        .collect();
+    let present = |name: &String| instance.get(name).is_some_and(|v| !v.is_null());
+    if let Some(form) = forms.iter().find(|form| form.iter().all(present)) {
+        required.extend(form.iter().map(|n| (n.clone(), true)));
+    }
+    required
+}
+
+/// An object of the job, where it is and which schema the spec gives it.
+struct Site {
+    pointer: String,
+    schema_at: String,
+}
+
+/// Every object instance of `value`, walked along the spec's schema at `at`.
+fn sites(value: &Value, at: &str, pointer: &str, found: &mut Vec<Site>) {
+    match value {
+        Value::Object(members) => {
+            let Some((schema, at)) = object_schema(at) else {
+                return;
+            };
+            found.push(Site {
+                pointer: pointer.to_string(),
+                schema_at: at.clone(),
+            });
+            for (name, member) in members {
+                if schema["properties"].get(name).is_some() {
+                    let member_at = format!("{at}/properties/{name}");
+                    sites(member, &member_at, &format!("{pointer}/{name}"), found);
+                }
+            }
+        }
+        Value::Array(items) => {
+            if let Some(items_at) = items_schema(at) {
+                for (i, item) in items.iter().enumerate() {
+                    sites(item, &items_at, &format!("{pointer}/{i}"), found);
+                }
+            }
+        }
+        _ => {}
+    }
+}
+
+/// Every object schema reachable from the job document's, by its location.
+fn reachable_objects(at: &str, seen: &mut BTreeSet<String>) {
+    let (node, at) = resolve(at.to_string());
+    if node.get("properties").is_some() {
+        if !seen.insert(at.clone()) {
+            return;
+        }
+        for (name, _) in node["properties"].as_object().into_iter().flatten() {
+            reachable_objects(&format!("{at}/properties/{name}"), seen);
+        }
+    }
+    if node.get("items").is_some() {
+        reachable_objects(&format!("{at}/items"), seen);
+    }
+    for keyword in ["oneOf", "allOf"] {
+        for (i, _) in node
+            .get(keyword)
+            .and_then(Value::as_array)
+            .into_iter()
+            .flatten()
+            .enumerate()
+        {
+            reachable_objects(&format!("{at}/{keyword}/{i}"), seen);
+        }
+    }
+}
+
+const JOB_SCHEMA: &str = "/components/schemas/JobDocument";
+
+/// Valid jobs that between them hold every object and form the spec declares.
+fn jobs() -> Vec<Value> {
+    let example = common::example();
+    let mut other = example.clone();
+    other["body"] = json!({
+        "mass": 5.0,
+        "barycenter": [0.0, 0.0, 0.36],
+        "second_moment": [[0.72, 0, 0], [0, 0.125, 0], [0, 0, 1.62]]
+    });
+    other["keys"][2]["rotation"] = json!({"axis": [0, 0, 1], "degrees": 60});
+    other["discretization"] = json!({"max_step": 0.05});
+    other["samples"] = json!({"times": [0.0, 0.5, 2.5]});
+    other["output"] = json!({"format": "gltf", "plot_point": 1});
+    let mut rate = example.clone();
+    rate["samples"] = json!({"rate": 10});
+    vec![example, other, rate]
+}
+
+fn parse(job: &Value) -> Result<ValidJob, ProblemDetails> {
+    parse_job(job.to_string().as_bytes(), &Limits::default())
+}
+
+fn pointers(job: &Value) -> Vec<String> {
+    match parse(job) {
+        Ok(_) => panic!("accepted: {job}"),
+        Err(problem) => {
+            assert_eq!(problem.status, 422, "{job}: {problem:#?}");
+            problem.errors.into_iter().map(|e| e.pointer).collect()
+        }
+    }
+}
+
+/// A value of none of the JSON types `allowed` (never null, which a client
+/// may mean as absent).
+fn wrong_value(allowed: &BTreeSet<String>) -> Value {
+    let candidates = [
+        ("string", json!("a string")),
+        ("boolean", json!(true)),
+        ("object", json!({"a": 1})),
+        ("array", json!([1, 2])),
+        ("number", json!(1.5)),
+    ];
+    candidates
+        .into_iter()
+        .find(|(name, _)| {
+            !allowed.contains(*name) && !(*name == "number" && allowed.contains("integer"))
+        })
+        .map(|(_, value)| value)
+        .unwrap_or_else(|| panic!("every type is allowed: {allowed:?}"))
+}
+
+fn pointer_segment(name: &str) -> String {
+    name.replace('~', "~0").replace('/', "~1")
+}
+
+#[test]
+fn the_jobs_used_here_are_valid_and_reach_every_object_schema_of_a_job() {
+    let mut reachable = BTreeSet::new();
+    reachable_objects(JOB_SCHEMA, &mut reachable);
+    let mut visited = BTreeSet::new();
+    for job in jobs() {
+        parse(&job).unwrap_or_else(|problem| panic!("{problem:#?}"));
+        let mut found = Vec::new();
+        sites(&job, JOB_SCHEMA, "", &mut found);
+        visited.extend(found.into_iter().map(|s| s.schema_at));
+    }
+    let missed: Vec<&String> = reachable.difference(&visited).collect();
+    assert!(missed.is_empty(), "no job here holds {missed:?}");
+    // The job, its body, keys, rotations and the five optional objects.
+    assert!(reachable.len() >= 9, "{reachable:?}");
+}
+
+#[test]
+fn an_unknown_member_of_any_object_is_refused_at_its_pointer() {
+    for job in jobs() {
+        let mut found = Vec::new();
+        sites(&job, JOB_SCHEMA, "", &mut found);
+        for site in found {
+            let mut bad = job.clone();
+            bad.pointer_mut(&site.pointer).unwrap()["not_a_member"] = json!(1);
+            let expected = format!("{}/not_a_member", site.pointer);
+            assert_eq!(pointers(&bad), [expected], "{}", site.schema_at);
+        }
+    }
+}
+
+#[test]
+fn a_member_of_a_type_the_spec_does_not_allow_is_refused_at_its_pointer() {
+    for job in jobs() {
+        let mut found = Vec::new();
+        sites(&job, JOB_SCHEMA, "", &mut found);
+        for site in found {
+            let object = job.pointer(&site.pointer).unwrap().as_object().unwrap();
+            for (name, member) in object {
+                let member_at = format!("{}/properties/{name}", site.schema_at);
+                let allowed = types(&member_at);
+                assert!(!allowed.is_empty(), "{member_at} declares no type");
+                let mut bad = job.clone();
+                bad.pointer_mut(&site.pointer).unwrap()[name] = wrong_value(&allowed);
+                let pointer = format!("{}/{}", site.pointer, pointer_segment(name));
+                assert_eq!(pointers(&bad), [pointer.clone()], "{member_at}");
+                // And one item of an array member.
+                if let (Some(items_at), Some(first)) =
+                    (items_schema(&member_at), member.get(0))
+                {
+                    let mut bad = job.clone();
+                    let wrong = wrong_value(&types(&items_at));
+                    assert_ne!(&wrong, first);
+                    bad.pointer_mut(&format!("{pointer}/0")).unwrap().clone_from(&wrong);
+                    assert_eq!(pointers(&bad), [format!("{pointer}/0")], "{items_at}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn a_missing_required_member_is_refused_at_its_pointer() {
+    let mut checked = 0;
+    for job in jobs() {
+        let mut found = Vec::new();
+        sites(&job, JOB_SCHEMA, "", &mut found);
+        for site in found {
+            let (schema, _) = resolve(site.schema_at.clone());
+            let instance = job.pointer(&site.pointer).unwrap();
+            for (name, of_form) in required_members(schema, instance) {
+                let mut bad = job.clone();
+                bad.pointer_mut(&site.pointer)
+                    .unwrap()
+                    .as_object_mut()
+                    .unwrap()
+                    .remove(&name);
+                let member = format!("{}/{name}", site.pointer);
+                let refused = pointers(&bad);
+                // A member of a form (a quaternion's w, a mass distribution's
+                // mass) leaves a rotation or body of no complete form: that
+                // is refused at the object, naming the member.
+                let ok = refused == [member.clone()]
+                    || of_form && refused == [site.pointer.clone()];
+                assert!(ok, "{member}: refused at {refused:?}");
+                // null is no more a required member than nothing is.
+                let mut null = job.clone();
+                null.pointer_mut(&site.pointer).unwrap()[&name] = Value::Null;
+                assert_eq!(pointers(&null), refused, "{member}: null");
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 10, "only {checked} required members");
+}
+
+#[test]
+fn null_for_an_optional_member_is_that_member_left_out() {
+    let mut checked = 0;
+    for job in jobs() {
+        let mut found = Vec::new();
+        sites(&job, JOB_SCHEMA, "", &mut found);
+        for site in found {
+            let (schema, at) = resolve(site.schema_at.clone());
+            let instance = job.pointer(&site.pointer).unwrap();
+            let required: Vec<String> = required_members(schema, instance)
+                .into_iter()
+                .map(|(name, _)| name)
+                .collect();
+            for (name, _) in schema["properties"].as_object().unwrap() {
+                if required.contains(name) {
+                    continue;
+                }
+                let member_at = format!("{at}/properties/{name}");
+                assert!(
+                    types(&member_at).contains("null"),
+                    "{member_at} is optional but the spec does not allow null"
+                );
+                let mut null = job.clone();
+                null.pointer_mut(&site.pointer).unwrap()[name] = Value::Null;
+                let mut absent = job.clone();
+                absent
+                    .pointer_mut(&site.pointer)
+                    .unwrap()
+                    .as_object_mut()
+                    .unwrap()
+                    .remove(name);
+                let time_limit = site.pointer == "/solver" && name == "time_limit_ms";
+                match (parse(&null), parse(&absent)) {
+                    (Ok(null), Ok(absent)) if time_limit => {
+                        assert_eq!(null.time_limit(), None);
+                        assert!(absent.time_limit().is_some());
+                    }
+                    (Ok(null), Ok(absent)) => {
+                        assert_eq!(null.sample_times(), absent.sample_times(), "{member_at}");
+                        assert_eq!(null.nodes(), absent.nodes(), "{member_at}");
+                        assert_eq!(
+                            format!("{:?}", null.problem()),
+                            format!("{:?}", absent.problem()),
+                            "{member_at}"
+                        );
+                    }
+                    (Err(null), Err(absent)) => assert_eq!(null, absent, "{member_at}"),
+                    (null, absent) => panic!("{member_at}: {null:?} but {absent:?}"),
+                }
+                checked += 1;
+            }
+        }
+    }
+    assert!(checked >= 20, "only {checked} optional members");
+}
