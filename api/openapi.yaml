@@ -523,7 +523,7 @@ components:
           description: Required when `closed`; longer than the keys' time span.
           type: [number, 'null']
         discretization:
-          description: Default `{steps_per_interval: 32}`.
+          description: "Default `{steps_per_interval: 32}`."
           type: [object, 'null']
           additionalProperties: false
           properties:

@@ -529,7 +529,9 @@ fn the_history_reports_the_same_objective_as_the_energy() {
 /// A small closed or open version of the example, its sizes scaled by
 /// powers of ten: every number in the job spans 1e-150..1e150.
 fn extreme_job() -> impl Strategy<Value = Value> {
-    let exponent = || -150i32..=150;
+    // Mostly everyday sizes, so that one extreme number at a time is tried
+    // as often as many together.
+    let exponent = || prop_oneof![2 => -2i32..=2, 1 => -150i32..=150];
     (
         (exponent(), exponent(), exponent(), exponent()),
         (exponent(), exponent(), exponent()),
@@ -558,22 +560,26 @@ fn extreme_job() -> impl Strategy<Value = Value> {
 
 proptest! {
     #![proptest_config(ProptestConfig {
-        cases: 48,
+        cases: 96,
         rng_seed: proptest::test_runner::RngSeed::Fixed(20_261_215),
         failure_persistence: None,
         ..ProptestConfig::default()
     })]
 
-    /// Issue 12: a job either is refused, with a pointer, or answers with
-    /// finite numbers only; never a 200 with null in it.
+    /// Issue 12: a job either is refused before solving, with a pointer, or
+    /// solves to finite numbers only (the result's own last check, which
+    /// would turn a non-finite number into a failed run, never fires).
     #[test]
     fn jobs_at_extreme_scales_are_refused_or_give_only_finite_numbers(job in extreme_job()) {
-        match solve_document(job.to_string().as_bytes(), &Limits::default()) {
+        match parse_job(job.to_string().as_bytes(), &Limits::default()) {
             Err(problem) => {
                 prop_assert_eq!(problem.status, 422, "{:?}", problem);
                 prop_assert!(!problem.errors.is_empty());
             }
-            Ok(text) => {
+            Ok(valid) => {
+                let result = valid.run(None, None, None);
+                prop_assert!(result.is_ok(), "{}: {:?}", job, result.err());
+                let text = result.unwrap().to_json().expect("serializes");
                 let document: Value = serde_json::from_str(&text).expect("JSON");
                 assert_no_nulls(&document, "");
             }
@@ -594,4 +600,23 @@ fn a_closed_motion_with_a_huge_period_is_refused_before_solving() {
             "{problem:#?}"
         );
     }
+}
+
+#[test]
+fn a_body_too_large_for_its_second_moment_to_be_squared_is_refused() {
+    // Found by the property test above: points near 1e77 (second moment about
+    // 1e155) over steps of 1e87 passed every other check, and the gradient
+    // norm overflowed.
+    let mut job = scaled(1e87, 1.0, 1e77, 10.0);
+    job = set(job, "/discretization/steps_per_interval", json!(1));
+    job = set(job, "/keys/2/weight", json!(1e-56));
+    job = set(job, "/energy", json!({"e2": 1.0, "e1": 1.0}));
+    let problem = parse_job(job.to_string().as_bytes(), &Limits::default())
+        .expect_err("refused before solving");
+    assert_eq!(
+        problem.errors.iter().map(|e| e.pointer.as_str()).collect::<Vec<_>>(),
+        ["/body"],
+        "{problem:#?}"
+    );
+    assert!(problem.errors[0].message.contains("second moment"));
 }

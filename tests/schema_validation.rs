@@ -760,7 +760,9 @@ fn a_value_of_the_wrong_type_is_refused_at_its_pointer() {
         .to_string()
         .replacen("\"closed\":false", "\"closed\":false,\"closed\":true", 1);
     let problem = parse_job(text.as_bytes(), &Limits::default()).expect_err("refused");
-    assert_eq!(problem.errors[0].pointer, "/closed");
+    // serde finds it at the object that holds it.
+    assert_eq!(problem.errors[0].pointer, "");
+    assert!(problem.errors[0].message.contains("duplicate field `closed`"));
 }
 
 #[test]

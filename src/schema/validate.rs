@@ -735,6 +735,10 @@ fn check_time_resolution(problem: &Problem, errors: &mut Findings) -> Option<f64
     smallest
 }
 
+/// The range of the trace of the body's second moment the solver computes
+/// with (its squares and inverses stay finite and non-zero).
+const SECOND_MOMENT_RANGE: (f64, f64) = (1e-150, 1e150);
+
 /// The largest energy a job may be expected to reach, about. The solver
 /// squares energies' derivatives, so this stays far below `f64::MAX` (1.8e308).
 const MAX_ENERGY_SCALE: f64 = 1e100;
@@ -745,6 +749,21 @@ const MAX_ENERGY_SCALE: f64 = 1e100;
 /// about `rho m L^2`. Worked in logarithms, so the estimate cannot overflow.
 fn check_scales(problem: &Problem, smallest_step: f64, errors: &mut Findings) {
     let body = &problem.body;
+    // The solver's metric is J (mass times size squared) and its gradient
+    // norm squares J's products: J itself must stay far inside f64's range.
+    let (least, most) = SECOND_MOMENT_RANGE;
+    let second_moment = body.second_moment().trace();
+    if !(least..=most).contains(&second_moment) {
+        errors.push(
+            "/body",
+            format!(
+                "the body's second moment (trace {second_moment:e}, its mass times its size \
+                 squared) is outside {least:e}..{most:e}: choose units of length or mass nearer \
+                 the body's own size"
+            ),
+        );
+        return;
+    }
     let origin = problem.keys[0].pose.translation;
     let travel = problem
         .keys
