@@ -238,23 +238,28 @@ fn pointers(job: &Value) -> Vec<String> {
     }
 }
 
-/// A value of none of the JSON types `allowed` (never null, which a client
-/// may mean as absent).
-fn wrong_value(allowed: &BTreeSet<String>) -> Value {
+/// Values of none of the JSON types `allowed`, one of each other type
+/// (never null, which a client may mean as absent).
+fn wrong_values(allowed: &BTreeSet<String>) -> Vec<Value> {
     let candidates = [
         ("string", json!("a string")),
         ("boolean", json!(true)),
         ("object", json!({"a": 1})),
         ("array", json!([1, 2])),
+        ("integer", json!(3)),
         ("number", json!(1.5)),
     ];
-    candidates
+    let wrong: Vec<Value> = candidates
         .into_iter()
-        .find(|(name, _)| {
-            !allowed.contains(*name) && !(*name == "number" && allowed.contains("integer"))
+        .filter(|(name, _)| match *name {
+            // An integer is a number.
+            "integer" => !allowed.contains("integer") && !allowed.contains("number"),
+            other => !allowed.contains(other),
         })
         .map(|(_, value)| value)
-        .unwrap_or_else(|| panic!("every type is allowed: {allowed:?}"))
+        .collect();
+    assert!(!wrong.is_empty(), "every type is allowed: {allowed:?}");
+    wrong
 }
 
 fn pointer_segment(name: &str) -> String {
@@ -294,6 +299,7 @@ fn an_unknown_member_of_any_object_is_refused_at_its_pointer() {
 
 #[test]
 fn a_member_of_a_type_the_spec_does_not_allow_is_refused_at_its_pointer() {
+    let mut checked = 0;
     for job in jobs() {
         let mut found = Vec::new();
         sites(&job, JOB_SCHEMA, "", &mut found);
@@ -303,23 +309,27 @@ fn a_member_of_a_type_the_spec_does_not_allow_is_refused_at_its_pointer() {
                 let member_at = format!("{}/properties/{name}", site.schema_at);
                 let allowed = types(&member_at);
                 assert!(!allowed.is_empty(), "{member_at} declares no type");
-                let mut bad = job.clone();
-                bad.pointer_mut(&site.pointer).unwrap()[name] = wrong_value(&allowed);
                 let pointer = format!("{}/{}", site.pointer, pointer_segment(name));
-                assert_eq!(pointers(&bad), [pointer.clone()], "{member_at}");
-                // And one item of an array member.
-                if let (Some(items_at), Some(first)) =
-                    (items_schema(&member_at), member.get(0))
-                {
+                for wrong in wrong_values(&allowed) {
                     let mut bad = job.clone();
-                    let wrong = wrong_value(&types(&items_at));
-                    assert_ne!(&wrong, first);
-                    bad.pointer_mut(&format!("{pointer}/0")).unwrap().clone_from(&wrong);
-                    assert_eq!(pointers(&bad), [format!("{pointer}/0")], "{items_at}");
+                    bad.pointer_mut(&site.pointer).unwrap()[name] = wrong.clone();
+                    assert_eq!(pointers(&bad), [pointer.clone()], "{member_at}: {wrong}");
+                    checked += 1;
+                }
+                // And the first item of an array member.
+                if let (Some(items_at), Some(_)) = (items_schema(&member_at), member.get(0)) {
+                    for wrong in wrong_values(&types(&items_at)) {
+                        let mut bad = job.clone();
+                        *bad.pointer_mut(&format!("{pointer}/0")).unwrap() = wrong.clone();
+                        let at = format!("{pointer}/0");
+                        assert_eq!(pointers(&bad), [at], "{items_at}: {wrong}");
+                        checked += 1;
+                    }
                 }
             }
         }
     }
+    assert!(checked >= 100, "only {checked} wrong types");
 }
 
 #[test]
