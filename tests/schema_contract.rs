@@ -313,7 +313,11 @@ fn a_member_of_a_type_the_spec_does_not_allow_is_refused_at_its_pointer() {
                 for wrong in wrong_values(&allowed) {
                     let mut bad = job.clone();
                     bad.pointer_mut(&site.pointer).unwrap()[name] = wrong.clone();
-                    assert_eq!(pointers(&bad), [pointer.clone()], "{member_at}: {wrong}");
+                    assert_eq!(
+                        pointers(&bad),
+                        std::slice::from_ref(&pointer),
+                        "{member_at}: {wrong}"
+                    );
                     checked += 1;
                 }
                 // And the first item of an array member.
@@ -353,8 +357,8 @@ fn a_missing_required_member_is_refused_at_its_pointer() {
                 // A member of a form (a quaternion's w, a mass distribution's
                 // mass) leaves a rotation or body of no complete form: that
                 // is refused at the object, naming the member.
-                let ok = refused == [member.clone()]
-                    || of_form && refused == [site.pointer.clone()];
+                let ok =
+                    refused == [member.clone()] || of_form && refused == [site.pointer.clone()];
                 assert!(ok, "{member}: refused at {refused:?}");
                 // null is no more a required member than nothing is.
                 let mut null = job.clone();

@@ -516,7 +516,10 @@ fn the_history_reports_the_same_objective_as_the_energy() {
         );
         // The objective, recomputed from its parts.
         let weights = job["energy"].clone();
-        let (e2, e1) = (weights["e2"].as_f64().unwrap(), weights["e1"].as_f64().unwrap());
+        let (e2, e1) = (
+            weights["e2"].as_f64().unwrap(),
+            weights["e1"].as_f64().unwrap(),
+        );
         let sum = e2 * e.e2 + e1 * e.e1 + e.fit;
         assert!((sum - e.objective).abs() <= 1e-12 * scale, "{e:?}");
         // The iteration only lowers it.
@@ -591,7 +594,11 @@ proptest! {
 fn a_closed_motion_with_a_huge_period_is_refused_before_solving() {
     // Issue 12's finding: period 1e160 answered 200 with null samples.
     for period in [1e160, 1e200, 1e300] {
-        let job = set(set(example(), "/closed", json!(true)), "/period", json!(period));
+        let job = set(
+            set(example(), "/closed", json!(true)),
+            "/period",
+            json!(period),
+        );
         let problem = parse_job(job.to_string().as_bytes(), &Limits::default())
             .expect_err("refused before solving");
         assert_eq!(problem.status, 422);
@@ -614,7 +621,11 @@ fn a_body_too_large_for_its_second_moment_to_be_squared_is_refused() {
     let problem = parse_job(job.to_string().as_bytes(), &Limits::default())
         .expect_err("refused before solving");
     assert_eq!(
-        problem.errors.iter().map(|e| e.pointer.as_str()).collect::<Vec<_>>(),
+        problem
+            .errors
+            .iter()
+            .map(|e| e.pointer.as_str())
+            .collect::<Vec<_>>(),
         ["/body"],
         "{problem:#?}"
     );

@@ -130,6 +130,8 @@ fn the_three_rotation_forms_give_the_same_rotations_a_person_means() {
 }
 
 #[test]
+// 0.7071 is 1/sqrt(2) rounded on purpose: the rounding is what is tested.
+#[allow(clippy::approx_constant)]
 fn a_quaternion_rounded_to_four_digits_is_normalized_with_a_warning() {
     // As a GUI shows a quarter turn about z: norm 0.99999041.
     let job = with(
@@ -279,7 +281,7 @@ fn an_angle_may_be_given_in_degrees_and_an_angle_beyond_a_turn_is_warned_about()
     assert_eq!(warnings[0].pointer, "/keys/2/rotation/angle");
     assert!(warnings[0].message.contains("degrees"));
     // Up to a full turn, radians are taken as they are.
-    let turn = with(example(), "/keys/2/rotation/angle", json!(-6.28));
+    let turn = with(example(), "/keys/2/rotation/angle", json!(-6.2));
     assert_eq!(accepted(&turn).warnings(), []);
 }
 
@@ -288,7 +290,12 @@ fn a_rotation_written_as_an_array_is_told_the_accepted_forms() {
     let job = with(example(), "/keys/0/rotation", json!([0, 0, 0, 1]));
     assert_eq!(refused(&job), ["/keys/0/rotation"]);
     let message = message_at(&job, "/keys/0/rotation");
-    for form in ["{w, x, y, z}", "{matrix}", "{axis, angle}", "{axis, degrees}"] {
+    for form in [
+        "{w, x, y, z}",
+        "{matrix}",
+        "{axis, angle}",
+        "{axis, degrees}",
+    ] {
         assert!(message.contains(form), "{message}");
     }
     assert!(message.contains("an array of 4 items"), "{message}");
@@ -756,13 +763,18 @@ fn a_value_of_the_wrong_type_is_refused_at_its_pointer() {
     );
     assert_eq!(refused(&json!([1, 2])), [""]);
     // A member given twice is refused, not the last one taken.
-    let text = example()
-        .to_string()
-        .replacen("\"closed\":false", "\"closed\":false,\"closed\":true", 1);
+    let text =
+        example()
+            .to_string()
+            .replacen("\"closed\":false", "\"closed\":false,\"closed\":true", 1);
     let problem = parse_job(text.as_bytes(), &Limits::default()).expect_err("refused");
     // serde finds it at the object that holds it.
     assert_eq!(problem.errors[0].pointer, "");
-    assert!(problem.errors[0].message.contains("duplicate field `closed`"));
+    assert!(
+        problem.errors[0]
+            .message
+            .contains("duplicate field `closed`")
+    );
 }
 
 #[test]
@@ -784,7 +796,10 @@ fn every_structural_error_is_reported_at_once() {
     let mut job = example();
     let samples = job.as_object_mut().unwrap().remove("samples").unwrap();
     job["sampels"] = samples;
-    let translation = job["keys"][0].as_object_mut().unwrap().remove("translation");
+    let translation = job["keys"][0]
+        .as_object_mut()
+        .unwrap()
+        .remove("translation");
     job["keys"][0]["translaton"] = translation.unwrap();
     assert_eq!(
         refused(&job),

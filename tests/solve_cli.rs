@@ -379,6 +379,8 @@ fn info_logs_go_to_stderr_while_stdout_stays_clean() {
 }
 
 #[test]
+// 0.7071 is 1/sqrt(2) rounded on purpose: the rounding is what is tested.
+#[allow(clippy::approx_constant)]
 fn a_rounded_quaternion_is_solved_with_a_warning_on_stderr_and_in_the_result() {
     let job = set(
         example(),
@@ -395,6 +397,10 @@ fn a_rounded_quaternion_is_solved_with_a_warning_on_stderr_and_in_the_result() {
 
 #[test]
 fn a_huge_period_exits_2_instead_of_answering_null_samples() {
-    let job = set(set(example(), "/closed", json!(true)), "/period", json!(1e160));
+    let job = set(
+        set(example(), "/closed", json!(true)),
+        "/period",
+        json!(1e160),
+    );
     assert_eq!(refused(&job), ["/period"]);
 }

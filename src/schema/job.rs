@@ -154,7 +154,10 @@ pub struct SamplesSpec {
 pub struct SolverSpec {
     /// Converged when a full Newton step rotates no node by more than this
     /// many radians.
-    #[serde(default = "default_tolerance", deserialize_with = "tolerance_or_default")]
+    #[serde(
+        default = "default_tolerance",
+        deserialize_with = "tolerance_or_default"
+    )]
     pub tolerance: f64,
     #[serde(
         default = "default_max_iterations",

@@ -379,12 +379,7 @@ impl ValidJob {
                     .collect(),
             )
         })?;
-        MotionResult::new(
-            &solution,
-            &self.sample_times,
-            &self.output,
-            &self.warnings,
-        )
+        MotionResult::new(&solution, &self.sample_times, &self.output, &self.warnings)
     }
 }
 

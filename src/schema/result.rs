@@ -347,7 +347,10 @@ impl MotionResult {
             ("energy/fit", &[e.fit]),
             ("convergence/gradient_norm", &[c.gradient_norm]),
             ("convergence/max_imbalance", &[c.max_imbalance]),
-            ("convergence/constraint_violation", &[c.constraint_violation]),
+            (
+                "convergence/constraint_violation",
+                &[c.constraint_violation],
+            ),
             ("convergence/solve_ms", &[c.solve_ms]),
         ];
         if let found @ Some(_) = first("", &scalars) {

@@ -245,7 +245,11 @@ fn check_object(
         .collect();
     for name in unknown {
         members.remove(&name);
-        let known: Vec<String> = kind.members.iter().map(|m| format!("`{}`", m.name)).collect();
+        let known: Vec<String> = kind
+            .members
+            .iter()
+            .map(|m| format!("`{}`", m.name))
+            .collect();
         // A name too long to quote is too long to repeat in the pointer.
         let at = if name.chars().count() > QUOTED_CHARACTERS {
             pointer.to_string()
@@ -269,7 +273,11 @@ fn check_object(
             Some(value) => check_value(value, member.shape, &at, findings),
             None if member.required => findings.malformed.push(FieldError {
                 pointer: at,
-                message: format!("missing field `{}`: {}", member.name, expected(member.shape)),
+                message: format!(
+                    "missing field `{}`: {}",
+                    member.name,
+                    expected(member.shape)
+                ),
             }),
             None => {}
         }
