@@ -39,7 +39,30 @@ fn resolve(at: String) -> (&'static Value, String) {
     (node, at)
 }
 
-/// The JSON types a schema admits (through `type`, `oneOf`, `allOf`).
+/// The branches of a schema's `oneOf`, `allOf` and `anyOf`: each branch
+/// and where it is.
+fn branches(node: &'static Value, at: &str) -> Vec<(&'static Value, String)> {
+    let mut found = Vec::new();
+    for keyword in ["oneOf", "allOf", "anyOf"] {
+        for (i, part) in node
+            .get(keyword)
+            .and_then(Value::as_array)
+            .into_iter()
+            .flatten()
+            .enumerate()
+        {
+            found.push((part, format!("{at}/{keyword}/{i}")));
+        }
+    }
+    found
+}
+
+/// A `required`-only branch names a form of an object, not a type.
+fn is_form(branch: &Value) -> bool {
+    branch.get("type").is_none() && branch.get("$ref").is_none()
+}
+
+/// The JSON types a schema admits (through `type` and its branches).
 fn types(at: &str) -> BTreeSet<String> {
     let (node, at) = resolve(at.to_string());
     let mut found = BTreeSet::new();
@@ -52,65 +75,34 @@ fn types(at: &str) -> BTreeSet<String> {
         }
         _ => {}
     }
-    for keyword in ["oneOf", "allOf", "anyOf"] {
-        for (i, part) in node
-            .get(keyword)
-            .and_then(Value::as_array)
-            .into_iter()
-            .flatten()
-            .enumerate()
-        {
-            // A `required`-only branch names a form, not a type.
-            if part.get("type").is_some() || part.get("$ref").is_some() {
-                found.extend(types(&format!("{at}/{keyword}/{i}")));
-            }
+    for (branch, branch_at) in branches(node, &at) {
+        if !is_form(branch) {
+            found.extend(types(&branch_at));
         }
     }
     found
 }
 
-/// The object schema of `at` (itself, or its branch of a `oneOf`/`allOf`).
-fn object_schema(at: &str) -> Option<(&'static Value, String)> {
+/// The first schema at `at` or among its branches that has `keyword`, and
+/// where it is.
+fn with_keyword(at: &str, keyword: &str) -> Option<(&'static Value, String)> {
     let (node, at) = resolve(at.to_string());
-    if node.get("properties").is_some() {
+    if node.get(keyword).is_some() {
         return Some((node, at));
     }
-    for keyword in ["oneOf", "allOf"] {
-        for (i, _) in node
-            .get(keyword)
-            .and_then(Value::as_array)
-            .into_iter()
-            .flatten()
-            .enumerate()
-        {
-            if let Some(found) = object_schema(&format!("{at}/{keyword}/{i}")) {
-                return Some(found);
-            }
-        }
-    }
-    None
+    branches(node, &at)
+        .into_iter()
+        .find_map(|(_, branch_at)| with_keyword(&branch_at, keyword))
+}
+
+/// The object schema of `at` (itself, or its branch of a `oneOf`/`allOf`).
+fn object_schema(at: &str) -> Option<(&'static Value, String)> {
+    with_keyword(at, "properties")
 }
 
 /// The schema of an array's items, if `at` is an array schema.
 fn items_schema(at: &str) -> Option<String> {
-    let (node, at) = resolve(at.to_string());
-    if node.get("items").is_some() {
-        return Some(format!("{at}/items"));
-    }
-    for keyword in ["oneOf", "allOf"] {
-        for (i, _) in node
-            .get(keyword)
-            .and_then(Value::as_array)
-            .into_iter()
-            .flatten()
-            .enumerate()
-        {
-            if let Some(found) = items_schema(&format!("{at}/{keyword}/{i}")) {
-                return Some(found);
-            }
-        }
-    }
-    None
+    with_keyword(at, "items").map(|(_, at)| format!("{at}/items"))
 }
 
 /// The members an object must have: its own `required`, and those of the
@@ -132,7 +124,7 @@ fn required_members(schema: &Value, instance: &Value) -> Vec<(String, bool)> {
         .and_then(Value::as_array)
         .into_iter()
         .flatten()
-        .filter(|branch| branch.get("type").is_none() && branch.get("$ref").is_none())
+        .filter(|branch| is_form(branch))
         .map(names)
         .collect();
     let present = |name: &String| instance.get(name).is_some_and(|v| !v.is_null());
@@ -191,16 +183,8 @@ fn reachable_objects(at: &str, seen: &mut BTreeSet<String>) {
     if node.get("items").is_some() {
         reachable_objects(&format!("{at}/items"), seen);
     }
-    for keyword in ["oneOf", "allOf"] {
-        for (i, _) in node
-            .get(keyword)
-            .and_then(Value::as_array)
-            .into_iter()
-            .flatten()
-            .enumerate()
-        {
-            reachable_objects(&format!("{at}/{keyword}/{i}"), seen);
-        }
+    for (_, branch_at) in branches(node, &at) {
+        reachable_objects(&branch_at, seen);
     }
 }
 
@@ -222,6 +206,27 @@ fn jobs() -> Vec<Value> {
     let mut rate = example.clone();
     rate["samples"] = json!({"rate": 10});
     vec![example, other, rate]
+}
+
+/// Every object of every job here: the job and the object's site.
+fn every_site() -> Vec<(Value, Site)> {
+    let mut all = Vec::new();
+    for job in jobs() {
+        let mut found = Vec::new();
+        sites(&job, JOB_SCHEMA, "", &mut found);
+        all.extend(found.into_iter().map(|site| (job.clone(), site)));
+    }
+    all
+}
+
+/// `job` with the member `name` of the object at `site` left out.
+fn without_member(job: &Value, site: &Site, name: &str) -> Value {
+    let mut job = job.clone();
+    job.pointer_mut(&site.pointer)
+        .and_then(Value::as_object_mut)
+        .expect("an object")
+        .remove(name);
+    job
 }
 
 fn parse(job: &Value) -> Result<ValidJob, ProblemDetails> {
@@ -285,50 +290,42 @@ fn the_jobs_used_here_are_valid_and_reach_every_object_schema_of_a_job() {
 
 #[test]
 fn an_unknown_member_of_any_object_is_refused_at_its_pointer() {
-    for job in jobs() {
-        let mut found = Vec::new();
-        sites(&job, JOB_SCHEMA, "", &mut found);
-        for site in found {
-            let mut bad = job.clone();
-            bad.pointer_mut(&site.pointer).unwrap()["not_a_member"] = json!(1);
-            let expected = format!("{}/not_a_member", site.pointer);
-            assert_eq!(pointers(&bad), [expected], "{}", site.schema_at);
-        }
+    for (job, site) in every_site() {
+        let mut bad = job.clone();
+        bad.pointer_mut(&site.pointer).unwrap()["not_a_member"] = json!(1);
+        let expected = format!("{}/not_a_member", site.pointer);
+        assert_eq!(pointers(&bad), [expected], "{}", site.schema_at);
     }
 }
 
 #[test]
 fn a_member_of_a_type_the_spec_does_not_allow_is_refused_at_its_pointer() {
     let mut checked = 0;
-    for job in jobs() {
-        let mut found = Vec::new();
-        sites(&job, JOB_SCHEMA, "", &mut found);
-        for site in found {
-            let object = job.pointer(&site.pointer).unwrap().as_object().unwrap();
-            for (name, member) in object {
-                let member_at = format!("{}/properties/{name}", site.schema_at);
-                let allowed = types(&member_at);
-                assert!(!allowed.is_empty(), "{member_at} declares no type");
-                let pointer = format!("{}/{}", site.pointer, pointer_segment(name));
-                for wrong in wrong_values(&allowed) {
+    for (job, site) in every_site() {
+        let object = job.pointer(&site.pointer).unwrap().as_object().unwrap();
+        for (name, member) in object {
+            let member_at = format!("{}/properties/{name}", site.schema_at);
+            let allowed = types(&member_at);
+            assert!(!allowed.is_empty(), "{member_at} declares no type");
+            let pointer = format!("{}/{}", site.pointer, pointer_segment(name));
+            for wrong in wrong_values(&allowed) {
+                let mut bad = job.clone();
+                bad.pointer_mut(&site.pointer).unwrap()[name] = wrong.clone();
+                assert_eq!(
+                    pointers(&bad),
+                    std::slice::from_ref(&pointer),
+                    "{member_at}: {wrong}"
+                );
+                checked += 1;
+            }
+            // And the first item of an array member.
+            if let (Some(items_at), Some(_)) = (items_schema(&member_at), member.get(0)) {
+                for wrong in wrong_values(&types(&items_at)) {
                     let mut bad = job.clone();
-                    bad.pointer_mut(&site.pointer).unwrap()[name] = wrong.clone();
-                    assert_eq!(
-                        pointers(&bad),
-                        std::slice::from_ref(&pointer),
-                        "{member_at}: {wrong}"
-                    );
+                    *bad.pointer_mut(&format!("{pointer}/0")).unwrap() = wrong.clone();
+                    let at = format!("{pointer}/0");
+                    assert_eq!(pointers(&bad), [at], "{items_at}: {wrong}");
                     checked += 1;
-                }
-                // And the first item of an array member.
-                if let (Some(items_at), Some(_)) = (items_schema(&member_at), member.get(0)) {
-                    for wrong in wrong_values(&types(&items_at)) {
-                        let mut bad = job.clone();
-                        *bad.pointer_mut(&format!("{pointer}/0")).unwrap() = wrong.clone();
-                        let at = format!("{pointer}/0");
-                        assert_eq!(pointers(&bad), [at], "{items_at}: {wrong}");
-                        checked += 1;
-                    }
                 }
             }
         }
@@ -339,33 +336,23 @@ fn a_member_of_a_type_the_spec_does_not_allow_is_refused_at_its_pointer() {
 #[test]
 fn a_missing_required_member_is_refused_at_its_pointer() {
     let mut checked = 0;
-    for job in jobs() {
-        let mut found = Vec::new();
-        sites(&job, JOB_SCHEMA, "", &mut found);
-        for site in found {
-            let (schema, _) = resolve(site.schema_at.clone());
-            let instance = job.pointer(&site.pointer).unwrap();
-            for (name, of_form) in required_members(schema, instance) {
-                let mut bad = job.clone();
-                bad.pointer_mut(&site.pointer)
-                    .unwrap()
-                    .as_object_mut()
-                    .unwrap()
-                    .remove(&name);
-                let member = format!("{}/{name}", site.pointer);
-                let refused = pointers(&bad);
-                // A member of a form (a quaternion's w, a mass distribution's
-                // mass) leaves a rotation or body of no complete form: that
-                // is refused at the object, naming the member.
-                let ok =
-                    refused == [member.clone()] || of_form && refused == [site.pointer.clone()];
-                assert!(ok, "{member}: refused at {refused:?}");
-                // null is no more a required member than nothing is.
-                let mut null = job.clone();
-                null.pointer_mut(&site.pointer).unwrap()[&name] = Value::Null;
-                assert_eq!(pointers(&null), refused, "{member}: null");
-                checked += 1;
-            }
+    for (job, site) in every_site() {
+        let (schema, _) = resolve(site.schema_at.clone());
+        let instance = job.pointer(&site.pointer).unwrap();
+        for (name, of_form) in required_members(schema, instance) {
+            let bad = without_member(&job, &site, &name);
+            let member = format!("{}/{name}", site.pointer);
+            let refused = pointers(&bad);
+            // A member of a form (a quaternion's w, a mass distribution's
+            // mass) leaves a rotation or body of no complete form: that
+            // is refused at the object, naming the member.
+            let ok = refused == [member.clone()] || of_form && refused == [site.pointer.clone()];
+            assert!(ok, "{member}: refused at {refused:?}");
+            // null is no more a required member than nothing is.
+            let mut null = job.clone();
+            null.pointer_mut(&site.pointer).unwrap()[&name] = Value::Null;
+            assert_eq!(pointers(&null), refused, "{member}: null");
+            checked += 1;
         }
     }
     assert!(checked >= 10, "only {checked} required members");
@@ -374,54 +361,44 @@ fn a_missing_required_member_is_refused_at_its_pointer() {
 #[test]
 fn null_for_an_optional_member_is_that_member_left_out() {
     let mut checked = 0;
-    for job in jobs() {
-        let mut found = Vec::new();
-        sites(&job, JOB_SCHEMA, "", &mut found);
-        for site in found {
-            let (schema, at) = resolve(site.schema_at.clone());
-            let instance = job.pointer(&site.pointer).unwrap();
-            let required: Vec<String> = required_members(schema, instance)
-                .into_iter()
-                .map(|(name, _)| name)
-                .collect();
-            for (name, _) in schema["properties"].as_object().unwrap() {
-                if required.contains(name) {
-                    continue;
-                }
-                let member_at = format!("{at}/properties/{name}");
-                assert!(
-                    types(&member_at).contains("null"),
-                    "{member_at} is optional but the spec does not allow null"
-                );
-                let mut null = job.clone();
-                null.pointer_mut(&site.pointer).unwrap()[name] = Value::Null;
-                let mut absent = job.clone();
-                absent
-                    .pointer_mut(&site.pointer)
-                    .unwrap()
-                    .as_object_mut()
-                    .unwrap()
-                    .remove(name);
-                let time_limit = site.pointer == "/solver" && name == "time_limit_ms";
-                match (parse(&null), parse(&absent)) {
-                    (Ok(null), Ok(absent)) if time_limit => {
-                        assert_eq!(null.time_limit(), None);
-                        assert!(absent.time_limit().is_some());
-                    }
-                    (Ok(null), Ok(absent)) => {
-                        assert_eq!(null.sample_times(), absent.sample_times(), "{member_at}");
-                        assert_eq!(null.nodes(), absent.nodes(), "{member_at}");
-                        assert_eq!(
-                            format!("{:?}", null.problem()),
-                            format!("{:?}", absent.problem()),
-                            "{member_at}"
-                        );
-                    }
-                    (Err(null), Err(absent)) => assert_eq!(null, absent, "{member_at}"),
-                    (null, absent) => panic!("{member_at}: {null:?} but {absent:?}"),
-                }
-                checked += 1;
+    for (job, site) in every_site() {
+        let (schema, at) = resolve(site.schema_at.clone());
+        let instance = job.pointer(&site.pointer).unwrap();
+        let required: Vec<String> = required_members(schema, instance)
+            .into_iter()
+            .map(|(name, _)| name)
+            .collect();
+        for (name, _) in schema["properties"].as_object().unwrap() {
+            if required.contains(name) {
+                continue;
             }
+            let member_at = format!("{at}/properties/{name}");
+            assert!(
+                types(&member_at).contains("null"),
+                "{member_at} is optional but the spec does not allow null"
+            );
+            let mut null = job.clone();
+            null.pointer_mut(&site.pointer).unwrap()[name] = Value::Null;
+            let absent = without_member(&job, &site, name);
+            let time_limit = site.pointer == "/solver" && name == "time_limit_ms";
+            match (parse(&null), parse(&absent)) {
+                (Ok(null), Ok(absent)) if time_limit => {
+                    assert_eq!(null.time_limit(), None);
+                    assert!(absent.time_limit().is_some());
+                }
+                (Ok(null), Ok(absent)) => {
+                    assert_eq!(null.sample_times(), absent.sample_times(), "{member_at}");
+                    assert_eq!(null.nodes(), absent.nodes(), "{member_at}");
+                    assert_eq!(
+                        format!("{:?}", null.problem()),
+                        format!("{:?}", absent.problem()),
+                        "{member_at}"
+                    );
+                }
+                (Err(null), Err(absent)) => assert_eq!(null, absent, "{member_at}"),
+                (null, absent) => panic!("{member_at}: {null:?} but {absent:?}"),
+            }
+            checked += 1;
         }
     }
     assert!(checked >= 20, "only {checked} optional members");
