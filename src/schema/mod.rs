@@ -14,6 +14,15 @@
 //! - `velocity` is the velocity of the body frame's origin; `angular_velocity`
 //!   is in the fixed (world) frame; both in the job's units of length and time.
 //!
+//! - `null` for an optional member is the member left out (only
+//!   `solver.time_limit_ms: null` means something of its own, no limit).
+//!
+//! A job is read in two passes: its shape (`shape`: unknown members, wrong
+//! types, missing members, all at once), then the typed parse and the
+//! validation (`validate`), which collects every finding too, and the
+//! warnings a result reports for what it changed (a rounded quaternion
+//! normalized).
+//!
 //! The one entry point for a whole run is [`solve_document`]; [`parse_job`]
 //! and [`ValidJob::run`] are its two halves, for callers that need to report
 //! progress or cancel in between.
@@ -216,7 +225,9 @@ fn read(body: &[u8]) -> Result<(Job, Vec<FieldError>), ProblemDetails> {
     }
     let job = if unknown.is_empty() {
         // From the bytes again: a member given twice is refused there, where
-        // the parsed document would only keep the last.
+        // the parsed document would only keep the last. The document goes
+        // first, so that the two are never in memory together.
+        drop(document);
         typed_job(&mut serde_json::Deserializer::from_slice(body))
     } else {
         typed_job(document)
