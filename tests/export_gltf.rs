@@ -158,23 +158,24 @@ impl Document {
     /// The centres of the body mesh's feature point markers (glTF frame, body
     /// coordinates): the mean of each octahedron's 24 vertices.
     fn marker_centres(&self) -> Vec<[f32; 3]> {
-        let node = &self.json["nodes"][self.body_node() as usize];
-        let mesh = &self.json["meshes"][node["mesh"].as_u64().expect("a mesh") as usize];
-        let triangles = mesh["primitives"]
-            .as_array()
-            .expect("primitives")
-            .iter()
-            .find(|p| p["mode"] == 4)
-            .expect("marker triangles");
-        let positions = self.accessor(
-            triangles["attributes"]["POSITION"]
-                .as_u64()
-                .expect("positions"),
-        );
-        positions
+        self.body_primitive(4, "POSITION")
+            .expect("marker triangles")
             .chunks(24)
             .map(|marker| [0, 1, 2].map(|c| marker.iter().map(|v| v[c]).sum::<f32>() / 24.0))
             .collect()
+    }
+
+    /// The elements of attribute `attribute` of the body mesh's primitive
+    /// of glTF mode `mode` (1 lines, 4 triangles).
+    fn body_primitive(&self, mode: u64, attribute: &str) -> Option<Vec<Vec<f32>>> {
+        let node = &self.json["nodes"][self.body_node() as usize];
+        let mesh = &self.json["meshes"][node["mesh"].as_u64().expect("a mesh") as usize];
+        let primitive = mesh["primitives"]
+            .as_array()
+            .expect("primitives")
+            .iter()
+            .find(|p| p["mode"] == mode)?;
+        Some(self.accessor(primitive["attributes"][attribute].as_u64()?))
     }
 
     fn body_node(&self) -> u64 {
@@ -350,18 +351,12 @@ fn the_body_node_rests_at_the_first_frame_and_its_mesh_marks_the_feature_points(
         [0.0, 0.0, 0.9],
     ];
     let barycenter = [0.0, 0.05, 0.36];
-    let mesh = &json["meshes"][node["mesh"].as_u64().expect("a mesh") as usize];
-    let primitives = mesh["primitives"].as_array().expect("primitives");
-    let triangles = primitives
-        .iter()
-        .find(|p| p["mode"] == 4)
+    let positions = document
+        .body_primitive(4, "POSITION")
         .expect("marker triangles");
-    let positions = document.accessor(
-        triangles["attributes"]["POSITION"]
-            .as_u64()
-            .expect("positions"),
-    );
-    let normals = document.accessor(triangles["attributes"]["NORMAL"].as_u64().expect("normals"));
+    let normals = document
+        .body_primitive(4, "NORMAL")
+        .expect("marker normals");
     assert_eq!(
         positions.len(),
         24 * points.len(),
@@ -399,11 +394,9 @@ fn the_body_node_rests_at_the_first_frame_and_its_mesh_marks_the_feature_points(
             assert!(along > 0.0, "marker {j} face {k}: its normal points out");
         }
     }
-    let lines = primitives
-        .iter()
-        .find(|p| p["mode"] == 1)
+    let segments = document
+        .body_primitive(1, "POSITION")
         .expect("wireframe lines");
-    let segments = document.accessor(lines["attributes"]["POSITION"].as_u64().expect("positions"));
     assert_eq!(segments.len(), 2 * points.len());
     for (j, point) in points.iter().enumerate() {
         let (from, to) = (

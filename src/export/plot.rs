@@ -670,9 +670,20 @@ fn draw_spline(chart: &mut Chart<'_, '_>, scene: &Scene, view: &View) -> Drawn {
         if scene.closed { "periodic" } else { "natural" },
         scene.feature_point
     );
+    draw_curve(chart, view, &scene.spline, color, name)
+}
+
+/// A named curve through `points`, two pixels wide.
+fn draw_curve(
+    chart: &mut Chart<'_, '_>,
+    view: &View,
+    points: &[Vector3<f64>],
+    color: RGBColor,
+    name: String,
+) -> Drawn {
     chart
         .draw_series(LineSeries::new(
-            project(view, &scene.spline),
+            project(view, points),
             color.stroke_width(px(2)),
         ))?
         .label(name)
@@ -694,17 +705,9 @@ fn draw_paths(chart: &mut Chart<'_, '_>, scene: &Scene, view: &View) -> Drawn {
             format!("path of feature point {}", scene.feature_point),
         ),
     ] {
-        if path.is_empty() {
-            continue;
+        if !path.is_empty() {
+            draw_curve(chart, view, path, rgb(color), name)?;
         }
-        let color = rgb(color);
-        chart
-            .draw_series(LineSeries::new(
-                project(view, path),
-                color.stroke_width(px(2)),
-            ))?
-            .label(name)
-            .legend(legend_line(color, 2));
     }
     Ok(())
 }
@@ -749,41 +752,47 @@ fn draw_key_positions(chart: &mut Chart<'_, '_>, scene: &Scene, view: &View) -> 
             .filter(move |(_, a)| **a == approximated)
             .map(|(p, _)| view.project(p))
     };
-    let through: Vec<_> = at(false).collect();
-    if !through.is_empty() {
-        chart
-            .draw_series(
-                through
-                    .into_iter()
-                    .map(|p| Circle::new(p, px(4), color.filled())),
-            )?
-            .label(format!("point {point} at the keys"))
-            .legend(move |(x, y)| Circle::new((x + px(12) as i32, y), px(4), color.filled()));
-    }
+    let filled = ShapeStyle::from(color).filled();
+    draw_marks(
+        chart,
+        at(false).collect(),
+        px(4),
+        filled,
+        format!("point {point} at the keys"),
+    )?;
     let targets: Vec<_> = at(true).collect();
     if !targets.is_empty() {
         let ring = color.stroke_width(px(2));
-        chart
-            .draw_series(targets.into_iter().map(|p| Circle::new(p, px(5), ring)))?
-            .label(format!("point {point} at approximated keys (targets)"))
-            .legend(move |(x, y)| Circle::new((x + px(12) as i32, y), px(5), ring));
-        let passes: Vec<_> = scene
+        let name = format!("point {point} at approximated keys (targets)");
+        draw_marks(chart, targets, px(5), ring, name)?;
+        let passes = scene
             .key_passes
             .iter()
             .flatten()
             .map(|p| view.project(p))
             .collect();
-        if !passes.is_empty() {
-            chart
-                .draw_series(
-                    passes
-                        .into_iter()
-                        .map(|p| Circle::new(p, px(2), color.filled())),
-                )?
-                .label(format!("where point {point} passes at those keys' times"))
-                .legend(move |(x, y)| Circle::new((x + px(12) as i32, y), px(2), color.filled()));
-        }
+        let name = format!("where point {point} passes at those keys' times");
+        draw_marks(chart, passes, px(2), filled, name)?;
     }
+    Ok(())
+}
+
+/// Circles of `radius` at `points` (plot coordinates), named in the legend;
+/// nothing, not even a legend entry, when there are none.
+fn draw_marks(
+    chart: &mut Chart<'_, '_>,
+    points: Vec<(f64, f64, f64)>,
+    radius: u32,
+    style: ShapeStyle,
+    name: String,
+) -> Drawn {
+    if points.is_empty() {
+        return Ok(());
+    }
+    chart
+        .draw_series(points.into_iter().map(|p| Circle::new(p, radius, style)))?
+        .label(name)
+        .legend(move |(x, y)| Circle::new((x + px(12) as i32, y), radius, style));
     Ok(())
 }
 
