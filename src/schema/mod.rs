@@ -182,7 +182,7 @@ pub fn read_job(body: &[u8]) -> Result<Job, ProblemDetails> {
     let job: job::Object<Job> =
         serde_path_to_error::deserialize(&mut deserializer).map_err(|error| {
             let pointer = json_pointer(error.path());
-            deserialize_problem(error.inner(), pointer)
+            deserialize_problem(error.inner(), pointer, body)
         })?;
     deserializer
         .end()
@@ -191,12 +191,21 @@ pub fn read_job(body: &[u8]) -> Result<Job, ProblemDetails> {
 }
 
 /// A syntax error is a 400; a type error in well-formed JSON a 422 at `pointer`.
-fn deserialize_problem(error: &serde_json::Error, pointer: String) -> ProblemDetails {
+fn deserialize_problem(error: &serde_json::Error, pointer: String, body: &[u8]) -> ProblemDetails {
     use serde_json::error::Category;
     // JSON itself puts no bound on numbers; one beyond f64 is a bad value at
     // its pointer, not bad syntax.
     let out_of_range = error.to_string().starts_with("number out of range");
+    // serde_json reports an array longer than a fixed-length one (a point of
+    // four coordinates) as trailing characters; in well-formed JSON that is a
+    // bad value at its pointer too.
+    let too_long = error.to_string().starts_with("trailing characters")
+        && serde_json::from_slice::<serde::de::IgnoredAny>(body).is_ok();
     match error.classify() {
+        Category::Syntax if too_long => ProblemDetails::invalid_job(vec![FieldError {
+            pointer,
+            message: "more elements than this array's fixed length".into(),
+        }]),
         Category::Syntax if out_of_range => ProblemDetails::invalid_job(vec![FieldError {
             pointer,
             message: "number out of range: its magnitude is beyond 1.7e308".into(),
