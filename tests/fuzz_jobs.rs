@@ -9,7 +9,7 @@
 //! through `fuzz_support::check_job`.
 //!
 //! Bounded: it stops after `MOTION_DESIGN_FUZZ_SECONDS` (default 20) or
-//! `MOTION_DESIGN_FUZZ_CASES` cases (default 50 000), whichever comes first.
+//! `MOTION_DESIGN_FUZZ_CASES` cases (default 200 000), whichever comes first.
 //! `MOTION_DESIGN_FUZZ_SEED` picks the random seed (default fixed, so that
 //! `cargo test` repeats itself; `random` for a new one each run). A failing
 //! case is shrunk by proptest and written to `tests/fuzz-corpus/regressions/`,
@@ -501,7 +501,7 @@ struct Tally {
 #[test]
 fn mutated_jobs_keep_the_promises() {
     let budget = Duration::from_secs(env_number("MOTION_DESIGN_FUZZ_SECONDS", 20));
-    let max_cases = env_number("MOTION_DESIGN_FUZZ_CASES", 50_000);
+    let max_cases = env_number("MOTION_DESIGN_FUZZ_CASES", 200_000);
     let base_seed = match std::env::var("MOTION_DESIGN_FUZZ_SEED").as_deref() {
         Ok("random") => std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -645,6 +645,12 @@ fn the_checks_see_what_they_look_for() {
     assert!(!fuzz_support::names_a_place(&job, "/keys/1/time"));
     assert!(!fuzz_support::names_a_place(&job, "/energy/e1"));
     assert!(!fuzz_support::names_a_place(&job, "keys"));
+    // Repeated member names make pointers ambiguous, at any depth.
+    assert!(fuzz_support::unique_keys(
+        br#"{"a": [{"b": 1, "c": 1}], "b": 2}"#
+    ));
+    assert!(!fuzz_support::unique_keys(br#"{"a": [{"b": 1, "b": 1}]}"#));
+    assert!(!fuzz_support::unique_keys(b"{"));
     // The mutator's raw text reaches the bytes.
     let mut draft = Draft {
         document: json!({"period": 1}),

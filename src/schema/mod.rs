@@ -196,16 +196,24 @@ fn deserialize_problem(error: &serde_json::Error, pointer: String, body: &[u8]) 
     // JSON itself puts no bound on numbers; one beyond f64 is a bad value at
     // its pointer, not bad syntax.
     let out_of_range = error.to_string().starts_with("number out of range");
-    // serde_json reports an array longer than a fixed-length one (a point of
-    // four coordinates) as trailing characters; in well-formed JSON that is a
-    // bad value at its pointer too.
-    let too_long = error.to_string().starts_with("trailing characters")
+    // serde_json reports some wrong shapes as bad syntax: an array longer
+    // than a fixed-length one as trailing characters, a number where a name
+    // (`output.format`) goes as "expected value". In well-formed JSON they
+    // are bad values at their pointer too.
+    let well_formed = std::str::from_utf8(body).is_ok()
         && serde_json::from_slice::<serde::de::IgnoredAny>(body).is_ok();
     match error.classify() {
-        Category::Syntax if too_long => ProblemDetails::invalid_job(vec![FieldError {
-            pointer,
-            message: "more elements than this array's fixed length".into(),
-        }]),
+        Category::Syntax if well_formed && !out_of_range => {
+            let message = error.to_string();
+            let message = if message.starts_with("trailing characters") {
+                "more elements than this array's fixed length".into()
+            } else if message.starts_with("expected value") {
+                "expected a string".into()
+            } else {
+                plain_words(error)
+            };
+            ProblemDetails::invalid_job(vec![FieldError { pointer, message }])
+        }
         Category::Syntax if out_of_range => ProblemDetails::invalid_job(vec![FieldError {
             pointer,
             message: "number out of range: its magnitude is beyond 1.7e308".into(),

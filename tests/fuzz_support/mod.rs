@@ -54,10 +54,23 @@ pub enum Outcome {
 /// says which promise it broke.
 pub fn check_job(input: &[u8]) -> Result<Outcome, String> {
     let started = Instant::now();
-    // RFC 6901 pointers can only be checked against a JSON document.
-    let document: Option<Value> = serde_json::from_slice(input).ok();
+    // JSON is UTF-8 (RFC 8259), which skipping a value does not check.
+    let json = std::str::from_utf8(input).is_ok()
+        && serde_json::from_slice::<serde::de::IgnoredAny>(input).is_ok();
+    // RFC 6901 pointers can only be checked against a JSON document, and
+    // only one without repeated member names: the parser stops at the first
+    // of two, `Value` keeps the last.
+    let document: Option<Value> = unique_keys(input)
+        .then(|| serde_json::from_slice(input).ok())
+        .flatten();
     let outcome = match schema::parse_job(input, &limits()) {
         Err(problem) => {
+            if problem.status == 400 && json {
+                return Err(format!(
+                    "parse_job refused a JSON document as malformed: {}",
+                    problem.to_json()
+                ));
+            }
             check_refusal(&problem, document.as_ref(), "parse_job")?;
             if problem.status == 400 {
                 Outcome::Malformed
@@ -153,9 +166,6 @@ fn check_refusal(
             if problem.kind != problem_type::MALFORMED_JSON {
                 return fail("status 400 but not the malformed-JSON type".into());
             }
-            if document.is_some() {
-                return fail("status 400 (malformed JSON) for a JSON document".into());
-            }
         }
         422 => {
             if problem.kind != problem_type::INVALID_JOB {
@@ -184,6 +194,62 @@ fn check_refusal(
         }
     }
     Ok(())
+}
+
+/// Whether `input` is JSON whose every object has distinct member names.
+pub fn unique_keys(input: &[u8]) -> bool {
+    struct Unique;
+
+    impl<'de> serde::Deserialize<'de> for Unique {
+        fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+            deserializer.deserialize_any(Unique)
+        }
+    }
+
+    impl<'de> serde::de::Visitor<'de> for Unique {
+        type Value = Unique;
+
+        fn expecting(&self, formatter: &mut std::fmt::Formatter) -> std::fmt::Result {
+            formatter.write_str("JSON without repeated member names")
+        }
+
+        fn visit_bool<E>(self, _: bool) -> Result<Unique, E> {
+            Ok(Unique)
+        }
+        fn visit_i64<E>(self, _: i64) -> Result<Unique, E> {
+            Ok(Unique)
+        }
+        fn visit_u64<E>(self, _: u64) -> Result<Unique, E> {
+            Ok(Unique)
+        }
+        fn visit_f64<E>(self, _: f64) -> Result<Unique, E> {
+            Ok(Unique)
+        }
+        fn visit_str<E>(self, _: &str) -> Result<Unique, E> {
+            Ok(Unique)
+        }
+        fn visit_unit<E>(self) -> Result<Unique, E> {
+            Ok(Unique)
+        }
+
+        fn visit_seq<A: serde::de::SeqAccess<'de>>(self, mut seq: A) -> Result<Unique, A::Error> {
+            while seq.next_element::<Unique>()?.is_some() {}
+            Ok(Unique)
+        }
+
+        fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<Unique, A::Error> {
+            let mut names = std::collections::HashSet::new();
+            while let Some(name) = map.next_key::<String>()? {
+                if !names.insert(name) {
+                    return Err(serde::de::Error::custom("a repeated member name"));
+                }
+                map.next_value::<Unique>()?;
+            }
+            Ok(Unique)
+        }
+    }
+
+    serde_json::from_slice::<Unique>(input).is_ok()
 }
 
 /// The pointer resolves, or it names a missing member of an object that is
