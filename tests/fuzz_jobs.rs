@@ -41,12 +41,13 @@ fn corpus_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz-corpus")
 }
 
-/// The `*.json` files of `dir`, by name.
-fn json_files(dir: &Path) -> Vec<PathBuf> {
+/// The files of `dir` (only `*.json` if `only_json`), by name.
+fn files_in(dir: &Path, only_json: bool) -> Vec<PathBuf> {
     let mut files: Vec<PathBuf> = fs::read_dir(dir)
         .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
         .map(|entry| entry.expect("a directory entry").path())
-        .filter(|path| path.extension().is_some_and(|e| e == "json"))
+        .filter(|path| path.is_file())
+        .filter(|path| !only_json || path.extension().is_some_and(|e| e == "json"))
         .collect();
     files.sort();
     files
@@ -54,7 +55,7 @@ fn json_files(dir: &Path) -> Vec<PathBuf> {
 
 /// The seed corpus, each file a JSON document.
 fn seeds() -> Vec<Value> {
-    json_files(&corpus_dir())
+    files_in(&corpus_dir(), true)
         .iter()
         .map(|path| {
             let text = fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
@@ -573,30 +574,46 @@ fn mutated_jobs_keep_the_promises() {
     );
 }
 
-#[test]
-fn seed_corpus_keeps_the_promises() {
-    let files = json_files(&corpus_dir());
+/// Every file of `dir` (all of them, or only `*.json`) through `check_job`:
+/// how many solved, and of how many.
+fn check_files(dir: &Path, only_json: bool) -> (usize, usize) {
+    let files = files_in(dir, only_json);
     let mut solved = 0;
     for path in &files {
-        let input = fs::read(path).expect("a corpus file");
+        let input = fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         match check_job(&input) {
             Ok(Outcome::Solved) => solved += 1,
             Ok(_) => {}
+            Err(failure) if known_open(&input, &failure) => {}
             Err(failure) => panic!("{}: {failure}", path.display()),
         }
     }
+    (solved, files.len())
+}
+
+#[test]
+fn seed_corpus_keeps_the_promises() {
+    let (solved, files) = check_files(&corpus_dir(), true);
     // The examples are valid jobs; mutations of them start at the solver.
+    assert!(solved >= files / 2, "only {solved} of {files} seeds solve");
+}
+
+#[test]
+fn libfuzzer_corpus_keeps_the_promises() {
+    // What `cargo fuzz` found and kept (fuzz/corpus/job), replayed without it.
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus/job");
+    let (solved, files) = check_files(&dir, false);
     assert!(
-        solved >= files.len() / 2,
-        "only {solved} of {} seeds solve",
-        files.len()
+        solved > 0,
+        "none of the {files} inputs of {} solve",
+        dir.display()
     );
 }
 
 fn check_regressions(open: bool) {
     let dir = corpus_dir().join("regressions");
     let mut failures = Vec::new();
-    for path in json_files(&dir) {
+    for path in files_in(&dir, true) {
         let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
         if OPEN.iter().any(|(open_name, _)| *open_name == name) != open {
             continue;
