@@ -216,12 +216,12 @@ struct Case {
 fn edit() -> impl Strategy<Value = Edit> {
     let at = any::<usize>();
     prop_oneof![
-        4 => (at.clone(), 0..EXTREMES.len()).prop_map(|(at, extreme)| Edit::Number { at, extreme }),
-        2 => at.clone().prop_map(|at| Edit::Drop { at }),
-        1 => at.clone().prop_map(|at| Edit::Repeat { at }),
-        2 => (at.clone(), any::<usize>()).prop_map(|(at, value)| Edit::Retype { at, value }),
-        1 => (at.clone(), any::<bool>()).prop_map(|(at, in_array)| Edit::Nest { at, in_array }),
-        2 => (at.clone(), any::<usize>()).prop_map(|(at, from)| Edit::Graft { at, from }),
+        4 => (at, 0..EXTREMES.len()).prop_map(|(at, extreme)| Edit::Number { at, extreme }),
+        2 => at.prop_map(|at| Edit::Drop { at }),
+        1 => at.prop_map(|at| Edit::Repeat { at }),
+        2 => (at, any::<usize>()).prop_map(|(at, value)| Edit::Retype { at, value }),
+        1 => (at, any::<bool>()).prop_map(|(at, in_array)| Edit::Nest { at, in_array }),
+        2 => (at, any::<usize>()).prop_map(|(at, from)| Edit::Graft { at, from }),
         2 => (at, 0..KEYS.len(), any::<usize>())
             .prop_map(|(at, key, value)| Edit::Insert { at, key, value }),
     ]
@@ -232,9 +232,9 @@ fn byte_edit() -> impl Strategy<Value = ByteEdit> {
     // Bytes that matter to a JSON parser, and some that are never JSON.
     let byte = prop::sample::select(b"{}[],:\"\\-+.eE0190 \n\x00\x7f\xc3\xff".to_vec());
     prop_oneof![
-        at.clone().prop_map(|at| ByteEdit::Truncate { at }),
-        (at.clone(), 0..8u8).prop_map(|(at, bit)| ByteEdit::Flip { at, bit }),
-        (at.clone(), byte).prop_map(|(at, byte)| ByteEdit::Insert { at, byte }),
+        at.prop_map(|at| ByteEdit::Truncate { at }),
+        (at, 0..8u8).prop_map(|(at, bit)| ByteEdit::Flip { at, bit }),
+        (at, byte).prop_map(|(at, byte)| ByteEdit::Insert { at, byte }),
         (at, 1..16usize).prop_map(|(at, len)| ByteEdit::Delete { at, len }),
     ]
 }
@@ -603,6 +603,7 @@ fn libfuzzer_corpus_keeps_the_promises() {
     // What `cargo fuzz` found and kept (fuzz/corpus/job), replayed without it.
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/corpus/job");
     let (solved, files) = check_files(&dir, false);
+    eprintln!("fuzz/corpus/job: {solved} of {files} inputs solve");
     assert!(
         solved > 0,
         "none of the {files} inputs of {} solve",
