@@ -30,12 +30,19 @@ use serde_json::{Map, Value, json};
 
 /// Regression files that still fail, each with the reason it is left open.
 /// `open_regressions_keep_the_promises` (ignored) runs them.
-const OPEN: &[(&str, &str)] = &[(
-    "closed-period-1e160.json",
-    "issue 12 finding 4: a closed job with a period of 1e160 solves to samples of NaN \
-     (written as null); the class (non-finite results at huge or tiny scales) is being fixed \
-     on another branch",
-)];
+const OPEN: &[(&str, &str)] = &[
+    (
+        "closed-period-1e160.json",
+        "issue 12 finding 4: a closed job with a period of 1e160 solves to angular velocities of \
+         NaN (written as null) at the samples; the class (non-finite results at huge or tiny \
+         scales) is being fixed on another branch",
+    ),
+    (
+        "open-key-time-1e160.json",
+        "the same class from an open job: its last key at time 1e160 gives NaN angular \
+         velocities at the samples",
+    ),
+];
 
 fn corpus_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fuzz-corpus")
