@@ -688,3 +688,39 @@ fn the_checks_see_what_they_look_for() {
         r#"{"period":1e309,"period":1e309}"#
     );
 }
+
+/// Found by this fuzzer: serde_json calls these shapes bad syntax, but in a
+/// well-formed document they are bad values at their pointer.
+#[test]
+fn wrong_shapes_in_well_formed_json_are_invalid_at_their_pointer() {
+    use motion_design::schema::parse_job;
+    let job = |translation: &str, output: &str| {
+        format!(
+            r#"{{"body": {{"points": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}},
+                "keys": [{{"time": 0, "rotation": {{"axis": [0, 0, 1], "angle": 0}},
+                           "translation": {translation}}},
+                         {{"time": 1, "rotation": {{"axis": [0, 0, 1], "angle": 1}},
+                           "translation": [1, 0, 0]}}],
+                "output": {output}}}"#
+        )
+    };
+    let limits = fuzz_support::limits();
+    assert!(parse_job(job("[0, 0, 0]", "{}").as_bytes(), &limits).is_ok());
+    for (document, pointer) in [
+        (job("[0, 0, 0, 0]", "{}"), "/keys/0/translation"),
+        (job("[0, 0, 0]", r#"{"format": 0}"#), "/output/format"),
+        (job("[0, 0, 0]", r#"{"format": []}"#), "/output/format"),
+    ] {
+        let problem = parse_job(document.as_bytes(), &limits).expect_err("an invalid job");
+        assert_eq!(
+            (problem.status, problem.errors.len()),
+            (422, 1),
+            "{document}"
+        );
+        assert_eq!(problem.errors[0].pointer, pointer, "{document}");
+    }
+    // Still bad syntax when the document is not JSON after all.
+    let broken = job("[0, 0, 0, 0 x", "{}");
+    let problem = parse_job(broken.as_bytes(), &limits).expect_err("not JSON");
+    assert_eq!(problem.status, 400, "{broken}");
+}

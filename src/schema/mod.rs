@@ -190,7 +190,8 @@ pub fn read_job(body: &[u8]) -> Result<Job, ProblemDetails> {
     Ok(job.0)
 }
 
-/// A syntax error is a 400; a type error in well-formed JSON a 422 at `pointer`.
+/// A syntax error is a 400; a type error in well-formed JSON (even one
+/// serde_json calls syntax) a 422 at `pointer`.
 fn deserialize_problem(error: &serde_json::Error, pointer: String, body: &[u8]) -> ProblemDetails {
     use serde_json::error::Category;
     // JSON itself puts no bound on numbers; one beyond f64 is a bad value at
