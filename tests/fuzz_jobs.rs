@@ -12,7 +12,8 @@
 //! `MOTION_DESIGN_FUZZ_CASES` cases (default 200 000), whichever comes first.
 //! `MOTION_DESIGN_FUZZ_SEED` picks the random seed (default fixed, so that
 //! `cargo test` repeats itself; `random` for a new one each run). A failing
-//! case is shrunk by proptest and written to `tests/fuzz-corpus/regressions/`,
+//! case is shrunk by proptest, stripped of the members it does not need,
+//! and written to `tests/fuzz-corpus/regressions/`,
 //! which `regressions_keep_the_promises` then runs every time.
 
 mod fuzz_support;
@@ -33,14 +34,15 @@ use serde_json::{Map, Value, json};
 const OPEN: &[(&str, &str)] = &[
     (
         "closed-period-1e160.json",
-        "issue 12 finding 4: a closed job with a period of 1e160 solves to angular velocities of \
-         NaN (written as null) at the samples; the class (non-finite results at huge or tiny \
-         scales) is being fixed on another branch",
+        "issue 12 finding 4: a closed E1 job with a period of 1e160 converges (by the tolerance, \
+         finite energies) but 48 of its 101 samples, those inside the long closing interval, \
+         have translation, velocity and angular velocity NaN (written as null); the class \
+         (non-finite results at huge or tiny scales) is being fixed on another branch",
     ),
     (
         "open-key-time-1e160.json",
-        "the same class from an open job: its last key at time 1e160 gives NaN angular \
-         velocities at the samples",
+        "the same class from an open job: with its last key at time 1e160, 24 of 101 samples \
+         have NaN translation, velocity and angular velocity",
     ),
 ];
 
@@ -312,6 +314,55 @@ fn node<'a>(value: &'a Value, path: &[Step]) -> Option<&'a Value> {
     })
 }
 
+/// Removes the member or element at `path` (below the root).
+fn remove(document: &mut Value, path: &[Step]) {
+    let Some((last, parent)) = path.split_last() else {
+        return;
+    };
+    match (node_mut(document, parent), last) {
+        (Some(Value::Object(members)), Step::Key(key)) => {
+            members.remove(key);
+        }
+        (Some(Value::Array(items)), Step::Index(i)) => {
+            items.remove(*i);
+        }
+        _ => {}
+    }
+}
+
+/// Proptest shrinks the edits; this then drops every member and element of
+/// a failing JSON input that the failure does not need (the same broken
+/// promise, told by the failure's text up to its first colon), so that a
+/// regression file shows only what matters.
+fn minimize(input: Vec<u8>) -> Vec<u8> {
+    let broken = |input: &[u8]| {
+        check_job(input)
+            .err()
+            .map(|failure| failure.split(':').next().unwrap_or_default().to_string())
+    };
+    let Some(promise) = broken(&input) else {
+        return input;
+    };
+    let fails_alike = |document: &Value| {
+        broken(&serde_json::to_vec(document).expect("a Value writes")).as_ref() == Some(&promise)
+    };
+    let mut document = match serde_json::from_slice::<Value>(&input) {
+        Ok(document) if fuzz_support::unique_keys(&input) && fails_alike(&document) => document,
+        _ => return input,
+    };
+    let mut next = 0;
+    while let Some(path) = nodes(&document).get(next).cloned() {
+        let mut smaller = document.clone();
+        remove(&mut smaller, &path);
+        if fails_alike(&smaller) {
+            document = smaller;
+        } else {
+            next += 1;
+        }
+    }
+    serde_json::to_vec(&document).expect("a Value writes")
+}
+
 /// A document being edited, with the raw text that stands in for markers
 /// (a string `"\u{1}raw{i}"`) once it is written.
 struct Draft {
@@ -351,16 +402,7 @@ impl Draft {
             }
             Edit::Drop { at } => {
                 if let Some(path) = pick(at, &all) {
-                    let (last, parent) = path.split_last().expect("a node below the root");
-                    match (node_mut(&mut self.document, parent), last) {
-                        (Some(Value::Object(members)), Step::Key(key)) => {
-                            members.remove(key);
-                        }
-                        (Some(Value::Array(items)), Step::Index(i)) => {
-                            items.remove(*i);
-                        }
-                        _ => {}
-                    }
+                    remove(&mut self.document, &path);
                 }
             }
             Edit::Repeat { at } => {
@@ -556,7 +598,7 @@ fn mutated_jobs_keep_the_promises() {
         if let Err(error) = outcome {
             match error {
                 TestError::Fail(reason, case) => {
-                    let input = case.input(&seeds, &vocabulary);
+                    let input = minimize(case.input(&seeds, &vocabulary));
                     let path = record(&input);
                     panic!(
                         "seed {base_seed} round {round}: {reason}\nshrunk input written to {}:\n{}",
