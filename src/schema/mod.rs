@@ -208,7 +208,7 @@ pub fn read_job(body: &[u8]) -> Result<Job, ProblemDetails> {
 fn read(body: &[u8]) -> Result<(Job, Vec<FieldError>), ProblemDetails> {
     let mut deserializer = serde_json::Deserializer::from_slice(body);
     let mut document: serde_json::Value = serde_path_to_error::deserialize(&mut deserializer)
-        .map_err(|error| deserialize_problem(error.inner(), json_pointer(error.path())))?;
+        .map_err(|error| deserialize_problem(error.inner(), json_pointer(error.path()), body))?;
     deserializer
         .end()
         .map_err(|error| ProblemDetails::malformed_json(error.to_string()))?;
@@ -221,9 +221,9 @@ fn read(body: &[u8]) -> Result<(Job, Vec<FieldError>), ProblemDetails> {
         // the parsed document would only keep the last. The document goes
         // first, so that the two are never in memory together.
         drop(document);
-        typed_job(&mut serde_json::Deserializer::from_slice(body))
+        typed_job(&mut serde_json::Deserializer::from_slice(body), body)
     } else {
-        typed_job(document)
+        typed_job(document, body)
     }?;
     Ok((job, unknown))
 }
@@ -231,22 +231,40 @@ fn read(body: &[u8]) -> Result<(Job, Vec<FieldError>), ProblemDetails> {
 /// The typed parse of a document whose shape was checked: only a member
 /// given twice (or a disagreement between the shape and the types, a bug)
 /// is left for it to find.
-fn typed_job<'de, D>(deserializer: D) -> Result<Job, ProblemDetails>
+fn typed_job<'de, D>(deserializer: D, body: &[u8]) -> Result<Job, ProblemDetails>
 where
     D: serde::Deserializer<'de, Error = serde_json::Error>,
 {
     serde_path_to_error::deserialize::<_, job::Object<Job>>(deserializer)
         .map(|job| job.0)
-        .map_err(|error| deserialize_problem(error.inner(), json_pointer(error.path())))
+        .map_err(|error| deserialize_problem(error.inner(), json_pointer(error.path()), body))
 }
 
-/// A syntax error is a 400; a type error in well-formed JSON a 422 at `pointer`.
-fn deserialize_problem(error: &serde_json::Error, pointer: String) -> ProblemDetails {
+/// A syntax error is a 400; a type error in well-formed JSON (even one
+/// serde_json calls syntax) a 422 at `pointer`.
+fn deserialize_problem(error: &serde_json::Error, pointer: String, body: &[u8]) -> ProblemDetails {
     use serde_json::error::Category;
     // JSON itself puts no bound on numbers; one beyond f64 is a bad value at
     // its pointer, not bad syntax.
     let out_of_range = error.to_string().starts_with("number out of range");
+    // serde_json reports some wrong shapes as bad syntax: an array longer
+    // than a fixed-length one as trailing characters, a number where a name
+    // (`output.format`) goes as "expected value". In well-formed JSON they
+    // are bad values at their pointer too.
+    let well_formed = std::str::from_utf8(body).is_ok()
+        && serde_json::from_slice::<serde::de::IgnoredAny>(body).is_ok();
     match error.classify() {
+        Category::Syntax if well_formed && !out_of_range => {
+            let message = error.to_string();
+            let message = if message.starts_with("trailing characters") {
+                "more elements than this array's fixed length".into()
+            } else if message.starts_with("expected value") {
+                "expected a string".into()
+            } else {
+                plain_words(error)
+            };
+            ProblemDetails::invalid_job(vec![FieldError { pointer, message }])
+        }
         Category::Syntax if out_of_range => ProblemDetails::invalid_job(vec![FieldError {
             pointer,
             message: "number out of range: its magnitude is beyond 1.7e308".into(),
