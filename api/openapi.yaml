@@ -24,6 +24,18 @@ info:
     Every error is `application/problem+json` (RFC 9457). A route that exists
     but not with the method used answers 405 with an `Allow` header; an unknown
     route answers 404. A 500 means a bug.
+
+    Connections: a response after which the server closes the connection
+    (a body it did not read to its end: 413, 415, 408, ...) says
+    `Connection: close`. A connection from an address that already holds
+    `--max-connections-per-ip` connections is answered 429
+    (`too-many-connections`) and closed. At the connection cap the
+    connection that has waited longest for a request head is closed to
+    make room, and a head arriving slower than `--min-header-rate` bytes a
+    second is closed.
+
+    A result document is streamed (`Transfer-Encoding: chunked`) as it is
+    written.
   license:
     name: MIT OR Apache-2.0
 servers:
@@ -179,6 +191,8 @@ paths:
           $ref: '#/components/responses/NotAcceptable'
         '409':
           $ref: '#/components/responses/NoMotionYet'
+        '422':
+          $ref: '#/components/responses/InvalidJob'
         '503':
           $ref: '#/components/responses/Unavailable'
   /v1/jobs/{id}/plot.svg:
@@ -207,6 +221,8 @@ paths:
           $ref: '#/components/responses/NotAcceptable'
         '409':
           $ref: '#/components/responses/NoMotionYet'
+        '422':
+          $ref: '#/components/responses/InvalidJob'
         '503':
           $ref: '#/components/responses/Unavailable'
   /healthz:
@@ -384,7 +400,11 @@ components:
         members, every finding of the validation too. Messages quote at most
         the first 100 characters of a value or key of the job (then `...`
         and its length); an unknown key longer than that is reported at its
-        object's pointer.
+        object's pointer. A job whose answer could be larger than the
+        server's `--max-answer-bytes` (a bound computed from its samples,
+        feature points, nodes and format before any work is done) is refused
+        here too, at the member that makes it large (`/samples`,
+        `/output/feature_paths`, `/output/nodes`, `/body`), with the numbers.
       content:
         application/problem+json:
           schema:
@@ -401,7 +421,10 @@ components:
           schema:
             $ref: '#/components/schemas/Problem'
     Unavailable:
-      description: The solver queue is full, or the server is shutting down.
+      description: |
+        The solver queue is full (`overloaded`), the job's memory (its
+        input, its solve, its answer) does not fit the server's memory
+        budget now (`memory-budget`), or the server is shutting down.
       headers:
         Retry-After:
           $ref: '#/components/headers/RetryAfter'
