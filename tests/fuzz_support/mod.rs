@@ -283,13 +283,13 @@ pub fn first_non_finite(value: &Value) -> Option<String> {
     }
 }
 
-/// The class of failure left open while another branch fixes it (issue 12,
-/// finding 4): non-finite numbers in the answer to a job whose document has
-/// a number beyond 1e100 in magnitude, or a non-zero one below 1e-100. The
-/// fuzzers count these rather than fail on them, unless
-/// `MOTION_DESIGN_FUZZ_STRICT` is set (to shrink and record new ones). Once
-/// that fix is merged, set this to false.
-pub const EXTREME_SCALES_OPEN: bool = true;
+/// A class of failure the fuzzers may be told to count rather than fail on
+/// while a fix is under way elsewhere (unless `MOTION_DESIGN_FUZZ_STRICT` is
+/// set): non-finite numbers in the answer to a job whose document has a
+/// number beyond 1e100 in magnitude, or a non-zero one below 1e-100. Off
+/// since the schema refuses such scales (issue 12, finding 4); a 40-s run
+/// with it off found nothing.
+pub const EXTREME_SCALES_OPEN: bool = false;
 
 /// Whether `failure` of `input` is of the class left open.
 pub fn known_open(input: &[u8], failure: &str) -> bool {
