@@ -2,10 +2,28 @@
 # Sends every example job to a running server with curl and prints its
 # energies and convergence, one line per job.
 #
-# Usage: examples/send.sh [BASE_URL]   (default http://127.0.0.1:8080;
-#        start the server first: cargo run --release -- serve)
+# Usage: examples/send.sh [BASE_URL]
+#   BASE_URL defaults to $MOTION_DESIGN_URL; when only $MOTION_DESIGN_LISTEN
+#   (the server's listen address, host:port) is set, to that address, a
+#   wildcard host (0.0.0.0, [::]) reached on loopback; else to
+#   http://127.0.0.1:8080, the server's default. Start the server first:
+#   cargo run --release -- serve
 set -euo pipefail
-base=${1:-http://127.0.0.1:8080}
+if [[ $# -gt 0 ]]; then
+    base=$1
+elif [[ -n ${MOTION_DESIGN_URL:-} ]]; then
+    base=$MOTION_DESIGN_URL
+elif [[ -n ${MOTION_DESIGN_LISTEN:-} ]]; then
+    listen=$MOTION_DESIGN_LISTEN
+    case $listen in
+        0.0.0.0:*) listen=127.0.0.1:${listen#0.0.0.0:} ;;
+        '[::]:'*) listen=[::1]:${listen#'[::]:'} ;;
+    esac
+    base=http://$listen
+else
+    base=http://127.0.0.1:8080
+fi
+base=${base%/}
 cd "$(dirname "$0")"
 
 printf '%-20s %14s %14s %14s %12s %6s %s\n' job objective e2 e1 fit iters reason
