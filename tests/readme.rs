@@ -80,7 +80,10 @@ fn logical_lines(raw: &[String]) -> Vec<String> {
             pending.clear();
         }
     }
-    assert!(pending.trim().is_empty(), "a block ends in a continuation: {pending}");
+    assert!(
+        pending.trim().is_empty(),
+        "a block ends in a continuation: {pending}"
+    );
     lines
 }
 
@@ -200,7 +203,12 @@ fn documented_variables(markdown: &str) -> BTreeSet<String> {
         .skip(1)
         .step_by(2)
         .flat_map(|code| code.split(|c: char| !(c.is_ascii_alphanumeric() || c == '_')))
-        .filter(|w| w.len() > 2 && w.contains('_') && w.chars().all(|c| c.is_ascii_uppercase() || c.is_ascii_digit() || c == '_'))
+        .filter(|w| {
+            w.len() > 2
+                && w.contains('_')
+                && w.chars()
+                    .all(|c| c.is_ascii_uppercase() || c.is_ascii_digit() || c == '_')
+        })
         .map(str::to_owned)
         .collect()
 }
@@ -219,10 +227,20 @@ fn the_parser_sees_programs_assignments_and_expansions() {
         .iter()
         .map(|w| program_of(w).0.map(str::to_owned))
         .collect();
-    assert_eq!(programs, [None, Some("curl".into()), Some("python3".into())]);
+    assert_eq!(
+        programs,
+        [None, Some("curl".into()), Some("python3".into())]
+    );
     assert_eq!(program_of(&simple_commands(&lines[0])[0]).1, ["ID"]);
-    assert!(variables_used(&lines[0]).is_empty(), "{:?}", variables_used(&lines[0]));
-    assert_eq!(variables_used("curl http://h/v1/jobs/$ID/plot.svg \"${X:-1}\""), ["ID", "X"]);
+    assert!(
+        variables_used(&lines[0]).is_empty(),
+        "{:?}",
+        variables_used(&lines[0])
+    );
+    assert_eq!(
+        variables_used("curl http://h/v1/jobs/$ID/plot.svg \"${X:-1}\""),
+        ["ID", "X"]
+    );
     let programs: Vec<_> = simple_commands(&lines[1])
         .iter()
         .filter_map(|w| program_of(w).0.map(str::to_owned))
@@ -250,13 +268,25 @@ fn the_readme_refers_to_nothing_outside_the_clone() {
     // Every relative link is a file of the repository.
     for target in text.split("](").skip(1).filter_map(|s| s.split(')').next()) {
         if !target.contains("://") && !target.starts_with('#') {
-            assert!(root().join(target).exists(), "README links to missing {target}");
+            assert!(
+                root().join(target).exists(),
+                "README links to missing {target}"
+            );
         }
     }
     // The method is cited by its paper, authors in full.
     let head: String = text.split("\n\n").take(2).collect();
-    for name in ["Michael Hofer", "Helmut Pottmann", "Bahram Ravani", "Variational", "2004"] {
-        assert!(head.replace('\n', " ").contains(name), "the citation lacks {name}");
+    for name in [
+        "Michael Hofer",
+        "Helmut Pottmann",
+        "Bahram Ravani",
+        "Variational",
+        "2004",
+    ] {
+        assert!(
+            head.replace('\n', " ").contains(name),
+            "the citation lacks {name}"
+        );
     }
 }
 
@@ -282,7 +312,10 @@ fn every_motion_design_command_follows_its_cargo_install() {
             }
         }
     }
-    assert!(commands > 0, "no motion-design command found: the parser is wrong");
+    assert!(
+        commands > 0,
+        "no motion-design command found: the parser is wrong"
+    );
 }
 
 #[test]
@@ -296,7 +329,11 @@ fn the_set_up_server_is_backgrounded_or_in_another_terminal() {
     let serve = set_up
         .lines
         .iter()
-        .find(|l| simple_commands(l).iter().any(|w| w.iter().any(|w| w == "serve")))
+        .find(|l| {
+            simple_commands(l)
+                .iter()
+                .any(|w| w.iter().any(|w| w == "serve"))
+        })
         .expect("the set-up block starts the server");
     let section = text
         .split("## Set-up on a fresh machine")
@@ -323,7 +360,10 @@ fn the_set_up_server_is_backgrounded_or_in_another_terminal() {
 fn every_shell_variable_is_set_in_its_block_or_documented() {
     let text = readme();
     let documented = documented_variables(&text);
-    assert!(documented.contains("MOTION_DESIGN_LISTEN"), "{documented:?}");
+    assert!(
+        documented.contains("MOTION_DESIGN_LISTEN"),
+        "{documented:?}"
+    );
     let mut seen = 0;
     for block in sh_blocks(&text) {
         let mut assigned = BTreeSet::new();
@@ -356,7 +396,11 @@ fn the_readme_test_command_is_the_one_ci_runs() {
         .map(str::trim)
         .filter(|l| l.starts_with("cargo test"))
         .collect();
-    assert_eq!(ci_tests.len(), 1, ".ci/run runs one test command: {ci_tests:?}");
+    assert_eq!(
+        ci_tests.len(),
+        1,
+        ".ci/run runs one test command: {ci_tests:?}"
+    );
     let blocks = sh_blocks(&readme());
     let set_up = blocks
         .iter()
@@ -367,7 +411,11 @@ fn the_readme_test_command_is_the_one_ci_runs() {
         .iter()
         .filter(|l| l.starts_with("cargo test"))
         .collect();
-    assert_eq!(readme_tests, [ci_tests[0]], "the README's test command is not CI's");
+    assert_eq!(
+        readme_tests,
+        [ci_tests[0]],
+        "the README's test command is not CI's"
+    );
 }
 
 // ---------------------------------------------------- examples/send.sh
@@ -407,7 +455,11 @@ fn check_table(output: &std::process::Output) {
         output.status,
         String::from_utf8_lossy(&output.stderr)
     );
-    let rows: Vec<Vec<&str>> = stdout.lines().skip(1).map(|l| l.split_whitespace().collect()).collect();
+    let rows: Vec<Vec<&str>> = stdout
+        .lines()
+        .skip(1)
+        .map(|l| l.split_whitespace().collect())
+        .collect();
     let jobs = examples();
     assert_eq!(rows.len(), jobs.len(), "one row per example:\n{stdout}");
     for (row, job) in rows.iter().zip(&jobs) {
@@ -424,8 +476,16 @@ fn check_table(output: &std::process::Output) {
                 "{name} {field}: send.sh printed {printed}, the solver gives {solved}"
             );
         }
-        assert_eq!(row[5], result["convergence"]["iterations"].to_string(), "{name}");
-        assert_eq!(Value::from(row[6]), result["convergence"]["reason"], "{name}");
+        assert_eq!(
+            row[5],
+            result["convergence"]["iterations"].to_string(),
+            "{name}"
+        );
+        assert_eq!(
+            Value::from(row[6]),
+            result["convergence"]["reason"],
+            "{name}"
+        );
     }
 }
 
@@ -436,7 +496,11 @@ async fn send_sh_sends_every_example_to_motion_design_url() {
         .arg(root().join("examples/send.sh"))
         .output()
         .expect("bash -n");
-    assert!(syntax.status.success(), "{}", String::from_utf8_lossy(&syntax.stderr));
+    assert!(
+        syntax.status.success(),
+        "{}",
+        String::from_utf8_lossy(&syntax.stderr)
+    );
 
     let listener = service::listen("127.0.0.1:0".parse().unwrap()).expect("bind loopback");
     let address = listener.local_addr().expect("local address");
