@@ -24,8 +24,16 @@ fn every_answer_fits_its_bound() {
         // The optional parts too, and a body of many points.
         for (variant, output, points) in [
             ("as given", None, None),
-            ("with paths and nodes", Some(json!({"feature_paths": true, "nodes": true})), None),
-            ("with 300 points", Some(json!({"feature_paths": true})), Some(300)),
+            (
+                "with paths and nodes",
+                Some(json!({"feature_paths": true, "nodes": true})),
+                None,
+            ),
+            (
+                "with 300 points",
+                Some(json!({"feature_paths": true})),
+                Some(300),
+            ),
         ] {
             if let Some(output) = output {
                 job["output"] = output;
@@ -42,7 +50,11 @@ fn every_answer_fits_its_bound() {
             let bytes = serde_json::to_vec(&job).unwrap();
             let valid = parse_job(&bytes, &Limits::default()).unwrap();
             let result = valid.run(None, None, None).unwrap();
-            for representation in [Representation::Json, Representation::Gltf, Representation::Svg] {
+            for representation in [
+                Representation::Json,
+                Representation::Gltf,
+                Representation::Svg,
+            ] {
                 let written = export::write_result(&valid, &result, representation).unwrap();
                 let bound = export::answer_bytes(&valid, representation);
                 assert!(
@@ -52,7 +64,10 @@ fn every_answer_fits_its_bound() {
                 );
                 // The bound is not wildly loose where the answer is large.
                 if written.len() > 1 << 20 {
-                    assert!(bound < 4 * written.len(), "{name} {variant} {representation:?}");
+                    assert!(
+                        bound < 4 * written.len(),
+                        "{name} {variant} {representation:?}"
+                    );
                 }
             }
         }
