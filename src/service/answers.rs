@@ -21,7 +21,6 @@ use http_body::{Frame, SizeHint};
 use super::budget::{BYTES_PER_NODE, Reservation};
 use super::error::ApiError;
 use super::jobs::JobView;
-use super::metrics;
 use super::state::AppState;
 use crate::export::{self, Representation};
 use crate::schema::{JsonChunks, MotionResult, ValidJob};
@@ -61,11 +60,7 @@ pub fn admit(
 ) -> Result<Reservation, ApiError> {
     let answer = export::check_answer_size(job, representation, state.config().max_answer_bytes)?;
     let solve = job.nodes().saturating_mul(BYTES_PER_NODE);
-    let bytes = job_bytes(job).saturating_add(solve).saturating_add(answer);
-    state.budget().try_reserve(bytes).ok_or_else(|| {
-        metrics::job_rejected("memory_budget");
-        state.out_of_memory(bytes)
-    })
+    state.reserve(job_bytes(job).saturating_add(solve).saturating_add(answer))
 }
 
 /// Reserves `bytes` for drawing `representation` of a kept job, after the
@@ -75,11 +70,11 @@ pub fn admit_drawing(
     job: &ValidJob,
     representation: Representation,
 ) -> Result<Reservation, ApiError> {
-    let bytes = export::check_answer_size(job, representation, state.config().max_answer_bytes)?;
-    state.budget().try_reserve(bytes).ok_or_else(|| {
-        metrics::job_rejected("memory_budget");
-        state.out_of_memory(bytes)
-    })
+    state.reserve(export::check_answer_size(
+        job,
+        representation,
+        state.config().max_answer_bytes,
+    )?)
 }
 
 /// A response body: text pieces and result documents in order, each

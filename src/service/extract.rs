@@ -60,10 +60,7 @@ impl FromRequest<AppState> for JobDocument {
             .and_then(|value| value.to_str().ok()?.parse::<usize>().ok());
         let reading = declared.unwrap_or(max_body).min(max_body);
         let parsing = reading.saturating_mul(PARSE_BYTES_PER_BODY_BYTE);
-        let _reading = state.budget().try_reserve(parsing).ok_or_else(|| {
-            super::metrics::job_rejected("memory_budget");
-            state.out_of_memory(parsing)
-        })?;
+        let _reading = state.reserve(parsing)?;
         // The deadline is polled only if the body is not all there at once:
         // a small job arriving with its head costs no timer.
         let limit = state.config().body_read_timeout;

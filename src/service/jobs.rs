@@ -10,13 +10,14 @@
 
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
 
 use serde::{Serialize, Serializer};
 use uuid::Uuid;
 
 use super::budget::Reservation;
+use super::lock;
 use crate::motion;
 use crate::schema::{MotionResult, ProblemDetails, ValidJob};
 
@@ -470,12 +471,6 @@ impl JobStore {
             inner.jobs.remove(&id);
         }
     }
-}
-
-fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
-    mutex
-        .lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 #[cfg(test)]

@@ -56,6 +56,15 @@ pub use shutdown::{ServeError, serve, serve_on};
 pub use state::AppState;
 pub use telemetry::init_tracing;
 
+/// Locks `mutex`, even one a panicking thread left poisoned: every state
+/// the service guards stays consistent at each point a panic could leave
+/// it (a solver's panic is caught around the solve, outside any lock).
+pub(crate) fn lock<T>(mutex: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    mutex
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
 /// `motion-design serve`: runs the server on its own runtime until SIGTERM
 /// or Ctrl-C and the drain are over. Exit 0 after a clean shutdown.
 pub fn run(config: Config) -> ExitCode {

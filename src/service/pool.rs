@@ -10,12 +10,12 @@
 use std::collections::{HashMap, VecDeque};
 use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::sync::{Arc, Condvar, Mutex};
 use std::thread::JoinHandle;
 
 use tokio::sync::watch;
 
-use super::metrics;
+use super::{lock, metrics};
 
 /// The work of one task. It is always called, even when its cancel flag was
 /// set while it waited, so that it can report its own cancellation.
@@ -247,14 +247,6 @@ impl Shared {
     fn publish(&self, state: &State) {
         metrics::pool_load(state.queue.len(), state.running.len());
     }
-}
-
-/// The pool's mutexes guard plain bookkeeping that stays consistent between
-/// statements, so a poisoned lock is still safe to use.
-fn lock<T>(mutex: &Mutex<T>) -> MutexGuard<'_, T> {
-    mutex
-        .lock()
-        .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
 #[cfg(test)]

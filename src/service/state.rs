@@ -5,7 +5,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use metrics_exporter_prometheus::PrometheusHandle;
 
-use super::budget::MemoryBudget;
+use super::budget::{MemoryBudget, Reservation};
 use super::config::Config;
 use super::error::ApiError;
 use super::jobs::{JobStore, Retention};
@@ -101,13 +101,17 @@ impl AppState {
         }
     }
 
-    /// The 503 for a job whose memory would pass the budget now.
-    pub(crate) fn out_of_memory(&self, bytes: usize) -> ApiError {
-        ApiError::OutOfMemory {
-            needed: bytes,
-            budget: self.inner.budget.limit(),
-            retry_after_secs: self.inner.config.retry_after_secs,
-        }
+    /// Reserves `bytes` of the memory budget, or the 503 (`memory-budget`,
+    /// with `Retry-After`) for a job that does not fit now.
+    pub(crate) fn reserve(&self, bytes: usize) -> Result<Reservation, ApiError> {
+        self.inner.budget.try_reserve(bytes).ok_or_else(|| {
+            metrics::job_rejected("memory_budget");
+            ApiError::OutOfMemory {
+                needed: bytes,
+                budget: self.inner.budget.limit(),
+                retry_after_secs: self.inner.config.retry_after_secs,
+            }
+        })
     }
 
     pub(crate) fn overloaded(&self) -> ApiError {
