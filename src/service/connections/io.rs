@@ -62,7 +62,12 @@ impl AsyncRead for TrackedIo {
     ) -> Poll<io::Result<()>> {
         let this = self.get_mut();
         let before = buf.filled().len();
-        ready!(Pin::new(&mut this.stream).poll_read(cx, buf))?;
+        let Poll::Ready(read) = Pin::new(&mut this.stream).poll_read(cx, buf) else {
+            // Nothing more in the socket: the client owes the rest.
+            this.connection.starving();
+            return Poll::Pending;
+        };
+        read?;
         this.connection.heard(buf.filled().len() - before);
         Poll::Ready(Ok(()))
     }

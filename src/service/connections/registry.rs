@@ -9,6 +9,14 @@
 //! at the cap the one that has waited longest is closed first, and a client
 //! that sends a whole request is served at once, however many connections
 //! others hold open by trickling their heads.
+//!
+//! Only a connection that is starved may be evicted: one whose socket,
+//! read since it began waiting, had nothing more to give (the client owes
+//! the rest of its head). A connection just accepted, or just done with a
+//! response, has not been read yet: its whole request may be waiting in the
+//! socket. Without this rule a burst of accepts (a flood of reconnecting
+//! slowloris clients) evicted connections whose tasks had not yet run,
+//! among them the one client with a whole request.
 
 use std::collections::HashMap;
 use std::net::IpAddr;
@@ -38,10 +46,14 @@ pub struct Connection {
     /// since `epoch`, plus one: zero means no byte yet).
     head_bytes: AtomicU64,
     head_started: AtomicU64,
+    /// Set when a read since it began waiting found no more bytes.
+    starved: AtomicBool,
     /// Set when a response left part of its request unread: the close
     /// then waits for the client's end of the stream (lingering close).
     linger: AtomicBool,
     evict: Notify,
+    /// The registry's: woken when this connection may be evicted.
+    changed: Arc<Notify>,
 }
 
 impl Connection {
@@ -59,6 +71,7 @@ impl Connection {
 
     /// The response is written (or dropped): wait for the next head.
     pub fn end_request(&self) {
+        self.starved.store(false, Ordering::Relaxed);
         self.head_bytes.store(0, Ordering::Relaxed);
         self.head_started.store(0, Ordering::Relaxed);
         self.waiting_since.store(self.now_ms(), Ordering::Relaxed);
@@ -90,6 +103,16 @@ impl Connection {
         elapsed_ms >= 1000
             && self.head_bytes.load(Ordering::Relaxed).saturating_mul(1000)
                 < min_rate.saturating_mul(elapsed_ms)
+    }
+
+    /// A read found the socket empty: while waiting for a head, the
+    /// connection may now be evicted (the registry hears of it once).
+    pub fn starving(&self) {
+        if self.state.load(Ordering::Relaxed) == WAITING
+            && !self.starved.swap(true, Ordering::AcqRel)
+        {
+            self.changed.notify_waiters();
+        }
     }
 
     pub fn set_linger(&self) {
@@ -145,9 +168,9 @@ pub struct Registry {
     max_per_address: Option<usize>,
     epoch: Instant,
     table: Mutex<Table>,
-    /// Woken whenever a connection closes or starts waiting, for an accept
-    /// loop that found every connection busy at the cap.
-    changed: Notify,
+    /// Woken whenever a connection closes or becomes evictable, for an
+    /// accept loop that found none to evict at the cap.
+    changed: Arc<Notify>,
 }
 
 impl Registry {
@@ -157,7 +180,7 @@ impl Registry {
             max_per_address,
             epoch: Instant::now(),
             table: Mutex::new(Table::default()),
-            changed: Notify::new(),
+            changed: Arc::new(Notify::new()),
         }
     }
 
@@ -180,8 +203,10 @@ impl Registry {
             waiting_since: AtomicU64::new(0),
             head_bytes: AtomicU64::new(0),
             head_started: AtomicU64::new(0),
+            starved: AtomicBool::new(false),
             linger: AtomicBool::new(false),
             evict: Notify::new(),
+            changed: Arc::clone(&self.changed),
         });
         connection
             .waiting_since
@@ -223,9 +248,9 @@ impl Registry {
     }
 
     /// Returns once there is room for one more connection: at once below
-    /// the cap; at the cap, once the connection that has waited longest for
-    /// a head is told to close (or, all being busy, once one closes or
-    /// starts waiting).
+    /// the cap; at the cap, once the starved connection that has waited
+    /// longest for a head is told to close (or, none being starved, once
+    /// one closes or starves).
     pub async fn make_room(&self) {
         loop {
             let changed = self.changed.notified();
@@ -245,7 +270,9 @@ impl Registry {
         let mut candidates: Vec<&Arc<Connection>> = table
             .open
             .values()
-            .filter(|c| c.state.load(Ordering::Relaxed) == WAITING)
+            .filter(|c| {
+                c.state.load(Ordering::Relaxed) == WAITING && c.starved.load(Ordering::Relaxed)
+            })
             .collect();
         candidates.sort_by_key(|c| c.waiting_since.load(Ordering::Relaxed));
         // One evicted connection makes room for one new one; it leaves the
@@ -264,12 +291,16 @@ mod tests {
 
     #[tokio::test]
     async fn at_the_cap_the_longest_waiting_connection_is_evicted() {
-        let registry = Registry::new(3, None);
+        let registry = Registry::new(4, None);
         let oldest = registry.open(HOME).unwrap();
         std::thread::sleep(Duration::from_millis(3));
         let busy = registry.open(HOME).unwrap();
         assert!(busy.begin_request());
         let newer = registry.open(HOME).unwrap();
+        // Never read yet: its whole request may be in the socket.
+        let unread = registry.open(HOME).unwrap();
+        oldest.starving();
+        newer.starving();
         // Full: making room evicts the oldest waiting one, not the busy one.
         registry.make_room().await;
         tokio::time::timeout(Duration::from_secs(1), oldest.evicted())
@@ -281,8 +312,12 @@ mod tests {
             "an evicted connection serves no request"
         );
         registry.close(&oldest);
-        assert_eq!(registry.len(), 2);
+        assert_eq!(registry.len(), 3);
         assert!(newer.begin_request());
+        assert!(
+            unread.begin_request(),
+            "an unread connection is never evicted"
+        );
     }
 
     #[tokio::test]
@@ -290,6 +325,8 @@ mod tests {
         let registry = Arc::new(Registry::new(1, None));
         let only = registry.open(HOME).unwrap();
         assert!(only.begin_request());
+        // A read while busy does not make it evictable.
+        only.starving();
         let waiter = {
             let registry = Arc::clone(&registry);
             tokio::spawn(async move { registry.make_room().await })
@@ -298,6 +335,12 @@ mod tests {
         assert!(!waiter.is_finished(), "no room while the only one is busy");
         only.end_request();
         registry.waiting();
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        assert!(
+            !waiter.is_finished(),
+            "done with a response, not yet read again"
+        );
+        only.starving();
         tokio::time::timeout(Duration::from_secs(1), waiter)
             .await
             .expect("room once it waits")
@@ -335,8 +378,10 @@ mod tests {
             waiting_since: AtomicU64::new(0),
             head_bytes: AtomicU64::new(bytes),
             head_started: AtomicU64::new(1),
+            starved: AtomicBool::new(true),
             linger: AtomicBool::new(false),
             evict: Notify::new(),
+            changed: Arc::new(Notify::new()),
         }
     }
 
