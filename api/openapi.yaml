@@ -638,6 +638,15 @@ components:
                     `relative` (default): animation time 0 is the first key's time, recorded in `asset.extras.time_offset`. `absolute`: the animation times are the job's times (`asset.extras.time_offset` is 0), so that a tool playing at `fps` frames per second shows job time `t` at frame `t * fps`; the sample times must then be non-negative (422 at `/output/gltf/time`).
                   type: [string, 'null']
                   enum: [relative, absolute, null]
+                interpolation:
+                  description: |
+                    `linear` (default): LINEAR samplers with a key at every sample, which every importer reads alike (Blender included). `cubicspline`: CUBICSPLINE samplers (glTF 2.0, Appendix C) whose key values and tangents are the motion's exact poses and time derivatives, on the fewest keys (kept greedily from the samples) for which the Hermite curves, rotations normalized, stay within `tolerance` of every sample; for three.js, Babylon.js and other engines that follow the spec. A single sample is written LINEAR, since CUBICSPLINE needs two keys.
+                  type: [string, 'null']
+                  enum: [linear, cubicspline, null]
+                tolerance:
+                  description: For `cubicspline`, the largest deviation of the curves from the samples, in radians (rotation angle) and in length units (translation). Default 1e-4; must be positive (422 at `/output/gltf/tolerance`). Not used by `linear`.
+                  type: [number, 'null']
+                  exclusiveMinimum: 0
     Pose:
       type: object
       required: [time, rotation, translation]

@@ -202,7 +202,7 @@ fn jobs() -> Vec<Value> {
     other["keys"][2]["rotation"] = json!({"axis": [0, 0, 1], "degrees": 60});
     other["discretization"] = json!({"max_step": 0.05});
     other["samples"] = json!({"times": [0.0, 0.5, 2.5]});
-    other["output"] = json!({"format": "gltf", "plot_point": 1, "gltf": {"time": "absolute"}});
+    other["output"] = json!({"format": "gltf", "plot_point": 1, "gltf": {"time": "absolute", "interpolation": "cubicspline", "tolerance": 1e-3}});
     let mut rate = example.clone();
     rate["samples"] = json!({"rate": 10});
     vec![example, other, rate]

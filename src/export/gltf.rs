@@ -4,10 +4,17 @@
 //! The document has one node, `body`, whose mesh marks the body's feature
 //! points (a small octahedron at each, in body coordinates, and a line from
 //! the barycenter to each) and which carries one animation, `motion`, with a
-//! `translation` and a `rotation` channel sampled at the result's sample
-//! times with LINEAR interpolation. A second, static node draws the
-//! barycenter path in world coordinates. Everything lives in one buffer,
-//! embedded as a base64 `data:` URI.
+//! `translation` and a `rotation` channel. By default (`output.gltf.interpolation`
+//! `"linear"`) the channels are LINEAR with a key at every sample time; with
+//! `"cubicspline"` they are CUBICSPLINE (glTF 2.0, Appendix C) on the fewest
+//! samples, kept greedily, whose Hermite curves stay within
+//! `output.gltf.tolerance` of every sample ([`cubic`]), the tangents being the
+//! motion's own derivatives: the velocity, and the quaternion's
+//! `q' = 1/2 (0, w) q` for the angular velocity `w` in the fixed frame. A
+//! single sample is written LINEAR, since CUBICSPLINE needs two keys. A
+//! second, static node draws the barycenter path in world coordinates
+//! through every sample. Everything lives in one buffer, embedded as a base64
+//! `data:` URI.
 //!
 //! Conventions, as glTF needs them and as the [schema](crate::schema) defines them:
 //! - Everything is written in glTF's own frame, whose `y` axis is up, while
@@ -33,13 +40,17 @@
 //!   glTF animation times must increase strictly. A motion whose numbers do
 //!   not fit single precision is refused (422 at `/output/format`).
 
+mod cubic;
+
 use base64::Engine;
 use base64::engine::general_purpose::STANDARD as BASE64;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::motion::Body;
-use crate::schema::{EnergyOut, FieldError, GltfTime, MotionResult, ProblemDetails, ValidJob};
+use crate::schema::{
+    EnergyOut, FieldError, GltfInterpolation, GltfTime, MotionResult, ProblemDetails, ValidJob,
+};
 
 /// The media type of a glTF 2.0 JSON document.
 pub const MEDIA_TYPE: &str = "model/gltf+json";
@@ -223,6 +234,8 @@ pub struct AnimationSampler {
 #[serde(rename_all = "UPPERCASE")]
 pub enum Interpolation {
     Linear,
+    /// Each output element is three: in-tangent, value, out-tangent.
+    CubicSpline,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -313,7 +326,12 @@ pub fn document(job: &ValidJob, result: &MotionResult) -> Result<Gltf, ProblemDe
         material("wireframe", [0.15, 0.15, 0.15, 1.0]),
     ];
     let mut nodes = vec![body_node(first, 0)];
-    let animation = motion_animation(&mut buffer, &frames, 0)?;
+    let animation = match job.gltf_interpolation() {
+        GltfInterpolation::Cubicspline if frames.len() >= 2 => {
+            cubic_animation(&mut buffer, &frames, job.gltf_tolerance(), 0)?
+        }
+        _ => linear_animation(&mut buffer, &frames, 0)?,
+    };
     if let Some(path) = barycenter_path_mesh(&mut buffer, &frames, &barycenter, materials.len())? {
         nodes.push(Node {
             name: "barycenter path".into(),
@@ -352,17 +370,29 @@ const BYTES_PER_FEATURE_POINT: usize = (8 * 3 * 2 + 2) * 3 * 4;
 /// Buffer bytes per sample: its time, translation and rotation, and its
 /// vertex of the barycenter path.
 const BYTES_PER_SAMPLE: usize = (1 + 3 + 4 + 3) * 4;
+/// The same for CUBICSPLINE should every sample be kept as a key: each
+/// translation and rotation comes with an in- and an out-tangent.
+const BYTES_PER_CUBIC_SAMPLE: usize = (1 + 3 * 3 + 3 * 4 + 3) * 4;
 /// The document's JSON around the buffer: nodes, meshes, accessors with
 /// their bounds, materials, the asset with its energies (widest numbers).
 const FRAME_BYTES: usize = 16 * 1024;
 
 /// An upper bound on the length of [`document`]'s JSON for a body of
 /// `feature_points` points sampled `samples` times, known before solving:
-/// the buffer, base64-encoded (4 characters per 3 bytes), and its frame.
-pub fn max_bytes(feature_points: usize, samples: usize) -> usize {
+/// the buffer, base64-encoded (4 characters per 3 bytes), and its frame. For
+/// CUBICSPLINE, the bound is that of the worst case, no sample thinned out.
+pub fn max_bytes(
+    feature_points: usize,
+    samples: usize,
+    interpolation: GltfInterpolation,
+) -> usize {
+    let per_sample = match interpolation {
+        GltfInterpolation::Linear => BYTES_PER_SAMPLE,
+        GltfInterpolation::Cubicspline => BYTES_PER_CUBIC_SAMPLE,
+    };
     let buffer = feature_points
         .saturating_mul(BYTES_PER_FEATURE_POINT)
-        .saturating_add(samples.saturating_mul(BYTES_PER_SAMPLE));
+        .saturating_add(samples.saturating_mul(per_sample));
     buffer
         .div_ceil(3)
         .saturating_mul(4)
@@ -452,7 +482,7 @@ fn body_node(first: &Frame, mesh: usize) -> Node {
 
 /// The animation `motion`: LINEAR translation and rotation channels of node
 /// `body` at the frames' times.
-fn motion_animation(
+fn linear_animation(
     buffer: &mut BufferBuilder,
     frames: &[Frame],
     body: usize,
@@ -473,6 +503,61 @@ fn motion_animation(
         &rotations,
         None,
     )?;
+    Ok(animation(
+        body,
+        time_input,
+        [translation_output, rotation_output],
+        Interpolation::Linear,
+    ))
+}
+
+/// The animation `motion`: CUBICSPLINE translation and rotation channels of
+/// node `body` on the frames [`cubic::keys`] keeps for `tolerance`. Needs two
+/// frames or more.
+fn cubic_animation(
+    buffer: &mut BufferBuilder,
+    frames: &[Frame],
+    tolerance: f64,
+    body: usize,
+) -> Result<Animation, ProblemDetails> {
+    let keys = cubic::keys(frames, tolerance);
+    let times: Vec<f64> = keys.iter().map(|&k| frames[k].time).collect();
+    let translations = cubic::output(frames, &keys, |f| f.translation, |f| f.velocity);
+    let rotations = cubic::output(
+        frames,
+        &keys,
+        |f| f.rotation.coords,
+        |f| f.rotation_rate.coords,
+    );
+    let time_input = buffer.push("animation: key times (s)", AccessorType::Scalar, &times, None)?;
+    let translation_output = buffer.push(
+        "animation: translations (in-tangent, value, out-tangent)",
+        AccessorType::Vec3,
+        &translations,
+        None,
+    )?;
+    let rotation_output = buffer.push(
+        "animation: rotations (x, y, z, w; in-tangent, value, out-tangent)",
+        AccessorType::Vec4,
+        &rotations,
+        None,
+    )?;
+    Ok(animation(
+        body,
+        time_input,
+        [translation_output, rotation_output],
+        Interpolation::CubicSpline,
+    ))
+}
+
+/// The animation `motion` of node `body`: a translation and a rotation
+/// channel, from the `outputs` at the key times `time_input`.
+fn animation(
+    body: usize,
+    time_input: usize,
+    [translation_output, rotation_output]: [usize; 2],
+    interpolation: Interpolation,
+) -> Animation {
     let channel = |sampler: usize, path: TargetPath| Channel {
         sampler,
         target: ChannelTarget { node: body, path },
@@ -480,16 +565,16 @@ fn motion_animation(
     let sampler = |output: usize| AnimationSampler {
         input: time_input,
         output,
-        interpolation: Interpolation::Linear,
+        interpolation,
     };
-    Ok(Animation {
+    Animation {
         name: "motion".into(),
         channels: vec![
             channel(0, TargetPath::Translation),
             channel(1, TargetPath::Rotation),
         ],
         samplers: vec![sampler(translation_output), sampler(rotation_output)],
-    })
+    }
 }
 
 /// The barycenter's path through the frames as a line strip in world
@@ -527,11 +612,17 @@ fn barycenter_path_mesh(
     }))
 }
 
-/// One animation frame: animation time and pose, in glTF's frame.
+/// One animation frame: animation time, pose and its time derivatives, in
+/// glTF's frame.
 struct Frame {
     time: f64,
     rotation: UnitQuaternion<f64>,
     translation: Vector3<f64>,
+    /// The translation's derivative: the body frame origin's velocity.
+    velocity: Vector3<f64>,
+    /// The quaternion's derivative `1/2 (0, w) q`, `w` the angular velocity
+    /// in the fixed frame (of the same sign as `rotation`, which it follows).
+    rotation_rate: Quaternion<f64>,
 }
 
 /// The result's samples in increasing time (less `time_offset`), without
@@ -558,10 +649,18 @@ fn frames(result: &MotionResult, time_offset: f64) -> Vec<Frame> {
         if flip {
             rotation = UnitQuaternion::new_unchecked(-rotation.into_inner());
         }
+        let rotation = rotation_to_gltf(&rotation);
+        // Conjugating by the axis change is a quaternion automorphism, so
+        // `q' = 1/2 (0, w) q` holds in glTF's frame with `w` turned too.
+        let angular_velocity = job_to_gltf(&Vector3::from(sample.angular_velocity));
+        let rotation_rate =
+            Quaternion::from_parts(0.0, angular_velocity) * rotation.into_inner() * 0.5;
         frames.push(Frame {
             time,
-            rotation: rotation_to_gltf(&rotation),
+            rotation,
             translation: job_to_gltf(&Vector3::from(sample.translation)),
+            velocity: job_to_gltf(&Vector3::from(sample.velocity)),
+            rotation_rate,
         });
     }
     frames

@@ -56,7 +56,7 @@ pub fn answer_bytes(job: &ValidJob, representation: Representation) -> usize {
     let points = job.problem().body.feature_points().len();
     match representation {
         Representation::Json => job.answer_shape().max_json_bytes(),
-        Representation::Gltf => gltf::max_bytes(points, samples),
+        Representation::Gltf => gltf::max_bytes(points, samples, job.gltf_interpolation()),
         Representation::Svg => plot::max_bytes(job),
     }
 }

@@ -212,6 +212,25 @@ pub struct OutputSpec {
 pub struct GltfSpec {
     #[serde(default, deserialize_with = "or_default")]
     pub time: GltfTime,
+    #[serde(default, deserialize_with = "or_default")]
+    pub interpolation: GltfInterpolation,
+    /// For `"cubicspline"`: how far (radians and length units) the written
+    /// curves may stray from the motion; absent: [`DEFAULT_GLTF_TOLERANCE`].
+    /// LINEAR keys are every sample and take no tolerance.
+    #[serde(default, deserialize_with = "or_default")]
+    pub tolerance: Option<f64>,
+}
+
+/// How the glTF animation's samplers interpolate (`output.gltf.interpolation`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GltfInterpolation {
+    /// A key at every sample: what every importer reads alike (Blender too).
+    #[default]
+    Linear,
+    /// glTF's CUBICSPLINE (Hermite curves with the motion's own derivatives
+    /// as tangents), on the fewest keys that keep within the tolerance.
+    Cubicspline,
 }
 
 /// Which times the glTF animation keeps (`output.gltf.time`).
@@ -243,6 +262,9 @@ pub const DEFAULT_MAX_ITERATIONS: u64 = 100;
 pub const DEFAULT_TIME_LIMIT_MS: f64 = 30_000.0;
 pub const DEFAULT_STEPS_PER_INTERVAL: u64 = 32;
 pub const DEFAULT_SAMPLE_COUNT: u64 = 101;
+/// `output.gltf.tolerance` when absent: a tenth of a milliradian, far below
+/// what a viewer's pixels show.
+pub const DEFAULT_GLTF_TOLERANCE: f64 = 1e-4;
 
 fn default_tolerance() -> f64 {
     DEFAULT_TOLERANCE

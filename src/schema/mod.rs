@@ -42,8 +42,8 @@ use crate::motion;
 
 pub use job::{
     BodySpec, DEFAULT_MAX_ITERATIONS, DEFAULT_SAMPLE_COUNT, DEFAULT_STEPS_PER_INTERVAL,
-    DEFAULT_TIME_LIMIT_MS, DEFAULT_TOLERANCE, DiscretizationSpec, EnergySpec, GltfSpec, GltfTime,
-    Job, KeySpec, OutputFormat, OutputSpec, RotationSpec, SamplesSpec, SolverSpec,
+    DEFAULT_GLTF_TOLERANCE, DEFAULT_TIME_LIMIT_MS, DEFAULT_TOLERANCE, DiscretizationSpec,
+    EnergySpec, GltfInterpolation, GltfSpec, GltfTime, Job, KeySpec, OutputFormat, OutputSpec, RotationSpec, SamplesSpec, SolverSpec,
 };
 pub use result::{
     AnswerShape, ConvergenceOut, DiscretizationOut, EnergyOut, HistoryOut, JSON_CHUNK_BYTES,
@@ -388,6 +388,26 @@ impl ValidJob {
             .gltf
             .as_ref()
             .map_or_else(GltfTime::default, |g| g.time)
+    }
+
+    /// How a glTF answer's samplers interpolate (`output.gltf.interpolation`,
+    /// else linear).
+    pub fn gltf_interpolation(&self) -> GltfInterpolation {
+        self.output
+            .gltf
+            .as_ref()
+            .map_or_else(GltfInterpolation::default, |g| g.interpolation)
+    }
+
+    /// How far a CUBICSPLINE glTF answer may stray from the motion
+    /// (`output.gltf.tolerance`, else [`DEFAULT_GLTF_TOLERANCE`]); validated
+    /// positive and finite.
+    pub fn gltf_tolerance(&self) -> f64 {
+        self.output
+            .gltf
+            .as_ref()
+            .and_then(|g| g.tolerance)
+            .unwrap_or(DEFAULT_GLTF_TOLERANCE)
     }
 
     /// Solves the job. `time_cap` caps the job's own time limit; `cancel` is

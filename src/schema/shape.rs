@@ -146,8 +146,12 @@ static SOLVER: Kind = Kind {
 };
 
 static GLTF: Kind = Kind {
-    expected: "a glTF options object {time}",
-    members: &[optional("time", Shape::Word(&["relative", "absolute"]))],
+    expected: "a glTF options object {time, interpolation, tolerance}",
+    members: &[
+        optional("time", Shape::Word(&["relative", "absolute"])),
+        optional("interpolation", Shape::Word(&["linear", "cubicspline"])),
+        optional("tolerance", Shape::Number),
+    ],
 };
 
 static OUTPUT: Kind = Kind {

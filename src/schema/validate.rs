@@ -934,6 +934,23 @@ fn check_output(
         );
     }
     check_gltf_time(output, sample_times, errors);
+    check_gltf_tolerance(output, errors);
+}
+
+/// The curves' tolerance is a distance: positive, and finite so that
+/// thinning has a bound to keep to.
+fn check_gltf_tolerance(output: &OutputSpec, errors: &mut Findings) {
+    let tolerance = output.gltf.as_ref().and_then(|g| g.tolerance);
+    if let Some(tolerance) = tolerance
+        && !(tolerance.is_finite() && tolerance > 0.0)
+    {
+        errors.push(
+            "/output/gltf/tolerance",
+            format!(
+                "tolerance must be a positive number (radians and length units), not {tolerance}"
+            ),
+        );
+    }
 }
 
 /// glTF animation times cannot be negative, so absolute times need samples
