@@ -30,6 +30,13 @@ fn every_answer_fits_its_bound() {
                 None,
             ),
             (
+                // The worst case of CUBICSPLINE: a tolerance no curve meets,
+                // so that every sample stays a key.
+                "as CUBICSPLINE with every sample kept",
+                Some(json!({"gltf": {"interpolation": "cubicspline", "tolerance": 1e-300}})),
+                None,
+            ),
+            (
                 "with 300 points",
                 Some(json!({"feature_paths": true})),
                 Some(300),

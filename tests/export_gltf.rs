@@ -202,7 +202,7 @@ impl Document {
             assert_eq!(channel["target"]["node"].as_u64(), Some(body));
             let sampler =
                 &animation["samplers"][channel["sampler"].as_u64().expect("sampler") as usize];
-            assert_eq!(sampler["interpolation"], "LINEAR");
+            assert_eq!(sampler["interpolation"], self.interpolation());
             (
                 sampler["input"].as_u64().expect("input"),
                 sampler["output"].as_u64().expect("output"),
@@ -218,9 +218,23 @@ impl Document {
             .collect();
         let translations = self.accessor(translation_output);
         let rotations = self.accessor(rotation_output);
-        assert_eq!(translations.len(), times.len());
-        assert_eq!(rotations.len(), times.len());
+        // CUBICSPLINE stores an in-tangent, a value and an out-tangent a key.
+        let per_key = if self.interpolation() == "CUBICSPLINE" {
+            3
+        } else {
+            1
+        };
+        assert_eq!(translations.len(), per_key * times.len());
+        assert_eq!(rotations.len(), per_key * times.len());
         (times, translations, rotations)
+    }
+
+    /// The first sampler's interpolation (both samplers are checked to share it).
+    fn interpolation(&self) -> String {
+        self.json["animations"][0]["samplers"][0]["interpolation"]
+            .as_str()
+            .expect("an interpolation")
+            .to_string()
     }
 }
 
@@ -233,7 +247,12 @@ fn close(a: f64, b: f64, scale: f64) -> bool {
 /// frame by hand), puts the feature points where the result's sample at the
 /// same time does.
 fn assert_frames_are_the_samples(document: &Document, result: &MotionResult, time_offset: f64) {
+    assert_eq!(document.interpolation(), "LINEAR", "LINEAR is the default");
     let (times, translations, rotations) = document.frames();
+    for (i, pair) in rotations.windows(2).enumerate() {
+        let dot: f32 = pair[0].iter().zip(&pair[1]).map(|(a, b)| a * b).sum();
+        assert!(dot > 0.0, "frames {i} and {} in one hemisphere", i + 1);
+    }
     let centres = document.marker_centres();
     assert!(!centres.is_empty());
     for (i, &time) in times.iter().enumerate() {
@@ -285,6 +304,17 @@ fn the_animation_is_the_json_results_samples() {
     }
     assert_eq!(times[0], 0.0, "animation time 0 is the first key");
     assert_frames_are_the_samples(&document, &result, 0.0);
+}
+
+/// A motion through a half turn (fig. 1's, near time 2.5), densely sampled:
+/// the hemisphere must be judged in glTF's frame, where the frames are.
+#[test]
+fn a_dense_half_turn_keeps_its_frames_in_one_hemisphere() {
+    let mut job: Value = serde_json::from_str(FIG1_E2).expect("an example job");
+    job["samples"] = json!({"count": 401});
+    job["output"] = json!({"format": "gltf"});
+    let (job, result) = solve(&job);
+    assert_frames_are_the_samples(&Document::new(export(&job, &result)), &result, 0.0);
 }
 
 #[test]
@@ -571,4 +601,262 @@ fn absolute_time_refuses_negative_sample_times_and_unknown_gltf_options() {
     );
     unknown["output"]["gltf"] = json!({"fps": 24});
     assert_eq!(refusal(unknown).errors[0].pointer, "/output/gltf/fps");
+}
+
+// CUBICSPLINE (glTF 2.0, Appendix C), read back and evaluated here by the
+// spec's own formula, not by the exporter's code.
+
+/// The seed's E2 examples, sampled densely, answered as CUBICSPLINE glTF.
+fn cubic_job(example: &str, samples: u64, tolerance: f64) -> Value {
+    let mut job: Value = serde_json::from_str(example).expect("an example job");
+    job["samples"] = json!({"count": samples});
+    job["output"] = json!({
+        "format": "gltf",
+        "gltf": {"interpolation": "cubicspline", "tolerance": tolerance}
+    });
+    job
+}
+
+const FIG1_E2: &str = include_str!("../examples/fig1-e2.json");
+const FIG2_E2: &str = include_str!("../examples/fig2-e2.json");
+
+/// The spec's cubic Hermite spline at `t` (animation seconds) over key times
+/// `times` and CUBICSPLINE elements `elements` (in-tangent, value,
+/// out-tangent per key): `p(s) = (2s^3 - 3s^2 + 1) v_k + td (s^3 - 2s^2 + s)
+/// b_k + (-2s^3 + 3s^2) v_{k+1} + td (s^3 - s^2) a_{k+1}`, `td` the key
+/// interval and `s = (t - t_k) / td`.
+fn spec_hermite(times: &[f32], elements: &[Vec<f32>], t: f64) -> Vec<f64> {
+    let times: Vec<f64> = times.iter().map(|&t| f64::from(t)).collect();
+    let k = times
+        .windows(2)
+        .position(|w| t <= w[1])
+        .unwrap_or(times.len() - 2);
+    let td = times[k + 1] - times[k];
+    let s = (t - times[k]) / td;
+    let v0 = &elements[3 * k + 1];
+    let b0 = &elements[3 * k + 2];
+    let a1 = &elements[3 * (k + 1)];
+    let v1 = &elements[3 * (k + 1) + 1];
+    (0..v0.len())
+        .map(|c| {
+            let [v0, b0, a1, v1] = [v0[c], b0[c], a1[c], v1[c]].map(f64::from);
+            (2.0 * s.powi(3) - 3.0 * s.powi(2) + 1.0) * v0
+                + td * (s.powi(3) - 2.0 * s.powi(2) + s) * b0
+                + (-2.0 * s.powi(3) + 3.0 * s.powi(2)) * v1
+                + td * (s.powi(3) - s.powi(2)) * a1
+        })
+        .collect()
+}
+
+/// The rotation matrix of a quaternion `[x, y, z, w]` after normalization
+/// (as an engine normalizes the spline's value), in the job's frame.
+fn rotation_matrix(q: &[f64], in_gltf_frame: bool) -> nalgebra::Matrix3<f64> {
+    let n = (q.iter().map(|c| c * c).sum::<f64>()).sqrt();
+    let [x, y, z, w] = [q[0] / n, q[1] / n, q[2] / n, q[3] / n];
+    let r = nalgebra::Matrix3::new(
+        1.0 - 2.0 * (y * y + z * z),
+        2.0 * (x * y - w * z),
+        2.0 * (x * z + w * y),
+        2.0 * (x * y + w * z),
+        1.0 - 2.0 * (x * x + z * z),
+        2.0 * (y * z - w * x),
+        2.0 * (x * z - w * y),
+        2.0 * (y * z + w * x),
+        1.0 - 2.0 * (x * x + y * y),
+    );
+    if in_gltf_frame {
+        // glTF's R_g = C R C^T with C: (x, y, z) -> (x, z, -y).
+        let c = nalgebra::Matrix3::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, -1.0, 0.0);
+        c.transpose() * r * c
+    } else {
+        r
+    }
+}
+
+/// The angle of the rotation `a^T b`, from its trace.
+fn angle(a: &nalgebra::Matrix3<f64>, b: &nalgebra::Matrix3<f64>) -> f64 {
+    (((a.transpose() * b).trace() - 1.0) / 2.0)
+        .clamp(-1.0, 1.0)
+        .acos()
+}
+
+/// The largest deviations (length units, radians) of the curves decoded
+/// from `document` from the result's samples, and the number of keys.
+fn cubic_deviation(document: &Document, result: &MotionResult, offset: f64) -> (f64, f64, usize) {
+    assert_eq!(document.interpolation(), "CUBICSPLINE");
+    let (times, translations, rotations) = document.frames();
+    let (mut worst_translation, mut worst_rotation) = (0.0_f64, 0.0_f64);
+    for sample in &result.samples {
+        let t = sample.time - offset;
+        let p = spec_hermite(&times, &translations, t);
+        // glTF's (x, y, z) is the job's (x, -z, y).
+        let p = Vector3::new(p[0], -p[2], p[1]);
+        worst_translation = worst_translation.max((p - Vector3::from(sample.translation)).norm());
+        let q = spec_hermite(&times, &rotations, t);
+        let r = sample.rotation;
+        let exact = rotation_matrix(&[r.x, r.y, r.z, r.w], false);
+        worst_rotation = worst_rotation.max(angle(&rotation_matrix(&q, true), &exact));
+    }
+    (worst_translation, worst_rotation, times.len())
+}
+
+/// The fewest LINEAR keys among `result`'s samples (greedy) with which lerp
+/// and slerp stay within `tolerance` of every sample: LINEAR's key count for
+/// the same error.
+fn linear_keys_for(result: &MotionResult, tolerance: f64) -> usize {
+    let samples = &result.samples;
+    let pose = |i: usize| {
+        let r = samples[i].rotation;
+        (
+            UnitQuaternion::from_quaternion(Quaternion::new(r.w, r.x, r.y, r.z)),
+            Vector3::from(samples[i].translation),
+        )
+    };
+    let fits = |a: usize, b: usize| {
+        let ((qa, pa), (qb, pb)) = (pose(a), pose(b));
+        (a + 1..b).all(|k| {
+            let s = (samples[k].time - samples[a].time) / (samples[b].time - samples[a].time);
+            let (q, p) = pose(k);
+            (pa.lerp(&pb, s) - p).norm() <= tolerance
+                && qa.slerp(&qb, s).angle_to(&q) <= tolerance
+        })
+    };
+    let (mut keys, mut key) = (1, 0);
+    while key + 1 < samples.len() {
+        let mut next = key + 1;
+        while next + 1 < samples.len() && fits(key, next + 1) {
+            next += 1;
+        }
+        keys += 1;
+        key = next;
+    }
+    keys
+}
+
+#[test]
+fn cubicspline_curves_from_the_buffer_keep_within_the_tolerance_on_far_fewer_keys() {
+    let tolerance = 1e-4;
+    for (name, example) in [("fig1-e2", FIG1_E2), ("fig2-e2", FIG2_E2)] {
+        let (job, result) = solve(&cubic_job(example, 1001, tolerance));
+        let document = Document::new(export(&job, &result));
+        let offset = document.json["asset"]["extras"]["time_offset"]
+            .as_f64()
+            .expect("time_offset");
+        let (translation, rotation, keys) = cubic_deviation(&document, &result, offset);
+        let linear = linear_keys_for(&result, tolerance);
+        println!(
+            "{name}: 1001 samples; CUBICSPLINE {keys} keys, deviation {translation:.2e} \
+             (length), {rotation:.2e} rad; LINEAR needs {linear} keys for {tolerance:e}"
+        );
+        // The trace's acos resolves angles to ~1e-8 near 1e-4: a margin for it.
+        assert!(translation <= tolerance, "{name}: translation {translation}");
+        assert!(rotation <= tolerance * 1.001, "{name}: rotation {rotation}");
+        assert!(keys >= 2 && keys * 10 <= linear, "{name}: {keys} keys, LINEAR {linear}");
+        assert!(keys * 10 <= result.samples.len(), "{name}: {keys} keys");
+    }
+}
+
+#[test]
+fn cubicspline_keys_hold_the_exact_poses_and_derivatives_in_one_hemisphere() {
+    let (job, result) = solve(&cubic_job(FIG1_E2, 401, 1e-4));
+    let document = Document::new(export(&job, &result));
+    let (times, translations, rotations) = document.frames();
+    let offset = document.json["asset"]["extras"]["time_offset"]
+        .as_f64()
+        .unwrap();
+    let keys = times.len();
+    assert!(keys >= 2);
+    // The first in-tangent and the last out-tangent, which no curve uses, are zero.
+    for unused in [0, 3 * keys - 1] {
+        assert!(translations[unused].iter().all(|&c| c == 0.0));
+        assert!(rotations[unused].iter().all(|&c| c == 0.0));
+    }
+    let f = |v: &[f32]| v.iter().map(|&c| f64::from(c)).collect::<Vec<_>>();
+    for k in 0..keys {
+        let time = f64::from(times[k]) + offset;
+        let sample = result
+            .samples
+            .iter()
+            .find(|s| close(s.time, time, 1.0))
+            .unwrap_or_else(|| panic!("key {k} at {time} is a sample time"));
+        // The value: the sample's pose (glTF frame: (x, y, z) -> (x, z, -y)).
+        let [x, y, z] = sample.translation;
+        let value = f(&translations[3 * k + 1]);
+        for (a, b) in value.iter().zip([x, z, -y]) {
+            assert!(close(*a, b, b.abs()), "key {k} translation");
+        }
+        let q = f(&rotations[3 * k + 1]);
+        let norm: f64 = q.iter().map(|c| c * c).sum::<f64>().sqrt();
+        assert!((norm - 1.0).abs() < 1e-6, "key {k}: a unit quaternion");
+        if k > 0 {
+            let previous = f(&rotations[3 * k - 2]);
+            let dot: f64 = previous.iter().zip(&q).map(|(a, b)| a * b).sum();
+            assert!(dot > 0.0, "keys {} and {k} in one hemisphere: {dot} {previous:?} {q:?}", k - 1);
+        }
+        let r = sample.rotation;
+        assert!(
+            angle(
+                &rotation_matrix(&q, true),
+                &rotation_matrix(&[r.x, r.y, r.z, r.w], false)
+            ) < 1e-6
+        );
+        // The tangents: the velocity, and q' = 1/2 (0, w) q in x, y, z, w
+        // order, both in glTF's frame; in and out alike where both are used.
+        let [vx, vy, vz] = sample.velocity;
+        let [wx, wy, wz] = sample.angular_velocity;
+        let (wx, wy, wz) = (wx, wz, -wy);
+        let [qx, qy, qz, qw] = [q[0], q[1], q[2], q[3]];
+        let rate = [
+            0.5 * (wx * qw + wy * qz - wz * qy),
+            0.5 * (wy * qw + wz * qx - wx * qz),
+            0.5 * (wz * qw + wx * qy - wy * qx),
+            0.5 * (-wx * qx - wy * qy - wz * qz),
+        ];
+        let mut tangents = Vec::new();
+        if k > 0 {
+            tangents.push(3 * k);
+        }
+        if k + 1 < keys {
+            tangents.push(3 * k + 2);
+        }
+        for t in tangents {
+            for (a, b) in f(&translations[t]).iter().zip([vx, vz, -vy]) {
+                assert!(close(*a, b, b.abs()), "key {k} velocity");
+            }
+            for (a, b) in f(&rotations[t]).iter().zip(rate) {
+                assert!(close(*a, b, b.abs()), "key {k} quaternion rate");
+            }
+        }
+    }
+}
+
+#[test]
+fn cubicspline_needs_two_keys_so_a_single_sample_is_written_linear() {
+    let mut job = cubic_job(FIG1_E2, 2, 1e-4);
+    job["samples"] = json!({"times": [1.5]});
+    let (job, result) = solve(&job);
+    let document = Document::new(export(&job, &result));
+    assert_eq!(document.interpolation(), "LINEAR");
+    assert_eq!(document.frames().0.len(), 1);
+}
+
+#[test]
+fn the_cubicspline_options_are_checked_at_their_pointers() {
+    for (gltf, pointer) in [
+        (json!({"interpolation": "cubicspline", "tolerance": 0}), "/output/gltf/tolerance"),
+        (json!({"interpolation": "cubicspline", "tolerance": -1e-3}), "/output/gltf/tolerance"),
+        (json!({"tolerance": "small"}), "/output/gltf/tolerance"),
+        (json!({"interpolation": "bezier"}), "/output/gltf/interpolation"),
+    ] {
+        let mut job = gripper_job();
+        job["output"]["gltf"] = gltf.clone();
+        let problem = refusal(job);
+        assert_eq!(problem.errors.len(), 1, "{gltf}: {:?}", problem.errors);
+        assert_eq!(problem.errors[0].pointer, pointer, "{gltf}");
+    }
+    // null is absence: the defaults.
+    let mut job = gripper_job();
+    job["output"]["gltf"] = json!({"interpolation": null, "tolerance": null});
+    let (job, result) = solve(&job);
+    assert_eq!(Document::new(export(&job, &result)).interpolation(), "LINEAR");
 }

@@ -641,7 +641,12 @@ fn frames(result: &MotionResult, time_offset: f64) -> Vec<Frame> {
         }
         last_time = Some(stored);
         let r = sample.rotation;
-        let mut rotation = UnitQuaternion::new_normalize(Quaternion::new(r.w, r.x, r.y, r.z));
+        // Compared in glTF's frame, where the previous frame is: the axis
+        // change turns the vector part, so a dot product across the two
+        // frames would not tell the hemisphere.
+        let mut rotation = rotation_to_gltf(&UnitQuaternion::new_normalize(Quaternion::new(
+            r.w, r.x, r.y, r.z,
+        )));
         let flip = match frames.last() {
             Some(previous) => previous.rotation.coords.dot(&rotation.coords) < 0.0,
             None => rotation.scalar() < 0.0,
@@ -649,7 +654,6 @@ fn frames(result: &MotionResult, time_offset: f64) -> Vec<Frame> {
         if flip {
             rotation = UnitQuaternion::new_unchecked(-rotation.into_inner());
         }
-        let rotation = rotation_to_gltf(&rotation);
         // Conjugating by the axis change is a quaternion automorphism, so
         // `q' = 1/2 (0, w) q` holds in glTF's frame with `w` turned too.
         let angular_velocity = job_to_gltf(&Vector3::from(sample.angular_velocity));
