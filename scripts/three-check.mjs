@@ -5,6 +5,9 @@
 // of the matching result document, that the node `body` is where the result
 // says: its matrixWorld is the sample's pose [R | p] seen in glTF's y-up frame,
 // C [R | p] C^T with C: (x, y, z) -> (x, z, -y). Exits 1 on any mismatch.
+// A CUBICSPLINE export is played by three's own spline interpolants (per the
+// spec, the rotation normalized), so the same check holds its curves, between
+// its thinned keys too, to every sample.
 //
 // Usage: GLTF_VALIDATOR_DIR=DIR node three-check.mjs NAME.gltf...
 // (each NAME.gltf beside its result document NAME.result.json)
@@ -92,8 +95,9 @@ for (const file of process.argv.slice(2)) {
       worst = Math.max(worst, error);
       if (error > TOLERANCE) mismatches.push(`sample ${i} (time ${sample.time}): off by ${error.toExponential(2)}`);
     });
+    const interpolation = JSON.parse(gltfText).animations[0].samplers[0].interpolation;
     console.log(
-      `three-check: ${file}: ${samples.length} samples, clip ${gltf.animations[0].duration.toFixed(3)} s; ` +
+      `three-check: ${file}: ${interpolation}, ${samples.length} samples, clip ${gltf.animations[0].duration.toFixed(3)} s; ` +
         `largest difference ${worst.toExponential(2)} (tolerance ${TOLERANCE}); three r${THREE.REVISION}`,
     );
     for (const m of mismatches.slice(0, 5)) console.log(`  ${m}`);

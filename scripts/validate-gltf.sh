@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Exports every examples/*.json job as glTF (output.format forced to "gltf")
+# Exports every examples/*.json job as glTF (output.format forced to "gltf"),
+# once LINEAR (the default) and once CUBICSPLINE (output.gltf.interpolation),
 # and validates each document with the Khronos glTF validator; then loads
 # each with three.js's GLTFLoader under Node, plays it and compares the body's
 # pose at every sample time with the job's JSON result (scripts/three-check.mjs).
@@ -68,6 +69,25 @@ for job in "${jobs[@]}"; do
         process.stdout.write(JSON.stringify(job));
     ' "$job" | "$binary" solve - > "$out_dir/$name.result.json"
     exports+=("$gltf")
+    # The same motion as CUBICSPLINE on thinned keys. Its tolerance is well
+    # below three-check's, which compares the curves with every sample.
+    cubic=$out_dir/$name.cubicspline.gltf
+    node -e '
+        const fs = require("fs");
+        const job = JSON.parse(fs.readFileSync(process.argv[1], "utf8"));
+        const output = job.output ?? {};
+        job.output = {
+            ...output,
+            format: "gltf",
+            gltf: { ...(output.gltf ?? {}), interpolation: "cubicspline", tolerance: 1e-6 },
+        };
+        process.stdout.write(JSON.stringify(job));
+    ' "$job" | "$binary" solve - > "$cubic" || {
+        echo "validate-gltf: $job did not export as CUBICSPLINE (the problem is above)" >&2
+        exit 1
+    }
+    cp "$out_dir/$name.result.json" "$out_dir/$name.cubicspline.result.json"
+    exports+=("$cubic")
 done
 
 node scripts/validate-gltf.mjs "${exports[@]}"
