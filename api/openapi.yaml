@@ -825,9 +825,10 @@ components:
       description: |
         A glTF 2.0 document (see the Khronos specification for its full
         schema): one node `body` whose mesh marks the feature points, carrying
-        the animation `motion` with LINEAR translation and rotation channels
-        at the sample times (quaternions `[x, y, z, w]`, sign-continuous),
-        and a node drawing the barycenter path. Everything is written in
+        the animation `motion` with translation and rotation channels
+        (quaternions `[x, y, z, w]`, sign-continuous): LINEAR at the sample
+        times, or CUBICSPLINE on thinned keys (see
+        `output.gltf.interpolation`), and a node drawing the barycenter path. Everything is written in
         glTF's own y-up frame: a job vector `(x, y, z)` (z up) is written
         `(x, z, -y)`, and the poses are conjugated by that turn, with no
         parent node. One buffer, embedded as a base64 `data:` URI.

@@ -717,8 +717,7 @@ fn linear_keys_for(result: &MotionResult, tolerance: f64) -> usize {
         (a + 1..b).all(|k| {
             let s = (samples[k].time - samples[a].time) / (samples[b].time - samples[a].time);
             let (q, p) = pose(k);
-            (pa.lerp(&pb, s) - p).norm() <= tolerance
-                && qa.slerp(&qb, s).angle_to(&q) <= tolerance
+            (pa.lerp(&pb, s) - p).norm() <= tolerance && qa.slerp(&qb, s).angle_to(&q) <= tolerance
         })
     };
     let (mut keys, mut key) = (1, 0);
@@ -749,9 +748,15 @@ fn cubicspline_curves_from_the_buffer_keep_within_the_tolerance_on_far_fewer_key
              (length), {rotation:.2e} rad; LINEAR needs {linear} keys for {tolerance:e}"
         );
         // The trace's acos resolves angles to ~1e-8 near 1e-4: a margin for it.
-        assert!(translation <= tolerance, "{name}: translation {translation}");
+        assert!(
+            translation <= tolerance,
+            "{name}: translation {translation}"
+        );
         assert!(rotation <= tolerance * 1.001, "{name}: rotation {rotation}");
-        assert!(keys >= 2 && keys * 10 <= linear, "{name}: {keys} keys, LINEAR {linear}");
+        assert!(
+            keys >= 2 && keys * 10 <= linear,
+            "{name}: {keys} keys, LINEAR {linear}"
+        );
         assert!(keys * 10 <= result.samples.len(), "{name}: {keys} keys");
     }
 }
@@ -791,7 +796,11 @@ fn cubicspline_keys_hold_the_exact_poses_and_derivatives_in_one_hemisphere() {
         if k > 0 {
             let previous = f(&rotations[3 * k - 2]);
             let dot: f64 = previous.iter().zip(&q).map(|(a, b)| a * b).sum();
-            assert!(dot > 0.0, "keys {} and {k} in one hemisphere: {dot} {previous:?} {q:?}", k - 1);
+            assert!(
+                dot > 0.0,
+                "keys {} and {k} in one hemisphere: {dot} {previous:?} {q:?}",
+                k - 1
+            );
         }
         let r = sample.rotation;
         assert!(
@@ -843,10 +852,19 @@ fn cubicspline_needs_two_keys_so_a_single_sample_is_written_linear() {
 #[test]
 fn the_cubicspline_options_are_checked_at_their_pointers() {
     for (gltf, pointer) in [
-        (json!({"interpolation": "cubicspline", "tolerance": 0}), "/output/gltf/tolerance"),
-        (json!({"interpolation": "cubicspline", "tolerance": -1e-3}), "/output/gltf/tolerance"),
+        (
+            json!({"interpolation": "cubicspline", "tolerance": 0}),
+            "/output/gltf/tolerance",
+        ),
+        (
+            json!({"interpolation": "cubicspline", "tolerance": -1e-3}),
+            "/output/gltf/tolerance",
+        ),
         (json!({"tolerance": "small"}), "/output/gltf/tolerance"),
-        (json!({"interpolation": "bezier"}), "/output/gltf/interpolation"),
+        (
+            json!({"interpolation": "bezier"}),
+            "/output/gltf/interpolation",
+        ),
     ] {
         let mut job = gripper_job();
         job["output"]["gltf"] = gltf.clone();
@@ -858,5 +876,8 @@ fn the_cubicspline_options_are_checked_at_their_pointers() {
     let mut job = gripper_job();
     job["output"]["gltf"] = json!({"interpolation": null, "tolerance": null});
     let (job, result) = solve(&job);
-    assert_eq!(Document::new(export(&job, &result)).interpolation(), "LINEAR");
+    assert_eq!(
+        Document::new(export(&job, &result)).interpolation(),
+        "LINEAR"
+    );
 }

@@ -381,11 +381,7 @@ const FRAME_BYTES: usize = 16 * 1024;
 /// `feature_points` points sampled `samples` times, known before solving:
 /// the buffer, base64-encoded (4 characters per 3 bytes), and its frame. For
 /// CUBICSPLINE, the bound is that of the worst case, no sample thinned out.
-pub fn max_bytes(
-    feature_points: usize,
-    samples: usize,
-    interpolation: GltfInterpolation,
-) -> usize {
+pub fn max_bytes(feature_points: usize, samples: usize, interpolation: GltfInterpolation) -> usize {
     let per_sample = match interpolation {
         GltfInterpolation::Linear => BYTES_PER_SAMPLE,
         GltfInterpolation::Cubicspline => BYTES_PER_CUBIC_SAMPLE,
@@ -529,7 +525,12 @@ fn cubic_animation(
         |f| f.rotation.coords,
         |f| f.rotation_rate.coords,
     );
-    let time_input = buffer.push("animation: key times (s)", AccessorType::Scalar, &times, None)?;
+    let time_input = buffer.push(
+        "animation: key times (s)",
+        AccessorType::Scalar,
+        &times,
+        None,
+    )?;
     let translation_output = buffer.push(
         "animation: translations (in-tangent, value, out-tangent)",
         AccessorType::Vec3,

@@ -41,9 +41,10 @@ use serde::{Deserialize, Serialize};
 use crate::motion;
 
 pub use job::{
-    BodySpec, DEFAULT_MAX_ITERATIONS, DEFAULT_SAMPLE_COUNT, DEFAULT_STEPS_PER_INTERVAL,
-    DEFAULT_GLTF_TOLERANCE, DEFAULT_TIME_LIMIT_MS, DEFAULT_TOLERANCE, DiscretizationSpec,
-    EnergySpec, GltfInterpolation, GltfSpec, GltfTime, Job, KeySpec, OutputFormat, OutputSpec, RotationSpec, SamplesSpec, SolverSpec,
+    BodySpec, DEFAULT_GLTF_TOLERANCE, DEFAULT_MAX_ITERATIONS, DEFAULT_SAMPLE_COUNT,
+    DEFAULT_STEPS_PER_INTERVAL, DEFAULT_TIME_LIMIT_MS, DEFAULT_TOLERANCE, DiscretizationSpec,
+    EnergySpec, GltfInterpolation, GltfSpec, GltfTime, Job, KeySpec, OutputFormat, OutputSpec,
+    RotationSpec, SamplesSpec, SolverSpec,
 };
 pub use result::{
     AnswerShape, ConvergenceOut, DiscretizationOut, EnergyOut, HistoryOut, JSON_CHUNK_BYTES,

@@ -4,8 +4,12 @@
 //!
 //! Between keys `k` and `k + 1`, `td = t_{k+1} - t_k` and `s = (t - t_k) / td`,
 //! an engine evaluates
-//! `p(s) = (2s^3 - 3s^2 + 1) v_k + (s^3 - 2s^2 + s) td b_k + (-2s^3 + 3s^2) v_{k+1}
-//! + (s^3 - s^2) td a_{k+1}`
+//!
+//! ```text
+//! p(s) = (2s^3 - 3s^2 + 1) v_k + (s^3 - 2s^2 + s) td b_k
+//!      + (-2s^3 + 3s^2) v_{k+1} + (s^3 - s^2) td a_{k+1}
+//! ```
+//!
 //! with `v` the key values and `b`, `a` the out- and in-tangents, and
 //! normalizes `p` for a rotation. The tangents are derivatives per second
 //! (the engine multiplies them by `td`), so the motion's velocity and its
