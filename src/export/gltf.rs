@@ -486,25 +486,12 @@ fn linear_animation(
     let times: Vec<f64> = frames.iter().map(|f| f.time).collect();
     let translations: Vec<Vector3<f64>> = frames.iter().map(|f| f.translation).collect();
     let rotations: Vec<f64> = frames.iter().flat_map(|f| xyzw(&f.rotation)).collect();
-    let time_input = buffer.push("animation: times (s)", AccessorType::Scalar, &times, None)?;
-    let translation_output = buffer.push(
-        "animation: translations",
-        AccessorType::Vec3,
-        &flatten(&translations),
-        None,
-    )?;
-    let rotation_output = buffer.push(
-        "animation: rotations (x, y, z, w)",
-        AccessorType::Vec4,
-        &rotations,
-        None,
-    )?;
-    Ok(animation(
+    animation(
+        buffer,
         body,
-        time_input,
-        [translation_output, rotation_output],
+        [&times, &flatten(&translations), &rotations],
         Interpolation::Linear,
-    ))
+    )
 }
 
 /// The animation `motion`: CUBICSPLINE translation and rotation channels of
@@ -525,40 +512,40 @@ fn cubic_animation(
         |f| f.rotation.coords,
         |f| f.rotation_rate.coords,
     );
-    let time_input = buffer.push(
-        "animation: key times (s)",
-        AccessorType::Scalar,
-        &times,
-        None,
-    )?;
-    let translation_output = buffer.push(
-        "animation: translations (in-tangent, value, out-tangent)",
-        AccessorType::Vec3,
-        &translations,
-        None,
-    )?;
-    let rotation_output = buffer.push(
-        "animation: rotations (x, y, z, w; in-tangent, value, out-tangent)",
-        AccessorType::Vec4,
-        &rotations,
-        None,
-    )?;
-    Ok(animation(
+    animation(
+        buffer,
         body,
-        time_input,
-        [translation_output, rotation_output],
+        [&times, &translations, &rotations],
         Interpolation::CubicSpline,
-    ))
+    )
 }
 
 /// The animation `motion` of node `body`: a translation and a rotation
-/// channel, from the `outputs` at the key times `time_input`.
+/// channel on the key times, their outputs (components in order) as
+/// `interpolation` lays them out.
 fn animation(
+    buffer: &mut BufferBuilder,
     body: usize,
-    time_input: usize,
-    [translation_output, rotation_output]: [usize; 2],
+    [times, translations, rotations]: [&[f64]; 3],
     interpolation: Interpolation,
-) -> Animation {
+) -> Result<Animation, ProblemDetails> {
+    let layout = match interpolation {
+        Interpolation::Linear => "",
+        Interpolation::CubicSpline => "; in-tangent, value, out-tangent a key",
+    };
+    let time_input = buffer.push("animation: times (s)", AccessorType::Scalar, times, None)?;
+    let translation_output = buffer.push(
+        &format!("animation: translations{layout}"),
+        AccessorType::Vec3,
+        translations,
+        None,
+    )?;
+    let rotation_output = buffer.push(
+        &format!("animation: rotations (x, y, z, w{layout})"),
+        AccessorType::Vec4,
+        rotations,
+        None,
+    )?;
     let channel = |sampler: usize, path: TargetPath| Channel {
         sampler,
         target: ChannelTarget { node: body, path },
@@ -568,14 +555,14 @@ fn animation(
         output,
         interpolation,
     };
-    Animation {
+    Ok(Animation {
         name: "motion".into(),
         channels: vec![
             channel(0, TargetPath::Translation),
             channel(1, TargetPath::Rotation),
         ],
         samplers: vec![sampler(translation_output), sampler(rotation_output)],
-    }
+    })
 }
 
 /// The barycenter's path through the frames as a line strip in world
