@@ -114,7 +114,7 @@ fn main() {
             let solution = match motion::solve(&problem, &mut Control::default()) {
                 Ok(solution) => solution,
                 Err(errors) => {
-                    let nodes = motion::Grid::count_nodes(&problem);
+                    let nodes = problem.count_nodes();
                     println!("{name:<12} {nodes:>9} refused: {}", errors[0]);
                     continue;
                 }

@@ -1,6 +1,6 @@
 //! The time grid: node times, which node each key sits on, periodic wrap.
 
-use super::problem::{Closure, Discretization, Problem};
+use super::problem::Problem;
 
 /// Node times `tau_0 < ... < tau_{n-1}`; every key time is a node. A closed
 /// grid wraps: node `n - 1` is followed by node 0 one period later.
@@ -16,84 +16,18 @@ pub struct Grid {
 }
 
 impl Grid {
-    /// The fewest nodes of a closed grid: below this, the E2 stencil
-    /// `k-2..k+2` would wrap onto itself.
-    pub const MIN_CLOSED_NODES: usize = 5;
-
-    /// The key intervals' lengths: between consecutive keys, plus the seam
-    /// back to the first key for a closed motion.
-    fn intervals(problem: &Problem) -> impl Iterator<Item = f64> + '_ {
-        let keys = &problem.keys;
-        let seam = match problem.closure {
-            Closure::Open => None,
-            Closure::Closed { period } => Some(keys[0].time + period - keys[keys.len() - 1].time),
-        };
-        keys.windows(2).map(|w| w[1].time - w[0].time).chain(seam)
-    }
-
-    fn steps_for(discretization: Discretization, length: f64) -> usize {
-        match discretization {
-            Discretization::StepsPerInterval(s) => s,
-            // `as` saturates, so an absurd ratio becomes usize::MAX, not UB.
-            Discretization::MaxStep(h) => ((length / h).ceil() as usize).max(1),
-        }
-    }
-
-    /// The node count of a checked problem, without building the grid.
-    pub fn count_nodes(problem: &Problem) -> usize {
-        let steps = Grid::intervals(problem)
-            .map(|l| Grid::steps_for(problem.discretization, l))
-            .fold(0usize, usize::saturating_add);
-        if problem.is_closed() {
-            steps
-        } else {
-            steps.saturating_add(1)
-        }
-    }
-
-    /// The most steps in one key interval.
-    pub fn max_interval_steps(problem: &Problem) -> usize {
-        Grid::intervals(problem)
-            .map(|l| Grid::steps_for(problem.discretization, l))
-            .max()
-            .unwrap_or(0)
-    }
-
-    /// The most steps between two interpolated keys (across approximated
-    /// ones), wrapping around a closed grid.
-    pub fn longest_free_run(problem: &Problem) -> usize {
-        let steps: Vec<usize> = Grid::intervals(problem)
-            .map(|l| Grid::steps_for(problem.discretization, l))
-            .collect();
-        let pinned = |i: usize| problem.keys[i % problem.keys.len()].weight.is_none();
-        if !(0..problem.keys.len()).any(pinned) {
-            return steps.iter().fold(0, |a, &b| a.saturating_add(b));
-        }
-        // Interval i runs from key i to key i + 1 (the seam back to key 0 when closed).
-        let laps = if problem.is_closed() { 2 } else { 1 };
-        let (mut longest, mut run) = (0usize, 0usize);
-        for i in 0..steps.len() * laps {
-            if pinned(i) {
-                run = 0;
-            }
-            run = run.saturating_add(steps[i % steps.len()]);
-            longest = longest.max(run);
-        }
-        longest
-    }
-
     pub fn new(problem: &Problem) -> Grid {
         let closed = problem.is_closed();
-        let mut times = Vec::with_capacity(Grid::count_nodes(problem));
+        let mut times = Vec::with_capacity(problem.count_nodes());
         let mut key_nodes = Vec::with_capacity(problem.keys.len());
         let t0 = problem.keys[0].time;
         // Every step of an interval gets the very same length, so that the
         // energies' difference quotients see exactly equal steps (energy.rs).
         let mut steps = Vec::with_capacity(times.capacity());
         let mut start = t0;
-        for length in Grid::intervals(problem) {
+        for length in problem.intervals() {
             key_nodes.push(times.len());
-            let count = Grid::steps_for(problem.discretization, length);
+            let count = problem.discretization.steps_for(length);
             let step = length / count as f64;
             for j in 0..count {
                 times.push(start + step * j as f64);

@@ -15,23 +15,21 @@
 //! Everything here is synchronous and deterministic; the caller observes and
 //! steers a run through [`Control`].
 
-mod banded;
 mod body;
 mod energy;
 mod grid;
+mod linalg;
 mod newton;
 mod pose;
 mod problem;
 mod sample;
-mod square_root;
-mod systems;
 #[cfg(test)]
 mod testing;
 
-pub use banded::{BlockBanded, Factor, FactorError};
 pub use body::{Body, BodyError};
 pub use energy::Energies;
 pub use grid::Grid;
+pub use linalg::banded::{BlockBanded, Factor, FactorError};
 pub use newton::{Control, Convergence, HistoryEntry, Progress, Reason};
 pub use pose::{Pose, hat, so3_exp, so3_log, vee};
 pub use problem::{

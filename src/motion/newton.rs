@@ -25,8 +25,8 @@
 //! With E2 the Hessian is never formed on fine grids: its entries reach
 //! `h^-3` while its smallest eigenvalues are of order `h`, so at 10^5 steps
 //! between interpolated keys the formed matrix has lost them to rounding.
-//! It is factored from its square root instead ([`super::square_root`], rows
-//! built in [`super::systems`]), which keeps the steps accurate to about
+//! It is factored from its square root instead ([`super::linalg::square_root`], rows
+//! built in [`super::linalg::systems`]), which keeps the steps accurate to about
 //! `eps N^2`. Large grids also start from the solution on a grid ten times
 //! coarser (grid sequencing), so that they need only the last two or three
 //! Newton steps.
@@ -37,14 +37,15 @@ use std::time::{Duration, Instant};
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
-use super::banded::{BlockBanded, Factor, FactorError};
 use super::body::Body;
 use super::energy::{self, Energies, QuadraticForm};
 use super::grid::Grid;
+use super::linalg::banded::{BlockBanded, FactorError};
+use super::linalg::systems::{self, FlatSystem, Frame, Order, OrderedFactor, RotationSystem};
+use super::linalg::{self, Factored};
 use super::pose::{Pose, hat, so3_exp, so3_log, vee};
 use super::problem::{Discretization, EnergyWeights, Problem, ProblemError};
 use super::sample::Solution;
-use super::systems::{self, FlatSystem, Frame, Order, OrderedFactor, RotationSystem};
 
 /// How a caller steers and observes a run.
 pub struct Control<'a> {
@@ -129,11 +130,6 @@ const MIN_DAMPING: f64 = 1e-8;
 const FIRST_DAMPING: f64 = 1e-4;
 const MAX_DAMPING: f64 = 1e16;
 
-/// The longest run of steps between interpolated keys of an E2 grid whose
-/// Newton and flat matrices are still formed and Cholesky-factored: their
-/// relative solve error, about eps N^3.5, is below 1e-4 here.
-const FORMED_RUN: usize = 2000;
-
 /// The fixed data of one problem: grid, energy matrix, keys on nodes.
 pub(super) struct Setup<'p> {
     pub problem: &'p Problem,
@@ -150,49 +146,20 @@ pub(super) struct Setup<'p> {
     /// The E1 part of the form alone, for the square-root systems.
     e1_form: Option<QuadraticForm>,
     /// With E2, the node order of the square-root systems (see
-    /// [`super::square_root`]); `None` where the matrices are formed and
+    /// [`super::linalg::square_root`]); `None` where the matrices are formed and
     /// Cholesky-factored (E1 alone, or a closed grid with no interpolated key).
     order: Option<Order>,
     /// `[e_b]x J^1/2` and `I^1/2`.
     hat_root: [Matrix3<f64>; 3],
     inertia_root: Matrix3<f64>,
     /// The factored flat matrix, shared by the barycenter and the R^12 guess.
-    flat: OnceCell<Option<FlatFactor>>,
-}
-
-/// The flat matrix, formed or from its square root.
-enum FlatFactor {
-    Formed(Box<Factor>),
-    SquareRoot(Box<OrderedFactor>),
-}
-
-impl FlatFactor {
-    fn solve_in_place(&self, x: &mut [Vector3<f64>]) {
-        match self {
-            FlatFactor::Formed(f) => f.solve_in_place(x),
-            FlatFactor::SquareRoot(f) => f.solve_in_place(x),
-        }
-    }
+    flat: OnceCell<Option<Factored>>,
 }
 
 /// The Newton matrix at one iterate: formed, or as a square root.
 enum NewtonMatrix<'s> {
     Formed(BlockBanded),
     SquareRoot(Box<RotationSystem<'s>>),
-}
-
-enum NewtonFactor {
-    Formed(Box<Factor>),
-    SquareRoot(Box<OrderedFactor>),
-}
-
-impl NewtonFactor {
-    fn solve_in_place(&self, x: &mut [Vector3<f64>]) {
-        match self {
-            NewtonFactor::Formed(f) => f.solve_in_place(x),
-            NewtonFactor::SquareRoot(f) => f.solve_in_place(x),
-        }
-    }
 }
 
 impl<'p> Setup<'p> {
@@ -220,11 +187,10 @@ impl<'p> Setup<'p> {
             )
         });
         // The square root only where the formed matrix is too ill-conditioned
-        // (see `FORMED_RUN`): it costs about twice as much per factorization.
+        // (see `linalg::FORMED_RUN`): it costs about twice as much per factorization.
         // (The random-problem sweeps of tests/motion_newton.rs also pass with
         // the square root everywhere.)
-        let wanted = problem.energy.e2 != 0.0 && Grid::longest_free_run(problem) > FORMED_RUN;
-        let order = if wanted {
+        let order = if linalg::uses_square_root(problem) {
             Order::new(&grid, &fixed)
         } else {
             None
@@ -259,7 +225,7 @@ impl<'p> Setup<'p> {
         }
     }
 
-    fn flat_factor(&self) -> Option<FlatFactor> {
+    fn flat_factor(&self) -> Option<Factored> {
         match self.order {
             Some(order) => {
                 let system = FlatSystem {
@@ -267,13 +233,13 @@ impl<'p> Setup<'p> {
                 };
                 OrderedFactor::new(&system, order)
                     .ok()
-                    .map(|f| FlatFactor::SquareRoot(Box::new(f)))
+                    .map(|f| Factored::SquareRoot(Box::new(f)))
             }
             None => self
                 .flat_matrix()
                 .factor()
                 .ok()
-                .map(|f| FlatFactor::Formed(Box::new(f))),
+                .map(|f| Factored::Formed(Box::new(f))),
         }
     }
 
@@ -674,7 +640,7 @@ impl Iterate {
 
 impl NewtonMatrix<'_> {
     /// Factors `H + damping D`.
-    fn factor(&mut self, setup: &Setup<'_>, damping: f64) -> Result<NewtonFactor, FactorError> {
+    fn factor(&mut self, setup: &Setup<'_>, damping: f64) -> Result<Factored, FactorError> {
         match self {
             NewtonMatrix::Formed(hessian) => {
                 let factor = if damping > 0.0 {
@@ -688,7 +654,7 @@ impl NewtonMatrix<'_> {
                 } else {
                     hessian.factor()
                 };
-                factor.map(|f| NewtonFactor::Formed(Box::new(f)))
+                factor.map(|f| Factored::Formed(Box::new(f)))
             }
             NewtonMatrix::SquareRoot(system) => {
                 system.damping = damping;
@@ -705,7 +671,7 @@ impl NewtonMatrix<'_> {
                         return Ok(factor);
                     }
                 }
-                factor.map(|f| NewtonFactor::SquareRoot(Box::new(f)))
+                factor.map(|f| Factored::SquareRoot(Box::new(f)))
             }
         }
     }
@@ -962,8 +928,8 @@ const COARSE_TOLERANCE: f64 = 1e-8;
 /// always takes the formed matrix, and the square root with its cut only
 /// ever starts near the optimum).
 fn coarser(problem: &Problem) -> Option<Problem> {
-    let steps = Grid::max_interval_steps(problem);
-    let square_root = problem.energy.e2 != 0.0 && Grid::longest_free_run(problem) > FORMED_RUN;
+    let steps = problem.max_interval_steps();
+    let square_root = linalg::uses_square_root(problem);
     if !(steps > SEQUENCE_ABOVE_STEPS || square_root && steps >= 8 * COARSENING) {
         return None;
     }
@@ -1300,7 +1266,7 @@ mod tests {
                     .map(|&f| if f { Vector3::zeros() } else { rng.vector(1.0) })
                     .collect();
                 let a = formed.quadratic(&setup, &w, &g, 0.0);
-                let b = crate::motion::square_root::quadratic(&**system, &order.gather(&w));
+                let b = crate::motion::linalg::square_root::quadratic(&**system, &order.gather(&w));
                 assert!((a - b).abs() < 1e-10 * a.abs(), "seed {seed}: {a} vs {b}");
             }
             // Damped enough to be positive definite at this perturbed point.

@@ -1,7 +1,6 @@
 //! What a caller asks for, and the checks that make it a well-posed problem.
 
 use super::body::Body;
-use super::grid::Grid;
 use super::pose::Pose;
 
 /// A key pose at a time. A key with a weight is approximated (the objective
@@ -47,6 +46,17 @@ pub enum Discretization {
 impl Default for Discretization {
     fn default() -> Self {
         Discretization::StepsPerInterval(32)
+    }
+}
+
+impl Discretization {
+    /// The steps of a key interval of this length.
+    pub(super) fn steps_for(self, length: f64) -> usize {
+        match self {
+            Discretization::StepsPerInterval(s) => s,
+            // `as` saturates, so an absurd ratio becomes usize::MAX, not UB.
+            Discretization::MaxStep(h) => ((length / h).ceil() as usize).max(1),
+        }
     }
 }
 
@@ -121,6 +131,66 @@ pub enum ProblemError {
 }
 
 impl Problem {
+    /// The fewest nodes of a closed grid: below this, the E2 stencil
+    /// `k-2..k+2` would wrap onto itself.
+    pub const MIN_CLOSED_NODES: usize = 5;
+
+    /// The key intervals' lengths: between consecutive keys, plus the seam
+    /// back to the first key for a closed motion.
+    pub(super) fn intervals(&self) -> impl Iterator<Item = f64> + '_ {
+        let keys = &self.keys;
+        let seam = match self.closure {
+            Closure::Open => None,
+            Closure::Closed { period } => Some(keys[0].time + period - keys[keys.len() - 1].time),
+        };
+        keys.windows(2).map(|w| w[1].time - w[0].time).chain(seam)
+    }
+
+    /// The node count of a checked problem, without building the grid.
+    pub fn count_nodes(&self) -> usize {
+        let steps = self
+            .intervals()
+            .map(|l| self.discretization.steps_for(l))
+            .fold(0usize, usize::saturating_add);
+        if self.is_closed() {
+            steps
+        } else {
+            steps.saturating_add(1)
+        }
+    }
+
+    /// The most steps in one key interval.
+    pub fn max_interval_steps(&self) -> usize {
+        self.intervals()
+            .map(|l| self.discretization.steps_for(l))
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// The most steps between two interpolated keys (across approximated
+    /// ones), wrapping around a closed grid.
+    pub fn longest_free_run(&self) -> usize {
+        let steps: Vec<usize> = self
+            .intervals()
+            .map(|l| self.discretization.steps_for(l))
+            .collect();
+        let pinned = |i: usize| self.keys[i % self.keys.len()].weight.is_none();
+        if !(0..self.keys.len()).any(pinned) {
+            return steps.iter().fold(0, |a, &b| a.saturating_add(b));
+        }
+        // Interval i runs from key i to key i + 1 (the seam back to key 0 when closed).
+        let laps = if self.is_closed() { 2 } else { 1 };
+        let (mut longest, mut run) = (0usize, 0usize);
+        for i in 0..steps.len() * laps {
+            if pinned(i) {
+                run = 0;
+            }
+            run = run.saturating_add(steps[i % steps.len()]);
+            longest = longest.max(run);
+        }
+        longest
+    }
+
     /// All reasons why this problem is not well posed (empty when it is).
     /// The body was checked when it was built.
     pub fn check(&self) -> Vec<ProblemError> {
@@ -174,21 +244,21 @@ impl Problem {
             }
         }
         if errors.is_empty() {
-            let nodes = Grid::count_nodes(self);
+            let nodes = self.count_nodes();
             if nodes > self.max_nodes {
                 errors.push(ProblemError::TooManyNodes {
                     nodes,
                     max: self.max_nodes,
                 });
             } else if matches!(self.closure, Closure::Closed { .. })
-                && nodes < Grid::MIN_CLOSED_NODES
+                && nodes < Problem::MIN_CLOSED_NODES
             {
                 errors.push(ProblemError::TooFewNodes {
                     nodes,
-                    min: Grid::MIN_CLOSED_NODES,
+                    min: Problem::MIN_CLOSED_NODES,
                 });
             } else if self.energy.e2 > 0.0 {
-                let run = Grid::longest_free_run(self);
+                let run = self.longest_free_run();
                 let pinned = self.keys.iter().any(|k| k.weight.is_none());
                 let max = if self.is_closed() && !pinned {
                     MAX_FREE_LOOP

@@ -322,7 +322,7 @@ fn json_pointer(path: &serde_path_to_error::Path) -> String {
 impl ValidJob {
     /// The number of grid nodes the job will use.
     pub fn nodes(&self) -> usize {
-        motion::Grid::count_nodes(&self.problem)
+        self.problem.count_nodes()
     }
 
     /// The job's own time limit (`solver.time_limit_ms`; `None` when null).

@@ -8,10 +8,11 @@
 
 use nalgebra::{Matrix3, SMatrix, Vector3};
 
+use crate::motion::energy::QuadraticForm;
+use crate::motion::grid::Grid;
+use crate::motion::pose::hat;
+
 use super::banded::FactorError;
-use super::energy::QuadraticForm;
-use super::grid::Grid;
-use super::pose::hat;
 use super::square_root::{self, MAX_ROWS, RowBlock, SquareRoot, SquareRootFactor};
 
 /// Positions `0..n` of the factorization and the nodes they stand for.
@@ -169,7 +170,7 @@ impl<'a> RotationSystem<'a> {
 }
 
 /// `2 weight B(R_l^T R_k)`, the Hessian block of `weight <R_k, R_l>_J`
-/// (the same as [`super::newton`]'s, from the exact difference).
+/// (the same as the formed Hessian's, from the exact difference).
 fn rotation_coupling(
     rk: &Matrix3<f64>,
     rl: &Matrix3<f64>,

@@ -1,0 +1,49 @@
+//! The linear solves of the method: the block-banded Cholesky factorization
+//! of a formed matrix ([`banded`]), the banded QR of a matrix's square root
+//! ([`square_root`], its rows built by [`systems`]), and the choice between
+//! them.
+//!
+//! With E2 the formed matrices lose their smallest eigenvalues to rounding on
+//! fine grids: their entries reach `h^-3` while those eigenvalues are of
+//! order `h`. Factoring them from their square root keeps a solve accurate to
+//! about `eps N^2`, at about twice the cost, so it is chosen only where the
+//! formed matrix is too ill-conditioned ([`FORMED_RUN`]).
+
+pub(super) mod banded;
+pub(super) mod square_root;
+pub(super) mod systems;
+
+use nalgebra::Vector3;
+
+use super::problem::Problem;
+use banded::Factor;
+use systems::OrderedFactor;
+
+/// The longest run of steps between interpolated keys of an E2 grid whose
+/// Newton and flat matrices are still formed and Cholesky-factored: their
+/// relative solve error, about eps N^3.5, is below 1e-4 here.
+pub(super) const FORMED_RUN: usize = 2000;
+
+/// Whether the problem's Newton and flat matrices are factored from their
+/// square root (E2 with a free run longer than [`FORMED_RUN`]) rather than
+/// formed.
+pub(super) fn uses_square_root(problem: &Problem) -> bool {
+    problem.energy.e2 != 0.0 && problem.longest_free_run() > FORMED_RUN
+}
+
+/// A factored symmetric positive definite matrix, formed or from its square
+/// root: the one interface the iteration solves with.
+pub(super) enum Factored {
+    Formed(Box<Factor>),
+    SquareRoot(Box<OrderedFactor>),
+}
+
+impl Factored {
+    /// Overwrites `x` with the solution of `A y = x`.
+    pub(super) fn solve_in_place(&self, x: &mut [Vector3<f64>]) {
+        match self {
+            Factored::Formed(f) => f.solve_in_place(x),
+            Factored::SquareRoot(f) => f.solve_in_place(x),
+        }
+    }
+}
