@@ -90,6 +90,12 @@ impl Grid {
     }
 
     /// Neighbor index `k + offset`, wrapping when closed; `None` off an open end.
+    /// The length of time node `k` stands for: `c_k = (h_{k-1} + h_k) / 2`,
+    /// or half a step at an open end.
+    pub fn dual_length(&self, k: usize) -> f64 {
+        0.5 * (self.step_before(k).unwrap_or(0.0) + self.step_after(k).unwrap_or(0.0))
+    }
+
     pub fn neighbor(&self, k: usize, offset: isize) -> Option<usize> {
         let n = self.len() as isize;
         let j = k as isize + offset;

@@ -22,6 +22,7 @@ mod linalg;
 mod newton;
 mod pose;
 mod problem;
+mod report;
 mod sample;
 #[cfg(test)]
 mod testing;
@@ -30,11 +31,12 @@ pub use body::{Body, BodyError};
 pub use energy::Energies;
 pub use grid::Grid;
 pub use linalg::banded::{BlockBanded, Factor, FactorError};
-pub use newton::{Control, Convergence, HistoryEntry, Progress, Reason};
+pub use newton::{Control, Progress};
 pub use pose::{Pose, hat, so3_exp, so3_log, vee};
 pub use problem::{
     Closure, DEFAULT_MAX_NODES, Discretization, EnergyWeights, Key, Problem, ProblemError,
 };
+pub use report::{Convergence, HistoryEntry, Reason};
 pub use sample::{Sample, Solution};
 
 /// Solves a motion-design problem.

@@ -1,4 +1,4 @@
-//! The globalized Riemannian Newton loop, its stopping rules and its report.
+//! The globalized Riemannian Newton loop and its stopping rules.
 //!
 //! The barycenter path is the minimizer of a quadratic (seed, Theorem 3: for
 //! E2 it is the cubic spline) and is solved directly. The node rotations live
@@ -45,6 +45,7 @@ use super::linalg::systems::{self, FlatSystem, Frame, Order, OrderedFactor, Rota
 use super::linalg::{self, Factored};
 use super::pose::{Pose, hat, so3_exp, so3_log, vee};
 use super::problem::{Discretization, EnergyWeights, Problem, ProblemError};
+use super::report::{self, Convergence, HistoryEntry, Reason};
 use super::sample::Solution;
 
 /// How a caller steers and observes a run.
@@ -79,45 +80,6 @@ pub struct Progress {
     pub iteration: usize,
     pub objective: f64,
     pub gradient_norm: f64,
-}
-
-/// Why a run ended.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Reason {
-    Tolerance,
-    MaxIterations,
-    TimeLimit,
-    Cancelled,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct HistoryEntry {
-    pub iteration: usize,
-    pub objective: f64,
-    pub gradient_norm: f64,
-    /// The largest node rotation (radians) of the step that led here.
-    pub step: f64,
-}
-
-#[derive(Clone, Debug)]
-pub struct Convergence {
-    pub converged: bool,
-    pub reason: Reason,
-    pub iterations: usize,
-    /// Newton iterations on the coarser grids that gave a fine grid its
-    /// initial motion (grid sequencing; zero for grids of moderate size).
-    pub coarse_iterations: usize,
-    /// The norm of the Riemannian gradient of the objective in the J-metric,
-    /// `sqrt(sum_k g_k^T I^-1 g_k)`.
-    pub gradient_norm: f64,
-    /// Seed, Theorems 1 and 3: the largest moment, per unit time, of the
-    /// discrete force system at a free node, `|g_k| / (2 c_k)`; zero at an
-    /// exact optimum.
-    pub max_imbalance: f64,
-    /// The largest `|R^T R - 1|` over the node rotations.
-    pub constraint_violation: f64,
-    pub solve_time: Duration,
-    pub history: Vec<HistoryEntry>,
 }
 
 /// The largest rotation (radians) one step may give a node: keeps the
@@ -483,16 +445,11 @@ impl<'p> Setup<'p> {
         h
     }
 
-    /// The length of time node `k` stands for: `c_k`, or half a step at an open end.
-    fn dual_length(&self, k: usize) -> f64 {
-        0.5 * (self.grid.step_before(k).unwrap_or(0.0) + self.grid.step_after(k).unwrap_or(0.0))
-    }
-
     /// The damping metric `D_k = c_k I`: the motion's own kinetic metric, so
     /// that damping shifts every mode alike. (The stiffness diagonal would
     /// damp the smooth, soft modes by a factor of order `h^-4` too much.)
     fn damping(&self, k: usize) -> Matrix3<f64> {
-        self.inertia * self.dual_length(k)
+        self.inertia * self.grid.dual_length(k)
     }
 
     /// The size of damping that matters at `r`: the curvature term per unit
@@ -502,7 +459,7 @@ impl<'p> Setup<'p> {
         let smallest_inertia = self.inertia.symmetric_eigenvalues().min();
         let (mut curvature, mut stiffness) = (0.0f64, 0.0f64);
         for k in (0..r.len()).filter(|&k| !self.fixed[k]) {
-            let c = self.dual_length(k);
+            let c = self.grid.dual_length(k);
             curvature = curvature.max(euclidean[k].tr_mul(&r[k]).norm() / c);
             stiffness = stiffness.max(2.0 * (self.form.diag[k] + self.spring[k]) / c);
         }
@@ -861,20 +818,6 @@ pub(super) fn solve(
         setup.barycentric_objective(&barycenters),
     );
     let (_, g) = setup.gradient(&x.matrices);
-    let max_imbalance = (0..g.len())
-        .filter(|&k| !setup.fixed[k])
-        .map(|k| {
-            let dual = 0.5
-                * (setup.grid.step_before(k).unwrap_or(0.0)
-                    + setup.grid.step_after(k).unwrap_or(0.0));
-            g[k].norm() / (2.0 * dual)
-        })
-        .fold(0.0, f64::max);
-    let constraint_violation = x
-        .matrices
-        .iter()
-        .map(|r| (r.tr_mul(r) - Matrix3::identity()).norm())
-        .fold(0.0, f64::max);
     let s = problem.body.barycenter();
     let nodes: Vec<Pose> = x
         .rotations
@@ -897,8 +840,8 @@ pub(super) fn solve(
         iterations: run.iterations,
         coarse_iterations,
         gradient_norm: setup.gradient_norm(&g),
-        max_imbalance,
-        constraint_violation,
+        max_imbalance: report::max_imbalance(&setup.grid, &setup.fixed, &g),
+        constraint_violation: report::constraint_violation(&x.matrices),
         solve_time: start.elapsed(),
         history: run.history,
     };

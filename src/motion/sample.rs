@@ -13,9 +13,9 @@ use nalgebra::{UnitQuaternion, Vector3};
 use super::body::Body;
 use super::energy::Energies;
 use super::grid::Grid;
-use super::newton::Convergence;
 use super::pose::{Pose, right_jacobian, right_jacobian_inverse};
 use super::problem::{Key, Problem};
+use super::report::Convergence;
 
 /// The motion at one time.
 #[derive(Clone, Copy, Debug, PartialEq)]
