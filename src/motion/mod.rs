@@ -15,15 +15,20 @@
 //! Everything here is synchronous and deterministic; the caller observes and
 //! steers a run through [`Control`].
 
+use std::time::Instant;
+
 mod body;
 mod energy;
 mod grid;
+pub mod guess;
 mod linalg;
 mod newton;
 mod pose;
 mod problem;
 mod report;
 mod sample;
+mod sequencing;
+mod setup;
 #[cfg(test)]
 mod testing;
 
@@ -39,16 +44,70 @@ pub use problem::{
 pub use report::{Convergence, HistoryEntry, Reason};
 pub use sample::{Sample, Solution};
 
+use setup::Setup;
+
 /// Solves a motion-design problem.
 ///
 /// Returns an error only for a problem that fails [`Problem::check`]; a run
 /// that stops early (iteration cap, time limit, cancellation) still returns
 /// its best motion, with the reason in [`Solution::convergence`].
 pub fn solve(problem: &Problem, control: &mut Control<'_>) -> Result<Solution, Vec<ProblemError>> {
-    newton::solve(problem, control)
-}
-
-/// Initial guesses, exposed so that tests can compare the optimum with them.
-pub mod guess {
-    pub use super::newton::{projected_spline_rotations, slerp_rotations};
+    let errors = problem.check();
+    if !errors.is_empty() {
+        return Err(errors);
+    }
+    let start = Instant::now();
+    let setup = Setup::new(problem);
+    // One job is one thread (the service runs jobs side by side): the
+    // barycenter path first, then the rotations.
+    let Some(barycenters) = setup.barycenters() else {
+        return Err(vec![ProblemError::OutOfRange]);
+    };
+    let Some((mut x, coarse_iterations)) = sequencing::initial_iterate(&setup, control, start)
+    else {
+        return Err(vec![ProblemError::OutOfRange]);
+    };
+    let run = newton::newton(
+        &setup,
+        control,
+        start,
+        &mut x,
+        setup.barycentric_objective(&barycenters),
+    );
+    let (_, g) = setup.gradient(&x.matrices);
+    let s = problem.body.barycenter();
+    let nodes: Vec<Pose> = x
+        .rotations
+        .iter()
+        .zip(&barycenters)
+        .map(|(rotation, q)| Pose::new(*rotation, q - rotation * s))
+        .collect();
+    let energies = report::energies(&setup, &barycenters, &x.matrices, &nodes);
+    let key_deviations = problem
+        .keys
+        .iter()
+        .zip(&setup.grid.key_nodes)
+        .map(|(key, &node)| {
+            (problem.body.distance_squared(&nodes[node], &key.pose) / problem.body.mass()).sqrt()
+        })
+        .collect();
+    let convergence = Convergence {
+        converged: run.reason == Reason::Tolerance,
+        reason: run.reason,
+        iterations: run.iterations,
+        coarse_iterations,
+        gradient_norm: setup.gradient_norm(&g),
+        max_imbalance: report::max_imbalance(&setup.grid, &setup.fixed, &g),
+        constraint_violation: report::constraint_violation(&x.matrices),
+        solve_time: start.elapsed(),
+        history: run.history,
+    };
+    Ok(Solution::new(
+        problem,
+        setup.grid,
+        nodes,
+        energies,
+        key_deviations,
+        convergence,
+    ))
 }

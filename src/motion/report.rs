@@ -6,7 +6,10 @@ use std::time::Duration;
 
 use nalgebra::{Matrix3, Vector3};
 
+use super::energy::{self, Energies};
 use super::grid::Grid;
+use super::pose::Pose;
+use super::setup::Setup;
 
 /// Why a run ended.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -63,4 +66,33 @@ pub(super) fn constraint_violation(rotations: &[Matrix3<f64>]) -> f64 {
         .iter()
         .map(|r| (r.tr_mul(r) - Matrix3::identity()).norm())
         .fold(0.0, f64::max)
+}
+
+/// The energies of the solved motion, each part reported apart.
+pub(super) fn energies(
+    setup: &Setup<'_>,
+    q: &[Vector3<f64>],
+    r: &[Matrix3<f64>],
+    nodes: &[Pose],
+) -> Energies {
+    let body = &setup.problem.body;
+    let m = body.mass();
+    let bary = energy::parts(&setup.grid, q, |v| m * v.norm_squared());
+    let rot = energy::parts(&setup.grid, r, |v| setup.rotational_norm(v));
+    let fit: f64 = (0..nodes.len())
+        .filter(|&k| setup.spring[k] > 0.0)
+        .map(|k| setup.spring[k] * body.distance_squared(&nodes[k], &setup.target[k]))
+        // Not `sum()`: the sum of no f64 terms is -0.0, which a result would print.
+        .fold(0.0, |a, b| a + b);
+    let weights = setup.problem.energy;
+    let e1 = bary.e1 + rot.e1;
+    let e2 = bary.e2 + rot.e2;
+    Energies {
+        objective: weights.e2 * e2 + weights.e1 * e1 + fit,
+        e1,
+        e2,
+        e2_barycentric: bary.e2,
+        e2_rotational: rot.e2,
+        fit,
+    }
 }

@@ -3,7 +3,9 @@
 
 use faer::Side;
 use faer::linalg::solvers::Solve;
-use nalgebra::{DMatrix, Vector3};
+use nalgebra::{DMatrix, UnitQuaternion, Vector3};
+
+use super::{Body, Closure, Discretization, EnergyWeights, Key, Pose, Problem};
 
 /// A deterministic pseudo-random stream in [-1, 1) (a 64-bit LCG's high bits).
 pub struct Stream(pub u64);
@@ -29,4 +31,39 @@ pub fn dense_cholesky_solve(dense: &DMatrix<f64>, rhs: &[Vector3<f64>]) -> Vec<f
     let llt = m.llt(Side::Lower).expect("reference matrix is SPD");
     llt.solve_in_place(x.as_mut());
     (0..dense.nrows()).map(|i| x[(i, 0)]).collect()
+}
+
+/// A random problem of four keys, every other approximated, with a
+/// five-point body.
+pub fn random_problem(seed: u64, closed: bool, energy: EnergyWeights) -> Problem {
+    let mut rng = Stream(seed);
+    let points: Vec<Vector3<f64>> = (0..5).map(|_| rng.vector(1.0)).collect();
+    let weights: Vec<f64> = (0..5).map(|_| 1.5 + rng.next()).collect();
+    let body = Body::from_points(&points, Some(&weights)).unwrap();
+    let mut time = 0.0;
+    let keys = (0..4)
+        .map(|i| {
+            time += 0.5 + 0.5 * (rng.next() + 1.0);
+            Key {
+                time,
+                pose: Pose::new(
+                    UnitQuaternion::from_scaled_axis(rng.vector(1.5)),
+                    rng.vector(2.0),
+                ),
+                weight: (i % 2 == 1).then(|| 3.0 + rng.next()),
+            }
+        })
+        .collect();
+    Problem {
+        body,
+        keys,
+        energy,
+        closure: if closed {
+            Closure::Closed { period: time + 1.0 }
+        } else {
+            Closure::Open
+        },
+        discretization: Discretization::StepsPerInterval(3),
+        max_nodes: 1000,
+    }
 }

@@ -1,0 +1,625 @@
+//! The discretized problem: the grid, the keys on their nodes, the body's
+//! moments, and on the node rotations the objective's value, its gradient
+//! and its Hessian (as formulated in [`super::newton`]); the barycenter
+//! path's exact solve; and the linear solve each Newton step takes, formed
+//! or from its square root ([`super::linalg`]).
+
+use std::cell::OnceCell;
+
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+
+use super::body::Body;
+use super::energy::{self, QuadraticForm};
+use super::grid::Grid;
+use super::linalg::banded::{BlockBanded, FactorError};
+use super::linalg::systems::{self, FlatSystem, Frame, Order, OrderedFactor, RotationSystem};
+use super::linalg::{self, Factored};
+use super::pose::{Pose, hat, vee};
+use super::problem::{EnergyWeights, Problem};
+
+/// The fixed data of one problem: grid, energy matrix, keys on nodes.
+pub(super) struct Setup<'p> {
+    pub problem: &'p Problem,
+    pub grid: Grid,
+    pub form: QuadraticForm,
+    /// Interpolated keys' nodes.
+    pub fixed: Vec<bool>,
+    /// The fit weight `rho` of an approximated key at its node, else 0.
+    pub spring: Vec<f64>,
+    /// The key pose at key nodes (identity elsewhere).
+    pub target: Vec<Pose>,
+    pub second_moment: Matrix3<f64>,
+    pub inertia: Matrix3<f64>,
+    /// The E1 part of the form alone, for the square-root systems.
+    e1_form: Option<QuadraticForm>,
+    /// With E2, the node order of the square-root systems (see
+    /// [`super::linalg::square_root`]); `None` where the matrices are formed and
+    /// Cholesky-factored (E1 alone, or a closed grid with no interpolated key).
+    order: Option<Order>,
+    /// `[e_b]x J^1/2` and `I^1/2`.
+    hat_root: [Matrix3<f64>; 3],
+    inertia_root: Matrix3<f64>,
+    /// The factored flat matrix, shared by the barycenter and the R^12 guess.
+    flat: OnceCell<Option<Factored>>,
+}
+
+/// The Newton matrix at one iterate: formed, or as a square root.
+pub(super) enum NewtonMatrix<'s> {
+    Formed(BlockBanded),
+    SquareRoot(Box<RotationSystem<'s>>),
+}
+
+impl<'p> Setup<'p> {
+    pub(super) fn new(problem: &'p Problem) -> Setup<'p> {
+        let grid = Grid::new(problem);
+        let n = grid.len();
+        let form = QuadraticForm::new(&grid, problem.energy);
+        let mut fixed = vec![false; n];
+        let mut spring = vec![0.0; n];
+        let mut target = vec![Pose::identity(); n];
+        for (key, &node) in problem.keys.iter().zip(&grid.key_nodes) {
+            target[node] = key.pose;
+            match key.weight {
+                Some(rho) => spring[node] = rho,
+                None => fixed[node] = true,
+            }
+        }
+        let e1_form = (problem.energy.e1 != 0.0).then(|| {
+            QuadraticForm::new(
+                &grid,
+                EnergyWeights {
+                    e2: 0.0,
+                    e1: problem.energy.e1,
+                },
+            )
+        });
+        // The square root only where the formed matrix is too ill-conditioned
+        // (see `linalg::FORMED_RUN`): it costs about twice as much per factorization.
+        // (The random-problem sweeps of tests/motion_newton.rs also pass with
+        // the square root everywhere.)
+        let order = if linalg::uses_square_root(problem) {
+            Order::new(&grid, &fixed)
+        } else {
+            None
+        };
+        let second_moment = problem.body.second_moment();
+        let inertia = problem.body.inertia();
+        Setup {
+            problem,
+            form,
+            fixed,
+            spring,
+            target,
+            second_moment,
+            inertia,
+            e1_form,
+            order,
+            hat_root: RotationSystem::hat_root(&second_moment),
+            inertia_root: systems::symmetric_root(&inertia),
+            grid,
+            flat: OnceCell::new(),
+        }
+    }
+
+    pub(super) fn frame(&self, order: Order) -> Frame<'_> {
+        Frame {
+            grid: &self.grid,
+            fixed: &self.fixed,
+            spring: &self.spring,
+            e2: self.problem.energy.e2,
+            e1_form: self.e1_form.as_ref(),
+            order,
+        }
+    }
+
+    pub(super) fn flat_factor(&self) -> Option<Factored> {
+        match self.order {
+            Some(order) => {
+                let system = FlatSystem {
+                    frame: self.frame(order),
+                };
+                OrderedFactor::new(&system, order)
+                    .ok()
+                    .map(|f| Factored::SquareRoot(Box::new(f)))
+            }
+            None => self
+                .flat_matrix()
+                .factor()
+                .ok()
+                .map(|f| Factored::Formed(Box::new(f))),
+        }
+    }
+
+    /// The Newton matrix at `r`: as a square root where E2 makes the formed
+    /// matrix too ill-conditioned to factor at fine grids.
+    pub(super) fn newton_matrix<'s>(
+        &'s self,
+        r: &'s [Matrix3<f64>],
+        euclidean: &'s [Matrix3<f64>],
+    ) -> NewtonMatrix<'s> {
+        match self.order {
+            Some(order) => self.square_root_matrix(order, r, euclidean),
+            None => NewtonMatrix::Formed(self.hessian(r, euclidean)),
+        }
+    }
+
+    pub(super) fn square_root_matrix<'s>(
+        &'s self,
+        order: Order,
+        r: &'s [Matrix3<f64>],
+        euclidean: &'s [Matrix3<f64>],
+    ) -> NewtonMatrix<'s> {
+        NewtonMatrix::SquareRoot(Box::new(RotationSystem {
+            frame: self.frame(order),
+            r,
+            euclidean,
+            inertia: self.inertia,
+            hat_root: self.hat_root,
+            inertia_root: self.inertia_root,
+            damping: 0.0,
+        }))
+    }
+
+    pub(super) fn body(&self) -> &Body {
+        &self.problem.body
+    }
+
+    pub(super) fn free_count(&self) -> usize {
+        self.fixed.iter().filter(|f| !**f).count()
+    }
+
+    /// The J-norm `tr(V J V^T)`.
+    pub(super) fn rotational_norm(&self, v: &Matrix3<f64>) -> f64 {
+        (v * self.second_moment * v.transpose()).trace()
+    }
+
+    /// The key segment containing node `k`: the keys before and after it and
+    /// the fraction of the way between them.
+    pub(super) fn key_segment(&self, k: usize) -> (usize, usize, f64) {
+        let keys = &self.grid.key_nodes;
+        let last = keys.len() - 1;
+        let segment = keys.partition_point(|&node| node <= k) - 1;
+        let (a, b) = match (segment == last, self.grid.closed) {
+            (false, _) => (segment, segment + 1),
+            // The last node of an open grid is the last key.
+            (true, false) => return (last, last, 0.0),
+            // Only a closed grid has nodes after its last key: the seam.
+            (true, true) => (last, 0),
+        };
+        let ta = self.grid.times[keys[a]];
+        let tb = if b == 0 {
+            self.grid.range().1
+        } else {
+            self.grid.times[keys[b]]
+        };
+        (a, b, (self.grid.times[k] - ta) / (tb - ta))
+    }
+
+    /// Minimizes the flat quadratic `sum L_kl <x_k, x_l> + sum rho_k |x_k - y_k|^2`
+    /// over free nodes, one coordinate triple per node, starting from `x`, in
+    /// up to `rounds` Newton steps: each after the first is iterative
+    /// refinement of the one before, from the residual formed by differences
+    /// (accurate however fine the grid), and rounds stop once a correction
+    /// is at the rounding level or no longer shrinks tenfold. `None` when the matrix, positive definite
+    /// in exact arithmetic, fails to factor in floating point (only at absurd
+    /// scales).
+    pub(super) fn solve_flat(
+        &self,
+        x: &mut [Vector3<f64>],
+        y: &[Vector3<f64>],
+        rounds: usize,
+    ) -> Option<()> {
+        if self.free_count() == 0 {
+            return Some(());
+        }
+        let factor = self.flat.get_or_init(|| self.flat_factor()).as_ref()?;
+        let mut previous = f64::INFINITY;
+        for _ in 0..rounds {
+            let lx = energy::apply(&self.grid, self.problem.energy, x);
+            let mut r: Vec<Vector3<f64>> = (0..x.len())
+                .map(|k| {
+                    if self.fixed[k] {
+                        Vector3::zeros()
+                    } else {
+                        -(lx[k] + (x[k] - y[k]) * self.spring[k])
+                    }
+                })
+                .collect();
+            factor.solve_in_place(&mut r);
+            let correction = r.iter().map(|v| v.amax()).fold(0.0, f64::max);
+            for (x, dx) in x.iter_mut().zip(&r) {
+                *x += dx;
+            }
+            let size = x.iter().map(|v| v.amax()).fold(0.0, f64::max);
+            // (A NaN correction is not shrinking either.)
+            let shrinking = correction < 0.1 * previous;
+            if !shrinking || correction <= 1e-14 * size {
+                break;
+            }
+            previous = correction;
+        }
+        x.iter()
+            .all(|x| x.iter().all(|c| c.is_finite()))
+            .then_some(())
+    }
+
+    /// `(L + diag(rho)) (x) 1_3` on free nodes, identity on fixed ones.
+    pub(super) fn flat_matrix(&self) -> BlockBanded {
+        let n = self.grid.len();
+        let mut matrix = BlockBanded::zeros(n, self.form.bandwidth, self.grid.closed);
+        for k in 0..n {
+            if self.fixed[k] {
+                *matrix.diag_mut(k) = Matrix3::identity();
+                continue;
+            }
+            *matrix.diag_mut(k) = Matrix3::identity() * (self.form.diag[k] + self.spring[k]);
+            for d in 1..=self.form.bandwidth {
+                match self.grid.neighbor(k, d as isize) {
+                    Some(l) if !self.fixed[l] => {
+                        *matrix.upper_mut(k, d) = Matrix3::identity() * self.form.band[k][d - 1]
+                    }
+                    _ => {}
+                }
+            }
+        }
+        matrix
+    }
+
+    /// The barycenter path: the exact minimizer of its quadratic.
+    pub(super) fn barycenters(&self) -> Option<Vec<Vector3<f64>>> {
+        let body = self.body();
+        let keys: Vec<Vector3<f64>> = self
+            .problem
+            .keys
+            .iter()
+            .map(|k| body.barycenter_at(&k.pose))
+            .collect();
+        let mut q: Vec<Vector3<f64>> = (0..self.grid.len())
+            .map(|k| {
+                let (a, b, s) = self.key_segment(k);
+                keys[a] * (1.0 - s) + keys[b] * s
+            })
+            .collect();
+        let y: Vec<Vector3<f64>> = self.target.iter().map(|p| body.barycenter_at(p)).collect();
+        self.solve_flat(&mut q, &y, 6)?;
+        Some(q)
+    }
+
+    /// The barycenter path's part of the objective (seed, Theorem 3: it
+    /// splits off the rotations' part and is fixed before their iteration),
+    /// fit included: `m |q_k - q(P_k)|^2` is the barycentric half of `d^2`.
+    pub(super) fn barycentric_objective(&self, q: &[Vector3<f64>]) -> f64 {
+        let body = self.body();
+        let m = body.mass();
+        let parts = energy::parts(&self.grid, q, |v| m * v.norm_squared());
+        let fit: f64 = (0..q.len())
+            .filter(|&k| self.spring[k] > 0.0)
+            .map(|k| {
+                self.spring[k] * m * (q[k] - body.barycenter_at(&self.target[k])).norm_squared()
+            })
+            .fold(0.0, |a, b| a + b);
+        self.problem.energy.e2 * parts.e2 + self.problem.energy.e1 * parts.e1 + fit
+    }
+
+    /// The rotational part of the objective.
+    pub(super) fn objective(&self, r: &[Matrix3<f64>]) -> f64 {
+        let parts = energy::parts(&self.grid, r, |v| self.rotational_norm(v));
+        let fit: f64 = (0..r.len())
+            .filter(|&k| self.spring[k] > 0.0)
+            .map(|k| self.spring[k] * self.rotational_norm(&(r[k] - self.target[k].matrix())))
+            .fold(0.0, |a, b| a + b);
+        self.problem.energy.e2 * parts.e2 + self.problem.energy.e1 * parts.e1 + fit
+    }
+
+    /// Euclidean gradients `G_k` and Riemannian gradients `g_k` (zero at fixed nodes).
+    pub(super) fn gradient(&self, r: &[Matrix3<f64>]) -> (Vec<Matrix3<f64>>, Vec<Vector3<f64>>) {
+        let lr = energy::apply(&self.grid, self.problem.energy, r);
+        let j = self.second_moment;
+        let euclidean: Vec<Matrix3<f64>> = (0..r.len())
+            .map(|k| {
+                if self.fixed[k] {
+                    return Matrix3::zeros();
+                }
+                let mut g = lr[k];
+                if self.spring[k] > 0.0 {
+                    g += (r[k] - self.target[k].matrix()) * self.spring[k];
+                }
+                g * j * 2.0
+            })
+            .collect();
+        let riemannian = r
+            .iter()
+            .zip(&euclidean)
+            .map(|(r, g)| {
+                let m = r.tr_mul(g);
+                vee(&(m - m.transpose()))
+            })
+            .collect();
+        (euclidean, riemannian)
+    }
+
+    /// The exact Hessian of the pullback at `r` (identity rows at fixed nodes).
+    pub(super) fn hessian(&self, r: &[Matrix3<f64>], euclidean: &[Matrix3<f64>]) -> BlockBanded {
+        let n = r.len();
+        let j = self.second_moment;
+        let mut h = BlockBanded::zeros(n, self.form.bandwidth, self.grid.closed);
+        for k in 0..n {
+            if self.fixed[k] {
+                *h.diag_mut(k) = Matrix3::identity();
+                continue;
+            }
+            let m = euclidean[k].tr_mul(&r[k]);
+            let symmetric = (m + m.transpose()) * 0.5;
+            *h.diag_mut(k) = self.inertia * (2.0 * (self.form.diag[k] + self.spring[k]))
+                + symmetric
+                - Matrix3::identity() * m.trace();
+            for d in 1..=self.form.bandwidth {
+                let Some(l) = self.grid.neighbor(k, d as isize) else {
+                    continue;
+                };
+                if self.fixed[l] {
+                    continue;
+                }
+                // B is linear and B(1) = I, so B(C) = I + B(C - 1) with
+                // C - 1 = R_l^T (R_k - R_l) formed from the exact difference:
+                // this keeps the small part of the block accurate to its own size.
+                let c_minus_one = r[l].tr_mul(&(r[k] - r[l]));
+                let mut deviation = Matrix3::zeros();
+                for b in 0..3 {
+                    let column = vee(&(j * hat(&Vector3::ith(b, 1.0)) * c_minus_one)) * 2.0;
+                    deviation.set_column(b, &column);
+                }
+                *h.upper_mut(k, d) = (self.inertia + deviation) * (2.0 * self.form.band[k][d - 1]);
+            }
+        }
+        h
+    }
+
+    /// The damping metric `D_k = c_k I`: the motion's own kinetic metric, so
+    /// that damping shifts every mode alike. (The stiffness diagonal would
+    /// damp the smooth, soft modes by a factor of order `h^-4` too much.)
+    pub(super) fn damping(&self, k: usize) -> Matrix3<f64> {
+        self.inertia * self.grid.dual_length(k)
+    }
+
+    /// The size of damping that matters at `r`: the curvature term per unit
+    /// time and inertia, where indefiniteness comes from; with a floor for
+    /// motions whose curvature term vanishes.
+    pub(super) fn damping_scale(&self, r: &[Matrix3<f64>], euclidean: &[Matrix3<f64>]) -> f64 {
+        let smallest_inertia = self.inertia.symmetric_eigenvalues().min();
+        let (mut curvature, mut stiffness) = (0.0f64, 0.0f64);
+        for k in (0..r.len()).filter(|&k| !self.fixed[k]) {
+            let c = self.grid.dual_length(k);
+            curvature = curvature.max(euclidean[k].tr_mul(&r[k]).norm() / c);
+            stiffness = stiffness.max(2.0 * (self.form.diag[k] + self.spring[k]) / c);
+        }
+        (curvature / smallest_inertia).max(1e-12 * stiffness)
+    }
+
+    pub(super) fn gradient_norm(&self, g: &[Vector3<f64>]) -> f64 {
+        let inverse = self.inertia.try_inverse().unwrap_or_else(Matrix3::identity);
+        g.iter().map(|g| g.dot(&(inverse * g))).sum::<f64>().sqrt()
+    }
+}
+
+/// The rotation matrices of unit quaternions, as the objective takes them.
+pub(super) fn matrices(q: &[UnitQuaternion<f64>]) -> Vec<Matrix3<f64>> {
+    q.iter()
+        .map(|q| q.to_rotation_matrix().into_inner())
+        .collect()
+}
+
+impl NewtonMatrix<'_> {
+    /// Factors `H + damping D`.
+    pub(super) fn factor(
+        &mut self,
+        setup: &Setup<'_>,
+        damping: f64,
+    ) -> Result<Factored, FactorError> {
+        match self {
+            NewtonMatrix::Formed(hessian) => {
+                let factor = if damping > 0.0 {
+                    let mut system = hessian.clone();
+                    for k in 0..system.len() {
+                        if !setup.fixed[k] {
+                            *system.diag_mut(k) += setup.damping(k) * damping;
+                        }
+                    }
+                    system.factor()
+                } else {
+                    hessian.factor()
+                };
+                factor.map(|f| Factored::Formed(Box::new(f)))
+            }
+            NewtonMatrix::SquareRoot(system) => {
+                system.damping = damping;
+                let order = system.frame.order;
+                let factor = OrderedFactor::new(&**system, order);
+                if factor.is_err() && setup.grid.closed {
+                    // A safety net: the cut's banded part (with its penalty
+                    // rows) should be positive definite wherever the whole
+                    // matrix is; should it not be, factor the whole formed
+                    // (less accurate on long runs, but a step).
+                    let mut formed =
+                        NewtonMatrix::Formed(setup.hessian(system.r, system.euclidean));
+                    if let Ok(factor) = formed.factor(setup, damping) {
+                        return Ok(factor);
+                    }
+                }
+                factor.map(|f| Factored::SquareRoot(Box::new(f)))
+            }
+        }
+    }
+
+    /// `w^T H w` (undamped) for the step `w` that solved `(H + damping D) w = -g`.
+    /// The formed matrix is multiplied out; the square root's `H` is never
+    /// formed, and `w^T (H + damping D) w = -g^T w` to the solve's accuracy.
+    pub(super) fn quadratic(
+        &self,
+        setup: &Setup<'_>,
+        w: &[Vector3<f64>],
+        g: &[Vector3<f64>],
+        damping: f64,
+    ) -> f64 {
+        match self {
+            NewtonMatrix::Formed(hessian) => {
+                let hw = hessian.mul(w);
+                w.iter().zip(&hw).map(|(w, hw)| w.dot(hw)).sum()
+            }
+            NewtonMatrix::SquareRoot(_) => {
+                let gw: f64 = g.iter().zip(w).map(|(g, w)| g.dot(w)).sum();
+                let dw: f64 = (0..w.len())
+                    .filter(|&k| !setup.fixed[k])
+                    .map(|k| w[k].dot(&(setup.damping(k) * w[k])))
+                    .sum();
+                -gw - damping * dw
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::EnergyWeights;
+    use crate::motion::guess;
+    use crate::motion::testing::{Stream, random_problem};
+    fn perturbed(setup: &Setup<'_>, rng: &mut Stream) -> Vec<UnitQuaternion<f64>> {
+        guess::slerp(setup)
+            .iter()
+            .zip(&setup.fixed)
+            .map(|(m, &fixed)| {
+                let q = UnitQuaternion::from_matrix(m);
+                if fixed {
+                    q
+                } else {
+                    q * UnitQuaternion::from_scaled_axis(rng.vector(0.4))
+                }
+            })
+            .collect()
+    }
+
+    fn pullback(setup: &Setup<'_>, q: &[UnitQuaternion<f64>], w: &[Vector3<f64>]) -> f64 {
+        let moved: Vec<UnitQuaternion<f64>> = q
+            .iter()
+            .zip(w)
+            .map(|(q, w)| q * UnitQuaternion::from_scaled_axis(*w))
+            .collect();
+        setup.objective(&matrices(&moved))
+    }
+
+    #[test]
+    fn gradient_and_hessian_match_finite_differences() {
+        let energies = [
+            EnergyWeights { e2: 1.0, e1: 0.0 },
+            EnergyWeights { e2: 0.0, e1: 1.0 },
+            EnergyWeights { e2: 1.0, e1: 0.3 },
+        ];
+        for (seed, closed, energy) in [
+            (1, false, 0),
+            (2, true, 0),
+            (3, false, 1),
+            (4, true, 1),
+            (5, false, 2),
+            (6, true, 2),
+        ] {
+            let problem = random_problem(seed, closed, energies[energy]);
+            let setup = Setup::new(&problem);
+            let mut rng = Stream(seed + 100);
+            let q = perturbed(&setup, &mut rng);
+            let r = matrices(&q);
+            let (euclidean, g) = setup.gradient(&r);
+            let hessian = setup.hessian(&r, &euclidean).to_dense();
+            let n = r.len();
+            let eps = 1e-4;
+            let unit = |i: usize, scale: f64| {
+                let mut w = vec![Vector3::zeros(); n];
+                w[i / 3][i % 3] = scale;
+                w
+            };
+            let free = |i: usize| !setup.fixed[i / 3];
+            let scale = hessian.abs().max();
+            for i in (0..3 * n).filter(|&i| free(i)) {
+                let fd = (pullback(&setup, &q, &unit(i, eps))
+                    - pullback(&setup, &q, &unit(i, -eps)))
+                    / (2.0 * eps);
+                let exact = g[i / 3][i % 3];
+                assert!(
+                    (fd - exact).abs() < 1e-6 * scale,
+                    "seed {seed} gradient {i}: {fd} vs {exact}"
+                );
+                for j in (0..3 * n).filter(|&j| free(j)) {
+                    let f = |si: f64, sj: f64| {
+                        let mut w = unit(i, si * eps);
+                        w[j / 3][j % 3] += sj * eps;
+                        pullback(&setup, &q, &w)
+                    };
+                    let fd = (f(1.0, 1.0) - f(1.0, -1.0) - f(-1.0, 1.0) + f(-1.0, -1.0))
+                        / (4.0 * eps * eps);
+                    let exact = hessian[(i, j)];
+                    assert!(
+                        (fd - exact).abs() < 1e-5 * scale,
+                        "seed {seed} hessian {i},{j}: {fd} vs {exact}"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn square_root_newton_system_is_the_formed_hessian() {
+        let energies = [
+            EnergyWeights { e2: 1.0, e1: 0.0 },
+            EnergyWeights { e2: 1.0, e1: 0.3 },
+        ];
+        for (seed, closed, energy) in [(11, false, 0), (12, true, 0), (13, false, 1), (14, true, 1)]
+        {
+            let mut problem = random_problem(seed, closed, energies[energy]);
+            if seed == 14 {
+                // Cut the loop at an inner key: key 0 is approximated.
+                problem.keys[0].weight = Some(2.0);
+                problem.keys[1].weight = None;
+            }
+            let setup = Setup::new(&problem);
+            let mut rng = Stream(seed + 100);
+            let r = matrices(&perturbed(&setup, &mut rng));
+            let (euclidean, g) = setup.gradient(&r);
+            let mut formed = NewtonMatrix::Formed(setup.hessian(&r, &euclidean));
+            let order = Order::new(&setup.grid, &setup.fixed).expect("an interpolated key");
+            let mut root = setup.square_root_matrix(order, &r, &euclidean);
+            let NewtonMatrix::SquareRoot(system) = &root else {
+                unreachable!()
+            };
+            for _ in 0..3 {
+                let w: Vec<Vector3<f64>> = setup
+                    .fixed
+                    .iter()
+                    .map(|&f| if f { Vector3::zeros() } else { rng.vector(1.0) })
+                    .collect();
+                let a = formed.quadratic(&setup, &w, &g, 0.0);
+                let b = crate::motion::linalg::square_root::quadratic(&**system, &order.gather(&w));
+                assert!((a - b).abs() < 1e-10 * a.abs(), "seed {seed}: {a} vs {b}");
+            }
+            // Damped enough to be positive definite at this perturbed point.
+            let damping = 100.0 * setup.damping_scale(&r, &euclidean);
+            let solve = |m: &mut NewtonMatrix<'_>| {
+                let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
+                m.factor(&setup, damping).unwrap().solve_in_place(&mut w);
+                w
+            };
+            let (a, b) = (solve(&mut formed), solve(&mut root));
+            let scale = a.iter().map(|v| v.amax()).fold(0.0, f64::max);
+            for (a, b) in a.iter().zip(&b) {
+                assert!((a - b).amax() < 1e-9 * scale, "seed {seed}: {a} vs {b}");
+            }
+            let (qa, qb) = (
+                formed.quadratic(&setup, &a, &g, damping),
+                root.quadratic(&setup, &b, &g, damping),
+            );
+            assert!(
+                (qa - qb).abs() < 1e-9 * qa.abs(),
+                "seed {seed}: {qa} vs {qb}"
+            );
+        }
+    }
+}
