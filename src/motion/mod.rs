@@ -29,6 +29,7 @@ mod report;
 mod sample;
 mod sequencing;
 mod setup;
+mod terms;
 #[cfg(test)]
 mod testing;
 

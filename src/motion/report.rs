@@ -10,6 +10,7 @@ use super::energy::{self, Energies};
 use super::grid::Grid;
 use super::pose::Pose;
 use super::setup::Setup;
+use super::terms::{Barycentric, Metric};
 
 /// Why a run ended.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -76,9 +77,10 @@ pub(super) fn energies(
     nodes: &[Pose],
 ) -> Energies {
     let body = &setup.problem.body;
-    let m = body.mass();
-    let bary = energy::parts(&setup.grid, q, |v| m * v.norm_squared());
-    let rot = energy::parts(&setup.grid, r, |v| setup.rotational_norm(v));
+    let barycentric = Barycentric { mass: body.mass() };
+    let rotational = setup.rotational();
+    let bary = energy::parts(&setup.grid, q, |v| barycentric.weighted(1.0, v));
+    let rot = energy::parts(&setup.grid, r, |v| rotational.weighted(1.0, v));
     let fit: f64 = (0..nodes.len())
         .filter(|&k| setup.spring[k] > 0.0)
         .map(|k| setup.spring[k] * body.distance_squared(&nodes[k], &setup.target[k]))

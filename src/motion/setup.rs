@@ -9,25 +9,30 @@ use std::cell::OnceCell;
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use super::body::Body;
-use super::energy::{self, QuadraticForm};
+use super::energy::QuadraticForm;
 use super::grid::Grid;
 use super::linalg::banded::{BlockBanded, FactorError};
 use super::linalg::systems::{self, FlatSystem, Frame, Order, OrderedFactor, RotationSystem};
 use super::linalg::{self, Factored};
 use super::pose::{Pose, hat, vee};
 use super::problem::{EnergyWeights, Problem};
+use super::terms::{Barycentric, Fit, Objective, Rotational, Smoothness, Term};
 
 /// The fixed data of one problem: grid, energy matrix, keys on nodes.
 pub(super) struct Setup<'p> {
     pub problem: &'p Problem,
     pub grid: Grid,
-    pub form: QuadraticForm,
+    /// The objective as a sum of its terms ([`super::terms`]).
+    pub objective: Objective,
     /// Interpolated keys' nodes.
     pub fixed: Vec<bool>,
     /// The fit weight `rho` of an approximated key at its node, else 0.
     pub spring: Vec<f64>,
     /// The key pose at key nodes (identity elsewhere).
     pub target: Vec<Pose>,
+    /// Its two halves: the barycenter and the rotation matrix.
+    target_barycenters: Vec<Vector3<f64>>,
+    target_rotations: Vec<Matrix3<f64>>,
     pub second_moment: Matrix3<f64>,
     pub inertia: Matrix3<f64>,
     /// The E1 part of the form alone, for the square-root systems.
@@ -53,7 +58,6 @@ impl<'p> Setup<'p> {
     pub(super) fn new(problem: &'p Problem) -> Setup<'p> {
         let grid = Grid::new(problem);
         let n = grid.len();
-        let form = QuadraticForm::new(&grid, problem.energy);
         let mut fixed = vec![false; n];
         let mut spring = vec![0.0; n];
         let mut target = vec![Pose::identity(); n];
@@ -84,11 +88,25 @@ impl<'p> Setup<'p> {
         };
         let second_moment = problem.body.second_moment();
         let inertia = problem.body.inertia();
+        let objective = Objective::new(
+            &grid,
+            vec![
+                Term::Smoothness(Smoothness::new(&grid, problem.energy)),
+                Term::Fit(Fit {
+                    spring: spring.clone(),
+                }),
+            ],
+        );
         Setup {
             problem,
-            form,
+            objective,
             fixed,
             spring,
+            target_barycenters: target
+                .iter()
+                .map(|p| problem.body.barycenter_at(p))
+                .collect(),
+            target_rotations: target.iter().map(Pose::matrix).collect(),
             target,
             second_moment,
             inertia,
@@ -168,9 +186,11 @@ impl<'p> Setup<'p> {
         self.fixed.iter().filter(|f| !**f).count()
     }
 
-    /// The J-norm `tr(V J V^T)`.
-    pub(super) fn rotational_norm(&self, v: &Matrix3<f64>) -> f64 {
-        (v * self.second_moment * v.transpose()).trace()
+    /// The rotational half of `d^2`, `tr(V J V^T)`.
+    pub(super) fn rotational(&self) -> Rotational {
+        Rotational {
+            second_moment: self.second_moment,
+        }
     }
 
     /// The key segment containing node `k`: the keys before and after it and
@@ -215,13 +235,13 @@ impl<'p> Setup<'p> {
         let factor = self.flat.get_or_init(|| self.flat_factor()).as_ref()?;
         let mut previous = f64::INFINITY;
         for _ in 0..rounds {
-            let lx = energy::apply(&self.grid, self.problem.energy, x);
+            let half_gradient = self.objective.half_gradient(&self.grid, x, y);
             let mut r: Vec<Vector3<f64>> = (0..x.len())
                 .map(|k| {
                     if self.fixed[k] {
                         Vector3::zeros()
                     } else {
-                        -(lx[k] + (x[k] - y[k]) * self.spring[k])
+                        -half_gradient[k]
                     }
                 })
                 .collect();
@@ -246,17 +266,18 @@ impl<'p> Setup<'p> {
     /// `(L + diag(rho)) (x) 1_3` on free nodes, identity on fixed ones.
     pub(super) fn flat_matrix(&self) -> BlockBanded {
         let n = self.grid.len();
-        let mut matrix = BlockBanded::zeros(n, self.form.bandwidth, self.grid.closed);
+        let mut matrix = BlockBanded::zeros(n, self.objective.weights.bandwidth, self.grid.closed);
         for k in 0..n {
             if self.fixed[k] {
                 *matrix.diag_mut(k) = Matrix3::identity();
                 continue;
             }
-            *matrix.diag_mut(k) = Matrix3::identity() * (self.form.diag[k] + self.spring[k]);
-            for d in 1..=self.form.bandwidth {
+            *matrix.diag_mut(k) = Matrix3::identity() * self.objective.weights.diag[k];
+            for d in 1..=self.objective.weights.bandwidth {
                 match self.grid.neighbor(k, d as isize) {
                     Some(l) if !self.fixed[l] => {
-                        *matrix.upper_mut(k, d) = Matrix3::identity() * self.form.band[k][d - 1]
+                        *matrix.upper_mut(k, d) =
+                            Matrix3::identity() * self.objective.weights.band[k][d - 1]
                     }
                     _ => {}
                 }
@@ -280,8 +301,7 @@ impl<'p> Setup<'p> {
                 keys[a] * (1.0 - s) + keys[b] * s
             })
             .collect();
-        let y: Vec<Vector3<f64>> = self.target.iter().map(|p| body.barycenter_at(p)).collect();
-        self.solve_flat(&mut q, &y, 6)?;
+        self.solve_flat(&mut q, &self.target_barycenters, 6)?;
         Some(q)
     }
 
@@ -289,42 +309,31 @@ impl<'p> Setup<'p> {
     /// splits off the rotations' part and is fixed before their iteration),
     /// fit included: `m |q_k - q(P_k)|^2` is the barycentric half of `d^2`.
     pub(super) fn barycentric_objective(&self, q: &[Vector3<f64>]) -> f64 {
-        let body = self.body();
-        let m = body.mass();
-        let parts = energy::parts(&self.grid, q, |v| m * v.norm_squared());
-        let fit: f64 = (0..q.len())
-            .filter(|&k| self.spring[k] > 0.0)
-            .map(|k| {
-                self.spring[k] * m * (q[k] - body.barycenter_at(&self.target[k])).norm_squared()
-            })
-            .fold(0.0, |a, b| a + b);
-        self.problem.energy.e2 * parts.e2 + self.problem.energy.e1 * parts.e1 + fit
+        let metric = Barycentric {
+            mass: self.body().mass(),
+        };
+        self.objective
+            .value(&self.grid, q, &self.target_barycenters, &metric)
     }
 
     /// The rotational part of the objective.
     pub(super) fn objective(&self, r: &[Matrix3<f64>]) -> f64 {
-        let parts = energy::parts(&self.grid, r, |v| self.rotational_norm(v));
-        let fit: f64 = (0..r.len())
-            .filter(|&k| self.spring[k] > 0.0)
-            .map(|k| self.spring[k] * self.rotational_norm(&(r[k] - self.target[k].matrix())))
-            .fold(0.0, |a, b| a + b);
-        self.problem.energy.e2 * parts.e2 + self.problem.energy.e1 * parts.e1 + fit
+        self.objective
+            .value(&self.grid, r, &self.target_rotations, &self.rotational())
     }
 
     /// Euclidean gradients `G_k` and Riemannian gradients `g_k` (zero at fixed nodes).
     pub(super) fn gradient(&self, r: &[Matrix3<f64>]) -> (Vec<Matrix3<f64>>, Vec<Vector3<f64>>) {
-        let lr = energy::apply(&self.grid, self.problem.energy, r);
+        let half_gradient = self
+            .objective
+            .half_gradient(&self.grid, r, &self.target_rotations);
         let j = self.second_moment;
         let euclidean: Vec<Matrix3<f64>> = (0..r.len())
             .map(|k| {
                 if self.fixed[k] {
                     return Matrix3::zeros();
                 }
-                let mut g = lr[k];
-                if self.spring[k] > 0.0 {
-                    g += (r[k] - self.target[k].matrix()) * self.spring[k];
-                }
-                g * j * 2.0
+                half_gradient[k] * j * 2.0
             })
             .collect();
         let riemannian = r
@@ -342,7 +351,7 @@ impl<'p> Setup<'p> {
     pub(super) fn hessian(&self, r: &[Matrix3<f64>], euclidean: &[Matrix3<f64>]) -> BlockBanded {
         let n = r.len();
         let j = self.second_moment;
-        let mut h = BlockBanded::zeros(n, self.form.bandwidth, self.grid.closed);
+        let mut h = BlockBanded::zeros(n, self.objective.weights.bandwidth, self.grid.closed);
         for k in 0..n {
             if self.fixed[k] {
                 *h.diag_mut(k) = Matrix3::identity();
@@ -350,10 +359,9 @@ impl<'p> Setup<'p> {
             }
             let m = euclidean[k].tr_mul(&r[k]);
             let symmetric = (m + m.transpose()) * 0.5;
-            *h.diag_mut(k) = self.inertia * (2.0 * (self.form.diag[k] + self.spring[k]))
-                + symmetric
+            *h.diag_mut(k) = self.inertia * (2.0 * self.objective.weights.diag[k]) + symmetric
                 - Matrix3::identity() * m.trace();
-            for d in 1..=self.form.bandwidth {
+            for d in 1..=self.objective.weights.bandwidth {
                 let Some(l) = self.grid.neighbor(k, d as isize) else {
                     continue;
                 };
@@ -369,7 +377,8 @@ impl<'p> Setup<'p> {
                     let column = vee(&(j * hat(&Vector3::ith(b, 1.0)) * c_minus_one)) * 2.0;
                     deviation.set_column(b, &column);
                 }
-                *h.upper_mut(k, d) = (self.inertia + deviation) * (2.0 * self.form.band[k][d - 1]);
+                *h.upper_mut(k, d) =
+                    (self.inertia + deviation) * (2.0 * self.objective.weights.band[k][d - 1]);
             }
         }
         h
@@ -391,7 +400,7 @@ impl<'p> Setup<'p> {
         for k in (0..r.len()).filter(|&k| !self.fixed[k]) {
             let c = self.grid.dual_length(k);
             curvature = curvature.max(euclidean[k].tr_mul(&r[k]).norm() / c);
-            stiffness = stiffness.max(2.0 * (self.form.diag[k] + self.spring[k]) / c);
+            stiffness = stiffness.max(2.0 * self.objective.weights.diag[k] / c);
         }
         (curvature / smallest_inertia).max(1e-12 * stiffness)
     }

@@ -1,0 +1,148 @@
+//! The objective as a sum of terms: the smoothness energies and the fit of
+//! approximated keys today; later energies (E3, velocity constraints,
+//! obstacle barriers, dense fits) are each one more file here and one more
+//! arm of [`Term`]'s matches, with no change to the iteration.
+//!
+//! Each of today's terms is a quadratic form in the node poses with scalar
+//! weights. By the exact split of `d^2` (seed, eqs. 2-4) such a term acts
+//! alike on the two halves of the motion, the barycenters (metric
+//! `m |v|^2`) and the rotation matrices (metric `tr(V J V^T)`), so each term
+//! gives, on either half: its value, half its gradient in the flat
+//! coordinates, and the scalar weights of its Hessian blocks (the block of
+//! weight `w` is `2 w` times the metric).
+
+mod fit;
+mod smoothness;
+
+use nalgebra::{Matrix3, Vector3};
+
+use super::energy::{NodeValue, QuadraticForm};
+use super::grid::Grid;
+pub(super) use fit::Fit;
+pub(super) use smoothness::Smoothness;
+
+/// One half of `d^2` (seed, eqs. 2-4), times a weight.
+pub(super) trait Metric<T> {
+    fn weighted(&self, weight: f64, v: &T) -> f64;
+}
+
+/// The barycentric half, `m |v|^2`.
+pub(super) struct Barycentric {
+    pub mass: f64,
+}
+
+impl Metric<Vector3<f64>> for Barycentric {
+    fn weighted(&self, weight: f64, v: &Vector3<f64>) -> f64 {
+        weight * self.mass * v.norm_squared()
+    }
+}
+
+/// The rotational half, `tr(V J V^T)`.
+pub(super) struct Rotational {
+    pub second_moment: Matrix3<f64>,
+}
+
+impl Metric<Matrix3<f64>> for Rotational {
+    fn weighted(&self, weight: f64, v: &Matrix3<f64>) -> f64 {
+        weight * (v * self.second_moment * v.transpose()).trace()
+    }
+}
+
+/// One term of the objective.
+pub(super) enum Term {
+    Smoothness(Smoothness),
+    Fit(Fit),
+}
+
+impl Term {
+    /// The term's value on node values `x`, with `targets` the keys' values
+    /// at their nodes.
+    fn value<T: NodeValue>(
+        &self,
+        grid: &Grid,
+        x: &[T],
+        targets: &[T],
+        metric: &impl Metric<T>,
+    ) -> f64 {
+        match self {
+            Term::Smoothness(term) => term.value(grid, x, metric),
+            Term::Fit(term) => term.value(x, targets, metric),
+        }
+    }
+
+    /// Adds half the term's gradient in the flat coordinates to `out`.
+    fn add_half_gradient<T: NodeValue>(&self, grid: &Grid, x: &[T], targets: &[T], out: &mut [T]) {
+        match self {
+            Term::Smoothness(term) => term.add_half_gradient(grid, x, out),
+            Term::Fit(term) => term.add_half_gradient(x, targets, out),
+        }
+    }
+
+    /// How far apart two nodes the term couples can be.
+    fn bandwidth(&self) -> usize {
+        match self {
+            Term::Smoothness(term) => term.form.bandwidth,
+            Term::Fit(_) => 0,
+        }
+    }
+
+    /// Adds the term's Hessian weights: `weights.diag[k]` for node `k`'s own
+    /// block, `weights.band[k][d - 1]` for its coupling to node `k + d`.
+    fn add_weights(&self, weights: &mut QuadraticForm) {
+        match self {
+            Term::Smoothness(term) => term.add_weights(weights),
+            Term::Fit(term) => term.add_weights(weights),
+        }
+    }
+}
+
+/// The objective: the sum of its terms, in a fixed order (so that every sum
+/// rounds alike wherever it is taken).
+pub(super) struct Objective {
+    terms: Vec<Term>,
+    /// The Hessian weights of the whole objective.
+    pub weights: QuadraticForm,
+}
+
+impl Objective {
+    pub(super) fn new(grid: &Grid, terms: Vec<Term>) -> Objective {
+        let bandwidth = terms.iter().map(Term::bandwidth).max().unwrap_or(0);
+        let mut weights = QuadraticForm {
+            diag: vec![0.0; grid.len()],
+            band: vec![[0.0; 2]; grid.len()],
+            bandwidth,
+        };
+        for term in &terms {
+            term.add_weights(&mut weights);
+        }
+        Objective { terms, weights }
+    }
+
+    /// The objective's value on one half of the motion.
+    pub(super) fn value<T: NodeValue>(
+        &self,
+        grid: &Grid,
+        x: &[T],
+        targets: &[T],
+        metric: &impl Metric<T>,
+    ) -> f64 {
+        self.terms
+            .iter()
+            .map(|term| term.value(grid, x, targets, metric))
+            .fold(0.0, |a, b| a + b)
+    }
+
+    /// Half the objective's gradient in the flat coordinates, at every node.
+    pub(super) fn half_gradient<T: NodeValue>(
+        &self,
+        grid: &Grid,
+        x: &[T],
+        targets: &[T],
+    ) -> Vec<T> {
+        let mut out = vec![T::zero(); x.len()];
+        for term in &self.terms {
+            term.add_half_gradient(grid, x, targets, &mut out);
+        }
+        out
+    }
+}

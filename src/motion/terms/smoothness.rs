@@ -1,0 +1,48 @@
+//! The smoothness energies `e2 E2 + e1 E1` (seed: E2 gives the cubic spline
+//! analogue, E1 geodesics, both the splines in tension), discretized in
+//! [`crate::motion::energy`]. They are one term, not two: they share the
+//! banded scalar matrix `L`, and one pass gives both.
+
+use super::Metric;
+use crate::motion::energy::{self, NodeValue, QuadraticForm};
+use crate::motion::grid::Grid;
+use crate::motion::problem::EnergyWeights;
+
+pub(in crate::motion) struct Smoothness {
+    pub weights: EnergyWeights,
+    /// `L` of `e2 E2 + e1 E1 = sum_kl L_kl <X_k, X_l>`.
+    pub form: QuadraticForm,
+}
+
+impl Smoothness {
+    pub(in crate::motion) fn new(grid: &Grid, weights: EnergyWeights) -> Smoothness {
+        Smoothness {
+            weights,
+            form: QuadraticForm::new(grid, weights),
+        }
+    }
+
+    pub(super) fn value<T: NodeValue>(&self, grid: &Grid, x: &[T], metric: &impl Metric<T>) -> f64 {
+        let parts = energy::parts(grid, x, |v| metric.weighted(1.0, v));
+        self.weights.e2 * parts.e2 + self.weights.e1 * parts.e1
+    }
+
+    /// `(L X)_k`.
+    pub(super) fn add_half_gradient<T: NodeValue>(&self, grid: &Grid, x: &[T], out: &mut [T]) {
+        let lx = energy::apply(grid, self.weights, x);
+        for (out, lx) in out.iter_mut().zip(lx) {
+            *out = *out + lx;
+        }
+    }
+
+    pub(super) fn add_weights(&self, weights: &mut QuadraticForm) {
+        for (k, diag) in weights.diag.iter_mut().enumerate() {
+            *diag += self.form.diag[k];
+        }
+        for (k, band) in weights.band.iter_mut().enumerate() {
+            for (d, b) in band.iter_mut().enumerate() {
+                *b += self.form.band[k][d];
+            }
+        }
+    }
+}
