@@ -3,8 +3,10 @@
 //!
 //! # Layout
 //! - [`motion`]: the mathematics (seed "Variational motion design"): bodies,
-//!   poses, the time grid, the discrete energies, the block-banded solve and
-//!   the Riemannian Newton method. Pure and synchronous.
+//!   poses, the time grid, the discrete energies, the objective as a sum of
+//!   terms (`terms/`), the block-banded and square-root solves (`linalg/`),
+//!   the Riemannian Newton method with its initial guesses and grid
+//!   sequencing, sampling and the convergence report. Pure and synchronous.
 //! - [`schema`]: the wire format only: the JSON job and result, validation
 //!   with JSON pointers, conversion into `motion` types and back. Shared by
 //!   the CLI and HTTP.

@@ -78,7 +78,7 @@ pub const DEFAULT_MAX_NODES: usize = 1_000_000;
 /// The E2 matrix's condition number grows like the fourth power of this run
 /// and passes 1/eps at about 10^5, so the solver never forms it: it factors
 /// its square root, whose condition number grows like the square (see
-/// `square_root.rs`). Verified up to here: Newton converges quadratically to
+/// `linalg/square_root.rs`). Verified up to here: Newton converges quadratically to
 /// the tolerance (benches/solver.rs at 10^6 nodes: 142 857 steps per open
 /// interval, 200 000 per closed one; and a closed motion with strong
 /// curvature next to a run through a weakly pinned key, 90 000 steps in
