@@ -150,17 +150,8 @@ pub(super) fn newton(
         return finish(Reason::Tolerance, 0, history);
     }
     loop {
-        if control.cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
-            return finish(Reason::Cancelled, iterations, history);
-        }
-        if control
-            .time_limit
-            .is_some_and(|limit| start.elapsed() >= limit)
-        {
-            return finish(Reason::TimeLimit, iterations, history);
-        }
-        if iterations >= control.max_iterations {
-            return finish(Reason::MaxIterations, iterations, history);
+        if let Some(reason) = stop_before_step(control, start, iterations) {
+            return finish(reason, iterations, history);
         }
         iterations += 1;
         let mut hessian = setup.newton_matrix(&x.matrices, &euclidean);
@@ -198,14 +189,9 @@ pub(super) fn newton(
         let predicted = -(scale * gw + 0.5 * scale * scale * whw);
         let trial = x.retract(setup, &w, scale);
         let actual = x.objective - trial.objective;
-        // The objective sums n terms, each rounded: changes below this level
-        // are noise. A step predicted to gain less than the noise is taken
-        // unless it measurably loses.
-        let noise = 4.0 * f64::EPSILON * x.rotations.len() as f64 * x.objective.abs();
-        let negligible = predicted.abs() <= noise;
-        let ratio = if negligible { 1.0 } else { actual / predicted };
-        let accepted =
-            trial.objective.is_finite() && (ratio >= 1e-4 || negligible && actual >= -noise);
+        let reduction = Reduction::new(actual, predicted, x);
+        let ratio = reduction.ratio;
+        let accepted = trial.objective.is_finite() && reduction.accepts();
         if accepted {
             *x = trial;
             (euclidean, g) = setup.gradient(&x.matrices);
@@ -227,23 +213,85 @@ pub(super) fn newton(
         if accepted && used_damping == 0.0 && scale == 1.0 && largest <= control.tolerance {
             return finish(Reason::Tolerance, iterations, history);
         }
-        damping = if !accepted {
-            (used_damping * 4.0).max(FIRST_DAMPING)
-        } else if largest * scale <= control.tolerance {
-            // A damped step this small: the pure Newton step decides convergence.
-            0.0
-        } else if ratio > 0.9 {
-            // The quadratic model is trustworthy: head for pure Newton steps.
-            let less = used_damping / 100.0;
-            if less < MIN_DAMPING { 0.0 } else { less }
-        } else if ratio > 0.75 {
-            let less = used_damping / 10.0;
-            if less < MIN_DAMPING { 0.0 } else { less }
-        } else if ratio < 0.25 {
-            (used_damping * 2.0).max(FIRST_DAMPING)
-        } else {
-            used_damping
-        };
+        damping = next_damping(
+            used_damping,
+            accepted,
+            ratio,
+            largest * scale <= control.tolerance,
+        );
+    }
+}
+
+/// The stopping rules checked before each step: cancellation, the time
+/// limit, the iteration cap (convergence is decided after a step).
+fn stop_before_step(control: &Control<'_>, start: Instant, iterations: usize) -> Option<Reason> {
+    if control.cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+        return Some(Reason::Cancelled);
+    }
+    if control
+        .time_limit
+        .is_some_and(|limit| start.elapsed() >= limit)
+    {
+        return Some(Reason::TimeLimit);
+    }
+    if iterations >= control.max_iterations {
+        return Some(Reason::MaxIterations);
+    }
+    None
+}
+
+/// The reduction ratio of a trial step: actual over predicted decrease of
+/// the objective, with a step whose predicted change is below the rounding
+/// noise counted as a perfect prediction.
+struct Reduction {
+    ratio: f64,
+    negligible: bool,
+    actual: f64,
+    noise: f64,
+}
+
+impl Reduction {
+    fn new(actual: f64, predicted: f64, x: &Iterate) -> Reduction {
+        // The objective sums n terms, each rounded: changes below this level
+        // are noise. A step predicted to gain less than the noise is taken
+        // unless it measurably loses.
+        let noise = 4.0 * f64::EPSILON * x.rotations.len() as f64 * x.objective.abs();
+        let negligible = predicted.abs() <= noise;
+        let ratio = if negligible { 1.0 } else { actual / predicted };
+        Reduction {
+            ratio,
+            negligible,
+            actual,
+            noise,
+        }
+    }
+
+    /// Whether the step is taken (given a finite trial objective).
+    fn accepts(&self) -> bool {
+        self.ratio >= 1e-4 || self.negligible && self.actual >= -self.noise
+    }
+}
+
+/// The damping update, Levenberg-Marquardt style, from the damping the step
+/// used, whether it was accepted and its reduction ratio; `tiny` says the
+/// step was within the tolerance.
+fn next_damping(used_damping: f64, accepted: bool, ratio: f64, tiny: bool) -> f64 {
+    if !accepted {
+        (used_damping * 4.0).max(FIRST_DAMPING)
+    } else if tiny {
+        // A damped step this small: the pure Newton step decides convergence.
+        0.0
+    } else if ratio > 0.9 {
+        // The quadratic model is trustworthy: head for pure Newton steps.
+        let less = used_damping / 100.0;
+        if less < MIN_DAMPING { 0.0 } else { less }
+    } else if ratio > 0.75 {
+        let less = used_damping / 10.0;
+        if less < MIN_DAMPING { 0.0 } else { less }
+    } else if ratio < 0.25 {
+        (used_damping * 2.0).max(FIRST_DAMPING)
+    } else {
+        used_damping
     }
 }
 
