@@ -5,7 +5,9 @@ use faer::Side;
 use faer::linalg::solvers::Solve;
 use nalgebra::{DMatrix, UnitQuaternion, Vector3};
 
-use super::{Body, Closure, Discretization, EnergyWeights, Key, Pose, Problem};
+use super::body::Body;
+use super::pose::Pose;
+use super::problem::{Closure, Discretization, EnergyWeights, Key, Problem};
 
 /// A deterministic pseudo-random stream in [-1, 1) (a 64-bit LCG's high bits).
 pub struct Stream(pub u64);

@@ -2,7 +2,7 @@
 //! of keys with a weight `rho_k` (the seed's approximation variant), which
 //! splits into a barycentric and a rotational half like every `d^2`.
 
-use super::Metric;
+use super::metric::Metric;
 use crate::motion::energy::{NodeValue, QuadraticForm};
 
 pub(in crate::motion) struct Fit {

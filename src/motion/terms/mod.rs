@@ -12,41 +12,14 @@
 //! weight `w` is `2 w` times the metric).
 
 mod fit;
+mod metric;
 mod smoothness;
-
-use nalgebra::{Matrix3, Vector3};
 
 use super::energy::{NodeValue, QuadraticForm};
 use super::grid::Grid;
 pub(super) use fit::Fit;
+pub(super) use metric::{Barycentric, Metric, Rotational};
 pub(super) use smoothness::Smoothness;
-
-/// One half of `d^2` (seed, eqs. 2-4), times a weight.
-pub(super) trait Metric<T> {
-    fn weighted(&self, weight: f64, v: &T) -> f64;
-}
-
-/// The barycentric half, `m |v|^2`.
-pub(super) struct Barycentric {
-    pub mass: f64,
-}
-
-impl Metric<Vector3<f64>> for Barycentric {
-    fn weighted(&self, weight: f64, v: &Vector3<f64>) -> f64 {
-        weight * self.mass * v.norm_squared()
-    }
-}
-
-/// The rotational half, `tr(V J V^T)`.
-pub(super) struct Rotational {
-    pub second_moment: Matrix3<f64>,
-}
-
-impl Metric<Matrix3<f64>> for Rotational {
-    fn weighted(&self, weight: f64, v: &Matrix3<f64>) -> f64 {
-        weight * (v * self.second_moment * v.transpose()).trace()
-    }
-}
 
 /// One term of the objective.
 pub(super) enum Term {

@@ -3,7 +3,7 @@
 //! [`crate::motion::energy`]. They are one term, not two: they share the
 //! banded scalar matrix `L`, and one pass gives both.
 
-use super::Metric;
+use super::metric::Metric;
 use crate::motion::energy::{self, NodeValue, QuadraticForm};
 use crate::motion::grid::Grid;
 use crate::motion::problem::EnergyWeights;
