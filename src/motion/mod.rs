@@ -23,6 +23,7 @@ mod grid;
 pub mod guess;
 mod linalg;
 mod newton;
+mod newton_system;
 mod pose;
 mod problem;
 mod report;

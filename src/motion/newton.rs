@@ -35,6 +35,7 @@ use std::time::{Duration, Instant};
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
+use super::newton_system::NewtonMatrix;
 use super::report::{HistoryEntry, Reason};
 use super::setup::{Setup, matrices};
 
@@ -154,7 +155,7 @@ pub(super) fn newton(
             return finish(reason, iterations, history);
         }
         iterations += 1;
-        let mut hessian = setup.newton_matrix(&x.matrices, &euclidean);
+        let mut hessian = NewtonMatrix::new(setup, &x.matrices, &euclidean);
         // The damped step; the damping grows until the system is positive definite.
         let damping_unit = setup.damping_scale(&x.matrices, &euclidean);
         let (w, used_damping) = loop {

@@ -1,8 +1,9 @@
 //! The discretized problem: the grid, the keys on their nodes, the body's
 //! moments, and on the node rotations the objective's value, its gradient
-//! and its Hessian (as formulated in [`super::newton`]); the barycenter
-//! path's exact solve; and the linear solve each Newton step takes, formed
-//! or from its square root ([`super::linalg`]).
+//! and its Hessian (as formulated in [`super::newton`], summed over
+//! [`super::terms`]); and the barycenter path's exact solve, with the flat
+//! matrix formed or from its square root ([`super::linalg`]). The Newton
+//! system at an iterate is built in [`super::newton_system`].
 
 use std::cell::OnceCell;
 
@@ -11,7 +12,7 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use super::body::Body;
 use super::energy::QuadraticForm;
 use super::grid::Grid;
-use super::linalg::banded::{BlockBanded, FactorError};
+use super::linalg::banded::BlockBanded;
 use super::linalg::systems::{self, FlatSystem, Frame, Order, OrderedFactor, RotationSystem};
 use super::linalg::{self, Factored};
 use super::pose::{Pose, hat, vee};
@@ -40,18 +41,12 @@ pub(super) struct Setup<'p> {
     /// With E2, the node order of the square-root systems (see
     /// [`super::linalg::square_root`]); `None` where the matrices are formed and
     /// Cholesky-factored (E1 alone, or a closed grid with no interpolated key).
-    order: Option<Order>,
+    pub order: Option<Order>,
     /// `[e_b]x J^1/2` and `I^1/2`.
-    hat_root: [Matrix3<f64>; 3],
-    inertia_root: Matrix3<f64>,
+    pub hat_root: [Matrix3<f64>; 3],
+    pub inertia_root: Matrix3<f64>,
     /// The factored flat matrix, shared by the barycenter and the R^12 guess.
     flat: OnceCell<Option<Factored>>,
-}
-
-/// The Newton matrix at one iterate: formed, or as a square root.
-pub(super) enum NewtonMatrix<'s> {
-    Formed(BlockBanded),
-    SquareRoot(Box<RotationSystem<'s>>),
 }
 
 impl<'p> Setup<'p> {
@@ -146,36 +141,6 @@ impl<'p> Setup<'p> {
                 .ok()
                 .map(|f| Factored::Formed(Box::new(f))),
         }
-    }
-
-    /// The Newton matrix at `r`: as a square root where E2 makes the formed
-    /// matrix too ill-conditioned to factor at fine grids.
-    pub(super) fn newton_matrix<'s>(
-        &'s self,
-        r: &'s [Matrix3<f64>],
-        euclidean: &'s [Matrix3<f64>],
-    ) -> NewtonMatrix<'s> {
-        match self.order {
-            Some(order) => self.square_root_matrix(order, r, euclidean),
-            None => NewtonMatrix::Formed(self.hessian(r, euclidean)),
-        }
-    }
-
-    pub(super) fn square_root_matrix<'s>(
-        &'s self,
-        order: Order,
-        r: &'s [Matrix3<f64>],
-        euclidean: &'s [Matrix3<f64>],
-    ) -> NewtonMatrix<'s> {
-        NewtonMatrix::SquareRoot(Box::new(RotationSystem {
-            frame: self.frame(order),
-            r,
-            euclidean,
-            inertia: self.inertia,
-            hat_root: self.hat_root,
-            inertia_root: self.inertia_root,
-            damping: 0.0,
-        }))
     }
 
     pub(super) fn body(&self) -> &Body {
@@ -418,82 +383,16 @@ pub(super) fn matrices(q: &[UnitQuaternion<f64>]) -> Vec<Matrix3<f64>> {
         .collect()
 }
 
-impl NewtonMatrix<'_> {
-    /// Factors `H + damping D`.
-    pub(super) fn factor(
-        &mut self,
-        setup: &Setup<'_>,
-        damping: f64,
-    ) -> Result<Factored, FactorError> {
-        match self {
-            NewtonMatrix::Formed(hessian) => {
-                let factor = if damping > 0.0 {
-                    let mut system = hessian.clone();
-                    for k in 0..system.len() {
-                        if !setup.fixed[k] {
-                            *system.diag_mut(k) += setup.damping(k) * damping;
-                        }
-                    }
-                    system.factor()
-                } else {
-                    hessian.factor()
-                };
-                factor.map(|f| Factored::Formed(Box::new(f)))
-            }
-            NewtonMatrix::SquareRoot(system) => {
-                system.damping = damping;
-                let order = system.frame.order;
-                let factor = OrderedFactor::new(&**system, order);
-                if factor.is_err() && setup.grid.closed {
-                    // A safety net: the cut's banded part (with its penalty
-                    // rows) should be positive definite wherever the whole
-                    // matrix is; should it not be, factor the whole formed
-                    // (less accurate on long runs, but a step).
-                    let mut formed =
-                        NewtonMatrix::Formed(setup.hessian(system.r, system.euclidean));
-                    if let Ok(factor) = formed.factor(setup, damping) {
-                        return Ok(factor);
-                    }
-                }
-                factor.map(|f| Factored::SquareRoot(Box::new(f)))
-            }
-        }
-    }
-
-    /// `w^T H w` (undamped) for the step `w` that solved `(H + damping D) w = -g`.
-    /// The formed matrix is multiplied out; the square root's `H` is never
-    /// formed, and `w^T (H + damping D) w = -g^T w` to the solve's accuracy.
-    pub(super) fn quadratic(
-        &self,
-        setup: &Setup<'_>,
-        w: &[Vector3<f64>],
-        g: &[Vector3<f64>],
-        damping: f64,
-    ) -> f64 {
-        match self {
-            NewtonMatrix::Formed(hessian) => {
-                let hw = hessian.mul(w);
-                w.iter().zip(&hw).map(|(w, hw)| w.dot(hw)).sum()
-            }
-            NewtonMatrix::SquareRoot(_) => {
-                let gw: f64 = g.iter().zip(w).map(|(g, w)| g.dot(w)).sum();
-                let dw: f64 = (0..w.len())
-                    .filter(|&k| !setup.fixed[k])
-                    .map(|k| w[k].dot(&(setup.damping(k) * w[k])))
-                    .sum();
-                -gw - damping * dw
-            }
-        }
-    }
-}
-
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
     use crate::motion::EnergyWeights;
     use crate::motion::guess;
     use crate::motion::testing::{Stream, random_problem};
-    fn perturbed(setup: &Setup<'_>, rng: &mut Stream) -> Vec<UnitQuaternion<f64>> {
+    pub(in crate::motion) fn perturbed(
+        setup: &Setup<'_>,
+        rng: &mut Stream,
+    ) -> Vec<UnitQuaternion<f64>> {
         guess::slerp(setup)
             .iter()
             .zip(&setup.fixed)
@@ -572,63 +471,6 @@ mod tests {
                     );
                 }
             }
-        }
-    }
-
-    #[test]
-    fn square_root_newton_system_is_the_formed_hessian() {
-        let energies = [
-            EnergyWeights { e2: 1.0, e1: 0.0 },
-            EnergyWeights { e2: 1.0, e1: 0.3 },
-        ];
-        for (seed, closed, energy) in [(11, false, 0), (12, true, 0), (13, false, 1), (14, true, 1)]
-        {
-            let mut problem = random_problem(seed, closed, energies[energy]);
-            if seed == 14 {
-                // Cut the loop at an inner key: key 0 is approximated.
-                problem.keys[0].weight = Some(2.0);
-                problem.keys[1].weight = None;
-            }
-            let setup = Setup::new(&problem);
-            let mut rng = Stream(seed + 100);
-            let r = matrices(&perturbed(&setup, &mut rng));
-            let (euclidean, g) = setup.gradient(&r);
-            let mut formed = NewtonMatrix::Formed(setup.hessian(&r, &euclidean));
-            let order = Order::new(&setup.grid, &setup.fixed).expect("an interpolated key");
-            let mut root = setup.square_root_matrix(order, &r, &euclidean);
-            let NewtonMatrix::SquareRoot(system) = &root else {
-                unreachable!()
-            };
-            for _ in 0..3 {
-                let w: Vec<Vector3<f64>> = setup
-                    .fixed
-                    .iter()
-                    .map(|&f| if f { Vector3::zeros() } else { rng.vector(1.0) })
-                    .collect();
-                let a = formed.quadratic(&setup, &w, &g, 0.0);
-                let b = crate::motion::linalg::square_root::quadratic(&**system, &order.gather(&w));
-                assert!((a - b).abs() < 1e-10 * a.abs(), "seed {seed}: {a} vs {b}");
-            }
-            // Damped enough to be positive definite at this perturbed point.
-            let damping = 100.0 * setup.damping_scale(&r, &euclidean);
-            let solve = |m: &mut NewtonMatrix<'_>| {
-                let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
-                m.factor(&setup, damping).unwrap().solve_in_place(&mut w);
-                w
-            };
-            let (a, b) = (solve(&mut formed), solve(&mut root));
-            let scale = a.iter().map(|v| v.amax()).fold(0.0, f64::max);
-            for (a, b) in a.iter().zip(&b) {
-                assert!((a - b).amax() < 1e-9 * scale, "seed {seed}: {a} vs {b}");
-            }
-            let (qa, qb) = (
-                formed.quadratic(&setup, &a, &g, damping),
-                root.quadratic(&setup, &b, &g, damping),
-            );
-            assert!(
-                (qa - qb).abs() < 1e-9 * qa.abs(),
-                "seed {seed}: {qa} vs {qb}"
-            );
         }
     }
 }

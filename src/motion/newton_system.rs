@@ -1,0 +1,184 @@
+//! The Newton system at one iterate, `(H + nu D) w = -g`: the Hessian formed
+//! and Cholesky-factored, or (E2 on fine grids, where the formed matrix loses
+//! its smallest eigenvalues to rounding) factored from its square root
+//! ([`super::linalg`]); its factorization with damping, and the quadratic
+//! model's `w^T H w` for the reduction ratio.
+
+use nalgebra::{Matrix3, Vector3};
+
+use super::linalg::Factored;
+use super::linalg::banded::{BlockBanded, FactorError};
+use super::linalg::systems::{Order, OrderedFactor, RotationSystem};
+use super::setup::Setup;
+
+/// The Newton matrix at one iterate: formed, or as a square root.
+pub(super) enum NewtonMatrix<'s> {
+    Formed(BlockBanded),
+    SquareRoot(Box<RotationSystem<'s>>),
+}
+
+impl<'s> NewtonMatrix<'s> {
+    /// The Newton matrix at `r`: as a square root where E2 makes the formed
+    /// matrix too ill-conditioned to factor at fine grids.
+    pub(super) fn new(
+        setup: &'s Setup<'_>,
+        r: &'s [Matrix3<f64>],
+        euclidean: &'s [Matrix3<f64>],
+    ) -> NewtonMatrix<'s> {
+        match setup.order {
+            Some(order) => NewtonMatrix::square_root(setup, order, r, euclidean),
+            None => NewtonMatrix::Formed(setup.hessian(r, euclidean)),
+        }
+    }
+
+    /// The square-root form, whatever the grid (tests compare it with the formed).
+    pub(super) fn square_root(
+        setup: &'s Setup<'_>,
+        order: Order,
+        r: &'s [Matrix3<f64>],
+        euclidean: &'s [Matrix3<f64>],
+    ) -> NewtonMatrix<'s> {
+        NewtonMatrix::SquareRoot(Box::new(RotationSystem {
+            frame: setup.frame(order),
+            r,
+            euclidean,
+            inertia: setup.inertia,
+            hat_root: setup.hat_root,
+            inertia_root: setup.inertia_root,
+            damping: 0.0,
+        }))
+    }
+
+    /// Factors `H + damping D`.
+    pub(super) fn factor(
+        &mut self,
+        setup: &Setup<'_>,
+        damping: f64,
+    ) -> Result<Factored, FactorError> {
+        match self {
+            NewtonMatrix::Formed(hessian) => {
+                let factor = if damping > 0.0 {
+                    let mut system = hessian.clone();
+                    for k in 0..system.len() {
+                        if !setup.fixed[k] {
+                            *system.diag_mut(k) += setup.damping(k) * damping;
+                        }
+                    }
+                    system.factor()
+                } else {
+                    hessian.factor()
+                };
+                factor.map(|f| Factored::Formed(Box::new(f)))
+            }
+            NewtonMatrix::SquareRoot(system) => {
+                system.damping = damping;
+                let order = system.frame.order;
+                let factor = OrderedFactor::new(&**system, order);
+                if factor.is_err() && setup.grid.closed {
+                    // A safety net: the cut's banded part (with its penalty
+                    // rows) should be positive definite wherever the whole
+                    // matrix is; should it not be, factor the whole formed
+                    // (less accurate on long runs, but a step).
+                    let mut formed =
+                        NewtonMatrix::Formed(setup.hessian(system.r, system.euclidean));
+                    if let Ok(factor) = formed.factor(setup, damping) {
+                        return Ok(factor);
+                    }
+                }
+                factor.map(|f| Factored::SquareRoot(Box::new(f)))
+            }
+        }
+    }
+
+    /// `w^T H w` (undamped) for the step `w` that solved `(H + damping D) w = -g`.
+    /// The formed matrix is multiplied out; the square root's `H` is never
+    /// formed, and `w^T (H + damping D) w = -g^T w` to the solve's accuracy.
+    pub(super) fn quadratic(
+        &self,
+        setup: &Setup<'_>,
+        w: &[Vector3<f64>],
+        g: &[Vector3<f64>],
+        damping: f64,
+    ) -> f64 {
+        match self {
+            NewtonMatrix::Formed(hessian) => {
+                let hw = hessian.mul(w);
+                w.iter().zip(&hw).map(|(w, hw)| w.dot(hw)).sum()
+            }
+            NewtonMatrix::SquareRoot(_) => {
+                let gw: f64 = g.iter().zip(w).map(|(g, w)| g.dot(w)).sum();
+                let dw: f64 = (0..w.len())
+                    .filter(|&k| !setup.fixed[k])
+                    .map(|k| w[k].dot(&(setup.damping(k) * w[k])))
+                    .sum();
+                -gw - damping * dw
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::EnergyWeights;
+    use crate::motion::setup::matrices;
+    use crate::motion::setup::tests::perturbed;
+    use crate::motion::testing::{Stream, random_problem};
+
+    #[test]
+    fn square_root_newton_system_is_the_formed_hessian() {
+        let energies = [
+            EnergyWeights { e2: 1.0, e1: 0.0 },
+            EnergyWeights { e2: 1.0, e1: 0.3 },
+        ];
+        for (seed, closed, energy) in [(11, false, 0), (12, true, 0), (13, false, 1), (14, true, 1)]
+        {
+            let mut problem = random_problem(seed, closed, energies[energy]);
+            if seed == 14 {
+                // Cut the loop at an inner key: key 0 is approximated.
+                problem.keys[0].weight = Some(2.0);
+                problem.keys[1].weight = None;
+            }
+            let setup = Setup::new(&problem);
+            let mut rng = Stream(seed + 100);
+            let r = matrices(&perturbed(&setup, &mut rng));
+            let (euclidean, g) = setup.gradient(&r);
+            let mut formed = NewtonMatrix::Formed(setup.hessian(&r, &euclidean));
+            let order = Order::new(&setup.grid, &setup.fixed).expect("an interpolated key");
+            let mut root = NewtonMatrix::square_root(&setup, order, &r, &euclidean);
+            let NewtonMatrix::SquareRoot(system) = &root else {
+                unreachable!()
+            };
+            for _ in 0..3 {
+                let w: Vec<Vector3<f64>> = setup
+                    .fixed
+                    .iter()
+                    .map(|&f| if f { Vector3::zeros() } else { rng.vector(1.0) })
+                    .collect();
+                let a = formed.quadratic(&setup, &w, &g, 0.0);
+                let b = crate::motion::linalg::square_root::quadratic(&**system, &order.gather(&w));
+                assert!((a - b).abs() < 1e-10 * a.abs(), "seed {seed}: {a} vs {b}");
+            }
+            // Damped enough to be positive definite at this perturbed point.
+            let damping = 100.0 * setup.damping_scale(&r, &euclidean);
+            let solve = |m: &mut NewtonMatrix<'_>| {
+                let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
+                m.factor(&setup, damping).unwrap().solve_in_place(&mut w);
+                w
+            };
+            let (a, b) = (solve(&mut formed), solve(&mut root));
+            let scale = a.iter().map(|v| v.amax()).fold(0.0, f64::max);
+            for (a, b) in a.iter().zip(&b) {
+                assert!((a - b).amax() < 1e-9 * scale, "seed {seed}: {a} vs {b}");
+            }
+            let (qa, qb) = (
+                formed.quadratic(&setup, &a, &g, damping),
+                root.quadratic(&setup, &b, &g, damping),
+            );
+            assert!(
+                (qa - qb).abs() < 1e-9 * qa.abs(),
+                "seed {seed}: {qa} vs {qb}"
+            );
+        }
+    }
+}
