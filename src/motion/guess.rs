@@ -1,7 +1,7 @@
 //! The initial guesses for the node rotations: slerp between consecutive
 //! keys, and the unconstrained R^12 minimizer (every matrix entry a flat
 //! spline) projected onto SO(3). The iteration starts from the better of the
-//! two, unless grid sequencing ([`super::sequencing`]) gives it a coarse
+//! two, unless grid sequencing (`sequencing.rs`) gives it a coarse
 //! solution. Public so that tests can compare the optimum with them.
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
