@@ -1049,7 +1049,11 @@ async fn a_client_too_slow_with_its_head_or_idle_is_disconnected() {
         Duration::from_secs(5),
     )
     .await;
-    assert!(elapsed >= Duration::from_millis(300), "{elapsed:?}");
+    // The server's timer starts when it first reads the connection, which
+    // can be a little before this client's clock starts (after connect) and
+    // the timer wheel has millisecond granularity: closed after about the
+    // timeout, not at once (a CI run saw 297.6 ms).
+    assert!(elapsed >= Duration::from_millis(250), "{elapsed:?}");
     // hyper may say 408 before it closes; it must never answer otherwise.
     assert!(
         written.is_empty() || written.starts_with("HTTP/1.1 408"),
@@ -1063,7 +1067,7 @@ async fn a_client_too_slow_with_its_head_or_idle_is_disconnected() {
     )
     .await;
     assert!(written.starts_with("HTTP/1.1 200"), "{written}");
-    assert!(elapsed >= Duration::from_millis(300), "{elapsed:?}");
+    assert!(elapsed >= Duration::from_millis(250), "{elapsed:?}");
     // The server still serves everybody else.
     assert_eq!(app.get("/healthz", "/healthz").await.status, StatusCode::OK);
 }
