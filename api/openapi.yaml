@@ -574,10 +574,16 @@ components:
           properties:
             steps_per_interval: {type: [integer, 'null'], minimum: 1}
             max_step: {type: [number, 'null']}
+            accuracy:
+              description: The relative accuracy asked of the objective of the continuous minimizer, between 1e-14 and 1. The solver halves the steps from 4 per key interval, each grid starting from the one before, until the Richardson estimate of the extrapolated objective meets it; the answer has the extrapolated energies and the finest grid's motion. At the node cap it stops, with a warning at /discretization/accuracy.
+              type: [number, 'null']
+              exclusiveMinimum: 0
+              exclusiveMaximum: 1
           oneOf:
             - type: 'null'
             - required: [steps_per_interval]
             - required: [max_step]
+            - required: [accuracy]
         samples:
           description: |
             Default `{count: 101}`. Consecutive sample quaternions lie in one
@@ -722,7 +728,7 @@ components:
                 type: number
         convergence:
           type: object
-          required: [converged, reason, iterations, coarse_iterations, gradient_norm, max_imbalance, constraint_violation, solve_ms, history]
+          required: [converged, reason, iterations, coarse_iterations, gradient_norm, max_imbalance, relative_imbalance, constraint_violation, solve_ms, history]
           additionalProperties: false
           properties:
             converged: {type: boolean}
@@ -738,8 +744,12 @@ components:
               minimum: 0
             gradient_norm: {type: number}
             max_imbalance:
-              description: The largest moment of the discrete force system at a free node (seed, Theorems 1 and 3).
+              description: The largest moment of the discrete force system at a free node (seed, Theorems 1 and 3), per unit time, in the job's units (it scales with them, and on fine grids its rounding floor grows like eps |X| / h^4).
               type: number
+            relative_imbalance:
+              description: The largest, over the free nodes, net moment of the force system divided by the sum of the magnitudes of the moments that net out there (one per coupled node, and the approximated key's pull). Dimensionless and the same in any units; at most 1e-9 for a converged job on any grid. The certificate of optimality.
+              type: number
+              minimum: 0
             constraint_violation: {type: number}
             solve_ms: {type: number}
             history:
@@ -756,10 +766,28 @@ components:
                   step: {type: number}
         discretization:
           type: object
-          required: [nodes]
+          required: [nodes, estimated_error]
           additionalProperties: false
           properties:
             nodes: {type: integer, minimum: 0}
+            estimated_error:
+              description: The answer's distance from the continuous minimizer, estimated by Richardson from the solution on the grid of half the steps (twice the steps where an interval has one), with a safety factor so as never to be overconfident. `null` only where no second grid is possible.
+              type: [object, 'null']
+              required: [objective, rotation, translation]
+              additionalProperties: false
+              properties:
+                objective:
+                  description: Of `energy.objective`, relative (in accuracy mode, of the extrapolated objective).
+                  type: number
+                  minimum: 0
+                rotation:
+                  description: The largest angle (radians) between the motion and the continuous one, over the nodes of the coarser grid.
+                  type: number
+                  minimum: 0
+                translation:
+                  description: The largest distance of the body frame's origin from the continuous motion's, in length units.
+                  type: number
+                  minimum: 0
         nodes:
           description: Only when `output.nodes`; one period for a closed motion.
           type: array

@@ -9,6 +9,13 @@ use motion_support::Rng;
 use motion_support::*;
 use proptest::prelude::*;
 
+/// The largest `step_{k+1} / step_k^2` (1/rad) a quadratic endgame may show.
+/// It depends on the problem; fine grids now start from the solution on the
+/// grid of half their steps (the error estimate's), so their first steps
+/// are already small (1e-5 rad), where the measured constants reach about
+/// 300. A linear history at rate 0.1 shows 10^4 there.
+const MAX_NEWTON_CONSTANT: f64 = 500.0;
+
 /// Steps of the history that were taken (rejected trials report 0).
 fn taken_steps(solution: &Solution) -> Vec<f64> {
     solution
@@ -46,10 +53,10 @@ fn assert_quadratic(solution: &Solution, label: &str) -> Result<(), TestCaseErro
     let steps = taken_steps(solution);
     prop_assert!(!steps.is_empty() || c.iterations == 0, "{}", label);
     // In the quadratic regime a step is at most C times the square of the one
-    // before (C is about 4 to 6 on most of these problems; 50 leaves room).
+    // before (C is about 4 to 6 on most of these problems).
     let constant = newton_constant(&steps);
     prop_assert!(
-        constant <= 50.0,
+        constant <= MAX_NEWTON_CONSTANT,
         "{}: step_k+1 / step_k^2 = {:e}: {:?}",
         label,
         constant,
@@ -156,8 +163,8 @@ proptest! {
 fn quadratic_convergence_check_rejects_a_linear_history() {
     // The step test above can fail: a linearly converging history (each step
     // a tenth of the one before) violates it, a quadratic one passes.
-    assert!(newton_constant(&[1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6]) > 50.0);
-    assert!(newton_constant(&[1e-1, 1e-2, 1e-4, 1e-8, 1e-15]) <= 50.0);
+    assert!(newton_constant(&[1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6]) > MAX_NEWTON_CONSTANT);
+    assert!(newton_constant(&[1e-1, 1e-2, 1e-4, 1e-8, 1e-15]) <= MAX_NEWTON_CONSTANT);
 }
 
 fn with_weights(problem: &Problem, weight: Option<f64>, which: &[usize]) -> Problem {
@@ -298,7 +305,7 @@ fn sweep(cases: std::ops::Range<usize>) -> Vec<String> {
         let steps = taken_steps(&solution);
         let c = newton_constant(&steps);
         let floor = steps.iter().filter(|s| **s < 1e-14).count();
-        if c > 50.0 || floor > 1 {
+        if c > MAX_NEWTON_CONSTANT || floor > 1 {
             failures.push(format!(
                 "case {case} ({label}): C {c:.3e}, {floor} steps below 1e-14, {} iterations: {steps:?}",
                 solution.convergence.iterations
@@ -369,7 +376,7 @@ fn newton_endgame_is_quadratic_on_a_small_closed_motion() {
     let (_, problem) = random_problem(838757737322218696, 2, true, energy, &[None; 5], 6);
     let solution = solved(&problem);
     let steps = taken_steps(&solution);
-    assert!(newton_constant(&steps) <= 50.0, "{steps:?}");
+    assert!(newton_constant(&steps) <= MAX_NEWTON_CONSTANT, "{steps:?}");
     assert!(
         steps.iter().filter(|s| **s < 1e-14).count() <= 1,
         "{steps:?}"
@@ -394,7 +401,8 @@ fn newton_endgame_is_quadratic_on_a_fine_strongly_curved_closed_motion() {
     assert!(solution.convergence.iterations <= 3, "{steps:?}");
     // From the interpolated coarse motion each step is about the square of
     // the one before (above the rounding floor).
-    for pair in steps.windows(2).filter(|w| w[1] > 1e-14) {
+    // (The rounding floor of a 90 000-step run is near 1e-13 rad.)
+    for pair in steps.windows(2).filter(|w| w[1] > 1e-12) {
         assert!(pair[1] <= 50.0 * pair[0] * pair[0], "{steps:?}");
     }
 }

@@ -529,27 +529,6 @@ fn rotation_changes(solutions: &[Solution]) -> Vec<f64> {
         .collect()
 }
 
-/// E2 with the two half-cells at the ends of an open motion added, with the
-/// second differences there extrapolated linearly from the first two
-/// interior nodes: a second-order quadrature of the continuous E2 (the sum
-/// over interior nodes alone omits `h/2 |C''|^2` at each end).
-fn e2_with_end_cells(points: &Points, solution: &Solution) -> f64 {
-    let nodes = Nodes::of(solution, None);
-    let n = nodes.len();
-    let (_, e2) = energies(points, &nodes, &solution.nodes);
-    let ends: f64 = points
-        .iter()
-        .map(|(x0, w)| {
-            let d = nodes.second_differences(&path(&solution.nodes, x0));
-            let start = d[1] * 2.0 - d[2];
-            let end = d[n - 2] * 2.0 - d[n - 3];
-            w * 0.5
-                * (nodes.steps[0] * start.norm_squared() + nodes.steps[n - 2] * end.norm_squared())
-        })
-        .sum();
-    e2 + ends
-}
-
 #[test]
 fn halving_the_step_changes_the_energies_by_o_h_squared() {
     let tension = EnergyWeights { e2: 1.0, e1: 0.5 };
@@ -581,38 +560,20 @@ fn halving_the_step_changes_the_energies_by_o_h_squared() {
 }
 
 #[test]
-fn open_e2_energies_converge_at_o_h_squared_with_their_end_cells() {
-    // For an open E2 motion the barycentric part (its path is the natural
-    // spline, q'' = 0 at the ends) and the E2 with its two end half-cells
-    // restored converge at second order.
-    let (points, solutions) = refinements(51, E2, false);
+fn open_e2_motion_refines_at_second_order() {
+    // The end half-cells (w_1 = c_1 + h_0 / 2, w_{N-1} = c_{N-1} + h_{N-1} / 2)
+    // make the open E2 a second-order quadrature: without them the energy
+    // differences shrank by 3.09, 2.80, 2.51 and the rotations' by 2.07,
+    // 2.05, 2.02 under halving (seed Theorem 2: at an open end the rotations'
+    // second derivative is only normal to M^6, not zero).
+    let (_, solutions) = refinements(51, E2, false);
+    let e2: Vec<f64> = solutions.iter().map(|s| s.energies.e2).collect();
+    assert_ratios("open E2", &successive_differences(&e2), 3.5, 4.5);
     let bary: Vec<f64> = solutions
         .iter()
         .map(|s| s.energies.e2_barycentric)
         .collect();
     assert_ratios("barycentric E2", &successive_differences(&bary), 3.5, 4.5);
-    let full: Vec<f64> = solutions
-        .iter()
-        .map(|s| e2_with_end_cells(&points, s))
-        .collect();
-    assert_ratios(
-        "E2 with end cells",
-        &successive_differences(&full),
-        3.5,
-        4.5,
-    );
-}
-
-#[test]
-#[ignore = "spec (issue 2's discrete E2, as src/motion/energy.rs implements it): for an open \
-            motion the sum over interior nodes omits the half-cells at both ends, and there the \
-            rotations' second derivative does not vanish (seed Theorem 2: it is only normal to \
-            M^6), so E2 and the node rotations converge at O(h) only: energy-difference ratios \
-            3.09, 2.80, 2.51 and rotation-change ratios 2.07, 2.05, 2.02 under halving"]
-fn open_e2_motion_refines_at_second_order() {
-    let (_, solutions) = refinements(51, E2, false);
-    let e2: Vec<f64> = solutions.iter().map(|s| s.energies.e2).collect();
-    assert_ratios("open E2", &successive_differences(&e2), 3.5, 4.5);
     assert_ratios("open E2 rotations", &rotation_changes(&solutions), 3.5, 4.5);
 }
 

@@ -152,6 +152,21 @@ impl Body {
         })
     }
 
+    /// The same body with lengths times `length` and masses times `mass`
+    /// (exact for powers of two, as [`super::units`] passes).
+    pub(super) fn scaled(&self, length: f64, mass: f64) -> Body {
+        Body {
+            mass: self.mass * mass,
+            barycenter: self.barycenter * length,
+            second_moment: self.second_moment * mass * length * length,
+            feature_points: self
+                .feature_points
+                .iter()
+                .map(|(x, w)| (x * length, w * mass))
+                .collect(),
+        }
+    }
+
     pub fn mass(&self) -> f64 {
         self.mass
     }

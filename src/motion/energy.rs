@@ -2,8 +2,11 @@
 //!
 //! With node poses `X_k`, steps `h_k` and dual lengths `c_k = (h_{k-1} + h_k) / 2`:
 //! - `E1 = sum_k |X_{k+1} - X_k|^2 / h_k`
-//! - `E2 = sum_k c_k |D_k|^2` over interior nodes (all nodes when closed), with
-//!   `D_k = ((X_{k+1} - X_k) / h_k - (X_k - X_{k-1}) / h_{k-1}) / c_k`.
+//! - `E2 = sum_k w_k |D_k|^2` over interior nodes (all nodes when closed), with
+//!   `D_k = ((X_{k+1} - X_k) / h_k - (X_k - X_{k-1}) / h_{k-1}) / c_k` and row
+//!   weights `w_k = c_k`, except `w_1 = c_1 + h_0 / 2` and
+//!   `w_{N-1} = c_{N-1} + h_{N-1} / 2` on an open grid (the end half-cells,
+//!   [`Grid::second_difference_weight`]).
 //!
 //! Both are `sum_kl L_kl <X_k, X_l>` for one scalar banded matrix `L`
 //! ([`QuadraticForm`]), applied to the barycenters (metric `m |.|^2`) and to
@@ -92,10 +95,7 @@ pub fn parts<T: NodeValue>(grid: &Grid, x: &[T], norm_squared: impl Fn(&T) -> f6
         .map(|(v, h)| norm_squared(v) / h)
         .fold(0.0, |a, b| a + b);
     let e2 = (0..grid.len())
-        .filter_map(|k| {
-            let c = 0.5 * (grid.step_before(k)? + grid.step_after(k)?);
-            Some(c * norm_squared(&d[k]))
-        })
+        .filter_map(|k| Some(grid.second_difference_weight(k)? * norm_squared(&d[k])))
         .fold(0.0, |a, b| a + b);
     Parts { e1, e2 }
 }
@@ -103,7 +103,15 @@ pub fn parts<T: NodeValue>(grid: &Grid, x: &[T], norm_squared: impl Fn(&T) -> f6
 /// `(L X)_k`, half the gradient of `e2 E2 + e1 E1` in the flat coordinates.
 pub fn apply<T: NodeValue>(grid: &Grid, weights: EnergyWeights, x: &[T]) -> Vec<T> {
     let v = first_differences(grid, x);
-    let d = second_differences(grid, &v);
+    // `(w_k / c_k) D_k`: the ratio is exactly 1 but at an open grid's ends.
+    let d: Vec<T> = second_differences(grid, &v)
+        .into_iter()
+        .enumerate()
+        .map(|(k, d)| match grid.second_difference_weight(k) {
+            Some(w) => d * (w / grid.dual_length(k)),
+            None => d,
+        })
+        .collect();
     let d_at = |k: Option<usize>| k.map_or(T::zero(), |k| d[k]);
     (0..grid.len())
         .map(|k| {
@@ -111,7 +119,8 @@ pub fn apply<T: NodeValue>(grid: &Grid, weights: EnergyWeights, x: &[T]) -> Vec<
             let after = grid.step_after(k);
             let mut out = T::zero();
             if weights.e2 != 0.0 {
-                // dE2/dX_k / 2 = (D_{k+1} - D_k) / h_k - (D_k - D_{k-1}) / h_{k-1}
+                // dE2/dX_k / 2 = (D~_{k+1} - D~_k) / h_k - (D~_k - D~_{k-1}) / h_{k-1},
+                // D~ = (w / c) D
                 let ahead = after.map(|_| d_at(grid.neighbor(k, 1)) - d[k]);
                 let behind = before.map(|_| d[k] - d_at(grid.neighbor(k, -1)));
                 let e2_part = match (ahead, behind, before, after) {
@@ -176,13 +185,17 @@ impl QuadraticForm {
         }
         if weights.e2 != 0.0 {
             for k in 0..n {
-                if let (Some(hb), Some(ha)) = (grid.step_before(k), grid.step_after(k)) {
+                if let (Some(hb), Some(ha), Some(w)) = (
+                    grid.step_before(k),
+                    grid.step_after(k),
+                    grid.second_difference_weight(k),
+                ) {
                     let c = 0.5 * (hb + ha);
                     let previous = grid.neighbor(k, -1).expect("interior node");
                     add(
                         previous,
                         &[1.0 / hb, -(1.0 / hb + 1.0 / ha), 1.0 / ha],
-                        weights.e2 / c,
+                        weights.e2 / c * (w / c),
                     );
                 }
             }
@@ -262,14 +275,13 @@ mod tests {
 
     #[test]
     fn energies_of_a_quadratic_path_are_exact() {
-        // x(t) = t^2 e: E1 = sum (t_{k+1}^2 - t_k^2)^2 / h, E2 = 4 * (interior length).
+        // x(t) = t^2 e: E1 = sum (t_{k+1}^2 - t_k^2)^2 / h, and E2 = 4 * 3, the
+        // continuous E2 over the whole span: the row weights with the end
+        // half-cells add up to it.
         let grid = grid(false, &[0.0, 1.0, 3.0], 4);
         let x: Vec<Vector3<f64>> = grid.times.iter().map(|&t| Vector3::x() * (t * t)).collect();
         let p = parts(&grid, &x, |v| v.norm_squared());
-        let interior: f64 = (1..grid.len() - 1)
-            .map(|k| 0.5 * (grid.steps[k - 1] + grid.steps[k]))
-            .sum();
-        assert!((p.e2 - 4.0 * interior).abs() < 1e-12);
+        assert!((p.e2 - 4.0 * 3.0).abs() < 1e-12, "{}", p.e2);
         let e1: f64 = grid
             .times
             .windows(2)

@@ -89,13 +89,37 @@ impl Grid {
         self.steps.get(k).copied()
     }
 
-    /// Neighbor index `k + offset`, wrapping when closed; `None` off an open end.
     /// The length of time node `k` stands for: `c_k = (h_{k-1} + h_k) / 2`,
     /// or half a step at an open end.
     pub fn dual_length(&self, k: usize) -> f64 {
         0.5 * (self.step_before(k).unwrap_or(0.0) + self.step_after(k).unwrap_or(0.0))
     }
 
+    /// The weight `w_k` of node `k`'s second difference in
+    /// `E2 = sum_k w_k |D_k|^2`; `None` where there is none (the ends of an
+    /// open grid). It is `c_k`, except that an open grid's first and last
+    /// rows also take the end half-cells: `w_1 = c_1 + h_0 / 2` and
+    /// `w_{N-1} = c_{N-1} + h_{N-1} / 2`, the quadrature of `D_0 = D_1`
+    /// and `D_N = D_{N-1}`. Without them the sum leaves out the two end
+    /// half-cells, where the rotations' second derivative need not vanish
+    /// (seed, Theorem 2: the natural end condition only makes it normal to
+    /// M^6), and open E2 motions refine at first order only.
+    pub fn second_difference_weight(&self, k: usize) -> Option<f64> {
+        let before = self.step_before(k)?;
+        let after = self.step_after(k)?;
+        let mut weight = 0.5 * (before + after);
+        if !self.closed {
+            if k == 1 {
+                weight += 0.5 * before;
+            }
+            if k + 2 == self.len() {
+                weight += 0.5 * after;
+            }
+        }
+        Some(weight)
+    }
+
+    /// Neighbor index `k + offset`, wrapping when closed; `None` off an open end.
     pub fn neighbor(&self, k: usize, offset: isize) -> Option<usize> {
         let n = self.len() as isize;
         let j = k as isize + offset;

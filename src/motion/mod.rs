@@ -17,6 +17,8 @@
 
 use std::time::Instant;
 
+use nalgebra::UnitQuaternion;
+
 mod body;
 mod energy;
 mod grid;
@@ -26,6 +28,7 @@ mod newton;
 mod newton_system;
 mod pose;
 mod problem;
+mod refinement;
 mod report;
 mod sample;
 mod sequencing;
@@ -33,6 +36,7 @@ mod setup;
 mod terms;
 #[cfg(test)]
 mod testing;
+mod units;
 
 pub use body::{Body, BodyError};
 pub use energy::Energies;
@@ -41,31 +45,122 @@ pub use linalg::banded::{BlockBanded, Factor, FactorError};
 pub use newton::{Control, Progress};
 pub use pose::{Pose, hat, so3_exp, so3_log, vee};
 pub use problem::{
-    Closure, DEFAULT_MAX_NODES, Discretization, EnergyWeights, Key, Problem, ProblemError,
+    ACCURACY_FIRST_STEPS, Closure, DEFAULT_MAX_NODES, Discretization, EnergyWeights, Key, Problem,
+    ProblemError,
 };
+pub use refinement::EstimatedError;
 pub use report::{Convergence, HistoryEntry, Reason};
 pub use sample::{Sample, Solution};
 
 use setup::Setup;
+use units::Units;
 
 /// Solves a motion-design problem.
 ///
-/// Returns an error only for a problem that fails [`Problem::check`]; a run
-/// that stops early (iteration cap, time limit, cancellation) still returns
-/// its best motion, with the reason in [`Solution::convergence`].
+/// Returns an error only for a problem that fails [`Problem::check`] (or
+/// whose numbers leave double precision on the way); a run that stops early
+/// (iteration cap, time limit, cancellation) still returns its best motion,
+/// with the reason in [`Solution::convergence`].
+///
+/// Every answer carries the estimate of its discretization error from the
+/// grid of half the steps, and [`Discretization::Accuracy`] picks the grids
+/// itself ([`refinement`]).
 pub fn solve(problem: &Problem, control: &mut Control<'_>) -> Result<Solution, Vec<ProblemError>> {
     let errors = problem.check();
     if !errors.is_empty() {
         return Err(errors);
     }
-    let start = Instant::now();
+    refinement::solve(problem, control, Instant::now())
+}
+
+/// The motion on one grid: solved in internal units ([`units`]), answered
+/// in the job's. `initial`, a solution on a coarser grid, gives the first
+/// iterate; without it the grid finds its own ([`sequencing`]).
+fn solve_grid(
+    problem: &Problem,
+    control: &mut Control<'_>,
+    start: Instant,
+    initial: Option<&Solution>,
+) -> Result<Solution, Vec<ProblemError>> {
+    let units = Units::of(problem);
+    let internal = units
+        .internal(problem)
+        .ok_or_else(|| vec![ProblemError::OutOfRange])?;
+    let grid = Grid::new(problem);
+    let initial = initial.map(|coarse| {
+        let mut rotations: Vec<UnitQuaternion<f64>> = grid
+            .times
+            .iter()
+            .map(|&t| coarse.sample(t).pose.rotation)
+            .collect();
+        // Interpolated keys exactly, as the iteration keeps them.
+        for (key, &node) in problem.keys.iter().zip(&grid.key_nodes) {
+            if key.weight.is_none() {
+                rotations[node] = key.pose.rotation;
+            }
+        }
+        rotations
+    });
+    let (tolerance, max_iterations, time_limit, cancel) = (
+        control.tolerance,
+        control.max_iterations,
+        control.time_limit,
+        control.cancel,
+    );
+    // The caller hears progress in its own units.
+    let mut report = |p: &Progress| {
+        if let Some(progress) = control.progress.as_mut() {
+            progress(&units.progress(p));
+        }
+    };
+    let mut inner = Control {
+        tolerance,
+        max_iterations,
+        time_limit,
+        cancel,
+        progress: Some(&mut report),
+    };
+    let raw = solve_internal(&internal, &mut inner, start, initial)?;
+    let nodes = raw.nodes.iter().map(|p| units.pose(p)).collect();
+    Ok(Solution::new(
+        problem,
+        grid,
+        nodes,
+        units.energies(&raw.energies),
+        raw.key_deviations
+            .iter()
+            .map(|d| units.length(*d))
+            .collect(),
+        units.convergence(raw.convergence),
+    ))
+}
+
+/// What the solver finds, in the units of the problem it was given.
+struct Raw {
+    nodes: Vec<Pose>,
+    energies: Energies,
+    key_deviations: Vec<f64>,
+    convergence: Convergence,
+}
+
+fn solve_internal(
+    problem: &Problem,
+    control: &mut Control<'_>,
+    start: Instant,
+    initial: Option<Vec<UnitQuaternion<f64>>>,
+) -> Result<Raw, Vec<ProblemError>> {
     let setup = Setup::new(problem);
     // One job is one thread (the service runs jobs side by side): the
     // barycenter path first, then the rotations.
     let Some(barycenters) = setup.barycenters() else {
         return Err(vec![ProblemError::OutOfRange]);
     };
-    let Some((mut x, coarse_iterations)) = sequencing::initial_iterate(&setup, control, start)
+    let given = initial
+        .map(|rotations| newton::Iterate::new(&setup, rotations))
+        .filter(|x| x.objective.is_finite())
+        .map(|x| (x, 0));
+    let Some((mut x, coarse_iterations)) =
+        given.or_else(|| sequencing::initial_iterate(&setup, control, start))
     else {
         return Err(vec![ProblemError::OutOfRange]);
     };
@@ -100,16 +195,15 @@ pub fn solve(problem: &Problem, control: &mut Control<'_>) -> Result<Solution, V
         coarse_iterations,
         gradient_norm: setup.gradient_norm(&g),
         max_imbalance: report::max_imbalance(&setup.grid, &setup.fixed, &g),
+        relative_imbalance: report::relative_imbalance(&setup, &x.matrices, &g),
         constraint_violation: report::constraint_violation(&x.matrices),
         solve_time: start.elapsed(),
         history: run.history,
     };
-    Ok(Solution::new(
-        problem,
-        setup.grid,
+    Ok(Raw {
         nodes,
         energies,
         key_deviations,
         convergence,
-    ))
+    })
 }

@@ -37,7 +37,7 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use super::newton_system::NewtonMatrix;
 use super::report::{HistoryEntry, Reason};
-use super::setup::{Setup, matrices};
+use super::setup::{Decrease, Setup, matrices};
 
 /// How a caller steers and observes a run.
 pub struct Control<'a> {
@@ -76,7 +76,7 @@ pub struct Progress {
 /// The largest rotation (radians) one step may give a node: keeps the
 /// exponential retraction far from its cut locus at pi.
 const MAX_STEP_ROTATION: f64 = 1.0;
-/// Damping (relative to [`Setup::damping_scale`]) below this is switched off,
+/// Damping (in units of [`Setup::damping_metric`]) below this is switched off,
 /// so that steps become pure Newton steps.
 const MIN_DAMPING: f64 = 1e-8;
 /// Damping used when an undamped step fails.
@@ -141,6 +141,7 @@ pub(super) fn newton(
         step: 0.0,
     }];
     let mut damping = 0.0f64;
+    let mut last_damping = FIRST_DAMPING;
     let mut iterations = 0;
     let finish = |reason, iterations, history| Run {
         reason,
@@ -156,10 +157,12 @@ pub(super) fn newton(
         }
         iterations += 1;
         let mut hessian = NewtonMatrix::new(setup, &x.matrices, &euclidean);
-        // The damped step; the damping grows until the system is positive definite.
-        let damping_unit = setup.damping_scale(&x.matrices, &euclidean);
+        // The damped step; the damping grows until the system is positive
+        // definite (at the latest at 1: see `Setup::damping_metric`).
+        let metric = setup.damping_metric(&x.matrices, &euclidean);
         let (w, used_damping) = loop {
-            let factor = hessian.factor(setup, damping * damping_unit);
+            let diagonal: Vec<f64> = metric.iter().map(|d| d * damping).collect();
+            let factor = hessian.factor(setup, &diagonal);
             if let Ok(factor) = factor {
                 let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
                 factor.solve_in_place(&mut w);
@@ -168,9 +171,11 @@ pub(super) fn newton(
                 }
             }
             // Grow from where we are: jumping back to a fixed floor would
-            // over-damp the escape from a saddle, where the needed damping is small.
+            // over-damp the escape from a saddle, where the needed damping
+            // is small; an undamped step that fails restarts from the last
+            // damping that worked, not from the first.
             damping = if damping == 0.0 {
-                FIRST_DAMPING
+                last_damping
             } else {
                 damping * 10.0
             };
@@ -186,13 +191,30 @@ pub(super) fn newton(
             1.0
         };
         let gw: f64 = g.iter().zip(&w).map(|(g, w)| g.dot(w)).sum();
-        let whw = hessian.quadratic(setup, &w, &g, used_damping * damping_unit);
+        if used_damping > 0.0 {
+            last_damping = used_damping;
+        }
+        let diagonal: Vec<f64> = metric.iter().map(|d| d * used_damping).collect();
+        let whw = hessian.quadratic(setup, &w, &g, &diagonal);
         let predicted = -(scale * gw + 0.5 * scale * scale * whw);
         let trial = x.retract(setup, &w, scale);
-        let actual = x.objective - trial.objective;
-        let reduction = Reduction::new(actual, predicted, x);
+        let decrease = setup.decrease(&x.matrices, &euclidean, &trial.matrices);
+        let reduction = Reduction::new(predicted, &decrease);
         let ratio = reduction.ratio;
         let accepted = trial.objective.is_finite() && reduction.accepts();
+        // The step is at the rounding floor: a full step within the
+        // tolerance, pure Newton or damped too little to matter (where the
+        // undamped matrix does not factor, being singular to rounding), that
+        // either was taken or could not be told from rounding. Nothing is
+        // left to gain.
+        // So is an undamped Newton step whose predicted gain is far below
+        // what the objective can tell, however long: its length lies along
+        // directions the objective hardly sees (a slender body's own axis),
+        // driven by the gradient's rounding.
+        let at_floor = scale == 1.0
+            && used_damping <= FIRST_DAMPING
+            && (largest <= control.tolerance && (accepted || reduction.negligible)
+                || used_damping == 0.0 && predicted.abs() <= 1e-6 * reduction.noise);
         if accepted {
             *x = trial;
             (euclidean, g) = setup.gradient(&x.matrices);
@@ -211,7 +233,7 @@ pub(super) fn newton(
                 gradient_norm,
             });
         }
-        if accepted && used_damping == 0.0 && scale == 1.0 && largest <= control.tolerance {
+        if at_floor {
             return finish(Reason::Tolerance, iterations, history);
         }
         damping = next_damping(
@@ -243,20 +265,19 @@ fn stop_before_step(control: &Control<'_>, start: Instant, iterations: usize) ->
 
 /// The reduction ratio of a trial step: actual over predicted decrease of
 /// the objective, with a step whose predicted change is below the rounding
-/// noise counted as a perfect prediction.
+/// or the objective's quantization counted as a perfect prediction.
 struct Reduction {
     ratio: f64,
     negligible: bool,
     actual: f64,
+    /// The change below which the objective cannot tell.
     noise: f64,
 }
 
 impl Reduction {
-    fn new(actual: f64, predicted: f64, x: &Iterate) -> Reduction {
-        // The objective sums n terms, each rounded: changes below this level
-        // are noise. A step predicted to gain less than the noise is taken
-        // unless it measurably loses.
-        let noise = 4.0 * f64::EPSILON * x.rotations.len() as f64 * x.objective.abs();
+    fn new(predicted: f64, decrease: &Decrease) -> Reduction {
+        let actual = decrease.value;
+        let noise = decrease.rounding + decrease.quantization;
         let negligible = predicted.abs() <= noise;
         let ratio = if negligible { 1.0 } else { actual / predicted };
         Reduction {
@@ -267,9 +288,20 @@ impl Reduction {
         }
     }
 
-    /// Whether the step is taken (given a finite trial objective).
+    /// Whether the step is taken (given a finite trial objective): only on
+    /// a decrease, and on a predicted one, unless the prediction is below
+    /// what the objective can tell; then on no change it can tell. (A ratio
+    /// test alone took a step whose actual and predicted changes were both
+    /// increases: their ratio is positive. And an objective test alone
+    /// cannot take the last Newton steps, whose gains, second order in the
+    /// error, are below the objective's quantization where the gradient,
+    /// first order, still resolves the error.)
     fn accepts(&self) -> bool {
-        self.ratio >= 1e-4 || self.negligible && self.actual >= -self.noise
+        if self.negligible {
+            self.actual >= -self.noise
+        } else {
+            self.actual >= 0.0 && self.ratio >= 1e-4
+        }
     }
 }
 

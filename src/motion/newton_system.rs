@@ -45,23 +45,23 @@ impl<'s> NewtonMatrix<'s> {
             inertia: setup.inertia,
             hat_root: setup.hat_root,
             inertia_root: setup.inertia_root,
-            damping: 0.0,
+            damping: Vec::new(),
         }))
     }
 
-    /// Factors `H + damping D`.
+    /// Factors `H + diag(damping_k 1)` (`damping` empty or all zero: `H`).
     pub(super) fn factor(
         &mut self,
         setup: &Setup<'_>,
-        damping: f64,
+        damping: &[f64],
     ) -> Result<Factored, FactorError> {
         match self {
             NewtonMatrix::Formed(hessian) => {
-                let factor = if damping > 0.0 {
+                let factor = if damping.iter().any(|d| *d > 0.0) {
                     let mut system = hessian.clone();
-                    for k in 0..system.len() {
+                    for (k, d) in damping.iter().enumerate() {
                         if !setup.fixed[k] {
-                            *system.diag_mut(k) += setup.damping(k) * damping;
+                            *system.diag_mut(k) += Matrix3::identity() * *d;
                         }
                     }
                     system.factor()
@@ -71,7 +71,7 @@ impl<'s> NewtonMatrix<'s> {
                 factor.map(|f| Factored::Formed(Box::new(f)))
             }
             NewtonMatrix::SquareRoot(system) => {
-                system.damping = damping;
+                system.damping = damping.to_vec();
                 let order = system.frame.order;
                 let factor = OrderedFactor::new(&**system, order);
                 if factor.is_err() && setup.grid.closed {
@@ -90,15 +90,16 @@ impl<'s> NewtonMatrix<'s> {
         }
     }
 
-    /// `w^T H w` (undamped) for the step `w` that solved `(H + damping D) w = -g`.
-    /// The formed matrix is multiplied out; the square root's `H` is never
-    /// formed, and `w^T (H + damping D) w = -g^T w` to the solve's accuracy.
+    /// `w^T H w` (undamped) for the step `w` that solved
+    /// `(H + diag(damping_k 1)) w = -g`. The formed matrix is multiplied
+    /// out; the square root's `H` is never formed, and
+    /// `w^T (H + D) w = -g^T w` to the solve's accuracy.
     pub(super) fn quadratic(
         &self,
         setup: &Setup<'_>,
         w: &[Vector3<f64>],
         g: &[Vector3<f64>],
-        damping: f64,
+        damping: &[f64],
     ) -> f64 {
         match self {
             NewtonMatrix::Formed(hessian) => {
@@ -107,11 +108,11 @@ impl<'s> NewtonMatrix<'s> {
             }
             NewtonMatrix::SquareRoot(_) => {
                 let gw: f64 = g.iter().zip(w).map(|(g, w)| g.dot(w)).sum();
-                let dw: f64 = (0..w.len())
+                let dw: f64 = (0..damping.len())
                     .filter(|&k| !setup.fixed[k])
-                    .map(|k| w[k].dot(&(setup.damping(k) * w[k])))
+                    .map(|k| damping[k] * w[k].norm_squared())
                     .sum();
-                -gw - damping * dw
+                -gw - dw
             }
         }
     }
@@ -155,15 +156,16 @@ mod tests {
                     .iter()
                     .map(|&f| if f { Vector3::zeros() } else { rng.vector(1.0) })
                     .collect();
-                let a = formed.quadratic(&setup, &w, &g, 0.0);
+                let a = formed.quadratic(&setup, &w, &g, &[]);
                 let b = crate::motion::linalg::square_root::quadratic(&**system, &order.gather(&w));
                 assert!((a - b).abs() < 1e-10 * a.abs(), "seed {seed}: {a} vs {b}");
             }
             // Damped enough to be positive definite at this perturbed point.
-            let damping = 100.0 * setup.damping_scale(&r, &euclidean);
+            // (Positive definite for any multiple >= 1 of the metric.)
+            let damping = setup.damping_metric(&r, &euclidean);
             let solve = |m: &mut NewtonMatrix<'_>| {
                 let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
-                m.factor(&setup, damping).unwrap().solve_in_place(&mut w);
+                m.factor(&setup, &damping).unwrap().solve_in_place(&mut w);
                 w
             };
             let (a, b) = (solve(&mut formed), solve(&mut root));
@@ -172,8 +174,8 @@ mod tests {
                 assert!((a - b).amax() < 1e-9 * scale, "seed {seed}: {a} vs {b}");
             }
             let (qa, qb) = (
-                formed.quadratic(&setup, &a, &g, damping),
-                root.quadratic(&setup, &b, &g, damping),
+                formed.quadratic(&setup, &a, &g, &damping),
+                root.quadratic(&setup, &b, &g, &damping),
             );
             assert!(
                 (qa - qb).abs() < 1e-9 * qa.abs(),

@@ -41,7 +41,15 @@ pub enum Discretization {
     StepsPerInterval(usize),
     /// Every key interval split into the fewest equal steps no longer than this.
     MaxStep(f64),
+    /// The objective of the continuous minimizer to this relative accuracy:
+    /// the solver halves the steps, from [`ACCURACY_FIRST_STEPS`] per key
+    /// interval, until the Richardson estimate meets it (or the node cap
+    /// stops it); see `refinement.rs`.
+    Accuracy(f64),
 }
+
+/// The steps per key interval of the first grid of [`Discretization::Accuracy`].
+pub const ACCURACY_FIRST_STEPS: usize = 4;
 
 impl Default for Discretization {
     fn default() -> Self {
@@ -56,6 +64,8 @@ impl Discretization {
             Discretization::StepsPerInterval(s) => s,
             // `as` saturates, so an absurd ratio becomes usize::MAX, not UB.
             Discretization::MaxStep(h) => ((length / h).ceil() as usize).max(1),
+            // The first grid; the solver picks the finer ones.
+            Discretization::Accuracy(_) => ACCURACY_FIRST_STEPS,
         }
     }
 }
@@ -113,6 +123,8 @@ pub enum ProblemError {
     Steps,
     #[error("max_step must be positive and finite")]
     MaxStep,
+    #[error("accuracy must be a relative accuracy between 1e-14 and 1 (1e-6 asks for six digits)")]
+    Accuracy,
     #[error("the grid would have {nodes} nodes, more than the limit of {max}")]
     TooManyNodes { nodes: usize, max: usize },
     #[error("a closed motion needs at least {min} nodes, the grid has {nodes}: use more steps")]
@@ -226,6 +238,9 @@ impl Problem {
             Discretization::StepsPerInterval(0) => errors.push(ProblemError::Steps),
             Discretization::MaxStep(h) if !(h.is_finite() && h > 0.0) => {
                 errors.push(ProblemError::MaxStep)
+            }
+            Discretization::Accuracy(a) if !(1e-14..1.0).contains(&a) => {
+                errors.push(ProblemError::Accuracy)
             }
             _ => {}
         }

@@ -8,7 +8,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::energy::{self, Energies};
 use super::grid::Grid;
-use super::pose::Pose;
+use super::pose::{Pose, vee};
 use super::setup::Setup;
 use super::terms::{Barycentric, Metric};
 
@@ -45,6 +45,12 @@ pub struct Convergence {
     /// discrete force system at a free node, `|g_k| / (2 c_k)`; zero at an
     /// exact optimum.
     pub max_imbalance: f64,
+    /// The largest, over the free nodes, net moment of the force system
+    /// divided by the sum of the magnitudes of the moments that net out
+    /// there (one per node coupled to it, and the fit's pull): dimensionless,
+    /// the same in any units, and at rounding level at a converged optimum
+    /// on any grid.
+    pub relative_imbalance: f64,
     /// The largest `|R^T R - 1|` over the node rotations.
     pub constraint_violation: f64,
     pub solve_time: Duration,
@@ -58,6 +64,45 @@ pub(super) fn max_imbalance(grid: &Grid, fixed: &[bool], g: &[Vector3<f64>]) -> 
     (0..g.len())
         .filter(|&k| !fixed[k])
         .map(|k| g[k].norm() / (2.0 * grid.dual_length(k)))
+        .fold(0.0, f64::max)
+}
+
+/// [`Convergence::relative_imbalance`]. The Riemannian gradient at node `k`
+/// is `g_k = 2 vee(R_k^T F_k J - J F_k^T R_k)` with `F_k = sum_l L_kl R_l +
+/// rho_k (R_k - P_k)` (seed, Theorem 1: the net moment of the forces the
+/// other nodes' feature points exert on node `k`'s). Each `l` (and the key's
+/// pull `-rho_k P_k`) contributes the moment `2 a vee(R_k^T A J - J A^T R_k)`
+/// of its term `a A`; at a fine grid these are of order `h^-2` and cancel to
+/// order `h`, so their net over their sum is the imbalance that rounding
+/// leaves, whatever the grid or the units. (The term `L_kk R_k` has no moment.)
+pub(super) fn relative_imbalance(setup: &Setup<'_>, r: &[Matrix3<f64>], g: &[Vector3<f64>]) -> f64 {
+    let j = setup.second_moment;
+    let moment = |rk: &Matrix3<f64>, a: &Matrix3<f64>| {
+        let m = rk.tr_mul(a) * j;
+        vee(&(m - m.transpose())).norm()
+    };
+    let weights = &setup.objective.weights;
+    let grid = &setup.grid;
+    (0..r.len())
+        .filter(|&k| !setup.fixed[k])
+        .map(|k| {
+            let mut total = 0.0;
+            for d in 1..=weights.bandwidth {
+                let ahead = grid.neighbor(k, d as isize);
+                let behind = grid.neighbor(k, -(d as isize));
+                if let Some(l) = ahead {
+                    total += weights.band[k][d - 1].abs() * moment(&r[k], &r[l]);
+                }
+                if let Some(l) = behind {
+                    total += weights.band[l][d - 1].abs() * moment(&r[k], &r[l]);
+                }
+            }
+            if setup.spring[k] > 0.0 {
+                total += setup.spring[k] * moment(&r[k], &setup.target[k].matrix());
+            }
+            let net = 0.5 * g[k].norm();
+            if net == 0.0 { 0.0 } else { net / total }
+        })
         .fold(0.0, f64::max)
 }
 

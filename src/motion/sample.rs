@@ -15,6 +15,7 @@ use super::energy::Energies;
 use super::grid::Grid;
 use super::pose::{Pose, right_jacobian, right_jacobian_inverse};
 use super::problem::{Key, Problem};
+use super::refinement::EstimatedError;
 use super::report::Convergence;
 
 /// The motion at one time.
@@ -40,6 +41,9 @@ pub struct Solution {
     /// RMS feature-point distance of the motion from each key.
     pub key_deviations: Vec<f64>,
     pub convergence: Convergence,
+    /// The discretization error, estimated from the grid of half the steps
+    /// (`None` where there is none: one step per key interval).
+    pub estimated_error: Option<EstimatedError>,
     /// Barycenter at each node.
     barycenters: Vec<Vector3<f64>>,
     /// Barycenter velocity at each node.
@@ -140,6 +144,7 @@ impl Solution {
             energies,
             key_deviations,
             convergence,
+            estimated_error: None,
             barycenters,
             barycenter_velocities,
             relative_rotations,

@@ -39,6 +39,8 @@ fn coarser(problem: &Problem) -> Option<Problem> {
             Discretization::StepsPerInterval(s.div_ceil(COARSENING))
         }
         Discretization::MaxStep(h) => Discretization::MaxStep(h * COARSENING as f64),
+        // The accuracy mode solves grids of given steps (refinement.rs).
+        Discretization::Accuracy(_) => return None,
     };
     Some(Problem {
         discretization,
@@ -171,9 +173,13 @@ mod tests {
             assert!(c.iterations <= 3, "closed {closed}: {:#?}", c.history);
             let first = c.history[1].step;
             assert!(first < 1e-3, "closed {closed}: {first}");
+            // (The fine grid starts from the grid of half its steps, the
+            // error estimate's, so its first step is already small: the
+            // second is at the rounding floor of a 5000-step interval,
+            // about 3e-12 rad, and not a sign of slow convergence.)
             let steps: Vec<f64> = c.history[1..].iter().map(|h| h.step).collect();
             for pair in steps.windows(2) {
-                if pair[1] > 1e-13 {
+                if pair[1] > 1e-11 {
                     assert!(
                         pair[1] < 50.0 * pair[0] * pair[0],
                         "closed {closed}: {steps:?}"

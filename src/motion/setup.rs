@@ -287,6 +287,50 @@ impl<'p> Setup<'p> {
             .value(&self.grid, r, &self.target_rotations, &self.rotational())
     }
 
+    /// The decrease of the rotational objective from rotations `r` to
+    /// `trial`, with the rounding it is computed to and the objective's
+    /// quantization at `r`.
+    ///
+    /// Computed from the step, not as the difference of two objective
+    /// values: with `delta = trial - r` the quadratic objective changes by
+    /// exactly `sum <G_k, delta_k> + F_0(delta)` (`G` the Euclidean gradient
+    /// at `r`, `F_0` the objective's quadratic part). The difference of two
+    /// nearby rotation matrices is exact in floating point (to rounding of
+    /// itself), so this rounds relative to the change's own terms, where the
+    /// difference of two objective values carries the rounding of the whole
+    /// objective: a job whose energy sits in one short interval (keys 1e-9
+    /// apart) would have every change elsewhere below that noise.
+    ///
+    /// The quantization is how far no step can be trusted to realize its
+    /// prediction: a stored rotation is one of the matrices within eps of
+    /// the intended one, and moving it by eps moves the objective by up to
+    /// `eps |G_k|` (`G`, the normal force, does not vanish at the optimum,
+    /// and on a grid of steps 1e-10 of the job's time scale it is 10^15 times
+    /// the objective).
+    pub(super) fn decrease(
+        &self,
+        r: &[Matrix3<f64>],
+        euclidean: &[Matrix3<f64>],
+        trial: &[Matrix3<f64>],
+    ) -> Decrease {
+        let delta: Vec<Matrix3<f64>> = trial.iter().zip(r).map(|(t, r)| t - r).collect();
+        let first: f64 = euclidean.iter().zip(&delta).map(|(g, d)| g.dot(d)).sum();
+        let size: f64 = euclidean
+            .iter()
+            .zip(&delta)
+            .map(|(g, d)| g.norm() * d.norm())
+            .sum();
+        let zeros = vec![Matrix3::zeros(); r.len()];
+        let second = self
+            .objective
+            .value(&self.grid, &delta, &zeros, &self.rotational());
+        Decrease {
+            value: -(first + second),
+            rounding: 16.0 * f64::EPSILON * (size + second),
+            quantization: 2.0 * f64::EPSILON * euclidean.iter().map(|g| g.norm()).sum::<f64>(),
+        }
+    }
+
     /// Euclidean gradients `G_k` and Riemannian gradients `g_k` (zero at fixed nodes).
     pub(super) fn gradient(&self, r: &[Matrix3<f64>]) -> (Vec<Matrix3<f64>>, Vec<Vector3<f64>>) {
         let half_gradient = self
@@ -349,31 +393,55 @@ impl<'p> Setup<'p> {
         h
     }
 
-    /// The damping metric `D_k = c_k I`: the motion's own kinetic metric, so
-    /// that damping shifts every mode alike. (The stiffness diagonal would
+    /// The damping metric at `r`, `D_k = d_k 1`, with `d_k` the size
+    /// (Frobenius norm) of node `k`'s curvature block `S_k` (the retraction's
+    /// second-order term in [`Setup::hessian`], where indefiniteness comes
+    /// from), floored at `1e-12` of the node's stiffness.
+    ///
+    /// Why this metric: `S_k + d_k 1` is positive semidefinite and the rest
+    /// of the Hessian is, so `H + nu D` is positive definite for every
+    /// `nu >= 1`: the damping is a number between 0 and 1 on every job. It is
+    /// local, so a grid whose steps differ by 10^10 (keys 1e-9 apart) is
+    /// damped where its curvature is, not by the largest curvature anywhere;
+    /// and isotropic, so a slender body's tiny inertia about its axis (where
+    /// the retraction couples to the stiff axes) does not force damping of
+    /// the stiff axes 10^8 times too strong, as the kinetic metric `c_k I`
+    /// did. Like the kinetic metric it is proportional to the node's dual
+    /// length on a smooth motion (`G_k` is a force density times `c_k`), so
+    /// damping shifts the smooth modes alike. (The stiffness diagonal would
     /// damp the smooth, soft modes by a factor of order `h^-4` too much.)
-    pub(super) fn damping(&self, k: usize) -> Matrix3<f64> {
-        self.inertia * self.grid.dual_length(k)
-    }
-
-    /// The size of damping that matters at `r`: the curvature term per unit
-    /// time and inertia, where indefiniteness comes from; with a floor for
-    /// motions whose curvature term vanishes.
-    pub(super) fn damping_scale(&self, r: &[Matrix3<f64>], euclidean: &[Matrix3<f64>]) -> f64 {
-        let smallest_inertia = self.inertia.symmetric_eigenvalues().min();
-        let (mut curvature, mut stiffness) = (0.0f64, 0.0f64);
-        for k in (0..r.len()).filter(|&k| !self.fixed[k]) {
-            let c = self.grid.dual_length(k);
-            curvature = curvature.max(euclidean[k].tr_mul(&r[k]).norm() / c);
-            stiffness = stiffness.max(2.0 * self.objective.weights.diag[k] / c);
-        }
-        (curvature / smallest_inertia).max(1e-12 * stiffness)
+    pub(super) fn damping_metric(
+        &self,
+        r: &[Matrix3<f64>],
+        euclidean: &[Matrix3<f64>],
+    ) -> Vec<f64> {
+        let largest = self.inertia.symmetric_eigenvalues().max();
+        (0..r.len())
+            .map(|k| {
+                if self.fixed[k] {
+                    return 0.0;
+                }
+                let m = euclidean[k].tr_mul(&r[k]);
+                let curvature = (m + m.transpose()) * 0.5 - Matrix3::identity() * m.trace();
+                let stiffness = 2.0 * self.objective.weights.diag[k] * largest;
+                curvature.norm().max(1e-12 * stiffness)
+            })
+            .collect()
     }
 
     pub(super) fn gradient_norm(&self, g: &[Vector3<f64>]) -> f64 {
         let inverse = self.inertia.try_inverse().unwrap_or_else(Matrix3::identity);
         g.iter().map(|g| g.dot(&(inverse * g))).sum::<f64>().sqrt()
     }
+}
+
+/// [`Setup::decrease`]'s answer.
+pub(super) struct Decrease {
+    pub value: f64,
+    /// The rounding `value` is computed to.
+    pub rounding: f64,
+    /// How far below this no predicted change can be realized.
+    pub quantization: f64,
 }
 
 /// The rotation matrices of unit quaternions, as the objective takes them.

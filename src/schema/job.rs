@@ -121,15 +121,18 @@ pub struct EnergySpec {
     pub e1: f64,
 }
 
-/// The time grid, in one of two forms (every key time is a node):
+/// The time grid, in one of three forms (every key time is a node):
 /// - `steps_per_interval`: each key interval split into this many equal steps;
 /// - `max_step` (time units): each interval split into the fewest equal steps
-///   no longer than this.
+///   no longer than this;
+/// - `accuracy`: the objective of the continuous minimizer to this relative
+///   accuracy; the solver picks the grids.
 #[derive(Clone, Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DiscretizationSpec {
     pub steps_per_interval: Option<u64>,
     pub max_step: Option<f64>,
+    pub accuracy: Option<f64>,
 }
 
 /// The times at which the result reports the motion, in one of three forms:

@@ -47,8 +47,9 @@ pub use job::{
     RotationSpec, SamplesSpec, SolverSpec,
 };
 pub use result::{
-    AnswerShape, ConvergenceOut, DiscretizationOut, EnergyOut, HistoryOut, JSON_CHUNK_BYTES,
-    JsonChunks, KeyOut, MotionResult, NodeOut, QuaternionOut, ReasonOut, SampleOut,
+    AnswerShape, ConvergenceOut, DiscretizationOut, EnergyOut, EstimatedErrorOut, HistoryOut,
+    JSON_CHUNK_BYTES, JsonChunks, KeyOut, MotionResult, NodeOut, QuaternionOut, ReasonOut,
+    SampleOut,
 };
 pub use validate::{MAX_ITERATIONS_LIMIT, ROTATION_TOLERANCE};
 
@@ -447,7 +448,26 @@ impl ValidJob {
                     .collect(),
             )
         })?;
-        MotionResult::new(&solution, &self.sample_times, &self.output, &self.warnings)
+        let mut warnings = self.warnings.clone();
+        if let (motion::Discretization::Accuracy(target), Some(error)) =
+            (self.problem.discretization, solution.estimated_error)
+            // (NaN counts as not met.)
+            && !matches!(
+                error.objective.partial_cmp(&target),
+                Some(std::cmp::Ordering::Less | std::cmp::Ordering::Equal)
+            )
+        {
+            warnings.push(FieldError {
+                pointer: "/discretization/accuracy".into(),
+                message: format!(
+                    "not met: the estimated relative error of the objective is {:e} on the \
+                     finest grid the node cap allows ({} nodes); raise max_nodes or ask for less",
+                    error.objective,
+                    solution.grid.len()
+                ),
+            });
+        }
+        MotionResult::new(&solution, &self.sample_times, &self.output, &warnings)
     }
 }
 

@@ -141,8 +141,14 @@ pub struct ConvergenceOut {
     /// Norm of the objective's Riemannian gradient.
     pub gradient_norm: f64,
     /// Seed, Theorems 1 and 3: the largest imbalance of the force system at a
-    /// free node; zero at an exact optimum.
+    /// free node, a moment per unit time in the job's units; zero at an
+    /// exact optimum.
     pub max_imbalance: f64,
+    /// The largest, over the free nodes, net moment of the force system
+    /// divided by the sum of the magnitudes of the moments that net out
+    /// there: dimensionless, the same in any units; at rounding level
+    /// (at most 1e-9) for a converged job on any grid.
+    pub relative_imbalance: f64,
     /// The largest `|R^T R - 1|` over the node rotations.
     pub constraint_violation: f64,
     /// Wall-clock time of the solve, in milliseconds.
@@ -163,6 +169,20 @@ pub struct HistoryOut {
 pub struct DiscretizationOut {
     /// The number of grid nodes (one period's worth for a closed motion).
     pub nodes: usize,
+    /// The distance from the continuous minimizer, estimated from the grid
+    /// of half the steps; `null` only where no second grid can be had.
+    pub estimated_error: Option<EstimatedErrorOut>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EstimatedErrorOut {
+    /// Of `energy.objective`, relative.
+    pub objective: f64,
+    /// The largest angle (radians) between the motion and the continuous one.
+    pub rotation: f64,
+    /// The largest distance of the body frame's origin from the continuous
+    /// motion's (length units).
+    pub translation: f64,
 }
 
 /// Keeps consecutive quaternions in one hemisphere: `q` and `-q` are the same
@@ -277,6 +297,7 @@ impl MotionResult {
                 coarse_iterations: c.coarse_iterations,
                 gradient_norm: c.gradient_norm,
                 max_imbalance: c.max_imbalance,
+                relative_imbalance: c.relative_imbalance,
                 constraint_violation: c.constraint_violation,
                 solve_ms: c.solve_time.as_secs_f64() * 1e3,
                 history: c
@@ -292,6 +313,11 @@ impl MotionResult {
             },
             discretization: DiscretizationOut {
                 nodes: solution.grid.len(),
+                estimated_error: solution.estimated_error.map(|e| EstimatedErrorOut {
+                    objective: e.objective,
+                    rotation: e.rotation,
+                    translation: e.translation,
+                }),
             },
             nodes,
             feature_paths,
@@ -338,7 +364,7 @@ impl MotionResult {
         }
         let e = &self.energy;
         let c = &self.convergence;
-        let scalars: [(&str, &[f64]); 10] = [
+        let scalars: [(&str, &[f64]); 11] = [
             ("energy/objective", &[e.objective]),
             ("energy/e1", &[e.e1]),
             ("energy/e2", &[e.e2]),
@@ -347,6 +373,7 @@ impl MotionResult {
             ("energy/fit", &[e.fit]),
             ("convergence/gradient_norm", &[c.gradient_norm]),
             ("convergence/max_imbalance", &[c.max_imbalance]),
+            ("convergence/relative_imbalance", &[c.relative_imbalance]),
             (
                 "convergence/constraint_violation",
                 &[c.constraint_violation],
@@ -355,6 +382,16 @@ impl MotionResult {
         ];
         if let found @ Some(_) = first("", &scalars) {
             return found;
+        }
+        if let Some(d) = &self.discretization.estimated_error {
+            let parts: [(&str, &[f64]); 3] = [
+                ("objective", &[d.objective]),
+                ("rotation", &[d.rotation]),
+                ("translation", &[d.translation]),
+            ];
+            if let found @ Some(_) = first("/discretization/estimated_error", &parts) {
+                return found;
+            }
         }
         for (i, k) in self.keys.iter().enumerate() {
             let parts: [(&str, &[f64]); 2] = [("time", &[k.time]), ("deviation", &[k.deviation])];
@@ -482,11 +519,19 @@ impl AnswerShape {
                 coarse_iterations: 0,
                 gradient_norm: 0.0,
                 max_imbalance: 0.0,
+                relative_imbalance: 0.0,
                 constraint_violation: 0.0,
                 solve_ms: 0.0,
                 history: Vec::new(),
             },
-            discretization: DiscretizationOut { nodes: 0 },
+            discretization: DiscretizationOut {
+                nodes: 0,
+                estimated_error: Some(EstimatedErrorOut {
+                    objective: 0.0,
+                    rotation: 0.0,
+                    translation: 0.0,
+                }),
+            },
             nodes: Some(Vec::new()),
             feature_paths: Some(Vec::new()),
             warnings: Vec::new(),
@@ -724,6 +769,7 @@ mod tests {
                 coarse_iterations: 7,
                 gradient_norm: 1e-300,
                 max_imbalance: -1e300,
+                relative_imbalance: 1e-300,
                 constraint_violation: 0.5,
                 solve_ms: 12.25,
                 history: (0..5)
@@ -735,7 +781,14 @@ mod tests {
                     })
                     .collect(),
             },
-            discretization: DiscretizationOut { nodes: usize::MAX },
+            discretization: DiscretizationOut {
+                nodes: usize::MAX,
+                estimated_error: Some(EstimatedErrorOut {
+                    objective: 1e-300,
+                    rotation: -2.5e-7,
+                    translation: f64::MAX,
+                }),
+            },
             nodes: (nodes > 0).then(|| {
                 (0..nodes)
                     .map(|i| NodeOut {

@@ -120,10 +120,11 @@ static ENERGY: Kind = Kind {
 };
 
 static DISCRETIZATION: Kind = Kind {
-    expected: "a discretization object: {steps_per_interval} or {max_step}",
+    expected: "a discretization object: {steps_per_interval}, {max_step} or {accuracy}",
     members: &[
         optional("steps_per_interval", Shape::Count),
         optional("max_step", Shape::Number),
+        optional("accuracy", Shape::Number),
     ],
 };
 

@@ -18,7 +18,8 @@ use super::result::QuaternionOut;
 use super::shape::ROTATION_FORMS;
 use super::{FieldError, Limits, ValidJob};
 use crate::motion::{
-    Body, BodyError, Closure, Discretization, EnergyWeights, Key, Pose, Problem, ProblemError,
+    ACCURACY_FIRST_STEPS, Body, BodyError, Closure, Discretization, EnergyWeights, Key, Pose,
+    Problem, ProblemError,
 };
 
 /// How far a quaternion's norm, or a matrix's orthonormality and determinant,
@@ -601,22 +602,23 @@ fn discretization(
             DEFAULT_STEPS_PER_INTERVAL as usize,
         ));
     };
-    match (spec.steps_per_interval, spec.max_step) {
-        (Some(steps), None) => Some(Discretization::StepsPerInterval(
+    match (spec.steps_per_interval, spec.max_step, spec.accuracy) {
+        (Some(steps), None, None) => Some(Discretization::StepsPerInterval(
             usize::try_from(steps).unwrap_or(usize::MAX),
         )),
-        (None, Some(h)) => Some(Discretization::MaxStep(h)),
-        (Some(_), Some(_)) => {
+        (None, Some(h), None) => Some(Discretization::MaxStep(h)),
+        (None, None, Some(a)) => Some(Discretization::Accuracy(a)),
+        (None, None, None) => {
             errors.push(
                 "/discretization",
-                "give either steps_per_interval or max_step, not both",
+                "discretization needs steps_per_interval, max_step or accuracy (leave it out for the default)",
             );
             None
         }
-        (None, None) => {
+        _ => {
             errors.push(
                 "/discretization",
-                "discretization needs steps_per_interval or max_step (leave it out for the default)",
+                "give one of steps_per_interval, max_step and accuracy, not several",
             );
             None
         }
@@ -645,6 +647,7 @@ pub(crate) fn problem_error(error: &ProblemError, energy: &EnergyWeights) -> (St
         ProblemError::Period { .. } => "/period".to_string(),
         ProblemError::Steps => "/discretization/steps_per_interval".to_string(),
         ProblemError::MaxStep => "/discretization/max_step".to_string(),
+        ProblemError::Accuracy => "/discretization/accuracy".to_string(),
         ProblemError::TooManyNodes { .. }
         | ProblemError::TooFewNodes { .. }
         | ProblemError::TooFine { .. } => "/discretization".to_string(),
@@ -694,6 +697,8 @@ fn check_time_resolution(problem: &Problem, errors: &mut Findings) -> Option<f64
         let steps = match problem.discretization {
             Discretization::StepsPerInterval(s) => s as f64,
             Discretization::MaxStep(h) => (length / h).ceil().max(1.0),
+            // The first grid (the finer ones are bounded by the node cap).
+            Discretization::Accuracy(_) => ACCURACY_FIRST_STEPS as f64,
         };
         let step = length / steps;
         let resolution = TIME_RESOLUTION * start.abs().max(end.abs());

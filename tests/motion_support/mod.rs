@@ -210,6 +210,23 @@ impl Nodes {
         0.5 * (before + after)
     }
 
+    /// The row weight `w_k` of `E2 = sum w_k |D_k|^2` at an interior node:
+    /// `c_k`, plus the end half-cell `h_0 / 2` (`h_{N-1} / 2`) at the first
+    /// (last) interior node of an open grid, the quadrature of `D_0 = D_1`.
+    pub fn row_weight(&self, k: usize) -> f64 {
+        let mut w = self.dual(k);
+        if !self.closed {
+            let n = self.len();
+            if k == 1 {
+                w += 0.5 * self.steps[0];
+            }
+            if k == n - 2 {
+                w += 0.5 * self.steps[n - 2];
+            }
+        }
+        w
+    }
+
     /// First differences `x_{k+1} - x_k` (one per step).
     pub fn first_differences(&self, x: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
         (0..self.steps.len())
@@ -244,10 +261,7 @@ impl Nodes {
             .sum();
         let e2 = (0..self.len())
             .filter(|&k| self.interior(k))
-            .map(|k| {
-                let (hb, ha) = self.steps_around(k);
-                0.5 * (hb + ha) * d[k].norm_squared()
-            })
+            .map(|k| self.row_weight(k) * d[k].norm_squared())
             .sum();
         (e1, e2)
     }
@@ -261,8 +275,8 @@ impl Nodes {
         (0..self.len())
             .map(|k| {
                 let mut g = Vector3::zeros();
-                // d/dx_k of sum_i c_i |D_i|^2 / 2 = sum_i c_i D_i dD_i/dx_k, and
-                // c_i dD_i/dx_{i+1} = 1/h_i, c_i dD_i/dx_{i-1} = 1/h_{i-1}.
+                // d/dx_k of sum_i w_i |D_i|^2 / 2 = sum_i (w_i / c_i) D_i c_i dD_i/dx_k,
+                // and c_i dD_i/dx_{i+1} = 1/h_i, c_i dD_i/dx_{i-1} = 1/h_{i-1}.
                 for offset in [-1isize, 0, 1] {
                     let Some(i) = self.at(k, offset) else {
                         continue;
@@ -276,7 +290,7 @@ impl Nodes {
                         0 => -(1.0 / ha + 1.0 / hb),
                         _ => 1.0 / hb,
                     };
-                    g += d[i] * (coefficient * energy.e2);
+                    g += d[i] * (coefficient * energy.e2 * self.row_weight(i) / self.dual(i));
                 }
                 // d/dx_k of sum_i |v_i|^2 / (2 h_i).
                 if let Some(before) = self.at(k, -1) {

@@ -68,16 +68,18 @@ pub struct Frame<'a> {
 
 impl Frame<'_> {
     /// The second difference's stencil at node `m` and its row weight
-    /// (`e2 / c_m`), `None` where E2 has no term.
+    /// (`e2 w_m / c_m^2`, [`Grid::second_difference_weight`]), `None` where
+    /// E2 has no term.
     fn stencil(&self, m: usize) -> Option<([Option<usize>; 3], [f64; 3], f64)> {
         let hb = self.grid.step_before(m)?;
         let ha = self.grid.step_after(m)?;
+        let w = self.grid.second_difference_weight(m)?;
         let c = 0.5 * (hb + ha);
         let nodes = [self.grid.neighbor(m, -1), Some(m), self.grid.neighbor(m, 1)];
         Some((
             nodes,
             [1.0 / hb, -(1.0 / hb + 1.0 / ha), 1.0 / ha],
-            self.e2 / c,
+            self.e2 / c * (w / c),
         ))
     }
 
@@ -105,8 +107,8 @@ pub struct RotationSystem<'a> {
     pub hat_root: [Matrix3<f64>; 3],
     /// `I^1/2`.
     pub inertia_root: Matrix3<f64>,
-    /// Added to the diagonal: `damping * c_k I`.
-    pub damping: f64,
+    /// Added to the diagonal: `damping[k] 1` (empty: none).
+    pub damping: Vec<f64>,
 }
 
 /// The symmetric square root of a positive semidefinite 3x3 matrix.
@@ -224,10 +226,9 @@ impl SquareRoot for RotationSystem<'_> {
         // The curvature term of the retraction, as in `Setup::hessian`.
         let m = self.euclidean[k].tr_mul(&self.r[k]);
         let mut diag = (m + m.transpose()) * 0.5 - Matrix3::identity() * m.trace();
-        let dual = 0.5
-            * (self.frame.grid.step_before(k).unwrap_or(0.0)
-                + self.frame.grid.step_after(k).unwrap_or(0.0));
-        diag += self.inertia * (self.damping * dual);
+        if let Some(d) = self.damping.get(k) {
+            diag += Matrix3::identity() * *d;
+        }
         let mut off = Matrix3::zeros();
         if let Some(form) = self.frame.e1_form {
             diag += self.inertia * (2.0 * form.diag[k]);

@@ -1,0 +1,235 @@
+//! How far the answer is from the continuous minimizer, and an answer as
+//! close as asked.
+//!
+//! The discrete motion converges to the continuous one at second order in
+//! the step, its energies and its rotations alike (for open E2 motions
+//! thanks to the end half-cells, `energy.rs`). So the solution on the grid of
+//! half the steps estimates the error of every answer by Richardson: with
+//! step ratio `r`, the fine grid's error is about `(x_h - x_H) / (r^2 - 1)`.
+//! The half grid also gives the fine grid its first iterate, so the estimate
+//! costs about half a solve.
+//!
+//! [`Discretization::Accuracy`] halves the steps from
+//! [`ACCURACY_FIRST_STEPS`] per key interval, each grid starting from the
+//! one before, until the estimate of the extrapolated objective
+//! `E* = E_h + (E_h - E_2h) / 3` meets the target. Extrapolated twice over
+//! three grids, the objective's error falls like `h^4`, so six digits take
+//! a few thousand nodes where the second-order grids alone need ten times
+//! more. It answers with the extrapolated energies and the finest grid's
+//! motion.
+
+use std::time::Instant;
+
+use super::energy::Energies;
+use super::newton::Control;
+use super::problem::{ACCURACY_FIRST_STEPS, Discretization, Problem, ProblemError};
+use super::report::Reason;
+use super::sample::Solution;
+use super::solve_grid;
+
+/// The estimated distance of an answer from the continuous minimizer.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EstimatedError {
+    /// Of the reported objective, relative.
+    pub objective: f64,
+    /// The largest angle (radians) between the motion and the continuous one,
+    /// over the nodes of the coarser grid.
+    pub rotation: f64,
+    /// The largest distance of the body frame's origin from the continuous
+    /// motion's, in the job's length unit.
+    pub translation: f64,
+}
+
+/// Richardson's estimate is asymptotically exact; before the asymptotic
+/// regime successive differences shrink by less than `r^2`, and the factor
+/// keeps the estimate from being overconfident there (it covers ratios of
+/// successive differences down to 2.5 at `r = 2`).
+const SAFETY: f64 = 2.0;
+
+/// The same factor for the extrapolated objective, whose error falls like
+/// `h^4` (`15 = 2^4 - 1`) or, where the grid's steps jump at keys, nearer
+/// `h^3` (`7`): so its estimate is the successive difference over 4.
+const EXTRAPOLATED_DIVISOR: f64 = 4.0;
+
+pub(super) fn solve(
+    problem: &Problem,
+    control: &mut Control<'_>,
+    start: Instant,
+) -> Result<Solution, Vec<ProblemError>> {
+    match problem.discretization {
+        Discretization::Accuracy(target) => to_accuracy(problem, target, control, start),
+        _ => with_estimate(problem, control, start),
+    }
+}
+
+/// The problem on the grid of `factor` times the steps (1/2: half the
+/// steps, 2: twice), and the smallest ratio of the finer grid's steps to the
+/// coarser's over the key intervals; `None` where that ratio is below 1.5
+/// (intervals of one step either way) or the grid is not a valid problem.
+fn regridded(problem: &Problem, factor: f64) -> Option<(Problem, f64)> {
+    let discretization = match problem.discretization {
+        Discretization::StepsPerInterval(s) if factor < 1.0 => {
+            Discretization::StepsPerInterval(s.div_ceil(2))
+        }
+        Discretization::StepsPerInterval(s) => Discretization::StepsPerInterval(2 * s),
+        Discretization::MaxStep(h) => Discretization::MaxStep(h / factor),
+        Discretization::Accuracy(_) => return None,
+    };
+    let other = Problem {
+        discretization,
+        ..problem.clone()
+    };
+    let (fine, coarse) = if factor < 1.0 {
+        (problem, &other)
+    } else {
+        (&other, problem)
+    };
+    let ratio = problem
+        .intervals()
+        .map(|l| {
+            fine.discretization.steps_for(l) as f64 / coarse.discretization.steps_for(l) as f64
+        })
+        .fold(f64::INFINITY, f64::min);
+    (ratio >= 1.5 && other.check().is_empty()).then_some((other, ratio))
+}
+
+/// `|a - b|` relative to the larger (0 when both vanish).
+fn relative(a: f64, b: f64) -> f64 {
+    let size = a.abs().max(b.abs());
+    if size == 0.0 {
+        0.0
+    } else {
+        (a - b).abs() / size
+    }
+}
+
+/// Richardson's estimate of the fine solution's error from the coarse one.
+fn estimate(fine: &Solution, coarse: &Solution, ratio: f64) -> EstimatedError {
+    let factor = SAFETY / (ratio * ratio - 1.0);
+    let (rotation, translation) = coarse
+        .grid
+        .times
+        .iter()
+        .zip(&coarse.nodes)
+        .map(|(&t, pose)| {
+            let at = fine.sample(t).pose;
+            (
+                at.rotation.angle_to(&pose.rotation),
+                (at.translation - pose.translation).norm(),
+            )
+        })
+        .fold((0.0f64, 0.0f64), |(r, p), (a, b)| (r.max(a), p.max(b)));
+    EstimatedError {
+        objective: factor * relative(fine.energies.objective, coarse.energies.objective),
+        rotation: factor * rotation,
+        translation: factor * translation,
+    }
+}
+
+/// A fixed grid, with its error estimated from the grid of half the steps
+/// (or, where the steps cannot be halved, from the grid of twice the steps:
+/// then the answer is the coarse one, whose error is `r^2` times the fine
+/// one's).
+fn with_estimate(
+    problem: &Problem,
+    control: &mut Control<'_>,
+    start: Instant,
+) -> Result<Solution, Vec<ProblemError>> {
+    if let Some((coarse_problem, ratio)) = regridded(problem, 0.5) {
+        let Ok(coarse) = solve_grid(&coarse_problem, control, start, None) else {
+            return solve_grid(problem, control, start, None);
+        };
+        let mut fine = solve_grid(problem, control, start, Some(&coarse))?;
+        fine.convergence.coarse_iterations +=
+            coarse.convergence.iterations + coarse.convergence.coarse_iterations;
+        fine.estimated_error = Some(estimate(&fine, &coarse, ratio));
+        return Ok(fine);
+    }
+    let mut answer = solve_grid(problem, control, start, None)?;
+    if let Some((fine_problem, ratio)) = regridded(problem, 2.0)
+        && let Ok(fine) = solve_grid(&fine_problem, control, start, Some(&answer))
+    {
+        let error = estimate(&fine, &answer, ratio);
+        let coarse = ratio * ratio;
+        answer.estimated_error = Some(EstimatedError {
+            objective: error.objective * coarse,
+            rotation: error.rotation * coarse,
+            translation: error.translation * coarse,
+        });
+    }
+    Ok(answer)
+}
+
+/// Richardson's extrapolation of the energies from grids `h` and `2h`.
+fn extrapolated(fine: &Energies, coarse: &Energies) -> Energies {
+    let e = |f: f64, c: f64| f + (f - c) / 3.0;
+    Energies {
+        objective: e(fine.objective, coarse.objective),
+        e1: e(fine.e1, coarse.e1),
+        e2: e(fine.e2, coarse.e2),
+        e2_barycentric: e(fine.e2_barycentric, coarse.e2_barycentric),
+        e2_rotational: e(fine.e2_rotational, coarse.e2_rotational),
+        fit: e(fine.fit, coarse.fit),
+    }
+}
+
+/// The grids halved until the extrapolated objective meets `target`.
+fn to_accuracy(
+    problem: &Problem,
+    target: f64,
+    control: &mut Control<'_>,
+    start: Instant,
+) -> Result<Solution, Vec<ProblemError>> {
+    // The last three grids' solutions, coarsest first.
+    let mut grids: Vec<Solution> = Vec::with_capacity(3);
+    let mut coarse_iterations = 0;
+    let mut steps = ACCURACY_FIRST_STEPS;
+    let mut objective_error = f64::INFINITY;
+    loop {
+        let grid = Problem {
+            discretization: Discretization::StepsPerInterval(steps),
+            ..problem.clone()
+        };
+        // The node cap (or the finest grid the solver is verified for)
+        // stops the halving: the finest grid allowed is the answer.
+        if !grid.check().is_empty() && !grids.is_empty() {
+            break;
+        }
+        let solution = solve_grid(&grid, control, start, grids.last())?;
+        let stopped = matches!(
+            solution.convergence.reason,
+            Reason::TimeLimit | Reason::Cancelled
+        );
+        if grids.len() == 3 {
+            let dropped = grids.remove(0);
+            coarse_iterations += dropped.convergence.iterations;
+        }
+        grids.push(solution);
+        objective_error = match grids.as_slice() {
+            [.., c, m, f] => {
+                let fine = extrapolated(&f.energies, &m.energies).objective;
+                let middle = extrapolated(&m.energies, &c.energies).objective;
+                relative(fine, middle) / EXTRAPOLATED_DIVISOR
+            }
+            [m, f] => SAFETY / 3.0 * relative(f.energies.objective, m.energies.objective),
+            _ => f64::INFINITY,
+        };
+        if objective_error <= target || stopped {
+            break;
+        }
+        steps *= 2;
+    }
+    let mut finest = grids.pop().expect("the first grid is always solved");
+    coarse_iterations += grids
+        .iter()
+        .map(|s| s.convergence.iterations)
+        .sum::<usize>();
+    finest.convergence.coarse_iterations += coarse_iterations;
+    if let Some(middle) = grids.last() {
+        let mut error = estimate(&finest, middle, 2.0);
+        error.objective = objective_error;
+        finest.energies = extrapolated(&finest.energies, &middle.energies);
+        finest.estimated_error = Some(error);
+    }
+    Ok(finest)
+}

@@ -1,0 +1,390 @@
+//! Every valid job converges fast (issue 8, part 3): however slender the
+//! body (inertia ratios to 1e-8), in whatever units, open or closed,
+//! interpolating or approximating, with keys down to 1e-4 of the other
+//! intervals apart, in at most 30 iterations, with the objective never
+//! rising; and the dimensionless certificate `relative_imbalance` (part 4)
+//! at rounding level whenever a job converges. What does not yet hold (keys
+//! 1e-7 apart and closer, four named sweep cases) is said in the ignored
+//! test and in `KNOWN_FAILURES`.
+
+mod motion_support;
+
+use motion_design::motion::{
+    Body, Closure, Control, Discretization, EnergyWeights, Key, Pose, Problem, Reason, Solution,
+    solve,
+};
+use motion_support::*;
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+
+const MAX_ITERATIONS: usize = 30;
+
+/// The promises of a converged run: by the tolerance, within the iteration
+/// budget, never an objective increase, and the certificate at rounding.
+fn check(solution: &Solution, label: &str) -> Result<(), String> {
+    let c = &solution.convergence;
+    // (`max_iterations` caps each grid's own run: Tolerance means at most 30.)
+    if c.reason != Reason::Tolerance || c.iterations > MAX_ITERATIONS {
+        return Err(format!(
+            "{label}: {:?} after {} (+{} coarse) iterations: {:?}",
+            c.reason,
+            c.iterations,
+            c.coarse_iterations,
+            c.history
+                .iter()
+                .map(|h| (h.objective, h.step))
+                .collect::<Vec<_>>()
+        ));
+    }
+    for pair in c.history.windows(2) {
+        let (before, after) = (pair[0].objective, pair[1].objective);
+        // The reported objective is a sum of rounded terms: a change below
+        // its rounding is no rise.
+        if after > before + 1e-9 * before.abs() {
+            return Err(format!("{label}: objective rose from {before} to {after}"));
+        }
+    }
+    // Neighboring nodes closer than about 1e-7 rad (keys 1e-9 apart) are
+    // differences of nearly equal rotations, each stored to eps: there the
+    // moments themselves carry a relative rounding of eps / angle, and so
+    // does the certificate.
+    let closest = solution
+        .nodes
+        .windows(2)
+        .map(|w| w[0].rotation.angle_to(&w[1].rotation))
+        .fold(f64::INFINITY, f64::min);
+    let floor = 1e-9f64.max(1e3 * f64::EPSILON / closest);
+    if c.relative_imbalance.is_nan() || c.relative_imbalance > floor {
+        return Err(format!(
+            "{label}: relative imbalance {:e} after {} iterations, steps {:?}",
+            c.relative_imbalance,
+            c.iterations,
+            c.history.iter().map(|h| h.step).collect::<Vec<_>>()
+        ));
+    }
+    Ok(())
+}
+
+fn solved(problem: &Problem) -> Solution {
+    let control = &mut Control {
+        max_iterations: MAX_ITERATIONS,
+        ..Control::default()
+    };
+    solve(problem, control).expect("a valid job")
+}
+
+/// Points of a stick along x, of thickness `thickness` in y, rotated by `turn`.
+fn stick(thickness: f64, turn: &UnitQuaternion<f64>) -> Points {
+    [
+        [1.0, 0.0, 0.0],
+        [-1.0, 0.0, 0.0],
+        [0.0, thickness, 0.0],
+        [0.0, -thickness, 0.0],
+    ]
+    .iter()
+    .map(|p| (turn * Vector3::from(*p), 1.0))
+    .collect()
+}
+
+fn keys_of(rng: &mut Rng, count: usize) -> Vec<Key> {
+    random_keys(rng, count, 2.5)
+}
+
+#[test]
+fn slender_bodies_converge_as_fast_as_round_ones() {
+    // The issue's stick, and the same at inertia ratios down to 1e-8, in
+    // the body frame and turned off it (J not diagonal).
+    let mut rng = Rng(7);
+    let keys = keys_of(&mut rng, 4);
+    for thickness in [1e-1, 1e-2, 1e-3, 1e-4] {
+        for turn in [UnitQuaternion::identity(), rng.rotation(3.0)] {
+            for closed in [false, true] {
+                let points = stick(thickness, &turn);
+                let period = closed.then(|| keys[3].time - keys[0].time + 1.5);
+                let problem = problem(&points, keys.clone(), E2, period, 32);
+                let label = format!("stick {thickness} closed {closed}");
+                check(&solved(&problem), &label).unwrap();
+            }
+        }
+    }
+    // A mass distribution with J's small eigenvalue 1e-8 (the issue's blade
+    // at 1e-7 stopped at max_iterations), and a thin plate.
+    for second_moment in [
+        Matrix3::from_diagonal(&Vector3::new(1.0, 1e-7, 0.0)),
+        Matrix3::from_diagonal(&Vector3::new(1.0, 1e-8, 0.0)),
+        Matrix3::from_diagonal(&Vector3::new(1.0, 1e-8, 1e-8)),
+        Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, 1e-8)),
+    ] {
+        let body = Body::from_moments(2.0, Vector3::zeros(), second_moment).unwrap();
+        for closed in [false, true] {
+            let mut problem = problem(&gripper_points(), keys.clone(), E2, None, 32);
+            problem.body = body.clone();
+            if closed {
+                problem.closure = Closure::Closed {
+                    period: keys[3].time - keys[0].time + 1.5,
+                };
+            }
+            let label = format!("J {:?} closed {closed}", second_moment.diagonal());
+            check(&solved(&problem), &label).unwrap();
+        }
+    }
+}
+
+fn close_keys(gaps: &[f64]) {
+    let mut rng = Rng(11);
+    let points = random_points(&mut rng, 4);
+    for &gap in gaps {
+        for (closed, weight) in [(false, None), (true, None), (false, Some(10.0))] {
+            let mut keys = keys_of(&mut rng, 4);
+            keys[2].time = keys[1].time + gap;
+            keys[2].pose = Pose::new(
+                keys[1].pose.rotation * UnitQuaternion::from_scaled_axis(rng.vector(gap * 10.0)),
+                keys[1].pose.translation + rng.vector(gap),
+            );
+            keys[2].weight = weight;
+            let period = closed.then(|| keys[3].time - keys[0].time + 1.0);
+            let problem = problem(&points, keys, E2, period, 32);
+            check(
+                &solved(&problem),
+                &format!("gap {gap} closed {closed} {weight:?}"),
+            )
+            .unwrap();
+        }
+    }
+}
+
+#[test]
+fn keys_close_in_time_converge() {
+    // Two keys 1e-2 to 1e-4 of the other intervals apart, the default 32
+    // steps per interval: the grid's steps differ by up to 10^4.
+    close_keys(&[1e-2, 1e-3, 1e-4]);
+}
+
+#[test]
+#[ignore = "open (issue 8, part 3): keys 1e-7 and 1e-9 apart reach the representation floor. \
+            Rotations are stored absolutely, each to eps, and the normal force there is 10^15 \
+            times the objective, so the objective cannot tell steps apart below about eps |G|: \
+            the runs stop at that floor, but the reported objective rises within it (1.4e-6 \
+            relative at 1e-7) and some closed runs reach max_iterations. Needs node rotations \
+            stored relative to their neighbors."]
+fn keys_very_close_in_time_converge() {
+    close_keys(&[1e-7, 1e-9]);
+}
+
+/// The same job with lengths times `length`, masses times `mass` and times
+/// times `time` (energy weights kept: the objective then scales uniformly
+/// with E2's units, the fit weights with them).
+fn in_units(problem: &Problem, length: f64, mass: f64, time: f64) -> Problem {
+    let points: Points = problem
+        .body
+        .feature_points()
+        .iter()
+        .map(|(x, w)| (x * length, w * mass))
+        .collect();
+    let mut scaled = problem.clone();
+    scaled.body = body_of(&points);
+    scaled.energy = EnergyWeights {
+        e2: problem.energy.e2,
+        e1: problem.energy.e1 / (time * time),
+    };
+    for (key, original) in scaled.keys.iter_mut().zip(&problem.keys) {
+        key.time = original.time * time;
+        key.pose = Pose::new(original.pose.rotation, original.pose.translation * length);
+        // rho d^2 scales with d^2 as E2 does when rho carries 1 / time^3.
+        key.weight = original.weight.map(|rho| rho / time.powi(3));
+    }
+    if let Closure::Closed { period } = problem.closure {
+        scaled.closure = Closure::Closed {
+            period: period * time,
+        };
+    }
+    if let Discretization::MaxStep(h) = problem.discretization {
+        scaled.discretization = Discretization::MaxStep(h * time);
+    }
+    scaled
+}
+
+#[test]
+fn any_units_the_numbers_can_carry_give_the_same_motion() {
+    let mut rng = Rng(23);
+    let points = random_points(&mut rng, 5);
+    let mut keys = keys_of(&mut rng, 4);
+    keys[1].weight = Some(3.0);
+    for closed in [false, true] {
+        let period = closed.then(|| keys[3].time - keys[0].time + 1.0);
+        let base = problem(
+            &points,
+            keys.clone(),
+            EnergyWeights { e2: 1.0, e1: 0.2 },
+            period,
+            16,
+        );
+        let reference = solved(&base);
+        check(&reference, "reference").unwrap();
+        for (length, mass, time) in [
+            (1e3, 1.0, 1e3),
+            (1e-3, 1e6, 1e-3),
+            (1e-60, 1e-40, 1e-50),
+            (1e50, 1e30, 1e50),
+            (1.0, 1.0, 1e90),
+            (1.0, 1.0, 1e-90),
+        ] {
+            let job = in_units(&base, length, mass, time);
+            let label = format!("units {length:e} {mass:e} {time:e} closed {closed}");
+            let solution = solved(&job);
+            check(&solution, &label).unwrap();
+            // The same motion: rotations equal, translations scaled.
+            for (a, b) in solution.nodes.iter().zip(&reference.nodes) {
+                assert!(a.rotation.angle_to(&b.rotation) < 1e-9, "{label}");
+                let d = (a.translation / length - b.translation).norm();
+                assert!(d < 1e-9 * (1.0 + b.translation.norm()), "{label}: {d:e}");
+            }
+            // Energies in the job's units.
+            let unit = mass * length * length / time.powi(3);
+            let ratio = solution.energies.e2 / (reference.energies.e2 * unit);
+            assert!((ratio - 1.0).abs() < 1e-9, "{label}: E2 ratio {ratio}");
+            // The certificate is the same number in any units (both at rounding).
+            assert!(solution.convergence.relative_imbalance <= 1e-9, "{label}");
+        }
+    }
+}
+
+#[test]
+fn closed_loops_of_approximated_keys_converge_at_the_node_cap() {
+    // The issue's case: a closed job of approximated keys only, 48 000
+    // nodes, which stopped at max_iterations after accepting increases.
+    let mut rng = Rng(31);
+    let points = random_points(&mut rng, 4);
+    let mut keys = keys_of(&mut rng, 5);
+    for key in &mut keys {
+        key.weight = Some(10f64.powf(rng.uniform() * 2.0));
+    }
+    let period = keys[4].time - keys[0].time + 1.0;
+    let mut problem = problem(&points, keys, E2, Some(period), 9_600);
+    problem.max_nodes = 1_000_000;
+    check(&solved(&problem), "closed approximation loop 48 000").unwrap();
+}
+
+#[test]
+fn relative_imbalance_is_large_away_from_the_optimum() {
+    // The certificate can fail: one iteration from the initial guess is no optimum.
+    let mut rng = Rng(41);
+    let points = random_points(&mut rng, 4);
+    let keys = keys_of(&mut rng, 4);
+    let problem = problem(&points, keys, E2, None, 16);
+    let control = &mut Control {
+        max_iterations: 1,
+        ..Control::default()
+    };
+    let early = solve(&problem, control).unwrap();
+    assert_eq!(early.convergence.reason, Reason::MaxIterations);
+    assert!(
+        early.convergence.relative_imbalance > 1e-6,
+        "{:e}",
+        early.convergence.relative_imbalance
+    );
+}
+
+/// One job of the sweep: slender or thin bodies, close keys, extreme units,
+/// open or closed, interpolating or approximating, E2, E1 or both.
+fn sweep_job(rng: &mut Rng) -> (String, Problem) {
+    let key_count = 2 + (rng.next_u64() % 4) as usize;
+    let closed = rng.next_u64().is_multiple_of(2);
+    let mut keys = keys_of(rng, key_count);
+    let gap = 10f64.powf(-4.0 * (rng.uniform() + 1.0) / 2.0);
+    if key_count >= 3 && rng.next_u64().is_multiple_of(3) {
+        keys[1].time = keys[0].time + gap;
+        keys[1].pose = Pose::new(
+            keys[0].pose.rotation * UnitQuaternion::from_scaled_axis(rng.vector(gap)),
+            keys[0].pose.translation + rng.vector(gap),
+        );
+    }
+    for key in &mut keys {
+        if rng.next_u64().is_multiple_of(3) {
+            key.weight = Some(10f64.powf(-1.0 + 2.5 * (rng.uniform() + 1.0)));
+        }
+    }
+    let points = match rng.next_u64() % 3 {
+        0 => {
+            let count = 3 + (rng.next_u64() % 3) as usize;
+            random_points(rng, count)
+        }
+        1 => {
+            let thickness = 10f64.powf(-4.0 * (rng.uniform() + 1.0) / 2.0);
+            stick(thickness, &rng.rotation(3.0))
+        }
+        _ => {
+            // A thin plate.
+            let thin = 10f64.powf(-4.0 * (rng.uniform() + 1.0) / 2.0);
+            let turn = rng.rotation(3.0);
+            [[1.0, 0.0], [-1.0, 0.0], [0.0, 1.0], [0.0, -1.0]]
+                .iter()
+                .enumerate()
+                .map(|(i, [x, y])| {
+                    let z = if i % 2 == 0 { thin } else { -thin };
+                    (turn * Vector3::new(*x, *y, z), 1.0)
+                })
+                .collect()
+        }
+    };
+    let a = 0.1 * 100f64.powf(0.5 * (rng.uniform() + 1.0));
+    let b = 0.01 * 1000f64.powf(0.5 * (rng.uniform() + 1.0));
+    let energy = match rng.next_u64() % 3 {
+        0 => EnergyWeights { e2: a, e1: 0.0 },
+        1 => EnergyWeights { e2: 0.0, e1: a },
+        _ => EnergyWeights { e2: a, e1: b },
+    };
+    let period = closed.then(|| keys[key_count - 1].time - keys[0].time + 1.0);
+    let steps = 6 + (rng.next_u64() % 19) as usize;
+    let base = problem(&points, keys, energy, period, steps);
+    let exponent = |rng: &mut Rng, range: f64| 10f64.powf(range * rng.uniform());
+    let (length, mass, time) = (
+        exponent(rng, 30.0),
+        exponent(rng, 30.0),
+        exponent(rng, 30.0),
+    );
+    let job = in_units(&base, length, mass, time);
+    let label = format!(
+        "keys {key_count} closed {closed} gap {gap:e} {energy:?} steps {steps} units {length:e} {mass:e} {time:e}"
+    );
+    (label, job)
+}
+
+/// The sweep's jobs that fail today, by case: two slow escapes from a
+/// saddle of a coarse closed two-key loop (the Hessian stays indefinite for
+/// every damping below 1, and the convexified steps gain linearly), and two
+/// closed or E1-tension jobs with keys 1.3e-4 apart (one barycenter solve
+/// that does not factor in the formed matrix, one run at the rounding floor
+/// above the tolerance). Issue 8 stays open for them.
+const KNOWN_FAILURES: [usize; 4] = [630, 728, 849, 876];
+
+#[test]
+fn a_thousand_hard_random_jobs_converge_fast_but_the_known_few() {
+    let mut rng = Rng(20_261_215);
+    let mut failures = Vec::new();
+    let mut known = Vec::new();
+    for case in 0..1000 {
+        let (label, job) = sweep_job(&mut rng);
+        let control = &mut Control {
+            max_iterations: MAX_ITERATIONS,
+            ..Control::default()
+        };
+        let outcome = solve(&job, control)
+            .map_err(|e| format!("case {case}: {label}: refused: {e:?}"))
+            .and_then(|solution| check(&solution, &format!("case {case}: {label}")));
+        if let Err(e) = outcome {
+            if KNOWN_FAILURES.contains(&case) {
+                known.push(case);
+            } else {
+                failures.push(e);
+            }
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "{} new failures of 1000:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
+    // A known failure fixed is good news: take it off the list.
+    assert_eq!(known, KNOWN_FAILURES, "fixed: update KNOWN_FAILURES");
+}
