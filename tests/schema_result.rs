@@ -319,8 +319,14 @@ fn progress_hears_every_iteration() {
     let mut heard = Vec::new();
     let mut listen = |p: &motion_design::motion::Progress| heard.push(p.iteration);
     let result = job.run(None, Some(&mut listen), None).expect("solves");
-    let expected: Vec<usize> = (1..=result.convergence.iterations).collect();
-    assert_eq!(heard, expected);
+    // The grid of half the steps (the error estimate's) is heard first,
+    // then every iteration on the job's own grid.
+    let c = &result.convergence;
+    assert_eq!(heard.len(), c.coarse_iterations + c.iterations);
+    let expected: Vec<usize> = (1..=c.iterations).collect();
+    assert_eq!(heard[c.coarse_iterations..], expected);
+    let coarse: Vec<usize> = (1..=c.coarse_iterations).collect();
+    assert_eq!(heard[..c.coarse_iterations], coarse);
 }
 
 #[test]
@@ -388,6 +394,7 @@ fn the_result_document_has_exactly_the_issues_members() {
             "iterations",
             "max_imbalance",
             "reason",
+            "relative_imbalance",
             "solve_ms"
         ]
     );
@@ -395,7 +402,14 @@ fn the_result_document_has_exactly_the_issues_members() {
         keys(&document["convergence"]["history"][0]),
         ["gradient_norm", "iteration", "objective", "step"]
     );
-    assert_eq!(keys(&document["discretization"]), ["nodes"]);
+    assert_eq!(
+        keys(&document["discretization"]),
+        ["estimated_error", "nodes"]
+    );
+    assert_eq!(
+        keys(&document["discretization"]["estimated_error"]),
+        ["objective", "rotation", "translation"]
+    );
     assert_eq!(
         keys(&document["nodes"][0]),
         ["rotation", "time", "translation"]

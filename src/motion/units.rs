@@ -62,10 +62,14 @@ impl Units {
         let gyration = (body.second_moment().trace() / body.mass()).sqrt();
         let length = exponent(gyration);
         let EnergyWeights { e2, e1 } = problem.energy;
-        let weight = if e2 > 0.0 {
-            exponent(e2)
-        } else {
-            exponent(e1) + 2 * time
+        // The larger of the two smoothness weights in internal time: e2, or
+        // e1 T^2 (a tension job in long time units is nearly all E1).
+        let tension = (e1 > 0.0).then(|| e1.log2() + 2.0 * time as f64);
+        let weight = match (e2 > 0.0, tension) {
+            (true, Some(t)) => exponent(e2).max(t.round().clamp(-1000.0, 1000.0) as i32),
+            (true, None) => exponent(e2),
+            (false, Some(t)) => t.round().clamp(-1000.0, 1000.0) as i32,
+            (false, None) => 0,
         };
         Units {
             time,
