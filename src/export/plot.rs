@@ -21,17 +21,14 @@
 //! and plotters only estimates its extent for the layout, so no font files
 //! or fontconfig are needed on the machine that draws.
 
-pub mod spline;
-
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use plotters::coord::Shift;
 use plotters::coord::ranged3d::Cartesian3d;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
-use crate::motion::{Closure, Pose};
+use crate::motion::{Closure, CubicSpline, Pose};
 use crate::schema::{FieldError, MotionResult, ProblemDetails, ValidJob};
-pub use spline::{CubicSpline, SplineError};
 
 /// The media type of the picture.
 pub const MEDIA_TYPE: &str = "image/svg+xml";

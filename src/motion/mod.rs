@@ -30,6 +30,7 @@ mod report;
 mod sample;
 mod sequencing;
 mod setup;
+mod spline;
 mod terms;
 #[cfg(test)]
 mod testing;
@@ -45,6 +46,7 @@ pub use problem::{
 };
 pub use report::{Convergence, HistoryEntry, Reason};
 pub use sample::{Sample, Solution};
+pub use spline::{CubicSpline, SplineError};
 
 use setup::Setup;
 

@@ -1,7 +1,8 @@
-//! The plain cubic spline the pictures compare the motion with.
+//! The interpolating cubic spline: the sampler's interpolant of the nodes,
+//! and the plain spline the pictures compare the motion with.
 
-use motion_design::export::plot::{CubicSpline, SplineError};
-use nalgebra::Vector3;
+use motion_design::motion::{CubicSpline, SplineError};
+use nalgebra::{Vector3, Vector4};
 
 /// A cubic per coordinate, with its first and second derivatives.
 fn cubic(t: f64) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
@@ -99,6 +100,102 @@ fn the_natural_spline_interpolates_is_c2_and_straight_at_its_ends() {
         1e-15,
         "two knots",
     );
+}
+
+#[test]
+fn with_extrapolated_ends_the_spline_reproduces_a_cubic_on_even_knots() {
+    // On evenly spaced knots a cubic's second differences are its second
+    // derivatives, which are linear: extrapolated, they are its own end
+    // curvatures, so the spline is the cubic itself (where the natural one
+    // is not).
+    for count in [4, 5, 9] {
+        let times: Vec<f64> = (0..count).map(|i| -1.0 + 0.6 * f64::from(i)).collect();
+        let values: Vec<Vector3<f64>> = times.iter().map(|&t| cubic(t).0).collect();
+        let spline = CubicSpline::extrapolated(&times, &values).expect("a spline");
+        let natural = CubicSpline::natural(&times, &values).expect("a spline");
+        let (start, end) = spline.range();
+        for i in 0..=200 {
+            let t = start + (end - start) * f64::from(i) / 200.0;
+            let (value, slope, curvature) = cubic(t);
+            assert_near(spline.value(t), value, 1e-12, "value");
+            assert_near(spline.derivative(t), slope, 1e-11, "slope");
+            assert_near(spline.second_derivative(t), curvature, 1e-10, "curvature");
+        }
+        let off = (natural.second_derivative(start) - cubic(start).2).amax();
+        assert!(
+            off > 0.5,
+            "the natural spline's end curvature is wrong: {off}"
+        );
+    }
+    // Three knots: the one second difference at both ends, so a parabola.
+    let parabola = |t: f64| Vector3::new(t * t, 1.0 - t, 3.0 * t * t - t);
+    let times = [0.0, 0.4, 1.3];
+    let values: Vec<Vector3<f64>> = times.iter().map(|&t| parabola(t)).collect();
+    let spline = CubicSpline::extrapolated(&times, &values).expect("a spline");
+    for t in [0.0, 0.2, 0.9, 1.3] {
+        assert_near(spline.value(t), parabola(t), 1e-13, "parabola");
+        assert_near(
+            spline.second_derivative(t),
+            Vector3::new(2.0, 0.0, 6.0),
+            1e-12,
+            "its curvature",
+        );
+    }
+    // Two knots: the straight line.
+    let ends = [Vector3::new(1.0, 2.0, 3.0), Vector3::new(-1.0, 0.0, 5.0)];
+    let line = CubicSpline::extrapolated(&[1.0, 2.0], &ends).expect("a spline");
+    assert_near(line.value(1.5), (ends[0] + ends[1]) / 2.0, 1e-15, "a line");
+}
+
+#[test]
+fn the_antiperiodic_spline_is_the_periodic_one_of_the_doubled_loop() {
+    // Knots at uneven times over one period, their values continued by
+    // y(t + T) = -y(t): the periodic spline of period 2T through both halves
+    // must be the antiperiodic spline (the same C2 conditions).
+    for count in [2, 3, 6] {
+        let period = 2.5;
+        let times: Vec<f64> = (0..count)
+            .map(|i| 0.1 + period * (f64::from(i) + 0.3 * f64::from(i % 2)) / f64::from(count))
+            .collect();
+        let values: Vec<Vector4<f64>> = times
+            .iter()
+            .map(|&t| Vector4::new(t.cos(), (0.5 * t).sin(), 1.0 + t * t, -t))
+            .collect();
+        let spline = CubicSpline::antiperiodic(&times, &values, period).expect("a spline");
+        let doubled_times: Vec<f64> = times
+            .iter()
+            .copied()
+            .chain(times.iter().map(|t| t + period))
+            .collect();
+        let doubled_values: Vec<Vector4<f64>> = values
+            .iter()
+            .copied()
+            .chain(values.iter().map(|y| -y))
+            .collect();
+        let doubled =
+            CubicSpline::periodic(&doubled_times, &doubled_values, 2.0 * period).expect("a spline");
+        for (t, y) in times.iter().zip(&values) {
+            assert!((spline.value(*t) - y).amax() < 1e-13, "interpolates");
+        }
+        for i in 0..=300 {
+            let t = times[0] - period + 3.0 * period * f64::from(i) / 300.0;
+            let (value, slope, curvature) = spline.evaluate(t);
+            let (v, s, c) = doubled.evaluate(t);
+            assert!((value - v).amax() < 1e-12, "{count} knots, value at {t}");
+            assert!((slope - s).amax() < 1e-11, "{count} knots, slope at {t}");
+            assert!(
+                (curvature - c).amax() < 1e-10,
+                "{count} knots, curvature at {t}"
+            );
+        }
+        // And it changes sign over a period, smoothly across the seam.
+        let (start, end) = spline.range();
+        let h = 1e-8;
+        let (a, b) = (spline.evaluate(end - h), spline.evaluate(start + h));
+        assert!((a.0 + b.0).amax() < 1e-6, "value across the seam");
+        assert!((a.1 + b.1).amax() < 1e-5, "slope across the seam");
+        assert!((a.2 + b.2).amax() < 1e-4, "curvature across the seam");
+    }
 }
 
 #[test]

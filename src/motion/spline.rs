@@ -1,6 +1,10 @@
-//! The plain interpolating cubic spline, which a picture draws through one
-//! feature point's key positions for comparison with the optimal motion
-//! (seed, Fig. 1): natural for an open motion, periodic for a closed one.
+//! The interpolating C2 cubic spline of points in `R^D`: the sampler's
+//! interpolant of the node barycenters (`D = 3`) and node quaternions
+//! (`D = 4`, [`super::sample`]), and the plain spline a picture draws through
+//! one feature point's key positions for comparison with the optimal motion
+//! (seed, Fig. 1). Natural, with given or extrapolated end second
+//! derivatives, periodic, or antiperiodic (`S(t + T) = -S(t)`, for a loop of
+//! quaternions that comes back as `-q`).
 //!
 //! The spline is stored by its knot values `y_i` and second derivatives
 //! `M_i`; on `[t_i, t_{i+1}]` with `h = t_{i+1} - t_i`, `a = t_{i+1} - t`,
@@ -12,21 +16,33 @@
 //! and C2 continuity at the inner knots gives the tridiagonal equations
 //! `h_{i-1} M_{i-1} + 2 (h_{i-1} + h_i) M_i + h_i M_{i+1}
 //!  = 6 ((y_{i+1} - y_i) / h_i - (y_i - y_{i-1}) / h_{i-1})`,
-//! cyclic for a periodic spline. Their matrix is strictly diagonally dominant,
-//! so elimination without pivoting is stable.
+//! cyclic for a periodic spline (with the corners' signs flipped for an
+//! antiperiodic one). Their matrix is strictly diagonally dominant, so
+//! elimination without pivoting is stable; time and memory are O(n).
 
-use nalgebra::Vector3;
+use nalgebra::SVector;
 
-/// An interpolating cubic spline of points in space.
+/// A point of the spline's space.
+type Point<const D: usize> = SVector<f64, D>;
+
+/// An interpolating cubic spline of points in `R^D` (space by default).
 #[derive(Clone, Debug, PartialEq)]
-pub struct CubicSpline {
+pub struct CubicSpline<const D: usize = 3> {
     /// Knot times, strictly increasing; for a periodic spline without the
     /// repeated first knot.
     times: Vec<f64>,
-    values: Vec<Vector3<f64>>,
+    values: Vec<Point<D>>,
     /// `S''` at each knot.
-    second_derivatives: Vec<Vector3<f64>>,
-    period: Option<f64>,
+    second_derivatives: Vec<Point<D>>,
+    period: Option<Period>,
+}
+
+/// How a cyclic spline repeats: `S(t + length) = sign S(t)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Period {
+    length: f64,
+    /// `1` (periodic) or `-1` (antiperiodic).
+    sign: f64,
 }
 
 /// Why knots do not make a spline.
@@ -44,10 +60,43 @@ pub enum SplineError {
     Period,
 }
 
-impl CubicSpline {
+impl<const D: usize> CubicSpline<D> {
     /// The natural spline: zero second derivatives at both ends.
-    pub fn natural(times: &[f64], values: &[Vector3<f64>]) -> Result<CubicSpline, SplineError> {
-        CubicSpline::with_end_second_derivatives(times, values, Vector3::zeros(), Vector3::zeros())
+    pub fn natural(times: &[f64], values: &[Point<D>]) -> Result<CubicSpline<D>, SplineError> {
+        CubicSpline::with_end_second_derivatives(times, values, Point::zeros(), Point::zeros())
+    }
+
+    /// The spline whose second derivative at each end is the straight-line
+    /// extrapolation of the knots' second differences at the two knots
+    /// nearest that end (the one there with three knots, zero with two). For
+    /// data from a smooth curve the end second derivatives are then right to
+    /// `O(h^2)` on uniform knots (`O(h)` otherwise), where the natural
+    /// spline's are off by the curve's own, and so is the spline's second
+    /// derivative near the ends.
+    pub fn extrapolated(times: &[f64], values: &[Point<D>]) -> Result<CubicSpline<D>, SplineError> {
+        check_knots(times, values)?;
+        let n = times.len();
+        // `2 [y_{i-1}, y_i, y_{i+1}]`, which is `S''(t_i)` for a quadratic.
+        let second_difference = |i: usize| {
+            let after = (values[i + 1] - values[i]) / (times[i + 1] - times[i]);
+            let before = (values[i] - values[i - 1]) / (times[i] - times[i - 1]);
+            (after - before) * (2.0 / (times[i + 1] - times[i - 1]))
+        };
+        // From the second differences at knots `near` and `far` to `t_end`.
+        let extrapolate = |near: usize, far: usize, end: usize| {
+            let (d_near, d_far) = (second_difference(near), second_difference(far));
+            let ratio = (times[end] - times[near]) / (times[near] - times[far]);
+            d_near + (d_near - d_far) * ratio
+        };
+        let (start, end) = match n {
+            2 => (Point::zeros(), Point::zeros()),
+            3 => (second_difference(1), second_difference(1)),
+            _ => (extrapolate(1, 2, 0), extrapolate(n - 2, n - 3, n - 1)),
+        };
+        if !(start.iter().all(|c| c.is_finite()) && end.iter().all(|c| c.is_finite())) {
+            return Err(SplineError::NotFinite { index: 0 });
+        }
+        CubicSpline::with_end_second_derivatives(times, values, start, end)
     }
 
     /// The spline with prescribed second derivatives at the first and last
@@ -55,17 +104,17 @@ impl CubicSpline {
     /// is that cubic.
     pub fn with_end_second_derivatives(
         times: &[f64],
-        values: &[Vector3<f64>],
-        start: Vector3<f64>,
-        end: Vector3<f64>,
-    ) -> Result<CubicSpline, SplineError> {
+        values: &[Point<D>],
+        start: Point<D>,
+        end: Point<D>,
+    ) -> Result<CubicSpline<D>, SplineError> {
         check_knots(times, values)?;
         if !(start.iter().all(|c| c.is_finite()) && end.iter().all(|c| c.is_finite())) {
             return Err(SplineError::NotFinite { index: 0 });
         }
         let n = times.len();
         let h: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
-        let mut second_derivatives = vec![Vector3::zeros(); n];
+        let mut second_derivatives = vec![Point::zeros(); n];
         second_derivatives[0] = start;
         second_derivatives[n - 1] = end;
         if n > 2 {
@@ -74,7 +123,7 @@ impl CubicSpline {
             let mut sub = vec![0.0; inner];
             let mut diag = vec![0.0; inner];
             let mut sup = vec![0.0; inner];
-            let mut rhs = vec![Vector3::zeros(); inner];
+            let mut rhs = vec![Point::zeros(); inner];
             for row in 0..inner {
                 let i = row + 1;
                 sub[row] = h[i - 1];
@@ -99,9 +148,33 @@ impl CubicSpline {
     /// must lie within one period: `t_last - t_first < period`.
     pub fn periodic(
         times: &[f64],
-        values: &[Vector3<f64>],
+        values: &[Point<D>],
         period: f64,
-    ) -> Result<CubicSpline, SplineError> {
+    ) -> Result<CubicSpline<D>, SplineError> {
+        CubicSpline::cyclic(times, values, period, 1.0)
+    }
+
+    /// The antiperiodic spline: `S(t + period) = -S(t)`, C2 everywhere: the
+    /// spline through the knots continued by `y_{i+n} = -y_i`. A closed loop
+    /// of sign-continuous quaternions whose last is nearer `-q_0` than `q_0`
+    /// is such data (the loop turns the body by an odd multiple of a full
+    /// turn in the double cover).
+    pub fn antiperiodic(
+        times: &[f64],
+        values: &[Point<D>],
+        period: f64,
+    ) -> Result<CubicSpline<D>, SplineError> {
+        CubicSpline::cyclic(times, values, period, -1.0)
+    }
+
+    /// `S(t + period) = sign S(t)`: the periodic equations with the values
+    /// and second derivatives across the seam taken times `sign`.
+    fn cyclic(
+        times: &[f64],
+        values: &[Point<D>],
+        period: f64,
+        sign: f64,
+    ) -> Result<CubicSpline<D>, SplineError> {
         check_knots(times, values)?;
         let n = times.len();
         let span = times[n - 1] - times[0];
@@ -117,50 +190,66 @@ impl CubicSpline {
         h.push(closing);
         let previous = |i: usize| (i + n - 1) % n;
         let next = |i: usize| (i + 1) % n;
-        let rhs: Vec<Vector3<f64>> = (0..n)
+        // The neighbors' values, across the seam times `sign`.
+        let value_before = |i: usize| {
+            let y = values[previous(i)];
+            if i == 0 { y * sign } else { y }
+        };
+        let value_after = |i: usize| {
+            let y = values[next(i)];
+            if i == n - 1 { y * sign } else { y }
+        };
+        let rhs: Vec<Point<D>> = (0..n)
             .map(|i| {
                 let (before, after) = (h[previous(i)], h[i]);
-                let slope_after = (values[next(i)] - values[i]) / after;
-                let slope_before = (values[i] - values[previous(i)]) / before;
+                let slope_after = (value_after(i) - values[i]) / after;
+                let slope_before = (values[i] - value_before(i)) / before;
                 (slope_after - slope_before) * 6.0
             })
             .collect();
         let diag: Vec<f64> = (0..n).map(|i| 2.0 * (h[previous(i)] + h[i])).collect();
         let second_derivatives = if n == 2 {
-            // Each knot is the other's neighbor on both sides.
-            let off = h[0] + h[1];
+            // Each knot is the other's neighbor on both sides, once across
+            // the seam.
+            let off = h[0] + h[1] * sign;
             let det = diag[0] * diag[1] - off * off;
             vec![
                 (rhs[0] * diag[1] - rhs[1] * off) / det,
                 (rhs[1] * diag[0] - rhs[0] * off) / det,
             ]
         } else {
-            // Row i: h[i-1] M_{i-1} + diag_i M_i + h[i] M_{i+1}, indices mod n.
-            let sub: Vec<f64> = (0..n).map(|i| h[previous(i)]).collect();
-            let sup: Vec<f64> = h.clone();
+            // Row i: h[i-1] M_{i-1} + diag_i M_i + h[i] M_{i+1}, indices mod
+            // n; the two corners reach across the seam.
+            let mut sub: Vec<f64> = (0..n).map(|i| h[previous(i)]).collect();
+            let mut sup: Vec<f64> = h.clone();
+            sub[0] *= sign;
+            sup[n - 1] *= sign;
             solve_cyclic_tridiagonal(&sub, &diag, &sup, rhs)
         };
         Ok(CubicSpline {
             times: times.to_vec(),
             values: values.to_vec(),
             second_derivatives,
-            period: Some(period),
+            period: Some(Period {
+                length: period,
+                sign,
+            }),
         })
     }
 
     /// `S(t)`. An open spline continues its end cubics beyond its knots; a
-    /// periodic one repeats.
-    pub fn value(&self, t: f64) -> Vector3<f64> {
+    /// periodic one repeats (an antiperiodic one with alternating sign).
+    pub fn value(&self, t: f64) -> Point<D> {
         self.evaluate(t).0
     }
 
     /// `S'(t)`.
-    pub fn derivative(&self, t: f64) -> Vector3<f64> {
+    pub fn derivative(&self, t: f64) -> Point<D> {
         self.evaluate(t).1
     }
 
     /// `S''(t)`.
-    pub fn second_derivative(&self, t: f64) -> Vector3<f64> {
+    pub fn second_derivative(&self, t: f64) -> Point<D> {
         self.evaluate(t).2
     }
 
@@ -173,22 +262,34 @@ impl CubicSpline {
     pub fn range(&self) -> (f64, f64) {
         let first = self.times[0];
         match self.period {
-            Some(period) => (first, first + period),
+            Some(period) => (first, first + period.length),
             None => (first, self.times[self.times.len() - 1]),
         }
     }
 
     /// Value, first and second derivative at `t`.
-    fn evaluate(&self, t: f64) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
+    pub fn evaluate(&self, t: f64) -> (Point<D>, Point<D>, Point<D>) {
         let n = self.times.len();
         let first = self.times[0];
+        // `S(t) = repeat * S(t')` with `t'` in the first period.
+        let mut repeat = 1.0;
+        // The next knot's value and second derivative are times `seam`.
+        let mut seam = 1.0;
         let (t, i, start, end, next) = match self.period {
-            Some(period) => {
-                let t = first + (t - first).rem_euclid(period);
+            Some(Period {
+                length: period,
+                sign,
+            }) => {
+                let reduced = (t - first).rem_euclid(period);
+                if sign < 0.0 && (((t - first - reduced) / period).round() as i64) % 2 != 0 {
+                    repeat = sign;
+                }
+                let t = first + reduced;
                 let i = self.times.partition_point(|&k| k <= t).saturating_sub(1);
                 let end = if i + 1 < n {
                     self.times[i + 1]
                 } else {
+                    seam = sign;
                     first + period
                 };
                 (t, i, self.times[i], end, (i + 1) % n)
@@ -204,18 +305,25 @@ impl CubicSpline {
         };
         let h = end - start;
         let (a, b) = (end - t, t - start);
-        let (y0, y1) = (self.values[i], self.values[next]);
-        let (m0, m1) = (self.second_derivatives[i], self.second_derivatives[next]);
+        let (y0, mut y1) = (self.values[i], self.values[next]);
+        let (m0, mut m1) = (self.second_derivatives[i], self.second_derivatives[next]);
+        if seam != 1.0 {
+            y1 *= seam;
+            m1 *= seam;
+        }
         let c0 = y0 / h - m0 * (h / 6.0);
         let c1 = y1 / h - m1 * (h / 6.0);
         let value = (m0 * a.powi(3) + m1 * b.powi(3)) / (6.0 * h) + c0 * a + c1 * b;
         let slope = (m1 * b.powi(2) - m0 * a.powi(2)) / (2.0 * h) + c1 - c0;
         let curvature = (m0 * a + m1 * b) / h;
+        if repeat != 1.0 {
+            return (value * repeat, slope * repeat, curvature * repeat);
+        }
         (value, slope, curvature)
     }
 }
 
-fn check_knots(times: &[f64], values: &[Vector3<f64>]) -> Result<(), SplineError> {
+fn check_knots<const D: usize>(times: &[f64], values: &[Point<D>]) -> Result<(), SplineError> {
     if times.len() != values.len() {
         return Err(SplineError::LengthMismatch {
             times: times.len(),
@@ -237,19 +345,19 @@ fn check_knots(times: &[f64], values: &[Vector3<f64>]) -> Result<(), SplineError
 }
 
 /// `6 ((y_{i+1} - y_i) / h_i - (y_i - y_{i-1}) / h_{i-1})` of an inner knot.
-fn curvature_rhs(values: &[Vector3<f64>], h: &[f64], i: usize) -> Vector3<f64> {
+fn curvature_rhs<const D: usize>(values: &[Point<D>], h: &[f64], i: usize) -> Point<D> {
     ((values[i + 1] - values[i]) / h[i] - (values[i] - values[i - 1]) / h[i - 1]) * 6.0
 }
 
 /// Solves the tridiagonal system `sub[i] x[i-1] + diag[i] x[i] + sup[i] x[i+1]
 /// = rhs[i]` (`sub[0]` and `sup[n-1]` unused) by elimination, for a
 /// diagonally dominant matrix.
-fn solve_tridiagonal(
+fn solve_tridiagonal<const D: usize>(
     sub: &[f64],
     diag: &[f64],
     sup: &[f64],
-    mut rhs: Vec<Vector3<f64>>,
-) -> Vec<Vector3<f64>> {
+    mut rhs: Vec<Point<D>>,
+) -> Vec<Point<D>> {
     let n = diag.len();
     let mut diag = diag.to_vec();
     for i in 1..n {
@@ -272,12 +380,12 @@ fn solve_tridiagonal(
 /// `sup[n-1]` at column 0), `n >= 3`, by Sherman-Morrison: the cyclic
 /// matrix is a tridiagonal one plus the rank-one `u v^T` with
 /// `u = (g, 0, .., 0, sup[n-1])`, `v = (1, 0, .., 0, sub[0] / g)`.
-fn solve_cyclic_tridiagonal(
+fn solve_cyclic_tridiagonal<const D: usize>(
     sub: &[f64],
     diag: &[f64],
     sup: &[f64],
-    rhs: Vec<Vector3<f64>>,
-) -> Vec<Vector3<f64>> {
+    rhs: Vec<Point<D>>,
+) -> Vec<Point<D>> {
     let n = diag.len();
     let corner_top = sub[0];
     let corner_bottom = sup[n - 1];
@@ -286,13 +394,13 @@ fn solve_cyclic_tridiagonal(
     modified[0] -= g;
     modified[n - 1] -= corner_bottom * corner_top / g;
     let y = solve_tridiagonal(sub, &modified, sup, rhs);
-    let mut u = vec![Vector3::zeros(); n];
-    u[0] = Vector3::repeat(g);
-    u[n - 1] = Vector3::repeat(corner_bottom);
+    let mut u = vec![Point::zeros(); n];
+    u[0] = Point::repeat(g);
+    u[n - 1] = Point::repeat(corner_bottom);
     let z = solve_tridiagonal(sub, &modified, sup, u);
     // v^T y / (1 + v^T z), componentwise (each coordinate is its own system).
     let numerator = y[0] + y[n - 1] * (corner_top / g);
-    let denominator = Vector3::repeat(1.0) + z[0] + z[n - 1] * (corner_top / g);
+    let denominator = Point::repeat(1.0) + z[0] + z[n - 1] * (corner_top / g);
     let factor = numerator.component_div(&denominator);
     y.iter()
         .zip(&z)
