@@ -18,8 +18,9 @@ info:
       likewise, replaced by the nearest rotation.
     - `null` for an optional member means the member is absent; only
       `solver.time_limit_ms: null` means something else ("no limit").
-    - `velocity` is the velocity of the body frame's origin; `angular_velocity`
-      is in the fixed (world) frame; both in the job's units of length and time.
+    - `velocity` and `acceleration` are those of the body frame's origin;
+      `angular_velocity` and `angular_acceleration` are in the fixed (world)
+      frame; all in the job's units of length and time.
 
     Every error is `application/problem+json` (RFC 9457). A route that exists
     but not with the method used answers 405 with an `Allow` header; an unknown
@@ -661,9 +662,15 @@ components:
       description: |
         The motion at one sample time. Consecutive quaternions share a
         hemisphere (sign-continuous), so a closed motion's last sample may be
-        `-q` where its first key is `q`, the same rotation.
+        `-q` where its first key is `q`, the same rotation. Between grid
+        nodes the motion is C2 (a cubic spline through the node barycenters,
+        and one through the node quaternions, normalized), so that no
+        velocity or acceleration jumps across a node; at node times the
+        samples are the node poses. A pure E1 motion (`e2 = 0`) is splined
+        key interval by key interval: its velocity jumps at each key, as the
+        free motions on either side differ.
       type: object
-      required: [time, rotation, translation, velocity, angular_velocity]
+      required: [time, rotation, translation, velocity, angular_velocity, acceleration, angular_acceleration]
       additionalProperties: false
       properties:
         time: {type: number}
@@ -674,6 +681,14 @@ components:
         velocity:
           $ref: '#/components/schemas/Vector3'
         angular_velocity:
+          $ref: '#/components/schemas/Vector3'
+        acceleration:
+          description: Acceleration of the body frame's origin (world frame).
+          $ref: '#/components/schemas/Vector3'
+        angular_acceleration:
+          description: |
+            Angular acceleration in the fixed (world) frame: the time
+            derivative of `angular_velocity`.
           $ref: '#/components/schemas/Vector3'
     ConvergenceReason:
       type: string

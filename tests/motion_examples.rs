@@ -7,9 +7,7 @@
 mod motion_support;
 
 use motion_design::export::solve_document;
-use motion_design::motion::{
-    Closure, Control, Discretization, Pose, Problem, Reason, Solution, solve,
-};
+use motion_design::motion::{Closure, Discretization, Pose, Problem, Solution};
 use motion_design::schema::{Limits, parse_job};
 use motion_support::*;
 use nalgebra::Vector3;
@@ -53,12 +51,6 @@ fn points_of(job: &Value) -> Points {
             (Vector3::new(c[0], c[1], c[2]), w)
         })
         .collect()
-}
-
-fn solved(problem: &Problem) -> Solution {
-    let solution = solve(problem, &mut Control::default()).expect("a valid job's problem");
-    assert_eq!(solution.convergence.reason, Reason::Tolerance);
-    solution
 }
 
 fn refined(problem: &Problem, factor: usize) -> Problem {

@@ -168,12 +168,6 @@ fn with_weights(problem: &Problem, weight: Option<f64>, which: &[usize]) -> Prob
     p
 }
 
-fn solved(problem: &Problem) -> Solution {
-    let solution = solve(problem, &mut Control::default()).expect("a well-posed problem");
-    assert_eq!(solution.convergence.reason, Reason::Tolerance);
-    solution
-}
-
 #[test]
 fn approximation_weights_interpolate_as_they_grow_and_smooth_as_they_shrink() {
     for (seed, closed, which) in [

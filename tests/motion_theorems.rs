@@ -6,22 +6,9 @@
 
 mod motion_support;
 
-use motion_design::motion::{
-    Control, EnergyWeights, Key, Pose, Problem, Reason, Solution, guess, solve,
-};
+use motion_design::motion::{EnergyWeights, Key, Pose, Problem, Solution, guess};
 use motion_support::*;
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
-
-fn solved(problem: &Problem) -> Solution {
-    let solution = solve(problem, &mut Control::default()).expect("a well-posed problem");
-    assert_eq!(
-        solution.convergence.reason,
-        Reason::Tolerance,
-        "history {:#?}",
-        solution.convergence.history
-    );
-    solution
-}
 
 fn key_barycenters(points: &Points, keys: &[Key]) -> Vec<Vector3<f64>> {
     let (_, s, _) = moments(points);
@@ -84,6 +71,85 @@ fn theorem3_open_barycenter_path_is_the_natural_cubic_spline() {
 #[test]
 fn theorem3_closed_barycenter_path_is_the_periodic_cubic_spline() {
     theorem3(Some(1.3), 12);
+}
+
+/// The largest distance of the sampled barycenter acceleration from the
+/// second derivative of the cubic spline through the key barycenters, over
+/// sample times at least 15 % of a key interval away from every key, and
+/// over all sample times; and the spline's size.
+fn spline_acceleration_errors(points: &Points, problem: &Problem) -> (f64, f64, f64) {
+    let solution = solved(problem);
+    let times: Vec<f64> = problem.keys.iter().map(|k| k.time).collect();
+    let period = period_of(problem);
+    let spline = Spline::new(&times, &key_barycenters(points, &problem.keys), period);
+    let (_, s, _) = moments(points);
+    let (start, end) = solution.range();
+    let mut key_times = times.clone();
+    key_times.extend(period.map(|p| times[0] + p));
+    let shortest = key_times
+        .windows(2)
+        .map(|w| w[1] - w[0])
+        .fold(f64::INFINITY, f64::min);
+    let (mut away, mut all) = (0.0f64, 0.0f64);
+    for i in 0..=1000 {
+        let t = start + (end - start) * f64::from(i) / 1000.0;
+        let sample = solution.sample(t);
+        // The barycenter is the origin plus the arm R s, which turns with
+        // the body.
+        let arm = sample.pose.rotation * s;
+        let (omega, alpha) = (sample.angular_velocity, sample.angular_acceleration);
+        let acceleration =
+            sample.acceleration + alpha.cross(&arm) + omega.cross(&omega.cross(&arm));
+        let error = (acceleration - spline.eval(t)[2]).norm();
+        all = all.max(error);
+        if key_times.iter().all(|k| (t - k).abs() >= 0.15 * shortest) {
+            away = away.max(error);
+        }
+    }
+    let size = spline
+        .curvature()
+        .iter()
+        .map(|m| m.norm())
+        .fold(0.0, f64::max);
+    (away, all, size)
+}
+
+#[test]
+fn theorem3_barycenter_acceleration_is_the_splines_second_derivative() {
+    // The node barycenters are the spline's to O(h^2), but at an
+    // interpolated key their error has a kink (it is zero at the key node
+    // and grows linearly on both sides with different slopes), so the
+    // nodes' own second differences there, and the acceleration of any C2
+    // curve through them, are off by O(h) in a neighbourhood of a few steps.
+    for (period, seed) in [(None, 11), (Some(1.3), 12)] {
+        let mut rng = Rng(seed);
+        let points = random_points(&mut rng, 5);
+        let keys = random_keys(&mut rng, 5, 2.5);
+        let period = period.map(|p| p + keys[4].time - keys[0].time);
+        let (away, all): (Vec<f64>, Vec<f64>) = [32, 64, 128, 256]
+            .iter()
+            .map(|&steps| {
+                let problem = problem(&points, keys.clone(), E2, period, steps);
+                let (away, all, size) = spline_acceleration_errors(&points, &problem);
+                assert!(size > 0.5, "the spline is not trivial: {size}");
+                (away / size, all / size)
+            })
+            .unzip();
+        eprintln!(
+            "closed {}: relative errors away from the keys {}, ratios {:.2?}; \
+             anywhere {}, ratios {:.2?}",
+            period.is_some(),
+            scientific(&away),
+            ratios(&away),
+            scientific(&all),
+            ratios(&all)
+        );
+        // O(h^2), as the node barycenters: each halving divides by about 4.
+        assert_ratios("barycenter acceleration vs spline", &away, 3.5, 4.5);
+        // At least O(h) anywhere, the keys included.
+        assert_ratios("the same near the keys", &all, 1.8, 4.5);
+        assert!(all[all.len() - 1] < 0.01, "{all:?}");
+    }
 }
 
 #[test]

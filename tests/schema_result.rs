@@ -149,7 +149,7 @@ fn a_rate_gives_frames_one_over_the_rate_apart() {
 }
 
 #[test]
-fn velocities_are_those_of_the_body_origin_and_the_world_frame() {
+fn velocities_and_accelerations_are_those_of_the_body_origin_and_the_world_frame() {
     // The example's barycenter (0, 0.05, 0.36) is not the body origin, so
     // the origin's velocity differs from the barycenter's.
     let t = 1.7;
@@ -175,6 +175,20 @@ fn velocities_are_those_of_the_body_origin_and_the_world_frame() {
         now.angular_velocity
     );
     assert!(omega.norm() > 0.1, "the body does turn here");
+    // The accelerations are the velocities' derivatives, in the same frames.
+    let acceleration = (vector(after.velocity) - vector(before.velocity)) / (2.0 * dt);
+    assert!(
+        (acceleration - vector(now.acceleration)).norm() < 1e-5 * acceleration.norm().max(1.0),
+        "{acceleration} vs {:?}",
+        now.acceleration
+    );
+    let alpha = (vector(after.angular_velocity) - vector(before.angular_velocity)) / (2.0 * dt);
+    assert!(
+        (alpha - vector(now.angular_acceleration)).norm() < 1e-5 * alpha.norm().max(1.0),
+        "{alpha} vs {:?}",
+        now.angular_acceleration
+    );
+    assert!(alpha.norm() > 1e-3, "the turning does change here: {alpha}");
 }
 
 #[test]
@@ -354,6 +368,8 @@ fn the_result_document_has_exactly_the_issues_members() {
     assert_eq!(
         keys(&document["samples"][0]),
         [
+            "acceleration",
+            "angular_acceleration",
             "angular_velocity",
             "rotation",
             "time",

@@ -1,4 +1,4 @@
-//! Poses and the small SO(3) toolkit the solver and the sampler share.
+//! Poses and the small SO(3) toolkit of the solver.
 
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 
@@ -62,36 +62,6 @@ pub fn so3_log(r: &Matrix3<f64>) -> Vector3<f64> {
     UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(*r)).scaled_axis()
 }
 
-/// The right Jacobian of SO(3): `exp(w)^T d exp(w) = [J_r(w) dw]x`.
-pub fn right_jacobian(w: &Vector3<f64>) -> Matrix3<f64> {
-    let theta2 = w.norm_squared();
-    let k = hat(w);
-    let (a, b) = if theta2 < 1e-8 {
-        // Taylor series; the omitted terms are below 1e-17.
-        (0.5 - theta2 / 24.0, 1.0 / 6.0 - theta2 / 120.0)
-    } else {
-        let theta = theta2.sqrt();
-        (
-            (1.0 - theta.cos()) / theta2,
-            (theta - theta.sin()) / (theta2 * theta),
-        )
-    };
-    Matrix3::identity() - k * a + k * k * b
-}
-
-/// The inverse of [`right_jacobian`] (angles below pi).
-pub fn right_jacobian_inverse(w: &Vector3<f64>) -> Matrix3<f64> {
-    let theta2 = w.norm_squared();
-    let k = hat(w);
-    let c = if theta2 < 1e-8 {
-        1.0 / 12.0 + theta2 / 720.0
-    } else {
-        let theta = theta2.sqrt();
-        1.0 / theta2 - (1.0 + theta.cos()) / (2.0 * theta * theta.sin())
-    };
-    Matrix3::identity() + k * 0.5 + k * k * c
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -117,24 +87,6 @@ mod tests {
     fn log_inverts_exp() {
         for w in sample_vectors() {
             assert!((so3_log(&so3_exp(&w)) - w).norm() < 1e-12, "{w}");
-        }
-    }
-
-    #[test]
-    fn right_jacobian_matches_finite_differences() {
-        for w in sample_vectors() {
-            let jr = right_jacobian(&w);
-            let r = so3_exp(&w);
-            for i in 0..3 {
-                let h = 1e-6;
-                let mut e = Vector3::zeros();
-                e[i] = h;
-                let dr = (so3_exp(&(w + e)) - so3_exp(&(w - e))) / (2.0 * h);
-                let column = vee(&(r.transpose() * dr));
-                assert!((column - jr.column(i)).norm() < 1e-8, "{w} {i}");
-            }
-            let product = right_jacobian_inverse(&w) * jr;
-            assert!((product - Matrix3::identity()).norm() < 1e-12);
         }
     }
 }

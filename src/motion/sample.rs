@@ -1,21 +1,48 @@
-//! The solved motion, evaluated at any time with velocities.
+//! The solved motion, evaluated at any time with velocities and
+//! accelerations.
 //!
-//! Between nodes `k` and `k + 1` the barycenter is the cubic Hermite
-//! interpolant of node barycenters and velocities, and the rotation is
-//! `R_k exp([Omega(s)]x)` with `Omega` the cubic Hermite curve in the Lie
-//! algebra from 0 to `phi_k = log(R_k^T R_{k+1})` whose end tangents match the
-//! node angular velocities (through the right Jacobian of SO(3)). Both are C1,
-//! hit the nodes exactly, and the rotation stays orthonormal. Node velocities
-//! are second-order three-point differences.
+//! The barycenter is the C2 cubic spline through the node barycenters, knots
+//! at the node times: natural for an open motion (the barycenter path of
+//! every energy here has zero acceleration at free ends; for E2 it is the
+//! natural spline itself, seed Theorem 3), periodic for a closed one.
+//!
+//! The rotation is the C2 cubic spline `p(t)` through the node quaternions,
+//! made sign-continuous (`q_k . q_{k+1} >= 0`), normalized:
+//! `u(t) = p(t) / |p(t)|`. It is unit (orthonormal matrices) everywhere,
+//! hits the nodes (to rounding), is C2 wherever `p != 0` (the spline stays
+//! within O(h^2) of the chords between neighboring unit quaternions, which
+//! keep at least `cos(pi/4)` from 0), and commutes with changes of the fixed and the body
+//! frame, which act on quaternions linearly. A closed loop whose quaternions
+//! come back as `-q_0` (an odd number of full turns in the double cover)
+//! takes the antiperiodic spline, `p(t + T) = -p(t)`, the same rotations.
+//! An open motion's quaternion spline takes its end second derivatives from
+//! the nodes' second differences: the optimum's angular acceleration at a
+//! free end is not zero (it balances `omega x J omega`), so the natural end
+//! condition would be wrong there by O(1) in the angular acceleration.
+//!
+//! Both splines interpolate second-order accurate nodes to fourth order, so
+//! the samples are as accurate as the nodes: `O(h^2)` in the poses and
+//! velocities, and in the accelerations away from interpolated keys. At such
+//! a key the nodes' own error has a kink (zero at the key node), so their
+//! second differences, and any C2 curve's accelerations through them, are
+//! O(h) off within a few steps of it (tests/motion_theorems.rs, Theorem 3).
+//!
+//! That is for a motion whose objective has E2, which is C2. A pure E1
+//! motion is not: it is a free motion between keys (seed Theorem 4) whose
+//! velocity jumps at every key, so it is interpolated the same way key
+//! interval by key interval, each piece open (natural barycenter, whose
+//! path is straight there, and extrapolated quaternion ends), C2 between
+//! the keys and with the motion's own kink at each.
 
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector4};
 
 use super::body::Body;
 use super::energy::Energies;
 use super::grid::Grid;
-use super::pose::{Pose, right_jacobian, right_jacobian_inverse};
-use super::problem::{Key, Problem};
+use super::pose::Pose;
+use super::problem::{EnergyWeights, Key, Problem};
 use super::report::Convergence;
+use super::spline::{CubicSpline, SplineError};
 
 /// The motion at one time.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -26,6 +53,11 @@ pub struct Sample {
     pub velocity: Vector3<f64>,
     /// The angular velocity in the fixed frame.
     pub angular_velocity: Vector3<f64>,
+    /// The acceleration of the body frame's origin.
+    pub acceleration: Vector3<f64>,
+    /// The angular acceleration in the fixed frame: the derivative of
+    /// `angular_velocity`.
+    pub angular_acceleration: Vector3<f64>,
 }
 
 /// A solved motion: node poses on the grid, energies and the run's report.
@@ -40,59 +72,168 @@ pub struct Solution {
     /// RMS feature-point distance of the motion from each key.
     pub key_deviations: Vec<f64>,
     pub convergence: Convergence,
-    /// Barycenter at each node.
+    /// The barycenter and rotation paths through the nodes.
+    paths: Paths,
+}
+
+/// The interpolants.
+#[derive(Clone, Debug)]
+enum Paths {
+    /// Piece `i` holds from `starts[i]` on: one piece in all, C2, for a
+    /// motion whose objective has E2; one per key interval for a pure E1
+    /// motion, which is a free rigid-body motion between keys (seed
+    /// Theorem 4) whose velocity jumps at every key, a kink that a C2 curve
+    /// through the nodes would round off with an O(h) error.
+    Pieces {
+        starts: Vec<f64>,
+        pieces: Vec<Piece>,
+    },
+    /// One node, or nodes whose times cannot be told apart.
+    Still(Pose),
+    /// Nodes no spline takes (a number in them is not finite): every sample
+    /// is NaN, which the result refuses as any non-finite answer (422).
+    NotFinite,
+}
+
+#[derive(Clone, Debug)]
+struct Piece {
+    barycenter: CubicSpline<3>,
+    /// Quaternion coordinates `(x, y, z, w)`, sign-continuous.
+    rotation: CubicSpline<4>,
+}
+
+/// The nodes a piece runs through.
+#[derive(Default)]
+struct Knots {
+    times: Vec<f64>,
     barycenters: Vec<Vector3<f64>>,
-    /// Barycenter velocity at each node.
-    barycenter_velocities: Vec<Vector3<f64>>,
-    /// `log(R_k^T R_{k+1})` for each step.
-    relative_rotations: Vec<Vector3<f64>>,
-    /// Body-frame angular velocity at each node.
-    angular_velocities: Vec<Vector3<f64>>,
+    quaternions: Vec<Vector4<f64>>,
 }
 
-/// The derivative at a node from its neighbors' differences: the three-point
-/// formula inside, its one-sided second-order variant at open ends.
-fn node_derivatives(grid: &Grid, secants: &[Vector3<f64>]) -> Vec<Vector3<f64>> {
-    let n = grid.len();
-    let inner = |k: usize| -> Option<Vector3<f64>> {
-        let (hb, ha) = (grid.step_before(k)?, grid.step_after(k)?);
-        let before = secants[grid.neighbor(k, -1)?];
-        Some((secants[k] * hb + before * ha) / (ha + hb))
-    };
-    (0..n)
-        .map(|k| {
-            inner(k).unwrap_or_else(|| {
-                if n < 3 {
-                    // Two nodes: the only slope there is.
-                    secants[0]
-                } else if k == 0 {
-                    secants[0] * 2.0 - inner(1).unwrap_or(secants[0])
-                } else {
-                    secants[n - 2] * 2.0 - inner(n - 2).unwrap_or(secants[n - 2])
-                }
-            })
+impl Knots {
+    /// Adds a node, unless its time does not exceed the last one's: on a
+    /// grid whose steps are below the resolution of its times (keys 1e-20
+    /// apart at time 1 pass validation) no sample time can tell such nodes
+    /// apart either, and a spline needs increasing knots.
+    fn push(&mut self, time: f64, barycenter: Vector3<f64>, quaternion: Vector4<f64>) {
+        if self.times.last().is_some_and(|&last| time <= last) {
+            return;
+        }
+        self.times.push(time);
+        self.barycenters.push(barycenter);
+        self.quaternions.push(quaternion);
+    }
+
+    /// The open splines through the knots: the barycenter natural, the
+    /// quaternions with extrapolated end curvatures (module doc).
+    fn open(&self) -> Result<Piece, SplineError> {
+        Ok(Piece {
+            barycenter: CubicSpline::natural(&self.times, &self.barycenters)?,
+            rotation: CubicSpline::extrapolated(&self.times, &self.quaternions)?,
         })
-        .collect()
+    }
+
+    /// The periodic splines through the knots of a whole closed grid;
+    /// antiperiodic in the quaternions when the loop comes back as `-q_0`.
+    fn closed(&self, period: f64) -> Result<Piece, SplineError> {
+        let q = &self.quaternions;
+        let rotation = if q[0].dot(&q[q.len() - 1]) < 0.0 {
+            CubicSpline::antiperiodic(&self.times, q, period)?
+        } else {
+            CubicSpline::periodic(&self.times, q, period)?
+        };
+        Ok(Piece {
+            barycenter: CubicSpline::periodic(&self.times, &self.barycenters, period)?,
+            rotation,
+        })
+    }
 }
 
-/// Cubic Hermite basis at `s` in [0, 1]: values and derivatives (per unit s).
-fn hermite(s: f64) -> ([f64; 4], [f64; 4]) {
-    let s2 = s * s;
-    let s3 = s2 * s;
-    (
-        [
-            2.0 * s3 - 3.0 * s2 + 1.0,
-            s3 - 2.0 * s2 + s,
-            -2.0 * s3 + 3.0 * s2,
-            s3 - s2,
-        ],
-        [
-            6.0 * s2 - 6.0 * s,
-            3.0 * s2 - 4.0 * s + 1.0,
-            -6.0 * s2 + 6.0 * s,
-            3.0 * s2 - 2.0 * s,
-        ],
-    )
+/// The nodes' quaternions, each flipped into its predecessor's hemisphere.
+fn sign_continuous(nodes: &[Pose]) -> Vec<Vector4<f64>> {
+    let mut quaternions: Vec<Vector4<f64>> = Vec::with_capacity(nodes.len());
+    for pose in nodes {
+        let q = pose.rotation.coords;
+        let q = match quaternions.last() {
+            Some(previous) if previous.dot(&q) < 0.0 => -q,
+            _ => q,
+        };
+        quaternions.push(q);
+    }
+    quaternions
+}
+
+impl Paths {
+    fn new(
+        energy: &EnergyWeights,
+        grid: &Grid,
+        nodes: &[Pose],
+        barycenters: &[Vector3<f64>],
+    ) -> Paths {
+        let Some(&first) = nodes.first() else {
+            return Paths::Still(Pose::identity());
+        };
+        let n = nodes.len();
+        let times = &grid.times;
+        let (_, end) = grid.range();
+        let quaternions = sign_continuous(nodes);
+        let knots = |range: std::ops::Range<usize>| {
+            let mut knots = Knots::default();
+            for k in range {
+                knots.push(times[k], barycenters[k], quaternions[k]);
+            }
+            knots
+        };
+        let pieces: Result<Vec<(f64, Piece)>, SplineError> = if energy.e2 > 0.0 {
+            let mut all = knots(0..n);
+            if grid.closed {
+                // The closing step must be one a time can tell too.
+                while all.times.len() > 1 && all.times.last().is_some_and(|&t| t >= end) {
+                    all.times.pop();
+                    all.barycenters.pop();
+                    all.quaternions.pop();
+                }
+            }
+            match all.times.len() {
+                0 | 1 => Ok(Vec::new()),
+                _ if grid.closed => all.closed(end - times[0]).map(|p| vec![(times[0], p)]),
+                _ => all.open().map(|p| vec![(times[0], p)]),
+            }
+        } else {
+            // One piece per key interval, from its first key's node to the
+            // next key's; a closed grid's last one reaches node 0 again at
+            // the end of the period, its quaternion in the last node's
+            // hemisphere.
+            let mut ends = grid.key_nodes.clone();
+            if grid.closed {
+                ends.push(n);
+            }
+            ends.windows(2)
+                .filter_map(|w| {
+                    let mut piece = knots(w[0]..(w[1] + 1).min(n));
+                    if w[1] == n {
+                        let q = quaternions[0];
+                        let q = if q.dot(&quaternions[n - 1]) < 0.0 {
+                            -q
+                        } else {
+                            q
+                        };
+                        piece.push(end, barycenters[0], q);
+                    }
+                    // A key interval no time falls in needs no piece.
+                    (piece.times.len() > 1).then(|| piece.open().map(|p| (piece.times[0], p)))
+                })
+                .collect()
+        };
+        match pieces {
+            Ok(pieces) if pieces.is_empty() => Paths::Still(first),
+            Ok(pieces) => {
+                let (starts, pieces) = pieces.into_iter().unzip();
+                Paths::Pieces { starts, pieces }
+            }
+            Err(_) => Paths::NotFinite,
+        }
+    }
 }
 
 impl Solution {
@@ -106,32 +247,7 @@ impl Solution {
     ) -> Solution {
         let body = problem.body.clone();
         let barycenters: Vec<Vector3<f64>> = nodes.iter().map(|p| body.barycenter_at(p)).collect();
-        let next = |k: usize| grid.neighbor(k, 1).expect("every step has an end node");
-        let barycenter_secants: Vec<Vector3<f64>> = grid
-            .steps
-            .iter()
-            .enumerate()
-            .map(|(k, h)| (barycenters[next(k)] - barycenters[k]) / *h)
-            .collect();
-        let relative_rotations: Vec<Vector3<f64>> = (0..grid.steps.len())
-            .map(|k| (nodes[k].rotation.inverse() * nodes[next(k)].rotation).scaled_axis())
-            .collect();
-        let rotation_secants: Vec<Vector3<f64>> = relative_rotations
-            .iter()
-            .zip(&grid.steps)
-            .map(|(phi, h)| phi / *h)
-            .collect();
-        let (barycenter_velocities, angular_velocities) = if grid.steps.is_empty() {
-            (
-                vec![Vector3::zeros(); nodes.len()],
-                vec![Vector3::zeros(); nodes.len()],
-            )
-        } else {
-            (
-                node_derivatives(&grid, &barycenter_secants),
-                node_derivatives(&grid, &rotation_secants),
-            )
-        };
+        let paths = Paths::new(&problem.energy, &grid, &nodes, &barycenters);
         Solution {
             body,
             keys: problem.keys.clone(),
@@ -140,10 +256,7 @@ impl Solution {
             energies,
             key_deviations,
             convergence,
-            barycenters,
-            barycenter_velocities,
-            relative_rotations,
-            angular_velocities,
+            paths,
         }
     }
 
@@ -160,58 +273,85 @@ impl Solution {
         } else {
             t.clamp(start, end)
         };
-        let times = &self.grid.times;
-        let k = times.partition_point(|&tau| tau <= t).saturating_sub(1);
-        let Some(h) = self.grid.step_after(k) else {
-            // The last node of an open motion (or a single node).
-            let pose = self.nodes[k];
-            return self.compose(
-                t,
-                pose.rotation,
-                self.barycenters[k],
-                self.barycenter_velocities[k],
-                self.angular_velocities[k],
-            );
+        let (barycenter, rotation) = match &self.paths {
+            Paths::NotFinite => {
+                let nan = Vector3::repeat(f64::NAN);
+                return Sample {
+                    time: t,
+                    pose: Pose::new(
+                        UnitQuaternion::new_unchecked(Quaternion::new(f64::NAN, 0.0, 0.0, 0.0)),
+                        nan,
+                    ),
+                    velocity: nan,
+                    angular_velocity: nan,
+                    acceleration: nan,
+                    angular_acceleration: nan,
+                };
+            }
+            Paths::Still(pose) => {
+                return Sample {
+                    time: t,
+                    pose: *pose,
+                    velocity: Vector3::zeros(),
+                    angular_velocity: Vector3::zeros(),
+                    acceleration: Vector3::zeros(),
+                    angular_acceleration: Vector3::zeros(),
+                };
+            }
+            Paths::Pieces { starts, pieces } => {
+                let piece = &pieces[starts.partition_point(|&s| s <= t).saturating_sub(1)];
+                (&piece.barycenter, &piece.rotation)
+            }
         };
-        let l = self.grid.neighbor(k, 1).expect("step has an end node");
-        let s = ((t - times[k]) / h).clamp(0.0, 1.0);
-        let (value, slope) = hermite(s);
-        let q = self.barycenters[k] * value[0]
-            + self.barycenter_velocities[k] * (h * value[1])
-            + self.barycenters[l] * value[2]
-            + self.barycenter_velocities[l] * (h * value[3]);
-        let q_dot = (self.barycenters[k] * slope[0]
-            + self.barycenter_velocities[k] * (h * slope[1])
-            + self.barycenters[l] * slope[2]
-            + self.barycenter_velocities[l] * (h * slope[3]))
-            / h;
-        let phi = self.relative_rotations[k];
-        let start_tangent = self.angular_velocities[k] * h;
-        let end_tangent = right_jacobian_inverse(&phi) * self.angular_velocities[l] * h;
-        let omega = start_tangent * value[1] + phi * value[2] + end_tangent * value[3];
-        let omega_slope = start_tangent * slope[1] + phi * slope[2] + end_tangent * slope[3];
-        let rotation = self.nodes[k].rotation * UnitQuaternion::from_scaled_axis(omega);
-        let body_angular_velocity = right_jacobian(&omega) * omega_slope / h;
-        self.compose(t, rotation, q, q_dot, body_angular_velocity)
-    }
+        let (q, q_dot, q_ddot) = barycenter.evaluate(t);
+        let (p, p_dot, p_ddot) = rotation.evaluate(t);
+        let turning = normalized(p, p_dot, p_ddot);
 
-    /// A sample from the barycenter's position and velocity and the rotation
-    /// with its body-frame angular velocity.
-    fn compose(
-        &self,
-        time: f64,
-        rotation: UnitQuaternion<f64>,
-        barycenter: Vector3<f64>,
-        barycenter_velocity: Vector3<f64>,
-        body_angular_velocity: Vector3<f64>,
-    ) -> Sample {
-        let arm = rotation * self.body.barycenter();
-        let angular_velocity = rotation * body_angular_velocity;
+        // The body frame's origin is the barycenter less the arm `R s`,
+        // which turns with the body: `arm' = omega x arm`.
+        let arm = turning.rotation * self.body.barycenter();
+        let (omega, alpha) = (turning.angular_velocity, turning.angular_acceleration);
         Sample {
-            time,
-            pose: Pose::new(rotation, barycenter - arm),
-            velocity: barycenter_velocity - angular_velocity.cross(&arm),
-            angular_velocity,
+            time: t,
+            pose: Pose::new(turning.rotation, q - arm),
+            velocity: q_dot - omega.cross(&arm),
+            angular_velocity: omega,
+            acceleration: q_ddot - alpha.cross(&arm) - omega.cross(&omega.cross(&arm)),
+            angular_acceleration: alpha,
         }
+    }
+}
+
+/// A rotation with its fixed-frame angular velocity and acceleration.
+struct Turning {
+    rotation: UnitQuaternion<f64>,
+    angular_velocity: Vector3<f64>,
+    angular_acceleration: Vector3<f64>,
+}
+
+/// `u = p / |p|` and its motion, from `p` and its first two derivatives.
+///
+/// With `r = |p|`, `a = p . p'`, `b = p' . p' + p . p''`:
+/// `u' = p' / r - p a / r^3`,
+/// `u'' = p'' / r - 2 p' a / r^3 - p b / r^3 + 3 p a^2 / r^5`.
+/// A unit quaternion moves by `u' = omega u / 2` (fixed-frame `omega` as a
+/// pure quaternion), so `omega = 2 u' conj(u)`; differentiating,
+/// `alpha = 2 (u'' conj(u) + u' conj(u'))`, whose second term `|u'|^2` is
+/// real: `alpha = 2 vec(u'' conj(u))`.
+fn normalized(p: Vector4<f64>, p_dot: Vector4<f64>, p_ddot: Vector4<f64>) -> Turning {
+    let r = p.norm();
+    let u = p / r;
+    // `a / r^2` and `b / r^2`: the relative rates.
+    let a = p.dot(&p_dot) / (r * r);
+    let b = (p_dot.norm_squared() + p.dot(&p_ddot)) / (r * r);
+    let u_dot = p_dot / r - u * a;
+    let u_ddot = p_ddot / r - p_dot * (2.0 * a / r) - u * b + u * (3.0 * a * a);
+    let conjugate = Quaternion::from(u).conjugate();
+    let angular =
+        |derivative: Vector4<f64>| (Quaternion::from(derivative) * conjugate).vector() * 2.0;
+    Turning {
+        rotation: UnitQuaternion::new_normalize(Quaternion::from(u)),
+        angular_velocity: angular(u_dot),
+        angular_acceleration: angular(u_ddot),
     }
 }

@@ -7,13 +7,14 @@
 //! quaternions that comes back as `-q`).
 //!
 //! The spline is stored by its knot values `y_i` and second derivatives
-//! `M_i`; on `[t_i, t_{i+1}]` with `h = t_{i+1} - t_i`, `a = t_{i+1} - t`,
-//! `b = t - t_i`:
+//! `M_i`; on `[t_i, t_{i+1}]` with `h = t_{i+1} - t_i`,
+//! `a = (t_{i+1} - t) / h`, `b = (t - t_i) / h`:
 //!
-//! `S(t) = (M_i a^3 + M_{i+1} b^3) / (6h) + (y_i / h - M_i h / 6) a
-//!        + (y_{i+1} / h - M_{i+1} h / 6) b`,
+//! `S(t) = y_i a + y_{i+1} b + (M_i (a^3 - a) + M_{i+1} (b^3 - b)) h^2 / 6`,
 //!
-//! and C2 continuity at the inner knots gives the tridiagonal equations
+//! written so that it is `y_i` at `t_i` exactly (`a = 1`, `b = 0`), however
+//! large the curvatures are against the values. C2 continuity at the inner
+//! knots gives the tridiagonal equations
 //! `h_{i-1} M_{i-1} + 2 (h_{i-1} + h_i) M_i + h_i M_{i+1}
 //!  = 6 ((y_{i+1} - y_i) / h_i - (y_i - y_{i-1}) / h_{i-1})`,
 //! cyclic for a periodic spline (with the corners' signs flipped for an
@@ -304,18 +305,17 @@ impl<const D: usize> CubicSpline<D> {
             }
         };
         let h = end - start;
-        let (a, b) = (end - t, t - start);
+        let (a, b) = ((end - t) / h, (t - start) / h);
         let (y0, mut y1) = (self.values[i], self.values[next]);
         let (m0, mut m1) = (self.second_derivatives[i], self.second_derivatives[next]);
         if seam != 1.0 {
             y1 *= seam;
             m1 *= seam;
         }
-        let c0 = y0 / h - m0 * (h / 6.0);
-        let c1 = y1 / h - m1 * (h / 6.0);
-        let value = (m0 * a.powi(3) + m1 * b.powi(3)) / (6.0 * h) + c0 * a + c1 * b;
-        let slope = (m1 * b.powi(2) - m0 * a.powi(2)) / (2.0 * h) + c1 - c0;
-        let curvature = (m0 * a + m1 * b) / h;
+        let value = y0 * a + y1 * b + (m0 * (a.powi(3) - a) + m1 * (b.powi(3) - b)) * (h * h / 6.0);
+        let slope =
+            (y1 - y0) / h + (m1 * (3.0 * b * b - 1.0) - m0 * (3.0 * a * a - 1.0)) * (h / 6.0);
+        let curvature = m0 * a + m1 * b;
         if repeat != 1.0 {
             return (value * repeat, slope * repeat, curvature * repeat);
         }

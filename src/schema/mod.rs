@@ -11,8 +11,9 @@
 //! - Quaternions are `{"w", "x", "y", "z"}` with named fields, `w` the scalar
 //!   part, rotating body coordinates into world coordinates. Matrices are
 //!   row-major arrays of rows.
-//! - `velocity` is the velocity of the body frame's origin; `angular_velocity`
-//!   is in the fixed (world) frame; both in the job's units of length and time.
+//! - `velocity` and `acceleration` are those of the body frame's origin;
+//!   `angular_velocity` and `angular_acceleration` are in the fixed (world)
+//!   frame; all in the job's units of length and time.
 //!
 //! - `null` for an optional member is the member left out (only
 //!   `solver.time_limit_ms: null` means something of its own, no limit).

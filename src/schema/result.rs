@@ -72,6 +72,11 @@ pub struct SampleOut {
     pub velocity: [f64; 3],
     /// Angular velocity in the fixed (world) frame, radians per time unit.
     pub angular_velocity: [f64; 3],
+    /// Acceleration of the body frame's origin (world frame).
+    pub acceleration: [f64; 3],
+    /// Angular acceleration in the fixed (world) frame: the time derivative
+    /// of `angular_velocity`, radians per time unit squared.
+    pub angular_acceleration: [f64; 3],
 }
 
 /// The pose at one grid node.
@@ -218,6 +223,8 @@ impl MotionResult {
                 translation: array(&sample.pose.translation),
                 velocity: array(&sample.velocity),
                 angular_velocity: array(&sample.angular_velocity),
+                acceleration: array(&sample.acceleration),
+                angular_acceleration: array(&sample.angular_acceleration),
             })
             .collect();
 
@@ -325,12 +332,14 @@ impl MotionResult {
         }
         for (i, s) in self.samples.iter().enumerate() {
             let q = s.rotation;
-            let parts: [(&str, &[f64]); 5] = [
+            let parts: [(&str, &[f64]); 7] = [
                 ("time", &[s.time]),
                 ("rotation", &[q.w, q.x, q.y, q.z]),
                 ("translation", &s.translation),
                 ("velocity", &s.velocity),
                 ("angular_velocity", &s.angular_velocity),
+                ("acceleration", &s.acceleration),
+                ("angular_acceleration", &s.angular_acceleration),
             ];
             if let found @ Some(_) = first(&format!("/samples/{i}"), &parts) {
                 return found;
@@ -447,6 +456,8 @@ impl AnswerShape {
             translation: [0.0; 3],
             velocity: [0.0; 3],
             angular_velocity: [0.0; 3],
+            acceleration: [0.0; 3],
+            angular_acceleration: [0.0; 3],
         });
         let node = widest(&NodeOut {
             time: 0.0,
@@ -701,6 +712,8 @@ mod tests {
                     translation: [number(i + 4), -number(i + 5), number(i + 6)],
                     velocity: [number(i + 7), 0.0, -0.0],
                     angular_velocity: [f64::MIN_POSITIVE, -f64::MAX, number(i)],
+                    acceleration: [-f64::MIN_POSITIVE, number(i + 8), -1e-308],
+                    angular_acceleration: [number(i + 9), f64::MAX, -number(i + 10)],
                 })
                 .collect(),
             energy: EnergyOut {

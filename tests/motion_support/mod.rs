@@ -10,7 +10,8 @@
 #![allow(dead_code)]
 
 use motion_design::motion::{
-    Body, Closure, Discretization, EnergyWeights, Key, Pose, Problem, Solution,
+    Body, Closure, Control, Discretization, EnergyWeights, Key, Pose, Problem, Reason, Solution,
+    solve,
 };
 use nalgebra::{DMatrix, DVector, Matrix3, Rotation3, UnitQuaternion, Vector3};
 
@@ -113,6 +114,18 @@ pub fn random_keys(rng: &mut Rng, count: usize, max_turn: f64) -> Vec<Key> {
             }
         })
         .collect()
+}
+
+/// The solution of a well-posed problem, which must converge.
+pub fn solved(problem: &Problem) -> Solution {
+    let solution = solve(problem, &mut Control::default()).expect("a well-posed problem");
+    assert_eq!(
+        solution.convergence.reason,
+        Reason::Tolerance,
+        "history {:#?}",
+        solution.convergence.history
+    );
+    solution
 }
 
 pub fn problem(
@@ -537,6 +550,12 @@ impl Spline {
 /// Geometric rate of a sequence of errors under halving steps: `e_i / e_{i+1}`.
 pub fn ratios(errors: &[f64]) -> Vec<f64> {
     errors.windows(2).map(|w| w[0] / w[1]).collect()
+}
+
+/// Numbers in scientific notation with three digits, for a test's log.
+pub fn scientific(values: &[f64]) -> String {
+    let shown: Vec<String> = values.iter().map(|v| format!("{v:.2e}")).collect();
+    format!("[{}]", shown.join(", "))
 }
 
 /// Asserts that every ratio lies in `[low, high]`.
