@@ -365,25 +365,38 @@ fn theorem4_isotropic_body_rotates_about_one_axis_at_constant_speed() {
         .collect();
     let turn = Vector3::new(1.1, -1.6, 1.3); // 2.35 rad
     let keys = two_keys(turn);
-    let problem = problem(&points, keys.clone(), E1, None, 50);
-    let solution = solved(&problem);
     let (ta, tb) = (keys[0].time, keys[1].time);
-    for (t, pose) in solution.grid.times.iter().zip(&solution.nodes) {
-        let s = (t - ta) / (tb - ta);
-        let expected = keys[0].pose.rotation * UnitQuaternion::from_scaled_axis(turn * s);
-        let error = angle_between(&pose.rotation, &expected);
-        assert!(error < 1e-9, "t = {t}: {error}");
-    }
-    // And through the sampler: a constant fixed-frame angular velocity.
     let omega = keys[0].pose.rotation * turn / (tb - ta);
-    for i in 0..=20 {
-        let t = ta + (tb - ta) * i as f64 / 20.0;
-        let w = solution.sample(t).angular_velocity;
-        assert!(
-            (w - omega).norm() < 1e-8 * omega.norm(),
-            "t = {t}: {w} vs {omega}"
-        );
-    }
+    let errors: Vec<f64> = [50, 100]
+        .iter()
+        .map(|&steps| {
+            let solution = solved(&problem(&points, keys.clone(), E1, None, steps));
+            for (t, pose) in solution.grid.times.iter().zip(&solution.nodes) {
+                let s = (t - ta) / (tb - ta);
+                let expected = keys[0].pose.rotation * UnitQuaternion::from_scaled_axis(turn * s);
+                let error = angle_between(&pose.rotation, &expected);
+                assert!(error < 1e-9, "t = {t}: {error}");
+            }
+            // And through the sampler: a constant fixed-frame angular
+            // velocity, to the accuracy of a cubic spline through the nodes'
+            // quaternions (on a great circle of S^3): O(h^3) between nodes.
+            (0..=200)
+                .map(|i| {
+                    let t = ta + (tb - ta) * f64::from(i) / 200.0;
+                    (solution.sample(t).angular_velocity - omega).norm() / omega.norm()
+                })
+                .fold(0.0, f64::max)
+        })
+        .collect();
+    eprintln!(
+        "sampled angular velocity, relative error at 50 and 100 steps: {}",
+        scientific(&errors)
+    );
+    assert!(errors[0] < 1e-6, "{errors:?}");
+    assert!(
+        errors[1] < errors[0] / 6.0,
+        "third order at least: {errors:?}"
+    );
 }
 
 // ---------------------------------------------------------------------------
