@@ -31,7 +31,7 @@ fn with_a_cubics_own_end_curvatures_the_spline_is_that_cubic() {
     let values: Vec<Vector3<f64>> = KNOTS.iter().map(|&t| cubic(t).0).collect();
     let spline = CubicSpline::with_end_second_derivatives(
         &KNOTS,
-        &values,
+        values.as_slice(),
         cubic(KNOTS[0]).2,
         cubic(KNOTS[5]).2,
     )
@@ -48,7 +48,7 @@ fn with_a_cubics_own_end_curvatures_the_spline_is_that_cubic() {
 #[test]
 fn the_natural_spline_interpolates_is_c2_and_straight_at_its_ends() {
     let values: Vec<Vector3<f64>> = KNOTS.iter().map(|&t| cubic(t).0).collect();
-    let spline = CubicSpline::natural(&KNOTS, &values).expect("a spline");
+    let spline = CubicSpline::natural(&KNOTS, values.as_slice()).expect("a spline");
     for (t, y) in KNOTS.iter().zip(&values) {
         assert_near(spline.value(*t), *y, 1e-12, "interpolates");
     }
@@ -83,7 +83,7 @@ fn the_natural_spline_interpolates_is_c2_and_straight_at_its_ends() {
     // A straight line has zero curvature everywhere: the natural spline is it.
     let line = |t: f64| Vector3::new(2.0 * t - 1.0, -t, 0.5);
     let straight: Vec<Vector3<f64>> = KNOTS.iter().map(|&t| line(t)).collect();
-    let spline = CubicSpline::natural(&KNOTS, &straight).expect("a spline");
+    let spline = CubicSpline::natural(&KNOTS, straight.as_slice()).expect("a spline");
     for i in 0..=100 {
         let t = -1.0 + 4.25 * f64::from(i) / 100.0;
         assert_near(spline.value(t), line(t), 1e-12, "a line");
@@ -111,8 +111,9 @@ fn with_extrapolated_ends_the_spline_reproduces_a_cubic_on_even_knots() {
     for count in [4, 5, 9] {
         let times: Vec<f64> = (0..count).map(|i| -1.0 + 0.6 * f64::from(i)).collect();
         let values: Vec<Vector3<f64>> = times.iter().map(|&t| cubic(t).0).collect();
-        let spline = CubicSpline::extrapolated(&times, &values).expect("a spline");
-        let natural = CubicSpline::natural(&times, &values).expect("a spline");
+        let spline =
+            CubicSpline::extrapolated(times.as_slice(), values.as_slice()).expect("a spline");
+        let natural = CubicSpline::natural(times.as_slice(), values.as_slice()).expect("a spline");
         let (start, end) = spline.range();
         for i in 0..=200 {
             let t = start + (end - start) * f64::from(i) / 200.0;
@@ -131,7 +132,7 @@ fn with_extrapolated_ends_the_spline_reproduces_a_cubic_on_even_knots() {
     let parabola = |t: f64| Vector3::new(t * t, 1.0 - t, 3.0 * t * t - t);
     let times = [0.0, 0.4, 1.3];
     let values: Vec<Vector3<f64>> = times.iter().map(|&t| parabola(t)).collect();
-    let spline = CubicSpline::extrapolated(&times, &values).expect("a spline");
+    let spline = CubicSpline::extrapolated(times.as_slice(), values.as_slice()).expect("a spline");
     for t in [0.0, 0.2, 0.9, 1.3] {
         assert_near(spline.value(t), parabola(t), 1e-13, "parabola");
         assert_near(
@@ -161,7 +162,8 @@ fn the_antiperiodic_spline_is_the_periodic_one_of_the_doubled_loop() {
             .iter()
             .map(|&t| Vector4::new(t.cos(), (0.5 * t).sin(), 1.0 + t * t, -t))
             .collect();
-        let spline = CubicSpline::antiperiodic(&times, &values, period).expect("a spline");
+        let spline = CubicSpline::antiperiodic(times.as_slice(), values.as_slice(), period)
+            .expect("a spline");
         let doubled_times: Vec<f64> = times
             .iter()
             .copied()
@@ -172,8 +174,12 @@ fn the_antiperiodic_spline_is_the_periodic_one_of_the_doubled_loop() {
             .copied()
             .chain(values.iter().map(|y| -y))
             .collect();
-        let doubled =
-            CubicSpline::periodic(&doubled_times, &doubled_values, 2.0 * period).expect("a spline");
+        let doubled = CubicSpline::periodic(
+            doubled_times.as_slice(),
+            doubled_values.as_slice(),
+            2.0 * period,
+        )
+        .expect("a spline");
         for (t, y) in times.iter().zip(&values) {
             assert!((spline.value(*t) - y).amax() < 1e-13, "interpolates");
         }
@@ -208,7 +214,8 @@ fn the_periodic_spline_interpolates_and_closes_smoothly() {
             .collect();
         let curve = |t: f64| Vector3::new(t.cos(), t.sin(), (2.0 * t).sin() * 0.3);
         let values: Vec<Vector3<f64>> = times.iter().map(|&t| curve(t)).collect();
-        let spline = CubicSpline::periodic(&times, &values, period).expect("a spline");
+        let spline =
+            CubicSpline::periodic(times.as_slice(), values.as_slice(), period).expect("a spline");
         for (t, y) in times.iter().zip(&values) {
             assert_near(spline.value(*t), *y, 1e-12, "interpolates");
             assert_near(spline.value(*t + period), *y, 1e-12, "repeats");
@@ -242,7 +249,8 @@ fn the_periodic_spline_interpolates_and_closes_smoothly() {
     }
     // A constant is reproduced exactly.
     let constant = vec![Vector3::new(1.0, -2.0, 3.0); 4];
-    let spline = CubicSpline::periodic(&[0.0, 1.0, 1.5, 3.0], &constant, 4.0).expect("a spline");
+    let spline =
+        CubicSpline::periodic(&[0.0, 1.0, 1.5, 3.0], constant.as_slice(), 4.0).expect("a spline");
     assert_near(spline.value(3.7), constant[0], 1e-14, "constant");
 }
 

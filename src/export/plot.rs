@@ -310,8 +310,8 @@ impl Scene {
         let key_positions: Vec<Vector3<f64>> =
             keys.iter().map(|k| k.pose.apply(&feature)).collect();
         let spline = match period {
-            Some(period) => CubicSpline::periodic(&key_times, &key_positions, period),
-            None => CubicSpline::natural(&key_times, &key_positions),
+            Some(period) => CubicSpline::periodic(key_times, key_positions.as_slice(), period),
+            None => CubicSpline::natural(key_times, key_positions.as_slice()),
         }
         .map_err(|error| {
             ProblemDetails::internal(format!("no spline through the key positions: {error}"))

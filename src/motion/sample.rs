@@ -103,7 +103,6 @@ struct Piece {
 }
 
 /// The nodes a piece runs through.
-#[derive(Default)]
 struct Knots {
     times: Vec<f64>,
     barycenters: Vec<Vector3<f64>>,
@@ -111,39 +110,52 @@ struct Knots {
 }
 
 impl Knots {
-    /// Adds a node, unless its time does not exceed the last one's: on a
-    /// grid whose steps are below the resolution of its times (keys 1e-20
-    /// apart at time 1 pass validation) no sample time can tell such nodes
-    /// apart either, and a spline needs increasing knots.
-    fn push(&mut self, time: f64, barycenter: Vector3<f64>, quaternion: Vector4<f64>) {
-        if self.times.last().is_some_and(|&last| time <= last) {
-            return;
+    /// Keeps only the nodes whose time exceeds the last one kept: on a grid
+    /// whose steps are below the resolution of its times (keys 1e-20 apart
+    /// at time 1 pass validation) no sample time can tell such nodes apart
+    /// either, and a spline needs increasing knots.
+    fn increasing(mut self) -> Knots {
+        let mut kept = 0;
+        for k in 0..self.times.len() {
+            if kept == 0 || self.times[k] > self.times[kept - 1] {
+                self.times[kept] = self.times[k];
+                self.barycenters[kept] = self.barycenters[k];
+                self.quaternions[kept] = self.quaternions[k];
+                kept += 1;
+            }
         }
-        self.times.push(time);
-        self.barycenters.push(barycenter);
-        self.quaternions.push(quaternion);
+        self.truncate(kept);
+        self
+    }
+
+    fn truncate(&mut self, len: usize) {
+        self.times.truncate(len);
+        self.barycenters.truncate(len);
+        self.quaternions.truncate(len);
     }
 
     /// The open splines through the knots: the barycenter natural, the
     /// quaternions with extrapolated end curvatures (module doc).
-    fn open(&self) -> Result<Piece, SplineError> {
+    fn open(self) -> Result<Piece, SplineError> {
         Ok(Piece {
-            barycenter: CubicSpline::natural(&self.times, &self.barycenters)?,
-            rotation: CubicSpline::extrapolated(&self.times, &self.quaternions)?,
+            barycenter: CubicSpline::natural(self.times.clone(), self.barycenters)?,
+            rotation: CubicSpline::extrapolated(self.times, self.quaternions)?,
         })
     }
 
     /// The periodic splines through the knots of a whole closed grid;
     /// antiperiodic in the quaternions when the loop comes back as `-q_0`.
-    fn closed(&self, period: f64) -> Result<Piece, SplineError> {
+    fn closed(self, period: f64) -> Result<Piece, SplineError> {
         let q = &self.quaternions;
-        let rotation = if q[0].dot(&q[q.len() - 1]) < 0.0 {
-            CubicSpline::antiperiodic(&self.times, q, period)?
+        let flipped = q[0].dot(&q[q.len() - 1]) < 0.0;
+        let barycenter = CubicSpline::periodic(self.times.clone(), self.barycenters, period)?;
+        let rotation = if flipped {
+            CubicSpline::antiperiodic(self.times, self.quaternions, period)?
         } else {
-            CubicSpline::periodic(&self.times, q, period)?
+            CubicSpline::periodic(self.times, self.quaternions, period)?
         };
         Ok(Piece {
-            barycenter: CubicSpline::periodic(&self.times, &self.barycenters, period)?,
+            barycenter,
             rotation,
         })
     }
@@ -168,7 +180,7 @@ impl Paths {
         energy: &EnergyWeights,
         grid: &Grid,
         nodes: &[Pose],
-        barycenters: &[Vector3<f64>],
+        barycenters: Vec<Vector3<f64>>,
     ) -> Paths {
         let Some(&first) = nodes.first() else {
             return Paths::Still(Pose::identity());
@@ -177,22 +189,17 @@ impl Paths {
         let times = &grid.times;
         let (_, end) = grid.range();
         let quaternions = sign_continuous(nodes);
-        let knots = |range: std::ops::Range<usize>| {
-            let mut knots = Knots::default();
-            for k in range {
-                knots.push(times[k], barycenters[k], quaternions[k]);
-            }
-            knots
-        };
         let pieces: Result<Vec<(f64, Piece)>, SplineError> = if energy.e2 > 0.0 {
-            let mut all = knots(0..n);
+            let mut all = Knots {
+                times: times.clone(),
+                barycenters,
+                quaternions,
+            }
+            .increasing();
             if grid.closed {
                 // The closing step must be one a time can tell too.
-                while all.times.len() > 1 && all.times.last().is_some_and(|&t| t >= end) {
-                    all.times.pop();
-                    all.barycenters.pop();
-                    all.quaternions.pop();
-                }
+                let closing = all.times.partition_point(|&t| t < end).max(1);
+                all.truncate(closing);
             }
             match all.times.len() {
                 0 | 1 => Ok(Vec::new()),
@@ -210,18 +217,26 @@ impl Paths {
             }
             ends.windows(2)
                 .filter_map(|w| {
-                    let mut piece = knots(w[0]..(w[1] + 1).min(n));
+                    let range = w[0]..(w[1] + 1).min(n);
+                    let mut piece = Knots {
+                        times: times[range.clone()].to_vec(),
+                        barycenters: barycenters[range.clone()].to_vec(),
+                        quaternions: quaternions[range].to_vec(),
+                    };
                     if w[1] == n {
                         let q = quaternions[0];
-                        let q = if q.dot(&quaternions[n - 1]) < 0.0 {
+                        piece.times.push(end);
+                        piece.barycenters.push(barycenters[0]);
+                        piece.quaternions.push(if q.dot(&quaternions[n - 1]) < 0.0 {
                             -q
                         } else {
                             q
-                        };
-                        piece.push(end, barycenters[0], q);
+                        });
                     }
+                    let piece = piece.increasing();
+                    let start = piece.times[0];
                     // A key interval no time falls in needs no piece.
-                    (piece.times.len() > 1).then(|| piece.open().map(|p| (piece.times[0], p)))
+                    (piece.times.len() > 1).then(|| piece.open().map(|p| (start, p)))
                 })
                 .collect()
         };
@@ -247,7 +262,7 @@ impl Solution {
     ) -> Solution {
         let body = problem.body.clone();
         let barycenters: Vec<Vector3<f64>> = nodes.iter().map(|p| body.barycenter_at(p)).collect();
-        let paths = Paths::new(&problem.energy, &grid, &nodes, &barycenters);
+        let paths = Paths::new(&problem.energy, &grid, &nodes, barycenters);
         Solution {
             body,
             keys: problem.keys.clone(),

@@ -61,9 +61,15 @@ pub enum SplineError {
     Period,
 }
 
+/// The constructors take the knot times and values as vectors they keep
+/// (or slices they copy), so that a caller with a million nodes need not
+/// hold them twice.
 impl<const D: usize> CubicSpline<D> {
     /// The natural spline: zero second derivatives at both ends.
-    pub fn natural(times: &[f64], values: &[Point<D>]) -> Result<CubicSpline<D>, SplineError> {
+    pub fn natural(
+        times: impl Into<Vec<f64>>,
+        values: impl Into<Vec<Point<D>>>,
+    ) -> Result<CubicSpline<D>, SplineError> {
         CubicSpline::with_end_second_derivatives(times, values, Point::zeros(), Point::zeros())
     }
 
@@ -74,8 +80,12 @@ impl<const D: usize> CubicSpline<D> {
     /// `O(h^2)` on uniform knots (`O(h)` otherwise), where the natural
     /// spline's are off by the curve's own, and so is the spline's second
     /// derivative near the ends.
-    pub fn extrapolated(times: &[f64], values: &[Point<D>]) -> Result<CubicSpline<D>, SplineError> {
-        check_knots(times, values)?;
+    pub fn extrapolated(
+        times: impl Into<Vec<f64>>,
+        values: impl Into<Vec<Point<D>>>,
+    ) -> Result<CubicSpline<D>, SplineError> {
+        let (times, values) = (times.into(), values.into());
+        check_knots(&times, &values)?;
         let n = times.len();
         // `2 [y_{i-1}, y_i, y_{i+1}]`, which is `S''(t_i)` for a quadratic.
         let second_difference = |i: usize| {
@@ -104,12 +114,13 @@ impl<const D: usize> CubicSpline<D> {
     /// knot (the natural spline's are zero). With a cubic's own end values it
     /// is that cubic.
     pub fn with_end_second_derivatives(
-        times: &[f64],
-        values: &[Point<D>],
+        times: impl Into<Vec<f64>>,
+        values: impl Into<Vec<Point<D>>>,
         start: Point<D>,
         end: Point<D>,
     ) -> Result<CubicSpline<D>, SplineError> {
-        check_knots(times, values)?;
+        let (times, values) = (times.into(), values.into());
+        check_knots(&times, &values)?;
         if !(start.iter().all(|c| c.is_finite()) && end.iter().all(|c| c.is_finite())) {
             return Err(SplineError::NotFinite { index: 0 });
         }
@@ -130,7 +141,7 @@ impl<const D: usize> CubicSpline<D> {
                 sub[row] = h[i - 1];
                 diag[row] = 2.0 * (h[i - 1] + h[i]);
                 sup[row] = h[i];
-                rhs[row] = curvature_rhs(values, &h, i);
+                rhs[row] = curvature_rhs(&values, &h, i);
             }
             rhs[0] -= start * sub[0];
             rhs[inner - 1] -= end * sup[inner - 1];
@@ -138,8 +149,8 @@ impl<const D: usize> CubicSpline<D> {
             second_derivatives[1..n - 1].copy_from_slice(&solution);
         }
         Ok(CubicSpline {
-            times: times.to_vec(),
-            values: values.to_vec(),
+            times,
+            values,
             second_derivatives,
             period: None,
         })
@@ -148,8 +159,8 @@ impl<const D: usize> CubicSpline<D> {
     /// The periodic spline: `S(t + period) = S(t)`, C2 everywhere. The knots
     /// must lie within one period: `t_last - t_first < period`.
     pub fn periodic(
-        times: &[f64],
-        values: &[Point<D>],
+        times: impl Into<Vec<f64>>,
+        values: impl Into<Vec<Point<D>>>,
         period: f64,
     ) -> Result<CubicSpline<D>, SplineError> {
         CubicSpline::cyclic(times, values, period, 1.0)
@@ -161,8 +172,8 @@ impl<const D: usize> CubicSpline<D> {
     /// is such data (the loop turns the body by an odd multiple of a full
     /// turn in the double cover).
     pub fn antiperiodic(
-        times: &[f64],
-        values: &[Point<D>],
+        times: impl Into<Vec<f64>>,
+        values: impl Into<Vec<Point<D>>>,
         period: f64,
     ) -> Result<CubicSpline<D>, SplineError> {
         CubicSpline::cyclic(times, values, period, -1.0)
@@ -171,12 +182,13 @@ impl<const D: usize> CubicSpline<D> {
     /// `S(t + period) = sign S(t)`: the periodic equations with the values
     /// and second derivatives across the seam taken times `sign`.
     fn cyclic(
-        times: &[f64],
-        values: &[Point<D>],
+        times: impl Into<Vec<f64>>,
+        values: impl Into<Vec<Point<D>>>,
         period: f64,
         sign: f64,
     ) -> Result<CubicSpline<D>, SplineError> {
-        check_knots(times, values)?;
+        let (times, values) = (times.into(), values.into());
+        check_knots(&times, &values)?;
         let n = times.len();
         let span = times[n - 1] - times[0];
         if !(period.is_finite() && period > span && (times[0] + period).is_finite()) {
@@ -228,8 +240,8 @@ impl<const D: usize> CubicSpline<D> {
             solve_cyclic_tridiagonal(&sub, &diag, &sup, rhs)
         };
         Ok(CubicSpline {
-            times: times.to_vec(),
-            values: values.to_vec(),
+            times,
+            values,
             second_derivatives,
             period: Some(Period {
                 length: period,
