@@ -30,7 +30,7 @@ const KNOTS: [f64; 6] = [-1.0, -0.2, 0.5, 0.9, 2.0, 3.25];
 fn with_a_cubics_own_end_curvatures_the_spline_is_that_cubic() {
     let values: Vec<Vector3<f64>> = KNOTS.iter().map(|&t| cubic(t).0).collect();
     let spline = CubicSpline::with_end_second_derivatives(
-        &KNOTS,
+        KNOTS,
         values.as_slice(),
         cubic(KNOTS[0]).2,
         cubic(KNOTS[5]).2,
@@ -48,7 +48,7 @@ fn with_a_cubics_own_end_curvatures_the_spline_is_that_cubic() {
 #[test]
 fn the_natural_spline_interpolates_is_c2_and_straight_at_its_ends() {
     let values: Vec<Vector3<f64>> = KNOTS.iter().map(|&t| cubic(t).0).collect();
-    let spline = CubicSpline::natural(&KNOTS, values.as_slice()).expect("a spline");
+    let spline = CubicSpline::natural(KNOTS, values.as_slice()).expect("a spline");
     for (t, y) in KNOTS.iter().zip(&values) {
         assert_near(spline.value(*t), *y, 1e-12, "interpolates");
     }
@@ -83,17 +83,14 @@ fn the_natural_spline_interpolates_is_c2_and_straight_at_its_ends() {
     // A straight line has zero curvature everywhere: the natural spline is it.
     let line = |t: f64| Vector3::new(2.0 * t - 1.0, -t, 0.5);
     let straight: Vec<Vector3<f64>> = KNOTS.iter().map(|&t| line(t)).collect();
-    let spline = CubicSpline::natural(&KNOTS, straight.as_slice()).expect("a spline");
+    let spline = CubicSpline::natural(KNOTS, straight.as_slice()).expect("a spline");
     for i in 0..=100 {
         let t = -1.0 + 4.25 * f64::from(i) / 100.0;
         assert_near(spline.value(t), line(t), 1e-12, "a line");
     }
     // Two knots: the line through them.
-    let spline = CubicSpline::natural(
-        &[0.0, 2.0],
-        &[Vector3::zeros(), Vector3::new(2.0, 4.0, 0.0)],
-    )
-    .expect("a spline");
+    let spline = CubicSpline::natural([0.0, 2.0], [Vector3::zeros(), Vector3::new(2.0, 4.0, 0.0)])
+        .expect("a spline");
     assert_near(
         spline.value(0.5),
         Vector3::new(0.5, 1.0, 0.0),
@@ -144,7 +141,7 @@ fn with_extrapolated_ends_the_spline_reproduces_a_cubic_on_even_knots() {
     }
     // Two knots: the straight line.
     let ends = [Vector3::new(1.0, 2.0, 3.0), Vector3::new(-1.0, 0.0, 5.0)];
-    let line = CubicSpline::extrapolated(&[1.0, 2.0], &ends).expect("a spline");
+    let line = CubicSpline::extrapolated([1.0, 2.0], ends).expect("a spline");
     assert_near(line.value(1.5), (ends[0] + ends[1]) / 2.0, 1e-15, "a line");
 }
 
@@ -250,7 +247,7 @@ fn the_periodic_spline_interpolates_and_closes_smoothly() {
     // A constant is reproduced exactly.
     let constant = vec![Vector3::new(1.0, -2.0, 3.0); 4];
     let spline =
-        CubicSpline::periodic(&[0.0, 1.0, 1.5, 3.0], constant.as_slice(), 4.0).expect("a spline");
+        CubicSpline::periodic([0.0, 1.0, 1.5, 3.0], constant.as_slice(), 4.0).expect("a spline");
     assert_near(spline.value(3.7), constant[0], 1e-14, "constant");
 }
 
@@ -258,30 +255,30 @@ fn the_periodic_spline_interpolates_and_closes_smoothly() {
 fn knots_that_make_no_spline_are_refused() {
     let y = Vector3::zeros();
     assert_eq!(
-        CubicSpline::natural(&[0.0], &[y]),
+        CubicSpline::natural([0.0], [y]),
         Err(SplineError::TooFewKnots)
     );
     assert_eq!(
-        CubicSpline::natural(&[0.0, 1.0], &[y]),
+        CubicSpline::natural([0.0, 1.0], [y]),
         Err(SplineError::LengthMismatch {
             times: 2,
             values: 1
         })
     );
     assert_eq!(
-        CubicSpline::natural(&[0.0, 1.0, 1.0], &[y; 3]),
+        CubicSpline::natural([0.0, 1.0, 1.0], [y; 3]),
         Err(SplineError::NotIncreasing { index: 2 })
     );
     assert_eq!(
-        CubicSpline::natural(&[0.0, f64::NAN], &[y; 2]),
+        CubicSpline::natural([0.0, f64::NAN], [y; 2]),
         Err(SplineError::NotFinite { index: 1 })
     );
     assert_eq!(
-        CubicSpline::periodic(&[0.0, 1.0, 2.0], &[y; 3], 2.0),
+        CubicSpline::periodic([0.0, 1.0, 2.0], [y; 3], 2.0),
         Err(SplineError::Period)
     );
     assert_eq!(
-        CubicSpline::periodic(&[0.0, 1.0], &[y; 2], f64::INFINITY),
+        CubicSpline::periodic([0.0, 1.0], [y; 2], f64::INFINITY),
         Err(SplineError::Period)
     );
 }
