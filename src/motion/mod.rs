@@ -33,6 +33,7 @@ mod report;
 mod sample;
 mod sequencing;
 mod setup;
+mod spline;
 mod terms;
 #[cfg(test)]
 mod testing;
@@ -51,6 +52,7 @@ pub use problem::{
 pub use refinement::EstimatedError;
 pub use report::{Convergence, HistoryEntry, Reason};
 pub use sample::{Sample, Solution};
+pub use spline::{CubicSpline, SplineError};
 
 use setup::Setup;
 use units::Units;
