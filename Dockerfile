@@ -22,7 +22,8 @@ COPY --from=builder /app/target/release/motion-design /usr/local/bin/motion-desi
 # The same configuration path as everywhere else: the environment variable.
 ENV MOTION_DESIGN_LISTEN=0.0.0.0:8080
 EXPOSE 8080
-USER nonroot
+# Numeric, so that Kubernetes can verify runAsNonRoot (65532 is distroless's nonroot).
+USER 65532:65532
 HEALTHCHECK --interval=10s --timeout=3s --start-period=5s --retries=3 \
     CMD ["/usr/local/bin/motion-design", "healthcheck", "--url", "http://127.0.0.1:8080/healthz"]
 # Exec form: SIGTERM reaches the server itself, which drains and exits 0.
