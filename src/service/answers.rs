@@ -20,8 +20,9 @@ use http_body::{Frame, SizeHint};
 
 use super::budget::{BYTES_PER_NODE, Reservation};
 use super::error::ApiError;
-use super::jobs::JobView;
+use super::runner::Answer;
 use super::state::AppState;
+use super::store::JobView;
 use crate::export::{self, Representation};
 use crate::schema::{JsonChunks, MotionResult, ValidJob};
 
@@ -47,6 +48,12 @@ pub fn result_bytes(result: &MotionResult) -> usize {
             paths.iter().map(|path| size_of_val(path.as_slice())).sum()
         })
         + size_of_val(result.convergence.history.as_slice())
+}
+
+/// What a finished run keeps of its memory reservation: the job (to draw
+/// it), its motion and the answer's text.
+pub fn kept_bytes(job: &ValidJob, answer: &Answer) -> usize {
+    job_bytes(job) + result_bytes(&answer.result) + answer.text.as_ref().map_or(0, String::len)
 }
 
 /// Admits `job` to be answered as `representation`: refused (422) when its

@@ -24,6 +24,13 @@
 //! | `--shutdown-grace` | `MOTION_DESIGN_SHUTDOWN_GRACE` | `2s` |
 //! | `--retry-after-secs` | `MOTION_DESIGN_RETRY_AFTER_SECS` | 1 |
 //! | `--log-format` | `MOTION_DESIGN_LOG_FORMAT` | `human` (or `json`) |
+//! | `--redis-url` | `MOTION_DESIGN_REDIS_URL` | none: the embedded store |
+//! | `--redis-prefix` | `MOTION_DESIGN_REDIS_PREFIX` | `motion-design` |
+//! | `--redis-timeout` | `MOTION_DESIGN_REDIS_TIMEOUT` | `1s` |
+//! | `--job-lease` | `MOTION_DESIGN_JOB_LEASE` | `10s` |
+//! | `--job-max-attempts` | `MOTION_DESIGN_JOB_MAX_ATTEMPTS` | 3 |
+//! | `--api-token` | `MOTION_DESIGN_API_TOKEN` | none: `/v1` open |
+//! | `--metrics-token` | `MOTION_DESIGN_METRICS_TOKEN` | none: `/metrics` open |
 //!
 //! `healthcheck --url` reads `MOTION_DESIGN_HEALTHCHECK_URL` (default
 //! `http://127.0.0.1:8080/healthz`). The log level comes from `RUST_LOG`.
@@ -141,6 +148,78 @@ pub struct Config {
     /// Log format; the level comes from `RUST_LOG` (default `info`).
     #[arg(long, env = "MOTION_DESIGN_LOG_FORMAT", value_enum, default_value_t = LogFormat::Human)]
     pub log_format: LogFormat,
+
+    /// Keep asynchronous jobs in Redis, shared by every replica given the
+    /// same URL and prefix (e.g. `redis://127.0.0.1:6379/0`) [default: the
+    /// embedded store, this process's memory].
+    #[arg(long, env = "MOTION_DESIGN_REDIS_URL", hide_env_values = true)]
+    pub redis_url: Option<Secret>,
+
+    /// The prefix of every Redis key of this service: replicas that share
+    /// jobs share it; two deployments on one Redis use two.
+    #[arg(long, env = "MOTION_DESIGN_REDIS_PREFIX", default_value = Config::DEFAULT_REDIS_PREFIX)]
+    pub redis_prefix: String,
+
+    /// How long one Redis command may take; then its request gets 503.
+    #[arg(long, env = "MOTION_DESIGN_REDIS_TIMEOUT", default_value = "1s", value_parser = humantime::parse_duration)]
+    pub redis_timeout: Duration,
+
+    /// How long a replica's claim on a running job lasts unless renewed (it
+    /// is renewed while solving); a job whose claim ran out is solved again
+    /// by another replica.
+    #[arg(long, env = "MOTION_DESIGN_JOB_LEASE", default_value = "10s", value_parser = humantime::parse_duration)]
+    pub job_lease: Duration,
+
+    /// Claims a job may have (one per worker that took it and died, or
+    /// released it at shutdown) before it fails as poison.
+    #[arg(long, env = "MOTION_DESIGN_JOB_MAX_ATTEMPTS", default_value_t = Config::DEFAULT_JOB_MAX_ATTEMPTS)]
+    pub job_max_attempts: u32,
+
+    /// Bearer tokens every `/v1` route requires, comma-separated; a value
+    /// starting with `/` is a file of tokens, one a line [default: none, the
+    /// API is open: for a trusted network only].
+    #[arg(
+        long,
+        env = "MOTION_DESIGN_API_TOKEN",
+        value_delimiter = ',',
+        hide_env_values = true
+    )]
+    pub api_token: Vec<Secret>,
+
+    /// A bearer token `/metrics` requires (or a file of them, as for
+    /// `--api-token`) [default: none, `/metrics` is open].
+    #[arg(
+        long,
+        env = "MOTION_DESIGN_METRICS_TOKEN",
+        value_delimiter = ',',
+        hide_env_values = true
+    )]
+    pub metrics_token: Vec<Secret>,
+}
+
+/// A value that must never be written out (a token, a URL with a
+/// password): its `Debug` says only that it is there.
+#[derive(Clone, PartialEq, Eq)]
+pub struct Secret(pub String);
+
+impl Secret {
+    pub fn expose(&self) -> &str {
+        &self.0
+    }
+}
+
+impl std::fmt::Debug for Secret {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Secret(..)")
+    }
+}
+
+impl std::str::FromStr for Secret {
+    type Err = std::convert::Infallible;
+
+    fn from_str(value: &str) -> Result<Self, Self::Err> {
+        Ok(Secret(value.to_owned()))
+    }
 }
 
 impl Config {
@@ -163,6 +242,10 @@ impl Config {
     pub const DEFAULT_DRAIN_TIMEOUT: Duration = Duration::from_secs(30);
     pub const DEFAULT_SHUTDOWN_GRACE: Duration = Duration::from_secs(2);
     pub const DEFAULT_RETRY_AFTER_SECS: u64 = 1;
+    pub const DEFAULT_REDIS_PREFIX: &str = "motion-design";
+    pub const DEFAULT_REDIS_TIMEOUT: Duration = Duration::from_secs(1);
+    pub const DEFAULT_JOB_LEASE: Duration = Duration::from_secs(10);
+    pub const DEFAULT_JOB_MAX_ATTEMPTS: u32 = 3;
 
     /// The number of solver threads: the configured one, else the available cores.
     pub fn worker_count(&self) -> usize {
@@ -209,6 +292,13 @@ impl Default for Config {
             shutdown_grace: Config::DEFAULT_SHUTDOWN_GRACE,
             retry_after_secs: Config::DEFAULT_RETRY_AFTER_SECS,
             log_format: LogFormat::Human,
+            redis_url: None,
+            redis_prefix: Config::DEFAULT_REDIS_PREFIX.to_owned(),
+            redis_timeout: Config::DEFAULT_REDIS_TIMEOUT,
+            job_lease: Config::DEFAULT_JOB_LEASE,
+            job_max_attempts: Config::DEFAULT_JOB_MAX_ATTEMPTS,
+            api_token: Vec::new(),
+            metrics_token: Vec::new(),
         }
     }
 }

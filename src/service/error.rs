@@ -4,7 +4,7 @@
 use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 
-use super::jobs::Absence;
+use super::store::Absence;
 use crate::schema::{FieldError, ProblemDetails};
 
 /// The media type of every error body.
@@ -79,6 +79,17 @@ pub enum ApiError {
     #[error("the server is shutting down")]
     ShuttingDown { retry_after_secs: u64 },
 
+    /// 503 with `Retry-After`: the shared job store (Redis) did not answer.
+    #[error("the job store is unavailable: {reason}")]
+    StoreUnavailable {
+        reason: String,
+        retry_after_secs: u64,
+    },
+
+    /// 401 with `WWW-Authenticate: Bearer`: no token, or not one of ours.
+    #[error("unauthorized: {reason}")]
+    Unauthorized { reason: &'static str },
+
     /// 503: a synchronous job was cancelled by the shutdown's drain deadline.
     #[error("the job was cancelled because the server is shutting down")]
     CancelledByShutdown,
@@ -105,7 +116,9 @@ impl ApiError {
             ApiError::Overloaded { .. }
             | ApiError::OutOfMemory { .. }
             | ApiError::ShuttingDown { .. }
+            | ApiError::StoreUnavailable { .. }
             | ApiError::CancelledByShutdown => StatusCode::SERVICE_UNAVAILABLE,
+            ApiError::Unauthorized { .. } => StatusCode::UNAUTHORIZED,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         }
     }
@@ -195,6 +208,16 @@ impl ApiError {
                 "Shutting down",
                 "the server is shutting down and takes no new jobs".to_owned(),
             ),
+            ApiError::StoreUnavailable { reason, .. } => own(
+                "store-unavailable",
+                "Job store unavailable",
+                format!("the job store (Redis) cannot be reached now ({reason}); retry later"),
+            ),
+            ApiError::Unauthorized { reason } => own(
+                "unauthorized",
+                "Unauthorized",
+                format!("{reason}: send Authorization: Bearer <token> with a token of this server"),
+            ),
             ApiError::CancelledByShutdown => own(
                 "cancelled-by-shutdown",
                 "Cancelled by shutdown",
@@ -216,7 +239,10 @@ impl ApiError {
             | ApiError::OutOfMemory {
                 retry_after_secs, ..
             }
-            | ApiError::ShuttingDown { retry_after_secs } => Some(*retry_after_secs),
+            | ApiError::ShuttingDown { retry_after_secs }
+            | ApiError::StoreUnavailable {
+                retry_after_secs, ..
+            } => Some(*retry_after_secs),
             _ => None,
         }
     }
@@ -285,6 +311,12 @@ impl IntoResponse for ApiError {
             response
                 .headers_mut()
                 .insert(header::RETRY_AFTER, HeaderValue::from(secs));
+        }
+        if matches!(self, ApiError::Unauthorized { .. }) {
+            response.headers_mut().insert(
+                header::WWW_AUTHENTICATE,
+                HeaderValue::from_static("Bearer realm=\"motion-design\""),
+            );
         }
         if matches!(self, ApiError::BodyTimedOut { .. }) {
             // The rest of the body may still come; this connection is done

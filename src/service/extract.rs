@@ -10,6 +10,7 @@ use mediatype::MediaType;
 
 use super::error::ApiError;
 use super::state::AppState;
+use super::store::JobStore;
 use crate::export::Representation;
 use crate::schema::{ValidJob, parse_job};
 
@@ -40,13 +41,15 @@ impl FromRequestParts<AppState> for Admission {
 /// A job document: `application/json`, within the body limit, and valid by
 /// the schema (the same `parse_job` as `motion-design solve`). When the
 /// solver pool is full the job is refused (503) as soon as its body is read,
-/// without validating it: under overload refusals must stay cheap.
-pub struct JobDocument(pub ValidJob);
+/// without validating it: under overload refusals must stay cheap. The body
+/// comes along as sent, for a shared store to keep.
+pub struct JobDocument(pub ValidJob, pub Bytes);
 
 impl FromRequest<AppState> for JobDocument {
     type Rejection = ApiError;
 
     async fn from_request(request: Request, state: &AppState) -> Result<Self, ApiError> {
+        let is_async = request.uri().path().starts_with("/v1/jobs");
         if let Err(found) = json_content_type(request.headers()) {
             return Err(ApiError::UnsupportedMediaType { found });
         }
@@ -76,7 +79,10 @@ impl FromRequest<AppState> for JobDocument {
                     ApiError::UnreadableBody(rejection.body_text())
                 }
             })?;
-        if !state.pool().has_room() {
+        // The embedded store and the synchronous route queue on this
+        // process's pool; a shared store has its own bound, across replicas.
+        let pool_bound = !is_async || matches!(state.jobs(), JobStore::Memory(_));
+        if pool_bound && !state.pool().has_room() {
             super::metrics::job_rejected("queue_full");
             return Err(state.overloaded());
         }
@@ -84,11 +90,12 @@ impl FromRequest<AppState> for JobDocument {
             parse_job(&body, state.limits())
         } else {
             let limits = state.limits().clone();
+            let body = body.clone();
             tokio::task::spawn_blocking(move || parse_job(&body, &limits))
                 .await
                 .map_err(|error| ApiError::Internal(format!("job validation failed: {error}")))?
         };
-        Ok(JobDocument(job?))
+        Ok(JobDocument(job?, body))
     }
 }
 

@@ -16,6 +16,10 @@
 //! | `motion_design_http_connections_refused_total` | counter | `reason` = waiting_at_cap, slow_head, per_address |
 //! | `motion_design_http_requests_total` | counter | `method`, `route`, `status` |
 //! | `motion_design_http_request_duration_seconds` | histogram | `method`, `route`, `status` |
+//! | `motion_design_store_queue_length` | gauge | (Redis store: jobs waiting in the shared queue) |
+//! | `motion_design_store_events_total` | counter | `event` = claim, reclaim, renewal, poison |
+//! | `motion_design_redis_errors_total` | counter | `command` |
+//! | `motion_design_redis_command_seconds` | histogram | `command` |
 
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
@@ -41,6 +45,10 @@ pub const MEMORY_RESERVED: &str = "motion_design_memory_reserved_bytes";
 pub const HTTP_CONNECTIONS_REFUSED: &str = "motion_design_http_connections_refused_total";
 pub const HTTP_REQUESTS: &str = "motion_design_http_requests_total";
 pub const HTTP_DURATION: &str = "motion_design_http_request_duration_seconds";
+pub const STORE_QUEUE_LENGTH: &str = "motion_design_store_queue_length";
+pub const STORE_EVENTS: &str = "motion_design_store_events_total";
+pub const REDIS_ERRORS: &str = "motion_design_redis_errors_total";
+pub const REDIS_SECONDS: &str = "motion_design_redis_command_seconds";
 
 /// Solve times span a millisecond (a few keys) to the server's time cap.
 const SOLVE_BUCKETS: &[f64] = &[
@@ -62,7 +70,8 @@ pub fn recorder() -> PrometheusHandle {
         .get_or_init(|| {
             let builder = PrometheusBuilder::new()
                 .set_buckets_for_metric(Matcher::Full(SOLVE_SECONDS.into()), SOLVE_BUCKETS)
-                .and_then(|b| b.set_buckets_for_metric(Matcher::Full(HTTP_DURATION.into()), HTTP_BUCKETS));
+                .and_then(|b| b.set_buckets_for_metric(Matcher::Full(HTTP_DURATION.into()), HTTP_BUCKETS))
+                .and_then(|b| b.set_buckets_for_metric(Matcher::Full(REDIS_SECONDS.into()), HTTP_BUCKETS));
             let builder = match builder {
                 Ok(builder) => builder,
                 Err(error) => {
@@ -116,6 +125,23 @@ fn describe() {
         HTTP_DURATION,
         Unit::Seconds,
         "Time from the request to the response head in the server, by route and status."
+    );
+    describe_gauge!(
+        STORE_QUEUE_LENGTH,
+        "Jobs waiting in the shared Redis queue, not yet claimed by any replica."
+    );
+    describe_counter!(
+        STORE_EVENTS,
+        "Redis store events of this replica: claims, reclaims after a lapsed lease, lease renewals, poison jobs failed."
+    );
+    describe_counter!(
+        REDIS_ERRORS,
+        "Redis commands that failed or timed out, by command."
+    );
+    describe_histogram!(
+        REDIS_SECONDS,
+        Unit::Seconds,
+        "Time of one Redis command or script, by command."
     );
 }
 
@@ -186,6 +212,23 @@ pub(crate) fn job_rejected(reason: &'static str) {
 pub(crate) fn job_finished(mode: &'static str, outcome: &'static str, solve_time: Duration) {
     counter!(JOBS_FINISHED, "mode" => mode, "outcome" => outcome).increment(1);
     histogram!(SOLVE_SECONDS, "outcome" => outcome).record(solve_time.as_secs_f64());
+}
+
+pub(crate) fn store_queue_length(waiting: u64) {
+    gauge!(STORE_QUEUE_LENGTH).set(waiting as f64);
+}
+
+/// `event` = claim, reclaim, renewal or poison.
+pub(crate) fn store_event(event: &'static str) {
+    counter!(STORE_EVENTS, "event" => event).increment(1);
+}
+
+pub(crate) fn redis_error(command: &'static str) {
+    counter!(REDIS_ERRORS, "command" => command).increment(1);
+}
+
+pub(crate) fn redis_command(command: &'static str, took: Duration) {
+    histogram!(REDIS_SECONDS, "command" => command).record(took.as_secs_f64());
 }
 
 /// Middleware: counts every answered request by its route template (never

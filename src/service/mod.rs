@@ -14,6 +14,7 @@
 //!
 //! # Layout
 //! - [`answers`]: answers' cost before solving, and bodies that stream them.
+//! - [`auth`]: bearer tokens on `/v1` and, by flag, on `/metrics`.
 //! - [`budget`]: the process-wide memory budget.
 //! - [`config`]: `serve` and `healthcheck` flags, each with an environment variable.
 //! - [`routes`]: the router factory [`app`] and the handlers.
@@ -21,7 +22,7 @@
 //! - [`error`]: [`ApiError`], the one error type, as `application/problem+json`.
 //! - [`pool`]: the solver threads and their bounded queue.
 //! - [`runner`]: one job on a solver thread (time cap, serialization, log line).
-//! - [`jobs`]: the asynchronous jobs and their retention.
+//! - [`store`]: the asynchronous jobs behind one interface: embedded or on Redis.
 //! - [`metrics`]: the Prometheus names and the HTTP middleware.
 //! - [`request_id`]: which client request ids are echoed and logged.
 //! - [`connections`]: the listener and the HTTP/1.1 connections, with their read timeouts.
@@ -29,13 +30,13 @@
 //! - [`telemetry`], [`healthcheck`]: logging and the container probe.
 
 pub mod answers;
+pub mod auth;
 pub mod budget;
 pub mod config;
 pub mod connections;
 pub mod error;
 pub mod extract;
 pub mod healthcheck;
-pub mod jobs;
 pub mod metrics;
 pub mod pool;
 pub mod request_id;
@@ -43,6 +44,7 @@ pub mod routes;
 pub mod runner;
 pub mod shutdown;
 pub mod state;
+pub mod store;
 pub mod telemetry;
 
 use std::process::ExitCode;

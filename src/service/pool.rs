@@ -15,6 +15,7 @@ use std::thread::JoinHandle;
 
 use tokio::sync::watch;
 
+use super::error::ApiError;
 use super::{lock, metrics};
 
 /// The work of one task. It is always called, even when its cancel flag was
@@ -28,6 +29,22 @@ pub enum Refusal {
     QueueFull,
     #[error("the solver pool no longer accepts work")]
     Closed,
+}
+
+impl Refusal {
+    /// The 503 a client gets for it, counted by reason.
+    pub fn into_error(self, retry_after_secs: u64) -> ApiError {
+        match self {
+            Refusal::QueueFull => {
+                metrics::job_rejected("queue_full");
+                ApiError::Overloaded { retry_after_secs }
+            }
+            Refusal::Closed => {
+                metrics::job_rejected("shutting_down");
+                ApiError::ShuttingDown { retry_after_secs }
+            }
+        }
+    }
 }
 
 /// A handle to the pool; clones share it.
@@ -138,6 +155,14 @@ impl SolverPool {
         let mut outstanding = self.shared.outstanding.subscribe();
         // The sender lives as long as `self`, so this cannot fail.
         let _ = outstanding.wait_for(|n| *n == 0).await;
+    }
+
+    /// Waits until a worker is free (fewer tasks queued or running than
+    /// workers): a shared store claims a job only then.
+    pub async fn wait_for_idle_worker(&self) {
+        let mut outstanding = self.shared.outstanding.subscribe();
+        let workers = self.shared.workers;
+        let _ = outstanding.wait_for(|n| *n < workers).await;
     }
 
     /// Closes the pool, lets the workers finish the queue, and joins them.

@@ -21,17 +21,18 @@ use tracing::{Level, Span};
 use uuid::Uuid;
 
 use super::answers;
+use super::auth;
 use super::connections::requests::close_if_body_unread;
 use super::error::{ApiError, problem_response};
 use super::extract::{Accepted, Admission, JobDocument};
-use super::jobs::{Absence, Cancellation, Ending, Finished, JobRecord, Solved};
 use super::metrics;
 use super::pool::Refusal;
 use super::request_id;
-use super::runner::{self, Answer, Mode, Outcome};
+use super::runner::{self, Mode, Outcome};
 use super::state::AppState;
+use super::store::{Absence, Cancellation, Finished, JobView, Solved, Submission};
 use crate::export::{self, Representation};
-use crate::schema::{OutputFormat, ValidJob};
+use crate::schema::OutputFormat;
 
 /// The contract: served at `/v1/openapi.yaml` and kept equal to the routes by tests.
 pub const OPENAPI_YAML: &str = include_str!("../../api/openapi.yaml");
@@ -39,7 +40,7 @@ pub const OPENAPI_YAML: &str = include_str!("../../api/openapi.yaml");
 /// The service's router; tests drive it directly or behind a real listener.
 pub fn app(state: AppState) -> Router {
     let body_limit = state.config().max_body_bytes;
-    Router::new()
+    let api = Router::new()
         .route("/v1/motions", post(solve_now))
         .route("/v1/jobs", post(submit_job))
         .route("/v1/jobs/{id}", get(get_job).delete(delete_job))
@@ -47,9 +48,22 @@ pub fn app(state: AppState) -> Router {
         .route("/v1/jobs/{id}/result", get(job_result))
         .route("/v1/jobs/{id}/plot.svg", get(job_plot))
         .route("/v1/openapi.yaml", get(openapi))
+        .route_layer(middleware::from_fn_with_state(
+            state.api_tokens().clone(),
+            auth::require,
+        ));
+    let metrics_route = Router::new()
+        .route("/metrics", get(metrics_text))
+        .route_layer(middleware::from_fn_with_state(
+            state.metrics_tokens().clone(),
+            auth::require,
+        ));
+    // The probes stay open, whatever the tokens.
+    Router::new()
+        .merge(api)
+        .merge(metrics_route)
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
-        .route("/metrics", get(metrics_text))
         .fallback(route_not_found)
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(body_limit))
@@ -124,16 +138,7 @@ impl Drop for CancelOnDrop {
 }
 
 fn refused(state: &AppState, refusal: Refusal) -> ApiError {
-    match refusal {
-        Refusal::QueueFull => {
-            metrics::job_rejected("queue_full");
-            state.overloaded()
-        }
-        Refusal::Closed => {
-            metrics::job_rejected("shutting_down");
-            state.shutting_down()
-        }
-    }
+    refusal.into_error(state.config().retry_after_secs)
 }
 
 /// The documents a solved job can be answered with, the job's own
@@ -185,21 +190,13 @@ async fn render(
     ))
 }
 
-/// What a finished run keeps of its memory reservation: the job (to draw
-/// it), its motion and the answer's text.
-fn kept_bytes(job: &ValidJob, answer: &Answer) -> usize {
-    answers::job_bytes(job)
-        + answers::result_bytes(&answer.result)
-        + answer.text.as_ref().map_or(0, String::len)
-}
-
 /// `POST /v1/motions`: solve through the pool and answer with the result,
 /// as the job's `output.format` asks or `Accept` prefers.
 async fn solve_now(
     State(state): State<AppState>,
     _: Admission,
     accepted: Accepted,
-    JobDocument(job): JobDocument,
+    JobDocument(job, _): JobDocument,
 ) -> Result<Response, ApiError> {
     let representation = accepted.choose(&offered(job.output_format()))?;
     let mut memory = answers::admit(&state, &job, representation)?;
@@ -223,7 +220,7 @@ async fn solve_now(
                 );
                 // The solve's working set is gone; its answer stays until sent.
                 if let Outcome::Succeeded(answer) = &outcome {
-                    memory.shrink_to(kept_bytes(&job, answer));
+                    memory.shrink_to(answers::kept_bytes(&job, answer));
                 }
                 // The client may have gone; then nobody waits for this.
                 let _ = deliver.send((outcome, memory));
@@ -253,54 +250,21 @@ async fn solve_now(
 async fn submit_job(
     State(state): State<AppState>,
     _: Admission,
-    JobDocument(job): JobDocument,
+    JobDocument(job, body): JobDocument,
 ) -> Result<Response, ApiError> {
     let representation = Representation::from(job.output_format());
-    let mut memory = answers::admit(&state, &job, representation)?;
-    let record = state.jobs().create(job.nodes());
-    let view = record.view();
-    let store = state.jobs_handle();
-    let worker_record = Arc::clone(&record);
-    let time_cap = state.config().max_time_limit;
-    let span = Span::current();
-    let submitted = state.pool().try_submit(
-        record.cancel_flag(),
-        Box::new(move |cancel: &AtomicBool| {
-            let _entered = span.enter();
-            // A job cancelled while queued fails to start; the run below
-            // then sees its flag and only reports the cancellation.
-            let _ = worker_record.start();
-            let outcome = runner::run(
-                &job,
-                Mode::Async,
-                representation,
-                cancel,
-                time_cap,
-                &mut |progress| worker_record.report(progress),
-            );
-            let keep = |answer: Answer| {
-                memory.shrink_to(kept_bytes(&job, &answer));
-                Finished::new(Solved {
-                    job,
-                    result: answer.result,
-                    text: answer.text.map(Bytes::from),
-                    memory,
-                })
-            };
-            let ending = match outcome {
-                Outcome::Succeeded(answer) => Ending::Succeeded(keep(answer)),
-                Outcome::Cancelled(answer) => Ending::Cancelled(answer.map(keep)),
-                Outcome::Failed(problem) => Ending::Failed(problem),
-            };
-            store.finish(&worker_record, ending);
-        }),
-    );
-    if let Err(refusal) = submitted {
-        state.jobs().discard(record.id);
-        return Err(refused(&state, refusal));
-    }
+    let memory = answers::admit(&state, &job, representation)?;
+    let view = state
+        .jobs()
+        .submit(Submission {
+            job,
+            body,
+            representation,
+            memory,
+        })
+        .await?;
     metrics::job_submitted(Mode::Async.label());
-    let location = format!("/v1/jobs/{}", record.id);
+    let location = format!("/v1/jobs/{}", view.id);
     let mut response = answers::job_response(StatusCode::ACCEPTED, view);
     if let Ok(location) = HeaderValue::from_str(&location) {
         response.headers_mut().insert(header::LOCATION, location);
@@ -308,18 +272,30 @@ async fn submit_job(
     Ok(response)
 }
 
-/// The job `id` names, or the 404 that says why there is none.
-fn job_record(state: &AppState, id: &str) -> Result<Arc<JobRecord>, ApiError> {
-    let not_found = |absence| ApiError::JobNotFound {
+/// The job's id, or the 404 for an id that is not a UUID (never issued).
+fn job_id(id: &str) -> Result<Uuid, ApiError> {
+    Uuid::try_parse(id).map_err(|_| ApiError::JobNotFound {
         id: id.to_owned(),
-        absence,
-    };
-    // An id that is not a UUID was never issued here.
-    let uuid = Uuid::try_parse(id).map_err(|_| not_found(Absence::NeverIssued))?;
+        absence: Absence::NeverIssued,
+    })
+}
+
+/// The 404 for job `id`, saying why the store has none.
+fn not_found(state: &AppState, id: &str, uuid: Uuid) -> ApiError {
+    ApiError::JobNotFound {
+        id: id.to_owned(),
+        absence: state.jobs().absence(uuid),
+    }
+}
+
+/// The job `id` names as it reads now, or the 404 that says why there is none.
+async fn job_view(state: &AppState, id: &str) -> Result<JobView, ApiError> {
+    let uuid = job_id(id)?;
     state
         .jobs()
-        .get(uuid)
-        .ok_or_else(|| not_found(state.jobs().absence(uuid)))
+        .read(uuid)
+        .await?
+        .ok_or_else(|| not_found(state, id, uuid))
 }
 
 /// `GET /v1/jobs/{id}`
@@ -327,16 +303,16 @@ async fn get_job(
     State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let view = job_record(&state, &id)?.view();
+    let view = job_view(&state, &id).await?;
     Ok(answers::job_response(StatusCode::OK, view))
 }
 
 /// A job's finished run, or 409 while it has none (404 for no such job).
-fn finished_job(state: &AppState, id: String) -> Result<Finished, ApiError> {
-    let record = job_record(state, &id)?;
-    record.finished().map_err(|status| ApiError::NoMotionYet {
+async fn finished_job(state: &AppState, id: String) -> Result<Finished, ApiError> {
+    let view = job_view(state, &id).await?;
+    view.result.ok_or(ApiError::NoMotionYet {
         id,
-        status: status.label(),
+        status: view.status.label(),
     })
 }
 
@@ -347,7 +323,7 @@ async fn job_result(
     Path(id): Path<String>,
     accepted: Accepted,
 ) -> Result<Response, ApiError> {
-    let finished = finished_job(&state, id)?;
+    let finished = finished_job(&state, id).await?;
     let solved = Arc::clone(finished.solved());
     let format = solved.job.output_format();
     let representation = accepted.choose(&offered(format))?;
@@ -372,7 +348,7 @@ async fn job_plot(
     accepted: Accepted,
 ) -> Result<Response, ApiError> {
     let representation = accepted.choose(&[Representation::Svg])?;
-    let finished = finished_job(&state, id)?;
+    let finished = finished_job(&state, id).await?;
     render(&state, Arc::clone(finished.solved()), representation).await
 }
 
@@ -382,13 +358,16 @@ async fn cancel_job(
     State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let record = job_record(&state, &id)?;
-    Ok(match state.jobs().cancel(&record) {
-        Cancellation::Cancelled(view) | Cancellation::Requested(view) => {
-            answers::job_response(StatusCode::ACCEPTED, view)
-        }
-        Cancellation::AlreadyFinished(view) => answers::job_response(StatusCode::OK, view),
-    })
+    let uuid = job_id(&id)?;
+    let cancellation = state.jobs().cancel(uuid).await?;
+    Ok(
+        match cancellation.ok_or_else(|| not_found(&state, &id, uuid))? {
+            Cancellation::Cancelled(view) | Cancellation::Requested(view) => {
+                answers::job_response(StatusCode::ACCEPTED, view)
+            }
+            Cancellation::AlreadyFinished(view) => answers::job_response(StatusCode::OK, view),
+        },
+    )
 }
 
 /// `DELETE /v1/jobs/{id}`: cancels the job if it has not finished and
@@ -397,9 +376,12 @@ async fn delete_job(
     State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<StatusCode, ApiError> {
-    let record = job_record(&state, &id)?;
-    state.jobs().delete(&record);
-    Ok(StatusCode::NO_CONTENT)
+    let uuid = job_id(&id)?;
+    if state.jobs().delete(uuid).await? {
+        Ok(StatusCode::NO_CONTENT)
+    } else {
+        Err(not_found(&state, &id, uuid))
+    }
 }
 
 #[derive(Serialize)]
@@ -415,20 +397,26 @@ async fn healthz() -> Json<Health> {
 #[derive(Serialize)]
 struct Readiness {
     status: &'static str,
+    /// `memory` or `redis`.
+    store: &'static str,
     workers: usize,
     queue_capacity: usize,
     queued: usize,
     running: usize,
 }
 
-/// `GET /readyz`: ready to take work; 503 once shutdown has begun.
+/// `GET /readyz`: ready to take work; 503 once shutdown has begun, or while
+/// the job store is out of reach (with the reason).
 async fn readyz(State(state): State<AppState>) -> Result<Json<Readiness>, ApiError> {
     if state.is_draining() {
         return Err(state.shutting_down());
     }
+    // A shared store out of reach: this replica cannot serve jobs.
+    state.jobs().ready().await?;
     let pool = state.pool();
     Ok(Json(Readiness {
         status: "ready",
+        store: state.jobs().kind(),
         workers: pool.workers(),
         queue_capacity: pool.queue_capacity(),
         queued: pool.queued(),

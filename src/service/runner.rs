@@ -28,30 +28,34 @@ impl Mode {
     }
 }
 
-/// How one run ended.
-#[derive(Debug)]
-pub enum Outcome {
-    Succeeded(Answer),
+/// How a run ended: the one type for it, from the solver thread (with its
+/// [`Answer`]) to the store (with the motion kept, [`crate::service::store::Kept`]).
+#[derive(Clone, Debug)]
+pub enum Ending<T> {
+    Succeeded(T),
     /// The cancel flag was set; a run stopped mid-way keeps its best motion.
-    Cancelled(Option<Answer>),
+    Cancelled(Option<T>),
     Failed(ProblemDetails),
 }
 
+/// A run's ending as the solver thread has it.
+pub type Outcome = Ending<Answer>;
+
 /// A run's motion and the document it was asked for: its text when that is
 /// not the result document (which is written from `result` as it is sent).
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub struct Answer {
     pub representation: Representation,
     pub text: Option<String>,
     pub result: Arc<MotionResult>,
 }
 
-impl Outcome {
+impl<T> Ending<T> {
     pub fn label(&self) -> &'static str {
         match self {
-            Outcome::Succeeded(_) => "succeeded",
-            Outcome::Cancelled(_) => "cancelled",
-            Outcome::Failed(_) => "failed",
+            Ending::Succeeded(_) => "succeeded",
+            Ending::Cancelled(_) => "cancelled",
+            Ending::Failed(_) => "failed",
         }
     }
 }

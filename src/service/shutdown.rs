@@ -26,7 +26,7 @@ pub enum ServeError {
         address: std::net::SocketAddr,
         source: std::io::Error,
     },
-    #[error("cannot start the solver threads: {0}")]
+    #[error("cannot start the solver threads or the job store: {0}")]
     Workers(std::io::Error),
     #[error("the HTTP server task failed: {0}")]
     Task(#[from] tokio::task::JoinError),
@@ -55,6 +55,7 @@ pub async fn serve_on(
             "listening"
         );
     }
+    state.jobs().start();
     let _upkeep = AbortOnDrop(tokio::spawn(super::metrics::upkeep(
         state.metrics().clone(),
     )));
@@ -101,6 +102,7 @@ pub async fn serve_on(
 /// drain deadline.
 pub async fn drain(state: &AppState) {
     state.begin_drain();
+    state.jobs().stop_claiming().await;
     let pool = state.pool();
     let drain_timeout = state.config().drain_timeout;
     tracing::info!(
@@ -110,11 +112,14 @@ pub async fn drain(state: &AppState) {
         "shutting down: draining the solver pool"
     );
     if timeout(drain_timeout, pool.wait_idle()).await.is_err() {
+        // A shared store's running jobs are released first: their solvers
+        // then stop as if cancelled but write the job back as queued.
+        state.jobs().give_up_unfinished().await;
         let cancelled = pool.cancel_all();
-        state.jobs().cancel_all();
         tracing::warn!(
             cancelled,
-            "drain deadline passed: unfinished jobs cancelled"
+            store = state.jobs().kind(),
+            "drain deadline passed: unfinished jobs cancelled (embedded store) or released (shared)"
         );
         if timeout(CANCEL_GRACE, pool.wait_idle()).await.is_err() {
             tracing::error!("solver workers did not stop after cancellation");
@@ -122,6 +127,7 @@ pub async fn drain(state: &AppState) {
         }
     }
     pool.shut_down().await;
+    state.jobs().flush().await;
     tracing::info!("solver pool drained");
 }
 

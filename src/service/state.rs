@@ -5,12 +5,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use metrics_exporter_prometheus::PrometheusHandle;
 
+use super::auth::Tokens;
 use super::budget::{MemoryBudget, Reservation};
 use super::config::Config;
 use super::error::ApiError;
-use super::jobs::{JobStore, Retention};
 use super::metrics;
 use super::pool::SolverPool;
+use super::store::{JobStore, MemoryStore, RedisStore, Retention, Runtime};
 use crate::schema::Limits;
 
 /// Cheap to clone: everything lives behind one `Arc`.
@@ -23,22 +24,38 @@ struct Inner {
     config: Config,
     limits: Limits,
     pool: SolverPool,
-    jobs: Arc<JobStore>,
+    jobs: JobStore,
     budget: Arc<MemoryBudget>,
     metrics: PrometheusHandle,
     draining: AtomicBool,
+    api_tokens: Tokens,
+    metrics_tokens: Tokens,
 }
 
 impl AppState {
     /// Builds the state and starts the solver threads.
     pub fn new(config: Config) -> std::io::Result<AppState> {
         let pool = SolverPool::start(config.worker_count(), config.queue_capacity)?;
-        let jobs = Arc::new(JobStore::new(Retention {
+        let retention = Retention {
             max_age: config.job_retention,
             max_count: config.max_finished_jobs,
             max_bytes: config.max_retained_bytes,
-        }));
+        };
+        let runtime = Runtime {
+            pool: pool.clone(),
+            time_cap: config.max_time_limit,
+            retry_after_secs: config.retry_after_secs,
+        };
+        let api_tokens = Tokens::load(&config.api_token)?;
+        let metrics_tokens = Tokens::load(&config.metrics_token)?;
         let budget = MemoryBudget::new(config.memory_limit());
+        let jobs = match &config.redis_url {
+            None => JobStore::Memory(Arc::new(MemoryStore::with_runtime(retention, runtime))),
+            Some(url) => JobStore::Redis(Arc::new(
+                RedisStore::new(url, &config, retention, runtime, Arc::clone(&budget))
+                    .map_err(std::io::Error::other)?,
+            )),
+        };
         Ok(AppState {
             inner: Arc::new(Inner {
                 budget,
@@ -48,8 +65,20 @@ impl AppState {
                 jobs,
                 metrics: metrics::recorder(),
                 draining: AtomicBool::new(false),
+                api_tokens,
+                metrics_tokens,
             }),
         })
+    }
+
+    /// The bearer tokens of `/v1` (none: open).
+    pub fn api_tokens(&self) -> &Tokens {
+        &self.inner.api_tokens
+    }
+
+    /// The bearer tokens of `/metrics` (none: open).
+    pub fn metrics_tokens(&self) -> &Tokens {
+        &self.inner.metrics_tokens
     }
 
     pub fn config(&self) -> &Config {
@@ -64,14 +93,10 @@ impl AppState {
         &self.inner.pool
     }
 
+    /// The job store; solver tasks hold their own handle to it, never the
+    /// whole state (and with it the pool that holds them).
     pub fn jobs(&self) -> &JobStore {
         &self.inner.jobs
-    }
-
-    /// The store on its own, for solver tasks: they must not keep the whole
-    /// state (and with it the pool that holds them) alive.
-    pub fn jobs_handle(&self) -> Arc<JobStore> {
-        Arc::clone(&self.inner.jobs)
     }
 
     /// The memory budget every job, answer and kept result reserves from.

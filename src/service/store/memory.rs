@@ -1,5 +1,6 @@
-//! The store of asynchronous jobs: their status, progress and results, and
-//! the retention that forgets finished jobs by age, count and size.
+//! The embedded store: the asynchronous jobs of this process, in its
+//! memory, with the retention that forgets finished jobs by age, count and
+//! size. The zero-configuration default; its jobs die with the process.
 //!
 //! Unfinished jobs are bounded by the pool's admission (workers + queue), so
 //! only finished ones need a retention rule. A finished job keeps its motion
@@ -13,145 +14,38 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
 
-use serde::{Serialize, Serializer};
 use uuid::Uuid;
 
-use super::budget::Reservation;
-use super::lock;
+use super::{
+    Absence, Cancellation, Claim, Finished, JobStatus, JobView, Kept, ProgressView, Retention,
+    Runtime, Submission, Timestamp, issued_at, keep, new_id, work,
+};
 use crate::motion;
-use crate::schema::{MotionResult, ProblemDetails, ValidJob};
+use crate::schema::ValidJob;
+use crate::service::budget::Reservation;
+use crate::service::lock;
+use crate::service::runner::{Ending, Outcome};
 
-/// Where a job is in its life.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum JobStatus {
-    Queued,
-    Running,
-    Succeeded,
-    Failed,
-    Cancelled,
+/// A worker's hold on a job of this store: the shared record itself.
+pub struct MemoryClaim {
+    pub(super) record: Arc<JobRecord>,
+    store: Arc<MemoryStore>,
 }
 
-impl JobStatus {
-    /// The status as the job document writes it.
-    pub fn label(self) -> &'static str {
-        match self {
-            JobStatus::Queued => "queued",
-            JobStatus::Running => "running",
-            JobStatus::Succeeded => "succeeded",
-            JobStatus::Failed => "failed",
-            JobStatus::Cancelled => "cancelled",
-        }
-    }
-
-    pub fn is_finished(self) -> bool {
-        matches!(
-            self,
-            JobStatus::Succeeded | JobStatus::Failed | JobStatus::Cancelled
-        )
+impl MemoryClaim {
+    /// Keeps the run's motion with its job, in the retention's care.
+    pub(super) fn finish(self, job: ValidJob, outcome: Outcome, memory: Reservation) {
+        let ending = match outcome {
+            Ending::Succeeded(answer) => Ending::Succeeded(keep(job, answer, memory)),
+            Ending::Cancelled(answer) => {
+                Ending::Cancelled(answer.map(|answer| keep(job, answer, memory)))
+            }
+            Ending::Failed(problem) => Ending::Failed(problem),
+        };
+        self.store.finish(&self.record, ending);
     }
 }
 
-/// The last iteration a running job reported.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct ProgressView {
-    pub iteration: usize,
-    pub objective: f64,
-    pub gradient_norm: f64,
-}
-
-impl From<&motion::Progress> for ProgressView {
-    fn from(progress: &motion::Progress) -> Self {
-        ProgressView {
-            iteration: progress.iteration,
-            objective: progress.objective,
-            gradient_norm: progress.gradient_norm,
-        }
-    }
-}
-
-/// A solved job: what was asked, the motion its run gave, the answer's
-/// text when it is not the result document itself (a glTF animation), and
-/// the memory all this holds, reserved in the server's budget until the
-/// last reader lets go.
-#[derive(Debug)]
-pub struct Solved {
-    pub job: ValidJob,
-    pub result: Arc<MotionResult>,
-    /// The answer in the job's `output.format` when that is not the result
-    /// document (which is written from `result` as it is sent).
-    pub text: Option<axum::body::Bytes>,
-    pub memory: Reservation,
-}
-
-/// A finished run as its readers see it, shared by every poll.
-#[derive(Clone, Debug)]
-pub struct Finished {
-    solved: Arc<Solved>,
-}
-
-impl Finished {
-    pub fn new(solved: Solved) -> Self {
-        Finished {
-            solved: Arc::new(solved),
-        }
-    }
-
-    pub fn solved(&self) -> &Arc<Solved> {
-        &self.solved
-    }
-
-    /// What keeping this costs, for the retention's byte budget: what it
-    /// reserved in the memory budget.
-    fn bytes(&self) -> usize {
-        self.solved.memory.bytes()
-    }
-}
-
-/// How a job ended.
-#[derive(Clone, Debug)]
-pub enum Ending {
-    Succeeded(Finished),
-    /// Cancelled; a run stopped mid-way still returns its best motion.
-    Cancelled(Option<Finished>),
-    Failed(ProblemDetails),
-}
-
-/// The document `GET /v1/jobs/{id}` answers with.
-#[derive(Clone, Debug, Serialize)]
-pub struct JobView {
-    pub id: Uuid,
-    pub status: JobStatus,
-    /// Grid nodes of the job, a measure of its size.
-    pub nodes: usize,
-    pub created_at: Timestamp,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub started_at: Option<Timestamp>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub finished_at: Option<Timestamp>,
-    /// While running: the last iteration reported.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub progress: Option<ProgressView>,
-    /// When finished with a motion: the answer document in the job's
-    /// `output.format` (the result document, or the glTF animation),
-    /// written after the other members as the document is sent.
-    #[serde(skip)]
-    pub result: Option<Finished>,
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub error: Option<ProblemDetails>,
-}
-
-/// A wall-clock instant, written as RFC 3339 in UTC with milliseconds.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
-pub struct Timestamp(pub SystemTime);
-
-impl Serialize for Timestamp {
-    fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
-        serializer.collect_str(&humantime::format_rfc3339_millis(self.0))
-    }
-}
-
-/// One job, shared by the store and the worker that solves it.
 #[derive(Debug)]
 pub struct JobRecord {
     pub id: Uuid,
@@ -167,7 +61,7 @@ struct Phase {
     started_at: Option<SystemTime>,
     finished_at: Option<SystemTime>,
     progress: Option<ProgressView>,
-    ending: Option<Ending>,
+    ending: Option<Kept>,
 }
 
 impl JobRecord {
@@ -233,7 +127,7 @@ impl JobRecord {
     }
 
     /// Records the ending; false if the job had already ended.
-    fn end(&self, ending: Ending) -> bool {
+    fn end(&self, ending: Kept) -> bool {
         let mut phase = lock(&self.phase);
         if phase.status.is_finished() {
             return false;
@@ -258,50 +152,14 @@ impl JobRecord {
     }
 }
 
-/// The retention rule for finished jobs.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Retention {
-    /// A finished job is forgotten this long after it finished.
-    pub max_age: Duration,
-    /// At most this many finished jobs are kept, the oldest forgotten first.
-    pub max_count: usize,
-    /// At most this many bytes of results are kept (the newest job always is).
-    pub max_bytes: usize,
-}
-
-/// The answer to a cancellation.
-#[derive(Debug)]
-pub enum Cancellation {
-    /// The job was queued and now reads cancelled.
-    Cancelled(JobView),
-    /// The job is running; its solver stops at its next iteration.
-    Requested(JobView),
-    /// The job had already finished; nothing changed.
-    AlreadyFinished(JobView),
-}
-
-pub struct JobStore {
+pub struct MemoryStore {
+    runtime: Option<Runtime>,
     retention: Retention,
     /// When this store, and so this process's jobs, began: an id whose
     /// time is earlier was issued by an earlier run.
     started_at: SystemTime,
     inner: Mutex<Inner>,
 }
-
-/// Why an id names no job here, for a 404 that tells a lost job from an
-/// expired one.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Absence {
-    /// No job of this server ever had this id (not a UUIDv7 of its time).
-    NeverIssued,
-    /// Issued before this server (re)started; the embedded store does not
-    /// outlive its process.
-    BeforeRestart { started_at: SystemTime },
-    /// Issued by this run: the job finished and was forgotten after its
-    /// retention time, or was deleted.
-    Forgotten { retention: Duration },
-}
-
 #[derive(Default)]
 struct Inner {
     jobs: HashMap<Uuid, Arc<JobRecord>>,
@@ -310,31 +168,30 @@ struct Inner {
     finished_bytes: usize,
 }
 
-impl JobStore {
+impl MemoryStore {
+    /// A store on its own, without a pool to submit to (unit tests).
     pub fn new(retention: Retention) -> Self {
-        JobStore {
+        MemoryStore {
+            runtime: None,
             retention,
             started_at: SystemTime::now(),
             inner: Mutex::new(Inner::default()),
         }
     }
 
-    /// Registers a new queued job under a fresh id: a UUIDv7, whose first
-    /// 48 bits are its creation time in milliseconds (so that a later 404
-    /// can tell an id of an earlier run) and whose other 74 bits are all
-    /// random (no counter: ids stay unguessable from one another).
+    /// The store of a server, whose jobs go to `runtime`'s solver pool.
+    pub fn with_runtime(retention: Retention, runtime: Runtime) -> Self {
+        MemoryStore {
+            runtime: Some(runtime),
+            ..MemoryStore::new(retention)
+        }
+    }
+
+    /// Registers a new queued job under a fresh id ([`new_id`]).
     pub fn create(&self, nodes: usize) -> Arc<JobRecord> {
         let now = SystemTime::now();
-        let since_epoch = now
-            .duration_since(SystemTime::UNIX_EPOCH)
-            .unwrap_or_default();
-        let timestamp = uuid::Timestamp::from_unix(
-            uuid::NoContext,
-            since_epoch.as_secs(),
-            since_epoch.subsec_nanos(),
-        );
         let record = Arc::new(JobRecord {
-            id: Uuid::new_v7(timestamp),
+            id: new_id(now),
             nodes,
             created_at: now,
             cancel: Arc::new(AtomicBool::new(false)),
@@ -350,6 +207,38 @@ impl JobStore {
         self.prune(&mut inner, Instant::now());
         inner.jobs.insert(record.id, Arc::clone(&record));
         record
+    }
+
+    /// Registers the job and hands it straight to the pool, whose bound
+    /// (workers + queue) is the admission: the claim is the pool's task.
+    pub fn submit(
+        self: &Arc<Self>,
+        submission: Submission,
+    ) -> Result<JobView, crate::service::ApiError> {
+        let Some(runtime) = &self.runtime else {
+            return Err(crate::service::ApiError::Internal(
+                "a store without a pool".into(),
+            ));
+        };
+        let Submission {
+            job,
+            representation,
+            memory,
+            ..
+        } = submission;
+        let record = self.create(job.nodes());
+        let view = record.view();
+        let claim = Claim::Memory(MemoryClaim {
+            record: Arc::clone(&record),
+            store: Arc::clone(self),
+        });
+        let cancel = claim.cancel_flag();
+        let task = work(claim, job, representation, runtime.time_cap, memory);
+        if let Err(refusal) = runtime.pool.try_submit(cancel, task) {
+            self.discard(record.id);
+            return Err(refusal.into_error(runtime.retry_after_secs));
+        }
+        Ok(view)
     }
 
     /// Forgets a job that the pool refused, so it never shows.
@@ -373,16 +262,8 @@ impl JobStore {
 
     /// Why `id` names no job of this store (call it when `get` found none).
     pub fn absence(&self, id: Uuid) -> Absence {
-        let issued_at = id
-            .get_version()
-            .filter(|version| *version == uuid::Version::SortRand)
-            .and_then(|_| id.get_timestamp())
-            .map(|timestamp| {
-                let (secs, nanos) = timestamp.to_unix();
-                SystemTime::UNIX_EPOCH + Duration::new(secs, nanos)
-            });
         let now = SystemTime::now();
-        match issued_at {
+        match issued_at(id) {
             // The id's time has millisecond resolution.
             Some(at) if at + Duration::from_millis(1) < self.started_at => Absence::BeforeRestart {
                 started_at: self.started_at,
@@ -401,7 +282,7 @@ impl JobStore {
     }
 
     /// Records how a job ended and applies the retention rule.
-    pub fn finish(&self, record: &JobRecord, ending: Ending) {
+    pub fn finish(&self, record: &JobRecord, ending: Kept) {
         if record.end(ending) {
             self.retire(record.id, record.retained_bytes());
         }
@@ -476,6 +357,7 @@ impl JobStore {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::service::store::Solved;
 
     fn retention(max_age: Duration, max_count: usize, max_bytes: usize) -> Retention {
         Retention {
@@ -508,7 +390,7 @@ mod tests {
         })
     }
 
-    fn result(bytes: usize) -> Ending {
+    fn result(bytes: usize) -> Kept {
         Ending::Succeeded(finished(bytes))
     }
 
@@ -516,7 +398,7 @@ mod tests {
 
     #[test]
     fn a_job_goes_queued_running_succeeded_with_timestamps() {
-        let store = JobStore::new(retention(LONG, 10, 1 << 20));
+        let store = MemoryStore::new(retention(LONG, 10, 1 << 20));
         let job = store.create(161);
         let view = job.view();
         assert_eq!(view.status, JobStatus::Queued);
@@ -566,7 +448,7 @@ mod tests {
 
     #[test]
     fn cancelling_a_queued_job_ends_it_and_the_worker_skips_it() {
-        let store = JobStore::new(retention(LONG, 10, 1 << 20));
+        let store = MemoryStore::new(retention(LONG, 10, 1 << 20));
         let job = store.create(1);
         assert!(matches!(store.cancel(&job), Cancellation::Cancelled(_)));
         assert_eq!(job.status(), JobStatus::Cancelled);
@@ -578,7 +460,7 @@ mod tests {
 
     #[test]
     fn cancelling_a_running_job_sets_its_flag_and_waits_for_the_solver() {
-        let store = JobStore::new(retention(LONG, 10, 1 << 20));
+        let store = MemoryStore::new(retention(LONG, 10, 1 << 20));
         let job = store.create(1);
         assert!(job.start());
         assert!(matches!(store.cancel(&job), Cancellation::Requested(_)));
@@ -593,13 +475,13 @@ mod tests {
 
     #[test]
     fn unknown_jobs_are_not_found() {
-        let store = JobStore::new(retention(LONG, 10, 1 << 20));
+        let store = MemoryStore::new(retention(LONG, 10, 1 << 20));
         assert!(store.get(Uuid::new_v4()).is_none());
     }
 
     #[test]
     fn ids_are_v7_with_random_bits_and_tell_an_earlier_run() {
-        let store = JobStore::new(retention(LONG, 10, 1 << 20));
+        let store = MemoryStore::new(retention(LONG, 10, 1 << 20));
         let a = store.create(1).id;
         let b = store.create(1).id;
         assert_eq!(a.get_version_num(), 7);
@@ -620,7 +502,7 @@ mod tests {
         assert!(matches!(store.absence(a), Absence::Forgotten { .. }));
         // A store started later (a restarted server) knows it came before.
         std::thread::sleep(Duration::from_millis(5));
-        let restarted = JobStore::new(retention(LONG, 10, 1 << 20));
+        let restarted = MemoryStore::new(retention(LONG, 10, 1 << 20));
         assert!(matches!(
             restarted.absence(b),
             Absence::BeforeRestart { .. }
@@ -629,7 +511,7 @@ mod tests {
 
     #[test]
     fn a_deleted_job_is_forgotten_and_its_solver_told_to_stop() {
-        let store = JobStore::new(retention(LONG, 10, 1 << 20));
+        let store = MemoryStore::new(retention(LONG, 10, 1 << 20));
         let running = store.create(1);
         assert!(running.start());
         store.delete(&running);
@@ -651,7 +533,7 @@ mod tests {
 
     #[test]
     fn finished_jobs_expire_after_the_retention_time() {
-        let store = JobStore::new(retention(Duration::from_millis(30), 10, 1 << 20));
+        let store = MemoryStore::new(retention(Duration::from_millis(30), 10, 1 << 20));
         let done = store.create(1);
         store.finish(&done, result(10));
         let waiting = store.create(1);
@@ -666,7 +548,7 @@ mod tests {
 
     #[test]
     fn only_the_newest_finished_jobs_are_kept() {
-        let store = JobStore::new(retention(LONG, 2, 1 << 20));
+        let store = MemoryStore::new(retention(LONG, 2, 1 << 20));
         let jobs: Vec<_> = (0..3).map(|_| store.create(1)).collect();
         for job in &jobs {
             store.finish(job, result(10));
@@ -681,7 +563,7 @@ mod tests {
     fn results_beyond_the_byte_budget_are_forgotten_oldest_first() {
         let size = 1000;
         let big = size;
-        let store = JobStore::new(retention(LONG, 100, size + size / 2));
+        let store = MemoryStore::new(retention(LONG, 100, size + size / 2));
         let first = store.create(1);
         store.finish(&first, result(big));
         let second = store.create(1);
@@ -695,7 +577,7 @@ mod tests {
 
     #[test]
     fn discarded_jobs_vanish() {
-        let store = JobStore::new(retention(LONG, 10, 1 << 20));
+        let store = MemoryStore::new(retention(LONG, 10, 1 << 20));
         let job = store.create(1);
         store.discard(job.id);
         assert!(store.is_empty());
