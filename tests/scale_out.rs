@@ -1,0 +1,837 @@
+//! The job stores end to end, with real processes: a real `redis-server`
+//! (Debian's package; each test starts its own on a free loopback port, with
+//! its own key prefix) and the real binary as replicas
+//! (`target/release/motion-design serve`), killed, stopped and restarted
+//! the way a deployment would.
+//!
+//! Leases are 1 s here so that a crash is noticed within about a second.
+
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use reqwest::StatusCode;
+use serde_json::{Value, json};
+
+const BINARY: &str = env!("CARGO_BIN_EXE_motion-design");
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!(
+        "motion-design-{name}-{}-{}",
+        std::process::id(),
+        uuid_like()
+    ));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn uuid_like() -> u128 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap()
+        .as_nanos()
+}
+
+fn signal(child: &Child, name: &str) {
+    let sent = Command::new("kill")
+        .args([name, &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(sent.success());
+}
+
+// ---------------------------------------------------------------- redis
+
+/// A redis-server of the test's own, append-only with an fsync per write,
+/// so that a stop and a start on the same directory keep every job.
+struct Redis {
+    child: Option<Child>,
+    port: u16,
+    dir: PathBuf,
+}
+
+impl Redis {
+    fn start(name: &str) -> Redis {
+        let mut redis = Redis {
+            child: None,
+            port: free_port(),
+            dir: scratch(name),
+        };
+        redis.resume();
+        redis
+    }
+
+    fn url(&self) -> String {
+        format!("redis://127.0.0.1:{}/0", self.port)
+    }
+
+    /// Starts it again on the same port and directory.
+    fn resume(&mut self) {
+        let child = Command::new("redis-server")
+            .args(["--port", &self.port.to_string(), "--bind", "127.0.0.1"])
+            .args([
+                "--save",
+                "",
+                "--appendonly",
+                "yes",
+                "--appendfsync",
+                "always",
+            ])
+            .arg("--dir")
+            .arg(&self.dir)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("redis-server is installed (.ci/run installs Debian's package)");
+        self.child = Some(child);
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while std::net::TcpStream::connect(("127.0.0.1", self.port)).is_err() {
+            assert!(Instant::now() < deadline, "redis-server did not start");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// Stops it (SIGTERM: it writes its append-only file and exits).
+    fn stop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            signal(&child, "-TERM");
+            let _ = child.wait();
+        }
+    }
+
+    async fn connection(&self) -> redis::aio::MultiplexedConnection {
+        redis::Client::open(self.url())
+            .unwrap()
+            .get_multiplexed_async_connection()
+            .await
+            .unwrap()
+    }
+
+    /// A field of a job's hash.
+    async fn job_field(&self, prefix: &str, id: &str, field: &str) -> Option<String> {
+        let mut connection = self.connection().await;
+        redis::cmd("HGET")
+            .arg(format!("{prefix}:job:{id}"))
+            .arg(field)
+            .query_async(&mut connection)
+            .await
+            .unwrap()
+    }
+}
+
+impl Drop for Redis {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+// ---------------------------------------------------------------- replicas
+
+/// One server process; killed when dropped.
+struct Replica {
+    child: Option<Child>,
+    base: String,
+    log: PathBuf,
+}
+
+/// The settings every replica of a test shares.
+#[derive(Clone)]
+struct Fleet {
+    env: Vec<(String, String)>,
+    dir: PathBuf,
+}
+
+impl Fleet {
+    /// Replicas on `redis` under their own prefix, 1 s leases.
+    fn on(redis: &Redis, prefix: &str) -> Fleet {
+        Fleet::embedded(prefix).with(&[
+            ("MOTION_DESIGN_REDIS_URL", &redis.url()),
+            ("MOTION_DESIGN_REDIS_PREFIX", prefix),
+            ("MOTION_DESIGN_JOB_LEASE", "1s"),
+            ("MOTION_DESIGN_REDIS_TIMEOUT", "500ms"),
+        ])
+    }
+
+    /// Replicas of the embedded store (each its own).
+    fn embedded(name: &str) -> Fleet {
+        Fleet {
+            env: vec![
+                ("MOTION_DESIGN_WORKERS".into(), "1".into()),
+                ("MOTION_DESIGN_QUEUE_CAPACITY".into(), "8".into()),
+                ("MOTION_DESIGN_DRAIN_TIMEOUT".into(), "10s".into()),
+                ("MOTION_DESIGN_SHUTDOWN_GRACE".into(), "100ms".into()),
+            ],
+            dir: scratch(name),
+        }
+    }
+
+    fn with(mut self, env: &[(&str, &str)]) -> Fleet {
+        for (name, value) in env {
+            self.env.retain(|(n, _)| n != name);
+            self.env.push(((*name).into(), (*value).into()));
+        }
+        self
+    }
+
+    async fn start(&self) -> Replica {
+        let port = free_port();
+        let log = self.dir.join(format!("replica-{port}.log"));
+        let mut command = Command::new(BINARY);
+        command.arg("serve");
+        for (name, _) in std::env::vars() {
+            if name.starts_with("MOTION_DESIGN_") {
+                command.env_remove(name);
+            }
+        }
+        command
+            .envs(self.env.iter().map(|(n, v)| (n, v)))
+            .env("MOTION_DESIGN_LISTEN", format!("127.0.0.1:{port}"))
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::null())
+            .stderr(std::fs::File::create(&log).unwrap());
+        let child = command.spawn().unwrap();
+        let replica = Replica {
+            child: Some(child),
+            base: format!("http://127.0.0.1:{port}"),
+            log,
+        };
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            if let Ok(answer) = client().get(replica.url("/healthz")).send().await
+                && answer.status() == StatusCode::OK
+            {
+                break;
+            }
+            assert!(Instant::now() < deadline, "replica did not start");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        replica
+    }
+}
+
+impl Drop for Fleet {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+impl Replica {
+    fn url(&self, path: &str) -> String {
+        format!("{}{path}", self.base)
+    }
+
+    fn pid(&self) -> u32 {
+        self.child.as_ref().map_or(0, Child::id)
+    }
+
+    fn kill(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+
+    /// SIGTERM, then waits for the exit; true if it exited 0.
+    async fn terminate(&mut self) -> bool {
+        let Some(mut child) = self.child.take() else {
+            return false;
+        };
+        signal(&child, "-TERM");
+        tokio::task::spawn_blocking(move || child.wait().unwrap().success())
+            .await
+            .unwrap()
+    }
+
+    fn logs(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    async fn submit(&self, job: &Value) -> String {
+        let answer = client()
+            .post(self.url("/v1/jobs"))
+            .json(job)
+            .send()
+            .await
+            .unwrap();
+        let status = answer.status();
+        let body: Value = answer.json().await.unwrap();
+        assert_eq!(status, StatusCode::ACCEPTED, "{body}");
+        body["id"].as_str().unwrap().to_owned()
+    }
+
+    async fn job(&self, id: &str) -> (StatusCode, Value) {
+        let answer = client()
+            .get(self.url(&format!("/v1/jobs/{id}")))
+            .send()
+            .await
+            .unwrap();
+        let status = answer.status();
+        (status, answer.json().await.unwrap_or(Value::Null))
+    }
+
+    /// Polls job `id` until `done` holds for its document.
+    async fn until(&self, id: &str, within: Duration, done: impl Fn(&Value) -> bool) -> Value {
+        let deadline = Instant::now() + within;
+        loop {
+            let (status, body) = self.job(id).await;
+            if status == StatusCode::OK && done(&body) {
+                return body;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "job {id} not there in {within:?}: {status} {body}"
+            );
+            tokio::time::sleep(Duration::from_millis(25)).await;
+        }
+    }
+
+    async fn metrics(&self) -> String {
+        client()
+            .get(self.url("/metrics"))
+            .send()
+            .await
+            .unwrap()
+            .text()
+            .await
+            .unwrap()
+    }
+}
+
+impl Drop for Replica {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+fn client() -> reqwest::Client {
+    reqwest::Client::builder()
+        .timeout(Duration::from_secs(5))
+        .build()
+        .unwrap()
+}
+
+fn status_is(status: &'static str) -> impl Fn(&Value) -> bool {
+    move |job| job["status"] == status
+}
+
+// ---------------------------------------------------------------- jobs
+
+/// Solved in a few milliseconds.
+fn small_job() -> Value {
+    json!({
+        "body": {"points": [[0.6, 0, 0], [-0.6, 0, 0], [0, 0.25, 0], [0, 0, 0.9]]},
+        "keys": [
+            {"time": 0, "rotation": {"w": 1, "x": 0, "y": 0, "z": 0}, "translation": [0, 0, 0]},
+            {"time": 1, "rotation": {"axis": [0, 0, 1], "angle": 2.5}, "translation": [1, 0, 0]},
+            {"time": 2, "rotation": {"axis": [1, 0, 0], "angle": 2.0}, "translation": [2, 1, 0]}
+        ],
+        "samples": {"count": 5}
+    })
+}
+
+/// Runs until its time limit (its tolerance is out of reach), then succeeds.
+fn slow_job(time_limit_ms: u64) -> Value {
+    json!({
+        "body": {"points": [[0.6, 0, 0], [-0.6, 0, 0], [0, 0.25, 0], [0, 0, 0.9]]},
+        "keys": [
+            {"time": 0.0, "rotation": {"w": 1, "x": 0, "y": 0, "z": 0}, "translation": [0, 0, 0]},
+            {"time": 1.0, "rotation": {"axis": [0, 0, 1], "angle": 2.5}, "translation": [1, 0, 0]},
+            {"time": 2.0, "rotation": {"axis": [1, 0, 0], "angle": 2.0}, "translation": [2, 1, 0]}
+        ],
+        "discretization": {"steps_per_interval": 5000},
+        "samples": {"count": 11},
+        "solver": {"tolerance": 1e-300, "max_iterations": 10000, "time_limit_ms": time_limit_ms}
+    })
+}
+
+/// The replica among `replicas` whose process holds job `id` (a consumer's
+/// name starts with its process id).
+async fn owner<'a>(
+    redis: &Redis,
+    prefix: &str,
+    id: &str,
+    replicas: &'a mut [Replica],
+) -> &'a mut Replica {
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        if let Some(owner) = redis.job_field(prefix, id, "owner").await {
+            let pid = owner.split('-').next().unwrap_or_default().to_owned();
+            if let Some(index) = replicas.iter().position(|r| r.pid().to_string() == pid) {
+                return &mut replicas[index];
+            }
+        }
+        assert!(Instant::now() < deadline, "job {id} has no owner");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+async fn attempts(redis: &Redis, prefix: &str, id: &str) -> u32 {
+    redis
+        .job_field(prefix, id, "attempts")
+        .await
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(0)
+}
+
+// ---------------------------------------------------------------- one suite, two stores
+
+/// The lifecycle both stores keep: submitted on `a`, read, drawn, cancelled
+/// and deleted on `b` (the same server for the embedded store).
+async fn lifecycle(a: &Replica, b: &Replica) {
+    let id = a.submit(&small_job()).await;
+    let done = b
+        .until(&id, Duration::from_secs(10), status_is("succeeded"))
+        .await;
+    assert_eq!(
+        done["result"]["samples"].as_array().map(Vec::len),
+        Some(5),
+        "{done}"
+    );
+    assert!(done["started_at"].is_string() && done["finished_at"].is_string());
+    let result = client()
+        .get(b.url(&format!("/v1/jobs/{id}/result")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(result.status(), StatusCode::OK);
+    let result: Value = result.json().await.unwrap();
+    assert_eq!(result["convergence"]["reason"], "tolerance");
+    let plot = client()
+        .get(b.url(&format!("/v1/jobs/{id}/plot.svg")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(plot.status(), StatusCode::OK);
+    assert!(plot.text().await.unwrap().contains("<svg"));
+
+    // Cancelled mid-run from `b`: stops within the cancellation latency.
+    let slow = a.submit(&slow_job(20_000)).await;
+    a.until(&slow, Duration::from_secs(5), status_is("running"))
+        .await;
+    let asked = Instant::now();
+    let cancel = client()
+        .post(b.url(&format!("/v1/jobs/{slow}/cancel")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(cancel.status(), StatusCode::ACCEPTED);
+    let cancelled = a
+        .until(&slow, Duration::from_secs(5), status_is("cancelled"))
+        .await;
+    assert!(
+        asked.elapsed() < Duration::from_secs(2),
+        "{:?}",
+        asked.elapsed()
+    );
+    assert!(cancelled["finished_at"].is_string());
+
+    // Deleted on `b`: gone everywhere, as an id of the past.
+    let gone = client()
+        .delete(b.url(&format!("/v1/jobs/{id}")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(gone.status(), StatusCode::NO_CONTENT);
+    let (status, body) = a.job(&id).await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+    assert_eq!(body["type"], "urn:motion-design:problem:job-not-found");
+    let (status, _) = b.job("0190a6b4-0000-7000-8000-000000000000").await;
+    assert_eq!(status, StatusCode::NOT_FOUND);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_embedded_store_keeps_the_lifecycle() {
+    let fleet = Fleet::embedded("lifecycle-memory");
+    let server = fleet.start().await;
+    lifecycle(&server, &server).await;
+    let ready: Value = client()
+        .get(server.url("/readyz"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(ready["store"], "memory");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_redis_store_keeps_the_lifecycle_across_replicas() {
+    let redis = Redis::start("lifecycle-redis");
+    let fleet = Fleet::on(&redis, "lifecycle");
+    let a = fleet.start().await;
+    let b = fleet.start().await;
+    lifecycle(&a, &b).await;
+    let ready: Value = client()
+        .get(b.url("/readyz"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    assert_eq!(ready["store"], "redis");
+    assert!(
+        a.metrics()
+            .await
+            .contains("motion_design_store_events_total{event=\"claim\"}")
+            || b.metrics()
+                .await
+                .contains("motion_design_store_events_total{event=\"claim\"}")
+    );
+}
+
+// ---------------------------------------------------------------- failures
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_of_a_killed_replica_is_finished_by_another() {
+    let redis = Redis::start("crash");
+    let prefix = "crash";
+    let fleet = Fleet::on(&redis, prefix);
+    let mut replicas = vec![fleet.start().await, fleet.start().await];
+    let id = replicas[0].submit(&slow_job(1500)).await;
+    replicas[0]
+        .until(&id, Duration::from_secs(5), status_is("running"))
+        .await;
+    let victim = owner(&redis, prefix, &id, &mut replicas).await;
+    let victim_pid = victim.pid();
+    victim.kill();
+    let survivor = replicas
+        .iter()
+        .find(|r| r.pid() != victim_pid && r.pid() != 0)
+        .unwrap();
+    let done = survivor
+        .until(&id, Duration::from_secs(10), status_is("succeeded"))
+        .await;
+    assert_eq!(
+        done["result"]["convergence"]["reason"], "time_limit",
+        "{done}"
+    );
+    assert_eq!(attempts(&redis, prefix, &id).await, 2);
+    assert!(
+        survivor
+            .metrics()
+            .await
+            .contains("motion_design_store_events_total{event=\"reclaim\"} 1")
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn jobs_queued_when_every_replica_died_complete_after_a_restart() {
+    let redis = Redis::start("restart");
+    let fleet = Fleet::on(&redis, "restart");
+    let mut a = fleet.start().await;
+    let mut b = fleet.start().await;
+    let mut ids = Vec::new();
+    for replica in [&a, &b, &a, &b] {
+        ids.push(replica.submit(&slow_job(300)).await);
+    }
+    a.kill();
+    b.kill();
+    let c = fleet.start().await;
+    for id in &ids {
+        c.until(id, Duration::from_secs(15), status_is("succeeded"))
+            .await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_that_keeps_killing_its_worker_fails_as_poison() {
+    let redis = Redis::start("poison");
+    let prefix = "poison";
+    // Two attempts allowed: the third claim fails the job.
+    let fleet = Fleet::on(&redis, prefix).with(&[("MOTION_DESIGN_JOB_MAX_ATTEMPTS", "2")]);
+    let id = {
+        let first = fleet.start().await;
+        first.submit(&slow_job(30_000)).await
+    };
+    // Each replica that claims the job dies of it (here: is killed while solving it).
+    for attempt in 1..=2 {
+        let mut replica = fleet.start().await;
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while attempts(&redis, prefix, &id).await < attempt {
+            assert!(Instant::now() < deadline, "attempt {attempt} never came");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        replica.kill();
+    }
+    let last = fleet.start().await;
+    let failed = last
+        .until(&id, Duration::from_secs(10), status_is("failed"))
+        .await;
+    assert_eq!(
+        failed["error"]["type"], "urn:motion-design:problem:job-crashed-workers",
+        "{failed}"
+    );
+    assert_eq!(failed["error"]["status"], 500);
+    assert!(
+        failed["error"]["detail"]
+            .as_str()
+            .unwrap()
+            .contains("--job-max-attempts 2")
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_queue_bound_holds_across_replicas() {
+    let redis = Redis::start("admission");
+    let fleet = Fleet::on(&redis, "admission").with(&[("MOTION_DESIGN_QUEUE_CAPACITY", "2")]);
+    let a = fleet.start().await;
+    let b = fleet.start().await;
+    // One job running on each replica's single worker...
+    let first = a.submit(&slow_job(20_000)).await;
+    let second = b.submit(&slow_job(20_000)).await;
+    for id in [&first, &second] {
+        a.until(id, Duration::from_secs(5), status_is("running"))
+            .await;
+    }
+    // ...then two waiting, one submitted on each replica: the shared bound.
+    a.submit(&small_job()).await;
+    b.submit(&small_job()).await;
+    for replica in [&a, &b] {
+        let refused = client()
+            .post(replica.url("/v1/jobs"))
+            .json(&small_job())
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(refused.status(), StatusCode::SERVICE_UNAVAILABLE);
+        assert!(refused.headers().contains_key("retry-after"));
+        assert_eq!(
+            refused.headers()["content-type"],
+            "application/problem+json"
+        );
+        let problem: Value = refused.json().await.unwrap();
+        assert_eq!(problem["type"], "urn:motion-design:problem:overloaded");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_redis_outage_is_503_and_not_ready_then_recovers() {
+    let mut redis = Redis::start("outage");
+    let fleet = Fleet::on(&redis, "outage");
+    let a = fleet.start().await;
+    let id = a.submit(&slow_job(2000)).await;
+    a.until(&id, Duration::from_secs(5), status_is("running"))
+        .await;
+    redis.stop();
+
+    let asked = Instant::now();
+    let (status, body) = a.job(&id).await;
+    assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE, "{body}");
+    assert_eq!(body["type"], "urn:motion-design:problem:store-unavailable");
+    assert!(
+        asked.elapsed() < Duration::from_secs(2),
+        "{:?}",
+        asked.elapsed()
+    );
+    let submitted = client()
+        .post(a.url("/v1/jobs"))
+        .json(&small_job())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(submitted.status(), StatusCode::SERVICE_UNAVAILABLE);
+    assert_eq!(
+        submitted.headers()["content-type"],
+        "application/problem+json"
+    );
+    let ready = client().get(a.url("/readyz")).send().await.unwrap();
+    assert_eq!(ready.status(), StatusCode::SERVICE_UNAVAILABLE);
+    assert!(ready.text().await.unwrap().contains("store-unavailable"));
+    // The synchronous route needs no store.
+    let solved = client()
+        .post(a.url("/v1/motions"))
+        .json(&small_job())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(solved.status(), StatusCode::OK);
+
+    redis.resume();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while client()
+        .get(a.url("/readyz"))
+        .send()
+        .await
+        .unwrap()
+        .status()
+        != StatusCode::OK
+    {
+        assert!(Instant::now() < deadline, "never ready again");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    // The run went on meanwhile; its final state is written once Redis is back.
+    let done = a
+        .until(&id, Duration::from_secs(15), status_is("succeeded"))
+        .await;
+    assert_eq!(done["result"]["convergence"]["reason"], "time_limit");
+    let again = a.submit(&small_job()).await;
+    a.until(&again, Duration::from_secs(10), status_is("succeeded"))
+        .await;
+    assert!(
+        a.metrics()
+            .await
+            .contains("motion_design_redis_errors_total")
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigterm_hands_a_running_job_to_the_other_replica() {
+    let redis = Redis::start("handover");
+    let prefix = "handover";
+    let fleet = Fleet::on(&redis, prefix).with(&[("MOTION_DESIGN_DRAIN_TIMEOUT", "500ms")]);
+    let mut replicas = vec![fleet.start().await, fleet.start().await];
+    let id = replicas[0].submit(&slow_job(2500)).await;
+    replicas[0]
+        .until(&id, Duration::from_secs(5), status_is("running"))
+        .await;
+    let leaving = owner(&redis, prefix, &id, &mut replicas).await;
+    let leaving_pid = leaving.pid();
+    let asked = Instant::now();
+    assert!(leaving.terminate().await, "a clean exit after the handover");
+    assert!(asked.elapsed() < Duration::from_secs(5));
+    let staying = replicas
+        .iter()
+        .find(|r| r.pid() != leaving_pid && r.pid() != 0)
+        .unwrap();
+    let done = staying
+        .until(&id, Duration::from_secs(10), status_is("succeeded"))
+        .await;
+    assert_eq!(done["result"]["convergence"]["reason"], "time_limit");
+    // Released with its attempt counted, then claimed again.
+    assert_eq!(attempts(&redis, prefix, &id).await, 2);
+}
+
+// ---------------------------------------------------------------- tokens
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn v1_needs_a_bearer_token_and_the_probes_stay_open() {
+    let fleet = Fleet::embedded("tokens");
+    let token_file = fleet.dir.join("tokens");
+    std::fs::write(&token_file, "# mounted secret\nfile-token-9\n").unwrap();
+    let fleet = fleet.with(&[
+        (
+            "MOTION_DESIGN_API_TOKEN",
+            &format!("first-token-1,{}", token_file.display()),
+        ),
+        ("MOTION_DESIGN_METRICS_TOKEN", "metrics-token-5"),
+    ]);
+    let mut server = fleet.start().await;
+    let openapi = server.url("/v1/openapi.yaml");
+
+    let missing = client().get(&openapi).send().await.unwrap();
+    assert_eq!(missing.status(), StatusCode::UNAUTHORIZED);
+    assert!(
+        missing.headers()["www-authenticate"]
+            .to_str()
+            .unwrap()
+            .starts_with("Bearer")
+    );
+    assert_eq!(
+        missing.headers()["content-type"],
+        "application/problem+json"
+    );
+    let problem: Value = missing.json().await.unwrap();
+    assert_eq!(problem["type"], "urn:motion-design:problem:unauthorized");
+    for wrong in ["first-token-2", "first-token-1x", "", "metrics-token-5"] {
+        let answer = client()
+            .get(&openapi)
+            .bearer_auth(wrong)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(answer.status(), StatusCode::UNAUTHORIZED, "{wrong:?}");
+    }
+    let basic = client()
+        .get(&openapi)
+        .basic_auth("first-token-1", Some("x"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(basic.status(), StatusCode::UNAUTHORIZED);
+    for right in ["first-token-1", "file-token-9"] {
+        let answer = client()
+            .get(&openapi)
+            .bearer_auth(right)
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(answer.status(), StatusCode::OK, "{right}");
+    }
+    let post = client()
+        .post(server.url("/v1/jobs"))
+        .json(&small_job())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(post.status(), StatusCode::UNAUTHORIZED);
+    let post = client()
+        .post(server.url("/v1/jobs"))
+        .bearer_auth("first-token-1")
+        .json(&small_job())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(post.status(), StatusCode::ACCEPTED);
+
+    for probe in ["/healthz", "/readyz"] {
+        let answer = client().get(server.url(probe)).send().await.unwrap();
+        assert_eq!(answer.status(), StatusCode::OK, "{probe}");
+    }
+    let metrics = client().get(server.url("/metrics")).send().await.unwrap();
+    assert_eq!(metrics.status(), StatusCode::UNAUTHORIZED);
+    let metrics = client()
+        .get(server.url("/metrics"))
+        .bearer_auth("first-token-1")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(
+        metrics.status(),
+        StatusCode::UNAUTHORIZED,
+        "/metrics has its own token"
+    );
+    let metrics = client()
+        .get(server.url("/metrics"))
+        .bearer_auth("metrics-token-5")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(metrics.status(), StatusCode::OK);
+
+    assert!(server.terminate().await);
+    let logs = server.logs();
+    assert!(logs.contains("listening"), "{logs}");
+    for token in ["first-token", "file-token-9", "metrics-token-5"] {
+        assert!(!logs.contains(token), "a token was logged: {logs}");
+    }
+}
+
+#[test]
+fn the_help_never_shows_a_token_from_the_environment() {
+    let help = Command::new(BINARY)
+        .args(["serve", "--help"])
+        .env("MOTION_DESIGN_API_TOKEN", "help-token-3")
+        .env("MOTION_DESIGN_REDIS_URL", "redis://user:pass-7@127.0.0.1/0")
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&help.stdout);
+    assert!(text.contains("--api-token"), "{text}");
+    assert!(
+        !text.contains("help-token-3") && !text.contains("pass-7"),
+        "{text}"
+    );
+}
