@@ -40,6 +40,11 @@ info:
     name: MIT OR Apache-2.0
 servers:
   - url: http://127.0.0.1:8080
+# With `--api-token` set every /v1 route needs `Authorization: Bearer`;
+# unset, the API is open (for a trusted network only).
+security:
+  - bearer: []
+  - {}
 tags:
   - name: motions
     description: Solving jobs.
@@ -63,6 +68,8 @@ paths:
       requestBody:
         $ref: '#/components/requestBodies/Job'
       responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
         '200':
           $ref: '#/components/responses/Motion'
         '400':
@@ -89,6 +96,8 @@ paths:
       requestBody:
         $ref: '#/components/requestBodies/Job'
       responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
         '202':
           description: The job is queued.
           headers:
@@ -122,6 +131,10 @@ paths:
       operationId: getJob
       summary: A job's status, progress while running, result when done.
       responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '503':
+          $ref: '#/components/responses/Unavailable'
         '200':
           description: The job.
           content:
@@ -140,6 +153,10 @@ paths:
         answers 404. To stop a job and still read it, use
         `POST /v1/jobs/{id}/cancel`.
       responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '503':
+          $ref: '#/components/responses/Unavailable'
         '204':
           description: The job is gone.
         '404':
@@ -157,6 +174,10 @@ paths:
         motion found so far as its `result`. Both answer 202 with the job as
         it reads now. A job that had already finished is left as it is (200).
       responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '503':
+          $ref: '#/components/responses/Unavailable'
         '200':
           description: The job had already finished; nothing changed.
           content:
@@ -183,6 +204,8 @@ paths:
         or another if `Accept` prefers it, as for `POST /v1/motions`. A job
         cancelled mid-run answers with its best motion so far.
       responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
         '200':
           $ref: '#/components/responses/Motion'
         '404':
@@ -209,6 +232,8 @@ paths:
         key positions; an oblique 3D view with axes, a legend and the
         energies in the caption.
       responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
         '200':
           description: The picture.
           content:
@@ -230,6 +255,7 @@ paths:
       tags: [operations]
       operationId: healthz
       summary: Liveness; the process answers.
+      security: []
       responses:
         '200':
           description: Alive.
@@ -241,7 +267,8 @@ paths:
     get:
       tags: [operations]
       operationId: readyz
-      summary: Readiness to take work; 503 once shutdown has begun.
+      summary: Readiness to take work; 503 once shutdown has begun or while the job store is out of reach.
+      security: []
       responses:
         '200':
           description: Ready.
@@ -265,7 +292,12 @@ paths:
         `motion_design_workers`, `motion_design_queue_capacity`,
         `motion_design_http_requests_total{method,route,status}`,
         `motion_design_http_request_duration_seconds{method,route}` (histogram).
+      security:
+        - metricsBearer: []
+        - {}
       responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
         '200':
           description: The metrics.
           content:
@@ -278,6 +310,8 @@ paths:
       operationId: openapi
       summary: This document.
       responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
         '200':
           description: The OpenAPI description of the service.
           content:
@@ -337,7 +371,28 @@ components:
                 samples: {count: 101}
                 solver: {tolerance: 1.0e-10, max_iterations: 100, time_limit_ms: 30000}
                 output: {nodes: false, feature_paths: false}
+  securitySchemes:
+    bearer:
+      type: http
+      scheme: bearer
+      description: One of the server's `--api-token` tokens (when it has any).
+    metricsBearer:
+      type: http
+      scheme: bearer
+      description: The `--metrics-token` of `/metrics` (when it has one).
   responses:
+    Unauthorized:
+      description: |
+        The server requires a bearer token (`--api-token`) and the request
+        had none, or not one of the server's (`unauthorized`).
+      headers:
+        WWW-Authenticate:
+          schema:
+            type: string
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
     Motion:
       description: The solved motion, as the negotiated document.
       headers:
@@ -424,7 +479,9 @@ components:
       description: |
         The solver queue is full (`overloaded`), the job's memory (its
         input, its solve, its answer) does not fit the server's memory
-        budget now (`memory-budget`), or the server is shutting down.
+        budget now (`memory-budget`), the server is shutting down, or the
+        shared job store (Redis) does not answer within `--redis-timeout`
+        (`store-unavailable`).
       headers:
         Retry-After:
           $ref: '#/components/headers/RetryAfter'
@@ -895,12 +952,15 @@ components:
           enum: [ok]
     Readiness:
       type: object
-      required: [status, workers, queue_capacity, queued, running]
+      required: [status, store, workers, queue_capacity, queued, running]
       additionalProperties: false
       properties:
         status:
           type: string
           enum: [ready]
+        store:
+          type: string
+          enum: [memory, redis]
         workers: {type: integer, minimum: 1}
         queue_capacity: {type: integer, minimum: 0}
         queued: {type: integer, minimum: 0}
