@@ -291,7 +291,12 @@ paths:
         `motion_design_queue_depth`, `motion_design_jobs_running`,
         `motion_design_workers`, `motion_design_queue_capacity`,
         `motion_design_http_requests_total{method,route,status}`,
-        `motion_design_http_request_duration_seconds{method,route}` (histogram).
+        `motion_design_http_request_duration_seconds{method,route}` (histogram);
+        with the Redis store `motion_design_store_queue_length`,
+        `motion_design_store_events_total{event}`,
+        `motion_design_redis_errors_total{command}`,
+        `motion_design_redis_command_seconds{command}` (histogram).
+        Open, unless the server has a `--metrics-token`.
       security:
         - metricsBearer: []
         - {}

@@ -23,6 +23,9 @@ struct Cli {
     command: Command,
 }
 
+// Parsed once at start and matched at once: the size of `Serve`'s
+// configuration costs nothing worth a box.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Solve one job: read its JSON, print only the result (JSON, or glTF

@@ -315,6 +315,15 @@ impl Drop for Replica {
     }
 }
 
+/// Sends a request: its status, headers and body (JSON, or the text as a string).
+async fn send(request: reqwest::RequestBuilder) -> (StatusCode, reqwest::header::HeaderMap, Value) {
+    let answer = request.send().await.unwrap();
+    let (status, headers) = (answer.status(), answer.headers().clone());
+    let text = answer.text().await.unwrap();
+    let body = serde_json::from_str(&text).unwrap_or(Value::String(text));
+    (status, headers, body)
+}
+
 fn client() -> reqwest::Client {
     reqwest::Client::builder()
         .timeout(Duration::from_secs(5))
@@ -418,8 +427,11 @@ async fn lifecycle(a: &Replica, b: &Replica) {
 
     // Cancelled mid-run from `b`: stops within the cancellation latency.
     let slow = a.submit(&slow_job(20_000)).await;
-    a.until(&slow, Duration::from_secs(5), status_is("running"))
-        .await;
+    // Its progress shows on either replica while it runs.
+    b.until(&slow, Duration::from_secs(5), |job| {
+        job["status"] == "running" && job["progress"]["iteration"].is_u64()
+    })
+    .await;
     let asked = Instant::now();
     let cancel = client()
         .post(b.url(&format!("/v1/jobs/{slow}/cancel")))
@@ -456,14 +468,7 @@ async fn the_embedded_store_keeps_the_lifecycle() {
     let fleet = Fleet::embedded("lifecycle-memory");
     let server = fleet.start().await;
     lifecycle(&server, &server).await;
-    let ready: Value = client()
-        .get(server.url("/readyz"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap();
+    let (_, _, ready) = send(client().get(server.url("/readyz"))).await;
     assert_eq!(ready["store"], "memory");
 }
 
@@ -474,23 +479,60 @@ async fn the_redis_store_keeps_the_lifecycle_across_replicas() {
     let a = fleet.start().await;
     let b = fleet.start().await;
     lifecycle(&a, &b).await;
-    let ready: Value = client()
-        .get(b.url("/readyz"))
-        .send()
-        .await
-        .unwrap()
-        .json()
+    let (_, _, ready) = send(client().get(b.url("/readyz"))).await;
+    assert_eq!(ready["store"], "redis");
+    let claims = "motion_design_store_events_total{event=\"claim\"}";
+    assert!(a.metrics().await.contains(claims) || b.metrics().await.contains(claims));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_retention_bounds_hold_across_replicas() {
+    let redis = Redis::start("retention");
+    // At most two finished jobs, in all replicas together.
+    let fleet = Fleet::on(&redis, "count").with(&[("MOTION_DESIGN_MAX_FINISHED_JOBS", "2")]);
+    let (a, b) = (fleet.start().await, fleet.start().await);
+    let mut ids = Vec::new();
+    for replica in [&a, &b, &a] {
+        let id = replica.submit(&small_job()).await;
+        replica
+            .until(&id, Duration::from_secs(10), status_is("succeeded"))
+            .await;
+        ids.push(id);
+    }
+    assert_eq!(
+        b.job(&ids[0]).await.0,
+        StatusCode::NOT_FOUND,
+        "the oldest is forgotten"
+    );
+    for id in &ids[1..] {
+        assert_eq!(b.job(id).await.0, StatusCode::OK);
+    }
+    // Results beyond the byte budget: only the newest is kept.
+    let fleet = Fleet::on(&redis, "bytes").with(&[("MOTION_DESIGN_MAX_RETAINED_BYTES", "100")]);
+    let c = fleet.start().await;
+    let first = c.submit(&small_job()).await;
+    c.until(&first, Duration::from_secs(10), status_is("succeeded"))
+        .await;
+    let second = c.submit(&small_job()).await;
+    c.until(&second, Duration::from_secs(10), status_is("succeeded"))
+        .await;
+    assert_eq!(c.job(&first).await.0, StatusCode::NOT_FOUND);
+    // And by age: the job's keys expire after --job-retention.
+    let fleet = Fleet::on(&redis, "age").with(&[("MOTION_DESIGN_JOB_RETENTION", "300ms")]);
+    let d = fleet.start().await;
+    let id = d.submit(&small_job()).await;
+    d.until(&id, Duration::from_secs(10), status_is("succeeded"))
+        .await;
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    let (status, body) = d.job(&id).await;
+    assert_eq!(status, StatusCode::NOT_FOUND, "{body}");
+    let mut connection = redis.connection().await;
+    let keys: Vec<String> = redis::cmd("KEYS")
+        .arg("age:job:*")
+        .query_async(&mut connection)
         .await
         .unwrap();
-    assert_eq!(ready["store"], "redis");
-    assert!(
-        a.metrics()
-            .await
-            .contains("motion_design_store_events_total{event=\"claim\"}")
-            || b.metrics()
-                .await
-                .contains("motion_design_store_events_total{event=\"claim\"}")
-    );
+    assert!(keys.is_empty(), "{keys:?}");
 }
 
 // ---------------------------------------------------------------- failures
@@ -713,6 +755,26 @@ async fn sigterm_hands_a_running_job_to_the_other_replica() {
     assert_eq!(done["result"]["convergence"]["reason"], "time_limit");
     // Released with its attempt counted, then claimed again.
     assert_eq!(attempts(&redis, prefix, &id).await, 2);
+    // The replica that left holds nothing, and left the consumer group.
+    let mut connection = redis.connection().await;
+    let consumers: Vec<std::collections::HashMap<String, redis::Value>> = redis::cmd("XINFO")
+        .arg("CONSUMERS")
+        .arg(format!("{prefix}:stream"))
+        .arg("solvers")
+        .query_async(&mut connection)
+        .await
+        .unwrap();
+    let names: Vec<String> = consumers
+        .iter()
+        .map(|consumer| redis::from_redis_value_ref(&consumer["name"]).unwrap())
+        .collect();
+    assert!(!names.is_empty(), "the staying replica is there");
+    assert!(
+        names
+            .iter()
+            .all(|name| !name.starts_with(&format!("{leaving_pid}-"))),
+        "{names:?}"
+    );
 }
 
 // ---------------------------------------------------------------- tokens
@@ -732,85 +794,66 @@ async fn v1_needs_a_bearer_token_and_the_probes_stay_open() {
     let mut server = fleet.start().await;
     let openapi = server.url("/v1/openapi.yaml");
 
-    let missing = client().get(&openapi).send().await.unwrap();
-    assert_eq!(missing.status(), StatusCode::UNAUTHORIZED);
-    assert!(
-        missing.headers()["www-authenticate"]
-            .to_str()
-            .unwrap()
-            .starts_with("Bearer")
-    );
-    assert_eq!(
-        missing.headers()["content-type"],
-        "application/problem+json"
-    );
-    let problem: Value = missing.json().await.unwrap();
+    let (status, headers, problem) = send(client().get(&openapi)).await;
+    assert_eq!(status, StatusCode::UNAUTHORIZED);
+    let challenge = headers["www-authenticate"].to_str().unwrap();
+    assert!(challenge.starts_with("Bearer"), "{challenge}");
+    assert_eq!(headers["content-type"], "application/problem+json");
     assert_eq!(problem["type"], "urn:motion-design:problem:unauthorized");
-    for wrong in ["first-token-2", "first-token-1x", "", "metrics-token-5"] {
-        let answer = client()
-            .get(&openapi)
-            .bearer_auth(wrong)
-            .send()
-            .await
-            .unwrap();
-        assert_eq!(answer.status(), StatusCode::UNAUTHORIZED, "{wrong:?}");
-    }
-    let basic = client()
-        .get(&openapi)
-        .basic_auth("first-token-1", Some("x"))
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(basic.status(), StatusCode::UNAUTHORIZED);
-    for right in ["first-token-1", "file-token-9"] {
-        let answer = client()
-            .get(&openapi)
-            .bearer_auth(right)
-            .send()
-            .await
-            .unwrap();
-        assert_eq!(answer.status(), StatusCode::OK, "{right}");
-    }
-    let post = client()
-        .post(server.url("/v1/jobs"))
-        .json(&small_job())
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(post.status(), StatusCode::UNAUTHORIZED);
-    let post = client()
-        .post(server.url("/v1/jobs"))
-        .bearer_auth("first-token-1")
-        .json(&small_job())
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(post.status(), StatusCode::ACCEPTED);
 
-    for probe in ["/healthz", "/readyz"] {
-        let answer = client().get(server.url(probe)).send().await.unwrap();
-        assert_eq!(answer.status(), StatusCode::OK, "{probe}");
+    // (route, token, status): a wrong token, another route's token, a
+    // basic credential, and the right ones (given directly, or in the file).
+    let bearer = |path: &str, token: &str| client().get(server.url(path)).bearer_auth(token);
+    let cases = [
+        (
+            bearer("/v1/openapi.yaml", "first-token-2"),
+            StatusCode::UNAUTHORIZED,
+        ),
+        (
+            bearer("/v1/openapi.yaml", "first-token-1x"),
+            StatusCode::UNAUTHORIZED,
+        ),
+        (bearer("/v1/openapi.yaml", ""), StatusCode::UNAUTHORIZED),
+        (
+            bearer("/v1/openapi.yaml", "metrics-token-5"),
+            StatusCode::UNAUTHORIZED,
+        ),
+        (
+            client()
+                .get(&openapi)
+                .basic_auth("first-token-1", Some("x")),
+            StatusCode::UNAUTHORIZED,
+        ),
+        (bearer("/v1/openapi.yaml", "first-token-1"), StatusCode::OK),
+        (bearer("/v1/openapi.yaml", "file-token-9"), StatusCode::OK),
+        (
+            client().post(server.url("/v1/jobs")).json(&small_job()),
+            StatusCode::UNAUTHORIZED,
+        ),
+        (
+            client()
+                .post(server.url("/v1/jobs"))
+                .bearer_auth("first-token-1")
+                .json(&small_job()),
+            StatusCode::ACCEPTED,
+        ),
+        // The probes stay open; /metrics has its own token.
+        (client().get(server.url("/healthz")), StatusCode::OK),
+        (client().get(server.url("/readyz")), StatusCode::OK),
+        (
+            client().get(server.url("/metrics")),
+            StatusCode::UNAUTHORIZED,
+        ),
+        (
+            bearer("/metrics", "first-token-1"),
+            StatusCode::UNAUTHORIZED,
+        ),
+        (bearer("/metrics", "metrics-token-5"), StatusCode::OK),
+    ];
+    for (index, (request, expected)) in cases.into_iter().enumerate() {
+        let (status, _, body) = send(request).await;
+        assert_eq!(status, expected, "case {index}: {body}");
     }
-    let metrics = client().get(server.url("/metrics")).send().await.unwrap();
-    assert_eq!(metrics.status(), StatusCode::UNAUTHORIZED);
-    let metrics = client()
-        .get(server.url("/metrics"))
-        .bearer_auth("first-token-1")
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(
-        metrics.status(),
-        StatusCode::UNAUTHORIZED,
-        "/metrics has its own token"
-    );
-    let metrics = client()
-        .get(server.url("/metrics"))
-        .bearer_auth("metrics-token-5")
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(metrics.status(), StatusCode::OK);
 
     assert!(server.terminate().await);
     let logs = server.logs();
@@ -818,6 +861,22 @@ async fn v1_needs_a_bearer_token_and_the_probes_stay_open() {
     for token in ["first-token", "file-token-9", "metrics-token-5"] {
         assert!(!logs.contains(token), "a token was logged: {logs}");
     }
+}
+
+#[test]
+fn a_lease_too_short_to_renew_is_refused_at_start() {
+    let started = Command::new(BINARY)
+        .args(["serve", "--listen", "127.0.0.1:0", "--job-lease", "100ms"])
+        .args(["--redis-url", "redis://127.0.0.1:9/0"])
+        .env_remove("MOTION_DESIGN_LISTEN")
+        .output()
+        .unwrap();
+    assert!(!started.status.success());
+    let logs = String::from_utf8_lossy(&started.stderr);
+    assert!(
+        logs.contains("--job-lease must be at least 300ms"),
+        "{logs}"
+    );
 }
 
 #[test]

@@ -46,6 +46,7 @@ impl MemoryClaim {
     }
 }
 
+/// One job, shared by the store and the worker that solves it.
 #[derive(Debug)]
 pub struct JobRecord {
     pub id: Uuid,

@@ -158,8 +158,6 @@ impl Serialize for Timestamp {
     }
 }
 
-/// One job, shared by the store and the worker that solves it.
-
 /// The retention rule for finished jobs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Retention {

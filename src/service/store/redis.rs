@@ -37,6 +37,12 @@ use crate::service::{lock, metrics};
 /// their own (same TTL), so that a poll of a running job never moves them.
 pub(super) const INLINE_RESULT_MAX: usize = 16 * 1024;
 
+/// The shortest `--job-lease`.
+const MIN_LEASE: Duration = Duration::from_millis(300);
+
+/// The shortest TTL of an unfinished job ([`RedisStore::unfinished_ttl_ms`]).
+const UNFINISHED_TTL_MIN: Duration = Duration::from_secs(3600);
+
 /// Job bodies larger than this are parsed off the async runtime.
 const PARSE_INLINE_MAX: usize = 64 * 1024;
 
@@ -77,17 +83,32 @@ impl RedisStore {
         retention: Retention,
         runtime: Runtime,
         budget: Arc<MemoryBudget>,
-    ) -> Result<RedisStore, redis::RedisError> {
-        let client = redis::Client::open(url.expose())?;
+    ) -> Result<RedisStore, String> {
+        // Renewals come every third of a lease: shorter ones would make
+        // live replicas steal each other's jobs.
+        if config.job_lease < MIN_LEASE {
+            return Err(format!(
+                "--job-lease must be at least {}",
+                humantime::format_duration(MIN_LEASE)
+            ));
+        }
+        if config.job_max_attempts == 0 {
+            return Err("--job-max-attempts must be at least 1".to_owned());
+        }
+        let client =
+            redis::Client::open(url.expose()).map_err(|error| format!("--redis-url: {error}"))?;
         let timeout = config.redis_timeout;
         let settings = ConnectionManagerConfig::new()
             .set_connection_timeout(Some(timeout))
             .set_response_timeout(Some(timeout))
             .set_max_delay(Duration::from_secs(2))
             .set_number_of_retries(2);
-        let redis = ConnectionManager::new_lazy_with_config(client.clone(), settings.clone())?;
-        let reader = ConnectionManager::new_lazy_with_config(
-            client,
+        let connect = |settings| {
+            ConnectionManager::new_lazy_with_config(client.clone(), settings)
+                .map_err(|error| format!("cannot set up the Redis connection: {error}"))
+        };
+        let redis = connect(settings.clone())?;
+        let reader = connect(
             settings.set_response_timeout(Some(super::redis_worker::READ_BLOCK + timeout)),
         )?;
         let (stop, _) = watch::channel(false);
@@ -115,9 +136,16 @@ impl RedisStore {
         format!("{}:{kind}:{id}", self.prefix)
     }
 
-    /// A TTL argument: the retention, in milliseconds.
+    /// The TTL of a finished job's keys: the retention, in milliseconds.
     pub(super) fn ttl_ms(&self) -> u64 {
         millis(self.retention.max_age).max(1)
+    }
+
+    /// The TTL of an unfinished job's hash (refreshed by every claim and
+    /// renewal): long enough for any wait in a bounded queue; it only
+    /// forgets the hash of a job whose stream entry was lost with Redis.
+    pub(super) fn unfinished_ttl_ms(&self) -> u64 {
+        millis(self.retention.max_age.max(UNFINISHED_TTL_MIN))
     }
 
     /// Runs one command or script within `--redis-timeout`, timed and
@@ -156,7 +184,7 @@ impl RedisStore {
             .arg(&self.prefix)
             .arg(id.to_string())
             .arg(self.capacity)
-            .arg(self.ttl_ms())
+            .arg(self.unfinished_ttl_ms())
             .arg("status")
             .arg(JobStatus::Queued.label())
             .arg("nodes")

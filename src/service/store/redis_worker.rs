@@ -56,6 +56,18 @@ pub struct RedisClaim {
     running: Arc<Running>,
     store: Arc<RedisStore>,
     handle: tokio::runtime::Handle,
+    /// Set by `finish`; a claim dropped without it (its task panicked)
+    /// stops renewing, so the lease lapses and the attempt counts.
+    finished: bool,
+}
+
+impl Drop for RedisClaim {
+    fn drop(&mut self) {
+        if !self.finished {
+            tracing::error!(job = %self.running.id, "a job's task ended without an ending: its lease will lapse");
+            lock(&self.store.running).remove(&self.running.id);
+        }
+    }
 }
 
 impl RedisClaim {
@@ -73,18 +85,16 @@ impl RedisClaim {
     /// retrying while Redis is out of reach (the lease is renewed meanwhile,
     /// as the job stays among the running ones until written). The solver
     /// thread is free at once: a Redis outage holds no worker.
-    pub(super) fn finish(self, outcome: Outcome) {
-        let RedisClaim {
-            running,
-            store,
-            handle,
-        } = self;
+    pub(super) fn finish(mut self, outcome: Outcome) {
+        self.finished = true;
+        let running = Arc::clone(&self.running);
+        let store = Arc::clone(&self.store);
         if running.released.load(Ordering::Relaxed) || running.lost.load(Ordering::Relaxed) {
             lock(&store.running).remove(&running.id);
             return;
         }
         let final_state = FinalState::of(outcome);
-        handle.spawn(async move {
+        self.handle.spawn(async move {
             let started = Instant::now();
             let mut pause = BACKOFF;
             loop {
@@ -256,6 +266,41 @@ impl RedisStore {
         while !lock(&self.running).is_empty() && Instant::now() < deadline {
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
+        self.leave_group().await;
+    }
+
+    /// Removes this process's consumer from the group, if it holds no
+    /// entry (one it holds must stay pending, for another to reclaim), so
+    /// that redeploys do not pile up consumers.
+    async fn leave_group(&self) {
+        let stream = format!("{}:stream", self.prefix);
+        let mut redis = self.redis.clone();
+        let held: Result<Vec<redis::Value>, _> = self
+            .call(
+                "xpending",
+                redis::cmd("XPENDING")
+                    .arg(&stream)
+                    .arg("solvers")
+                    .arg("-")
+                    .arg("+")
+                    .arg(1)
+                    .arg(&self.consumer)
+                    .query_async(&mut redis),
+            )
+            .await;
+        if held.is_ok_and(|held| held.is_empty()) {
+            let _: Result<i64, _> = self
+                .call(
+                    "xgroup_delconsumer",
+                    redis::cmd("XGROUP")
+                        .arg("DELCONSUMER")
+                        .arg(&stream)
+                        .arg("solvers")
+                        .arg(&self.consumer)
+                        .query_async(&mut redis),
+                )
+                .await;
+        }
     }
 
     /// Creates the consumer group (and the stream) if missing.
@@ -357,7 +402,7 @@ impl RedisStore {
             .arg(&entry.id)
             .arg(&self.consumer)
             .arg(self.max_attempts)
-            .arg(self.ttl_ms())
+            .arg(self.unfinished_ttl_ms())
             .arg(epoch_ms(SystemTime::now()));
         let mut redis = self.redis.clone();
         let claimed: Vec<redis::Value> =
@@ -413,6 +458,7 @@ impl RedisStore {
             running: Arc::clone(&running),
             store: Arc::clone(self),
             handle: tokio::runtime::Handle::current(),
+            finished: false,
         });
         let task = work(claim, job, representation, self.runtime.time_cap, memory);
         if let Err(refusal) = self
@@ -448,7 +494,7 @@ impl RedisStore {
                 .arg(job.id.to_string())
                 .arg(&job.entry)
                 .arg(&self.consumer)
-                .arg(self.ttl_ms())
+                .arg(self.unfinished_ttl_ms())
                 .arg(progress);
             let mut redis = self.redis.clone();
             match self
