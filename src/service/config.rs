@@ -375,6 +375,26 @@ mod tests {
     }
 
     #[test]
+    fn tokens_are_a_list_and_never_shown() {
+        let parsed = Cli::try_parse_from([
+            "serve",
+            "--api-token",
+            "one-token,/run/secrets/tokens",
+            "--redis-url",
+            "redis://user:secret-pass@127.0.0.1/0",
+        ])
+        .expect("flags parse")
+        .config;
+        assert_eq!(parsed.api_token.len(), 2);
+        assert_eq!(parsed.api_token[1].expose(), "/run/secrets/tokens");
+        let shown = format!("{parsed:?}");
+        assert!(
+            !shown.contains("one-token") && !shown.contains("secret-pass"),
+            "{shown}"
+        );
+    }
+
+    #[test]
     fn zero_workers_is_refused() {
         assert!(Cli::try_parse_from(["serve", "--workers", "0"]).is_err());
     }
