@@ -731,6 +731,43 @@ async fn a_redis_outage_is_503_and_not_ready_then_recovers() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_replica_started_before_redis_is_not_ready_until_redis_is_up() {
+    let mut redis = Redis::start("late");
+    redis.stop();
+    let fleet = Fleet::on(&redis, "late");
+    // It starts (alive) without Redis, and says why it is not ready.
+    let a = fleet.start().await;
+    let (status, headers, problem) = send(client().get(a.url("/readyz"))).await;
+    assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE);
+    assert!(headers.contains_key("retry-after"));
+    assert_eq!(
+        problem["type"],
+        "urn:motion-design:problem:store-unavailable"
+    );
+    assert!(
+        problem["detail"].as_str().unwrap().contains("Redis"),
+        "{problem}"
+    );
+    let asked = Instant::now();
+    let (status, _, _) = send(client().post(a.url("/v1/jobs")).json(&small_job())).await;
+    assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE);
+    assert!(
+        asked.elapsed() < Duration::from_secs(2),
+        "{:?}",
+        asked.elapsed()
+    );
+    redis.resume();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while send(client().get(a.url("/readyz"))).await.0 != StatusCode::OK {
+        assert!(Instant::now() < deadline, "never ready");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let id = a.submit(&small_job()).await;
+    a.until(&id, Duration::from_secs(10), status_is("succeeded"))
+        .await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sigterm_hands_a_running_job_to_the_other_replica() {
     let redis = Redis::start("handover");
     let prefix = "handover";

@@ -9,6 +9,7 @@
 //! lease, whose replica has died. Each claim counts an attempt; past
 //! `--job-max-attempts` the job fails as poison instead of being solved.
 
+use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
@@ -37,6 +38,9 @@ const BACKOFF: Duration = Duration::from_millis(100);
 /// How long a worker keeps trying to write a final state while Redis is out
 /// of reach; after that the job's lease lapses and another replica solves it.
 const FINISH_PATIENCE: Duration = Duration::from_secs(30);
+
+/// How often a replica removes the consumers of replicas that died.
+const SWEEP_PERIOD: Duration = Duration::from_secs(60);
 
 /// A job this process is solving: what the lease loop and the solver share.
 pub struct Running {
@@ -300,6 +304,44 @@ impl RedisStore {
                         .query_async(&mut redis),
                 )
                 .await;
+        }
+    }
+
+    /// Removes from the group every consumer that holds no entry and has not
+    /// read for ten leases: those of replicas that died (their entries were
+    /// reclaimed). A live replica's blocking reads keep it fresh, and one
+    /// removed all the same is made again by its next read.
+    async fn sweep_consumers(&self) {
+        let stream = format!("{}:stream", self.prefix);
+        let mut redis = self.redis.clone();
+        let consumers: Result<Vec<HashMap<String, redis::Value>>, _> = self
+            .call(
+                "xinfo_consumers",
+                redis::cmd("XINFO")
+                    .arg("CONSUMERS")
+                    .arg(&stream)
+                    .arg("solvers")
+                    .query_async(&mut redis),
+            )
+            .await;
+        let stale_after = i64::try_from(super::redis::millis(self.lease * 10)).unwrap_or(i64::MAX);
+        for consumer in consumers.unwrap_or_default() {
+            let field = |name: &str| consumer.get(name).and_then(as_int);
+            let name = consumer.get("name").and_then(as_string).unwrap_or_default();
+            let idle = field("idle").unwrap_or(0);
+            if name != self.consumer && field("pending") == Some(0) && idle > stale_after {
+                let _: Result<i64, _> = self
+                    .call(
+                        "xgroup_delconsumer",
+                        redis::cmd("XGROUP")
+                            .arg("DELCONSUMER")
+                            .arg(&stream)
+                            .arg("solvers")
+                            .arg(&name)
+                            .query_async(&mut redis),
+                    )
+                    .await;
+            }
         }
     }
 
@@ -603,6 +645,7 @@ pub(super) async fn lease_loop(store: Arc<RedisStore>) {
     let mut ticks = tokio::time::interval(period);
     ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut last_gauge = Instant::now();
+    let mut last_sweep = Instant::now();
     let stop = store.stop.subscribe();
     loop {
         ticks.tick().await;
@@ -616,6 +659,10 @@ pub(super) async fn lease_loop(store: Arc<RedisStore>) {
             if let Ok(waiting) = store.waiting().await {
                 metrics::store_queue_length(waiting);
             }
+        }
+        if last_sweep.elapsed() >= SWEEP_PERIOD {
+            last_sweep = Instant::now();
+            store.sweep_consumers().await;
         }
     }
 }
