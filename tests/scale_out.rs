@@ -425,6 +425,30 @@ async fn lifecycle(a: &Replica, b: &Replica) {
     assert_eq!(plot.status(), StatusCode::OK);
     assert!(plot.text().await.unwrap().contains("<svg"));
 
+    // A big result (kept in a key of its own by the Redis store) and a glTF
+    // answer (kept as text) read back whole.
+    let mut big = small_job();
+    big["samples"] = json!({"count": 2000});
+    let big_id = a.submit(&big).await;
+    let done = b
+        .until(&big_id, Duration::from_secs(10), status_is("succeeded"))
+        .await;
+    assert_eq!(
+        done["result"]["samples"].as_array().map(Vec::len),
+        Some(2000)
+    );
+    let mut gltf = small_job();
+    gltf["output"] = json!({"format": "gltf"});
+    let gltf_id = a.submit(&gltf).await;
+    let done = b
+        .until(&gltf_id, Duration::from_secs(10), status_is("succeeded"))
+        .await;
+    assert_eq!(done["result"]["asset"]["version"], "2.0", "{done}");
+    let (status, headers, _) =
+        send(client().get(b.url(&format!("/v1/jobs/{gltf_id}/result")))).await;
+    assert_eq!(status, StatusCode::OK);
+    assert_eq!(headers["content-type"], "model/gltf+json");
+
     // Cancelled mid-run from `b`: stops within the cancellation latency.
     let slow = a.submit(&slow_job(20_000)).await;
     // Its progress shows on either replica while it runs.
@@ -481,6 +505,20 @@ async fn the_redis_store_keeps_the_lifecycle_across_replicas() {
     lifecycle(&a, &b).await;
     let (_, _, ready) = send(client().get(b.url("/readyz"))).await;
     assert_eq!(ready["store"], "redis");
+    // The big result went to a key of its own, with the job's TTL.
+    let mut connection = redis.connection().await;
+    let keys: Vec<String> = redis::cmd("KEYS")
+        .arg("lifecycle:result:*")
+        .query_async(&mut connection)
+        .await
+        .unwrap();
+    assert_eq!(keys.len(), 1, "{keys:?}");
+    let ttl: i64 = redis::cmd("PTTL")
+        .arg(&keys[0])
+        .query_async(&mut connection)
+        .await
+        .unwrap();
+    assert!(ttl > 0, "{ttl}");
     let claims = "motion_design_store_events_total{event=\"claim\"}";
     assert!(a.metrics().await.contains(claims) || b.metrics().await.contains(claims));
 }
