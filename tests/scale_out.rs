@@ -678,7 +678,7 @@ async fn the_queue_bound_holds_across_replicas() {
             .await;
     }
     // ...then two waiting, one submitted on each replica: the shared bound.
-    a.submit(&small_job()).await;
+    let waiting = a.submit(&small_job()).await;
     b.submit(&small_job()).await;
     for replica in [&a, &b] {
         let refused = client()
@@ -696,6 +696,11 @@ async fn the_queue_bound_holds_across_replicas() {
         let problem: Value = refused.json().await.unwrap();
         assert_eq!(problem["type"], "urn:motion-design:problem:overloaded");
     }
+    // A waiting job cancelled on one replica gives its place to a job
+    // submitted on the other.
+    let (status, _, _) = send(client().post(b.url(&format!("/v1/jobs/{waiting}/cancel")))).await;
+    assert_eq!(status, StatusCode::ACCEPTED);
+    a.submit(&small_job()).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -68,7 +68,7 @@ if waiting >= tonumber(ARGV[3]) then return 0 end
 local job = prefix .. ':job:' .. id
 redis.call('HSET', job, unpack(ARGV, 5))
 redis.call('PEXPIRE', job, ARGV[4])
-redis.call('XADD', stream, '*', 'id', id)
+redis.call('HSET', job, 'entry', redis.call('XADD', stream, '*', 'id', id))
 return 1
 "#,
     )
@@ -162,8 +162,8 @@ return 1
     ))
 });
 
-/// Cancels a job: a queued one ends at once (its entry is acknowledged by
-/// whichever worker reads it next), a running one is flagged for its
+/// Cancels a job: a queued one ends at once (its entry leaves the queue),
+/// a running one is flagged for its
 /// worker's next renewal. Returns the status the job had, or false.
 /// ARGV: prefix, id, now_ms, ttl_ms, max_age_ms, max_count, max_bytes.
 pub static CANCEL: LazyLock<Script> = LazyLock::new(|| {
@@ -175,6 +175,10 @@ local job = prefix .. ':job:' .. id
 local status = redis.call('HGET', job, 'status')
 if not status then return false end
 if status == 'queued' then
+  -- Its entry leaves the queue at once, and with it its place in the bound.
+  local entry = redis.call('HGET', job, 'entry')
+  if entry then done_with_entry(prefix, entry) end
+  redis.call('HDEL', job, 'entry')
   redis.call('HSET', job, 'status', 'cancelled', 'finished_at', ARGV[3], 'cancel', '1')
   redis.call('PEXPIRE', job, ARGV[4])
   retire(prefix, id, 0, tonumber(ARGV[3]), tonumber(ARGV[5]), tonumber(ARGV[6]), tonumber(ARGV[7]))
@@ -186,14 +190,20 @@ return status
     ))
 });
 
-/// Forgets a job (its worker, if any, finds it gone at its next renewal and
-/// stops). Returns 1 if there was one. ARGV: prefix, id.
+/// Forgets a job (a queued one leaves the queue; its worker, if running,
+/// finds it gone at its next renewal and stops). Returns 1 if there was
+/// one. ARGV: prefix, id.
 pub static DELETE: LazyLock<Script> = LazyLock::new(|| {
     Script::new(&format!(
         "{RETENTION}{}",
         r#"
 local prefix, id = ARGV[1], ARGV[2]
-local existed = redis.call('EXISTS', prefix .. ':job:' .. id)
+local job = prefix .. ':job:' .. id
+local existed = redis.call('EXISTS', job)
+if redis.call('HGET', job, 'status') == 'queued' then
+  local entry = redis.call('HGET', job, 'entry')
+  if entry then done_with_entry(prefix, entry) end
+end
 forget(prefix, id)
 return existed
 "#
@@ -212,10 +222,10 @@ local prefix, id, entry = ARGV[1], ARGV[2], ARGV[3]
 local job = prefix .. ':job:' .. id
 if redis.call('HGET', job, 'owner') ~= ARGV[4] then return 0 end
 redis.call('HSET', job, 'status', 'queued')
-redis.call('HDEL', job, 'owner', 'entry', 'started_at', 'progress')
+redis.call('HDEL', job, 'owner', 'started_at', 'progress')
 if ARGV[5] == '1' then redis.call('HINCRBY', job, 'attempts', -1) end
 done_with_entry(prefix, entry)
-redis.call('XADD', prefix .. ':stream', '*', 'id', id)
+redis.call('HSET', job, 'entry', redis.call('XADD', prefix .. ':stream', '*', 'id', id))
 return 1
 "#
     ))
