@@ -132,6 +132,11 @@ impl RedisStore {
         })
     }
 
+    /// The queue's key.
+    pub(super) fn stream_key(&self) -> String {
+        format!("{}:stream", self.prefix)
+    }
+
     pub(super) fn key(&self, kind: &str, id: Uuid) -> String {
         format!("{}:{kind}:{id}", self.prefix)
     }

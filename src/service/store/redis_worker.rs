@@ -277,7 +277,7 @@ impl RedisStore {
     /// entry (one it holds must stay pending, for another to reclaim), so
     /// that redeploys do not pile up consumers.
     async fn leave_group(&self) {
-        let stream = format!("{}:stream", self.prefix);
+        let stream = self.stream_key();
         let mut redis = self.redis.clone();
         let held: Result<Vec<redis::Value>, _> = self
             .call(
@@ -293,18 +293,24 @@ impl RedisStore {
             )
             .await;
         if held.is_ok_and(|held| held.is_empty()) {
-            let _: Result<i64, _> = self
-                .call(
-                    "xgroup_delconsumer",
-                    redis::cmd("XGROUP")
-                        .arg("DELCONSUMER")
-                        .arg(&stream)
-                        .arg("solvers")
-                        .arg(&self.consumer)
-                        .query_async(&mut redis),
-                )
-                .await;
+            self.remove_consumer(&self.consumer).await;
         }
+    }
+
+    /// Deletes consumer `name` from the group (a failure only leaves it).
+    async fn remove_consumer(&self, name: &str) {
+        let mut redis = self.redis.clone();
+        let _: Result<i64, _> = self
+            .call(
+                "xgroup_delconsumer",
+                redis::cmd("XGROUP")
+                    .arg("DELCONSUMER")
+                    .arg(self.stream_key())
+                    .arg("solvers")
+                    .arg(name)
+                    .query_async(&mut redis),
+            )
+            .await;
     }
 
     /// Removes from the group every consumer that holds no entry and has not
@@ -312,7 +318,7 @@ impl RedisStore {
     /// reclaimed). A live replica's blocking reads keep it fresh, and one
     /// removed all the same is made again by its next read.
     async fn sweep_consumers(&self) {
-        let stream = format!("{}:stream", self.prefix);
+        let stream = self.stream_key();
         let mut redis = self.redis.clone();
         let consumers: Result<Vec<HashMap<String, redis::Value>>, _> = self
             .call(
@@ -330,17 +336,7 @@ impl RedisStore {
             let name = consumer.get("name").and_then(as_string).unwrap_or_default();
             let idle = field("idle").unwrap_or(0);
             if name != self.consumer && field("pending") == Some(0) && idle > stale_after {
-                let _: Result<i64, _> = self
-                    .call(
-                        "xgroup_delconsumer",
-                        redis::cmd("XGROUP")
-                            .arg("DELCONSUMER")
-                            .arg(&stream)
-                            .arg("solvers")
-                            .arg(&name)
-                            .query_async(&mut redis),
-                    )
-                    .await;
+                self.remove_consumer(&name).await;
             }
         }
     }
@@ -350,7 +346,7 @@ impl RedisStore {
         let mut redis = self.redis.clone();
         let created: redis::RedisResult<()> = redis::cmd("XGROUP")
             .arg("CREATE")
-            .arg(format!("{}:stream", self.prefix))
+            .arg(self.stream_key())
             .arg("solvers")
             .arg("0")
             .arg("MKSTREAM")
@@ -365,7 +361,7 @@ impl RedisStore {
     /// The next entry for this replica: one whose lease lapsed first (every
     /// half lease), else a new one (waiting up to [`READ_BLOCK`]).
     async fn next_entry(&self, reclaim: bool) -> Result<Option<(StreamId, bool)>, ApiError> {
-        let stream = format!("{}:stream", self.prefix);
+        let stream = self.stream_key();
         if reclaim {
             let mut redis = self.redis.clone();
             let reply: StreamAutoClaimReply = self
@@ -425,7 +421,7 @@ impl RedisStore {
         else {
             // Not an entry of ours: drop it so it never blocks the queue.
             let mut redis = self.redis.clone();
-            let stream = format!("{}:stream", self.prefix);
+            let stream = self.stream_key();
             let _: i64 = self
                 .call(
                     "xdel",
@@ -563,7 +559,7 @@ impl RedisStore {
 
     /// Jobs waiting in the shared queue (not yet claimed), for the gauge.
     async fn waiting(&self) -> Result<u64, ApiError> {
-        let stream = format!("{}:stream", self.prefix);
+        let stream = self.stream_key();
         let mut redis = self.redis.clone();
         let length: u64 = self
             .call(
