@@ -350,19 +350,16 @@ fn small_job() -> Value {
     })
 }
 
-/// Runs until its time limit (its tolerance is out of reach), then succeeds.
+/// Runs until its time limit (its tolerance is out of reach), then succeeds:
+/// the small job on a fine grid (10001 nodes).
 fn slow_job(time_limit_ms: u64) -> Value {
-    json!({
-        "body": {"points": [[0.6, 0, 0], [-0.6, 0, 0], [0, 0.25, 0], [0, 0, 0.9]]},
-        "keys": [
-            {"time": 0.0, "rotation": {"w": 1, "x": 0, "y": 0, "z": 0}, "translation": [0, 0, 0]},
-            {"time": 1.0, "rotation": {"axis": [0, 0, 1], "angle": 2.5}, "translation": [1, 0, 0]},
-            {"time": 2.0, "rotation": {"axis": [1, 0, 0], "angle": 2.0}, "translation": [2, 1, 0]}
-        ],
-        "discretization": {"steps_per_interval": 5000},
-        "samples": {"count": 11},
-        "solver": {"tolerance": 1e-300, "max_iterations": 10000, "time_limit_ms": time_limit_ms}
-    })
+    let mut job = small_job();
+    job["energy"] = json!({"e2": 1.0, "e1": 0.1});
+    job["discretization"] = json!({"steps_per_interval": 5000});
+    job["samples"] = json!({"count": 11});
+    job["solver"] =
+        json!({"tolerance": 1e-300, "max_iterations": 10000, "time_limit_ms": time_limit_ms});
+    job
 }
 
 /// The replica among `replicas` whose process holds job `id` (a consumer's
