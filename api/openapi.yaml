@@ -41,6 +41,11 @@ info:
     name: MIT OR Apache-2.0
 servers:
   - url: http://127.0.0.1:8080
+# With `--api-token` set every /v1 route needs `Authorization: Bearer`;
+# unset, the API is open (for a trusted network only).
+security:
+  - bearer: []
+  - {}
 tags:
   - name: motions
     description: Solving jobs.
@@ -64,6 +69,8 @@ paths:
       requestBody:
         $ref: '#/components/requestBodies/Job'
       responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
         '200':
           $ref: '#/components/responses/Motion'
         '400':
@@ -90,6 +97,8 @@ paths:
       requestBody:
         $ref: '#/components/requestBodies/Job'
       responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
         '202':
           description: The job is queued.
           headers:
@@ -123,6 +132,10 @@ paths:
       operationId: getJob
       summary: A job's status, progress while running, result when done.
       responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '503':
+          $ref: '#/components/responses/Unavailable'
         '200':
           description: The job.
           content:
@@ -141,6 +154,10 @@ paths:
         answers 404. To stop a job and still read it, use
         `POST /v1/jobs/{id}/cancel`.
       responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '503':
+          $ref: '#/components/responses/Unavailable'
         '204':
           description: The job is gone.
         '404':
@@ -158,6 +175,10 @@ paths:
         motion found so far as its `result`. Both answer 202 with the job as
         it reads now. A job that had already finished is left as it is (200).
       responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '503':
+          $ref: '#/components/responses/Unavailable'
         '200':
           description: The job had already finished; nothing changed.
           content:
@@ -184,6 +205,8 @@ paths:
         or another if `Accept` prefers it, as for `POST /v1/motions`. A job
         cancelled mid-run answers with its best motion so far.
       responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
         '200':
           $ref: '#/components/responses/Motion'
         '404':
@@ -210,6 +233,8 @@ paths:
         key positions; an oblique 3D view with axes, a legend and the
         energies in the caption.
       responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
         '200':
           description: The picture.
           content:
@@ -231,6 +256,7 @@ paths:
       tags: [operations]
       operationId: healthz
       summary: Liveness; the process answers.
+      security: []
       responses:
         '200':
           description: Alive.
@@ -242,7 +268,8 @@ paths:
     get:
       tags: [operations]
       operationId: readyz
-      summary: Readiness to take work; 503 once shutdown has begun.
+      summary: Readiness to take work; 503 once shutdown has begun or while the job store is out of reach.
+      security: []
       responses:
         '200':
           description: Ready.
@@ -265,8 +292,18 @@ paths:
         `motion_design_queue_depth`, `motion_design_jobs_running`,
         `motion_design_workers`, `motion_design_queue_capacity`,
         `motion_design_http_requests_total{method,route,status}`,
-        `motion_design_http_request_duration_seconds{method,route}` (histogram).
+        `motion_design_http_request_duration_seconds{method,route}` (histogram);
+        with the Redis store `motion_design_store_queue_length`,
+        `motion_design_store_events_total{event}`,
+        `motion_design_redis_errors_total{command}`,
+        `motion_design_redis_command_seconds{command}` (histogram).
+        Open, unless the server has a `--metrics-token`.
+      security:
+        - metricsBearer: []
+        - {}
       responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
         '200':
           description: The metrics.
           content:
@@ -279,6 +316,8 @@ paths:
       operationId: openapi
       summary: This document.
       responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
         '200':
           description: The OpenAPI description of the service.
           content:
@@ -338,7 +377,28 @@ components:
                 samples: {count: 101}
                 solver: {tolerance: 1.0e-10, max_iterations: 100, time_limit_ms: 30000}
                 output: {nodes: false, feature_paths: false}
+  securitySchemes:
+    bearer:
+      type: http
+      scheme: bearer
+      description: One of the server's `--api-token` tokens (when it has any).
+    metricsBearer:
+      type: http
+      scheme: bearer
+      description: The `--metrics-token` of `/metrics` (when it has one).
   responses:
+    Unauthorized:
+      description: |
+        The server requires a bearer token (`--api-token`) and the request
+        had none, or not one of the server's (`unauthorized`).
+      headers:
+        WWW-Authenticate:
+          schema:
+            type: string
+      content:
+        application/problem+json:
+          schema:
+            $ref: '#/components/schemas/Problem'
     Motion:
       description: The solved motion, as the negotiated document.
       headers:
@@ -425,7 +485,9 @@ components:
       description: |
         The solver queue is full (`overloaded`), the job's memory (its
         input, its solve, its answer) does not fit the server's memory
-        budget now (`memory-budget`), or the server is shutting down.
+        budget now (`memory-budget`), the server is shutting down, or the
+        shared job store (Redis) does not answer within `--redis-timeout`
+        (`store-unavailable`).
       headers:
         Retry-After:
           $ref: '#/components/headers/RetryAfter'
@@ -938,12 +1000,15 @@ components:
           enum: [ok]
     Readiness:
       type: object
-      required: [status, workers, queue_capacity, queued, running]
+      required: [status, store, workers, queue_capacity, queued, running]
       additionalProperties: false
       properties:
         status:
           type: string
           enum: [ready]
+        store:
+          type: string
+          enum: [memory, redis]
         workers: {type: integer, minimum: 1}
         queue_capacity: {type: integer, minimum: 0}
         queued: {type: integer, minimum: 0}
