@@ -350,16 +350,23 @@ fn small_job() -> Value {
     })
 }
 
-/// Runs until its time limit (its tolerance is out of reach), then succeeds:
-/// the small job on a fine grid (10001 nodes).
+/// Runs until its time limit, then succeeds: the small job on a fine grid
+/// (200 001 nodes, some seconds of solving). (An unreachable tolerance no
+/// longer keeps a run going: a run stops at the rounding floor.)
 fn slow_job(time_limit_ms: u64) -> Value {
     let mut job = small_job();
     job["energy"] = json!({"e2": 1.0, "e1": 0.1});
-    job["discretization"] = json!({"steps_per_interval": 5000});
+    job["discretization"] = json!({"steps_per_interval": 100_000});
     job["samples"] = json!({"count": 11});
-    job["solver"] =
-        json!({"tolerance": 1e-300, "max_iterations": 10000, "time_limit_ms": time_limit_ms});
+    job["solver"] = json!({"max_iterations": 10000, "time_limit_ms": time_limit_ms});
     job
+}
+
+/// A finished job's run ended by itself (converged or at its own time
+/// limit), not cancelled.
+fn assert_ran_to_its_end(done: &Value) {
+    let reason = &done["result"]["convergence"]["reason"];
+    assert!(reason == "tolerance" || reason == "time_limit", "{done}");
 }
 
 /// The replica among `replicas` whose process holds job `id` (a consumer's
@@ -592,10 +599,7 @@ async fn a_job_of_a_killed_replica_is_finished_by_another() {
     let done = survivor
         .until(&id, Duration::from_secs(10), status_is("succeeded"))
         .await;
-    assert_eq!(
-        done["result"]["convergence"]["reason"], "time_limit",
-        "{done}"
-    );
+    assert_ran_to_its_end(&done);
     assert_eq!(attempts(&redis, prefix, &id).await, 2);
     assert!(
         survivor
@@ -759,7 +763,7 @@ async fn a_redis_outage_is_503_and_not_ready_then_recovers() {
     let done = a
         .until(&id, Duration::from_secs(15), status_is("succeeded"))
         .await;
-    assert_eq!(done["result"]["convergence"]["reason"], "time_limit");
+    assert_ran_to_its_end(&done);
     let again = a.submit(&small_job()).await;
     a.until(&again, Duration::from_secs(10), status_is("succeeded"))
         .await;
@@ -829,7 +833,7 @@ async fn sigterm_hands_a_running_job_to_the_other_replica() {
     let done = staying
         .until(&id, Duration::from_secs(10), status_is("succeeded"))
         .await;
-    assert_eq!(done["result"]["convergence"]["reason"], "time_limit");
+    assert_ran_to_its_end(&done);
     // Released with its attempt counted, then claimed again.
     assert_eq!(attempts(&redis, prefix, &id).await, 2);
     // The replica that left holds nothing, and left the consumer group.
