@@ -250,8 +250,9 @@ fn any_units_the_numbers_can_carry_give_the_same_motion() {
 
 #[test]
 fn closed_loops_of_approximated_keys_converge_at_the_node_cap() {
-    // The case: a closed job of approximated keys only, 48 000
-    // nodes, which stopped at max_iterations after accepting increases.
+    // The case: a closed job of approximated keys only (there 48 000
+    // nodes, which stopped at max_iterations after accepting increases), at
+    // the finest such loop the solver takes (40 000 steps, `MAX_FREE_LOOP`).
     let mut rng = Rng(31);
     let points = random_points(&mut rng, 4);
     let mut keys = keys_of(&mut rng, 5);
@@ -259,9 +260,9 @@ fn closed_loops_of_approximated_keys_converge_at_the_node_cap() {
         key.weight = Some(10f64.powf(rng.uniform() * 2.0));
     }
     let period = keys[4].time - keys[0].time + 1.0;
-    let mut problem = problem(&points, keys, E2, Some(period), 9_600);
+    let mut problem = problem(&points, keys, E2, Some(period), 8_000);
     problem.max_nodes = 1_000_000;
-    check(&solved(&problem), "closed approximation loop 48 000").unwrap();
+    check(&solved(&problem), "closed approximation loop 40 000").unwrap();
 }
 
 #[test]

@@ -97,8 +97,10 @@ pub const MAX_FREE_RUN: usize = 200_000;
 
 /// The same limit for a closed E2 motion without an interpolated key, whose
 /// matrix is still formed and Cholesky-factored (there is no node to cut the
-/// loop at): beyond this, the Newton steps lose their accuracy.
-pub const MAX_FREE_LOOP: usize = 50_000;
+/// loop at): beyond this, the Newton steps lose their accuracy, and at
+/// 48 000 steps (three keys of weight 10) its barycenter matrix no longer
+/// factors in double precision; 36 000 was the finest measured to solve.
+pub const MAX_FREE_LOOP: usize = 40_000;
 
 /// Why a problem is not well posed; `key` indices refer to `Problem::keys`.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
