@@ -97,9 +97,28 @@ fn main() {
         .and_then(|i| args.get(i + 1)?.parse().ok())
         .unwrap_or(1_000_000usize);
     println!(
-        "{:<12} {:>9} {:>11} {:>6} {:>7} {:>13} {:>11} {:>10}",
-        "problem", "nodes", "time_ms", "iters", "coarse", "reason", "grad_norm", "peak_MiB"
+        "{:<12} {:>9} {:>11} {:>6} {:>7} {:>13} {:>11} {:>10} {:>10}",
+        "problem",
+        "nodes",
+        "time_ms",
+        "iters",
+        "coarse",
+        "reason",
+        "rel_imbal",
+        "est_error",
+        "peak_MiB"
     );
+    // Accuracy on demand first: the continuous objective to 1e-6.
+    for (name, build) in [
+        ("open-8-E2", open_eight as fn(usize) -> Problem),
+        ("closed-5-E2", closed_five),
+    ] {
+        let problem = Problem {
+            discretization: Discretization::Accuracy(1e-6),
+            ..build(1)
+        };
+        run(&format!("{name}@1e-6"), &problem);
+    }
     // Ascending sizes, so that the process's peak memory belongs to the last run.
     for target in [1_000usize, 10_000, 100_000, 1_000_000] {
         if target > max_nodes {
@@ -109,41 +128,47 @@ fn main() {
             ("open-8-E2", 7, open_eight as fn(usize) -> Problem),
             ("closed-5-E2", 5, closed_five),
         ] {
-            let problem = build(target / intervals);
-            let start = Instant::now();
-            let solution = match motion::solve(&problem, &mut Control::default()) {
-                Ok(solution) => solution,
-                Err(errors) => {
-                    let nodes = problem.count_nodes();
-                    println!("{name:<12} {nodes:>9} refused: {}", errors[0]);
-                    continue;
-                }
-            };
-            let elapsed = start.elapsed();
-            let c = &solution.convergence;
+            run(name, &build(target / intervals));
+        }
+    }
+}
+
+/// Solves one problem and prints its line (and with
+/// `MOTION_DESIGN_BENCH_HISTORY`, its Newton history).
+fn run(name: &str, problem: &Problem) {
+    let start = Instant::now();
+    let solution = match motion::solve(problem, &mut Control::default()) {
+        Ok(solution) => solution,
+        Err(errors) => {
+            let nodes = problem.count_nodes();
+            println!("{name:<12} {nodes:>9} refused: {}", errors[0]);
+            return;
+        }
+    };
+    let elapsed = start.elapsed();
+    let c = &solution.convergence;
+    println!(
+        "{:<12} {:>9} {:>11.1} {:>6} {:>7} {:>13} {:>11.2e} {:>10.2e} {:>10.0}",
+        name,
+        solution.nodes.len(),
+        elapsed.as_secs_f64() * 1e3,
+        c.iterations,
+        c.coarse_iterations,
+        format!("{:?}", c.reason),
+        c.relative_imbalance,
+        solution.estimated_error.map_or(f64::NAN, |e| e.objective),
+        peak_memory_mib()
+    );
+    if std::env::var_os("MOTION_DESIGN_BENCH_HISTORY").is_some() {
+        println!(
+            "    (after {} Newton iterations on coarser grids)",
+            c.coarse_iterations
+        );
+        for h in &c.history {
             println!(
-                "{:<12} {:>9} {:>11.1} {:>6} {:>7} {:>13} {:>11.2e} {:>10.0}",
-                name,
-                solution.nodes.len(),
-                elapsed.as_secs_f64() * 1e3,
-                c.iterations,
-                c.coarse_iterations,
-                format!("{:?}", c.reason),
-                c.gradient_norm,
-                peak_memory_mib()
+                "    {:>3} {:.15e} {:.3e} {:.3e}",
+                h.iteration, h.objective, h.gradient_norm, h.step
             );
-            if std::env::var_os("MOTION_DESIGN_BENCH_HISTORY").is_some() {
-                println!(
-                    "    (after {} Newton iterations on coarser grids)",
-                    c.coarse_iterations
-                );
-                for h in &c.history {
-                    println!(
-                        "    {:>3} {:.15e} {:.3e} {:.3e}",
-                        h.iteration, h.objective, h.gradient_norm, h.step
-                    );
-                }
-            }
         }
     }
 }

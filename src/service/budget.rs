@@ -15,8 +15,10 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use super::metrics;
 
 /// Bytes a grid node takes while a job is solved: measured peak resident
-/// memory at 10^6 nodes is about 0.8 KiB a node (README, benchmarks).
-pub const BYTES_PER_NODE: usize = 1024;
+/// memory at 10^6 nodes is about 1.2 KiB a node (README, benchmarks: the
+/// C2 sampler's splines and the solution on the grid of half the steps,
+/// kept for the error estimate, came on top of 0.8 KiB).
+pub const BYTES_PER_NODE: usize = 1536;
 
 /// The budget; shared by every request and worker.
 #[derive(Debug)]
