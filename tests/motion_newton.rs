@@ -253,13 +253,7 @@ fn sweep_case(rng: &mut Rng) -> (String, Problem) {
     let seed = rng.next_u64();
     let key_count = 2 + (rng.next_u64() % 4) as usize;
     let closed = rng.next_u64().is_multiple_of(2);
-    let a = 0.1 * 100f64.powf(0.5 * (rng.uniform() + 1.0));
-    let b = 0.01 * 1000f64.powf(0.5 * (rng.uniform() + 1.0));
-    let energy = match rng.next_u64() % 3 {
-        0 => EnergyWeights { e2: a, e1: 0.0 },
-        1 => EnergyWeights { e2: 0.0, e1: a },
-        _ => EnergyWeights { e2: a, e1: b },
-    };
+    let energy = random_energy(rng);
     let weights: Vec<Option<f64>> = (0..5)
         .map(|_| {
             rng.next_u64()

@@ -327,13 +327,7 @@ fn sweep_job(rng: &mut Rng) -> (String, Problem) {
                 .collect()
         }
     };
-    let a = 0.1 * 100f64.powf(0.5 * (rng.uniform() + 1.0));
-    let b = 0.01 * 1000f64.powf(0.5 * (rng.uniform() + 1.0));
-    let energy = match rng.next_u64() % 3 {
-        0 => EnergyWeights { e2: a, e1: 0.0 },
-        1 => EnergyWeights { e2: 0.0, e1: a },
-        _ => EnergyWeights { e2: a, e1: b },
-    };
+    let energy = random_energy(rng);
     let period = closed.then(|| keys[key_count - 1].time - keys[0].time + 1.0);
     let steps = 6 + (rng.next_u64() % 19) as usize;
     let base = problem(&points, keys, energy, period, steps);

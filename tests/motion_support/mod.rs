@@ -580,3 +580,15 @@ pub fn assert_ratios(label: &str, errors: &[f64], low: f64, high: f64) {
         "{label}: errors {errors:?} have ratios {r:?}, expected in [{low}, {high}]"
     );
 }
+
+/// Random energy weights for sweeps: E2, E1 or both, each weight across
+/// two decades (the draws in a fixed order, so a sweep's stream is stable).
+pub fn random_energy(rng: &mut Rng) -> EnergyWeights {
+    let a = 0.1 * 100f64.powf(0.5 * (rng.uniform() + 1.0));
+    let b = 0.01 * 1000f64.powf(0.5 * (rng.uniform() + 1.0));
+    match rng.next_u64() % 3 {
+        0 => EnergyWeights { e2: a, e1: 0.0 },
+        1 => EnergyWeights { e2: 0.0, e1: a },
+        _ => EnergyWeights { e2: a, e1: b },
+    }
+}
