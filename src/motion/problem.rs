@@ -173,6 +173,24 @@ impl Problem {
         }
     }
 
+    /// The most nodes any grid of the solve may have: the job's grid, or in
+    /// the accuracy mode the finest grid its halvings can reach under the
+    /// node cap (what memory and answer bounds must be sized for).
+    pub fn max_grid_nodes(&self) -> usize {
+        let Discretization::Accuracy(_) = self.discretization else {
+            return self.count_nodes();
+        };
+        // Every grid of the accuracy mode has the same steps in each interval.
+        let intervals = self.intervals().count();
+        let ends = usize::from(!self.is_closed());
+        let nodes = |steps: usize| intervals.saturating_mul(steps).saturating_add(ends);
+        let mut steps = ACCURACY_FIRST_STEPS;
+        while steps < usize::MAX / 2 && nodes(2 * steps) <= self.max_nodes {
+            steps *= 2;
+        }
+        nodes(steps)
+    }
+
     /// The most steps in one key interval.
     pub fn max_interval_steps(&self) -> usize {
         self.intervals()
@@ -351,6 +369,12 @@ mod tests {
             fine(&[Some(1.0), Some(1.0), Some(1.0)], 20_000, closed),
             Some((60_000, MAX_FREE_LOOP))
         );
+        // The accuracy mode's grids halve up to the node cap.
+        let mut accurate = problem(&[None, None, None], 4, Closure::Open);
+        accurate.discretization = Discretization::Accuracy(1e-6);
+        accurate.max_nodes = 1_000;
+        // Two intervals: 4, 8, ... 256 steps (513 nodes; 1025 would pass the cap).
+        assert_eq!(accurate.max_grid_nodes(), 513);
         let mut e1 = problem(&[None, Some(1.0), None], 120_000, Closure::Open);
         e1.energy = EnergyWeights { e2: 0.0, e1: 1.0 };
         assert!(e1.check().is_empty(), "E1 alone is well conditioned");

@@ -325,7 +325,7 @@ fn json_pointer(path: &serde_path_to_error::Path) -> String {
 impl ValidJob {
     /// The number of grid nodes the job will use.
     pub fn nodes(&self) -> usize {
-        self.problem.count_nodes()
+        self.problem.max_grid_nodes()
     }
 
     /// The job's own time limit (`solver.time_limit_ms`; `None` when null).
