@@ -660,3 +660,50 @@ fn a_body_too_large_for_its_second_moment_to_be_squared_is_refused() {
     );
     assert!(problem.errors[0].message.contains("second moment"));
 }
+
+#[test]
+fn the_accuracy_mode_answers_within_its_target_or_says_it_could_not() {
+    let accurate = set(example(), "/discretization", json!({"accuracy": 1e-6}));
+    let result = solve(&accurate);
+    let estimate = result.discretization.estimated_error.expect("an estimate");
+    assert!(estimate.objective <= 1e-6, "{estimate:?}");
+    assert!(result.warnings.is_empty(), "{:?}", result.warnings);
+    // Under a node cap too small for the target: the finest grid allowed,
+    // and a warning naming the field.
+    let limits = Limits {
+        max_nodes: 200,
+        ..Limits::default()
+    };
+    let strict = set(example(), "/discretization", json!({"accuracy": 1e-12}));
+    let job = parse_job(strict.to_string().as_bytes(), &limits).expect("valid");
+    let capped = job.run(None, None, None).expect("solves");
+    assert!(capped.discretization.nodes <= 200);
+    let warning = capped
+        .warnings
+        .iter()
+        .find(|w| w.pointer == "/discretization/accuracy")
+        .expect("a warning at /discretization/accuracy");
+    assert!(warning.message.contains("not met"), "{}", warning.message);
+}
+
+#[test]
+fn an_accuracy_out_of_range_or_beside_another_form_is_refused_by_pointer() {
+    for (discretization, pointer) in [
+        (json!({"accuracy": 0.0}), "/discretization/accuracy"),
+        (json!({"accuracy": 2.0}), "/discretization/accuracy"),
+        (json!({"accuracy": 1e-20}), "/discretization/accuracy"),
+        (
+            json!({"accuracy": 1e-6, "steps_per_interval": 8}),
+            "/discretization",
+        ),
+    ] {
+        let job = set(example(), "/discretization", discretization.clone());
+        let problem =
+            parse_job(job.to_string().as_bytes(), &Limits::default()).expect_err("refused");
+        assert!(
+            problem.errors.iter().any(|e| e.pointer == pointer),
+            "{discretization}: {:?}",
+            problem.errors
+        );
+    }
+}
