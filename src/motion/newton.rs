@@ -160,14 +160,14 @@ pub(super) fn newton(
         // The damped step; the damping grows until the system is positive
         // definite (at the latest at 1: see `Setup::damping_metric`).
         let metric = setup.damping_metric(&x.matrices, &euclidean);
-        let (w, used_damping) = loop {
+        let (w, used_damping, diagonal) = loop {
             let diagonal: Vec<f64> = metric.iter().map(|d| d * damping).collect();
             let factor = hessian.factor(setup, &diagonal);
             if let Ok(factor) = factor {
                 let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
                 factor.solve_in_place(&mut w);
                 if w.iter().all(|w| w.iter().all(|c| c.is_finite())) {
-                    break (w, damping);
+                    break (w, damping, diagonal);
                 }
             }
             // Grow from where we are: jumping back to a fixed floor would
@@ -194,7 +194,6 @@ pub(super) fn newton(
         if used_damping > 0.0 {
             last_damping = used_damping;
         }
-        let diagonal: Vec<f64> = metric.iter().map(|d| d * used_damping).collect();
         let whw = hessian.quadratic(setup, &w, &g, &diagonal);
         let predicted = -(scale * gw + 0.5 * scale * scale * whw);
         let trial = x.retract(setup, &w, scale);

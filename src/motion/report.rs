@@ -35,8 +35,9 @@ pub struct Convergence {
     pub converged: bool,
     pub reason: Reason,
     pub iterations: usize,
-    /// Newton iterations on the coarser grids that gave a fine grid its
-    /// initial motion (grid sequencing; zero for grids of moderate size).
+    /// Newton iterations on the coarser grids that gave the job's grid its
+    /// initial motion: the grid of half the steps (`refinement.rs`), grid
+    /// sequencing below it, every grid before the finest in the accuracy mode.
     pub coarse_iterations: usize,
     /// The norm of the Riemannian gradient of the objective in the J-metric,
     /// `sqrt(sum_k g_k^T I^-1 g_k)`.
@@ -48,8 +49,9 @@ pub struct Convergence {
     /// The largest, over the free nodes, net moment of the force system
     /// divided by the sum of the magnitudes of the moments that net out
     /// there (one per node coupled to it, and the fit's pull): dimensionless,
-    /// the same in any units, and at rounding level at a converged optimum
-    /// on any grid.
+    /// the same in any units, and at rounding level at a converged optimum,
+    /// except where neighboring nodes differ by less than about 1e-7 rad
+    /// (then the stored rotations' rounding sets a floor near eps / angle).
     pub relative_imbalance: f64,
     /// The largest `|R^T R - 1|` over the node rotations.
     pub constraint_violation: f64,

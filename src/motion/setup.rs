@@ -421,8 +421,7 @@ impl<'p> Setup<'p> {
                 if self.fixed[k] {
                     return 0.0;
                 }
-                let m = euclidean[k].tr_mul(&r[k]);
-                let curvature = (m + m.transpose()) * 0.5 - Matrix3::identity() * m.trace();
+                let curvature = systems::curvature_block(&euclidean[k], &r[k]);
                 let stiffness = 2.0 * self.objective.weights.diag[k] * largest;
                 curvature.norm().max(1e-12 * stiffness)
             })

@@ -34,9 +34,13 @@ pub(super) struct Units {
 
 /// The binary exponent nearest to `x > 0` (in the log sense).
 fn exponent(x: f64) -> i32 {
-    // Finite and positive by Problem::check; keep the exponent where every
-    // power of two is a normal number.
-    x.log2().round().clamp(-1000.0, 1000.0) as i32
+    nearest(x.log2())
+}
+
+/// The integer nearest to a binary logarithm, kept where every power of two
+/// is a normal number (the inputs are finite and positive by Problem::check).
+fn nearest(log2: f64) -> i32 {
+    log2.round().clamp(-1000.0, 1000.0) as i32
 }
 
 /// `x 2^e` for any `e` a product of the exponents here can reach: applied in
@@ -66,9 +70,9 @@ impl Units {
         // e1 T^2 (a tension job in long time units is nearly all E1).
         let tension = (e1 > 0.0).then(|| e1.log2() + 2.0 * time as f64);
         let weight = match (e2 > 0.0, tension) {
-            (true, Some(t)) => exponent(e2).max(t.round().clamp(-1000.0, 1000.0) as i32),
+            (true, Some(t)) => exponent(e2).max(nearest(t)),
             (true, None) => exponent(e2),
-            (false, Some(t)) => t.round().clamp(-1000.0, 1000.0) as i32,
+            (false, Some(t)) => nearest(t),
             (false, None) => 0,
         };
         Units {

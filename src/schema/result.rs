@@ -139,9 +139,10 @@ pub struct ConvergenceOut {
     pub reason: ReasonOut,
     /// Newton iterations on the job's own grid (those `history` lists).
     pub iterations: usize,
-    /// Newton iterations spent first on coarser grids, whose interpolated
-    /// solution started a fine grid's iteration (0 for grids with at most a
-    /// few thousand steps per key interval).
+    /// Newton iterations spent first on coarser grids, whose solution
+    /// started the job's own grid: the grid of half the steps (the error
+    /// estimate's), grid sequencing below it, and in the accuracy mode every
+    /// grid before the finest.
     pub coarse_iterations: usize,
     /// Norm of the objective's Riemannian gradient.
     pub gradient_norm: f64,
@@ -152,7 +153,8 @@ pub struct ConvergenceOut {
     /// The largest, over the free nodes, net moment of the force system
     /// divided by the sum of the magnitudes of the moments that net out
     /// there: dimensionless, the same in any units; at rounding level
-    /// (at most 1e-9) for a converged job on any grid.
+    /// (at most 1e-9) for a converged job, except where neighboring nodes
+    /// differ by less than about 1e-7 rad (README, known limits).
     pub relative_imbalance: f64,
     /// The largest `|R^T R - 1|` over the node rotations.
     pub constraint_violation: f64,

@@ -111,6 +111,16 @@ pub struct RotationSystem<'a> {
     pub damping: Vec<f64>,
 }
 
+/// The curvature block of the retraction at a node, `sym(M) - tr(M) 1` with
+/// `M = G^T R` (`G` the node's Euclidean gradient, `R` its rotation): the
+/// second-order term of `exp([w]x)` in the pullback's Hessian, where its
+/// indefiniteness comes from. (`Setup::hessian` adds it to the stiffness
+/// in its own order of operations.)
+pub fn curvature_block(euclidean: &Matrix3<f64>, r: &Matrix3<f64>) -> Matrix3<f64> {
+    let m = euclidean.tr_mul(r);
+    (m + m.transpose()) * 0.5 - Matrix3::identity() * m.trace()
+}
+
 /// The symmetric square root of a positive semidefinite 3x3 matrix.
 pub fn symmetric_root(a: &Matrix3<f64>) -> Matrix3<f64> {
     let eigen = a.symmetric_eigen();
@@ -223,9 +233,7 @@ impl SquareRoot for RotationSystem<'_> {
         if self.frame.fixed[k] {
             return (Matrix3::zeros(), Matrix3::zeros());
         }
-        // The curvature term of the retraction, as in `Setup::hessian`.
-        let m = self.euclidean[k].tr_mul(&self.r[k]);
-        let mut diag = (m + m.transpose()) * 0.5 - Matrix3::identity() * m.trace();
+        let mut diag = curvature_block(&self.euclidean[k], &self.r[k]);
         if let Some(d) = self.damping.get(k) {
             diag += Matrix3::identity() * *d;
         }
