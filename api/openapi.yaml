@@ -816,7 +816,7 @@ components:
               type: integer
               minimum: 0
             coarse_iterations:
-              description: Newton iterations first spent on coarser grids (grid sequencing, for more than a few thousand steps per key interval), whose interpolated solution started the job's own grid.
+              description: Newton iterations first spent on coarser grids, whose solution started the job's own grid: the grid of half the steps (whose solution also gives `discretization.estimated_error`), grid sequencing below it for more than a few thousand steps per key interval, and in the accuracy mode every grid before the finest.
               type: integer
               minimum: 0
             gradient_norm: {type: number}
@@ -824,7 +824,7 @@ components:
               description: The largest moment of the discrete force system at a free node (seed, Theorems 1 and 3), per unit time, in the job's units (it scales with them, and on fine grids its rounding floor grows like eps |X| / h^4).
               type: number
             relative_imbalance:
-              description: The largest, over the free nodes, net moment of the force system divided by the sum of the magnitudes of the moments that net out there (one per coupled node, and the approximated key's pull). Dimensionless and the same in any units; at most 1e-9 for a converged job on any grid. The certificate of optimality.
+              description: The largest, over the free nodes, net moment of the force system divided by the sum of the magnitudes of the moments that net out there (one per coupled node, and the approximated key's pull). Dimensionless and the same in any units; at most 1e-9 for a converged job on grids up to the node cap (1.3e-10 measured at 10^6 nodes), except where neighboring nodes differ by less than about 1e-7 rad (keys far closer in time than the others), where the stored rotations' rounding sets a floor of about 1e-13 / angle. The certificate of optimality.
               type: number
               minimum: 0
             constraint_violation: {type: number}
