@@ -352,7 +352,8 @@ fn small_job() -> Value {
 
 /// Runs until its time limit, then succeeds: the small job on a fine grid
 /// (200 001 nodes, some seconds of solving). (An unreachable tolerance no
-/// longer keeps a run going: a run stops at the rounding floor.)
+/// longer always keeps a run going: the 10 001-node grid this used stopped
+/// at the rounding floor in 2 iterations.)
 fn slow_job(time_limit_ms: u64) -> Value {
     let mut job = small_job();
     job["energy"] = json!({"e2": 1.0, "e1": 0.1});
