@@ -816,7 +816,7 @@ components:
               type: integer
               minimum: 0
             coarse_iterations:
-              description: Newton iterations first spent on coarser grids, whose solution started the job's own grid: the grid of half the steps (whose solution also gives `discretization.estimated_error`), grid sequencing below it for more than a few thousand steps per key interval, and in the accuracy mode every grid before the finest.
+              description: Newton iterations first spent on coarser grids, whose solution started the job's own grid. They are those of the grid of half the steps (whose solution also gives `discretization.estimated_error`), grid sequencing below it for more than a few thousand steps per key interval, and in the accuracy mode every grid before the finest.
               type: integer
               minimum: 0
             gradient_norm: {type: number}
