@@ -1,11 +1,14 @@
 //! Solver scaling: an 8-key open E2 motion and a 5-key closed motion at
-//! 10^3 .. 10^6 nodes. Prints time, Newton iterations and peak memory.
+//! 10^3 .. 10^6 nodes. Prints time, Newton iterations and peak memory, and
+//! how late a cancellation or a time limit stops a 10^6-node run.
 //!
-//! `cargo bench --bench solver` (add `-- --max-nodes 100000` for a quick run;
+//! `cargo bench --bench solver` (add `-- --max-nodes 100000` for a quick run,
+//! `-- --stops-only` for the stop latencies alone;
 //! `MOTION_DESIGN_BENCH_HISTORY=1` prints each run's Newton history on the
 //! requested grid: iteration, objective, gradient norm, step in radians).
 
-use std::time::Instant;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 
 use motion_design::motion::{
     self, Body, Closure, Control, Discretization, EnergyWeights, Key, Pose, Problem,
@@ -96,6 +99,14 @@ fn main() {
         .position(|a| a == "--max-nodes")
         .and_then(|i| args.get(i + 1)?.parse().ok())
         .unwrap_or(1_000_000usize);
+    if !args.iter().any(|a| a == "--stops-only") {
+        scaling(max_nodes);
+    }
+    stops(max_nodes);
+}
+
+/// Time to accuracy, then time, iterations and memory from 10^3 to 10^6 nodes.
+fn scaling(max_nodes: usize) {
     println!(
         "{:<12} {:>9} {:>11} {:>6} {:>7} {:>13} {:>11} {:>10} {:>10}",
         "problem",
@@ -131,6 +142,57 @@ fn main() {
             run(name, &build(target / intervals));
         }
     }
+}
+
+/// Prompt stops at the largest size: a cancellation raised at several
+/// moments of the run, and a time limit, each measured from when it was due
+/// to when the solver returned.
+fn stops(max_nodes: usize) {
+    let nodes = max_nodes.min(1_000_000);
+    println!("\n{:<12} {:>9} {:>8} {:>9} {:>12}", "stop", "nodes", "at_ms", "late_ms", "reason");
+    for (name, intervals, build) in [
+        ("open-8-E2", 7, open_eight as fn(usize) -> Problem),
+        ("closed-5-E2", 5, closed_five),
+    ] {
+        let problem = build(nodes / intervals);
+        for at_ms in [10u64, 50, 100, 200, 400, 800, 1600, 3200] {
+            stop(name, &problem, Duration::from_millis(at_ms), true);
+            stop(name, &problem, Duration::from_millis(at_ms), false);
+        }
+    }
+}
+
+/// Stops one run `at` after its start, by cancellation or by time limit,
+/// and prints how late the solver returned.
+fn stop(name: &str, problem: &Problem, at: Duration, cancel: bool) {
+    let flag = AtomicBool::new(false);
+    let start = Instant::now();
+    let (solution, late) = std::thread::scope(|scope| {
+        if cancel {
+            scope.spawn(|| {
+                std::thread::sleep(at);
+                flag.store(true, Ordering::Relaxed);
+            });
+        }
+        let mut control = Control {
+            cancel: Some(&flag),
+            time_limit: (!cancel).then_some(at),
+            ..Control::default()
+        };
+        let solution = motion::solve(problem, &mut control);
+        (solution, start.elapsed().saturating_sub(at))
+    });
+    let reason = solution.map_or("refused".to_string(), |s| {
+        format!("{:?}", s.convergence.reason)
+    });
+    println!(
+        "{:<12} {:>9} {:>8} {:>9.1} {:>12}",
+        format!("{name}:{}", if cancel { "cancel" } else { "limit" }),
+        problem.count_nodes(),
+        at.as_millis(),
+        late.as_secs_f64() * 1e3,
+        reason
+    );
 }
 
 /// Solves one problem and prints its line (and with
