@@ -680,7 +680,14 @@ components:
               minimum: 0
               maximum: 10000
             time_limit_ms:
-              description: Default 30000 (also when absent); null for none. Capped by the server's maximum either way.
+              description: >-
+                Default 30000 (also when absent); null for none. Capped by the
+                server's maximum either way. Like a cancellation it takes
+                effect within milliseconds in any phase of the run; the
+                answer is then the finest grid's motion solved before the
+                stop (`discretization.nodes` says which), or, stopped before
+                any, the motion on the keys' own grid (one step per key
+                interval) from the initial guess.
               type: [number, 'null']
               minimum: 0
         output:
@@ -881,11 +888,21 @@ components:
       type: string
       enum: [queued, running, succeeded, failed, cancelled]
     Progress:
-      description: The last iteration a running job reported.
+      description: |
+        What a running job last reported, from its first milliseconds on.
+        `phase` is `setup` while a grid's problem is built and its
+        barycenter path solved, `coarse` while iterating on a grid coarser
+        than the answer's (grid sequencing, the error estimate's grid of
+        half the steps), `newton` while iterating on the answer's grid (in
+        the accuracy mode, on each grid that may be the answer).
+        `grid_nodes` is the grid's size; `iteration`, `objective` and
+        `gradient_norm` are on that grid (the last two absent in `setup`).
       type: object
-      required: [iteration, objective, gradient_norm]
+      required: [phase, grid_nodes, iteration]
       additionalProperties: false
       properties:
+        phase: {type: string, enum: [setup, coarse, newton]}
+        grid_nodes: {type: integer, minimum: 1}
         iteration: {type: integer, minimum: 0}
         objective: {type: number}
         gradient_norm: {type: number}

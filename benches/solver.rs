@@ -149,7 +149,10 @@ fn scaling(max_nodes: usize) {
 /// to when the solver returned.
 fn stops(max_nodes: usize) {
     let nodes = max_nodes.min(1_000_000);
-    println!("\n{:<12} {:>9} {:>8} {:>9} {:>12}", "stop", "nodes", "at_ms", "late_ms", "reason");
+    println!(
+        "\n{:<12} {:>9} {:>8} {:>9} {:>12}",
+        "stop", "nodes", "at_ms", "late_ms", "reason"
+    );
     for (name, intervals, build) in [
         ("open-8-E2", 7, open_eight as fn(usize) -> Problem),
         ("closed-5-E2", 5, closed_five),

@@ -328,19 +328,36 @@ fn a_run_that_stops_early_says_why_and_still_returns_its_motion() {
 }
 
 #[test]
-fn progress_hears_every_iteration() {
+fn progress_hears_every_grid_and_every_iteration_with_its_phase() {
+    use motion_design::motion::{Phase, Progress};
     let job = parse_job(example().to_string().as_bytes(), &Limits::default()).expect("valid");
-    let mut heard = Vec::new();
-    let mut listen = |p: &motion_design::motion::Progress| heard.push(p.iteration);
+    let mut heard: Vec<Progress> = Vec::new();
+    let mut listen = |p: &Progress| heard.push(*p);
     let result = job.run(None, Some(&mut listen), None).expect("solves");
-    // The grid of half the steps (the error estimate's) is heard first,
-    // then every iteration on the job's own grid.
     let c = &result.convergence;
-    assert_eq!(heard.len(), c.coarse_iterations + c.iterations);
-    let expected: Vec<usize> = (1..=c.iterations).collect();
-    assert_eq!(heard[c.coarse_iterations..], expected);
-    let coarse: Vec<usize> = (1..=c.coarse_iterations).collect();
-    assert_eq!(heard[..c.coarse_iterations], coarse);
+    let nodes = job.problem().count_nodes();
+    // The grid of half the steps (the error estimate's) first: its setup,
+    // then its iterations as `coarse`; then the job's own grid's setup and
+    // its iterations as `newton`.
+    let phases: Vec<(Phase, usize)> = heard.iter().map(|p| (p.phase, p.iteration)).collect();
+    let mut expected = vec![(Phase::Setup, 0)];
+    expected.extend((1..=c.coarse_iterations).map(|i| (Phase::Coarse, i)));
+    expected.push((Phase::Setup, 0));
+    expected.extend((1..=c.iterations).map(|i| (Phase::Newton, i)));
+    assert_eq!(phases, expected);
+    let half = heard[0].nodes;
+    assert!(half < nodes && heard[1].nodes == half, "{heard:?}");
+    let fine = &heard[c.coarse_iterations + 1..];
+    assert!(fine.iter().all(|p| p.nodes == nodes), "{fine:?}");
+    // A setup has no objective yet; every iteration reports finite ones,
+    // the last the result's own.
+    for p in &heard {
+        assert_eq!(p.objective.is_some(), p.phase != Phase::Setup, "{p:?}");
+        assert_eq!(p.gradient_norm.is_some(), p.phase != Phase::Setup, "{p:?}");
+        assert!(p.objective.is_none_or(f64::is_finite), "{p:?}");
+    }
+    let last = heard.last().expect("heard");
+    assert_eq!(last.gradient_norm, Some(c.gradient_norm));
 }
 
 #[test]

@@ -13,7 +13,8 @@
 //! exactly) and only the node rotations need the Riemannian Newton method.
 //!
 //! Everything here is synchronous and deterministic; the caller observes and
-//! steers a run through [`Control`].
+//! steers a run through [`Control`], and a stop takes effect inside any
+//! phase of it ([`watch`]).
 
 use std::time::Instant;
 
@@ -38,12 +39,13 @@ mod terms;
 #[cfg(test)]
 mod testing;
 mod units;
+mod watch;
 
 pub use body::{Body, BodyError};
 pub use energy::Energies;
 pub use grid::Grid;
 pub use linalg::banded::{BlockBanded, Factor, FactorError};
-pub use newton::{Control, Progress};
+pub use newton::{Control, Phase, Progress};
 pub use pose::{Pose, hat, so3_exp, so3_log, vee};
 pub use problem::{
     ACCURACY_FIRST_STEPS, Closure, DEFAULT_MAX_NODES, Discretization, EnergyWeights, Key, Problem,
@@ -56,6 +58,7 @@ pub use spline::{CubicSpline, SplineError};
 
 use setup::Setup;
 use units::Units;
+use watch::{Stop, Watch};
 
 /// Solves a motion-design problem.
 ///
@@ -63,6 +66,13 @@ use units::Units;
 /// whose numbers leave double precision on the way); a run that stops early
 /// (iteration cap, time limit, cancellation) still returns its best motion,
 /// with the reason in [`Solution::convergence`].
+///
+/// A cancellation or the time limit takes effect within milliseconds, in any
+/// phase: the answer is then the finest grid's motion solved before the stop
+/// (a coarser grid than asked for; its node count says which), or, stopped
+/// before any grid was solved, the motion on the keys' own grid
+/// ([`key_motion`]). The iteration cap instead stops the answer's own grid,
+/// which is then answered as it stands.
 ///
 /// Every answer carries the estimate of its discretization error from the
 /// grid of half the steps, and [`Discretization::Accuracy`] picks the grids
@@ -72,43 +82,120 @@ pub fn solve(problem: &Problem, control: &mut Control<'_>) -> Result<Solution, V
     if !errors.is_empty() {
         return Err(errors);
     }
-    refinement::solve(problem, control, Instant::now())
+    let start = Instant::now();
+    let watch = Watch::new(control.cancel, control.time_limit, start);
+    match refinement::solve(problem, control, &watch, start) {
+        Ok(solution) => Ok(solution),
+        Err(Failure::Refused(errors)) => Err(errors),
+        Err(Failure::Stopped { stop, best }) => {
+            let mut answer = match best {
+                Some(best) => *best,
+                None => key_motion(problem, start)?,
+            };
+            answer.convergence.reason = stop.into();
+            answer.convergence.converged = false;
+            answer.convergence.solve_time = start.elapsed();
+            Ok(answer)
+        }
+    }
+}
+
+/// Why a grid was not solved.
+pub(crate) enum Failure {
+    Refused(Vec<ProblemError>),
+    /// The watch said stop; `best` is the finest grid solved before, if any.
+    Stopped {
+        stop: Stop,
+        best: Option<Box<Solution>>,
+    },
+}
+
+impl Failure {
+    fn stopped(stop: Stop) -> Failure {
+        Failure::Stopped { stop, best: None }
+    }
+
+    /// A stop with `solved` as its best motion where it has none finer.
+    fn or_best(self, solved: Solution) -> Failure {
+        match self {
+            Failure::Stopped { stop, best: None } => Failure::Stopped {
+                stop,
+                best: Some(Box::new(solved)),
+            },
+            other => other,
+        }
+    }
+
+    fn out_of_range() -> Failure {
+        Failure::Refused(vec![ProblemError::OutOfRange])
+    }
+}
+
+/// `Err` with the stop when the watch says so.
+fn look(watch: &Watch<'_>) -> Result<(), Failure> {
+    watch
+        .stopped()
+        .map_or(Ok(()), |stop| Err(Failure::stopped(stop)))
+}
+
+/// The answer of a run stopped before any grid was solved: the motion on
+/// the keys' own grid (one step per key interval, enough for a closed
+/// grid's stencil), from the initial guess with no Newton iteration. It
+/// costs a few passes over the keys, and its samples interpolate the keys
+/// smoothly ([`Solution::sample`]).
+fn key_motion(problem: &Problem, start: Instant) -> Result<Solution, Vec<ProblemError>> {
+    let steps = if problem.is_closed() {
+        Problem::MIN_CLOSED_NODES.div_ceil(problem.intervals().count())
+    } else {
+        1
+    };
+    let keys = Problem {
+        discretization: Discretization::StepsPerInterval(steps),
+        ..problem.clone()
+    };
+    let mut control = Control {
+        max_iterations: 0,
+        ..Control::default()
+    };
+    let unwatched = Watch::default();
+    match solve_grid(&keys, &mut control, &unwatched, start, Phase::Newton, None) {
+        Ok(solution) => Ok(solution),
+        Err(Failure::Refused(errors)) => Err(errors),
+        Err(Failure::Stopped { .. }) => unreachable!("an unwatched grid never stops"),
+    }
 }
 
 /// The motion on one grid: solved in internal units ([`units`]), answered
 /// in the job's. `initial`, a solution on a coarser grid, gives the first
-/// iterate; without it the grid finds its own ([`sequencing`]).
+/// iterate (and its Newton iterations are counted as the answer's coarse
+/// ones); without it the grid starts from the initial guess ([`guess`]).
+/// `phase` is what its progress reports call its iterations.
 fn solve_grid(
     problem: &Problem,
     control: &mut Control<'_>,
+    watch: &Watch<'_>,
     start: Instant,
+    phase: Phase,
     initial: Option<&Solution>,
-) -> Result<Solution, Vec<ProblemError>> {
+) -> Result<Solution, Failure> {
     let units = Units::of(problem);
-    let internal = units
-        .internal(problem)
-        .ok_or_else(|| vec![ProblemError::OutOfRange])?;
+    let internal = units.internal(problem).ok_or_else(Failure::out_of_range)?;
     let grid = Grid::new(problem);
-    let initial = initial.map(|coarse| {
-        let mut rotations: Vec<UnitQuaternion<f64>> = grid
-            .times
-            .iter()
-            .map(|&t| coarse.sample(t).pose.rotation)
-            .collect();
-        // Interpolated keys exactly, as the iteration keeps them.
-        for (key, &node) in problem.keys.iter().zip(&grid.key_nodes) {
-            if key.weight.is_none() {
-                rotations[node] = key.pose.rotation;
-            }
-        }
-        rotations
-    });
-    let (tolerance, max_iterations, time_limit, cancel) = (
-        control.tolerance,
-        control.max_iterations,
-        control.time_limit,
-        control.cancel,
-    );
+    if let Some(progress) = control.progress.as_mut() {
+        progress(&Progress {
+            phase: Phase::Setup,
+            nodes: grid.len(),
+            iteration: 0,
+            objective: None,
+            gradient_norm: None,
+        });
+    }
+    look(watch)?;
+    let rotations = match initial {
+        Some(coarse) => Some(interpolated(problem, &grid, coarse, watch)?),
+        None => None,
+    };
+    let (tolerance, max_iterations) = (control.tolerance, control.max_iterations);
     // The caller hears progress in its own units.
     let mut report = |p: &Progress| {
         if let Some(progress) = control.progress.as_mut() {
@@ -118,13 +205,19 @@ fn solve_grid(
     let mut inner = Control {
         tolerance,
         max_iterations,
-        time_limit,
-        cancel,
+        time_limit: None,
+        cancel: None,
         progress: Some(&mut report),
     };
-    let raw = solve_internal(&internal, &mut inner, start, initial)?;
+    let raw = solve_internal(&internal, &mut inner, watch, phase, rotations)?;
     let nodes = raw.nodes.iter().map(|p| units.pose(p)).collect();
-    Ok(Solution::new(
+    let mut convergence = units.convergence(raw.convergence);
+    convergence.solve_time = start.elapsed();
+    if let Some(coarse) = initial {
+        convergence.coarse_iterations =
+            coarse.convergence.iterations + coarse.convergence.coarse_iterations;
+    }
+    let solution = Solution::new(
         problem,
         grid,
         nodes,
@@ -133,8 +226,33 @@ fn solve_grid(
             .iter()
             .map(|d| units.length(*d))
             .collect(),
-        units.convergence(raw.convergence),
-    ))
+        convergence,
+    );
+    look(watch)?;
+    Ok(solution)
+}
+
+/// A coarser grid's motion at the nodes of `grid`, with the interpolated
+/// keys exact, as the iteration keeps them.
+fn interpolated(
+    problem: &Problem,
+    grid: &Grid,
+    coarse: &Solution,
+    watch: &Watch<'_>,
+) -> Result<Vec<UnitQuaternion<f64>>, Failure> {
+    let mut rotations = Vec::with_capacity(grid.len());
+    for (k, &t) in grid.times.iter().enumerate() {
+        if let Some(stop) = watch.stopped_at(k) {
+            return Err(Failure::stopped(stop));
+        }
+        rotations.push(coarse.sample(t).pose.rotation);
+    }
+    for (key, &node) in problem.keys.iter().zip(&grid.key_nodes) {
+        if key.weight.is_none() {
+            rotations[node] = key.pose.rotation;
+        }
+    }
+    Ok(rotations)
 }
 
 /// What the solver finds, in the units of the problem it was given.
@@ -148,31 +266,30 @@ struct Raw {
 fn solve_internal(
     problem: &Problem,
     control: &mut Control<'_>,
-    start: Instant,
+    watch: &Watch<'_>,
+    phase: Phase,
     initial: Option<Vec<UnitQuaternion<f64>>>,
-) -> Result<Raw, Vec<ProblemError>> {
-    let setup = Setup::new(problem);
+) -> Result<Raw, Failure> {
+    let setup = Setup::watched(problem, *watch).map_err(Failure::stopped)?;
     // One job is one thread (the service runs jobs side by side): the
     // barycenter path first, then the rotations.
-    let Some(barycenters) = setup.barycenters() else {
-        return Err(vec![ProblemError::OutOfRange]);
-    };
+    let barycenters = setup.barycenters();
+    look(watch)?;
+    let barycenters = barycenters.ok_or_else(Failure::out_of_range)?;
     let given = initial
         .map(|rotations| newton::Iterate::new(&setup, rotations))
-        .filter(|x| x.objective.is_finite())
-        .map(|x| (x, 0));
-    let Some((mut x, coarse_iterations)) =
-        given.or_else(|| sequencing::initial_iterate(&setup, control, start))
-    else {
-        return Err(vec![ProblemError::OutOfRange]);
-    };
+        .filter(|x| x.objective.is_finite());
+    let x = given.or_else(|| guess::best(&setup));
+    look(watch)?;
+    let mut x = x.ok_or_else(Failure::out_of_range)?;
     let run = newton::newton(
         &setup,
         control,
-        start,
+        phase,
         &mut x,
         setup.barycentric_objective(&barycenters),
     );
+    look(watch)?;
     let (_, g) = setup.gradient(&x.matrices);
     let s = problem.body.barycenter();
     let nodes: Vec<Pose> = x
@@ -181,6 +298,7 @@ fn solve_internal(
         .zip(&barycenters)
         .map(|(rotation, q)| Pose::new(*rotation, q - rotation * s))
         .collect();
+    look(watch)?;
     let energies = report::energies(&setup, &barycenters, &x.matrices, &nodes);
     let key_deviations = problem
         .keys
@@ -190,16 +308,17 @@ fn solve_internal(
             (problem.body.distance_squared(&nodes[node], &key.pose) / problem.body.mass()).sqrt()
         })
         .collect();
+    look(watch)?;
     let convergence = Convergence {
         converged: run.reason == Reason::Tolerance,
         reason: run.reason,
         iterations: run.iterations,
-        coarse_iterations,
+        coarse_iterations: 0,
         gradient_norm: setup.gradient_norm(&g),
         max_imbalance: report::max_imbalance(&setup.grid, &setup.fixed, &g),
         relative_imbalance: report::relative_imbalance(&setup, &x.matrices, &g),
         constraint_violation: report::constraint_violation(&x.matrices),
-        solve_time: start.elapsed(),
+        solve_time: Default::default(),
         history: run.history,
     };
     Ok(Raw {

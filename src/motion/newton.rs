@@ -30,11 +30,12 @@
 //! `eps N^2`. Large grids also start from the solution on a grid ten times
 //! coarser (grid sequencing, [`super::sequencing`]), so that they need only the last two or three
 //! Newton steps.
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
+use std::sync::atomic::AtomicBool;
+use std::time::Duration;
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
+use super::linalg::banded::FactorError;
 use super::newton_system::NewtonMatrix;
 use super::report::{HistoryEntry, Reason};
 use super::setup::{Decrease, Setup, matrices};
@@ -47,9 +48,10 @@ pub struct Control<'a> {
     pub max_iterations: usize,
     /// Wall-clock limit from the start of [`crate::motion::solve`].
     pub time_limit: Option<Duration>,
-    /// Checked at every iteration; when set, the run stops with `Reason::Cancelled`.
+    /// When set, the run stops with `Reason::Cancelled`. The flag and the
+    /// time limit are looked at inside every phase ([`super::watch`]).
     pub cancel: Option<&'a AtomicBool>,
-    /// Called after every iteration.
+    /// Called when a grid's setup begins and after every iteration.
     pub progress: Option<&'a mut dyn FnMut(&Progress)>,
 }
 
@@ -68,9 +70,28 @@ impl Default for Control<'_> {
 /// What the progress callback sees.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Progress {
+    pub phase: Phase,
+    /// The nodes of the grid the report is about.
+    pub nodes: usize,
+    /// Newton iterations on that grid so far (0 in [`Phase::Setup`]).
     pub iteration: usize,
-    pub objective: f64,
-    pub gradient_norm: f64,
+    /// The objective and the gradient norm there (none yet in
+    /// [`Phase::Setup`]).
+    pub objective: Option<f64>,
+    pub gradient_norm: Option<f64>,
+}
+
+/// What a run is doing.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Phase {
+    /// Building a grid's problem and solving its barycenter path.
+    Setup,
+    /// Iterating on a grid coarser than the answer's: grid sequencing, the
+    /// error estimate's grid of half the steps.
+    Coarse,
+    /// Iterating on the answer's grid (in the accuracy mode, on each grid
+    /// that may be the answer).
+    Newton,
 }
 
 /// The largest rotation (radians) one step may give a node: keeps the
@@ -125,11 +146,13 @@ pub(super) struct Run {
 
 /// The iteration on the rotations. `barycentric` is the barycenter path's
 /// part of the objective, a constant here, added to what the history and
-/// the progress report so that they name the whole objective.
+/// the progress report so that they name the whole objective; `phase` is
+/// what the progress reports call it. Stops when the setup's watch says so,
+/// looked at between the passes over the nodes and inside factorizations.
 pub(super) fn newton(
     setup: &Setup<'_>,
     control: &mut Control<'_>,
-    start: Instant,
+    phase: Phase,
     x: &mut Iterate,
     barycentric: f64,
 ) -> Run {
@@ -152,8 +175,11 @@ pub(super) fn newton(
         return finish(Reason::Tolerance, 0, history);
     }
     loop {
-        if let Some(reason) = stop_before_step(control, start, iterations) {
-            return finish(reason, iterations, history);
+        if let Some(stop) = setup.watch.stopped() {
+            return finish(stop.into(), iterations, history);
+        }
+        if iterations >= control.max_iterations {
+            return finish(Reason::MaxIterations, iterations, history);
         }
         iterations += 1;
         let mut hessian = NewtonMatrix::new(setup, &x.matrices, &euclidean);
@@ -162,13 +188,18 @@ pub(super) fn newton(
         let metric = setup.damping_metric(&x.matrices, &euclidean);
         let (w, used_damping, diagonal) = loop {
             let diagonal: Vec<f64> = metric.iter().map(|d| d * damping).collect();
-            let factor = hessian.factor(setup, &diagonal);
-            if let Ok(factor) = factor {
-                let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
-                factor.solve_in_place(&mut w);
-                if w.iter().all(|w| w.iter().all(|c| c.is_finite())) {
-                    break (w, damping, diagonal);
+            match hessian.factor(setup, &diagonal) {
+                Ok(factor) => {
+                    let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
+                    factor.solve_in_place(&mut w);
+                    if w.iter().all(|w| w.iter().all(|c| c.is_finite())) {
+                        break (w, damping, diagonal);
+                    }
                 }
+                Err(FactorError::Stopped(stop)) => {
+                    return finish(stop.into(), iterations, history);
+                }
+                Err(FactorError::NotPositiveDefinite { .. }) => {}
             }
             // Grow from where we are: jumping back to a fixed floor would
             // over-damp the escape from a saddle, where the needed damping
@@ -196,6 +227,9 @@ pub(super) fn newton(
         }
         let whw = hessian.quadratic(setup, &w, &g, &diagonal);
         let predicted = -(scale * gw + 0.5 * scale * scale * whw);
+        if let Some(stop) = setup.watch.stopped() {
+            return finish(stop.into(), iterations, history);
+        }
         let trial = x.retract(setup, &w, scale);
         let decrease = setup.decrease(&x.matrices, &euclidean, &trial.matrices);
         let reduction = Reduction::new(predicted, &decrease);
@@ -227,9 +261,11 @@ pub(super) fn newton(
         });
         if let Some(progress) = control.progress.as_mut() {
             progress(&Progress {
+                phase,
+                nodes: setup.grid.len(),
                 iteration: iterations,
-                objective: barycentric + x.objective,
-                gradient_norm,
+                objective: Some(barycentric + x.objective),
+                gradient_norm: Some(gradient_norm),
             });
         }
         if at_floor {
@@ -242,24 +278,6 @@ pub(super) fn newton(
             largest * scale <= control.tolerance,
         );
     }
-}
-
-/// The stopping rules checked before each step: cancellation, the time
-/// limit, the iteration cap (convergence is decided after a step).
-fn stop_before_step(control: &Control<'_>, start: Instant, iterations: usize) -> Option<Reason> {
-    if control.cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
-        return Some(Reason::Cancelled);
-    }
-    if control
-        .time_limit
-        .is_some_and(|limit| start.elapsed() >= limit)
-    {
-        return Some(Reason::TimeLimit);
-    }
-    if iterations >= control.max_iterations {
-        return Some(Reason::MaxIterations);
-    }
-    None
 }
 
 /// The reduction ratio of a trial step: actual over predicted decrease of

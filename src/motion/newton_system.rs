@@ -64,17 +64,18 @@ impl<'s> NewtonMatrix<'s> {
                             *system.diag_mut(k) += Matrix3::identity() * *d;
                         }
                     }
-                    system.factor()
+                    system.factor_watched(&setup.watch)
                 } else {
-                    hessian.factor()
+                    hessian.factor_watched(&setup.watch)
                 };
                 factor.map(|f| Factored::Formed(Box::new(f)))
             }
             NewtonMatrix::SquareRoot(system) => {
                 system.damping = damping.to_vec();
                 let order = system.frame.order;
-                let factor = OrderedFactor::new(&**system, order);
-                if factor.is_err() && setup.grid.closed {
+                let factor = OrderedFactor::new(&**system, order, &setup.watch);
+                let indefinite = matches!(factor, Err(FactorError::NotPositiveDefinite { .. }));
+                if indefinite && setup.grid.closed {
                     // A safety net: the cut's banded part (with its penalty
                     // rows) should be positive definite wherever the whole
                     // matrix is; should it not be, factor the whole formed

@@ -21,11 +21,12 @@
 use std::time::Instant;
 
 use super::energy::Energies;
-use super::newton::Control;
-use super::problem::{ACCURACY_FIRST_STEPS, Discretization, Problem, ProblemError};
-use super::report::Reason;
+use super::newton::{Control, Phase};
+use super::problem::{ACCURACY_FIRST_STEPS, Discretization, Problem};
 use super::sample::Solution;
-use super::solve_grid;
+use super::sequencing;
+use super::watch::Watch;
+use super::{Failure, solve_grid};
 
 /// The estimated distance of an answer from the continuous minimizer.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -51,14 +52,17 @@ const SAFETY: f64 = 2.0;
 /// `h^3` (`7`): so its estimate is the successive difference over 4.
 const EXTRAPOLATED_DIVISOR: f64 = 4.0;
 
+/// The answer with its estimated error; a stop fails with the finest grid
+/// solved before it as the best motion.
 pub(super) fn solve(
     problem: &Problem,
     control: &mut Control<'_>,
+    watch: &Watch<'_>,
     start: Instant,
-) -> Result<Solution, Vec<ProblemError>> {
+) -> Result<Solution, Failure> {
     match problem.discretization {
-        Discretization::Accuracy(target) => to_accuracy(problem, target, control, start),
-        _ => with_estimate(problem, control, start),
+        Discretization::Accuracy(target) => to_accuracy(problem, target, control, watch, start),
+        _ => with_estimate(problem, control, watch, start),
     }
 }
 
@@ -103,27 +107,29 @@ fn relative(a: f64, b: f64) -> f64 {
     }
 }
 
-/// Richardson's estimate of the fine solution's error from the coarse one.
-fn estimate(fine: &Solution, coarse: &Solution, ratio: f64) -> EstimatedError {
+/// Richardson's estimate of the fine solution's error from the coarse one;
+/// `None` when the watch says stop first (the answer is complete without it).
+fn estimate(
+    fine: &Solution,
+    coarse: &Solution,
+    ratio: f64,
+    watch: &Watch<'_>,
+) -> Option<EstimatedError> {
     let factor = SAFETY / (ratio * ratio - 1.0);
-    let (rotation, translation) = coarse
-        .grid
-        .times
-        .iter()
-        .zip(&coarse.nodes)
-        .map(|(&t, pose)| {
-            let at = fine.sample(t).pose;
-            (
-                at.rotation.angle_to(&pose.rotation),
-                (at.translation - pose.translation).norm(),
-            )
-        })
-        .fold((0.0f64, 0.0f64), |(r, p), (a, b)| (r.max(a), p.max(b)));
-    EstimatedError {
+    let (mut rotation, mut translation) = (0.0f64, 0.0f64);
+    for (k, (&t, pose)) in coarse.grid.times.iter().zip(&coarse.nodes).enumerate() {
+        if watch.stopped_at(k).is_some() {
+            return None;
+        }
+        let at = fine.sample(t).pose;
+        rotation = rotation.max(at.rotation.angle_to(&pose.rotation));
+        translation = translation.max((at.translation - pose.translation).norm());
+    }
+    Some(EstimatedError {
         objective: factor * relative(fine.energies.objective, coarse.energies.objective),
         rotation: factor * rotation,
         translation: factor * translation,
-    }
+    })
 }
 
 /// A fixed grid, with its error estimated from the grid of half the steps
@@ -133,23 +139,38 @@ fn estimate(fine: &Solution, coarse: &Solution, ratio: f64) -> EstimatedError {
 fn with_estimate(
     problem: &Problem,
     control: &mut Control<'_>,
+    watch: &Watch<'_>,
     start: Instant,
-) -> Result<Solution, Vec<ProblemError>> {
+) -> Result<Solution, Failure> {
     if let Some((coarse_problem, ratio)) = regridded(problem, 0.5) {
-        let Ok(coarse) = solve_grid(&coarse_problem, control, start, None) else {
-            return solve_grid(problem, control, start, None);
+        let coarse = match sequencing::solve(&coarse_problem, control, watch, start, Phase::Coarse)
+        {
+            Ok(coarse) => coarse,
+            Err(Failure::Refused(_)) => {
+                return sequencing::solve(problem, control, watch, start, Phase::Newton);
+            }
+            Err(stopped) => return Err(stopped),
         };
-        let mut fine = solve_grid(problem, control, start, Some(&coarse))?;
-        fine.convergence.coarse_iterations +=
-            coarse.convergence.iterations + coarse.convergence.coarse_iterations;
-        fine.estimated_error = Some(estimate(&fine, &coarse, ratio));
+        let mut fine =
+            match solve_grid(problem, control, watch, start, Phase::Newton, Some(&coarse)) {
+                Ok(fine) => fine,
+                Err(failure) => return Err(failure.or_best(coarse)),
+            };
+        fine.estimated_error = estimate(&fine, &coarse, ratio, watch);
         return Ok(fine);
     }
-    let mut answer = solve_grid(problem, control, start, None)?;
+    let mut answer = sequencing::solve(problem, control, watch, start, Phase::Newton)?;
     if let Some((fine_problem, ratio)) = regridded(problem, 2.0)
-        && let Ok(fine) = solve_grid(&fine_problem, control, start, Some(&answer))
+        && let Ok(fine) = solve_grid(
+            &fine_problem,
+            control,
+            watch,
+            start,
+            Phase::Coarse,
+            Some(&answer),
+        )
+        && let Some(error) = estimate(&fine, &answer, ratio, watch)
     {
-        let error = estimate(&fine, &answer, ratio);
         let coarse = ratio * ratio;
         answer.estimated_error = Some(EstimatedError {
             objective: error.objective * coarse,
@@ -173,16 +194,18 @@ fn extrapolated(fine: &Energies, coarse: &Energies) -> Energies {
     }
 }
 
-/// The grids halved until the extrapolated objective meets `target`.
+/// The grids halved until the extrapolated objective meets `target`. A stop
+/// answers the finest grid solved before it, with its own energies and no
+/// estimate.
 fn to_accuracy(
     problem: &Problem,
     target: f64,
     control: &mut Control<'_>,
+    watch: &Watch<'_>,
     start: Instant,
-) -> Result<Solution, Vec<ProblemError>> {
+) -> Result<Solution, Failure> {
     // The last three grids' solutions, coarsest first.
     let mut grids: Vec<Solution> = Vec::with_capacity(3);
-    let mut coarse_iterations = 0;
     let mut steps = ACCURACY_FIRST_STEPS;
     let mut objective_error = f64::INFINITY;
     loop {
@@ -195,14 +218,21 @@ fn to_accuracy(
         if !grid.check().is_empty() && !grids.is_empty() {
             break;
         }
-        let solution = solve_grid(&grid, control, start, grids.last())?;
-        let stopped = matches!(
-            solution.convergence.reason,
-            Reason::TimeLimit | Reason::Cancelled
-        );
+        let solved = match grids.last() {
+            None => sequencing::solve(&grid, control, watch, start, Phase::Newton),
+            Some(last) => solve_grid(&grid, control, watch, start, Phase::Newton, Some(last)),
+        };
+        let solution = match solved {
+            Ok(solution) => solution,
+            Err(failure) => {
+                return Err(match grids.pop() {
+                    Some(last) => failure.or_best(last),
+                    None => failure,
+                });
+            }
+        };
         if grids.len() == 3 {
-            let dropped = grids.remove(0);
-            coarse_iterations += dropped.convergence.iterations;
+            grids.remove(0);
         }
         grids.push(solution);
         objective_error = match grids.as_slice() {
@@ -214,22 +244,18 @@ fn to_accuracy(
             [m, f] => SAFETY / 3.0 * relative(f.energies.objective, m.energies.objective),
             _ => f64::INFINITY,
         };
-        if objective_error <= target || stopped {
+        if objective_error <= target {
             break;
         }
         steps *= 2;
     }
     let mut finest = grids.pop().expect("the first grid is always solved");
-    coarse_iterations += grids
-        .iter()
-        .map(|s| s.convergence.iterations)
-        .sum::<usize>();
-    finest.convergence.coarse_iterations += coarse_iterations;
     if let Some(middle) = grids.last() {
-        let mut error = estimate(&finest, middle, 2.0);
-        error.objective = objective_error;
+        if let Some(mut error) = estimate(&finest, middle, 2.0, watch) {
+            error.objective = objective_error;
+            finest.estimated_error = Some(error);
+        }
         finest.energies = extrapolated(&finest.energies, &middle.energies);
-        finest.estimated_error = Some(error);
     }
     Ok(finest)
 }

@@ -11,6 +11,7 @@ use super::grid::Grid;
 use super::pose::{Pose, vee};
 use super::setup::Setup;
 use super::terms::{Barycentric, Metric};
+use super::watch::Stop;
 
 /// Why a run ended.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -19,6 +20,15 @@ pub enum Reason {
     MaxIterations,
     TimeLimit,
     Cancelled,
+}
+
+impl From<Stop> for Reason {
+    fn from(stop: Stop) -> Reason {
+        match stop {
+            Stop::Cancelled => Reason::Cancelled,
+            Stop::TimeLimit => Reason::TimeLimit,
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -1,17 +1,19 @@
 //! Grid sequencing: a grid with many steps per key interval starts from the
-//! motion solved on a grid ten times coarser, interpolated, so that it needs
+//! motion solved on a grid ten times coarser, sampled at its nodes (by the
+//! C2 interpolant of [`Solution::sample`]: a piecewise geodesic would not
+//! do, its kinks cost E2 of order one on the fine grid), so that it needs
 //! only the last, quadratically convergent Newton steps; the coarsest grid
-//! starts from an initial guess ([`super::guess`]).
+//! starts from an initial guess ([`super::guess`]). Every grid of the
+//! sequence is a whole solution, so a stop on one answers the one before.
 
 use std::time::Instant;
 
-use nalgebra::{UnitQuaternion, Vector3};
-
-use super::guess;
 use super::linalg;
-use super::newton::{Control, Iterate, newton};
+use super::newton::{Control, Phase};
 use super::problem::{Discretization, Problem};
-use super::setup::Setup;
+use super::sample::Solution;
+use super::watch::Watch;
+use super::{Failure, solve_grid};
 
 /// Grids with more steps than this in a key interval start from the motion
 /// solved on a grid [`COARSENING`] times coarser, interpolated: the fine grid
@@ -48,105 +50,45 @@ fn coarser(problem: &Problem) -> Option<Problem> {
     })
 }
 
-/// The initial iterate and the Newton iterations spent on coarser grids:
-/// the interpolated coarse solution on a fine grid, else the better of the
-/// slerp and projected-spline guesses.
-pub(super) fn initial_iterate(
-    setup: &Setup<'_>,
+/// The problem solved on its grid, starting from the solution on a grid
+/// [`COARSENING`] times coarser (itself solved the same way) where
+/// [`coarser`] gives one, else from the initial guess. A stop on this grid
+/// answers the coarser grid's solution.
+pub(super) fn solve(
+    problem: &Problem,
     control: &mut Control<'_>,
+    watch: &Watch<'_>,
     start: Instant,
-) -> Option<(Iterate, usize)> {
-    if let Some(problem) = coarser(setup.problem) {
-        let coarse = Setup::new(&problem);
-        if let Some((mut x, mut count)) = initial_iterate(&coarse, control, start) {
-            // The caller hears the coarse iterations too: a large job is
-            // seen to be alive (and can be stopped) from its first second.
-            let mut coarse_control = Control {
-                tolerance: control.tolerance.max(COARSE_TOLERANCE),
-                max_iterations: control.max_iterations,
-                time_limit: control.time_limit,
-                cancel: control.cancel,
-                progress: match control.progress.as_mut() {
-                    Some(progress) => Some(&mut **progress),
-                    None => None,
-                },
-            };
-            // The coarse grid's own barycenter part, so that its progress
-            // reports are its whole objective too (0 if it cannot be solved:
-            // the fine grid's own solve then refuses the job).
-            let barycentric = coarse
-                .barycenters()
-                .map_or(0.0, |q| coarse.barycentric_objective(&q));
-            count += newton(&coarse, &mut coarse_control, start, &mut x, barycentric).iterations;
-            let fine = Iterate::new(setup, interpolate(&coarse, &x.rotations, setup));
-            if fine.objective.is_finite() {
-                return Some((fine, count));
-            }
-        }
-    }
-    guess::best(setup).map(|x| (x, 0))
-}
-
-/// Rotations on a coarse grid carried to a fine one: cubic Lagrange
-/// interpolation through the four nearest coarse nodes in the tangent space
-/// at the one before (key nodes are shared and kept exact). A piecewise
-/// geodesic would not do: its kinks cost E2 of order one on the fine grid.
-fn interpolate(
-    coarse: &Setup<'_>,
-    q: &[UnitQuaternion<f64>],
-    fine: &Setup<'_>,
-) -> Vec<UnitQuaternion<f64>> {
-    let times = &coarse.grid.times;
-    let n = times.len();
-    let closed = coarse.grid.closed;
-    let (start, end) = coarse.grid.range();
-    let period = end - start;
-    // Coarse node `i` (any integer when closed) and its time.
-    let node = |i: isize| -> (usize, f64) {
-        if closed {
-            let laps = i.div_euclid(n as isize);
-            let k = i.rem_euclid(n as isize) as usize;
-            (k, times[k] + laps as f64 * period)
-        } else {
-            let k = i.clamp(0, n as isize - 1) as usize;
-            (k, times[k])
-        }
+    phase: Phase,
+) -> Result<Solution, Failure> {
+    let Some(coarse_problem) = coarser(problem) else {
+        return solve_grid(problem, control, watch, start, phase, None);
     };
-    fine.grid
-        .times
-        .iter()
-        .enumerate()
-        .map(|(k, &t)| {
-            if fine.fixed[k] {
-                return fine.target[k].rotation;
-            }
-            let a = times.partition_point(|&c| c <= t).saturating_sub(1) as isize;
-            // The stencil a-1..a+2, shifted inside an open grid.
-            let first = if closed {
-                a - 1
-            } else {
-                (a - 1).clamp(0, (n as isize - 4).max(0))
-            };
-            let (base, _) = node(a);
-            let stencil: Vec<(f64, Vector3<f64>)> = (first..first + 4)
-                .map(|i| {
-                    let (j, tj) = node(i);
-                    (tj, (q[base].inverse() * q[j]).scaled_axis())
-                })
-                .collect();
-            let mut v = Vector3::zeros();
-            for (i, (ti, vi)) in stencil.iter().enumerate() {
-                let weight: f64 = stencil
-                    .iter()
-                    .enumerate()
-                    .filter(|(j, _)| *j != i)
-                    .map(|(_, (tj, _))| (t - tj) / (ti - tj))
-                    .product();
-                v += vi * weight;
-            }
-            q[base] * UnitQuaternion::from_scaled_axis(v)
-        })
-        .collect()
+    // The caller hears the coarse iterations too: a large job is seen to be
+    // alive from its first second.
+    let mut coarse_control = Control {
+        tolerance: control.tolerance.max(COARSE_TOLERANCE),
+        max_iterations: control.max_iterations,
+        time_limit: None,
+        cancel: None,
+        progress: match control.progress.as_mut() {
+            Some(progress) => Some(&mut **progress),
+            None => None,
+        },
+    };
+    match solve(
+        &coarse_problem,
+        &mut coarse_control,
+        watch,
+        start,
+        Phase::Coarse,
+    ) {
+        Ok(coarse) => solve_grid(problem, control, watch, start, phase, Some(&coarse))
+            .map_err(|failure| failure.or_best(coarse)),
+        // A coarse grid out of range: the fine grid's own start decides.
+        Err(Failure::Refused(_)) => solve_grid(problem, control, watch, start, phase, None),
+        Err(stopped) => Err(stopped),
+    }
 }
 
 #[cfg(test)]

@@ -18,6 +18,7 @@ use super::linalg::{self, Factored};
 use super::pose::{Pose, hat, vee};
 use super::problem::{EnergyWeights, Problem};
 use super::terms::{Barycentric, Fit, Objective, Rotational, Smoothness, Term};
+use super::watch::{Stop, Watch};
 
 /// The fixed data of one problem: grid, energy matrix, keys on nodes.
 pub(super) struct Setup<'p> {
@@ -47,11 +48,23 @@ pub(super) struct Setup<'p> {
     pub inertia_root: Matrix3<f64>,
     /// The factored flat matrix, shared by the barycenter and the R^12 guess.
     flat: OnceCell<Option<Factored>>,
+    /// When the run this setup belongs to must stop: looked at by its
+    /// factorizations and by the Newton loop.
+    pub watch: Watch<'p>,
 }
 
 impl<'p> Setup<'p> {
     pub(super) fn new(problem: &'p Problem) -> Setup<'p> {
+        Setup::watched(problem, Watch::default()).expect("an unwatched setup never stops")
+    }
+
+    /// The setup of `problem` for a run that stops when `watch` says so
+    /// (looked at between its passes over the nodes, each a few
+    /// milliseconds at 10^6 nodes).
+    pub(super) fn watched(problem: &'p Problem, watch: Watch<'p>) -> Result<Setup<'p>, Stop> {
+        let look = || watch.stopped().map_or(Ok(()), Err);
         let grid = Grid::new(problem);
+        look()?;
         let n = grid.len();
         let mut fixed = vec![false; n];
         let mut spring = vec![0.0; n];
@@ -63,6 +76,7 @@ impl<'p> Setup<'p> {
                 None => fixed[node] = true,
             }
         }
+        look()?;
         let e1_form = (problem.energy.e1 != 0.0).then(|| {
             QuadraticForm::new(
                 &grid,
@@ -76,6 +90,7 @@ impl<'p> Setup<'p> {
         // (see `linalg::FORMED_RUN`): it costs about twice as much per factorization.
         // (The random-problem sweeps of tests/motion_newton.rs also pass with
         // the square root everywhere.)
+        look()?;
         let order = if linalg::uses_square_root(problem) {
             Order::new(&grid, &fixed)
         } else {
@@ -83,6 +98,7 @@ impl<'p> Setup<'p> {
         };
         let second_moment = problem.body.second_moment();
         let inertia = problem.body.inertia();
+        look()?;
         let objective = Objective::new(
             &grid,
             vec![
@@ -92,16 +108,20 @@ impl<'p> Setup<'p> {
                 }),
             ],
         );
-        Setup {
+        look()?;
+        let target_barycenters = target
+            .iter()
+            .map(|p| problem.body.barycenter_at(p))
+            .collect();
+        let target_rotations = target.iter().map(Pose::matrix).collect();
+        look()?;
+        Ok(Setup {
             problem,
             objective,
             fixed,
             spring,
-            target_barycenters: target
-                .iter()
-                .map(|p| problem.body.barycenter_at(p))
-                .collect(),
-            target_rotations: target.iter().map(Pose::matrix).collect(),
+            target_barycenters,
+            target_rotations,
             target,
             second_moment,
             inertia,
@@ -111,7 +131,8 @@ impl<'p> Setup<'p> {
             inertia_root: systems::symmetric_root(&inertia),
             grid,
             flat: OnceCell::new(),
-        }
+            watch,
+        })
     }
 
     pub(super) fn frame(&self, order: Order) -> Frame<'_> {
@@ -131,13 +152,13 @@ impl<'p> Setup<'p> {
                 let system = FlatSystem {
                     frame: self.frame(order),
                 };
-                OrderedFactor::new(&system, order)
+                OrderedFactor::new(&system, order, &self.watch)
                     .ok()
                     .map(|f| Factored::SquareRoot(Box::new(f)))
             }
             None => self
                 .flat_matrix()
-                .factor()
+                .factor_watched(&self.watch)
                 .ok()
                 .map(|f| Factored::Formed(Box::new(f))),
         }
@@ -185,9 +206,9 @@ impl<'p> Setup<'p> {
     /// up to `rounds` Newton steps: each after the first is iterative
     /// refinement of the one before, from the residual formed by differences
     /// (accurate however fine the grid), and rounds stop once a correction
-    /// is at the rounding level or no longer shrinks tenfold. `None` when the matrix, positive definite
-    /// in exact arithmetic, fails to factor in floating point (only at absurd
-    /// scales).
+    /// is at the rounding level or no longer shrinks tenfold. `None` when the
+    /// matrix, positive definite in exact arithmetic, fails to factor in
+    /// floating point (only at absurd scales), or when the watch says stop.
     pub(super) fn solve_flat(
         &self,
         x: &mut [Vector3<f64>],
@@ -200,6 +221,8 @@ impl<'p> Setup<'p> {
         let factor = self.flat.get_or_init(|| self.flat_factor()).as_ref()?;
         let mut previous = f64::INFINITY;
         for _ in 0..rounds {
+            // (The caller tells a stop from a failure by the watch.)
+            self.watch.stopped().is_none().then_some(())?;
             let half_gradient = self.objective.half_gradient(&self.grid, x, y);
             let mut r: Vec<Vector3<f64>> = (0..x.len())
                 .map(|k| {

@@ -176,8 +176,8 @@ impl Units {
 
     pub(super) fn progress(&self, p: &Progress) -> Progress {
         Progress {
-            objective: self.objective_value(p.objective),
-            gradient_norm: self.gradient_norm(p.gradient_norm),
+            objective: p.objective.map(|o| self.objective_value(o)),
+            gradient_norm: p.gradient_norm.map(|g| self.gradient_norm(g)),
             ..*p
         }
     }

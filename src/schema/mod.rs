@@ -507,10 +507,12 @@ pub fn solve_job(body: &[u8], limits: &Limits) -> Result<(ValidJob, MotionResult
     );
     let mut log_progress = |p: &motion::Progress| {
         tracing::debug!(
+            phase = ?p.phase,
+            grid_nodes = p.nodes,
             iteration = p.iteration,
             objective = p.objective,
             gradient_norm = p.gradient_norm,
-            "newton iteration"
+            "progress"
         );
     };
     let result = job.run(None, Some(&mut log_progress), None)?;

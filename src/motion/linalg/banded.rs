@@ -14,6 +14,8 @@
 
 use nalgebra::{DMatrix, Matrix3, Matrix6, SMatrix, Vector3, Vector6};
 
+use crate::motion::watch::{Stop, Watch};
+
 /// The border of a periodic matrix: its last two nodes, whatever the bandwidth.
 const BORDER: usize = 2;
 
@@ -30,10 +32,14 @@ pub struct BlockBanded {
     upper: Vec<[Matrix3<f64>; 2]>,
 }
 
+/// Why a factorization did not finish.
 #[derive(Clone, Copy, Debug, PartialEq, thiserror::Error)]
-#[error("matrix is not positive definite at block {block}")]
-pub struct FactorError {
-    pub block: usize,
+pub enum FactorError {
+    #[error("matrix is not positive definite at block {block}")]
+    NotPositiveDefinite { block: usize },
+    /// The run's [`Watch`] said stop.
+    #[error("stopped ({0:?})")]
+    Stopped(Stop),
 }
 
 impl BlockBanded {
@@ -136,6 +142,11 @@ impl BlockBanded {
 
     /// The Cholesky factorization, or the first block where positivity fails.
     pub fn factor(&self) -> Result<Factor, FactorError> {
+        self.factor_watched(&Watch::default())
+    }
+
+    /// [`BlockBanded::factor`], stopping when `watch` says so.
+    pub fn factor_watched(&self, watch: &Watch<'_>) -> Result<Factor, FactorError> {
         let b = self.bandwidth;
         let m = if self.periodic {
             self.n - BORDER
@@ -145,6 +156,9 @@ impl BlockBanded {
         let mut lower = vec![[Matrix3::zeros(); 2]; m];
         let mut diag_inverse = vec![Matrix3::zeros(); m];
         for k in 0..m {
+            if let Some(stop) = watch.stopped_at(k) {
+                return Err(FactorError::Stopped(stop));
+            }
             for d in (1..=b).rev() {
                 let Some(j) = k.checked_sub(d) else { continue };
                 let mut s = self.upper[j][d - 1].transpose();
@@ -161,7 +175,8 @@ impl BlockBanded {
                 let l = lower[k][d - 1];
                 s -= l * l.transpose();
             }
-            diag_inverse[k] = cholesky_inverse(&s).ok_or(FactorError { block: k })?;
+            diag_inverse[k] =
+                cholesky_inverse(&s).ok_or(FactorError::NotPositiveDefinite { block: k })?;
         }
         let mut factor = Factor {
             n: self.n,
@@ -206,7 +221,9 @@ impl BlockBanded {
         for row in &w {
             schur -= row.tr_mul(row);
         }
-        let cholesky = schur.cholesky().ok_or(FactorError { block: m })?;
+        let cholesky = schur
+            .cholesky()
+            .ok_or(FactorError::NotPositiveDefinite { block: m })?;
         Ok(Border {
             w,
             schur: cholesky.l(),
@@ -369,9 +386,15 @@ mod tests {
     fn indefinite_matrix_is_reported() {
         let mut a = random_spd(6, 2, false, 3);
         *a.diag_mut(4) = -Matrix3::identity();
-        assert_eq!(a.factor().unwrap_err(), FactorError { block: 4 });
+        assert_eq!(
+            a.factor().unwrap_err(),
+            FactorError::NotPositiveDefinite { block: 4 }
+        );
         let mut p = random_spd(8, 2, true, 4);
         *p.diag_mut(7) = Matrix3::identity() * -30.0;
-        assert_eq!(p.factor().unwrap_err(), FactorError { block: 6 });
+        assert_eq!(
+            p.factor().unwrap_err(),
+            FactorError::NotPositiveDefinite { block: 6 }
+        );
     }
 }

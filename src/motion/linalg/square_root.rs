@@ -25,6 +25,7 @@
 use nalgebra::{Matrix3, Matrix6, SMatrix, SVector, Vector3};
 
 use super::banded::{Factor, FactorError};
+use crate::motion::watch::Watch;
 
 /// The most rows a row block may have.
 pub const MAX_ROWS: usize = 9;
@@ -160,8 +161,12 @@ fn cut_penalty(rows: &WrapRows) -> f64 {
     rows.norm_squared() / 6.0
 }
 
-/// Factors `H` from its square root; fails where `H` is not positive definite.
-pub fn factor<S: SquareRoot + ?Sized>(system: &S) -> Result<SquareRootFactor, FactorError> {
+/// Factors `H` from its square root; fails where `H` is not positive
+/// definite, or when `watch` says stop.
+pub fn factor<S: SquareRoot + ?Sized>(
+    system: &S,
+    watch: &Watch<'_>,
+) -> Result<SquareRootFactor, FactorError> {
     let n = system.len();
     let mut lower = vec![[Matrix3::zeros(); 2]; n];
     let mut diag_inverse = vec![Matrix3::zeros(); n];
@@ -179,6 +184,9 @@ pub fn factor<S: SquareRoot + ?Sized>(system: &S) -> Result<SquareRootFactor, Fa
     let penalty = cut.map(|(_, rows)| cut_penalty(&rows).sqrt());
     let mut block: RowBlock = [[0.0; 9]; MAX_ROWS];
     for k in 0..n {
+        if let Some(stop) = watch.stopped_at(k) {
+            return Err(FactorError::Stopped(stop));
+        }
         for (i, row) in carry.iter().enumerate() {
             for (j, c) in row.iter().enumerate() {
                 stack[j][i] = *c;
@@ -235,7 +243,7 @@ pub fn factor<S: SquareRoot + ?Sized>(system: &S) -> Result<SquareRootFactor, Fa
             left += s_kl;
         }
         let e22 = e.fixed_view::<6, 6>(3, 3).into_owned();
-        let error = FactorError { block: k };
+        let error = FactorError::NotPositiveDefinite { block: k };
         let r11_inverse = upper_inverse(&r11).ok_or(error)?;
         // Pivot: R11^T (1 + X) R11 with X = R11^-T E11 R11^-1.
         let x = r11_inverse.transpose() * e11 * r11_inverse;
@@ -282,7 +290,7 @@ pub fn factor<S: SquareRoot + ?Sized>(system: &S) -> Result<SquareRootFactor, Fa
         None => None,
         Some((last, rows)) => {
             assert!(last > 0 && last < n, "the cut's second block is inside");
-            let error = FactorError { block: last };
+            let error = FactorError::NotPositiveDefinite { block: last };
             let z = inverse_blocks(&factor, last);
             let z_root = z.cholesky().ok_or(error)?.l();
             let v = rows.transpose() * rows - Matrix6::identity() * cut_penalty(&rows);
@@ -572,7 +580,9 @@ mod tests {
                 .map(|k| Vector3::new(k as f64, 1.0 - k as f64, (k as f64).sin()))
                 .collect();
             let mut x = rhs.clone();
-            factor(&system).unwrap().solve_in_place(&mut x);
+            factor(&system, &Watch::default())
+                .unwrap()
+                .solve_in_place(&mut x);
             let reference = dense_cholesky_solve(&dense, &rhs);
             let scale = reference.iter().fold(1.0f64, |a, b| a.max(b.abs()));
             for (k, v) in x.iter().enumerate() {
@@ -595,7 +605,7 @@ mod tests {
     fn indefinite_system_is_reported() {
         let mut system = Random::new(6, 9, false, 1);
         system.small[3].0 = Matrix3::identity() * -1e6;
-        assert!(factor(&system).is_err());
+        assert!(factor(&system, &Watch::default()).is_err());
     }
 
     /// The scalar E2 matrix of `N` equal steps between two fixed ends, as rows
@@ -704,7 +714,9 @@ mod tests {
                 .collect();
             let mut x: Vec<Vector3<f64>> =
                 u.iter().map(|u| Vector3::repeat(h * symbol * u)).collect();
-            factor(&system).unwrap().solve_in_place(&mut x);
+            factor(&system, &Watch::default())
+                .unwrap()
+                .solve_in_place(&mut x);
             let error = x
                 .iter()
                 .zip(&u)
@@ -728,7 +740,9 @@ mod tests {
             .map(|k| (std::f64::consts::PI * k as f64 * h).sin())
             .collect();
         let mut x: Vec<Vector3<f64>> = u.iter().map(|u| Vector3::repeat(h * symbol * u)).collect();
-        factor(&system).unwrap().solve_in_place(&mut x);
+        factor(&system, &Watch::default())
+            .unwrap()
+            .solve_in_place(&mut x);
         let error = x
             .iter()
             .zip(&u)

@@ -14,6 +14,7 @@ use crate::motion::pose::hat;
 
 use super::banded::FactorError;
 use super::square_root::{self, MAX_ROWS, RowBlock, SquareRoot, SquareRootFactor};
+use crate::motion::watch::Watch;
 
 /// Positions `0..n` of the factorization and the nodes they stand for.
 #[derive(Clone, Copy, Debug)]
@@ -351,10 +352,14 @@ pub struct OrderedFactor {
 }
 
 impl OrderedFactor {
-    pub fn new<S: SquareRoot>(system: &S, order: Order) -> Result<OrderedFactor, FactorError> {
+    pub fn new<S: SquareRoot>(
+        system: &S,
+        order: Order,
+        watch: &Watch<'_>,
+    ) -> Result<OrderedFactor, FactorError> {
         Ok(OrderedFactor {
             order,
-            factor: square_root::factor(system)?,
+            factor: square_root::factor(system, watch)?,
         })
     }
 

@@ -407,9 +407,11 @@ mod tests {
 
         assert!(job.start());
         job.report(&motion::Progress {
+            phase: motion::Phase::Newton,
+            nodes: 101,
             iteration: 2,
-            objective: 1.5,
-            gradient_norm: 1e-3,
+            objective: Some(1.5),
+            gradient_norm: Some(1e-3),
         });
         let view = job.view();
         assert_eq!(view.status, JobStatus::Running);

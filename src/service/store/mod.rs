@@ -65,17 +65,38 @@ impl JobStatus {
     }
 }
 
-/// The last iteration a running job reported.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+/// What a running job last reported: its phase, the grid (nodes) it is
+/// on, and there the iteration, objective and gradient norm (the last two
+/// absent while the grid is being set up).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct ProgressView {
+    pub phase: Phase,
+    pub grid_nodes: usize,
     pub iteration: usize,
-    pub objective: f64,
-    pub gradient_norm: f64,
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub objective: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub gradient_norm: Option<f64>,
+}
+
+/// [`motion::Phase`] as the job document names it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    Setup,
+    Coarse,
+    Newton,
 }
 
 impl From<&motion::Progress> for ProgressView {
     fn from(progress: &motion::Progress) -> Self {
         ProgressView {
+            phase: match progress.phase {
+                motion::Phase::Setup => Phase::Setup,
+                motion::Phase::Coarse => Phase::Coarse,
+                motion::Phase::Newton => Phase::Newton,
+            },
+            grid_nodes: progress.nodes,
             iteration: progress.iteration,
             objective: progress.objective,
             gradient_norm: progress.gradient_norm,

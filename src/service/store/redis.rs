@@ -243,8 +243,7 @@ impl RedisStore {
         let progress = (status == JobStatus::Running)
             .then(|| fields.get("progress"))
             .flatten()
-            .and_then(|json| serde_json::from_slice::<ProgressJson>(json).ok())
-            .map(ProgressJson::view);
+            .and_then(|json| serde_json::from_slice::<ProgressView>(json).ok());
         let error = fields
             .get("error")
             .and_then(|json| serde_json::from_slice::<ProblemDetails>(json).ok());
@@ -431,24 +430,6 @@ impl Drop for RedisStore {
     fn drop(&mut self) {
         for task in lock(&self.tasks).drain(..) {
             task.abort();
-        }
-    }
-}
-
-/// Progress as the hash keeps it.
-#[derive(serde::Serialize, serde::Deserialize)]
-pub(super) struct ProgressJson {
-    pub iteration: usize,
-    pub objective: f64,
-    pub gradient_norm: f64,
-}
-
-impl ProgressJson {
-    fn view(self) -> ProgressView {
-        ProgressView {
-            iteration: self.iteration,
-            objective: self.objective,
-            gradient_norm: self.gradient_norm,
         }
     }
 }

@@ -17,7 +17,7 @@ use std::time::{Duration, Instant, SystemTime};
 use redis::streams::{StreamAutoClaimReply, StreamId, StreamReadReply};
 use uuid::Uuid;
 
-use super::redis::{INLINE_RESULT_MAX, ProgressJson, RedisStore, epoch_ms};
+use super::redis::{INLINE_RESULT_MAX, RedisStore, epoch_ms};
 use super::redis_scripts::{CLAIM, FINISH, RELEASE, RENEW};
 use super::{Claim, ProgressView, work};
 use crate::export::{self, Representation};
@@ -518,12 +518,8 @@ impl RedisStore {
         let running: Vec<_> = lock(&self.running).values().cloned().collect();
         for job in running {
             let latest = *lock(&job.progress);
-            let progress = latest.map(|p| ProgressJson {
-                iteration: p.iteration,
-                objective: p.objective,
-                gradient_norm: p.gradient_norm,
-            });
-            let progress = progress
+            // Kept in the hash as the job document shows it.
+            let progress = latest
                 .and_then(|p| serde_json::to_string(&p).ok())
                 .unwrap_or_default();
             let mut script = RENEW.prepare_invoke();

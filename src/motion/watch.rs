@@ -1,0 +1,86 @@
+//! When a run must stop: the caller's cancellation flag and the deadline of
+//! its time limit, looked at inside every loop over the nodes, not only
+//! between Newton iterations, so that a stop takes effect within
+//! milliseconds on any grid (a factorization at 10^6 nodes alone takes
+//! about a second).
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+/// Loops over nodes look at the watch once per this many nodes: a few tens
+/// of microseconds of work between looks, and a look (a clock read) costs
+/// well under 0.1 % of that.
+pub(super) const NODES_PER_LOOK: usize = 4096;
+
+/// Why a watched computation stopped.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Stop {
+    Cancelled,
+    TimeLimit,
+}
+
+/// The conditions a run stops on; `Watch::default()` never stops.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Watch<'a> {
+    cancel: Option<&'a AtomicBool>,
+    deadline: Option<Instant>,
+}
+
+impl<'a> Watch<'a> {
+    /// Stops when `cancel` is set or `time_limit` has passed since `start`.
+    pub fn new(
+        cancel: Option<&'a AtomicBool>,
+        time_limit: Option<Duration>,
+        start: Instant,
+    ) -> Watch<'a> {
+        Watch {
+            cancel,
+            // A limit too far to represent is no limit.
+            deadline: time_limit.and_then(|limit| start.checked_add(limit)),
+        }
+    }
+
+    /// Whether to stop now, and why (cancellation first).
+    pub fn stopped(&self) -> Option<Stop> {
+        if self.cancel.is_some_and(|c| c.load(Ordering::Relaxed)) {
+            return Some(Stop::Cancelled);
+        }
+        if self.deadline.is_some_and(|d| Instant::now() >= d) {
+            return Some(Stop::TimeLimit);
+        }
+        None
+    }
+
+    /// [`Watch::stopped`] at every [`NODES_PER_LOOK`]-th node `k`.
+    pub fn stopped_at(&self, k: usize) -> Option<Stop> {
+        if k.is_multiple_of(NODES_PER_LOOK) {
+            self.stopped()
+        } else {
+            None
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_watch_stops_on_its_flag_and_its_deadline() {
+        let flag = AtomicBool::new(false);
+        let start = Instant::now();
+        let watch = Watch::new(Some(&flag), Some(Duration::from_secs(3600)), start);
+        assert_eq!(watch.stopped(), None);
+        assert_eq!(watch.stopped_at(1), None);
+        flag.store(true, Ordering::Relaxed);
+        assert_eq!(watch.stopped(), Some(Stop::Cancelled));
+        // Between looks it does not look.
+        assert_eq!(watch.stopped_at(1), None);
+        assert_eq!(watch.stopped_at(NODES_PER_LOOK), Some(Stop::Cancelled));
+        let past = Watch::new(None, Some(Duration::ZERO), start);
+        assert_eq!(past.stopped(), Some(Stop::TimeLimit));
+        let far = Watch::new(None, Some(Duration::MAX), start);
+        assert_eq!(far.stopped(), None);
+        assert_eq!(Watch::default().stopped(), None);
+    }
+}
