@@ -291,6 +291,7 @@ fn solve_internal(
     );
     look(watch)?;
     let (_, g) = setup.gradient(&x.matrices);
+    look(watch)?;
     let s = problem.body.barycenter();
     let nodes: Vec<Pose> = x
         .rotations
@@ -309,6 +310,8 @@ fn solve_internal(
         })
         .collect();
     look(watch)?;
+    let relative_imbalance = report::relative_imbalance(&setup, &x.matrices, &g);
+    look(watch)?;
     let convergence = Convergence {
         converged: run.reason == Reason::Tolerance,
         reason: run.reason,
@@ -316,7 +319,7 @@ fn solve_internal(
         coarse_iterations: 0,
         gradient_norm: setup.gradient_norm(&g),
         max_imbalance: report::max_imbalance(&setup.grid, &setup.fixed, &g),
-        relative_imbalance: report::relative_imbalance(&setup, &x.matrices, &g),
+        relative_imbalance,
         constraint_violation: report::constraint_violation(&x.matrices),
         solve_time: Default::default(),
         history: run.history,

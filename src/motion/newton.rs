@@ -175,6 +175,8 @@ pub(super) fn newton(
         return finish(Reason::Tolerance, 0, history);
     }
     loop {
+        // (The watch is looked at between the passes over the nodes, each
+        // a few milliseconds at 10^6 nodes, and inside factorizations.)
         if let Some(stop) = setup.watch.stopped() {
             return finish(stop.into(), iterations, history);
         }
@@ -186,12 +188,18 @@ pub(super) fn newton(
         // The damped step; the damping grows until the system is positive
         // definite (at the latest at 1: see `Setup::damping_metric`).
         let metric = setup.damping_metric(&x.matrices, &euclidean);
+        if let Some(stop) = setup.watch.stopped() {
+            return finish(stop.into(), iterations, history);
+        }
         let (w, used_damping, diagonal) = loop {
             let diagonal: Vec<f64> = metric.iter().map(|d| d * damping).collect();
             match hessian.factor(setup, &diagonal) {
                 Ok(factor) => {
                     let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
                     factor.solve_in_place(&mut w);
+                    if let Some(stop) = setup.watch.stopped() {
+                        return finish(stop.into(), iterations, history);
+                    }
                     if w.iter().all(|w| w.iter().all(|c| c.is_finite())) {
                         break (w, damping, diagonal);
                     }
@@ -231,7 +239,13 @@ pub(super) fn newton(
             return finish(stop.into(), iterations, history);
         }
         let trial = x.retract(setup, &w, scale);
+        if let Some(stop) = setup.watch.stopped() {
+            return finish(stop.into(), iterations, history);
+        }
         let decrease = setup.decrease(&x.matrices, &euclidean, &trial.matrices);
+        if let Some(stop) = setup.watch.stopped() {
+            return finish(stop.into(), iterations, history);
+        }
         let reduction = Reduction::new(predicted, &decrease);
         let ratio = reduction.ratio;
         let accepted = trial.objective.is_finite() && reduction.accepts();
@@ -251,6 +265,9 @@ pub(super) fn newton(
         if accepted {
             *x = trial;
             (euclidean, g) = setup.gradient(&x.matrices);
+            if let Some(stop) = setup.watch.stopped() {
+                return finish(stop.into(), iterations, history);
+            }
         }
         let gradient_norm = setup.gradient_norm(&g);
         history.push(HistoryEntry {

@@ -224,6 +224,7 @@ impl<'p> Setup<'p> {
             // (The caller tells a stop from a failure by the watch.)
             self.watch.stopped().is_none().then_some(())?;
             let half_gradient = self.objective.half_gradient(&self.grid, x, y);
+            self.watch.stopped().is_none().then_some(())?;
             let mut r: Vec<Vector3<f64>> = (0..x.len())
                 .map(|k| {
                     if self.fixed[k] {
@@ -289,6 +290,7 @@ impl<'p> Setup<'p> {
                 keys[a] * (1.0 - s) + keys[b] * s
             })
             .collect();
+        self.watch.stopped().is_none().then_some(())?;
         self.solve_flat(&mut q, &self.target_barycenters, 6)?;
         Some(q)
     }
