@@ -20,7 +20,7 @@ if "bool" not in numpy.__dict__:
 
 TOLERANCE = 1e-5
 
-result_path, gltf_path = sys.argv[sys.argv.index("--") + 1:][:2]
+result_path, gltf_path = sys.argv[sys.argv.index("--") + 1 :][:2]
 with open(result_path) as f:
     samples = json.load(f)["samples"]
 with open(gltf_path) as f:
@@ -43,9 +43,10 @@ for i, sample in enumerate(samples):
     whole = math.floor(frame)
     scene.frame_set(whole, subframe=frame - whole)
     r = sample["rotation"]
-    expected = Matrix.Translation(Vector(sample["translation"])) @ Quaternion(
-        (r["w"], r["x"], r["y"], r["z"])
-    ).to_matrix().to_4x4()
+    expected = (
+        Matrix.Translation(Vector(sample["translation"]))
+        @ Quaternion((r["w"], r["x"], r["y"], r["z"])).to_matrix().to_4x4()
+    )
     actual = body.matrix_world
     scale = max(1.0, max(abs(c) for c in sample["translation"]))
     error = max(abs(actual[row][col] - expected[row][col]) for row in range(4) for col in range(4)) / scale
