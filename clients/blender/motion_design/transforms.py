@@ -108,7 +108,9 @@ def normalized(q):
 
 
 def quaternion_to_matrix(q):
-    w, x, y, z = normalized(q)
+    # Blender reads a zero quaternion as (0, 1, 0, 0), half a turn about x
+    # (its normalize_qt), and so does this.
+    w, x, y, z = normalized(q) if any(q) else (0.0, 1.0, 0.0, 0.0)
     return (
         (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)),
         (2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)),
