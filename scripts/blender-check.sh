@@ -11,18 +11,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-blender=${BLENDER:-blender}
-if ! command -v "$blender" > /dev/null; then
-    echo "blender-check: $blender is not installed; skipped" >&2
-    exit 0
-fi
-
-target_dir=${CARGO_TARGET_DIR:-target}
-binary=${MOTION_DESIGN_BIN:-}
-if [ -z "$binary" ]; then
-    cargo build --release --locked --quiet --bin motion-design
-    binary=$target_dir/release/motion-design
-fi
+. scripts/blender-common.sh
+require_blender blender-check
+find_binary
 
 if [ $# -eq 0 ]; then
     set -- examples/*.json
@@ -41,14 +32,7 @@ job["output"] = {**(job.get("output") or {}), "format": sys.argv[2]}
 print(json.dumps(job))
 ' "$job" "$format" | "$binary" solve - > "$out_dir/$name.$format"
     done
-    log=$out_dir/$name.log
-    if "$blender" -b --factory-startup --python-exit-code 1 --python scripts/blender-check.py -- \
-        "$out_dir/$name.json" "$out_dir/$name.gltf" > "$log" 2>&1; then
-        grep '^blender-check' "$log"
-    else
-        # Blender's own chatter is long; the check's lines and any traceback say why.
-        grep -E '^(blender-check|Traceback|  File|[A-Za-z]*Error)' "$log" >&2 || cat "$log" >&2
-        failed=1
-    fi
+    run_blender blender-check "$out_dir/$name.log" scripts/blender-check.py \
+        "$out_dir/$name.json" "$out_dir/$name.gltf" || failed=1
 done
 exit $failed

@@ -42,7 +42,7 @@ def key(obj, frame, location=None, rotation=None):
 
 
 def activate(obj):
-    for other in bpy.context.view_layer.objects:
+    for other in bpy.context.selected_objects:
         other.select_set(False)
     obj.select_set(True)
     bpy.context.view_layer.objects.active = obj
