@@ -1,3 +1,4 @@
+# shellcheck shell=bash
 # Sourced by the scripts that drive Blender headless (scripts/blender-check.sh,
 # tests/blender/run.sh), from the repository's root. Reads BLENDER (default:
 # blender), MOTION_DESIGN_BIN (default: built here) and CARGO_TARGET_DIR.
