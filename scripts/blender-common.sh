@@ -38,3 +38,36 @@ run_blender() {
         return 1
     fi
 }
+
+# start_server LOG: starts `$binary serve` on a free loopback port, its
+# output in LOG, stopped when the calling script exits; waits until it is
+# ready and sets `url` to its base URL.
+start_server() {
+    local log=$1 port
+    port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+    url=http://127.0.0.1:$port
+    "$binary" serve --listen "127.0.0.1:$port" --workers 2 > "$log" 2>&1 &
+    server=$!
+    trap 'kill "$server" 2> /dev/null || true; wait "$server" 2> /dev/null || true' EXIT
+    for _ in $(seq 50); do
+        if "$binary" healthcheck --url "$url/readyz" --timeout 1s > /dev/null 2>&1; then
+            return 0
+        fi
+        if ! kill -0 "$server" 2> /dev/null; then
+            break
+        fi
+        sleep 0.1
+    done
+    echo "the server did not get ready:" >&2
+    cat "$log" >&2
+    exit 1
+}
+
+# build_addon DIR: builds the add-on's zip into DIR and sets `zip` to it;
+# Blender will install add-ons into DIR's own user folders (for this
+# script's Blender runs), so that the user's Blender is left alone.
+build_addon() {
+    zip=$1/motion_design.zip
+    python3 clients/blender/build.py "$zip"
+    export BLENDER_USER_SCRIPTS=$1/user-scripts BLENDER_USER_CONFIG=$1/user-config
+}

@@ -19,28 +19,8 @@ find_binary
 out_dir=$target_dir/blender-tests
 rm -rf "$out_dir"
 mkdir -p "$out_dir"
-zip=$out_dir/motion_design.zip
-python3 clients/blender/build.py "$zip"
-# Blender installs add-ons into its user scripts folder: one of the run's
-# own, so that the tests leave the user's Blender alone.
-export BLENDER_USER_SCRIPTS=$out_dir/user-scripts BLENDER_USER_CONFIG=$out_dir/user-config
-
-port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
-url=http://127.0.0.1:$port
-"$binary" serve --listen "127.0.0.1:$port" --workers 2 > "$out_dir/server.log" 2>&1 &
-server=$!
-trap 'kill "$server" 2> /dev/null || true; wait "$server" 2> /dev/null || true' EXIT
-for _ in $(seq 50); do
-    if "$binary" healthcheck --url "$url/readyz" --timeout 1s > /dev/null 2>&1; then
-        break
-    fi
-    if ! kill -0 "$server" 2> /dev/null; then
-        echo "blender-tests: the server did not start:" >&2
-        cat "$out_dir/server.log" >&2
-        exit 1
-    fi
-    sleep 0.1
-done
+build_addon "$out_dir"
+start_server "$out_dir/server.log"
 
 if [ $# -eq 0 ]; then
     set -- tests/blender/test_*.py
