@@ -126,8 +126,14 @@ class _ServiceOperator:
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
 
+    @staticmethod
+    def _can_wait_in_ui(context):
+        """A modal operator needs a window's event loop; background Blender
+        (`blender -b`) runs none."""
+        return not bpy.app.background and context.window is not None
+
     def invoke(self, context, event):
-        if bpy.app.background or context.window is None:
+        if not self._can_wait_in_ui(context):
             return self.execute(context)
         try:
             self._start(context)
@@ -157,13 +163,20 @@ class _ServiceOperator:
             self._end(context)
             self.report({"ERROR"}, str(error))
             return {"CANCELLED"}
+        except ReferenceError:
+            # The object was deleted while its job ran.
+            self._end(context)
+            self.report({"ERROR"}, "Motion design: the object is gone; nothing baked")
+            return {"CANCELLED"}
 
     def _show(self, context):
         text = " | ".join(run.progress() for run in self._runs_list)
         context.workspace.status_text_set(f"Motion design: {text} (Esc cancels)")
 
     def _end(self, context):
-        context.window_manager.event_timer_remove(self._timer)
+        if self._timer is not None:
+            context.window_manager.event_timer_remove(self._timer)
+            self._timer = None
         context.workspace.status_text_set(None)
 
 
