@@ -135,6 +135,21 @@ euler = [[p.co[1] for p in c.keyframe_points] for c in baked.fcurves if c.data_p
 jump = max(abs(a - b) for curve in euler for a, b in zip(curve, curve[1:]))
 checks.check(len(euler) == 3 and jump < 0.5, f"Euler curves are continuous (largest step {jump:.3f} rad)")
 
+# Designing again starts from the kept keys, not from the baked frames, and
+# replaces the earlier bake.
+settings.energy = "E1"
+outcome = bpy.ops.motion_design.design()
+again = json.loads(obj.animation_data.action["motion_design_job"])
+checks.check(
+    outcome == {"FINISHED"}
+    and [k["time"] for k in again["keys"]] == [k["time"] for k in job["keys"]]
+    and again["energy"] == {"e2": 0.0, "e1": 1.0},
+    f"designing again takes the keys of Open_keys: {len(again['keys'])} keys, energy {again['energy']}",
+)
+names = sorted(a.name for a in bpy.data.actions if a.name.startswith("Open"))
+checks.check(names == ["Open_keys", "Open_motion_design"], f"and replaces the earlier bake: {names}")
+settings.energy = "E2"
+
 # ---------------------------------------------------------------- closed, quaternion, dense mesh
 
 obj, frames = scenes.closed_quaternion_sphere()
