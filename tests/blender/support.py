@@ -12,6 +12,7 @@ import sys
 import urllib.request
 
 import bpy
+import scenes
 from mathutils import Matrix, Quaternion, Vector
 
 # Blender keeps fcurve values and matrix_world in single precision (float32,
@@ -26,6 +27,16 @@ TOLERANCE = 1e-5
 def arguments():
     url, zip_path = sys.argv[sys.argv.index("--") + 1 :][:2]
     return url, zip_path
+
+
+def start(name):
+    """The test's server URL, its checks, and an empty scene whose add-on
+    settings point at the server (the add-on installed from the zip)."""
+    url, zip_path = arguments()
+    install_addon(zip_path)
+    scene = scenes.empty_scene()
+    scene.motion_design.server_url = url
+    return url, Checks(name), scene
 
 
 def install_addon(zip_path):

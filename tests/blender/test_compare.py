@@ -8,18 +8,14 @@ import json
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import bpy
 
-import bpy  # noqa: E402
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import scenes  # noqa: E402
 import support  # noqa: E402
 
-url, zip_path = support.arguments()
-support.install_addon(zip_path)
-checks = support.Checks("compare")
-scene = scenes.empty_scene()
+url, checks, scene = support.start("compare")
 settings = scene.motion_design
-settings.server_url = url
 settings.tension_weight = 2.0
 fps = 24.0
 

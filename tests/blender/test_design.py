@@ -15,23 +15,18 @@ service say independently of the add-on:
 """
 
 import json
-import math
 import os
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import bpy
+from mathutils import Vector
 
-import bpy  # noqa: E402
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import scenes  # noqa: E402
 import support  # noqa: E402
-from mathutils import Vector  # noqa: E402
 
-url, zip_path = support.arguments()
-support.install_addon(zip_path)
-checks = support.Checks("design")
-scene = scenes.empty_scene()
+url, checks, scene = support.start("design")
 settings = scene.motion_design
-settings.server_url = url
 fps = 24.0
 
 
@@ -233,6 +228,6 @@ checks.check(
     f"{scene.frame_end}",
 )
 support.set_frame(22)
-checks.check(math.isclose(obj.rotation_axis_angle[0], 1.2, rel_tol=1e-6), "undo restores the keyed channels")
+checks.check(abs(obj.rotation_axis_angle[0] - 1.2) < 1e-6, "undo restores the keyed channels")
 
 checks.finish()

@@ -15,20 +15,16 @@ import sys
 import time
 import urllib.request
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import bpy
 
-import bpy  # noqa: E402
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import scenes  # noqa: E402
 import support  # noqa: E402
 
-url, zip_path = support.arguments()
-support.install_addon(zip_path)
+url, checks, scene = support.start("modal")
 from motion_design import operators  # noqa: E402
 
-checks = support.Checks("modal")
-scene = scenes.empty_scene()
 settings = scene.motion_design
-settings.server_url = url
 # About 80 000 grid nodes: a second or two of solving here, a few Newton
 # iterations that the 0.1-s polls see running.
 settings.discretization, settings.steps = "STEPS", 20000

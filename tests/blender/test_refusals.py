@@ -8,18 +8,14 @@ import os
 import socket
 import sys
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import bpy
 
-import bpy  # noqa: E402
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import scenes  # noqa: E402
 import support  # noqa: E402
 
-url, zip_path = support.arguments()
-support.install_addon(zip_path)
-checks = support.Checks("refusals")
-scene = scenes.empty_scene()
+url, checks, scene = support.start("refusals")
 settings = scene.motion_design
-settings.server_url = url
 
 
 def state(obj):
