@@ -39,14 +39,15 @@ run_blender() {
     fi
 }
 
-# start_server LOG: starts `$binary serve` on a free loopback port, its
-# output in LOG, stopped when the calling script exits; waits until it is
-# ready and sets `url` to its base URL.
+# start_server LOG [FLAG...]: starts `$binary serve FLAG...` on a free
+# loopback port, its output in LOG, stopped when the calling script exits;
+# waits until it is ready and sets `url` to its base URL.
 start_server() {
     local log=$1 port
+    shift
     port=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
     url=http://127.0.0.1:$port
-    "$binary" serve --listen "127.0.0.1:$port" --workers 2 > "$log" 2>&1 &
+    "$binary" serve --listen "127.0.0.1:$port" --workers 2 "$@" > "$log" 2>&1 &
     server=$!
     trap 'kill "$server" 2> /dev/null || true; wait "$server" 2> /dev/null || true' EXIT
     for _ in $(seq 50); do

@@ -2,8 +2,8 @@
 # The Blender add-on's tests, in real Blender against a real server: builds
 # the add-on's zip, starts `motion-design serve` on a free loopback port,
 # runs every tests/blender/test_*.py in a factory-settings Blender (each
-# installs the add-on from the zip), stops the server, and fails if any
-# test failed.
+# installs the add-on from the zip; arguments URL ZIP TOKEN), stops the
+# server, and fails if any test failed.
 #
 # Usage: tests/blender/run.sh [tests/blender/test_NAME.py...]   (default: all)
 # Skips (exit 0, with a note) when Blender is not installed. Environment:
@@ -20,7 +20,10 @@ out_dir=$target_dir/blender-tests
 rm -rf "$out_dir"
 mkdir -p "$out_dir"
 build_addon "$out_dir"
-start_server "$out_dir/server.log"
+# The server asks for a bearer token, which the tests give the add-on (and
+# test_refusals.py leaves out once).
+token=blender-tests-$RANDOM$RANDOM
+start_server "$out_dir/server.log" --api-token "$token"
 
 if [ $# -eq 0 ]; then
     set -- tests/blender/test_*.py
@@ -29,7 +32,7 @@ passed=0
 failed=0
 for test in "$@"; do
     name=$(basename "$test" .py)
-    if run_blender blender-test "$out_dir/$name.log" "$test" "$url" "$zip"; then
+    if run_blender blender-test "$out_dir/$name.log" "$test" "$url" "$zip" "$token"; then
         passed=$((passed + 1))
     else
         echo "blender-tests: $name FAILED (log: $out_dir/$name.log)" >&2

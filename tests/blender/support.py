@@ -3,7 +3,8 @@ from its zip, the service's own answer to a job (POST /v1/motions, not the
 add-on's client), pose comparisons and the checks' report.
 
 Run inside Blender by tests/blender/run.sh:
-    blender -b --factory-startup --python-exit-code 1 --python tests/blender/TEST.py -- URL ZIP
+    blender -b --factory-startup --python-exit-code 1 --python tests/blender/TEST.py -- URL ZIP TOKEN
+(the server's bearer token)
 """
 
 import json
@@ -22,20 +23,24 @@ from mathutils import Matrix, Quaternion, Vector
 # 1e-5 of the pose's size leaves room for that and still fails any real
 # mismatch (one frame of the motion off moves it by 1e-2 or more).
 TOLERANCE = 1e-5
+# The server's bearer token (start() reads it).
+token = ""
 
 
 def arguments():
-    url, zip_path = sys.argv[sys.argv.index("--") + 1 :][:2]
-    return url, zip_path
+    url, zip_path, token = sys.argv[sys.argv.index("--") + 1 :][:3]
+    return url, zip_path, token
 
 
 def start(name):
     """The test's server URL, its checks, and an empty scene whose add-on
     settings point at the server (the add-on installed from the zip)."""
-    url, zip_path = arguments()
+    global token
+    url, zip_path, token = arguments()
     install_addon(zip_path)
     scene = scenes.empty_scene()
     scene.motion_design.server_url = url
+    scene.motion_design.token = token
     return url, Checks(name), scene
 
 
@@ -44,16 +49,21 @@ def install_addon(zip_path):
     bpy.ops.preferences.addon_enable(module="motion_design")
 
 
-def solve_now(url, job):
-    """The service's answer to the job, straight from POST /v1/motions."""
-    request = urllib.request.Request(
-        url + "/v1/motions",
-        data=json.dumps(job).encode(),
-        headers={"Content-Type": "application/json"},
-        method="POST",
-    )
+def service(url, path, document=None):
+    """The server's JSON answer at path (POST when there is a document)."""
+    headers = {"Authorization": f"Bearer {token}"}
+    data = None
+    if document is not None:
+        headers["Content-Type"] = "application/json"
+        data = json.dumps(document).encode()
+    request = urllib.request.Request(url + path, data=data, headers=headers)
     with urllib.request.urlopen(request, timeout=60) as response:
         return json.load(response)
+
+
+def solve_now(url, job):
+    """The service's answer to the job, straight from POST /v1/motions."""
+    return service(url, "/v1/motions", job)
 
 
 def set_frame(frame):

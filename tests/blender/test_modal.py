@@ -13,7 +13,6 @@ import json
 import os
 import sys
 import time
-import urllib.request
 
 import bpy
 
@@ -141,8 +140,7 @@ checks.check(outcome == {"CANCELLED"}, f"Esc ends the operator ({outcome}, {oper
 job_id = operator._runs_list[0].job_id
 # A running solver stops at its next iteration: the job reads cancelled then.
 for _ in range(100):
-    with urllib.request.urlopen(f"{url}/v1/jobs/{job_id}", timeout=10) as response:
-        status = json.load(response)["status"]
+    status = support.service(url, f"/v1/jobs/{job_id}")["status"]
     if status != "running":
         break
     time.sleep(0.05)

@@ -1,7 +1,7 @@
 """What the operator says when it cannot design a motion, and that it then
 leaves the object as it was: a body the service refuses (three vertices on
-a line), a period the service refuses, a server that is not there, an
-object keyed at one frame; and how the service's JSON pointers are put back
+a line), a period the service refuses, a server that is not there, a
+missing bearer token, an object keyed at one frame; and how the service's JSON pointers are put back
 into frames."""
 
 import os
@@ -75,6 +75,10 @@ with socket.socket() as probe:
 settings.server_url = f"http://127.0.0.1:{closed_port}"
 refused(box, "no server", f"cannot reach the motion-design server at http://127.0.0.1:{closed_port}")
 settings.server_url = url
+
+settings.token = ""
+refused(box, "no token", "the server wants a valid bearer token", "401")
+settings.token = support.token
 
 single = scenes.mesh_object("Single", scenes.BOX, scenes.BOX_FACES)
 scenes.key(single, 5, location=(0, 0, 0))

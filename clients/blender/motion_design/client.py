@@ -68,6 +68,6 @@ def _refusal(error):
         return ServiceError(f"the server answered {error.code} {error.reason}")
     if error.code == 401:
         return ServiceError(
-            f"the server wants a valid bearer token (set Token): {problem['detail']}", problem
+            f"the server wants a valid bearer token (401; set Token): {problem['detail']}", problem
         )
-    return ServiceError(f"the server refused the job ({error.code}): {problem['detail']}", problem)
+    return ServiceError(f"the server answered {error.code}: {problem['detail']}", problem)
