@@ -3,6 +3,7 @@ with a moving parent, a vertex group, scale and delta transforms, so that
 each conversion between Blender's channels and world poses is exercised."""
 
 import bpy
+from mathutils import Matrix
 
 # A box with unequal sides: its second moment has three distinct axes.
 BOX = [(x, y, z) for x in (-0.6, 0.6) for y in (-0.35, 0.35) for z in (-0.2, 0.2)]
@@ -48,12 +49,18 @@ def activate(obj):
     bpy.context.view_layer.objects.active = obj
 
 
+# The parent's even scale: the body's size in the world, not its motion.
+RIG_SCALE = 1.5
+
+
 def open_euler_with_parent():
-    """Euler YXZ, scaled, under a parent that moves and turns, with a parent
-    inverse as Ctrl-P leaves it: keyed at 5 frames, location and rotation."""
+    """Euler YXZ, scaled, under a parent that moves, turns and scales, with
+    a parent inverse (a Ctrl-P at another frame would leave one): keyed at
+    5 frames, location and rotation."""
     rig = bpy.data.objects.new("Rig", None)
     bpy.context.scene.collection.objects.link(rig)
     rig.rotation_euler = (0.2, 0.0, 0.7)
+    rig.scale = (RIG_SCALE,) * 3
     rig.location = (0.5, -1.0, 0.2)
     rig.keyframe_insert("location", frame=1)
     rig.location = (1.5, -0.5, 0.2)
@@ -62,7 +69,9 @@ def open_euler_with_parent():
 
     obj = mesh_object("Open", BOX, BOX_FACES)
     obj.parent = rig
-    obj.matrix_parent_inverse = rig.matrix_world.inverted()
+    # The inverse of the parent's turn and shift but not of its scale, so
+    # that the parent's scale reaches the world matrix.
+    obj.matrix_parent_inverse = (rig.matrix_world @ Matrix.Diagonal((1 / RIG_SCALE,) * 3 + (1.0,))).inverted()
     obj.rotation_mode = "YXZ"
     obj.scale = (1.0, 0.5, 2.0)
     for frame, location, rotation in [

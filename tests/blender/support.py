@@ -71,6 +71,12 @@ def set_frame(frame):
     bpy.context.scene.frame_set(whole, subframe=frame - whole)
 
 
+def world_scale(obj):
+    """The object's scale in the world (its own and its parents'), from the
+    matrix Blender evaluates."""
+    return tuple(obj.matrix_world.to_scale())
+
+
 def sample_matrix(sample, scale):
     """The world matrix an object of this scale has at the sample's pose."""
     r = sample["rotation"]

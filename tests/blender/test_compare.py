@@ -25,7 +25,7 @@ keyed = {}
 for frame in frames:
     support.set_frame(frame)
     keyed[frame] = obj.matrix_world.copy()
-scale = tuple(obj.scale)
+scale = support.world_scale(obj)
 original = obj.animation_data.action
 before = [(c.data_path, c.array_index, [tuple(p.co) for p in c.keyframe_points]) for c in original.fcurves]
 

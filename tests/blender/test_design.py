@@ -50,7 +50,7 @@ def design(obj, frames, configure, name, undo=False):
     original = obj.animation_data.action
     original_name, before = original.name, snapshot(original)
     keyed = worlds(obj, frames)
-    scale = tuple(obj.scale)
+    scale = support.world_scale(obj)
     scene.frame_set(7)
 
     # From a script an operator pushes no undo step unless asked to (the
@@ -122,9 +122,12 @@ checks.check(
     len(sample_frames) == 60 and all(abs(f - k) < 1e-9 for f, k in zip(sample_frames, range(1, 61))),
     f"defaults: one sample per frame from 1 to 60 ({len(sample_frames)} samples)",
 )
+# The parent's scale comes from its single-precision world matrix.
+expected = [(x * k, y * 0.5 * k, z * 2.0 * k) for x, y, z in scenes.BOX for k in [scenes.RIG_SCALE]]
+worst = max(abs(a - b) for p, q in zip(job["body"]["points"], expected) for a, b in zip(p, q))
 checks.check(
-    job["body"]["points"] == [[x, y * 0.5, z * 2.0] for x, y, z in (Vector(v) for v in scenes.BOX)],
-    "the body is the mesh's vertices in its local frame, scaled by the object's scale",
+    len(job["body"]["points"]) == len(expected) and worst < 1e-6,
+    f"the body is the mesh's vertices in its local frame, scaled by its and its parent's scale ({worst:.1e})",
 )
 euler = [[p.co[1] for p in c.keyframe_points] for c in baked.fcurves if c.data_path == "rotation_euler"]
 jump = max(abs(a - b) for curve in euler for a, b in zip(curve, curve[1:]))

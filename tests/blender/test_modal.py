@@ -123,7 +123,9 @@ answer = support.solve_now(url, job)
 worst = 0.0
 for sample in answer["samples"]:
     support.set_frame(sample["time"] * fps)
-    worst = max(worst, support.difference(obj.matrix_world, support.sample_matrix(sample, tuple(obj.scale))))
+    worst = max(
+        worst, support.difference(obj.matrix_world, support.sample_matrix(sample, support.world_scale(obj)))
+    )
 checks.check(
     action.name == "Open_motion_design" and worst <= support.TOLERANCE,
     f"the bake is the service's samples ({worst:.1e})",

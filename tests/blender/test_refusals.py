@@ -1,7 +1,8 @@
 """What the operator says when it cannot design a motion, and that it then
 leaves the object as it was: a body the service refuses (three vertices on
 a line), a period the service refuses, a server that is not there, a
-missing bearer token, an object keyed at one frame; and how the service's JSON pointers are put back
+missing bearer token, a constraint, a parent that scales unevenly, an object keyed
+at one frame; and how the service's JSON pointers are put back
 into frames."""
 
 import os
@@ -79,6 +80,19 @@ settings.server_url = url
 settings.token = ""
 refused(box, "no token", "the server wants a valid bearer token", "401")
 settings.token = support.token
+
+# What the bake could not reproduce: a constraint, a parent that scales.
+held = scenes.mesh_object("Held", scenes.BOX, scenes.BOX_FACES)
+scenes.key(held, 1, location=(0, 0, 0))
+scenes.key(held, 30, location=(1, 0, 0))
+held.constraints.new("LIMIT_LOCATION")
+refused(held, "a constraint", "Held has constraints")
+held.constraints.remove(held.constraints[0])
+big = bpy.data.objects.new("Big", None)
+scene.collection.objects.link(big)
+big.scale = (2.0, 1.0, 1.0)
+held.parent = big
+refused(held, "an unevenly scaling parent", "its parent scales it unevenly, shears or mirrors it at frame 1")
 
 single = scenes.mesh_object("Single", scenes.BOX, scenes.BOX_FACES)
 scenes.key(single, 5, location=(0, 0, 0))

@@ -40,15 +40,16 @@ def sample_pose(sample):
 
 
 def _parents(scene, obj, frames):
-    """The parent part of matrix_world at each frame (the parent may move)."""
+    """The parent part of matrix_world at each frame (the parent may move),
+    as (scale, pose)."""
     if obj.parent is None:
-        return [(transforms.IDENTITY, (0.0, 0.0, 0.0))] * len(frames)
+        return [(1.0, (transforms.IDENTITY, (0.0, 0.0, 0.0)))] * len(frames)
     current = scene.frame_current + scene.frame_subframe
     try:
         parents = []
         for frame in frames:
             jobs.set_frame(scene, frame)
-            parents.append(jobs.rigid_parent(obj, frame))
+            parents.append(jobs.parent_similarity(obj, frame))
         return parents
     finally:
         jobs.set_frame(scene, current)
@@ -74,9 +75,9 @@ def channel_values(scene, obj, frames, poses):
     undo_delta = transforms.transpose(delta)
 
     values = []
-    for parent, pose in zip(_parents(scene, obj, frames), poses):
+    for (scale, parent), pose in zip(_parents(scene, obj, frames), poses):
         rotation, translation = transforms.compose(transforms.invert(parent), pose)
-        location = tuple(t - d for t, d in zip(translation, delta_location))
+        location = tuple(t / scale - d for t, d in zip(translation, delta_location))
         rotation = transforms.matmul(undo_delta, rotation)
         if mode == "QUATERNION":
             previous = transforms.same_hemisphere(transforms.matrix_to_quaternion(rotation), previous)
@@ -141,10 +142,11 @@ def bake(scene, obj, submission, samples, source):
     return action
 
 
-def linked_duplicate(context, obj, suffix):
+def linked_duplicate(context, obj, suffix, world_scale):
     """A copy of obj sharing its data (a linked duplicate), without
-    animation, parent or constraints, in obj's collections; an earlier copy
-    of the same name made by the compare operator is replaced."""
+    animation, parent or constraints, scaled as obj is in the world, in
+    obj's collections; an earlier copy of the same name made by the compare
+    operator is replaced."""
     name = f"{obj.name}_{suffix}"
     old = bpy.data.objects.get(name)
     if old is not None and old.get(COMPARE_PROPERTY) == obj.name:
@@ -156,6 +158,7 @@ def linked_duplicate(context, obj, suffix):
     copy.animation_data_clear()
     copy.parent = None
     copy.matrix_parent_inverse.identity()
+    copy.scale = tuple(w / d for w, d in zip(world_scale, copy.delta_scale))
     for constraint in list(copy.constraints):
         copy.constraints.remove(constraint)
     copy.name = name

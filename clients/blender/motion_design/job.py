@@ -4,8 +4,9 @@ and the way back, from the service's JSON pointers to frames.
 
 Times are frame / fps, in seconds. Poses are world poses in Blender's own
 z-up coordinates (the service has no preferred axis). The object's scale is
-not part of a pose: it scales the body's points instead, so the pose stays
-rigid and the bake can keep the object's scale channels as they are.
+not part of a pose (nor an even scale of its parents): it scales the
+body's points instead, so the pose stays rigid and the bake can keep the
+object's scale channels as they are.
 """
 
 import math
@@ -91,16 +92,23 @@ def parent_matrix(obj):
     )
 
 
-def rigid_parent(obj, frame):
-    """The parent part as a pose; refused when it scales or shears, since
-    then no rigid motion of the object's channels is a rigid world motion."""
+def parent_similarity(obj, frame):
+    """The parent part as a uniform scale s and a pose (R, t), the matrix
+    [s R | t]: a parent may scale its children evenly (a rig imported at
+    0.01), which scales the body, not its motion. Refused when it scales
+    unevenly, shears or mirrors: no rigid motion of the object's channels
+    is then a rigid world motion."""
     matrix = parent_matrix(obj)
-    if transforms.rigidity_error([row[:3] for row in matrix[:3]]) > 1e-5:
+    m3 = [row[:3] for row in matrix[:3]]
+    determinant = transforms.det(m3)
+    scale = determinant ** (1.0 / 3.0) if determinant > 0.0 else 0.0
+    rotation = tuple(tuple(c / scale for c in row) for row in m3) if scale > 0.0 else m3
+    if scale == 0.0 or transforms.rigidity_error(rotation) > 1e-5:
         raise JobError(
-            f"{obj.name}: its parent scales or shears it at frame {frame_label(frame)}; a rigid motion "
-            "needs a parent chain without scale (apply the parents' scale)"
+            f"{obj.name}: its parent scales it unevenly, shears or mirrors it at frame {frame_label(frame)}; "
+            "a rigid motion needs a parent chain with even scale (apply the parents' scale)"
         )
-    return transforms.pose_of_affine(matrix)
+    return scale, (rotation, tuple(matrix[i][3] for i in range(3)))
 
 
 def frame_label(frame):
@@ -122,13 +130,15 @@ def world_key_poses(scene, obj, frames):
     for frame in frames:
         set_frame(scene, frame)
         location = tuple(float(a) + float(b) for a, b in zip(obj.location, obj.delta_location))
-        pose = transforms.compose(rigid_parent(obj, frame), (local_rotation(obj), location))
-        here = body_scale(obj)
+        parent_scale, parent = parent_similarity(obj, frame)
+        pose = transforms.compose(parent, (local_rotation(obj), tuple(parent_scale * c for c in location)))
+        here = tuple(parent_scale * c for c in body_scale(obj))
         if scale is None:
             scale = here
         elif any(abs(a - b) > 1e-6 * max(1.0, abs(a)) for a, b in zip(here, scale)):
             raise JobError(
-                f"{obj.name}: its scale changes at frame {frame_label(frame)}; a rigid body keeps one"
+                f"{obj.name}: its scale (or its parents') changes at frame {frame_label(frame)}; "
+                "a rigid body keeps one"
             )
         _check_against_blender(obj, pose, scale, frame)
         poses.append(pose)
@@ -136,16 +146,15 @@ def world_key_poses(scene, obj, frames):
 
 
 def _check_against_blender(obj, pose, scale, frame):
+    """Refuses a pose that is not where Blender shows the object: what moves
+    it besides its channels and its parent (physics, an exotic rig) would
+    not move the baked action."""
     rotation, translation = pose
+    expected = [[rotation[i][j] * scale[j] for j in range(3)] + [translation[i]] for i in range(3)]
     world = transforms.rows(obj.matrix_world)
-    size = max(1.0, *(abs(c) for c in translation))
-    for i in range(3):
-        for j in range(3):
-            if abs(world[i][j] - rotation[i][j] * scale[j]) > CHANNEL_TOLERANCE * size:
-                break
-        else:
-            if abs(world[i][3] - translation[i]) <= CHANNEL_TOLERANCE * size:
-                continue
+    size = max(1.0, *(abs(c) for c in translation), *(abs(s) for s in scale))
+    error = max(abs(world[i][j] - expected[i][j]) for i in range(3) for j in range(4))
+    if error > CHANNEL_TOLERANCE * size:
         raise JobError(
             f"{obj.name}: at frame {frame_label(frame)} Blender places it elsewhere than its location and "
             "rotation say (a driver or another rig on its transform?)"
@@ -244,8 +253,11 @@ class Submission:
     """A job for one object, with what is needed to read its answer in
     frames: the keyed frames, the sample frames, the frame rate."""
 
-    def __init__(self, obj_name, job, key_frames, frames, fps, body_what, closed):
+    def __init__(self, obj_name, job, key_frames, frames, fps, body_what, closed, body_scale=(1.0, 1.0, 1.0)):
         self.obj_name = obj_name
+        # The scale in the world (the object's and its parents'), which the
+        # body's points carry.
+        self.body_scale = body_scale
         self.job = job
         self.key_frames = key_frames
         self.frames = frames
@@ -339,4 +351,4 @@ def build(scene, obj, action, settings, energy=None, offset=(0.0, 0.0, 0.0)):
         # (first + period) / fps may round one ulp beyond it.
         times[-1] = keys[0]["time"] + job["period"]
     job["samples"] = {"times": times}
-    return Submission(obj.name, job, frames, sampled, fps, what, settings.closed)
+    return Submission(obj.name, job, frames, sampled, fps, what, settings.closed, scale)

@@ -236,7 +236,7 @@ class CompareOperator(_ServiceOperator, bpy.types.Operator):
             submission = _build(context, obj, source, energy=energy, offset=(number * spacing, 0.0, 0.0))
 
             def bake_answer(context, samples, submission=submission, suffix=suffix):
-                copy = bake.linked_duplicate(context, obj, suffix)
+                copy = bake.linked_duplicate(context, obj, suffix, submission.body_scale)
                 bake.bake(context.scene, copy, submission, samples, None)
 
             runs.append(_Run(f"{obj.name} {suffix}", submission, bake_answer))

@@ -83,13 +83,13 @@ def affine_of_pose(pose):
 def rigidity_error(m3):
     """How far a 3x3 matrix is from a rotation: the largest entry of
     M^T M - I, or 2 for a reflection."""
-    if _det(m3) <= 0.0:
+    if det(m3) <= 0.0:
         return 2.0
     g = matmul(transpose(m3), m3)
     return max(abs(g[i][j] - (1.0 if i == j else 0.0)) for i in range(3) for j in range(3))
 
 
-def _det(a):
+def det(a):
     return (
         a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1])
         - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
