@@ -55,6 +55,13 @@ class _Run:
             raise job.JobError(f"{self.label}: the job was cancelled")
         result = self.status["result"]
         warnings = [f"{self.label}: {line}" for line in self.submission.explain_warnings(result)]
+        convergence = result.get("convergence", {})
+        if not convergence.get("converged", True):
+            # The server's time or iteration limit: its best motion so far.
+            warnings.append(
+                f"{self.label}: the solver stopped ({convergence.get('reason')}) before converging; "
+                "baked its best motion so far"
+            )
         return result["samples"], warnings
 
 
