@@ -54,9 +54,9 @@ RIG_SCALE = 1.5
 
 
 def open_euler_with_parent():
-    """Euler YXZ, scaled, under a parent that moves, turns and scales, with
-    a parent inverse (a Ctrl-P at another frame would leave one): keyed at
-    5 frames, location and rotation."""
+    """Euler YXZ with a delta rotation, scaled, under a parent that moves,
+    turns and scales, with a parent inverse (a Ctrl-P at another frame would
+    leave one): keyed at 5 frames, location and rotation."""
     rig = bpy.data.objects.new("Rig", None)
     bpy.context.scene.collection.objects.link(rig)
     rig.rotation_euler = (0.2, 0.0, 0.7)
@@ -73,6 +73,7 @@ def open_euler_with_parent():
     # that the parent's scale reaches the world matrix.
     obj.matrix_parent_inverse = (rig.matrix_world @ Matrix.Diagonal((1 / RIG_SCALE,) * 3 + (1.0,))).inverted()
     obj.rotation_mode = "YXZ"
+    obj.delta_rotation_euler = (0.1, 0.0, -0.2)
     obj.scale = (1.0, 0.5, 2.0)
     for frame, location, rotation in [
         (1, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
@@ -86,13 +87,14 @@ def open_euler_with_parent():
 
 
 def closed_quaternion_sphere():
-    """Quaternion mode, a dense mesh (sent as its mass distribution),
-    location and rotation keyed at different frames."""
+    """Quaternion mode with a delta rotation, a dense mesh (sent as its mass
+    distribution), location and rotation keyed at different frames."""
     bpy.ops.mesh.primitive_ico_sphere_add(subdivisions=5, radius=0.5)
     obj = bpy.context.active_object
     obj.name = "Closed"
     obj.scale = (1.5, 1.0, 0.6)
     obj.rotation_mode = "QUATERNION"
+    obj.delta_rotation_quaternion = (0.98, 0.1, -0.1, 0.14)
     for frame, location in [(1, (0, 0, 0)), (20, (1, 1, 0)), (40, (0, 2, 0.5)), (60, (-1, 1, 0))]:
         key(obj, frame, location=location)
     for frame, rotation in [(1, (1, 0, 0, 0)), (30, (0.3, 0.1, -0.4, 0.86)), (60, (-0.5, 0.5, 0.5, 0.5))]:
