@@ -83,6 +83,10 @@ def open_euler_with_parent():
         (60, (3.5, 0.0, 0.0), (-0.2, 0.3, 5.0)),
     ]:
         key(obj, frame, location, rotation)
+    # Something else animated, which the bake must keep: a custom property.
+    for frame, glow in [(1, 0.0), (25, 0.8), (60, 0.3)]:
+        obj["glow"] = glow
+        obj.keyframe_insert('["glow"]', frame=frame)
     return obj, [1, 13, 30, 41, 60]
 
 

@@ -129,6 +129,14 @@ checks.check(
     len(job["body"]["points"]) == len(expected) and worst < 1e-6,
     f"the body is the mesh's vertices in its local frame, scaled by its and its parent's scale ({worst:.1e})",
 )
+glow = [c for c in baked.fcurves if c.data_path == '["glow"]']
+kept_glow = [c for c in bpy.data.actions["Open_keys"].fcurves if c.data_path == '["glow"]']
+checks.check(
+    len(glow) == 1
+    and [tuple(p.co) for p in glow[0].keyframe_points] == [tuple(p.co) for p in kept_glow[0].keyframe_points]
+    and abs(glow[0].evaluate(40) - kept_glow[0].evaluate(40)) < 1e-7,
+    "the keys' other curves (a custom property) are in the bake, as they were",
+)
 euler = [[p.co[1] for p in c.keyframe_points] for c in baked.fcurves if c.data_path == "rotation_euler"]
 jump = max(abs(a - b) for curve in euler for a, b in zip(curve, curve[1:]))
 checks.check(len(euler) == 3 and jump < 0.5, f"Euler curves are continuous (largest step {jump:.3f} rad)")

@@ -1,7 +1,7 @@
 """What the operator says when it cannot design a motion, and that it then
 leaves the object as it was: a body the service refuses (three vertices on
 a line), a period the service refuses, a server that is not there, a
-missing bearer token, a constraint, a parent that scales unevenly, an object keyed
+missing bearer token, a constraint, a parent that scales unevenly, keyed delta transforms, an object keyed
 at one frame; and how the service's JSON pointers are put back
 into frames."""
 
@@ -93,6 +93,12 @@ scene.collection.objects.link(big)
 big.scale = (2.0, 1.0, 1.0)
 held.parent = big
 refused(held, "an unevenly scaling parent", "its parent scales it unevenly, shears or mirrors it at frame 1")
+
+drifting = scenes.mesh_object("Drifting", scenes.BOX, scenes.BOX_FACES)
+scenes.key(drifting, 1, location=(0, 0, 0))
+scenes.key(drifting, 30, location=(1, 0, 0))
+drifting.keyframe_insert("delta_location", frame=1)
+refused(drifting, "keyed delta transforms", "its delta_location is keyed")
 
 single = scenes.mesh_object("Single", scenes.BOX, scenes.BOX_FACES)
 scenes.key(single, 5, location=(0, 0, 0))

@@ -1,6 +1,7 @@
 """The service's samples written as an action: one key per sample on the
 object's location and rotation channels (in its own rotation mode), set so
-that its matrix_world at each sample's frame is the sample's pose.
+that its matrix_world at each sample's frame is the sample's pose; the keys'
+other curves are copied unchanged.
 
 The action that held the keys is kept, renamed `<object>_keys` (with a fake
 user, so that saving the file keeps it without a user), and the baked one
@@ -105,6 +106,24 @@ def _write_curves(action, path, frames, series, group):
         fcurve.update()
 
 
+def _copy_other_curves(source, action, written):
+    """The keys' other curves (scale, visibility, custom properties...),
+    copied as they are, so that the bake changes only the motion."""
+    for curve in source.fcurves:
+        if curve.data_path in written:
+            continue
+        group = curve.group.name if curve.group else "Object Transforms"
+        copy = action.fcurves.new(curve.data_path, index=curve.array_index, action_group=group)
+        copy.extrapolation, copy.mute = curve.extrapolation, curve.mute
+        copy.keyframe_points.add(len(curve.keyframe_points))
+        for point, new in zip(curve.keyframe_points, copy.keyframe_points):
+            for name in ("co", "handle_left", "handle_right"):
+                setattr(new, name, getattr(point, name))
+            for name in ("interpolation", "handle_left_type", "handle_right_type", "easing"):
+                setattr(new, name, getattr(point, name))
+        copy.update()
+
+
 def bake(scene, obj, submission, samples, source):
     """Writes the samples onto obj as `<obj>_motion_design` and assigns it;
     `source` (the keys' action, or None) is kept as `<obj>_keys`."""
@@ -120,6 +139,8 @@ def bake(scene, obj, submission, samples, source):
     group = "Object Transforms"
     _write_curves(action, "location", frames, [v[0] for v in values], group)
     _write_curves(action, jobs.rotation_path(obj), frames, [v[1] for v in values], group)
+    if source is not None:
+        _copy_other_curves(source, action, {"location", jobs.rotation_path(obj)})
     action[JOB_PROPERTY] = json.dumps(submission.job)
 
     data = obj.animation_data or obj.animation_data_create()

@@ -37,21 +37,24 @@ def rotation_path(obj):
     return "rotation_euler"
 
 
-def delta_rotation_path(obj):
-    if obj.rotation_mode == "QUATERNION":
-        return "delta_rotation_quaternion"
-    if obj.rotation_mode == "AXIS_ANGLE":
-        return None
-    return "delta_rotation_euler"
+DELTA_PATHS = ("delta_location", "delta_rotation_euler", "delta_rotation_quaternion", "delta_scale")
 
 
 def keyed_frames(action, obj):
     """The frames where the action keys the object's location or rotation
-    (the rotation channels of its rotation mode: the others do not move it)."""
-    paths = {"location", "delta_location", rotation_path(obj), delta_rotation_path(obj)}
+    (the rotation channels of its rotation mode: the others do not move it).
+    Keyed delta transforms are refused: the bake writes location and
+    rotation under constant deltas."""
+    paths = {"location", rotation_path(obj)}
     frames = set()
     for fcurve in action.fcurves:
-        if fcurve.data_path in paths and not fcurve.mute:
+        if fcurve.mute:
+            continue
+        if fcurve.data_path in DELTA_PATHS and fcurve.keyframe_points:
+            raise JobError(
+                f"{obj.name}: its {fcurve.data_path} is keyed; key its location and rotation instead"
+            )
+        if fcurve.data_path in paths:
             frames.update(point.co[0] for point in fcurve.keyframe_points)
     return sorted(frames)
 
