@@ -154,4 +154,25 @@ checks.check(
     "the status bar is cleared and the timer removed",
 )
 
+# The status-bar text for both shapes of a running job's progress: this
+# server's, and newer servers' (with a phase, and no objective in setup).
+shown = []
+for progress in [
+    {"iteration": 3, "objective": 12.5, "gradient_norm": 0.1},
+    {"phase": "setup", "grid_nodes": 80001, "iteration": 0},
+    {"phase": "newton", "grid_nodes": 80001, "iteration": 4, "objective": 12.25, "gradient_norm": 0.01},
+]:
+    run = operators._Run("Open", None, None)
+    run.status = {"status": "running", "progress": progress}
+    shown.append(run.progress())
+checks.check(
+    shown
+    == [
+        "Open: iteration 3, objective 12.5",
+        "Open: setup, iteration 0",
+        "Open: newton, iteration 4, objective 12.25",
+    ],
+    f"progress as the status bar shows it: {shown}",
+)
+
 checks.finish()

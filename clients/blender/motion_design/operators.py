@@ -41,9 +41,16 @@ class _Run:
     def progress(self):
         state = self.status.get("status")
         progress = self.status.get("progress")
-        if state == "running" and progress:
-            return f"{self.label}: iteration {progress['iteration']}, objective {progress['objective']:.6g}"
-        return f"{self.label}: {state}"
+        if state != "running" or not progress:
+            return f"{self.label}: {state}"
+        # Newer servers also name the phase (setup, coarse, newton), and
+        # have no objective yet while setting a grid up.
+        parts = [progress["phase"]] if "phase" in progress else []
+        if "iteration" in progress:
+            parts.append(f"iteration {progress['iteration']}")
+        if "objective" in progress:
+            parts.append(f"objective {progress['objective']:.6g}")
+        return f"{self.label}: {', '.join(parts) or state}"
 
     def outcome(self):
         """The answer's samples and warnings, or a JobError saying why not."""
