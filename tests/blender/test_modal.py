@@ -133,8 +133,8 @@ checks.check(
 
 # Esc while the job runs: the server's job is cancelled, the object unchanged.
 before = (obj.animation_data.action.name, sorted(a.name for a in bpy.data.actions))
-# Four times the nodes, so that the job is surely still running at Esc.
-settings.steps = 80000
+# Twice the nodes, so that the job is surely still running at Esc.
+settings.steps = 40000
 context = Context(obj)
 operator = Design()
 outcome = run(operator, context, escape_when=lambda text: "running" in text or "iteration" in text)
