@@ -127,3 +127,34 @@ def axis_angle_with_group():
     ]:
         key(obj, frame, location, rotation)
     return obj, [10, 22, 34, 46]
+
+
+def held_by_a_bone():
+    """A prop parented to the bone of an armature whose pose turns between
+    the keys (a prop in a hand), keyed in Euler XZY at 4 frames."""
+    armature = bpy.data.armatures.new("Arm")
+    rig = bpy.data.objects.new("Arm", armature)
+    bpy.context.scene.collection.objects.link(rig)
+    rig.location = (0.0, 1.0, 0.5)
+    activate(rig)
+    bpy.ops.object.mode_set(mode="EDIT")
+    bone = armature.edit_bones.new("hand")
+    bone.head, bone.tail = (0.0, 0.0, 0.0), (0.0, 0.0, 1.0)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    hand = rig.pose.bones["hand"]
+    hand.rotation_mode = "XYZ"
+    for frame, angle in [(1, 0.0), (40, 0.8)]:
+        hand.rotation_euler = (angle, 0.0, angle / 2)
+        hand.keyframe_insert("rotation_euler", frame=frame)
+
+    obj = mesh_object("Prop", BOX, BOX_FACES)
+    obj.parent, obj.parent_type, obj.parent_bone = rig, "BONE", "hand"
+    obj.rotation_mode = "XZY"
+    for frame, location, rotation in [
+        (1, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+        (12, (0.5, 0.2, 0.0), (0.4, 0.3, -0.2)),
+        (25, (1.0, 0.0, 0.3), (1.1, -0.5, 0.4)),
+        (40, (1.5, -0.4, 0.0), (1.6, 0.2, 1.0)),
+    ]:
+        key(obj, frame, location, rotation)
+    return obj, [1, 12, 25, 40]

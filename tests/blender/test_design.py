@@ -1,6 +1,6 @@
-"""bpy.ops.motion_design.design() on three keyed meshes (Euler under a
-moving parent, open; quaternion, closed, a dense mesh; axis-angle with a
-vertex group, approximated), each checked against what Blender and the
+"""bpy.ops.motion_design.design() on four keyed meshes (Euler under a
+moving parent, open; quaternion, closed, a dense mesh; Euler under a
+turning bone; axis-angle with a vertex group, approximated), each checked against what Blender and the
 service say independently of the add-on:
 
 - the job's keys are the keyed frames (time = frame / fps) at the world
@@ -195,6 +195,18 @@ quaternions = list(
 )
 flips = sum(1 for a, b in zip(quaternions, quaternions[1:]) if sum(x * y for x, y in zip(a, b)) < 0.9)
 checks.check(len(quaternions) == 161 and flips == 0, f"baked quaternions keep their sign ({flips} jumps)")
+
+# ---------------------------------------------------------------- Euler XZY, parented to a moving bone
+
+obj, frames = scenes.held_by_a_bone()
+scenes.activate(obj)
+settings.closed, settings.energy, settings.discretization, settings.samples_per_frame = (
+    False,
+    "E2",
+    "DEFAULT",
+    1,
+)
+design(obj, frames, {}, "Euler XZY held by a turning bone")
 
 # ---------------------------------------------------------------- axis-angle, vertex group, approximated
 
