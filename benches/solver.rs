@@ -33,6 +33,7 @@ fn key(time: f64, axis_angle: [f64; 3], translation: [f64; 3]) -> Key {
             Vector3::from(translation),
         ),
         weight: None,
+        twist: None,
     }
 }
 

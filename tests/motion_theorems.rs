@@ -261,10 +261,12 @@ fn two_keys(turn: Vector3<f64>) -> Vec<Key> {
             time: 0.5,
             pose: start,
             weight: None,
+            twist: None,
         },
         Key {
             time: 2.0,
             pose: end,
+            twist: None,
             weight: None,
         },
     ]

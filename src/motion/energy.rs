@@ -217,6 +217,7 @@ mod tests {
                 time,
                 pose: Pose::identity(),
                 weight: None,
+                twist: None,
             })
             .collect();
         let problem = Problem {

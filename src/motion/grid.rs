@@ -12,6 +12,9 @@ pub struct Grid {
     pub steps: Vec<f64>,
     /// The node index of each key.
     pub key_nodes: Vec<usize>,
+    /// The nodes of keys with a twist, ascending: E2's second difference
+    /// there is replaced by one-sided end rows ([`Grid::second_difference_weight`]).
+    pub twist_nodes: Vec<usize>,
     pub closed: bool,
 }
 
@@ -46,10 +49,18 @@ impl Grid {
             times[node] = key.time;
         }
         key_nodes.truncate(problem.keys.len());
+        let twist_nodes = problem
+            .keys
+            .iter()
+            .zip(&key_nodes)
+            .filter(|(key, _)| key.twist.is_some())
+            .map(|(_, &node)| node)
+            .collect();
         Grid {
             times,
             steps,
             key_nodes,
+            twist_nodes,
             closed,
         }
     }
@@ -104,19 +115,35 @@ impl Grid {
     /// half-cells, where the rotations' second derivative need not vanish
     /// (seed, Theorem 2: the natural end condition only makes it normal to
     /// M^6), and open E2 motions refine at first order only.
+    ///
+    /// At a key with a twist the motion is split in two, each side ending
+    /// there with a prescribed velocity: the row there has weight 0, and an
+    /// open grid's end row keeps `w = c` where its end has a twist. The
+    /// half-cells next to a twist are the clamped end rows of
+    /// `terms/clamp.rs`.
     pub fn second_difference_weight(&self, k: usize) -> Option<f64> {
         let before = self.step_before(k)?;
         let after = self.step_after(k)?;
+        if self.has_twist(k) {
+            // Split there: each side ends in its own clamped end row.
+            return Some(0.0);
+        }
         let mut weight = 0.5 * (before + after);
         if !self.closed {
-            if k == 1 {
+            // (A clamped end's half-cell is its own end row instead.)
+            if k == 1 && !self.has_twist(0) {
                 weight += 0.5 * before;
             }
-            if k + 2 == self.len() {
+            if k + 2 == self.len() && !self.has_twist(k + 1) {
                 weight += 0.5 * after;
             }
         }
         Some(weight)
+    }
+
+    /// Whether node `k` is a key with a twist.
+    pub fn has_twist(&self, k: usize) -> bool {
+        self.twist_nodes.binary_search(&k).is_ok()
     }
 
     /// Neighbor index `k + offset`, wrapping when closed; `None` off an open end.

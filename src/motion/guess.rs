@@ -10,6 +10,7 @@ use super::newton::Iterate;
 use super::pose::{so3_exp, so3_log};
 use super::problem::Problem;
 use super::setup::Setup;
+use super::terms::Targets;
 
 /// The initial guess by slerp between consecutive keys along the shorter rotation.
 pub fn slerp_rotations(problem: &Problem) -> Vec<Matrix3<f64>> {
@@ -65,14 +66,19 @@ pub(super) fn slerp(setup: &Setup<'_>) -> Vec<Matrix3<f64>> {
 pub(super) fn projected_spline(setup: &Setup<'_>) -> Vec<Matrix3<f64>> {
     let mut y = slerp(setup);
     let targets: Vec<Matrix3<f64>> = setup.target.iter().map(|p| p.matrix()).collect();
+    let rotation_targets = setup.rotation_targets();
     for column in 0..3 {
         let mut x: Vec<Vector3<f64>> = y.iter().map(|m| m.column(column).into_owned()).collect();
-        let t: Vec<Vector3<f64>> = targets
-            .iter()
-            .map(|m| m.column(column).into_owned())
-            .collect();
+        let of = |m: &[Matrix3<f64>]| -> Vec<Vector3<f64>> {
+            m.iter().map(|m| m.column(column).into_owned()).collect()
+        };
+        let (keys, clamp) = (of(&targets), of(rotation_targets.clamp));
         // A guess: one round is as good as two.
-        if setup.solve_flat(&mut x, &t, 1).is_none() {
+        let column_targets = Targets {
+            keys: &keys,
+            clamp: &clamp,
+        };
+        if setup.solve_flat(&mut x, column_targets, 1).is_none() {
             // Out of range: the slerp guess stands in.
             return slerp(setup);
         }

@@ -49,12 +49,12 @@ pub use newton::{Control, Phase, Progress};
 pub use pose::{Pose, hat, so3_exp, so3_log, vee};
 pub use problem::{
     ACCURACY_FIRST_STEPS, Closure, DEFAULT_MAX_NODES, Discretization, EnergyWeights, Key, Problem,
-    ProblemError,
+    ProblemError, Twist,
 };
 pub use refinement::EstimatedError;
 pub use report::{Convergence, HistoryEntry, Reason};
 pub use sample::{Sample, Solution};
-pub use spline::{CubicSpline, SplineError};
+pub use spline::{CubicSpline, End, SplineError};
 
 use setup::Setup;
 use units::Units;

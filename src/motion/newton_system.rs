@@ -125,7 +125,7 @@ mod tests {
     use crate::motion::EnergyWeights;
     use crate::motion::setup::matrices;
     use crate::motion::setup::tests::perturbed;
-    use crate::motion::testing::{Stream, random_problem};
+    use crate::motion::testing::{Stream, random_problem, with_twists};
 
     #[test]
     fn square_root_newton_system_is_the_formed_hessian() {
@@ -133,13 +133,25 @@ mod tests {
             EnergyWeights { e2: 1.0, e1: 0.0 },
             EnergyWeights { e2: 1.0, e1: 0.3 },
         ];
-        for (seed, closed, energy) in [(11, false, 0), (12, true, 0), (13, false, 1), (14, true, 1)]
-        {
+        // (Seeds 15 to 18 with twists at the interpolated keys.)
+        for (seed, closed, energy) in [
+            (11, false, 0),
+            (12, true, 0),
+            (13, false, 1),
+            (14, true, 1),
+            (15, false, 0),
+            (16, true, 0),
+            (17, false, 1),
+            (18, true, 1),
+        ] {
             let mut problem = random_problem(seed, closed, energies[energy]);
-            if seed == 14 {
+            if seed == 14 || seed == 18 {
                 // Cut the loop at an inner key: key 0 is approximated.
                 problem.keys[0].weight = Some(2.0);
                 problem.keys[1].weight = None;
+            }
+            if seed >= 15 {
+                problem = with_twists(problem, seed);
             }
             let setup = Setup::new(&problem);
             let mut rng = Stream(seed + 100);

@@ -1,5 +1,7 @@
 //! What a caller asks for, and the checks that make it a well-posed problem.
 
+use nalgebra::Vector3;
+
 use super::body::Body;
 use super::pose::Pose;
 
@@ -10,6 +12,17 @@ pub struct Key {
     pub time: f64,
     pub pose: Pose,
     pub weight: Option<f64>,
+    /// The motion's velocity at the key, a constraint (interpolated keys of
+    /// an E2 job only: [`Problem::check`]).
+    pub twist: Option<Twist>,
+}
+
+/// A rigid body's velocity: that of the body frame's origin and the angular
+/// velocity, both in the fixed frame (the quantities the samples report).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Twist {
+    pub velocity: Vector3<f64>,
+    pub angular_velocity: Vector3<f64>,
 }
 
 /// The objective's weights: `e2 * E2 + e1 * E1` (seed: E2 gives the cubic
@@ -115,6 +128,20 @@ pub enum ProblemError {
     KeyWeight { key: usize },
     #[error("translation must be finite")]
     TranslationNotFinite { key: usize },
+    #[error("velocity and angular_velocity must be finite")]
+    TwistNotFinite { key: usize },
+    #[error(
+        "an approximated key (one with a weight) cannot prescribe a velocity: the motion does not pass through it"
+    )]
+    TwistOnApproximated { key: usize },
+    #[error(
+        "a prescribed velocity needs e2 > 0: the pure E1 motion is a free motion between keys, which the poses alone determine"
+    )]
+    TwistWithoutE2 { key: usize },
+    #[error(
+        "a prescribed velocity needs at least two grid steps on each side of its key, and an interval next to it has one: ask for more steps"
+    )]
+    TwistNeedsSteps { key: usize },
     #[error("energy weights must be finite and non-negative")]
     EnergyWeight,
     #[error("energy weights e2 and e1 must not both be zero")]
@@ -247,6 +274,16 @@ impl Problem {
             if !key.pose.translation.iter().all(|c| c.is_finite()) {
                 errors.push(ProblemError::TranslationNotFinite { key: i });
             }
+            if let Some(twist) = key.twist {
+                let finite = twist.velocity.iter().chain(&twist.angular_velocity);
+                if !finite.into_iter().all(|c| c.is_finite()) {
+                    errors.push(ProblemError::TwistNotFinite { key: i });
+                } else if key.weight.is_some() {
+                    errors.push(ProblemError::TwistOnApproximated { key: i });
+                } else if self.energy.e2 == 0.0 {
+                    errors.push(ProblemError::TwistWithoutE2 { key: i });
+                }
+            }
         }
         let EnergyWeights { e2, e1 } = self.energy;
         if !(e2.is_finite() && e1.is_finite() && e2 >= 0.0 && e1 >= 0.0) {
@@ -292,6 +329,8 @@ impl Problem {
                     nodes,
                     min: Problem::MIN_CLOSED_NODES,
                 });
+            } else if let Some(key) = self.twist_next_to_one_step() {
+                errors.push(ProblemError::TwistNeedsSteps { key });
             } else if self.energy.e2 > 0.0 {
                 let run = self.longest_free_run();
                 let pinned = self.keys.iter().any(|k| k.weight.is_none());
@@ -311,6 +350,33 @@ impl Problem {
     pub fn is_closed(&self) -> bool {
         matches!(self.closure, Closure::Closed { .. })
     }
+
+    /// The first key with a twist that an interval of one step joins to
+    /// another interpolated key: the twist is imposed through the node next
+    /// to its own (`terms/clamp.rs`), which must then be free.
+    fn twist_next_to_one_step(&self) -> Option<usize> {
+        let n = self.keys.len();
+        let steps: Vec<usize> = self
+            .intervals()
+            .map(|l| self.discretization.steps_for(l))
+            .collect();
+        let pinned = |i: usize| self.keys[i % n].weight.is_none();
+        (0..n).find(|&i| {
+            self.keys[i].twist.is_some() && {
+                // Interval i follows key i, interval i - 1 precedes it.
+                let after = steps.get(i).is_some_and(|&s| s == 1 && pinned(i + 1));
+                let before_index = if i > 0 {
+                    Some(i - 1)
+                } else if self.is_closed() {
+                    Some(steps.len() - 1)
+                } else {
+                    None
+                };
+                let before = before_index.is_some_and(|b| steps[b] == 1 && pinned(b));
+                after || before
+            }
+        })
+    }
 }
 
 #[cfg(test)]
@@ -327,6 +393,7 @@ mod tests {
                 time: i as f64,
                 pose: Pose::identity(),
                 weight,
+                twist: None,
             })
             .collect();
         Problem {

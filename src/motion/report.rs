@@ -95,6 +95,18 @@ pub(super) fn relative_imbalance(setup: &Setup<'_>, r: &[Matrix3<f64>], g: &[Vec
     };
     let weights = &setup.objective.weights;
     let grid = &setup.grid;
+    // The clamped end rows' pulls, node by node (few nodes have one).
+    let mut clamp_pulls = vec![
+        0.0;
+        if setup.clamp.springs.is_empty() {
+            0
+        } else {
+            r.len()
+        }
+    ];
+    for s in &setup.clamp.springs {
+        clamp_pulls[s.node] += setup.clamp.e2 * s.weight * moment(&r[s.node], &s.rotation);
+    }
     (0..r.len())
         .filter(|&k| !setup.fixed[k])
         .map(|k| {
@@ -112,6 +124,7 @@ pub(super) fn relative_imbalance(setup: &Setup<'_>, r: &[Matrix3<f64>], g: &[Vec
             if setup.spring[k] > 0.0 {
                 total += setup.spring[k] * moment(&r[k], &setup.target[k].matrix());
             }
+            total += clamp_pulls.get(k).copied().unwrap_or(0.0);
             let net = 0.5 * g[k].norm();
             if net == 0.0 { 0.0 } else { net / total }
         })
@@ -136,8 +149,15 @@ pub(super) fn energies(
     let body = &setup.problem.body;
     let barycentric = Barycentric { mass: body.mass() };
     let rotational = setup.rotational();
-    let bary = energy::parts(&setup.grid, q, |v| barycentric.weighted(1.0, v));
-    let rot = energy::parts(&setup.grid, r, |v| rotational.weighted(1.0, v));
+    let mut bary = energy::parts(&setup.grid, q, |v| barycentric.weighted(1.0, v));
+    let mut rot = energy::parts(&setup.grid, r, |v| rotational.weighted(1.0, v));
+    // The clamped end rows are E2's too.
+    bary.e2 += setup
+        .clamp
+        .e2(q, setup.barycenter_targets().clamp, &barycentric);
+    rot.e2 += setup
+        .clamp
+        .e2(r, setup.rotation_targets().clamp, &rotational);
     let fit: f64 = (0..nodes.len())
         .filter(|&k| setup.spring[k] > 0.0)
         .map(|k| setup.spring[k] * body.distance_squared(&nodes[k], &setup.target[k]))

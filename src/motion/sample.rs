@@ -40,10 +40,10 @@ use super::body::Body;
 use super::energy::Energies;
 use super::grid::Grid;
 use super::pose::Pose;
-use super::problem::{EnergyWeights, Key, Problem};
+use super::problem::{Key, Problem};
 use super::refinement::EstimatedError;
 use super::report::Convergence;
-use super::spline::{CubicSpline, SplineError};
+use super::spline::{self, CubicSpline, End, SplineError};
 
 /// The motion at one time.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -91,6 +91,10 @@ enum Paths {
     Pieces {
         starts: Vec<f64>,
         pieces: Vec<Piece>,
+        /// A closed motion whose pieces start at a later node than the
+        /// first (split at twists): times before `starts[0]` are those one
+        /// period later, on the last piece, which runs round the seam.
+        wrap: Option<f64>,
     },
     /// One node, or nodes whose times cannot be told apart.
     Still(Pose),
@@ -181,7 +185,7 @@ fn sign_continuous(nodes: &[Pose]) -> Vec<Vector4<f64>> {
 
 impl Paths {
     fn new(
-        energy: &EnergyWeights,
+        problem: &Problem,
         grid: &Grid,
         nodes: &[Pose],
         barycenters: Vec<Vector3<f64>>,
@@ -189,70 +193,178 @@ impl Paths {
         let Some(&first) = nodes.first() else {
             return Paths::Still(Pose::identity());
         };
+        let energy = &problem.energy;
+        let mut wrap = None;
         let n = nodes.len();
         let times = &grid.times;
         let (_, end) = grid.range();
         let quaternions = sign_continuous(nodes);
-        let pieces: Result<Vec<(f64, Piece)>, SplineError> = if energy.e2 > 0.0 {
-            let mut all = Knots {
-                times: times.clone(),
-                barycenters,
-                quaternions,
-            }
-            .increasing();
-            if grid.closed {
-                // The closing step must be one a time can tell too.
-                let closing = all.times.partition_point(|&t| t < end).max(1);
-                all.truncate(closing);
-            }
-            match all.times.len() {
-                0 | 1 => Ok(Vec::new()),
-                _ if grid.closed => all.closed(end - times[0]).map(|p| vec![(times[0], p)]),
-                _ => all.open().map(|p| vec![(times[0], p)]),
-            }
-        } else {
-            // One piece per key interval, from its first key's node to the
-            // next key's; a closed grid's last one reaches node 0 again at
-            // the end of the period, its quaternion in the last node's
-            // hemisphere.
-            let mut ends = grid.key_nodes.clone();
-            if grid.closed {
-                ends.push(n);
-            }
-            ends.windows(2)
-                .filter_map(|w| {
-                    let range = w[0]..(w[1] + 1).min(n);
-                    let mut piece = Knots {
-                        times: times[range.clone()].to_vec(),
-                        barycenters: barycenters[range.clone()].to_vec(),
-                        quaternions: quaternions[range].to_vec(),
-                    };
-                    if w[1] == n {
-                        let q = quaternions[0];
-                        piece.times.push(end);
-                        piece.barycenters.push(barycenters[0]);
-                        piece.quaternions.push(if q.dot(&quaternions[n - 1]) < 0.0 {
-                            -q
-                        } else {
-                            q
-                        });
-                    }
-                    let piece = piece.increasing();
-                    let start = piece.times[0];
-                    // A key interval no time falls in needs no piece.
-                    (piece.times.len() > 1).then(|| piece.open().map(|p| (start, p)))
-                })
-                .collect()
-        };
+        let pieces: Result<Vec<(f64, Piece)>, SplineError> =
+            if energy.e2 > 0.0 && !grid.twist_nodes.is_empty() {
+                if grid.closed && grid.twist_nodes[0] > 0 {
+                    wrap = Some(end - times[0]);
+                }
+                clamped_pieces(problem, grid, barycenters, quaternions)
+            } else if energy.e2 > 0.0 {
+                let mut all = Knots {
+                    times: times.clone(),
+                    barycenters,
+                    quaternions,
+                }
+                .increasing();
+                if grid.closed {
+                    // The closing step must be one a time can tell too.
+                    let closing = all.times.partition_point(|&t| t < end).max(1);
+                    all.truncate(closing);
+                }
+                match all.times.len() {
+                    0 | 1 => Ok(Vec::new()),
+                    _ if grid.closed => all.closed(end - times[0]).map(|p| vec![(times[0], p)]),
+                    _ => all.open().map(|p| vec![(times[0], p)]),
+                }
+            } else {
+                // One piece per key interval, from its first key's node to the
+                // next key's; a closed grid's last one reaches node 0 again at
+                // the end of the period, its quaternion in the last node's
+                // hemisphere.
+                let mut ends = grid.key_nodes.clone();
+                if grid.closed {
+                    ends.push(n);
+                }
+                ends.windows(2)
+                    .filter_map(|w| {
+                        let range = w[0]..(w[1] + 1).min(n);
+                        let mut piece = Knots {
+                            times: times[range.clone()].to_vec(),
+                            barycenters: barycenters[range.clone()].to_vec(),
+                            quaternions: quaternions[range].to_vec(),
+                        };
+                        if w[1] == n {
+                            let q = quaternions[0];
+                            piece.times.push(end);
+                            piece.barycenters.push(barycenters[0]);
+                            piece.quaternions.push(if q.dot(&quaternions[n - 1]) < 0.0 {
+                                -q
+                            } else {
+                                q
+                            });
+                        }
+                        let piece = piece.increasing();
+                        let start = piece.times[0];
+                        // A key interval no time falls in needs no piece.
+                        (piece.times.len() > 1).then(|| piece.open().map(|p| (start, p)))
+                    })
+                    .collect()
+            };
         match pieces {
             Ok(pieces) if pieces.is_empty() => Paths::Still(first),
             Ok(pieces) => {
                 let (starts, pieces) = pieces.into_iter().unzip();
-                Paths::Pieces { starts, pieces }
+                Paths::Pieces {
+                    starts,
+                    pieces,
+                    wrap,
+                }
             }
             Err(_) => Paths::NotFinite,
         }
     }
+}
+
+/// The pieces of an E2 motion split at its twist keys: between consecutive
+/// ones (and the ends of an open grid), each clamped to the key's velocity
+/// where it ends at one, the motion's own C2 splines elsewhere. A closed
+/// grid's last piece runs from its last twist key round the seam to its
+/// first. The quaternion's derivative at a key is `q' = omega q / 2`
+/// (fixed-frame `omega` as a pure quaternion), the barycenter's
+/// `q' = v + omega x (R s)`: sampled there, the motion has the key's twist
+/// exactly.
+fn clamped_pieces(
+    problem: &Problem,
+    grid: &Grid,
+    barycenters: Vec<Vector3<f64>>,
+    quaternions: Vec<Vector4<f64>>,
+) -> Result<Vec<(f64, Piece)>, SplineError> {
+    let n = grid.len();
+    let (start, end) = grid.range();
+    let period = end - start;
+    let twists = &grid.twist_nodes;
+    let mut bounds: Vec<usize> = Vec::with_capacity(twists.len() + 2);
+    if grid.closed {
+        bounds.extend(twists);
+        bounds.push(twists[0] + n);
+    } else {
+        bounds.push(0);
+        bounds.extend(twists.iter().filter(|&&k| k > 0 && k + 1 < n));
+        bounds.push(n - 1);
+    }
+    let twist_at = |node: usize| {
+        let key = grid.key_nodes.iter().position(|&k| k == node)?;
+        Some((&problem.keys[key], problem.keys[key].twist?))
+    };
+    let s = problem.body.barycenter();
+    bounds
+        .windows(2)
+        .filter_map(|w| {
+            let mut knots = Knots {
+                times: Vec::with_capacity(w[1] - w[0] + 1),
+                barycenters: Vec::with_capacity(w[1] - w[0] + 1),
+                quaternions: Vec::with_capacity(w[1] - w[0] + 1),
+            };
+            for i in w[0]..=w[1] {
+                let (k, laps) = (i % n, (i / n) as f64);
+                let q = quaternions[k];
+                let q = match knots.quaternions.last() {
+                    Some(previous) if previous.dot(&q) < 0.0 => -q,
+                    _ => q,
+                };
+                knots.times.push(grid.times[k] + laps * period);
+                knots.barycenters.push(barycenters[k]);
+                knots.quaternions.push(q);
+            }
+            let knots = knots.increasing();
+            // A key interval no time falls in needs no piece.
+            let last = knots.times.len().checked_sub(1).filter(|&l| l > 0)?;
+            let end_of = |node: usize, index: usize| match twist_at(node % n) {
+                Some((key, twist)) => {
+                    let arm = key.pose.rotation * s;
+                    let q = knots.quaternions[index];
+                    let omega = Quaternion::from_imag(twist.angular_velocity);
+                    let q_dot = (omega * Quaternion::from(q)).coords * 0.5;
+                    (
+                        End::Derivative(twist.velocity + twist.angular_velocity.cross(&arm)),
+                        End::Derivative(q_dot),
+                    )
+                }
+                None => (
+                    End::SecondDerivative(Vector3::zeros()),
+                    End::SecondDerivative(spline::extrapolated_second_derivative(
+                        &knots.times,
+                        &knots.quaternions,
+                        index > 0,
+                    )),
+                ),
+            };
+            let (bary_start, rot_start) = end_of(w[0], 0);
+            let (bary_end, rot_end) = end_of(w[1], last);
+            let first_time = knots.times[0];
+            let barycenter = match CubicSpline::with_ends(
+                knots.times.clone(),
+                knots.barycenters,
+                bary_start,
+                bary_end,
+            ) {
+                Ok(spline) => spline,
+                Err(error) => return Some(Err(error)),
+            };
+            let piece = CubicSpline::with_ends(knots.times, knots.quaternions, rot_start, rot_end)
+                .map(|rotation| Piece {
+                    barycenter,
+                    rotation,
+                });
+            Some(piece.map(|p| (first_time, p)))
+        })
+        .collect()
 }
 
 impl Solution {
@@ -266,7 +378,7 @@ impl Solution {
     ) -> Solution {
         let body = problem.body.clone();
         let barycenters: Vec<Vector3<f64>> = nodes.iter().map(|p| body.barycenter_at(p)).collect();
-        let paths = Paths::new(&problem.energy, &grid, &nodes, barycenters);
+        let paths = Paths::new(problem, &grid, &nodes, barycenters);
         Solution {
             body,
             keys: problem.keys.clone(),
@@ -293,7 +405,7 @@ impl Solution {
         } else {
             t.clamp(start, end)
         };
-        let (barycenter, rotation) = match &self.paths {
+        let (barycenter, rotation, at) = match &self.paths {
             Paths::NotFinite => {
                 let nan = Vector3::repeat(f64::NAN);
                 return Sample {
@@ -318,13 +430,21 @@ impl Solution {
                     angular_acceleration: Vector3::zeros(),
                 };
             }
-            Paths::Pieces { starts, pieces } => {
-                let piece = &pieces[starts.partition_point(|&s| s <= t).saturating_sub(1)];
-                (&piece.barycenter, &piece.rotation)
+            Paths::Pieces {
+                starts,
+                pieces,
+                wrap,
+            } => {
+                let at = match wrap {
+                    Some(period) if t < starts[0] => t + period,
+                    _ => t,
+                };
+                let piece = &pieces[starts.partition_point(|&s| s <= at).saturating_sub(1)];
+                (&piece.barycenter, &piece.rotation, at)
             }
         };
-        let (q, q_dot, q_ddot) = barycenter.evaluate(t);
-        let (p, p_dot, p_ddot) = rotation.evaluate(t);
+        let (q, q_dot, q_ddot) = barycenter.evaluate(at);
+        let (p, p_dot, p_ddot) = rotation.evaluate(at);
         let turning = normalized(p, p_dot, p_ddot);
 
         // The body frame's origin is the barycenter less the arm `R s`,

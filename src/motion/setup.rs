@@ -17,7 +17,7 @@ use super::linalg::systems::{self, FlatSystem, Frame, Order, OrderedFactor, Rota
 use super::linalg::{self, Factored};
 use super::pose::{Pose, hat, vee};
 use super::problem::{EnergyWeights, Problem};
-use super::terms::{Barycentric, Fit, Objective, Rotational, Smoothness, Term};
+use super::terms::{Barycentric, Clamp, Fit, Objective, Rotational, Smoothness, Targets, Term};
 use super::watch::{Stop, Watch};
 
 /// The fixed data of one problem: grid, energy matrix, keys on nodes.
@@ -30,11 +30,19 @@ pub(super) struct Setup<'p> {
     pub fixed: Vec<bool>,
     /// The fit weight `rho` of an approximated key at its node, else 0.
     pub spring: Vec<f64>,
+    /// The clamped end rows of keys with a twist ([`Clamp`]).
+    pub clamp: Clamp,
+    /// The Hessian weight of every one-node term at each node (fit and
+    /// clamp): the square-root systems' diagonal rows.
+    pub one_node: Vec<f64>,
     /// The key pose at key nodes (identity elsewhere).
     pub target: Vec<Pose>,
     /// Its two halves: the barycenter and the rotation matrix.
     target_barycenters: Vec<Vector3<f64>>,
     target_rotations: Vec<Matrix3<f64>>,
+    /// The clamped end rows' targets, the same two halves.
+    clamp_barycenters: Vec<Vector3<f64>>,
+    clamp_rotations: Vec<Matrix3<f64>>,
     pub second_moment: Matrix3<f64>,
     pub inertia: Matrix3<f64>,
     /// The E1 part of the form alone, for the square-root systems.
@@ -99,15 +107,23 @@ impl<'p> Setup<'p> {
         let second_moment = problem.body.second_moment();
         let inertia = problem.body.inertia();
         look()?;
-        let objective = Objective::new(
-            &grid,
-            vec![
-                Term::Smoothness(Smoothness::new(&grid, problem.energy)),
-                Term::Fit(Fit {
-                    spring: spring.clone(),
-                }),
-            ],
-        );
+        let clamp = Clamp::new(problem, &grid, &problem.body);
+        let clamp_barycenters = clamp.springs.iter().map(|s| s.barycenter).collect();
+        let clamp_rotations = clamp.springs.iter().map(|s| s.rotation).collect();
+        let mut one_node = spring.clone();
+        for s in &clamp.springs {
+            one_node[s.node] += clamp.e2 * s.weight;
+        }
+        let mut terms = vec![
+            Term::Smoothness(Smoothness::new(&grid, problem.energy)),
+            Term::Fit(Fit {
+                spring: spring.clone(),
+            }),
+        ];
+        if !clamp.springs.is_empty() {
+            terms.push(Term::Clamp(clamp.clone()));
+        }
+        let objective = Objective::new(&grid, terms);
         look()?;
         let target_barycenters = target
             .iter()
@@ -120,8 +136,12 @@ impl<'p> Setup<'p> {
             objective,
             fixed,
             spring,
+            clamp,
+            one_node,
             target_barycenters,
             target_rotations,
+            clamp_barycenters,
+            clamp_rotations,
             target,
             second_moment,
             inertia,
@@ -139,7 +159,7 @@ impl<'p> Setup<'p> {
         Frame {
             grid: &self.grid,
             fixed: &self.fixed,
-            spring: &self.spring,
+            spring: &self.one_node,
             e2: self.problem.energy.e2,
             e1_form: self.e1_form.as_ref(),
             order,
@@ -170,6 +190,22 @@ impl<'p> Setup<'p> {
 
     pub(super) fn free_count(&self) -> usize {
         self.fixed.iter().filter(|f| !**f).count()
+    }
+
+    /// What the terms pull the barycenters toward.
+    pub(super) fn barycenter_targets(&self) -> Targets<'_, Vector3<f64>> {
+        Targets {
+            keys: &self.target_barycenters,
+            clamp: &self.clamp_barycenters,
+        }
+    }
+
+    /// What the terms pull the rotation matrices toward.
+    pub(super) fn rotation_targets(&self) -> Targets<'_, Matrix3<f64>> {
+        Targets {
+            keys: &self.target_rotations,
+            clamp: &self.clamp_rotations,
+        }
     }
 
     /// The rotational half of `d^2`, `tr(V J V^T)`.
@@ -212,7 +248,7 @@ impl<'p> Setup<'p> {
     pub(super) fn solve_flat(
         &self,
         x: &mut [Vector3<f64>],
-        y: &[Vector3<f64>],
+        y: Targets<'_, Vector3<f64>>,
         rounds: usize,
     ) -> Option<()> {
         if self.free_count() == 0 {
@@ -291,7 +327,7 @@ impl<'p> Setup<'p> {
             })
             .collect();
         self.watch.stopped().is_none().then_some(())?;
-        self.solve_flat(&mut q, &self.target_barycenters, 6)?;
+        self.solve_flat(&mut q, self.barycenter_targets(), 6)?;
         Some(q)
     }
 
@@ -303,13 +339,13 @@ impl<'p> Setup<'p> {
             mass: self.body().mass(),
         };
         self.objective
-            .value(&self.grid, q, &self.target_barycenters, &metric)
+            .value(&self.grid, q, self.barycenter_targets(), &metric)
     }
 
     /// The rotational part of the objective.
     pub(super) fn objective(&self, r: &[Matrix3<f64>]) -> f64 {
         self.objective
-            .value(&self.grid, r, &self.target_rotations, &self.rotational())
+            .value(&self.grid, r, self.rotation_targets(), &self.rotational())
     }
 
     /// The decrease of the rotational objective from rotations `r` to
@@ -345,10 +381,9 @@ impl<'p> Setup<'p> {
             .zip(&delta)
             .map(|(g, d)| g.norm() * d.norm())
             .sum();
-        let zeros = vec![Matrix3::zeros(); r.len()];
         let second = self
             .objective
-            .value(&self.grid, &delta, &zeros, &self.rotational());
+            .quadratic_part(&self.grid, &delta, &self.rotational());
         Decrease {
             value: -(first + second),
             rounding: 16.0 * f64::EPSILON * (size + second),
@@ -360,7 +395,7 @@ impl<'p> Setup<'p> {
     pub(super) fn gradient(&self, r: &[Matrix3<f64>]) -> (Vec<Matrix3<f64>>, Vec<Vector3<f64>>) {
         let half_gradient = self
             .objective
-            .half_gradient(&self.grid, r, &self.target_rotations);
+            .half_gradient(&self.grid, r, self.rotation_targets());
         let j = self.second_moment;
         let euclidean: Vec<Matrix3<f64>> = (0..r.len())
             .map(|k| {
@@ -480,7 +515,7 @@ pub(super) mod tests {
     use super::*;
     use crate::motion::EnergyWeights;
     use crate::motion::guess;
-    use crate::motion::testing::{Stream, random_problem};
+    use crate::motion::testing::{Stream, random_problem, with_twists};
     pub(in crate::motion) fn perturbed(
         setup: &Setup<'_>,
         rng: &mut Stream,
@@ -515,15 +550,25 @@ pub(super) mod tests {
             EnergyWeights { e2: 0.0, e1: 1.0 },
             EnergyWeights { e2: 1.0, e1: 0.3 },
         ];
-        for (seed, closed, energy) in [
-            (1, false, 0),
-            (2, true, 0),
-            (3, false, 1),
-            (4, true, 1),
-            (5, false, 2),
-            (6, true, 2),
+        // (The last four with twists at the interpolated keys: the clamped
+        // end rows, terms/clamp.rs.)
+        for (seed, closed, energy, twists) in [
+            (1, false, 0, false),
+            (2, true, 0, false),
+            (3, false, 1, false),
+            (4, true, 1, false),
+            (5, false, 2, false),
+            (6, true, 2, false),
+            (7, false, 0, true),
+            (8, true, 0, true),
+            (9, false, 2, true),
+            (10, true, 2, true),
         ] {
-            let problem = random_problem(seed, closed, energies[energy]);
+            let mut problem = random_problem(seed, closed, energies[energy]);
+            if twists {
+                problem = with_twists(problem, seed + 50);
+                assert!(problem.check().is_empty(), "{:?}", problem.check());
+            }
             let setup = Setup::new(&problem);
             let mut rng = Stream(seed + 100);
             let q = perturbed(&setup, &mut rng);

@@ -61,6 +61,15 @@ pub enum SplineError {
     Period,
 }
 
+/// The condition at one end of an open spline.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum End<const D: usize> {
+    /// `S''` there (zero: the natural end).
+    SecondDerivative(Point<D>),
+    /// `S'` there: a clamped end.
+    Derivative(Point<D>),
+}
+
 /// The constructors take the knot times and values as vectors they keep
 /// (or slices they copy), so that a caller with a million nodes need not
 /// hold them twice.
@@ -86,24 +95,8 @@ impl<const D: usize> CubicSpline<D> {
     ) -> Result<CubicSpline<D>, SplineError> {
         let (times, values) = (times.into(), values.into());
         check_knots(&times, &values)?;
-        let n = times.len();
-        // `2 [y_{i-1}, y_i, y_{i+1}]`, which is `S''(t_i)` for a quadratic.
-        let second_difference = |i: usize| {
-            let after = (values[i + 1] - values[i]) / (times[i + 1] - times[i]);
-            let before = (values[i] - values[i - 1]) / (times[i] - times[i - 1]);
-            (after - before) * (2.0 / (times[i + 1] - times[i - 1]))
-        };
-        // From the second differences at knots `near` and `far` to `t_end`.
-        let extrapolate = |near: usize, far: usize, end: usize| {
-            let (d_near, d_far) = (second_difference(near), second_difference(far));
-            let ratio = (times[end] - times[near]) / (times[near] - times[far]);
-            d_near + (d_near - d_far) * ratio
-        };
-        let (start, end) = match n {
-            2 => (Point::zeros(), Point::zeros()),
-            3 => (second_difference(1), second_difference(1)),
-            _ => (extrapolate(1, 2, 0), extrapolate(n - 2, n - 3, n - 1)),
-        };
+        let start = extrapolated_second_derivative(&times, &values, false);
+        let end = extrapolated_second_derivative(&times, &values, true);
         if !(start.iter().all(|c| c.is_finite()) && end.iter().all(|c| c.is_finite())) {
             return Err(SplineError::NotFinite { index: 0 });
         }
@@ -119,35 +112,61 @@ impl<const D: usize> CubicSpline<D> {
         start: Point<D>,
         end: Point<D>,
     ) -> Result<CubicSpline<D>, SplineError> {
+        CubicSpline::with_ends(
+            times,
+            values,
+            End::SecondDerivative(start),
+            End::SecondDerivative(end),
+        )
+    }
+
+    /// The spline with the given condition at each end. A clamped end
+    /// `S'(t_0) = d` is the row `2 h_0 M_0 + h_0 M_1 = 6 ((y_1 - y_0) / h_0 - d)`
+    /// (at the last knot `h M_{n-2} + 2 h M_{n-1} = 6 (d - (y_{n-1} - y_{n-2}) / h)`);
+    /// a given second derivative the row `M = S''`. Both keep the matrix
+    /// diagonally dominant. With a cubic's own end derivatives it is that cubic.
+    pub fn with_ends(
+        times: impl Into<Vec<f64>>,
+        values: impl Into<Vec<Point<D>>>,
+        start: End<D>,
+        end: End<D>,
+    ) -> Result<CubicSpline<D>, SplineError> {
         let (times, values) = (times.into(), values.into());
         check_knots(&times, &values)?;
-        if !(start.iter().all(|c| c.is_finite()) && end.iter().all(|c| c.is_finite())) {
+        let finite = |e: &End<D>| match e {
+            End::SecondDerivative(p) | End::Derivative(p) => p.iter().all(|c| c.is_finite()),
+        };
+        if !(finite(&start) && finite(&end)) {
             return Err(SplineError::NotFinite { index: 0 });
         }
         let n = times.len();
         let h: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
-        let mut second_derivatives = vec![Point::zeros(); n];
-        second_derivatives[0] = start;
-        second_derivatives[n - 1] = end;
-        if n > 2 {
-            // Unknowns M_1 .. M_{n-2}; the known ends move to the right side.
-            let inner = n - 2;
-            let mut sub = vec![0.0; inner];
-            let mut diag = vec![0.0; inner];
-            let mut sup = vec![0.0; inner];
-            let mut rhs = vec![Point::zeros(); inner];
-            for row in 0..inner {
-                let i = row + 1;
-                sub[row] = h[i - 1];
-                diag[row] = 2.0 * (h[i - 1] + h[i]);
-                sup[row] = h[i];
-                rhs[row] = curvature_rhs(&values, &h, i);
-            }
-            rhs[0] -= start * sub[0];
-            rhs[inner - 1] -= end * sup[inner - 1];
-            let solution = solve_tridiagonal(&sub, &diag, &sup, rhs);
-            second_derivatives[1..n - 1].copy_from_slice(&solution);
+        let mut sub = vec![0.0; n];
+        let mut diag = vec![0.0; n];
+        let mut sup = vec![0.0; n];
+        let mut rhs = vec![Point::zeros(); n];
+        for i in 1..n - 1 {
+            sub[i] = h[i - 1];
+            diag[i] = 2.0 * (h[i - 1] + h[i]);
+            sup[i] = h[i];
+            rhs[i] = curvature_rhs(&values, &h, i);
         }
+        match start {
+            End::SecondDerivative(m) => (diag[0], rhs[0]) = (1.0, m),
+            End::Derivative(d) => {
+                (diag[0], sup[0]) = (2.0 * h[0], h[0]);
+                rhs[0] = ((values[1] - values[0]) / h[0] - d) * 6.0;
+            }
+        }
+        let (last, hl) = (n - 1, h[n - 2]);
+        match end {
+            End::SecondDerivative(m) => (sub[last], diag[last], rhs[last]) = (0.0, 1.0, m),
+            End::Derivative(d) => {
+                (sub[last], diag[last]) = (hl, 2.0 * hl);
+                rhs[last] = (d - (values[last] - values[last - 1]) / hl) * 6.0;
+            }
+        }
+        let second_derivatives = solve_tridiagonal(&sub, &diag, &sup, rhs);
         Ok(CubicSpline {
             times,
             values,
@@ -332,6 +351,38 @@ impl<const D: usize> CubicSpline<D> {
             return (value * repeat, slope * repeat, curvature * repeat);
         }
         (value, slope, curvature)
+    }
+}
+
+/// The straight-line extrapolation to the first (or, `at_end`, the last)
+/// knot of the knots' second differences `2 [y_{i-1}, y_i, y_{i+1}]` at the
+/// two knots nearest it (the one there with three knots, zero with two).
+/// For data from a smooth curve it is that end's `S''` to `O(h^2)` on
+/// uniform knots (`O(h)` otherwise), where the natural spline's is off by
+/// the curve's own. Knots checked, at least two.
+pub(super) fn extrapolated_second_derivative<const D: usize>(
+    times: &[f64],
+    values: &[Point<D>],
+    at_end: bool,
+) -> Point<D> {
+    let n = times.len();
+    // `2 [y_{i-1}, y_i, y_{i+1}]`, which is `S''(t_i)` for a quadratic.
+    let second_difference = |i: usize| {
+        let after = (values[i + 1] - values[i]) / (times[i + 1] - times[i]);
+        let before = (values[i] - values[i - 1]) / (times[i] - times[i - 1]);
+        (after - before) * (2.0 / (times[i + 1] - times[i - 1]))
+    };
+    // From the second differences at knots `near` and `far` to `t_end`.
+    let extrapolate = |near: usize, far: usize, end: usize| {
+        let (d_near, d_far) = (second_difference(near), second_difference(far));
+        let ratio = (times[end] - times[near]) / (times[near] - times[far]);
+        d_near + (d_near - d_far) * ratio
+    };
+    match (n, at_end) {
+        (0..=2, _) => Point::zeros(),
+        (3, _) => second_difference(1),
+        (_, false) => extrapolate(1, 2, 0),
+        (_, true) => extrapolate(n - 2, n - 3, n - 1),
     }
 }
 

@@ -7,7 +7,7 @@ use nalgebra::{DMatrix, UnitQuaternion, Vector3};
 
 use super::body::Body;
 use super::pose::Pose;
-use super::problem::{Closure, Discretization, EnergyWeights, Key, Problem};
+use super::problem::{Closure, Discretization, EnergyWeights, Key, Problem, Twist};
 
 /// A deterministic pseudo-random stream in [-1, 1) (a 64-bit LCG's high bits).
 pub struct Stream(pub u64);
@@ -53,6 +53,7 @@ pub fn random_problem(seed: u64, closed: bool, energy: EnergyWeights) -> Problem
                     rng.vector(2.0),
                 ),
                 weight: (i % 2 == 1).then(|| 3.0 + rng.next()),
+                twist: None,
             }
         })
         .collect();
@@ -68,4 +69,16 @@ pub fn random_problem(seed: u64, closed: bool, energy: EnergyWeights) -> Problem
         discretization: Discretization::StepsPerInterval(3),
         max_nodes: 1000,
     }
+}
+
+/// The problem with a random twist at each interpolated key.
+pub fn with_twists(mut problem: Problem, seed: u64) -> Problem {
+    let mut rng = Stream(seed);
+    for key in problem.keys.iter_mut().filter(|k| k.weight.is_none()) {
+        key.twist = Some(Twist {
+            velocity: rng.vector(2.0),
+            angular_velocity: rng.vector(1.5),
+        });
+    }
+    problem
 }

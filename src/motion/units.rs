@@ -15,7 +15,7 @@
 use super::energy::Energies;
 use super::newton::Progress;
 use super::pose::Pose;
-use super::problem::{Closure, Discretization, EnergyWeights, Key, Problem};
+use super::problem::{Closure, Discretization, EnergyWeights, Key, Problem, Twist};
 use super::report::{Convergence, HistoryEntry};
 
 /// Binary exponents of the internal units, in the job's units: a time of
@@ -110,11 +110,22 @@ impl Units {
                 weight: key
                     .weight
                     .map(|rho| ldexp(rho, 3 * self.time - self.weight)),
+                // A velocity is a length per time, an angular one per time.
+                twist: key.twist.map(|twist| Twist {
+                    velocity: twist.velocity.map(|c| ldexp(c, self.time - self.length)),
+                    angular_velocity: twist.angular_velocity.map(|c| ldexp(c, self.time)),
+                }),
             })
             .collect();
         let finite = keys.iter().all(|k| {
             k.time.is_finite()
                 && k.pose.translation.iter().all(|c| c.is_finite())
+                && k.twist.is_none_or(|t| {
+                    t.velocity
+                        .iter()
+                        .chain(&t.angular_velocity)
+                        .all(|c| c.is_finite())
+                })
                 && k.weight.is_none_or(|w| w.is_finite() && w > 0.0)
         });
         let closure = match problem.closure {

@@ -82,6 +82,20 @@ pub struct KeySpec {
     /// objective adds `rho d^2(X(time), key)`). Absent or `null`: interpolated.
     #[serde(default)]
     pub weight: Option<f64>,
+    /// The motion's velocity at an interpolated key (a constraint): that of
+    /// the body frame's origin and the angular velocity, fixed frame, in
+    /// the job's units; both or neither.
+    #[serde(default)]
+    pub velocity: Option<[f64; 3]>,
+    #[serde(default)]
+    pub angular_velocity: Option<[f64; 3]>,
+    /// Accelerations at a key belong to minimum-jerk (E3) motions, which
+    /// this service does not solve yet: read so that they are refused by
+    /// name rather than as unknown fields.
+    #[serde(default)]
+    pub acceleration: Option<[f64; 3]>,
+    #[serde(default)]
+    pub angular_acceleration: Option<[f64; 3]>,
 }
 
 /// A rotation (body to world) in one of three forms:

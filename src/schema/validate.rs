@@ -11,7 +11,7 @@ use std::time::Duration;
 use nalgebra::{Matrix3, Quaternion, Rotation3, Unit, UnitQuaternion, Vector3};
 
 use super::job::{
-    BodySpec, DEFAULT_SAMPLE_COUNT, DEFAULT_STEPS_PER_INTERVAL, DiscretizationSpec, Job,
+    BodySpec, DEFAULT_SAMPLE_COUNT, DEFAULT_STEPS_PER_INTERVAL, DiscretizationSpec, Job, KeySpec,
     OutputFormat, OutputSpec, RotationSpec, SamplesSpec, SolverSpec,
 };
 use super::result::QuaternionOut;
@@ -19,7 +19,7 @@ use super::shape::ROTATION_FORMS;
 use super::{FieldError, Limits, ValidJob};
 use crate::motion::{
     ACCURACY_FIRST_STEPS, Body, BodyError, Closure, Discretization, EnergyWeights, Key, Pose,
-    Problem, ProblemError,
+    Problem, ProblemError, Twist,
 };
 
 /// How far a quaternion's norm, or a matrix's orthonormality and determinant,
@@ -88,6 +88,46 @@ enum BodyForm {
     Moments,
 }
 
+/// A key's twist: `velocity` and `angular_velocity` together or not at all;
+/// accelerations refused (they need E3).
+fn twist(key: &KeySpec, i: usize, errors: &mut Findings) -> Option<Twist> {
+    for (field, given) in [
+        ("acceleration", key.acceleration.is_some()),
+        ("angular_acceleration", key.angular_acceleration.is_some()),
+    ] {
+        if given {
+            errors.push(
+                format!("/keys/{i}/{field}"),
+                "accelerations at keys need a minimum-jerk (E3) energy, which this service does \
+                 not solve yet; give velocity and angular_velocity alone",
+            );
+        }
+    }
+    match (key.velocity, key.angular_velocity) {
+        (Some(v), Some(w)) => Some(Twist {
+            velocity: Vector3::from(v),
+            angular_velocity: Vector3::from(w),
+        }),
+        (None, None) => None,
+        (Some(_), None) => {
+            errors.push(
+                format!("/keys/{i}/angular_velocity"),
+                "a velocity needs its angular_velocity too (give [0, 0, 0] for none): a twist is \
+                 both or neither",
+            );
+            None
+        }
+        (None, Some(_)) => {
+            errors.push(
+                format!("/keys/{i}/velocity"),
+                "an angular_velocity needs its velocity too (give [0, 0, 0] for none): a twist is \
+                 both or neither",
+            );
+            None
+        }
+    }
+}
+
 pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldError>> {
     let mut errors = Findings::default();
 
@@ -110,6 +150,7 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
                     Vector3::from(key.translation),
                 ),
                 weight: key.weight,
+                twist: twist(key, i, &mut errors),
             }
         })
         .collect();
@@ -635,6 +676,10 @@ pub(crate) fn problem_error(error: &ProblemError, energy: &EnergyWeights) -> (St
         }
         ProblemError::KeyWeight { key } => format!("/keys/{key}/weight"),
         ProblemError::TranslationNotFinite { key } => format!("/keys/{key}/translation"),
+        ProblemError::TwistNotFinite { key }
+        | ProblemError::TwistOnApproximated { key }
+        | ProblemError::TwistWithoutE2 { key }
+        | ProblemError::TwistNeedsSteps { key } => format!("/keys/{key}/velocity"),
         ProblemError::EnergyWeight => {
             let valid = |w: f64| w.is_finite() && w >= 0.0;
             let field = if valid(energy.e2) { "e1" } else { "e2" };

@@ -111,6 +111,7 @@ pub fn random_keys(rng: &mut Rng, count: usize, max_turn: f64) -> Vec<Key> {
                 time,
                 pose: Pose::new(rotation, translation),
                 weight: None,
+                twist: None,
             }
         })
         .collect()

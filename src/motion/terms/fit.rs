@@ -24,6 +24,14 @@ impl Fit {
             .fold(0.0, |a, b| a + b)
     }
 
+    /// `sum rho_k |x_k|^2` in the metric.
+    pub(super) fn quadratic_part<T: NodeValue>(&self, x: &[T], metric: &impl Metric<T>) -> f64 {
+        (0..x.len())
+            .filter(|&k| self.spring[k] > 0.0)
+            .map(|k| metric.weighted(self.spring[k], &x[k]))
+            .fold(0.0, |a, b| a + b)
+    }
+
     /// `rho_k (x_k - y_k)`.
     pub(super) fn add_half_gradient<T: NodeValue>(&self, x: &[T], targets: &[T], out: &mut [T]) {
         for k in (0..x.len()).filter(|&k| self.spring[k] > 0.0) {

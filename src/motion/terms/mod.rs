@@ -1,5 +1,5 @@
-//! The objective as a sum of terms: the smoothness energies and the fit of
-//! approximated keys today; later energies (E3, velocity constraints,
+//! The objective as a sum of terms: the smoothness energies, the fit of
+//! approximated keys and the clamped end rows of prescribed velocities today; later energies (E3, velocity constraints,
 //! obstacle barriers, dense fits) are each one more file here and one more
 //! arm of [`Term`]'s matches, with no change to the iteration.
 //!
@@ -11,43 +11,73 @@
 //! coordinates, and the scalar weights of its Hessian blocks (the block of
 //! weight `w` is `2 w` times the metric).
 
+mod clamp;
 mod fit;
 mod metric;
 mod smoothness;
 
 use super::energy::{NodeValue, QuadraticForm};
 use super::grid::Grid;
+pub(super) use clamp::Clamp;
 pub(super) use fit::Fit;
 pub(super) use metric::{Barycentric, Metric, Rotational};
 pub(super) use smoothness::Smoothness;
+
+/// What the terms pull toward on one half of the motion: the keys' values
+/// at their nodes (the fit) and the clamped end rows' targets, one per
+/// clamped end row.
+#[derive(Clone, Copy)]
+pub(super) struct Targets<'a, T> {
+    pub keys: &'a [T],
+    pub clamp: &'a [T],
+}
 
 /// One term of the objective.
 pub(super) enum Term {
     Smoothness(Smoothness),
     Fit(Fit),
+    Clamp(Clamp),
 }
 
 impl Term {
-    /// The term's value on node values `x`, with `targets` the keys' values
-    /// at their nodes.
+    /// The term's value on node values `x`.
     fn value<T: NodeValue>(
         &self,
         grid: &Grid,
         x: &[T],
-        targets: &[T],
+        targets: Targets<'_, T>,
         metric: &impl Metric<T>,
     ) -> f64 {
         match self {
             Term::Smoothness(term) => term.value(grid, x, metric),
-            Term::Fit(term) => term.value(x, targets, metric),
+            Term::Fit(term) => term.value(x, targets.keys, metric),
+            Term::Clamp(term) => term.value(x, targets.clamp, metric),
+        }
+    }
+
+    /// The term's quadratic part at `x`: its value with every target at
+    /// zero (the change of a quadratic term along a step `x` is its
+    /// gradient's part plus this).
+    fn quadratic_part<T: NodeValue>(&self, grid: &Grid, x: &[T], metric: &impl Metric<T>) -> f64 {
+        match self {
+            Term::Smoothness(term) => term.value(grid, x, metric),
+            Term::Fit(term) => term.quadratic_part(x, metric),
+            Term::Clamp(term) => term.quadratic_part(x, metric),
         }
     }
 
     /// Adds half the term's gradient in the flat coordinates to `out`.
-    fn add_half_gradient<T: NodeValue>(&self, grid: &Grid, x: &[T], targets: &[T], out: &mut [T]) {
+    fn add_half_gradient<T: NodeValue>(
+        &self,
+        grid: &Grid,
+        x: &[T],
+        targets: Targets<'_, T>,
+        out: &mut [T],
+    ) {
         match self {
             Term::Smoothness(term) => term.add_half_gradient(grid, x, out),
-            Term::Fit(term) => term.add_half_gradient(x, targets, out),
+            Term::Fit(term) => term.add_half_gradient(x, targets.keys, out),
+            Term::Clamp(term) => term.add_half_gradient(x, targets.clamp, out),
         }
     }
 
@@ -55,7 +85,7 @@ impl Term {
     fn bandwidth(&self) -> usize {
         match self {
             Term::Smoothness(term) => term.form.bandwidth,
-            Term::Fit(_) => 0,
+            Term::Fit(_) | Term::Clamp(_) => 0,
         }
     }
 
@@ -65,6 +95,7 @@ impl Term {
         match self {
             Term::Smoothness(term) => term.add_weights(weights),
             Term::Fit(term) => term.add_weights(weights),
+            Term::Clamp(term) => term.add_weights(weights),
         }
     }
 }
@@ -96,7 +127,7 @@ impl Objective {
         &self,
         grid: &Grid,
         x: &[T],
-        targets: &[T],
+        targets: Targets<'_, T>,
         metric: &impl Metric<T>,
     ) -> f64 {
         self.terms
@@ -105,12 +136,25 @@ impl Objective {
             .fold(0.0, |a, b| a + b)
     }
 
+    /// The objective's quadratic part at `x` ([`Term::quadratic_part`]).
+    pub(super) fn quadratic_part<T: NodeValue>(
+        &self,
+        grid: &Grid,
+        x: &[T],
+        metric: &impl Metric<T>,
+    ) -> f64 {
+        self.terms
+            .iter()
+            .map(|term| term.quadratic_part(grid, x, metric))
+            .fold(0.0, |a, b| a + b)
+    }
+
     /// Half the objective's gradient in the flat coordinates, at every node.
     pub(super) fn half_gradient<T: NodeValue>(
         &self,
         grid: &Grid,
         x: &[T],
-        targets: &[T],
+        targets: Targets<'_, T>,
     ) -> Vec<T> {
         let mut out = vec![T::zero(); x.len()];
         for term in &self.terms {
