@@ -604,6 +604,27 @@ components:
         weight:
           description: When given (> 0), the key is approximated with this weight instead of interpolated.
           type: [number, 'null']
+        velocity:
+          description: >-
+            With `angular_velocity` (both or neither), a prescribed velocity of
+            the body frame's origin at this key, in the fixed frame: a
+            constraint the motion meets exactly in its samples. Interpolated
+            keys of a job with e2 > 0 only, with at least two grid steps on
+            each side.
+          allOf:
+            - $ref: '#/components/schemas/Vector3'
+        angular_velocity:
+          description: With `velocity`, the prescribed angular velocity at this key (fixed frame).
+          allOf:
+            - $ref: '#/components/schemas/Vector3'
+        acceleration:
+          description: Refused (422) - accelerations at keys need minimum-jerk (E3) motions, which the service does not solve yet.
+          allOf:
+            - $ref: '#/components/schemas/Vector3'
+        angular_acceleration:
+          description: Refused (422), as `acceleration`.
+          allOf:
+            - $ref: '#/components/schemas/Vector3'
     JobDocument:
       description: A motion-design job. Unknown fields are rejected.
       type: object

@@ -946,3 +946,69 @@ fn the_problem_document_has_the_rfc_9457_members() {
     );
     assert_eq!(document["errors"][0]["pointer"], "/keys/2/time");
 }
+
+#[test]
+fn a_twist_is_taken_at_interpolated_keys_and_the_samples_have_it() {
+    let twisted = with(
+        with(example(), "/keys/0/velocity", json!([0.5, -0.25, 1.0])),
+        "/keys/0/angular_velocity",
+        json!([0.0, 0.0, 2.0]),
+    );
+    let job = accepted(&twisted);
+    let twist = job.problem().keys[0].twist.expect("a twist");
+    assert_eq!(twist.angular_velocity.z, 2.0);
+    let result = job.run(None, None, None).expect("solves");
+    let first = &result.samples[0];
+    for (got, want) in first.velocity.iter().zip([0.5, -0.25, 1.0]) {
+        assert!((got - want).abs() < 1e-9, "{:?}", first.velocity);
+    }
+    assert!((first.angular_velocity[2] - 2.0).abs() < 1e-9);
+}
+
+#[test]
+fn a_twist_is_refused_by_pointer_when_it_cannot_be_honoured() {
+    let velocity = json!([1.0, 0.0, 0.0]);
+    let spin = json!([0.0, 0.0, 1.0]);
+    // Half a twist, either half.
+    let half = with(example(), "/keys/0/velocity", velocity.clone());
+    assert_eq!(refused(&half), ["/keys/0/angular_velocity"]);
+    let half = with(example(), "/keys/1/angular_velocity", spin.clone());
+    assert_eq!(refused(&half), ["/keys/1/velocity"]);
+    let whole = |job: Value, key: usize| {
+        with(
+            with(job, &format!("/keys/{key}/velocity"), velocity.clone()),
+            &format!("/keys/{key}/angular_velocity"),
+            spin.clone(),
+        )
+    };
+    // On an approximated key (key 2 has a weight).
+    let approximated = whole(example(), 2);
+    assert_eq!(refused(&approximated), ["/keys/2/velocity"]);
+    assert!(message_at(&approximated, "/keys/2/velocity").contains("approximated"));
+    // Accelerations need E3.
+    let accelerated = with(
+        whole(example(), 0),
+        "/keys/0/acceleration",
+        json!([0, 0, 0]),
+    );
+    assert_eq!(refused(&accelerated), ["/keys/0/acceleration"]);
+    let spun_up = with(example(), "/keys/1/angular_acceleration", json!([0, 0, 1]));
+    assert_eq!(refused(&spun_up), ["/keys/1/angular_acceleration"]);
+    // The pure E1 motion cannot take one.
+    let e1 = with(whole(example(), 0), "/energy", json!({"e1": 1.0}));
+    assert_eq!(refused(&e1), ["/keys/0/velocity"]);
+    assert!(message_at(&e1, "/keys/0/velocity").contains("e2"));
+    // Its neighbor node must be free: one step to another interpolated key is not.
+    let coarse = with(
+        whole(example(), 1),
+        "/discretization",
+        json!({"steps_per_interval": 1}),
+    );
+    assert_eq!(refused(&coarse), ["/keys/1/velocity"]);
+    // Twice the steps take it.
+    accepted(&with(
+        whole(example(), 1),
+        "/discretization",
+        json!({"steps_per_interval": 2}),
+    ));
+}

@@ -103,12 +103,16 @@ static ROTATION: Kind = Kind {
 };
 
 static KEY: Kind = Kind {
-    expected: "a key object {time, rotation, translation (, weight)}",
+    expected: "a key object {time, rotation, translation (, weight) (, velocity, angular_velocity)}",
     members: &[
         required("time", Shape::Number),
         required("rotation", Shape::Object(&ROTATION)),
         required("translation", Shape::Vector3),
         optional("weight", Shape::Number),
+        optional("velocity", Shape::Vector3),
+        optional("angular_velocity", Shape::Vector3),
+        optional("acceleration", Shape::Vector3),
+        optional("angular_acceleration", Shape::Vector3),
     ],
 };
 
