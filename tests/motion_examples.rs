@@ -265,3 +265,33 @@ fn interpolation_reports_a_fit_of_plus_zero() {
     let result: Value = serde_json::from_str(&text).unwrap();
     assert_eq!(result["energy"]["fit"].to_string(), "0.0");
 }
+
+#[test]
+fn pick_and_place_starts_and_stops_at_rest() {
+    let (_, problem) = read("pick-and-place");
+    let solution = solved(&problem);
+    let (start, end) = solution.range();
+    for t in [start, end] {
+        let at = solution.sample(t);
+        assert!(at.velocity.norm() < 1e-9, "{at:?}");
+        assert!(at.angular_velocity.norm() < 1e-9, "{at:?}");
+    }
+    for key in &problem.keys {
+        let at = solution.sample(key.time);
+        assert!(at.pose.rotation.angle_to(&key.pose.rotation) < 1e-9);
+        assert!((at.pose.translation - key.pose.translation).norm() < 1e-9);
+    }
+    // The nodes themselves come to rest: the first step moves the body by
+    // O(h^2) of the motion's scale (h = 1/160 here), not O(h).
+    let first = solution.nodes[1].translation - solution.nodes[0].translation;
+    let h = solution.grid.times[1] - solution.grid.times[0];
+    assert!(first.norm() < 50.0 * h * h, "{first:?} over {h}");
+    // A constraint never lowers the minimum: the same keys without the
+    // rest constraints have less E2.
+    let mut free = problem.clone();
+    for key in &mut free.keys {
+        key.twist = None;
+    }
+    let unconstrained = solved(&free);
+    assert!(unconstrained.energies.e2 < solution.energies.e2);
+}
