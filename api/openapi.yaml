@@ -611,20 +611,24 @@ components:
             constraint the motion meets exactly in its samples. Interpolated
             keys of a job with e2 > 0 only, with at least two grid steps on
             each side.
-          allOf:
+          oneOf:
             - $ref: '#/components/schemas/Vector3'
+            - type: 'null'
         angular_velocity:
           description: With `velocity`, the prescribed angular velocity at this key (fixed frame).
-          allOf:
+          oneOf:
             - $ref: '#/components/schemas/Vector3'
+            - type: 'null'
         acceleration:
           description: Refused (422) - accelerations at keys need minimum-jerk (E3) motions, which the service does not solve yet.
-          allOf:
+          oneOf:
             - $ref: '#/components/schemas/Vector3'
+            - type: 'null'
         angular_acceleration:
           description: Refused (422), as `acceleration`.
-          allOf:
+          oneOf:
             - $ref: '#/components/schemas/Vector3'
+            - type: 'null'
     JobDocument:
       description: A motion-design job. Unknown fields are rejected.
       type: object
@@ -871,13 +875,13 @@ components:
                   step: {type: number}
         discretization:
           type: object
-          required: [nodes, estimated_error]
+          required: [nodes]
           additionalProperties: false
           properties:
             nodes: {type: integer, minimum: 0}
             estimated_error:
-              description: The answer's distance from the continuous minimizer, estimated by Richardson from the solution on the grid of half the steps (twice the steps where an interval has one), with a safety factor so as never to be overconfident. `null` only where no second grid is possible.
-              type: [object, 'null']
+              description: The answer's distance from the continuous minimizer, estimated by Richardson from the solution on the grid of half the steps (twice the steps where an interval has one), with a safety factor so as never to be overconfident. Absent only where no second grid is possible, or where the run was stopped (cancelled or timed out) before it had one.
+              type: object
               required: [objective, rotation, translation]
               additionalProperties: false
               properties:

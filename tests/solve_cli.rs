@@ -374,7 +374,7 @@ fn info_logs_go_to_stderr_while_stdout_stays_clean() {
     let result = solved(&output);
     assert_eq!(result["convergence"]["reason"], "tolerance");
     let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(stderr.contains("newton iteration"), "{stderr}");
+    assert!(stderr.contains("progress phase=Newton"), "{stderr}");
     assert!(!stderr.contains('\u{1b}'), "no colour codes in a pipe");
 }
 

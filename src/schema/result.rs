@@ -177,7 +177,9 @@ pub struct DiscretizationOut {
     /// The number of grid nodes (one period's worth for a closed motion).
     pub nodes: usize,
     /// The distance from the continuous minimizer, estimated from the grid
-    /// of half the steps; `null` only where no second grid can be had.
+    /// of half the steps; absent where no second grid can be had, or the run
+    /// was stopped (cancelled, timed out) before it was.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
     pub estimated_error: Option<EstimatedErrorOut>,
 }
 
