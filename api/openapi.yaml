@@ -51,6 +51,8 @@ tags:
     description: Solving jobs.
   - name: operations
     description: Health, readiness, metrics and this document.
+  - name: viewer
+    description: The viewer in the browser at `/`, and what it reads besides the jobs.
 paths:
   /v1/motions:
     post:
@@ -251,6 +253,76 @@ paths:
           $ref: '#/components/responses/InvalidJob'
         '503':
           $ref: '#/components/responses/Unavailable'
+  /v1/jobs/{id}/scene:
+    parameters:
+      - $ref: '#/components/parameters/JobId'
+    get:
+      tags: [viewer]
+      operationId: getJobScene
+      summary: What a viewer draws of a finished job besides its result.
+      description: |
+        The body's feature points in body coordinates (as the solver used
+        them, so a mass distribution has its six equivalent points) with
+        their weights, the key poses of the job, whether the motion is
+        closed, the energy's weights and `output.plot_point`. With the
+        result's samples this is all the viewer at `/` needs to draw and
+        animate the motion.
+      responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '200':
+          description: The scene.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/Scene'
+        '404':
+          $ref: '#/components/responses/JobNotFound'
+        '409':
+          $ref: '#/components/responses/NoMotionYet'
+        '503':
+          $ref: '#/components/responses/Unavailable'
+  /v1/examples:
+    get:
+      tags: [viewer]
+      operationId: listExamples
+      summary: The example jobs this server carries (the repository's examples directory).
+      responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '200':
+          description: The examples, by name.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/ExampleList'
+  /v1/examples/{name}:
+    parameters:
+      - name: name
+        in: path
+        required: true
+        description: An example's name, as `GET /v1/examples` lists it.
+        schema:
+          type: string
+    get:
+      tags: [viewer]
+      operationId: getExample
+      summary: One example job document, as its file has it.
+      responses:
+        '401':
+          $ref: '#/components/responses/Unauthorized'
+        '200':
+          description: The job document.
+          content:
+            application/json:
+              schema:
+                $ref: '#/components/schemas/JobDocument'
+        '404':
+          description: No example of this name (`example-not-found`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
   /healthz:
     get:
       tags: [operations]
@@ -324,6 +396,54 @@ paths:
             application/yaml:
               schema:
                 type: string
+  /:
+    get:
+      tags: [viewer]
+      operationId: viewer
+      summary: The viewer, a single page that edits, solves, animates and compares jobs.
+      description: |
+        Embedded in the binary with its scripts and style sheet (`/web/...`);
+        it loads nothing from elsewhere, and its `Content-Security-Policy`
+        allows no other origin. `/?job={id}` opens a job (`job` may be
+        repeated, to compare). Open whatever the tokens; the page asks for
+        the API token when the API needs one.
+      security: []
+      responses:
+        '200':
+          description: The page.
+          content:
+            text/html:
+              schema:
+                type: string
+  /web/{name}:
+    parameters:
+      - name: name
+        in: path
+        required: true
+        description: A file of the viewer, e.g. `main.js` or `viewer.css`.
+        schema:
+          type: string
+    get:
+      tags: [viewer]
+      operationId: viewerFile
+      summary: One of the viewer's scripts (JavaScript modules) or its style sheet.
+      security: []
+      responses:
+        '200':
+          description: The file.
+          content:
+            text/javascript:
+              schema:
+                type: string
+            text/css:
+              schema:
+                type: string
+        '404':
+          description: The viewer has no file of this name (`asset-not-found`).
+          content:
+            application/problem+json:
+              schema:
+                $ref: '#/components/schemas/Problem'
 components:
   parameters:
     JobId:
@@ -990,6 +1110,73 @@ components:
           type: array
           items:
             $ref: '#/components/schemas/FieldError'
+    Scene:
+      description: What the viewer draws of a finished job besides its result.
+      type: object
+      required: [points, weights, plot_point, energy, closed, period, keys, barycenter]
+      additionalProperties: false
+      properties:
+        points:
+          description: The feature points, body coordinates.
+          type: array
+          items:
+            $ref: '#/components/schemas/Vector3'
+        weights:
+          description: One positive weight per point.
+          type: array
+          items:
+            type: number
+        plot_point:
+          description: The feature point whose path is drawn (`output.plot_point`, default 0).
+          type: integer
+          minimum: 0
+        energy:
+          type: object
+          required: [e2, e1]
+          additionalProperties: false
+          properties:
+            e2: {type: number}
+            e1: {type: number}
+        closed:
+          type: boolean
+        period:
+          description: The period of a closed motion; null for an open one.
+          type: [number, 'null']
+        keys:
+          description: The job's key poses, in its order.
+          type: array
+          items:
+            type: object
+            required: [time, rotation, translation, weight]
+            additionalProperties: false
+            properties:
+              time: {type: number}
+              rotation:
+                $ref: '#/components/schemas/Quaternion'
+              translation:
+                $ref: '#/components/schemas/Vector3'
+              weight:
+                description: The weight of an approximated key; null for an interpolated one.
+                type: [number, 'null']
+        barycenter:
+          description: The barycenter, body coordinates.
+          $ref: '#/components/schemas/Vector3'
+    ExampleList:
+      type: object
+      required: [examples]
+      additionalProperties: false
+      properties:
+        examples:
+          type: array
+          items:
+            type: object
+            required: [name, href]
+            additionalProperties: false
+            properties:
+              name: {type: string}
+              href:
+                description: Where the example is, `/v1/examples/{name}`.
+                type: string
     Health:
       type: object
       required: [status]

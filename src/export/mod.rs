@@ -10,6 +10,7 @@
 
 pub mod gltf;
 pub mod plot;
+pub mod web;
 
 use crate::schema::{
     FieldError, Limits, MotionResult, OutputFormat, ProblemDetails, ValidJob, solve_job,

@@ -55,6 +55,14 @@ pub enum ApiError {
     #[error("no job {id}")]
     JobNotFound { id: String, absence: Absence },
 
+    /// 404: the viewer has no file of this name (`GET /web/{name}`).
+    #[error("no viewer file {name}")]
+    AssetNotFound { name: String },
+
+    /// 404: no example job of this name (`GET /v1/examples/{name}`).
+    #[error("no example {name}")]
+    ExampleNotFound { name: String },
+
     /// 404: no such route.
     #[error("no route {path}")]
     RouteNotFound { path: String },
@@ -111,7 +119,10 @@ impl ApiError {
             ApiError::UnsupportedMediaType { .. } => StatusCode::UNSUPPORTED_MEDIA_TYPE,
             ApiError::NotAcceptable { .. } => StatusCode::NOT_ACCEPTABLE,
             ApiError::NoMotionYet { .. } => StatusCode::CONFLICT,
-            ApiError::JobNotFound { .. } | ApiError::RouteNotFound { .. } => StatusCode::NOT_FOUND,
+            ApiError::JobNotFound { .. }
+            | ApiError::AssetNotFound { .. }
+            | ApiError::ExampleNotFound { .. }
+            | ApiError::RouteNotFound { .. } => StatusCode::NOT_FOUND,
             ApiError::MethodNotAllowed { .. } => StatusCode::METHOD_NOT_ALLOWED,
             ApiError::Overloaded { .. }
             | ApiError::OutOfMemory { .. }
@@ -178,6 +189,19 @@ impl ApiError {
                 "job-not-found",
                 "Job not found",
                 not_found_detail(&excerpt(id), *absence),
+            ),
+            ApiError::AssetNotFound { name } => own(
+                "asset-not-found",
+                "No such viewer file",
+                format!("the viewer has no file {}", excerpt(name)),
+            ),
+            ApiError::ExampleNotFound { name } => own(
+                "example-not-found",
+                "No such example",
+                format!(
+                    "there is no example job {} (GET /v1/examples lists them)",
+                    excerpt(name)
+                ),
             ),
             ApiError::RouteNotFound { path } => own(
                 "route-not-found",

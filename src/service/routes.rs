@@ -31,7 +31,7 @@ use super::request_id;
 use super::runner::{self, Mode, Outcome};
 use super::state::AppState;
 use super::store::{Absence, Cancellation, Finished, JobView, Solved, Submission};
-use crate::export::{self, Representation};
+use crate::export::{self, Representation, web};
 use crate::schema::OutputFormat;
 
 /// The contract: served at `/v1/openapi.yaml` and kept equal to the routes by tests.
@@ -47,6 +47,9 @@ pub fn app(state: AppState) -> Router {
         .route("/v1/jobs/{id}/cancel", post(cancel_job))
         .route("/v1/jobs/{id}/result", get(job_result))
         .route("/v1/jobs/{id}/plot.svg", get(job_plot))
+        .route("/v1/jobs/{id}/scene", get(job_scene))
+        .route("/v1/examples", get(list_examples))
+        .route("/v1/examples/{name}", get(get_example))
         .route("/v1/openapi.yaml", get(openapi))
         .route_layer(middleware::from_fn_with_state(
             state.api_tokens().clone(),
@@ -58,10 +61,13 @@ pub fn app(state: AppState) -> Router {
             state.metrics_tokens().clone(),
             auth::require,
         ));
-    // The probes stay open, whatever the tokens.
+    // The probes stay open, whatever the tokens; so does the viewer's page,
+    // which holds no data (it asks the API, with the token it is given).
     Router::new()
         .merge(api)
         .merge(metrics_route)
+        .route("/", get(viewer_page))
+        .route("/web/{name}", get(viewer_file))
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .fallback(route_not_found)
@@ -350,6 +356,79 @@ async fn job_plot(
     let representation = accepted.choose(&[Representation::Svg])?;
     let finished = finished_job(&state, id).await?;
     render(&state, Arc::clone(finished.solved()), representation).await
+}
+
+/// `GET /v1/jobs/{id}/scene`: what the viewer draws besides the result.
+async fn job_scene(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<web::Scene>, ApiError> {
+    let finished = finished_job(&state, id).await?;
+    let solved = finished.solved();
+    Ok(Json(web::scene(&solved.job, &solved.result)))
+}
+
+#[derive(Serialize)]
+struct ExampleList {
+    examples: Vec<ExampleEntry>,
+}
+
+#[derive(Serialize)]
+struct ExampleEntry {
+    name: &'static str,
+    href: String,
+}
+
+/// `GET /v1/examples`: the example jobs the binary carries.
+async fn list_examples() -> Json<ExampleList> {
+    Json(ExampleList {
+        examples: web::EXAMPLES
+            .iter()
+            .map(|(name, _)| ExampleEntry {
+                name,
+                href: format!("/v1/examples/{name}"),
+            })
+            .collect(),
+    })
+}
+
+/// `GET /v1/examples/{name}`: one example job, as its file has it.
+async fn get_example(Path(name): Path<String>) -> Result<Response, ApiError> {
+    let text = web::example(&name).ok_or(ApiError::ExampleNotFound { name })?;
+    Ok((
+        [(
+            header::CONTENT_TYPE,
+            HeaderValue::from_static("application/json"),
+        )],
+        text,
+    )
+        .into_response())
+}
+
+/// The headers of every file of the viewer: no external origin, no sniffing.
+fn viewer_headers(media_type: &'static str) -> [(header::HeaderName, HeaderValue); 3] {
+    [
+        (header::CONTENT_TYPE, HeaderValue::from_static(media_type)),
+        (
+            header::CONTENT_SECURITY_POLICY,
+            HeaderValue::from_static(web::CONTENT_SECURITY_POLICY),
+        ),
+        (
+            header::X_CONTENT_TYPE_OPTIONS,
+            HeaderValue::from_static("nosniff"),
+        ),
+    ]
+}
+
+/// `GET /`: the viewer.
+async fn viewer_page() -> Response {
+    (viewer_headers("text/html; charset=utf-8"), web::INDEX_HTML).into_response()
+}
+
+/// `GET /web/{name}`: one of the viewer's scripts or its style sheet.
+async fn viewer_file(Path(name): Path<String>) -> Result<Response, ApiError> {
+    let asset = web::asset(&name).ok_or(ApiError::AssetNotFound { name })?;
+    Ok((viewer_headers(asset.media_type), asset.text).into_response())
 }
 
 /// `POST /v1/jobs/{id}/cancel`: 202 when the job now reads cancelled or
