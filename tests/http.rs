@@ -163,7 +163,6 @@ impl TestApp {
             tokio::time::sleep(Duration::from_millis(10)).await;
         }
     }
-
 }
 
 // ---------------------------------------------------------------- jobs

@@ -1,0 +1,583 @@
+//! The viewer in a real browser: Debian's headless Chromium, driven over
+//! the DevTools protocol, against the real server on a loopback port.
+//!
+//! Jobs are submitted over real HTTP (and once from the page's own editor);
+//! the page at `/?job={id}` must reach `data-state="ready"`, draw the body
+//! at a scrubbed time exactly where the result's sample puts it (its pose,
+//! and its feature points where the result's `feature_paths` has them),
+//! leave visibly drawn pixels in a screenshot of the 3D view, and log no
+//! error to the console. An invalid job shows its error at its pointer.
+//!
+//! One browser serves every check: its launch is most of the time a check
+//! takes. Without Chromium installed (`apt-get install chromium`) the test
+//! fails and says so; `.ci/run` installs it.
+
+#[path = "common/server.rs"]
+mod server;
+
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use chromiumoxide::cdp::browser_protocol::log::{EnableParams as LogEnable, EventEntryAdded};
+use chromiumoxide::cdp::browser_protocol::page::{CaptureScreenshotFormat, Viewport};
+use chromiumoxide::cdp::js_protocol::runtime::{
+    ConsoleApiCalledType, EnableParams as RuntimeEnable, EventConsoleApiCalled,
+    EventExceptionThrown,
+};
+use chromiumoxide::handler::viewport::Viewport as BrowserViewport;
+use chromiumoxide::page::ScreenshotParams;
+use chromiumoxide::{Browser, BrowserConfig, Page};
+use futures::StreamExt;
+use serde_json::{Value, json};
+use server::{TestApp, spawn_app};
+
+const CHROMIUM: &str = "/usr/bin/chromium";
+const WIDTH: u32 = 1400;
+const HEIGHT: u32 = 1000;
+
+// ---------------------------------------------------------------- jobs
+
+/// A small open job: issue 2's example on a coarse grid, with the feature
+/// paths the drawn points are checked against.
+fn open_job() -> Value {
+    let mut job: Value =
+        serde_json::from_str(include_str!("../examples/issue-example.json")).unwrap();
+    job["discretization"] = json!({"steps_per_interval": 8});
+    job["samples"] = json!({"count": 21});
+    job["output"] = json!({"feature_paths": true, "plot_point": 3});
+    job
+}
+
+/// A small closed job: Fig. 1's E2 motion on a coarse grid.
+fn closed_job() -> Value {
+    let mut job: Value = serde_json::from_str(include_str!("../examples/fig1-e2.json")).unwrap();
+    job["discretization"] = json!({"steps_per_interval": 8});
+    job["samples"] = json!({"count": 41});
+    job["output"] = json!({"feature_paths": true});
+    job
+}
+
+/// Submits `job` over HTTP and waits for it to succeed; its id and result.
+async fn solve(app: &TestApp, job: &Value) -> (String, Value) {
+    let answer = app
+        .client
+        .post(app.url("/v1/jobs"))
+        .json(job)
+        .send()
+        .await
+        .expect("the server answers");
+    assert_eq!(answer.status(), 202);
+    let id = answer.json::<Value>().await.unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+    let result = wait_for_result(app, &id).await;
+    (id, result)
+}
+
+async fn wait_for_result(app: &TestApp, id: &str) -> Value {
+    let started = Instant::now();
+    loop {
+        let view: Value = app
+            .client
+            .get(app.url(&format!("/v1/jobs/{id}")))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap();
+        match view["status"].as_str() {
+            Some("queued" | "running") => {}
+            Some("succeeded") => break,
+            _ => panic!("job {id} did not succeed: {view}"),
+        }
+        assert!(started.elapsed() < Duration::from_secs(30), "{view}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let answer = app
+        .client
+        .get(app.url(&format!("/v1/jobs/{id}/result")))
+        .header("accept", "application/json")
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(answer.status(), 200);
+    answer.json().await.unwrap()
+}
+
+// ---------------------------------------------------------------- the browser
+
+/// A page with everything it logs collected: console calls, log entries
+/// and uncaught exceptions, each as `source: text`.
+struct Tab {
+    page: Page,
+    logged: Arc<Mutex<Vec<String>>>,
+}
+
+async fn launch() -> (Browser, tokio::task::JoinHandle<()>, tempdir::Dir) {
+    assert!(
+        std::path::Path::new(CHROMIUM).exists(),
+        "{CHROMIUM} is missing: apt-get install chromium"
+    );
+    let profile = tempdir::Dir::new();
+    let config = BrowserConfig::builder()
+        .chrome_executable(CHROMIUM)
+        .no_sandbox()
+        .user_data_dir(profile.path())
+        .window_size(WIDTH, HEIGHT)
+        .viewport(BrowserViewport {
+            width: WIDTH,
+            height: HEIGHT,
+            ..BrowserViewport::default()
+        })
+        .arg("--disable-gpu")
+        .arg("--disable-dev-shm-usage")
+        .launch_timeout(Duration::from_secs(60))
+        .request_timeout(Duration::from_secs(30))
+        .build()
+        .expect("a browser configuration");
+    let (browser, mut handler) = Browser::launch(config).await.expect("Chromium starts");
+    let events = tokio::spawn(async move {
+        // The connection's events must be read for any command to complete.
+        while let Some(event) = handler.next().await {
+            if event.is_err() {
+                break;
+            }
+        }
+    });
+    (browser, events, profile)
+}
+
+async fn open(browser: &Browser, url: &str) -> Tab {
+    // A blank page first, so that the listeners hear the viewer from its start.
+    let page = browser.new_page("about:blank").await.expect("a page");
+    let logged = Arc::new(Mutex::new(Vec::new()));
+    let mut console = page
+        .event_listener::<EventConsoleApiCalled>()
+        .await
+        .unwrap();
+    let mut entries = page.event_listener::<EventEntryAdded>().await.unwrap();
+    let mut exceptions = page.event_listener::<EventExceptionThrown>().await.unwrap();
+    page.execute(RuntimeEnable::default()).await.unwrap();
+    page.execute(LogEnable::default()).await.unwrap();
+    let sink = Arc::clone(&logged);
+    tokio::spawn(async move {
+        while let Some(call) = console.next().await {
+            if matches!(
+                call.r#type,
+                ConsoleApiCalledType::Error | ConsoleApiCalledType::Assert
+            ) {
+                let text: Vec<String> = call
+                    .args
+                    .iter()
+                    .map(|a| {
+                        a.value
+                            .as_ref()
+                            .map(Value::to_string)
+                            .or_else(|| a.description.clone())
+                            .unwrap_or_default()
+                    })
+                    .collect();
+                sink.lock()
+                    .unwrap()
+                    .push(format!("console: {}", text.join(" ")));
+            }
+        }
+    });
+    let sink = Arc::clone(&logged);
+    tokio::spawn(async move {
+        while let Some(entry) = entries.next().await {
+            let level = format!("{:?}", entry.entry.level).to_lowercase();
+            if level == "error" {
+                sink.lock().unwrap().push(format!(
+                    "log ({:?}): {}",
+                    entry.entry.source, entry.entry.text
+                ));
+            }
+        }
+    });
+    let sink = Arc::clone(&logged);
+    tokio::spawn(async move {
+        while let Some(thrown) = exceptions.next().await {
+            let details = &thrown.exception_details;
+            let description = details
+                .exception
+                .as_ref()
+                .and_then(|e| e.description.clone())
+                .unwrap_or_else(|| details.text.clone());
+            sink.lock()
+                .unwrap()
+                .push(format!("exception: {description}"));
+        }
+    });
+    page.goto(url).await.expect("the page loads");
+    Tab { page, logged }
+}
+
+impl Tab {
+    async fn eval(&self, expression: &str) -> Value {
+        self.page
+            .evaluate(expression)
+            .await
+            .unwrap_or_else(|e| panic!("{expression}: {e}"))
+            .into_value()
+            .unwrap_or(Value::Null)
+    }
+
+    /// Waits until `<body data-state>` is one of `states`; returns it.
+    async fn wait_state(&self, states: &[&str]) -> String {
+        let started = Instant::now();
+        loop {
+            let state = self.eval("document.body.dataset.state").await;
+            if let Some(state) = state.as_str()
+                && states.contains(&state)
+            {
+                return state.to_owned();
+            }
+            let error = self.eval("document.body.dataset.error ?? ''").await;
+            assert!(
+                started.elapsed() < Duration::from_secs(30),
+                "the page stayed {state} ({error}), not {states:?}; logged {:?}",
+                self.logged()
+            );
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    }
+
+    async fn wait_ready(&self) {
+        let state = self.wait_state(&["ready", "error"]).await;
+        let error = self.eval("document.body.dataset.error ?? ''").await;
+        assert_eq!(state, "ready", "{error}; logged {:?}", self.logged());
+    }
+
+    fn logged(&self) -> Vec<String> {
+        self.logged.lock().unwrap().clone()
+    }
+
+    /// What the viewer drew at time `t`.
+    async fn pose_at(&self, t: f64) -> Value {
+        // `{:?}` writes the shortest digits that read back as the same f64,
+        // as JavaScript reads them too.
+        let drawn = self
+            .eval(&format!(
+                "JSON.stringify(window.motionDesignViewer.poseAt({t:?}))"
+            ))
+            .await;
+        serde_json::from_str(drawn.as_str().expect("a pose")).expect("the pose is JSON")
+    }
+
+    /// The distinct colors of the 3D view in a screenshot, and the share of
+    /// its pixels that are not its background.
+    async fn canvas_pixels(&self) -> (usize, f64) {
+        let rect = self
+            .eval(
+                "(() => { const r = document.getElementById('scene').getBoundingClientRect(); \
+                 return [r.x, r.y, r.width, r.height]; })()",
+            )
+            .await;
+        let r: Vec<f64> = serde_json::from_value(rect).unwrap();
+        assert!(r[2] > 100.0 && r[3] > 100.0, "the view is {r:?}");
+        let png = self
+            .page
+            .screenshot(
+                ScreenshotParams::builder()
+                    .format(CaptureScreenshotFormat::Png)
+                    .clip(Viewport {
+                        x: r[0],
+                        y: r[1],
+                        width: r[2],
+                        height: r[3],
+                        scale: 1.0,
+                    })
+                    .build(),
+            )
+            .await
+            .expect("a screenshot");
+        let decoder = png::Decoder::new(std::io::Cursor::new(png));
+        let mut reader = decoder.read_info().expect("a PNG");
+        let mut pixels = vec![0; reader.output_buffer_size().unwrap()];
+        let info = reader.next_frame(&mut pixels).expect("a frame");
+        let channels = info.color_type.samples();
+        assert!(channels >= 3, "{:?}", info.color_type);
+        let pixels = &pixels[..info.buffer_size()];
+        let mut colors = std::collections::HashSet::new();
+        let mut drawn = 0usize;
+        let total = pixels.len() / channels;
+        for pixel in pixels.chunks_exact(channels) {
+            let rgb = [pixel[0], pixel[1], pixel[2]];
+            colors.insert(rgb);
+            // The view's background is #fbfbfd.
+            if rgb
+                .iter()
+                .zip([0xfb, 0xfb, 0xfd])
+                .any(|(a, b)| a.abs_diff(b) > 8)
+            {
+                drawn += 1;
+            }
+        }
+        (colors.len(), drawn as f64 / total as f64)
+    }
+}
+
+// ---------------------------------------------------------------- checks
+
+fn number(value: &Value) -> f64 {
+    value
+        .as_f64()
+        .unwrap_or_else(|| panic!("{value} is not a number"))
+}
+
+fn assert_close(what: &str, drawn: f64, expected: f64) {
+    assert!(
+        (drawn - expected).abs() <= 1e-9 * (1.0 + expected.abs()),
+        "{what}: drawn {drawn}, the result has {expected}"
+    );
+}
+
+/// The pose drawn at sample `i`'s time (plus `shift`, a whole number of
+/// periods for a closed motion) is that sample's, and every drawn feature
+/// point is where the result's `feature_paths` puts it.
+async fn assert_drawn_as_sampled(tab: &Tab, result: &Value, i: usize, shift: f64) {
+    let sample = &result["samples"][i];
+    let t = number(&sample["time"]) + shift;
+    let drawn = tab.pose_at(t).await;
+    let at = format!("sample {i} (t = {t})");
+    // q and -q are one rotation: compare in the sample's hemisphere.
+    let q = &sample["rotation"];
+    let d = &drawn["rotation"];
+    let dot: f64 = ["w", "x", "y", "z"]
+        .iter()
+        .map(|c| number(&q[c]) * number(&d[c]))
+        .sum();
+    let sign = dot.signum();
+    for c in ["w", "x", "y", "z"] {
+        assert_close(
+            &format!("{at} rotation {c}"),
+            sign * number(&d[c]),
+            number(&q[c]),
+        );
+    }
+    for k in 0..3 {
+        assert_close(
+            &format!("{at} translation {k}"),
+            number(&drawn["translation"][k]),
+            number(&sample["translation"][k]),
+        );
+    }
+    let paths = result["feature_paths"].as_array().expect("feature paths");
+    let points = drawn["points"].as_array().expect("drawn points");
+    assert_eq!(points.len(), paths.len(), "{at}: one drawn point per path");
+    for (j, path) in paths.iter().enumerate() {
+        for k in 0..3 {
+            assert_close(
+                &format!("{at} point {j} axis {k}"),
+                number(&points[j][k]),
+                number(&path[i][k]),
+            );
+        }
+    }
+}
+
+/// The job opened at `/?job={id}` is drawn at its samples, visibly, silently.
+async fn check_opened_job(browser: &Browser, app: &TestApp, id: &str, result: &Value) -> Tab {
+    let tab = open(browser, &app.url(&format!("/?job={id}"))).await;
+    tab.wait_ready().await;
+    let count = result["samples"].as_array().unwrap().len();
+    for i in [0, 1, count / 2, count - 2, count - 1] {
+        assert_drawn_as_sampled(&tab, result, i, 0.0).await;
+    }
+    // Between two samples the body is drawn between them, not at either.
+    let (t0, t1) = (
+        number(&result["samples"][3]["time"]),
+        number(&result["samples"][4]["time"]),
+    );
+    let between = tab.pose_at(0.5 * (t0 + t1)).await;
+    let x = number(&between["translation"][0]);
+    let (x0, x1) = (
+        number(&result["samples"][3]["translation"][0]),
+        number(&result["samples"][4]["translation"][0]),
+    );
+    let h = (x1 - x0).abs();
+    assert!(
+        x > x0.min(x1) - h && x < x0.max(x1) + h && (x - x0).abs() > 1e-6 * h,
+        "between {x0} and {x1}: {x}"
+    );
+    let (colors, share) = tab.canvas_pixels().await;
+    assert!(
+        colors >= 30 && share >= 0.005,
+        "the view looks blank: {colors} colors, {share} drawn"
+    );
+    assert_eq!(tab.logged(), Vec::<String>::new(), "the console has errors");
+    tab
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_viewer_draws_the_motion_the_result_samples() {
+    let app = spawn_app().await;
+    let (browser, events, _profile) = launch().await;
+
+    // An open job, opened by its link.
+    let (open_id, open_result) = solve(&app, &open_job()).await;
+    let tab = check_opened_job(&browser, &app, &open_id, &open_result).await;
+    // Its documents are offered for download.
+    let offered = tab
+        .eval(
+            "[...document.querySelectorAll('#downloads button')].map(b => b.dataset.kind).join(' ')",
+        )
+        .await;
+    assert_eq!(offered, "json gltf svg");
+    let status = tab
+        .eval("document.getElementById('status').textContent")
+        .await;
+    assert!(status.as_str().unwrap().contains(&open_id), "{status}");
+    tab.page.close().await.unwrap();
+
+    // A closed job: drawn at its samples, and again a period later (looping).
+    let (closed_id, closed_result) = solve(&app, &closed_job()).await;
+    let tab = check_opened_job(&browser, &app, &closed_id, &closed_result).await;
+    let period = number(&closed_job()["period"]);
+    assert_eq!(
+        tab.eval("document.getElementById('loop').checked").await,
+        true
+    );
+    for i in [2, 20] {
+        assert_drawn_as_sampled(&tab, &closed_result, i, period).await;
+    }
+    assert_eq!(tab.logged(), Vec::<String>::new(), "the console has errors");
+    tab.page.close().await.unwrap();
+
+    // Both at once: the comparison table lists their energies.
+    let tab = open(
+        &browser,
+        &app.url(&format!("/?job={open_id}&job={closed_id}")),
+    )
+    .await;
+    tab.wait_ready().await;
+    let rows = tab
+        .eval(
+            "[...document.querySelectorAll('#energies-body tr')].map(r => \
+             [...r.children].map(c => c.textContent))",
+        )
+        .await;
+    let rows = rows.as_array().expect("rows");
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    for (row, result) in rows.iter().zip([&open_result, &closed_result]) {
+        let shown: f64 = row[1].as_str().unwrap().parse().unwrap();
+        let objective = number(&result["energy"]["objective"]);
+        assert!(
+            (shown - objective).abs() <= 1e-4 * objective.abs(),
+            "{row:?} vs {objective}"
+        );
+    }
+    // The first job is the one animated.
+    assert_drawn_as_sampled(&tab, &open_result, 5, 0.0).await;
+    assert_eq!(tab.logged(), Vec::<String>::new(), "the console has errors");
+    tab.page.close().await.unwrap();
+
+    check_editor(&browser, &app).await;
+
+    drop(browser);
+    events.abort();
+    app.shut_down(Duration::from_secs(10)).await.unwrap();
+}
+
+/// The page's own editor: an invalid job shows its error at its pointer;
+/// a valid one is solved (`solving`, then `ready`) and drawn as sampled.
+async fn check_editor(browser: &Browser, app: &TestApp) {
+    let tab = open(browser, &app.url("/")).await;
+    tab.wait_ready().await;
+    // Watch the states the page goes through from here on.
+    tab.eval(
+        "window.seenStates = []; new MutationObserver(() => \
+         window.seenStates.push(document.body.dataset.state)).observe(document.body, \
+         {attributes: true, attributeFilter: ['data-state']}); true",
+    )
+    .await;
+    let set_job = |job: &Value| {
+        format!(
+            "document.getElementById('job-text').value = {}; \
+             document.getElementById('submit').click(); true",
+            serde_json::to_string(&serde_json::to_string_pretty(job).unwrap()).unwrap()
+        )
+    };
+
+    let mut invalid = open_job();
+    invalid["keys"][1]["time"] = json!(0.0);
+    tab.eval(&set_job(&invalid)).await;
+    assert_eq!(tab.wait_state(&["error"]).await, "error");
+    let shown = tab
+        .eval("document.getElementById('error').textContent")
+        .await;
+    assert!(
+        shown.as_str().unwrap().contains("/keys/1/time"),
+        "the error does not name its pointer: {shown}"
+    );
+    let error = tab.eval("document.body.dataset.error").await;
+    assert!(error.as_str().unwrap().contains("/keys/1/time"), "{error}");
+    // Its pointer's button selects the offending value in the editor.
+    let selected = tab
+        .eval(
+            "document.querySelector('#error button[data-pointer=\"/keys/1/time\"]').click(); \
+             (() => { const t = document.getElementById('job-text'); \
+             return t.value.slice(t.selectionStart, t.selectionEnd); })()",
+        )
+        .await;
+    assert_eq!(selected, "0.0");
+    // The 422 itself is logged by the browser as a failed request; nothing else.
+    let logged = tab.logged();
+    assert!(
+        logged
+            .iter()
+            .all(|line| line.starts_with("log (Network)") && line.contains("422")),
+        "{logged:?}"
+    );
+    tab.logged.lock().unwrap().clear();
+
+    tab.eval(&set_job(&open_job())).await;
+    tab.wait_ready().await;
+    let search = tab.eval("location.search").await;
+    let id = search
+        .as_str()
+        .and_then(|s| s.strip_prefix("?job="))
+        .expect("the page links its job")
+        .to_owned();
+    let seen = tab.eval("window.seenStates").await;
+    assert_eq!(seen, json!(["solving", "error", "solving", "ready"]));
+    let error_shown = tab.eval("document.getElementById('error').hidden").await;
+    assert_eq!(error_shown, true, "the old error is cleared");
+    let result = wait_for_result(app, &id).await;
+    assert_drawn_as_sampled(&tab, &result, 7, 0.0).await;
+    assert_eq!(tab.logged(), Vec::<String>::new(), "the console has errors");
+    tab.page.close().await.unwrap();
+}
+
+/// A browser profile directory of its own, removed afterwards, so that runs
+/// in parallel do not share one.
+mod tempdir {
+    pub struct Dir(std::path::PathBuf);
+
+    impl Dir {
+        pub fn new() -> Dir {
+            use std::sync::atomic::{AtomicUsize, Ordering};
+            static NEXT: AtomicUsize = AtomicUsize::new(0);
+            let path = std::env::temp_dir().join(format!(
+                "motion-design-viewer-{}-{}",
+                std::process::id(),
+                NEXT.fetch_add(1, Ordering::Relaxed)
+            ));
+            std::fs::create_dir_all(&path).expect("a profile directory");
+            Dir(path)
+        }
+
+        pub fn path(&self) -> &std::path::Path {
+            &self.0
+        }
+    }
+
+    impl Drop for Dir {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+}
