@@ -283,11 +283,12 @@ impl Tab {
             .screenshot(
                 ScreenshotParams::builder()
                     .format(CaptureScreenshotFormat::Png)
+                    // Inside the view's border.
                     .clip(Viewport {
-                        x: r[0],
-                        y: r[1],
-                        width: r[2],
-                        height: r[3],
+                        x: r[0] + 2.0,
+                        y: r[1] + 2.0,
+                        width: r[2] - 4.0,
+                        height: r[3] - 4.0,
                         scale: 1.0,
                     })
                     .build(),
@@ -405,7 +406,7 @@ async fn check_opened_job(browser: &Browser, app: &TestApp, id: &str, result: &V
     );
     let (colors, share) = tab.canvas_pixels().await;
     assert!(
-        colors >= 30 && share >= 0.005,
+        colors >= 30 && share >= 0.01,
         "the view looks blank: {colors} colors, {share} drawn"
     );
     assert_eq!(tab.logged(), Vec::<String>::new(), "the console has errors");
@@ -431,6 +432,34 @@ async fn the_viewer_draws_the_motion_the_result_samples() {
         .eval("document.getElementById('status').textContent")
         .await;
     assert!(status.as_str().unwrap().contains(&open_id), "{status}");
+    // The checks can fail: a view painted over reads blank, and an error
+    // logged or thrown by the page is heard.
+    tab.eval(
+        "(() => { const c = document.getElementById('scene'); const g = c.getContext('2d'); \
+         g.setTransform(1, 0, 0, 1, 0, 0); g.fillStyle = '#fbfbfd'; \
+         g.fillRect(0, 0, c.width, c.height); return true; })()",
+    )
+    .await;
+    let (colors, share) = tab.canvas_pixels().await;
+    assert!(colors < 3 && share == 0.0, "{colors} colors, {share} drawn");
+    tab.eval(
+        "console.error('probe'); setTimeout(() => { throw new Error('thrown probe'); }); true",
+    )
+    .await;
+    let started = Instant::now();
+    while tab.logged().len() < 2 && started.elapsed() < Duration::from_secs(5) {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let logged = tab.logged();
+    assert!(
+        logged
+            .iter()
+            .any(|l| l.starts_with("console:") && l.contains("probe"))
+            && logged
+                .iter()
+                .any(|l| l.starts_with("exception:") && l.contains("thrown probe")),
+        "{logged:?}"
+    );
     tab.page.close().await.unwrap();
 
     // A closed job: drawn at its samples, and again a period later (looping).
