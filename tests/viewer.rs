@@ -505,6 +505,16 @@ async fn the_viewer_draws_the_motion_the_result_samples() {
     tab.page.close().await.unwrap();
 
     check_editor(&browser, &app).await;
+    check_cancel(&browser, &app).await;
+
+    // A link to a job this server never issued: the page says so.
+    let unknown = "01900000-0000-7000-8000-000000000000";
+    let tab = open(&browser, &app.url(&format!("/?job={unknown}"))).await;
+    assert_eq!(tab.wait_state(&["ready", "error"]).await, "error");
+    let error = tab.eval("document.body.dataset.error").await;
+    assert!(error.as_str().unwrap().contains(unknown), "{error}");
+    assert_only_failed_requests(&tab.logged(), "404");
+    tab.page.close().await.unwrap();
 
     drop(browser);
     events.abort();
@@ -554,13 +564,7 @@ async fn check_editor(browser: &Browser, app: &TestApp) {
         .await;
     assert_eq!(selected, "0.0");
     // The 422 itself is logged by the browser as a failed request; nothing else.
-    let logged = tab.logged();
-    assert!(
-        logged
-            .iter()
-            .all(|line| line.starts_with("log (Network)") && line.contains("422")),
-        "{logged:?}"
-    );
+    assert_only_failed_requests(&tab.logged(), "422");
     tab.logged.lock().unwrap().clear();
 
     tab.eval(&set_job(&open_job())).await;
@@ -579,6 +583,170 @@ async fn check_editor(browser: &Browser, app: &TestApp) {
     assert_drawn_as_sampled(&tab, &result, 7, 0.0).await;
     assert_eq!(tab.logged(), Vec::<String>::new(), "the console has errors");
     tab.page.close().await.unwrap();
+}
+
+/// Every line logged is the browser's note of a request answered `status`.
+fn assert_only_failed_requests(logged: &[String], status: &str) {
+    assert!(
+        !logged.is_empty()
+            && logged
+                .iter()
+                .all(|line| line.starts_with("log (Network)") && line.contains(status)),
+        "{logged:?}"
+    );
+}
+
+/// A job too large to finish in time: its progress is shown live, and the
+/// page's Cancel stops it; the page then shows the best motion found so far.
+async fn check_cancel(browser: &Browser, app: &TestApp) {
+    let tab = open(browser, &app.url("/")).await;
+    tab.wait_ready().await;
+    let mut slow = open_job();
+    slow["discretization"] = json!({"steps_per_interval": 20000});
+    slow["solver"] = json!({"tolerance": 1e-300, "max_iterations": 10000, "time_limit_ms": 30000});
+    slow["output"] = json!({});
+    tab.eval(&format!(
+        "document.getElementById('job-text').value = {}; \
+         document.getElementById('submit').click(); true",
+        serde_json::to_string(&slow.to_string()).unwrap()
+    ))
+    .await;
+    assert_eq!(tab.wait_state(&["solving"]).await, "solving");
+    // Two different iterations reported: the progress is live.
+    let started = Instant::now();
+    let mut seen = std::collections::BTreeSet::new();
+    while seen.len() < 2 {
+        let progress = tab
+            .eval("document.getElementById('progress').textContent")
+            .await;
+        let progress = progress.as_str().unwrap_or_default().to_owned();
+        if let Some(rest) = progress.strip_prefix("running: iteration ") {
+            let iteration: String = rest.chars().take_while(char::is_ascii_digit).collect();
+            assert!(progress.contains("objective") && progress.contains("gradient norm"));
+            seen.insert(iteration);
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "no live progress: {progress:?}, seen {seen:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(30)).await;
+    }
+    let cancellable = tab
+        .eval("!document.getElementById('cancel').disabled")
+        .await;
+    assert_eq!(cancellable, true);
+    tab.eval("document.getElementById('cancel').click(); true")
+        .await;
+    tab.wait_ready().await;
+    let status = tab
+        .eval("document.getElementById('status').textContent")
+        .await;
+    assert!(status.as_str().unwrap().contains("cancelled"), "{status}");
+    let drawn = tab
+        .eval("window.motionDesignViewer.poseAt(0.5) !== null")
+        .await;
+    assert_eq!(drawn, true, "the best motion so far is drawn");
+    assert_eq!(tab.logged(), Vec::<String>::new(), "the console has errors");
+    tab.page.close().await.unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_page_and_its_files_are_served_with_their_types_and_policy() {
+    let app = spawn_app().await;
+    let get = |path: &str| app.client.get(app.url(path)).send();
+    for (path, media) in [
+        ("/", "text/html; charset=utf-8"),
+        ("/web/main.js", "text/javascript; charset=utf-8"),
+        ("/web/viewer.css", "text/css; charset=utf-8"),
+    ] {
+        let answer = get(path).await.unwrap();
+        assert_eq!(answer.status(), 200, "{path}");
+        let header = |name: &str| answer.headers()[name].to_str().unwrap().to_owned();
+        assert_eq!(header("content-type"), media, "{path}");
+        assert_eq!(header("x-content-type-options"), "nosniff");
+        let policy = header("content-security-policy");
+        for directive in [
+            "default-src 'none'",
+            "script-src 'self'",
+            "connect-src 'self'",
+        ] {
+            assert!(policy.contains(directive), "{path}: {policy}");
+        }
+        assert!(
+            !policy.contains("http") && !policy.contains('*'),
+            "{policy}"
+        );
+        let text = answer.text().await.unwrap();
+        // Nothing is fetched from another origin.
+        assert!(
+            !text.contains("http://") && !text.contains("https://"),
+            "{path}"
+        );
+    }
+
+    // The examples are the repository's files.
+    let list: Value = get("/v1/examples").await.unwrap().json().await.unwrap();
+    let names: Vec<&str> = list["examples"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["name"].as_str().unwrap())
+        .collect();
+    assert!(names.contains(&"fig1-e1") && names.contains(&"fig1-tension"));
+    for entry in list["examples"].as_array().unwrap() {
+        let name = entry["name"].as_str().unwrap();
+        let answer = get(entry["href"].as_str().unwrap()).await.unwrap();
+        assert_eq!(answer.headers()["content-type"], "application/json");
+        let file = std::fs::read_to_string(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("examples/{name}.json")),
+        )
+        .unwrap();
+        assert_eq!(answer.text().await.unwrap(), file, "{name}");
+    }
+
+    // Unknown names are 404 problems that name them.
+    for (path, kind) in [
+        ("/web/nothing.js", "asset-not-found"),
+        ("/web/..%2FCargo.toml", "asset-not-found"),
+        ("/v1/examples/nothing", "example-not-found"),
+        ("/v1/examples/..%2Fexamples%2Ffig1-e1", "example-not-found"),
+    ] {
+        let answer = get(path).await.unwrap();
+        assert_eq!(answer.status(), 404, "{path}");
+        assert_eq!(answer.headers()["content-type"], "application/problem+json");
+        let problem: Value = answer.json().await.unwrap();
+        assert_eq!(problem["type"], format!("urn:motion-design:problem:{kind}"));
+    }
+
+    // A job's scene: its body and keys as the job has them.
+    let (id, _) = solve(&app, &open_job()).await;
+    let scene: Value = get(&format!("/v1/jobs/{id}/scene"))
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    // The job's points, read as numbers (the job writes some as integers).
+    let points: Vec<[f64; 3]> =
+        serde_json::from_value(open_job()["body"]["points"].clone()).unwrap();
+    assert_eq!(scene["points"], json!(points));
+    // Key 1's rotation matrix is a quarter turn about z.
+    let half = std::f64::consts::FRAC_1_SQRT_2;
+    for (c, expected) in [("w", half), ("x", 0.0), ("y", 0.0), ("z", half)] {
+        assert_close(c, number(&scene["keys"][1]["rotation"][c]), expected);
+    }
+    assert_eq!(scene["weights"], json!([1.0, 1.0, 1.0, 2.0]));
+    assert_eq!(scene["plot_point"], 3);
+    assert_eq!(scene["closed"], false);
+    assert_eq!(scene["period"], Value::Null);
+    assert_eq!(scene["keys"].as_array().unwrap().len(), 3);
+    assert_eq!(scene["keys"][2]["weight"], 50.0);
+    assert_eq!(scene["keys"][1]["translation"], json!([1.0, 0.0, 0.0]));
+    let unknown = get("/v1/jobs/01900000-0000-7000-8000-000000000000/scene")
+        .await
+        .unwrap();
+    assert_eq!(unknown.status(), 404);
+    app.shut_down(Duration::from_secs(10)).await.unwrap();
 }
 
 /// A browser profile directory of its own, removed afterwards, so that runs
