@@ -404,6 +404,7 @@ async fn check_opened_job(browser: &Browser, app: &TestApp, id: &str, result: &V
         x > x0.min(x1) - h && x < x0.max(x1) + h && (x - x0).abs() > 1e-6 * h,
         "between {x0} and {x1}: {x}"
     );
+    check_keyboard_and_labels(&tab, result).await;
     let (colors, share) = tab.canvas_pixels().await;
     assert!(
         colors >= 30 && share >= 0.01,
@@ -583,6 +584,55 @@ async fn check_editor(browser: &Browser, app: &TestApp) {
     assert_drawn_as_sampled(&tab, &result, 7, 0.0).await;
     assert_eq!(tab.logged(), Vec::<String>::new(), "the console has errors");
     tab.page.close().await.unwrap();
+}
+
+/// Space plays and pauses, the arrow keys scrub (real key events, the
+/// focus on the 3D view), and every control has a label.
+async fn check_keyboard_and_labels(tab: &Tab, result: &Value) {
+    let samples = result["samples"].as_array().unwrap();
+    let start = number(&samples[0]["time"]);
+    let end = number(&samples[samples.len() - 1]["time"]);
+    tab.pose_at(start).await;
+    let view = tab.page.find_element("#scene").await.expect("the view");
+    view.focus().await.unwrap();
+    let scrubbed = || async {
+        number(
+            &tab.eval("Number(document.getElementById('scrub').value)")
+                .await,
+        )
+    };
+    view.press_key("ArrowRight").await.unwrap();
+    view.press_key("ArrowRight").await.unwrap();
+    let t = scrubbed().await;
+    assert_close("two arrow steps", t, start + 0.02 * (end - start));
+    view.press_key("ArrowLeft").await.unwrap();
+    assert_close("one back", scrubbed().await, start + 0.01 * (end - start));
+    let playing = || async {
+        tab.eval("document.getElementById('play').getAttribute('aria-pressed')")
+            .await
+    };
+    view.press_key(" ").await.unwrap();
+    assert_eq!(playing().await, "true");
+    // Playing moves the time on.
+    let before = scrubbed().await;
+    let started = Instant::now();
+    while scrubbed().await == before {
+        assert!(
+            started.elapsed() < Duration::from_secs(5),
+            "playing does not move"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    view.press_key(" ").await.unwrap();
+    assert_eq!(playing().await, "false");
+    let unlabelled = tab
+        .eval(
+            "[...document.querySelectorAll('input, select, textarea, button, canvas')]\
+             .filter(e => !((e.labels && e.labels.length) || e.getAttribute('aria-label') \
+             || (e.tagName === 'BUTTON' && e.textContent.trim()))).map(e => e.id || e.outerHTML)",
+        )
+        .await;
+    assert_eq!(unlabelled, json!([]), "controls without a label");
 }
 
 /// Every line logged is the browser's note of a request answered `status`.
