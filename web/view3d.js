@@ -102,10 +102,15 @@ export class View3D {
     const camera = this.camera();
     this.drawGround(camera);
     let drawn = null;
-    this.motions.forEach(({ motion, color, primary }) => {
+    // Alone, the barycenter path has a color of its own; compared, each
+    // motion's path takes its body's color. The primary motion is drawn last,
+    // on top.
+    const alone = this.motions.length === 1;
+    const order = [...this.motions].sort((a, b) => Number(a.primary) - Number(b.primary));
+    order.forEach(({ motion, color, primary }) => {
       if (this.show.paths) {
         const paths = motion.paths();
-        this.polyline(camera, paths.barycenter, primary ? '#c8551f' : color, primary ? 2 : 1.5, []);
+        this.polyline(camera, paths.barycenter, alone ? '#c8551f' : color, primary ? 2 : 1.5, []);
         if (primary) this.polyline(camera, paths.point, '#2b8a3e', 1.5, [5, 4]);
       }
       if (this.show.ghosts && primary) {
