@@ -18,6 +18,9 @@ mod server;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use chromiumoxide::cdp::browser_protocol::browser::{
+    SetDownloadBehaviorBehavior, SetDownloadBehaviorParams,
+};
 use chromiumoxide::cdp::browser_protocol::log::{EnableParams as LogEnable, EventEntryAdded};
 use chromiumoxide::cdp::browser_protocol::page::{CaptureScreenshotFormat, Viewport};
 use chromiumoxide::cdp::js_protocol::runtime::{
@@ -429,6 +432,7 @@ async fn the_viewer_draws_the_motion_the_result_samples() {
         )
         .await;
     assert_eq!(offered, "json gltf svg");
+    check_downloads(&browser, &tab, &open_id, &open_result).await;
     let status = tab
         .eval("document.getElementById('status').textContent")
         .await;
@@ -633,6 +637,55 @@ async fn check_keyboard_and_labels(tab: &Tab, result: &Value) {
         )
         .await;
     assert_eq!(unlabelled, json!([]), "controls without a label");
+}
+
+/// The page's download buttons save the job's result document, its glTF
+/// animation and its picture.
+async fn check_downloads(browser: &Browser, tab: &Tab, id: &str, result: &Value) {
+    let folder = tempdir::Dir::new();
+    browser
+        .execute(
+            SetDownloadBehaviorParams::builder()
+                .behavior(SetDownloadBehaviorBehavior::Allow)
+                .download_path(folder.path().to_string_lossy())
+                .build()
+                .unwrap(),
+        )
+        .await
+        .expect("downloads allowed");
+    let mut saved = std::collections::BTreeMap::new();
+    for kind in ["json", "gltf", "svg"] {
+        tab.eval(&format!(
+            "document.querySelector('#downloads button[data-kind=\"{kind}\"]').click(); true"
+        ))
+        .await;
+        let path = folder.path().join(format!("motion-{id}.{kind}"));
+        let started = Instant::now();
+        // Chromium writes `NAME.crdownload` first and renames it when done.
+        while !path.exists() {
+            assert!(
+                started.elapsed() < Duration::from_secs(20),
+                "{kind} was not downloaded; logged {:?}",
+                tab.logged()
+            );
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        saved.insert(kind, std::fs::read_to_string(&path).unwrap());
+    }
+    let json: Value = serde_json::from_str(&saved["json"]).expect("the result is JSON");
+    assert_eq!(json["samples"], result["samples"]);
+    let gltf: Value = serde_json::from_str(&saved["gltf"]).expect("the glTF is JSON");
+    assert_eq!(gltf["asset"]["version"], "2.0");
+    assert_eq!(
+        gltf["animations"][0]["channels"].as_array().map(Vec::len),
+        Some(2),
+        "a rotation and a translation channel"
+    );
+    let svg = saved["svg"].trim();
+    assert!(
+        svg.contains("<svg") && svg.ends_with("</svg>"),
+        "{svg:.200}"
+    );
 }
 
 /// Every line logged is the browser's note of a request answered `status`.

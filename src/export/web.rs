@@ -9,18 +9,20 @@
 use serde::Serialize;
 
 use crate::motion::{Closure, Pose};
-use crate::schema::{MotionResult, QuaternionOut, ValidJob};
+use crate::schema::{QuaternionOut, ValidJob};
 
 /// The page at `/`.
 pub const INDEX_HTML: &str = include_str!("../../web/index.html");
 
 /// The page may load nothing but its own files and talk to nothing but its
 /// own server: no CDN, no fonts, no frames, no plugins. Inline scripts and
-/// styles are refused too, so an injected `<script>` cannot run. `blob:` is
-/// allowed for images only so that a download link may point at a document
-/// the page fetched (a `<a download>` of a blob needs no fetch directive).
+/// styles are refused too, so an injected `<script>` cannot run. `data:`
+/// images are allowed for the page's empty icon, which spares the browser
+/// a request for `/favicon.ico` (a 404). Downloads (links to `blob:` URLs
+/// of documents the page fetched) are navigations, which no directive here
+/// governs.
 pub const CONTENT_SECURITY_POLICY: &str = "default-src 'none'; script-src 'self'; \
-     style-src 'self'; img-src 'self' blob: data:; connect-src 'self'; \
+     style-src 'self'; img-src 'self' data:; connect-src 'self'; \
      base-uri 'none'; form-action 'none'; frame-ancestors 'none'";
 
 /// A file of the page other than `index.html`, served at `/web/{name}`.
@@ -152,10 +154,8 @@ fn key(time: f64, pose: &Pose, weight: Option<f64>) -> SceneKey {
     }
 }
 
-/// The scene of a solved job. The result is not needed to draw the body,
-/// only to move it; it is taken so that the scene is only offered for a
-/// job that has a motion.
-pub fn scene(job: &ValidJob, _result: &MotionResult) -> Scene {
+/// The scene of a job.
+pub fn scene(job: &ValidJob) -> Scene {
     let problem = job.problem();
     let body = &problem.body;
     let (points, weights) = body

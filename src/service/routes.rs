@@ -358,14 +358,14 @@ async fn job_plot(
     render(&state, Arc::clone(finished.solved()), representation).await
 }
 
-/// `GET /v1/jobs/{id}/scene`: what the viewer draws besides the result.
+/// `GET /v1/jobs/{id}/scene`: what the viewer draws besides the result;
+/// for a job with a motion, as the result is.
 async fn job_scene(
     State(state): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<web::Scene>, ApiError> {
     let finished = finished_job(&state, id).await?;
-    let solved = finished.solved();
-    Ok(Json(web::scene(&solved.job, &solved.result)))
+    Ok(Json(web::scene(&finished.solved().job)))
 }
 
 #[derive(Serialize)]
