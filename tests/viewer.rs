@@ -21,6 +21,11 @@ use std::time::{Duration, Instant};
 use chromiumoxide::cdp::browser_protocol::browser::{
     SetDownloadBehaviorBehavior, SetDownloadBehaviorParams,
 };
+use chromiumoxide::cdp::browser_protocol::emulation::SetTouchEmulationEnabledParams;
+use chromiumoxide::cdp::browser_protocol::input::{
+    DispatchMouseEventParams, DispatchMouseEventType, DispatchTouchEventParams,
+    DispatchTouchEventType, MouseButton, TouchPoint,
+};
 use chromiumoxide::cdp::browser_protocol::log::{EnableParams as LogEnable, EventEntryAdded};
 use chromiumoxide::cdp::browser_protocol::page::{CaptureScreenshotFormat, Viewport};
 use chromiumoxide::cdp::js_protocol::runtime::{
@@ -31,6 +36,8 @@ use chromiumoxide::handler::viewport::Viewport as BrowserViewport;
 use chromiumoxide::page::ScreenshotParams;
 use chromiumoxide::{Browser, BrowserConfig, Page};
 use futures::StreamExt;
+use motion_design::service::Config;
+use motion_design::service::config::Secret;
 use serde_json::{Value, json};
 use server::{TestApp, spawn_app};
 
@@ -408,6 +415,7 @@ async fn check_opened_job(browser: &Browser, app: &TestApp, id: &str, result: &V
         "between {x0} and {x1}: {x}"
     );
     check_keyboard_and_labels(&tab, result).await;
+    check_pointer(&tab).await;
     let (colors, share) = tab.canvas_pixels().await;
     assert!(
         colors >= 30 && share >= 0.01,
@@ -521,8 +529,45 @@ async fn the_viewer_draws_the_motion_the_result_samples() {
     assert_only_failed_requests(&tab.logged(), "404");
     tab.page.close().await.unwrap();
 
+    check_token(&browser).await;
+
     drop(browser);
     events.abort();
+    app.shut_down(Duration::from_secs(10)).await.unwrap();
+}
+
+/// With `--api-token` the page itself is served, says that the API wants
+/// the token, and starts once it is typed in.
+async fn check_token(browser: &Browser) {
+    let app = server::spawn_app_with(Config {
+        api_token: vec![Secret("viewer-token".to_owned())],
+        ..server::test_config()
+    })
+    .await;
+    let tab = open(browser, &app.url("/")).await;
+    assert_eq!(tab.wait_state(&["ready", "error"]).await, "error");
+    let error = tab.eval("document.body.dataset.error").await;
+    assert!(error.as_str().unwrap().contains("API token"), "{error}");
+    assert_only_failed_requests(&tab.logged(), "401");
+    tab.logged.lock().unwrap().clear();
+    tab.eval(
+        "const field = document.getElementById('token'); field.value = 'viewer-token'; \
+         field.dispatchEvent(new Event('change')); true",
+    )
+    .await;
+    tab.wait_ready().await;
+    let options = tab
+        .eval("document.getElementById('example').options.length")
+        .await;
+    assert_eq!(
+        options,
+        motion_design::export::web::EXAMPLES.len(),
+        "the examples are listed"
+    );
+    let shown = tab.eval("document.getElementById('error').hidden").await;
+    assert_eq!(shown, true, "the error is gone");
+    assert_eq!(tab.logged(), Vec::<String>::new(), "the console has errors");
+    tab.page.close().await.unwrap();
     app.shut_down(Duration::from_secs(10)).await.unwrap();
 }
 
@@ -685,6 +730,123 @@ async fn check_downloads(browser: &Browser, tab: &Tab, id: &str, result: &Value)
     assert!(
         svg.contains("<svg") && svg.ends_with("</svg>"),
         "{svg:.200}"
+    );
+}
+
+async fn camera(tab: &Tab) -> Value {
+    tab.eval("window.motionDesignViewer.camera()").await
+}
+
+async fn mouse(tab: &Tab, kind: DispatchMouseEventType, x: f64, y: f64, button: MouseButton) {
+    let mut event = DispatchMouseEventParams::new(kind.clone(), x, y);
+    event.button = Some(button.clone());
+    event.buttons = Some(match (&kind, &button) {
+        (DispatchMouseEventType::MouseReleased, _) | (_, MouseButton::None) => 0,
+        (_, MouseButton::Right) => 2,
+        _ => 1,
+    });
+    event.click_count = Some(1);
+    if kind == DispatchMouseEventType::MouseWheel {
+        event.delta_x = Some(0.0);
+        event.delta_y = Some(-300.0);
+    }
+    tab.page.execute(event).await.expect("a mouse event");
+}
+
+async fn touch(tab: &Tab, kind: DispatchTouchEventType, points: &[(f64, f64)]) {
+    let kind_name = format!("{kind:?}");
+    let points = points
+        .iter()
+        .enumerate()
+        .map(|(i, &(x, y))| {
+            let mut point = TouchPoint::new(x, y);
+            point.id = Some(i as f64);
+            point
+        })
+        .collect();
+    tab.page
+        .execute(DispatchTouchEventParams::new(kind, points))
+        .await
+        .unwrap_or_else(|e| panic!("a touch event {kind_name}: {e}"));
+}
+
+/// The 3D view follows real pointer input: a left drag orbits, a right
+/// drag pans, the wheel zooms, and two fingers spreading apart zoom in.
+async fn check_pointer(tab: &Tab) {
+    let rect: Vec<f64> = serde_json::from_value(
+        tab.eval(
+            "(() => { const r = document.getElementById('scene').getBoundingClientRect(); \
+             return [r.x + r.width / 2, r.y + r.height / 2]; })()",
+        )
+        .await,
+    )
+    .unwrap();
+    let (x, y) = (rect[0], rect[1]);
+    use DispatchMouseEventType::{MouseMoved, MousePressed, MouseReleased, MouseWheel};
+    let before = camera(tab).await;
+    mouse(tab, MousePressed, x, y, MouseButton::Left).await;
+    mouse(tab, MouseMoved, x + 60.0, y + 30.0, MouseButton::Left).await;
+    mouse(tab, MouseReleased, x + 60.0, y + 30.0, MouseButton::Left).await;
+    let orbited = camera(tab).await;
+    assert!(
+        number(&orbited["yaw"]) < number(&before["yaw"]),
+        "{before} -> {orbited}"
+    );
+    assert!(
+        number(&orbited["pitch"]) > number(&before["pitch"]),
+        "{before} -> {orbited}"
+    );
+    assert_eq!(
+        orbited["target"], before["target"],
+        "orbiting keeps the target"
+    );
+
+    mouse(tab, MousePressed, x, y, MouseButton::Right).await;
+    mouse(tab, MouseMoved, x - 40.0, y, MouseButton::Right).await;
+    mouse(tab, MouseReleased, x - 40.0, y, MouseButton::Right).await;
+    let panned = camera(tab).await;
+    assert_ne!(panned["target"], orbited["target"], "a right drag pans");
+    assert_eq!(
+        panned["yaw"], orbited["yaw"],
+        "panning keeps the view's direction"
+    );
+
+    mouse(tab, MouseWheel, x, y, MouseButton::None).await;
+    let wheeled = camera(tab).await;
+    assert!(
+        number(&wheeled["distance"]) < number(&panned["distance"]),
+        "{wheeled}"
+    );
+
+    tab.page
+        .execute(SetTouchEmulationEnabledParams::new(true))
+        .await
+        .expect("touch emulation");
+    touch(
+        tab,
+        DispatchTouchEventType::TouchStart,
+        &[(x - 20.0, y), (x + 20.0, y)],
+    )
+    .await;
+    touch(
+        tab,
+        DispatchTouchEventType::TouchMove,
+        &[(x - 80.0, y), (x + 80.0, y)],
+    )
+    .await;
+    // This Chromium refuses a TouchEnd without touch points: the fingers
+    // lift where they are.
+    touch(
+        tab,
+        DispatchTouchEventType::TouchEnd,
+        &[(x - 80.0, y), (x + 80.0, y)],
+    )
+    .await;
+    let pinched = camera(tab).await;
+    let ratio = number(&pinched["distance"]) / number(&wheeled["distance"]);
+    assert!(
+        (ratio - 0.25).abs() < 0.05,
+        "spreading 40 px to 160 px zooms in 4 times: {ratio}"
     );
 }
 

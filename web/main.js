@@ -55,6 +55,8 @@ const state = {
   playing: false,
   lastFrame: null,
   drawn: null,
+  // Whether the examples were read (a server with a token refuses until given it).
+  started: false,
 };
 
 function setState(name, error) {
@@ -579,6 +581,8 @@ api.setToken(ui.token.value);
 ui.token.addEventListener('change', () => {
   api.setToken(ui.token.value);
   sessionStorage.setItem('motion-design-token', ui.token.value.trim());
+  // A start refused for want of the token is tried again with it.
+  if (!state.started) start();
 });
 ui.loadExample.addEventListener('click', async () => {
   try {
@@ -593,9 +597,11 @@ window.addEventListener('resize', () => {
   drawPlots();
 });
 
-// For tests and the curious: the pose drawn at time t (playback pauses),
-// as {time, rotation: {w, x, y, z}, translation, points}, the points being
-// the feature points' world positions as drawn.
+
+// For tests and the curious: poseAt(t) is the pose drawn at time t
+// (playback pauses), as {time, rotation: {w, x, y, z}, translation, points},
+// the points being the feature points' world positions as drawn; camera()
+// is the 3D view's camera.
 window.motionDesignViewer = {
   poseAt(t) {
     setPlaying(false);
@@ -603,6 +609,7 @@ window.motionDesignViewer = {
     return state.drawn && JSON.parse(JSON.stringify(state.drawn));
   },
   jobs: () => state.entries.map((e) => e.id),
+  camera: () => ({ yaw: view.yaw, pitch: view.pitch, distance: view.distance, target: [...view.target] }),
 };
 
 async function start() {
@@ -623,6 +630,8 @@ async function start() {
     showError(error);
     return;
   }
+  state.started = true;
+  clearError();
   const ids = new URLSearchParams(location.search).getAll('job').filter((id) => id);
   if (ids.length > 0) await openJobs(ids);
   else {
