@@ -591,6 +591,17 @@ async fn check_editor(browser: &Browser, app: &TestApp) {
         )
     };
 
+    // An example loads into the editor as its file has it.
+    let loaded = tab
+        .eval(
+            "document.getElementById('example').value = 'fig1-tension'; \
+             document.getElementById('load-example').click(); \
+             new Promise(done => setTimeout(() => \
+             done(document.getElementById('job-text').value), 500))",
+        )
+        .await;
+    assert_eq!(loaded, include_str!("../examples/fig1-tension.json"));
+
     let mut invalid = open_job();
     invalid["keys"][1]["time"] = json!(0.0);
     tab.eval(&set_job(&invalid)).await;
