@@ -888,7 +888,8 @@ async fn check_cancel(browser: &Browser, app: &TestApp) {
     ))
     .await;
     assert_eq!(tab.wait_state(&["solving"]).await, "solving");
-    // Two different iterations reported: the progress is live.
+    // Two different iterations reported (or one on each of two grids): the
+    // progress is live.
     let started = Instant::now();
     let mut seen = std::collections::BTreeSet::new();
     while seen.len() < 2 {
@@ -896,10 +897,14 @@ async fn check_cancel(browser: &Browser, app: &TestApp) {
             .eval("document.getElementById('progress').textContent")
             .await;
         let progress = progress.as_str().unwrap_or_default().to_owned();
-        if let Some(rest) = progress.strip_prefix("running: iteration ") {
-            let iteration: String = rest.chars().take_while(char::is_ascii_digit).collect();
-            assert!(progress.contains("objective") && progress.contains("gradient norm"));
-            seen.insert(iteration);
+        // `running: PHASE on N nodes, iteration K, objective X, gradient
+        // norm Y`; the setup of a grid has no objective yet.
+        if let Some((at, numbers)) = progress
+            .strip_prefix("running: ")
+            .and_then(|p| p.split_once(", objective "))
+        {
+            assert!(at.contains("iteration ") && numbers.contains("gradient norm"));
+            seen.insert(at.to_owned());
         }
         assert!(
             started.elapsed() < Duration::from_secs(30),

@@ -209,6 +209,25 @@ function format(x) {
   return Number.isFinite(x) ? x.toExponential(4) : String(x);
 }
 
+// A running job's last report: its phase and grid (`setup` has no
+// objective yet), and there the iteration, objective and gradient norm.
+function showProgress(status, p) {
+  const where = p.phase ? `${p.phase} on ${p.grid_nodes} nodes, ` : '';
+  const numbers =
+    p.objective === undefined
+      ? ''
+      : `, objective ${format(p.objective)}, gradient norm ${format(p.gradient_norm)}`;
+  ui.progress.textContent = `${status}: ${where}iteration ${p.iteration}${numbers}`;
+  if (p.objective === undefined) return;
+  // The live plot follows one grid: a new grid's iterations start again.
+  const last = state.live[state.live.length - 1];
+  if (last && last.grid_nodes !== p.grid_nodes) state.live = [];
+  if (!last || last.iteration !== p.iteration || last.grid_nodes !== p.grid_nodes) {
+    state.live.push(p);
+    drawConvergence();
+  }
+}
+
 // Polls job `id` until it finishes; shows its progress on the way.
 async function follow(id, { live = true } = {}) {
   let pause = 100;
@@ -217,13 +236,7 @@ async function follow(id, { live = true } = {}) {
     if (job.status === 'queued' || job.status === 'running') {
       if (document.body.dataset.state === 'loading') setState('solving');
       if (live && job.progress) {
-        const p = job.progress;
-        ui.progress.textContent = `${job.status}: iteration ${p.iteration}, objective ${format(p.objective)}, gradient norm ${format(p.gradient_norm)}`;
-        const last = state.live[state.live.length - 1];
-        if (!last || last.iteration !== p.iteration) {
-          state.live.push(p);
-          drawConvergence();
-        }
+        showProgress(job.status, job.progress);
       } else if (live) {
         ui.progress.textContent = `${job.status}…`;
       }
