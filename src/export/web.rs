@@ -94,6 +94,10 @@ pub const EXAMPLES: &[(&str, &str)] = &[
         "issue-example",
         include_str!("../../examples/issue-example.json"),
     ),
+    (
+        "pick-and-place",
+        include_str!("../../examples/pick-and-place.json"),
+    ),
 ];
 
 /// The example job `name`, as its file has it.
