@@ -64,89 +64,95 @@ pub struct Parts {
     pub e2: f64,
 }
 
-/// The first differences `V_k = X_{k+1} - X_k` (wrapping when closed).
-fn first_differences<T: NodeValue>(grid: &Grid, x: &[T]) -> Vec<T> {
-    (0..grid.steps.len())
-        .map(|k| x[grid.neighbor(k, 1).expect("step has an end node")] - x[k])
-        .collect()
+/// The first difference `V_k = X_{k+1} - X_k` of step `k` (wrapping when closed).
+fn first_difference<T: NodeValue>(grid: &Grid, x: &[T], k: usize) -> T {
+    x[grid.neighbor(k, 1).expect("step has an end node")] - x[k]
 }
 
-/// `D_k` at every node (zero at the ends of an open grid).
-fn second_differences<T: NodeValue>(grid: &Grid, v: &[T]) -> Vec<T> {
-    (0..grid.len())
-        .map(|k| match (grid.step_before(k), grid.step_after(k)) {
-            (Some(before), Some(after)) => {
-                let previous = v[grid.neighbor(k, -1).expect("interior node")];
-                let c = 0.5 * (before + after);
-                (v[k] * (before / after) - previous) * (1.0 / (before * c))
-            }
-            _ => T::zero(),
-        })
-        .collect()
+/// `D_k` (zero at the ends of an open grid).
+///
+/// The functionals below form the differences node by node as they go, with
+/// no vector of them: at 10^6 nodes each such vector is 72 MB of fresh
+/// memory, and filling fresh memory cost more than the arithmetic.
+fn second_difference<T: NodeValue>(grid: &Grid, x: &[T], k: usize) -> T {
+    match (grid.step_before(k), grid.step_after(k)) {
+        (Some(before), Some(after)) => {
+            let previous = first_difference(grid, x, grid.neighbor(k, -1).expect("interior node"));
+            let c = 0.5 * (before + after);
+            (first_difference(grid, x, k) * (before / after) - previous) * (1.0 / (before * c))
+        }
+        _ => T::zero(),
+    }
 }
 
 /// E1 and E2 of node values under a squared norm.
 pub fn parts<T: NodeValue>(grid: &Grid, x: &[T], norm_squared: impl Fn(&T) -> f64) -> Parts {
-    let v = first_differences(grid, x);
-    let d = second_differences(grid, &v);
-    let e1 = v
-        .iter()
-        .zip(&grid.steps)
-        .map(|(v, h)| norm_squared(v) / h)
+    let e1 = (0..grid.steps.len())
+        .map(|k| norm_squared(&first_difference(grid, x, k)) / grid.steps[k])
         .fold(0.0, |a, b| a + b);
     let e2 = (0..grid.len())
-        .filter_map(|k| Some(grid.second_difference_weight(k)? * norm_squared(&d[k])))
+        .filter_map(|k| {
+            let w = grid.second_difference_weight(k)?;
+            Some(w * norm_squared(&second_difference(grid, x, k)))
+        })
         .fold(0.0, |a, b| a + b);
     Parts { e1, e2 }
 }
 
 /// `(L X)_k`, half the gradient of `e2 E2 + e1 E1` in the flat coordinates.
 pub fn apply<T: NodeValue>(grid: &Grid, weights: EnergyWeights, x: &[T]) -> Vec<T> {
-    let v = first_differences(grid, x);
-    // `(w_k / c_k) D_k`: the ratio is exactly 1 but at an open grid's ends.
-    let d: Vec<T> = second_differences(grid, &v)
-        .into_iter()
-        .enumerate()
-        .map(|(k, d)| match grid.second_difference_weight(k) {
+    // `D~_k = (w_k / c_k) D_k`: the ratio is exactly 1 but at an open
+    // grid's ends (and 0 at a twist).
+    let scaled = |k: usize| {
+        let d = second_difference(grid, x, k);
+        match grid.second_difference_weight(k) {
             Some(w) => d * (w / grid.dual_length(k)),
             None => d,
-        })
-        .collect();
-    let d_at = |k: Option<usize>| k.map_or(T::zero(), |k| d[k]);
-    (0..grid.len())
-        .map(|k| {
-            let before = grid.step_before(k);
-            let after = grid.step_after(k);
-            let mut out = T::zero();
-            if weights.e2 != 0.0 {
-                // dE2/dX_k / 2 = (D~_{k+1} - D~_k) / h_k - (D~_k - D~_{k-1}) / h_{k-1},
-                // D~ = (w / c) D
-                let ahead = after.map(|_| d_at(grid.neighbor(k, 1)) - d[k]);
-                let behind = before.map(|_| d[k] - d_at(grid.neighbor(k, -1)));
-                let e2_part = match (ahead, behind, before, after) {
-                    (Some(a), Some(b), Some(hb), Some(ha)) => (a - b * (ha / hb)) * (1.0 / ha),
-                    (Some(a), None, _, Some(ha)) => a * (1.0 / ha),
-                    (None, Some(b), Some(hb), _) => b * (-1.0 / hb),
-                    _ => T::zero(),
-                };
-                out = out + e2_part * weights.e2;
-            }
-            if weights.e1 != 0.0 {
-                // dE1/dX_k / 2 = V_{k-1} / h_{k-1} - V_k / h_k
-                let e1_part = match (before, after) {
-                    (Some(hb), Some(ha)) => {
-                        let previous = v[grid.neighbor(k, -1).expect("interior node")];
-                        (previous * (ha / hb) - v[k]) * (1.0 / ha)
-                    }
-                    (Some(hb), None) => v[grid.neighbor(k, -1).expect("end node")] * (1.0 / hb),
-                    (None, Some(ha)) => v[k] * (-1.0 / ha),
-                    (None, None) => T::zero(),
-                };
-                out = out + e1_part * weights.e1;
-            }
-            out
-        })
-        .collect()
+        }
+    };
+    let scaled_at = |k: Option<usize>| k.map_or(T::zero(), scaled);
+    let n = grid.len();
+    // A window sliding along the nodes: D~ at k - 1, k and k + 1.
+    let mut behind_d = scaled_at(grid.neighbor(0, -1));
+    let mut here_d = if n > 0 { scaled(0) } else { T::zero() };
+    let mut out = Vec::with_capacity(n);
+    for k in 0..n {
+        let ahead_d = scaled_at(grid.neighbor(k, 1));
+        let before = grid.step_before(k);
+        let after = grid.step_after(k);
+        let mut value = T::zero();
+        if weights.e2 != 0.0 {
+            // dE2/dX_k / 2 = (D~_{k+1} - D~_k) / h_k - (D~_k - D~_{k-1}) / h_{k-1}
+            let ahead = after.map(|_| ahead_d - here_d);
+            let behind = before.map(|_| here_d - behind_d);
+            let e2_part = match (ahead, behind, before, after) {
+                (Some(a), Some(b), Some(hb), Some(ha)) => (a - b * (ha / hb)) * (1.0 / ha),
+                (Some(a), None, _, Some(ha)) => a * (1.0 / ha),
+                (None, Some(b), Some(hb), _) => b * (-1.0 / hb),
+                _ => T::zero(),
+            };
+            value = value + e2_part * weights.e2;
+        }
+        if weights.e1 != 0.0 {
+            // dE1/dX_k / 2 = V_{k-1} / h_{k-1} - V_k / h_k
+            let previous = || {
+                first_difference(grid, x, grid.neighbor(k, -1).expect("a step before"))
+            };
+            let e1_part = match (before, after) {
+                (Some(hb), Some(ha)) => {
+                    (previous() * (ha / hb) - first_difference(grid, x, k)) * (1.0 / ha)
+                }
+                (Some(hb), None) => previous() * (1.0 / hb),
+                (None, Some(ha)) => first_difference(grid, x, k) * (-1.0 / ha),
+                (None, None) => T::zero(),
+            };
+            value = value + e1_part * weights.e1;
+        }
+        out.push(value);
+        behind_d = here_d;
+        here_d = ahead_d;
+    }
+    out
 }
 
 /// The scalar matrix `L` of `e2 E2 + e1 E1 = sum_kl L_kl <X_k, X_l>`, by bands.
