@@ -140,33 +140,34 @@ impl<const D: usize> CubicSpline<D> {
             return Err(SplineError::NotFinite { index: 0 });
         }
         let n = times.len();
-        let h: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
-        let mut sub = vec![0.0; n];
-        let mut diag = vec![0.0; n];
-        let mut sup = vec![0.0; n];
-        let mut rhs = vec![Point::zeros(); n];
-        for i in 1..n - 1 {
-            sub[i] = h[i - 1];
-            diag[i] = 2.0 * (h[i - 1] + h[i]);
-            sup[i] = h[i];
-            rhs[i] = curvature_rhs(&values, &h, i);
-        }
-        match start {
-            End::SecondDerivative(m) => (diag[0], rhs[0]) = (1.0, m),
-            End::Derivative(d) => {
-                (diag[0], sup[0]) = (2.0 * h[0], h[0]);
-                rhs[0] = ((values[1] - values[0]) / h[0] - d) * 6.0;
-            }
-        }
-        let (last, hl) = (n - 1, h[n - 2]);
-        match end {
-            End::SecondDerivative(m) => (sub[last], diag[last], rhs[last]) = (0.0, 1.0, m),
-            End::Derivative(d) => {
-                (sub[last], diag[last]) = (hl, 2.0 * hl);
-                rhs[last] = (d - (values[last] - values[last - 1]) / hl) * 6.0;
-            }
-        }
-        let second_derivatives = solve_tridiagonal(&sub, &diag, &sup, rhs);
+        let h = |i: usize| times[i + 1] - times[i];
+        let (last, hl) = (n - 1, h(n - 2));
+        // Row i: `sub_i M_{i-1} + diag_i M_i + sup_i M_{i+1} = rhs_i`.
+        let row = |i: usize| match i {
+            0 => match start {
+                End::SecondDerivative(_) => (0.0, 1.0, 0.0),
+                End::Derivative(_) => (0.0, 2.0 * h(0), h(0)),
+            },
+            _ if i == last => match end {
+                End::SecondDerivative(_) => (0.0, 1.0, 0.0),
+                End::Derivative(_) => (hl, 2.0 * hl, 0.0),
+            },
+            _ => (h(i - 1), 2.0 * (h(i - 1) + h(i)), h(i)),
+        };
+        let rhs: Vec<Point<D>> = (0..n)
+            .map(|i| match i {
+                0 => match start {
+                    End::SecondDerivative(m) => m,
+                    End::Derivative(d) => ((values[1] - values[0]) / h(0) - d) * 6.0,
+                },
+                _ if i == last => match end {
+                    End::SecondDerivative(m) => m,
+                    End::Derivative(d) => (d - (values[last] - values[last - 1]) / hl) * 6.0,
+                },
+                _ => curvature_rhs(&values, h(i - 1), h(i), i),
+            })
+            .collect();
+        let second_derivatives = solve_tridiagonal(n, row, rhs);
         Ok(CubicSpline {
             times,
             values,
@@ -217,9 +218,14 @@ impl<const D: usize> CubicSpline<D> {
         if closing <= 0.0 {
             return Err(SplineError::Period);
         }
-        // h[i] from knot i to knot i + 1 (mod n).
-        let mut h: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
-        h.push(closing);
+        // h(i) from knot i to knot i + 1 (mod n).
+        let h = |i: usize| {
+            if i + 1 < n {
+                times[i + 1] - times[i]
+            } else {
+                closing
+            }
+        };
         let previous = |i: usize| (i + n - 1) % n;
         let next = |i: usize| (i + 1) % n;
         // The neighbors' values, across the seam times `sign`.
@@ -233,30 +239,28 @@ impl<const D: usize> CubicSpline<D> {
         };
         let rhs: Vec<Point<D>> = (0..n)
             .map(|i| {
-                let (before, after) = (h[previous(i)], h[i]);
+                let (before, after) = (h(previous(i)), h(i));
                 let slope_after = (value_after(i) - values[i]) / after;
                 let slope_before = (values[i] - value_before(i)) / before;
                 (slope_after - slope_before) * 6.0
             })
             .collect();
-        let diag: Vec<f64> = (0..n).map(|i| 2.0 * (h[previous(i)] + h[i])).collect();
+        let diag = |i: usize| 2.0 * (h(previous(i)) + h(i));
         let second_derivatives = if n == 2 {
             // Each knot is the other's neighbor on both sides, once across
             // the seam.
-            let off = h[0] + h[1] * sign;
-            let det = diag[0] * diag[1] - off * off;
+            let off = h(0) + h(1) * sign;
+            let det = diag(0) * diag(1) - off * off;
             vec![
-                (rhs[0] * diag[1] - rhs[1] * off) / det,
-                (rhs[1] * diag[0] - rhs[0] * off) / det,
+                (rhs[0] * diag(1) - rhs[1] * off) / det,
+                (rhs[1] * diag(0) - rhs[0] * off) / det,
             ]
         } else {
-            // Row i: h[i-1] M_{i-1} + diag_i M_i + h[i] M_{i+1}, indices mod
+            // Row i: h(i-1) M_{i-1} + diag_i M_i + h(i) M_{i+1}, indices mod
             // n; the two corners reach across the seam.
-            let mut sub: Vec<f64> = (0..n).map(|i| h[previous(i)]).collect();
-            let mut sup: Vec<f64> = h.clone();
-            sub[0] *= sign;
-            sup[n - 1] *= sign;
-            solve_cyclic_tridiagonal(&sub, &diag, &sup, rhs)
+            let row = |i: usize| (h(previous(i)), diag(i), h(i));
+            let corner = h(n - 1) * sign;
+            solve_cyclic_tridiagonal(n, row, corner, corner, rhs)
         };
         Ok(CubicSpline {
             times,
@@ -408,65 +412,75 @@ fn check_knots<const D: usize>(times: &[f64], values: &[Point<D>]) -> Result<(),
 }
 
 /// `6 ((y_{i+1} - y_i) / h_i - (y_i - y_{i-1}) / h_{i-1})` of an inner knot.
-fn curvature_rhs<const D: usize>(values: &[Point<D>], h: &[f64], i: usize) -> Point<D> {
-    ((values[i + 1] - values[i]) / h[i] - (values[i] - values[i - 1]) / h[i - 1]) * 6.0
+fn curvature_rhs<const D: usize>(values: &[Point<D>], before: f64, after: f64, i: usize) -> Point<D> {
+    ((values[i + 1] - values[i]) / after - (values[i] - values[i - 1]) / before) * 6.0
 }
 
-/// Solves the tridiagonal system `sub[i] x[i-1] + diag[i] x[i] + sup[i] x[i+1]
-/// = rhs[i]` (`sub[0]` and `sup[n-1]` unused) by elimination, for a
-/// diagonally dominant matrix.
+/// Solves the tridiagonal system `sub_i x_{i-1} + diag_i x_i + sup_i x_{i+1}
+/// = rhs_i` (`row(i)` gives `(sub_i, diag_i, sup_i)`; `sub_0` and
+/// `sup_{n-1}` are not read) by elimination in place, for a diagonally
+/// dominant matrix. The rows are formed as they are needed and the one
+/// vector besides `rhs` holds the eliminated superdiagonal: at 10^6 knots
+/// every vector is 8 to 32 MB of fresh memory, which costs more than the
+/// arithmetic.
 fn solve_tridiagonal<const D: usize>(
-    sub: &[f64],
-    diag: &[f64],
-    sup: &[f64],
+    n: usize,
+    row: impl Fn(usize) -> (f64, f64, f64),
     mut rhs: Vec<Point<D>>,
 ) -> Vec<Point<D>> {
-    let n = diag.len();
-    let mut diag = diag.to_vec();
-    for i in 1..n {
-        let factor = sub[i] / diag[i - 1];
-        diag[i] -= factor * sup[i - 1];
-        let above = rhs[i - 1];
-        rhs[i] -= above * factor;
+    let mut ratio = vec![0.0; n];
+    for i in 0..n {
+        let (sub, diag, sup) = row(i);
+        let pivot = if i == 0 {
+            diag
+        } else {
+            let above = rhs[i - 1];
+            rhs[i] -= above * sub;
+            diag - sub * ratio[i - 1]
+        };
+        rhs[i] /= pivot;
+        ratio[i] = sup / pivot;
     }
-    for i in (0..n).rev() {
-        if i + 1 < n {
-            let below = rhs[i + 1];
-            rhs[i] -= below * sup[i];
-        }
-        rhs[i] /= diag[i];
+    for i in (0..n.saturating_sub(1)).rev() {
+        let below = rhs[i + 1];
+        rhs[i] -= below * ratio[i];
     }
     rhs
 }
 
-/// The cyclic system (row 0 also has `sub[0]` at column `n-1`, row `n-1`
-/// `sup[n-1]` at column 0), `n >= 3`, by Sherman-Morrison: the cyclic
-/// matrix is a tridiagonal one plus the rank-one `u v^T` with
-/// `u = (g, 0, .., 0, sup[n-1])`, `v = (1, 0, .., 0, sub[0] / g)`.
+/// The cyclic system (row 0 also has `corner_top` at column `n-1`, row
+/// `n-1` `corner_bottom` at column 0), `n >= 3`, by Sherman-Morrison: the
+/// cyclic matrix is a tridiagonal one plus the rank-one `u v^T` with
+/// `u = (g, 0, .., 0, corner_bottom)`, `v = (1, 0, .., 0, corner_top / g)`.
+/// The correction's system has one right side for every coordinate.
 fn solve_cyclic_tridiagonal<const D: usize>(
-    sub: &[f64],
-    diag: &[f64],
-    sup: &[f64],
+    n: usize,
+    row: impl Fn(usize) -> (f64, f64, f64),
+    corner_top: f64,
+    corner_bottom: f64,
     rhs: Vec<Point<D>>,
 ) -> Vec<Point<D>> {
-    let n = diag.len();
-    let corner_top = sub[0];
-    let corner_bottom = sup[n - 1];
-    let g = -diag[0];
-    let mut modified = diag.to_vec();
-    modified[0] -= g;
-    modified[n - 1] -= corner_bottom * corner_top / g;
-    let y = solve_tridiagonal(sub, &modified, sup, rhs);
-    let mut u = vec![Point::zeros(); n];
-    u[0] = Point::repeat(g);
-    u[n - 1] = Point::repeat(corner_bottom);
-    let z = solve_tridiagonal(sub, &modified, sup, u);
-    // v^T y / (1 + v^T z), componentwise (each coordinate is its own system).
+    let g = -row(0).1;
+    let modified = |i: usize| {
+        let (sub, diag, sup) = row(i);
+        let diag = match i {
+            0 => diag - g,
+            _ if i == n - 1 => diag - corner_bottom * corner_top / g,
+            _ => diag,
+        };
+        (sub, diag, sup)
+    };
+    let mut y = solve_tridiagonal(n, modified, rhs);
+    let mut u = vec![SVector::<f64, 1>::zeros(); n];
+    u[0][0] = g;
+    u[n - 1][0] = corner_bottom;
+    let z = solve_tridiagonal(n, modified, u);
+    // v^T y / (1 + v^T z), componentwise.
     let numerator = y[0] + y[n - 1] * (corner_top / g);
-    let denominator = Point::repeat(1.0) + z[0] + z[n - 1] * (corner_top / g);
-    let factor = numerator.component_div(&denominator);
-    y.iter()
-        .zip(&z)
-        .map(|(yi, zi)| yi - zi.component_mul(&factor))
-        .collect()
+    let denominator = 1.0 + z[0][0] + z[n - 1][0] * (corner_top / g);
+    let factor = numerator / denominator;
+    for (yi, zi) in y.iter_mut().zip(&z) {
+        *yi -= factor * zi[0];
+    }
+    y
 }
