@@ -393,18 +393,18 @@ impl<'p> Setup<'p> {
 
     /// Euclidean gradients `G_k` and Riemannian gradients `g_k` (zero at fixed nodes).
     pub(super) fn gradient(&self, r: &[Matrix3<f64>]) -> (Vec<Matrix3<f64>>, Vec<Vector3<f64>>) {
-        let half_gradient = self
+        // Half the flat gradient, turned into `G` where it stands.
+        let mut euclidean = self
             .objective
             .half_gradient(&self.grid, r, self.rotation_targets());
         let j = self.second_moment;
-        let euclidean: Vec<Matrix3<f64>> = (0..r.len())
-            .map(|k| {
-                if self.fixed[k] {
-                    return Matrix3::zeros();
-                }
-                half_gradient[k] * j * 2.0
-            })
-            .collect();
+        for (g, &fixed) in euclidean.iter_mut().zip(&self.fixed) {
+            *g = if fixed {
+                Matrix3::zeros()
+            } else {
+                *g * j * 2.0
+            };
+        }
         let riemannian = r
             .iter()
             .zip(&euclidean)
