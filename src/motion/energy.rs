@@ -135,9 +135,8 @@ pub fn apply<T: NodeValue>(grid: &Grid, weights: EnergyWeights, x: &[T]) -> Vec<
         }
         if weights.e1 != 0.0 {
             // dE1/dX_k / 2 = V_{k-1} / h_{k-1} - V_k / h_k
-            let previous = || {
-                first_difference(grid, x, grid.neighbor(k, -1).expect("a step before"))
-            };
+            let previous =
+                || first_difference(grid, x, grid.neighbor(k, -1).expect("a step before"));
             let e1_part = match (before, after) {
                 (Some(hb), Some(ha)) => {
                     (previous() * (ha / hb) - first_difference(grid, x, k)) * (1.0 / ha)

@@ -282,13 +282,9 @@ fn solve_internal(
     let x = given.or_else(|| guess::best(&setup));
     look(watch)?;
     let mut x = x.ok_or_else(Failure::out_of_range)?;
-    let run = newton::newton(
-        &setup,
-        control,
-        phase,
-        &mut x,
-        setup.barycentric_objective(&barycenters),
-    );
+    let barycentric = setup.barycentric_objective(&barycenters);
+    look(watch)?;
+    let run = newton::newton(&setup, control, phase, &mut x, barycentric);
     look(watch)?;
     let (_, g) = setup.gradient(&x.matrices);
     look(watch)?;

@@ -157,6 +157,13 @@ pub(super) fn newton(
     barycentric: f64,
 ) -> Run {
     let (mut euclidean, mut g) = setup.gradient(&x.matrices);
+    if let Some(stop) = setup.watch.stopped() {
+        return Run {
+            reason: stop.into(),
+            iterations: 0,
+            history: Vec::new(),
+        };
+    }
     let mut history = vec![HistoryEntry {
         iteration: 0,
         objective: barycentric + x.objective,

@@ -412,7 +412,12 @@ fn check_knots<const D: usize>(times: &[f64], values: &[Point<D>]) -> Result<(),
 }
 
 /// `6 ((y_{i+1} - y_i) / h_i - (y_i - y_{i-1}) / h_{i-1})` of an inner knot.
-fn curvature_rhs<const D: usize>(values: &[Point<D>], before: f64, after: f64, i: usize) -> Point<D> {
+fn curvature_rhs<const D: usize>(
+    values: &[Point<D>],
+    before: f64,
+    after: f64,
+    i: usize,
+) -> Point<D> {
     ((values[i + 1] - values[i]) / after - (values[i] - values[i - 1]) / before) * 6.0
 }
 
