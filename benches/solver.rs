@@ -56,6 +56,7 @@ fn open_eight(steps: usize) -> Problem {
         closure: Closure::Open,
         discretization: Discretization::StepsPerInterval(steps),
         max_nodes: 2_000_000,
+        loss: Default::default(),
     }
 }
 
@@ -78,6 +79,7 @@ fn closed_five(steps: usize) -> Problem {
         closure: Closure::Closed { period: 5.0 },
         discretization: Discretization::StepsPerInterval(steps),
         max_nodes: 2_000_000,
+        loss: Default::default(),
     }
 }
 

@@ -231,6 +231,7 @@ mod tests {
             },
             discretization: Discretization::StepsPerInterval(steps),
             max_nodes: 1000,
+            loss: Default::default(),
         };
         Grid::new(&problem)
     }

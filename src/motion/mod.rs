@@ -31,6 +31,7 @@ mod pose;
 mod problem;
 mod refinement;
 mod report;
+mod robust;
 mod sample;
 mod sequencing;
 mod setup;
@@ -48,11 +49,12 @@ pub use linalg::banded::{BlockBanded, Factor, FactorError};
 pub use newton::{Control, Phase, Progress};
 pub use pose::{Pose, hat, so3_exp, so3_log, vee};
 pub use problem::{
-    ACCURACY_FIRST_STEPS, Closure, DEFAULT_MAX_NODES, Discretization, EnergyWeights, Key, Problem,
-    ProblemError, Twist,
+    ACCURACY_FIRST_STEPS, Closure, DEFAULT_MAX_NODES, Discretization, EnergyWeights, Key, Loss,
+    Problem, ProblemError, Twist,
 };
 pub use refinement::EstimatedError;
 pub use report::{Convergence, HistoryEntry, Reason};
+pub use robust::{MAX_ROUNDS, RobustFit, WEIGHT_TOLERANCE, huber};
 pub use sample::{Sample, Solution};
 pub use spline::{CubicSpline, End, SplineError};
 
@@ -84,8 +86,13 @@ pub fn solve(problem: &Problem, control: &mut Control<'_>) -> Result<Solution, V
     }
     let start = Instant::now();
     let watch = Watch::new(control.cancel, control.time_limit, start);
-    match refinement::solve(problem, control, &watch, start) {
-        Ok(solution) => Ok(solution),
+    // With the Huber loss the answer's energies are put in its terms, stop
+    // or not (`robust::report`).
+    match robust::solve(problem, control, &watch, start) {
+        Ok(mut solution) => {
+            robust::report(problem, &mut solution);
+            Ok(solution)
+        }
         Err(Failure::Refused(errors)) => Err(errors),
         Err(Failure::Stopped { stop, best }) => {
             let mut answer = match best {
@@ -95,6 +102,7 @@ pub fn solve(problem: &Problem, control: &mut Control<'_>) -> Result<Solution, V
             answer.convergence.reason = stop.into();
             answer.convergence.converged = false;
             answer.convergence.solve_time = start.elapsed();
+            robust::report(problem, &mut answer);
             Ok(answer)
         }
     }

@@ -83,6 +83,20 @@ impl Discretization {
     }
 }
 
+/// How the fit of approximated keys counts a key's deviation `d` (the RMS
+/// feature-point distance, `d^2 = d^2(X(t), P) / m`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum Loss {
+    /// `rho m d^2`: the seed's approximation.
+    #[default]
+    LeastSquares,
+    /// `rho m d^2` for `d <= scale`, `rho m (2 scale d - scale^2)` beyond:
+    /// quadratic near the motion, linear (so an outlier pulls with a bounded
+    /// force) beyond `scale` (length units). Solved by iteratively
+    /// reweighted least squares (`robust.rs`).
+    Huber { scale: f64 },
+}
+
 #[derive(Clone, Debug)]
 pub struct Problem {
     pub body: Body,
@@ -92,6 +106,8 @@ pub struct Problem {
     pub discretization: Discretization,
     /// The node count above which the problem is refused rather than solved.
     pub max_nodes: usize,
+    /// How the approximated keys' fit counts their deviations.
+    pub loss: Loss,
 }
 
 /// Default cap on the number of nodes.
@@ -142,6 +158,8 @@ pub enum ProblemError {
         "a prescribed velocity needs at least two grid steps on each side of its key, and an interval next to it has one: ask for more steps"
     )]
     TwistNeedsSteps { key: usize },
+    #[error("the huber loss's scale must be a positive, finite length")]
+    LossScale,
     #[error("energy weights must be finite and non-negative")]
     EnergyWeight,
     #[error("energy weights e2 and e1 must not both be zero")]
@@ -285,6 +303,11 @@ impl Problem {
                 }
             }
         }
+        if let Loss::Huber { scale } = self.loss
+            && !(scale.is_finite() && scale > 0.0)
+        {
+            errors.push(ProblemError::LossScale);
+        }
         let EnergyWeights { e2, e1 } = self.energy;
         if !(e2.is_finite() && e1.is_finite() && e2 >= 0.0 && e1 >= 0.0) {
             errors.push(ProblemError::EnergyWeight);
@@ -403,6 +426,7 @@ mod tests {
             closure,
             discretization: Discretization::StepsPerInterval(steps),
             max_nodes: DEFAULT_MAX_NODES,
+            loss: Loss::LeastSquares,
         }
     }
 

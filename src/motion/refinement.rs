@@ -181,6 +181,50 @@ fn with_estimate(
     Ok(answer)
 }
 
+/// The estimated error of `answer`, a solution of `problem` on its own
+/// grid, from the grid of half the steps started from it (or, where the
+/// steps cannot be halved, of twice the steps, as [`with_estimate`] does);
+/// `None` when that grid is not solved (refused, or the watch stops first).
+/// The robust loss's later rounds (`robust.rs`) are solved on a fixed grid
+/// and estimated this way.
+pub(super) fn estimate_around(
+    problem: &Problem,
+    answer: &Solution,
+    control: &mut Control<'_>,
+    watch: &Watch<'_>,
+    start: Instant,
+) -> Option<EstimatedError> {
+    if let Some((coarse_problem, ratio)) = regridded(problem, 0.5) {
+        let coarse = solve_grid(
+            &coarse_problem,
+            control,
+            watch,
+            start,
+            Phase::Coarse,
+            Some(answer),
+        )
+        .ok()?;
+        return estimate(answer, &coarse, ratio, watch);
+    }
+    let (fine_problem, ratio) = regridded(problem, 2.0)?;
+    let fine = solve_grid(
+        &fine_problem,
+        control,
+        watch,
+        start,
+        Phase::Coarse,
+        Some(answer),
+    )
+    .ok()?;
+    let error = estimate(&fine, answer, ratio, watch)?;
+    let coarse = ratio * ratio;
+    Some(EstimatedError {
+        objective: error.objective * coarse,
+        rotation: error.rotation * coarse,
+        translation: error.translation * coarse,
+    })
+}
+
 /// Richardson's extrapolation of the energies from grids `h` and `2h`.
 fn extrapolated(fine: &Energies, coarse: &Energies) -> Energies {
     let e = |f: f64, c: f64| f + (f - c) / 3.0;

@@ -43,6 +43,7 @@ use super::pose::Pose;
 use super::problem::{Key, Problem};
 use super::refinement::EstimatedError;
 use super::report::Convergence;
+use super::robust::RobustFit;
 use super::spline::{self, CubicSpline, End, SplineError};
 
 /// The motion at one time.
@@ -76,6 +77,8 @@ pub struct Solution {
     /// The discretization error, estimated from the grid of half the steps
     /// (`None` where there is none).
     pub estimated_error: Option<EstimatedError>,
+    /// The Huber loss's report (`None` for least squares).
+    pub robust: Option<RobustFit>,
     /// The barycenter and rotation paths through the nodes.
     paths: Paths,
 }
@@ -388,6 +391,7 @@ impl Solution {
             key_deviations,
             convergence,
             estimated_error: None,
+            robust: None,
             paths,
         }
     }

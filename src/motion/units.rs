@@ -15,7 +15,7 @@
 use super::energy::Energies;
 use super::newton::Progress;
 use super::pose::Pose;
-use super::problem::{Closure, Discretization, EnergyWeights, Key, Problem, Twist};
+use super::problem::{Closure, Discretization, EnergyWeights, Key, Loss, Problem, Twist};
 use super::report::{Convergence, HistoryEntry};
 
 /// Binary exponents of the internal units, in the job's units: a time of
@@ -143,6 +143,9 @@ impl Units {
             closure,
             discretization,
             max_nodes: problem.max_nodes,
+            // The loss is applied outside the grid solves, in the job's
+            // units (`robust.rs`): each grid solves a weighted least squares.
+            loss: Loss::LeastSquares,
         })
     }
 

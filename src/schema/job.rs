@@ -25,9 +25,18 @@ use serde::{Deserialize, Deserializer};
 pub struct Job {
     #[serde(deserialize_with = "object")]
     pub body: BodySpec,
-    /// Two or more key poses with strictly increasing times.
-    #[serde(deserialize_with = "objects")]
+    /// Key poses with strictly increasing times: two or more in all with
+    /// the stream's (absent or `null`: none, then the stream gives them all).
+    #[serde(default, deserialize_with = "optional_objects")]
     pub keys: Vec<KeySpec>,
+    /// Approximated keys in a trajectory text format, merged with `keys`
+    /// by time ([`super::stream`]).
+    #[serde(default, deserialize_with = "optional_object")]
+    pub key_stream: Option<KeyStreamSpec>,
+    /// How the approximated keys' fit counts deviations; absent: least
+    /// squares.
+    #[serde(default, deserialize_with = "optional_object")]
+    pub fit: Option<FitSpec>,
     /// Absent: `{"e2": 1, "e1": 0}`.
     #[serde(default, deserialize_with = "optional_object")]
     pub energy: Option<EnergySpec>,
@@ -96,6 +105,48 @@ pub struct KeySpec {
     pub acceleration: Option<[f64; 3]>,
     #[serde(default)]
     pub angular_acceleration: Option<[f64; 3]>,
+}
+
+/// A stream of poses (`key_stream`), each line an approximated key of
+/// weight `weight`.
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KeyStreamSpec {
+    pub format: StreamFormat,
+    /// The stream's text, lines separated by `\n` (or `\r\n`).
+    pub text: String,
+    /// `rho > 0`, the weight of every line's key.
+    pub weight: f64,
+}
+
+/// The text formats of a key stream.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum StreamFormat {
+    /// The TUM RGB-D benchmark's trajectory format (the evo tool's `tum`):
+    /// `timestamp tx ty tz qx qy qz qw` a line, `#` comments.
+    Tum,
+}
+
+/// The fit's loss (`fit`).
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FitSpec {
+    #[serde(default, deserialize_with = "or_default")]
+    pub loss: LossSpec,
+    /// The Huber loss's scale, in length units of a key's deviation (the
+    /// RMS feature-point distance); required for `"huber"`, refused for
+    /// least squares.
+    #[serde(default)]
+    pub scale: Option<f64>,
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LossSpec {
+    #[default]
+    LeastSquares,
+    Huber,
 }
 
 /// A rotation (body to world) in one of three forms:
@@ -352,8 +403,10 @@ fn optional_object<'de, D: Deserializer<'de>, T: Deserialize<'de>>(
     Option::<Object<T>>::deserialize(deserializer).map(|o| o.map(|o| o.0))
 }
 
-fn objects<'de, D: Deserializer<'de>, T: Deserialize<'de>>(
+
+fn optional_objects<'de, D: Deserializer<'de>, T: Deserialize<'de>>(
     deserializer: D,
 ) -> Result<Vec<T>, D::Error> {
-    Vec::<Object<T>>::deserialize(deserializer).map(|v| v.into_iter().map(|o| o.0).collect())
+    Option::<Vec<Object<T>>>::deserialize(deserializer)
+        .map(|v| v.unwrap_or_default().into_iter().map(|o| o.0).collect())
 }

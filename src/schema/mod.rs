@@ -32,6 +32,7 @@
 mod job;
 mod result;
 mod shape;
+mod stream;
 mod validate;
 
 use std::sync::atomic::AtomicBool;
@@ -44,8 +45,8 @@ use crate::motion;
 pub use job::{
     BodySpec, DEFAULT_GLTF_TOLERANCE, DEFAULT_MAX_ITERATIONS, DEFAULT_SAMPLE_COUNT,
     DEFAULT_STEPS_PER_INTERVAL, DEFAULT_TIME_LIMIT_MS, DEFAULT_TOLERANCE, DiscretizationSpec,
-    EnergySpec, GltfInterpolation, GltfSpec, GltfTime, Job, KeySpec, OutputFormat, OutputSpec,
-    RotationSpec, SamplesSpec, SolverSpec,
+    EnergySpec, FitSpec, GltfInterpolation, GltfSpec, GltfTime, Job, KeySpec, KeyStreamSpec,
+    LossSpec, OutputFormat, OutputSpec, RotationSpec, SamplesSpec, SolverSpec, StreamFormat,
 };
 pub use result::{
     AnswerShape, ConvergenceOut, DiscretizationOut, EnergyOut, EstimatedErrorOut, HistoryOut,
@@ -177,6 +178,9 @@ pub struct ValidJob {
     /// What validation changed in the job (a rounded quaternion normalized,
     /// say), reported in the result's `warnings`.
     warnings: Vec<FieldError>,
+    /// Where each of the problem's keys came from (the job's keys and its
+    /// stream's lines, merged by time), for the pointers of later refusals.
+    origins: Vec<validate::Origin>,
 }
 
 /// Parses and validates a job document. Malformed JSON gives a 400 problem,
@@ -443,7 +447,8 @@ impl ValidJob {
                 errors
                     .iter()
                     .map(|e| {
-                        let (pointer, message) = validate::problem_error(e, &self.problem.energy);
+                        let (pointer, message) =
+                            validate::problem_error(e, &self.problem, &self.origins);
                         FieldError { pointer, message }
                     })
                     .collect(),

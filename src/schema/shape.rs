@@ -24,6 +24,8 @@ enum Shape {
     /// A non-negative integer (JSON written without fraction or exponent).
     Count,
     Boolean,
+    /// Any string.
+    Text,
     /// One of these strings.
     Word(&'static [&'static str]),
     /// `[x, y, z]`.
@@ -170,11 +172,30 @@ static OUTPUT: Kind = Kind {
     ],
 };
 
+static KEY_STREAM: Kind = Kind {
+    expected: "a key stream object {format, text, weight}",
+    members: &[
+        required("format", Shape::Word(&["tum"])),
+        required("text", Shape::Text),
+        required("weight", Shape::Number),
+    ],
+};
+
+static FIT: Kind = Kind {
+    expected: "a fit object {loss, scale}",
+    members: &[
+        optional("loss", Shape::Word(&["least_squares", "huber"])),
+        optional("scale", Shape::Number),
+    ],
+};
+
 static JOB: Kind = Kind {
     expected: "a job object {body, keys, ...}",
     members: &[
         required("body", Shape::Object(&BODY)),
-        required("keys", Shape::List(&KEY_SHAPE)),
+        optional("keys", Shape::List(&KEY_SHAPE)),
+        optional("key_stream", Shape::Object(&KEY_STREAM)),
+        optional("fit", Shape::Object(&FIT)),
         optional("energy", Shape::Object(&ENERGY)),
         optional("closed", Shape::Boolean),
         optional("period", Shape::Number),
@@ -211,6 +232,7 @@ fn check_value(value: &mut Value, shape: Shape, pointer: &str, findings: &mut Fi
         (Shape::Number, Value::Number(_)) => true,
         (Shape::Count, Value::Number(n)) => n.is_u64(),
         (Shape::Boolean, Value::Bool(_)) => true,
+        (Shape::Text, Value::String(_)) => true,
         (Shape::Word(words), Value::String(word)) => words.contains(&word.as_str()),
         (Shape::Vector3, Value::Array(items)) => items.len() == 3,
         (Shape::Matrix3, Value::Array(rows)) => rows.len() == 3,
@@ -304,6 +326,7 @@ fn expected(shape: Shape) -> String {
         Shape::Number => "a number".into(),
         Shape::Count => "a non-negative integer".into(),
         Shape::Boolean => "true or false".into(),
+        Shape::Text => "a string".into(),
         Shape::Word(words) => {
             let words: Vec<String> = words.iter().map(|w| format!("\"{w}\"")).collect();
             format!("one of {}", words.join(", "))

@@ -11,14 +11,16 @@ use std::time::Duration;
 use nalgebra::{Matrix3, Quaternion, Rotation3, Unit, UnitQuaternion, Vector3};
 
 use super::job::{
-    BodySpec, DEFAULT_SAMPLE_COUNT, DEFAULT_STEPS_PER_INTERVAL, DiscretizationSpec, Job, KeySpec,
-    OutputFormat, OutputSpec, RotationSpec, SamplesSpec, SolverSpec,
+    BodySpec, DEFAULT_SAMPLE_COUNT, DEFAULT_STEPS_PER_INTERVAL, DiscretizationSpec, FitSpec, Job,
+    KeySpec, KeyStreamSpec, LossSpec, OutputFormat, OutputSpec, RotationSpec, SamplesSpec,
+    SolverSpec, StreamFormat,
 };
+use super::stream;
 use super::result::QuaternionOut;
 use super::shape::ROTATION_FORMS;
 use super::{FieldError, Limits, ValidJob};
 use crate::motion::{
-    ACCURACY_FIRST_STEPS, Body, BodyError, Closure, Discretization, EnergyWeights, Key, Pose,
+    ACCURACY_FIRST_STEPS, Body, BodyError, Closure, Discretization, EnergyWeights, Key, Loss, Pose,
     Problem, ProblemError, Twist,
 };
 
@@ -135,7 +137,7 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
     let body_ok = body.is_some();
 
     let mut rotations_ok = true;
-    let keys: Vec<Key> = job
+    let given: Vec<Key> = job
         .keys
         .iter()
         .enumerate()
@@ -154,7 +156,12 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
             }
         })
         .collect();
-
+    let streamed = job
+        .key_stream
+        .as_ref()
+        .map(|spec| stream_keys(spec, &mut errors))
+        .unwrap_or_default();
+    let (keys, origins) = merged(given, streamed);
     // Absent: e2 = 1, e1 = 0; present: exactly the weights it names.
     let energy = job
         .energy
@@ -191,11 +198,12 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
         closure: closure.unwrap_or(Closure::Open),
         discretization: discretization.unwrap_or_default(),
         max_nodes: limits.max_nodes,
+        loss: loss(job.fit.as_ref(), &mut errors),
     };
 
     let problem_errors = problem.check();
     for error in &problem_errors {
-        let (pointer, message) = problem_error(error, &problem.energy);
+        let (pointer, message) = problem_error(error, &problem, &origins);
         // A missing discretization form was already reported; the stand-in's
         // node count would only confuse.
         if discretization.is_none() && pointer == "/discretization" {
@@ -215,13 +223,13 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
         )
     });
     let range = if times_ok && closure.is_some() {
-        time_range(&problem, &mut errors)
+        time_range(&problem, &origins, &mut errors)
     } else {
         None
     };
 
     if problem_errors.is_empty() && range.is_some() && discretization.is_some() {
-        let smallest_step = check_time_resolution(&problem, &mut errors);
+        let smallest_step = check_time_resolution(&problem, &origins, &mut errors);
         if let (Some(step), true) = (smallest_step, body_ok) {
             check_scales(&problem, step, &mut errors);
         }
@@ -247,6 +255,7 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
             time_limit,
             output,
             warnings: errors.warnings,
+            origins,
         })
     } else {
         Err(errors.errors)
@@ -666,23 +675,89 @@ fn discretization(
     }
 }
 
-/// The pointer and plain-words message of a problem the motion layer found.
-pub(crate) fn problem_error(error: &ProblemError, energy: &EnergyWeights) -> (String, String) {
+/// Where a key of the problem came from: the job's `keys[i]`, or a line of
+/// its `key_stream` (numbered from 1). The problem's keys are both merged
+/// by time, so the motion layer's key indices are not the job's; pointers
+/// are made from these.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) enum Origin {
+    Key(usize),
+    Line(usize),
+}
+
+impl Origin {
+    /// How a message names the key.
+    fn describe(self) -> String {
+        match self {
+            Origin::Key(i) => format!("keys[{i}]"),
+            Origin::Line(line) => format!("stream line {line}"),
+        }
+    }
+}
+
+fn origin(origins: &[Origin], key: usize) -> Origin {
+    origins.get(key).copied().unwrap_or(Origin::Key(key))
+}
+
+/// The pointer of a key's time: `/keys/i/time`, or the stream's text (whose
+/// messages then name the line).
+fn time_pointer(origins: &[Origin], key: usize) -> String {
+    match origin(origins, key) {
+        Origin::Key(i) => format!("/keys/{i}/time"),
+        Origin::Line(_) => "/key_stream/text".into(),
+    }
+}
+
+/// The pointer and plain-words message of a problem the motion layer found,
+/// its key indices mapped to where the keys came from.
+pub(crate) fn problem_error(
+    error: &ProblemError,
+    problem: &Problem,
+    origins: &[Origin],
+) -> (String, String) {
     let message = error.to_string();
+    let from_stream = |key: usize| matches!(origin(origins, key), Origin::Line(_));
     let pointer = match *error {
         ProblemError::TooFewKeys { .. } => "/keys".to_string(),
-        ProblemError::TimeNotFinite { key } | ProblemError::TimesNotIncreasing { key } => {
-            format!("/keys/{key}/time")
+        ProblemError::TimesNotIncreasing { key } if from_stream(key) || from_stream(key - 1) => {
+            let (this, before) = (origin(origins, key), origin(origins, key - 1));
+            let time = |k: usize| problem.keys.get(k).map_or(f64::NAN, |k| k.time);
+            let message = format!(
+                "{}: time {} is not later than {}'s {}: the stream's lines and the keys must \
+                 have distinct times",
+                this.describe(),
+                time(key),
+                before.describe(),
+                time(key - 1)
+            );
+            // At the key of the job, where there is one: it is the one to move.
+            let at = match (this, before) {
+                (Origin::Key(i), _) | (_, Origin::Key(i)) => format!("/keys/{i}/time"),
+                _ => "/key_stream/text".into(),
+            };
+            return (at, message);
         }
+        ProblemError::TimeNotFinite { key } | ProblemError::TimesNotIncreasing { key } => {
+            time_pointer(origins, key)
+        }
+        ProblemError::KeyWeight { key } if from_stream(key) => "/key_stream/weight".into(),
         ProblemError::KeyWeight { key } => format!("/keys/{key}/weight"),
-        ProblemError::TranslationNotFinite { key } => format!("/keys/{key}/translation"),
+        ProblemError::TranslationNotFinite { key } => match origin(origins, key) {
+            Origin::Key(i) => format!("/keys/{i}/translation"),
+            Origin::Line(_) => "/key_stream/text".into(),
+        },
         ProblemError::TwistNotFinite { key }
         | ProblemError::TwistOnApproximated { key }
         | ProblemError::TwistWithoutE2 { key }
-        | ProblemError::TwistNeedsSteps { key } => format!("/keys/{key}/velocity"),
+        | ProblemError::TwistNeedsSteps { key } => match origin(origins, key) {
+            Origin::Key(i) => format!("/keys/{i}/velocity"),
+            // (Stream keys have no twist.)
+            Origin::Line(_) => "/key_stream".into(),
+        },
+        ProblemError::LossScale => "/fit/scale".to_string(),
         ProblemError::EnergyWeight => {
             let valid = |w: f64| w.is_finite() && w >= 0.0;
-            let field = if valid(energy.e2) { "e1" } else { "e2" };
+            let field = if valid(problem.energy.e2) { "e1" } else { "e2" };
             return (
                 format!("/energy/{field}"),
                 format!("{field} must be a non-negative number"),
@@ -701,13 +776,124 @@ pub(crate) fn problem_error(error: &ProblemError, energy: &EnergyWeights) -> (St
     (pointer, message)
 }
 
+/// The stream's keys (each approximated with the stream's weight), its
+/// refusals at `/key_stream/...`, and one warning for its normalized
+/// quaternions (one a line would swamp the result).
+fn stream_keys(spec: &KeyStreamSpec, errors: &mut Findings) -> Vec<(Key, usize)> {
+    let weight_ok = spec.weight.is_finite() && spec.weight > 0.0;
+    if !weight_ok {
+        errors.push(
+            "/key_stream/weight",
+            "weight must be positive and finite: every line of the stream is an approximated key \
+             of this weight",
+        );
+    }
+    let parsed = match spec.format {
+        StreamFormat::Tum => stream::parse_tum(&spec.text),
+    };
+    for message in parsed.errors.iter() {
+        errors.push("/key_stream/text", message.clone());
+    }
+    if parsed.errors.is_empty() && parsed.poses.is_empty() {
+        errors.push(
+            "/key_stream/text",
+            "the stream holds no pose lines (only comments or blank lines)",
+        );
+    }
+    if let Some((line, off)) = parsed.normalized {
+        errors.warn(
+            "/key_stream/text",
+            format!(
+                "quaternions whose norm is not 1 were normalized; the farthest, at line {line}, \
+                 by {off:e}"
+            ),
+        );
+    }
+    // A stand-in weight for an invalid one, already refused.
+    let weight = if weight_ok { spec.weight } else { 1.0 };
+    parsed
+        .poses
+        .into_iter()
+        .map(|p| {
+            let key = Key {
+                time: p.time,
+                pose: p.pose,
+                weight: Some(weight),
+                twist: None,
+            };
+            (key, p.line)
+        })
+        .collect()
+}
+
+/// The job's keys and the stream's merged by time (in one pass: each is in
+/// time order, or refused for it), with where each came from. At equal
+/// times the job's key comes first, and `Problem::check` refuses the pair.
+fn merged(given: Vec<Key>, streamed: Vec<(Key, usize)>) -> (Vec<Key>, Vec<Origin>) {
+    let total = given.len() + streamed.len();
+    let mut keys = Vec::with_capacity(total);
+    let mut origins = Vec::with_capacity(total);
+    let mut given = given.into_iter().enumerate().peekable();
+    let mut streamed = streamed.into_iter().peekable();
+    loop {
+        let take_given = match (given.peek(), streamed.peek()) {
+            (Some((_, key)), Some((line, _))) => key.time <= line.time,
+            (Some(_), None) => true,
+            (None, Some(_)) => false,
+            (None, None) => break,
+        };
+        if take_given {
+            if let Some((i, key)) = given.next() {
+                keys.push(key);
+                origins.push(Origin::Key(i));
+            }
+        } else if let Some((key, line)) = streamed.next() {
+            keys.push(key);
+            origins.push(Origin::Line(line));
+        }
+    }
+    (keys, origins)
+}
+
+/// The loss of `fit`: least squares unless it says huber, which needs a
+/// scale.
+fn loss(spec: Option<&FitSpec>, errors: &mut Findings) -> Loss {
+    let Some(spec) = spec else {
+        return Loss::LeastSquares;
+    };
+    match (spec.loss, spec.scale) {
+        (LossSpec::LeastSquares, None) => Loss::LeastSquares,
+        (LossSpec::LeastSquares, Some(_)) => {
+            errors.push(
+                "/fit/scale",
+                "scale is the huber loss's: give \"loss\": \"huber\", or leave scale out",
+            );
+            Loss::LeastSquares
+        }
+        (LossSpec::Huber, None) => {
+            errors.push(
+                "/fit/scale",
+                "the huber loss needs a scale: the key deviation (length units) beyond which a \
+                 key counts as an outlier",
+            );
+            Loss::LeastSquares
+        }
+        // Its range is checked with the problem (`ProblemError::LossScale`).
+        (LossSpec::Huber, Some(scale)) => Loss::Huber { scale },
+    }
+}
+
 /// `[t_first, t_last]`, or `[t_first, t_first + period]`, of a problem whose
 /// times passed `Problem::check`; `None` (with an error) if it overflows.
-fn time_range(problem: &Problem, errors: &mut Findings) -> Option<(f64, f64)> {
+fn time_range(
+    problem: &Problem,
+    origins: &[Origin],
+    errors: &mut Findings,
+) -> Option<(f64, f64)> {
     let first = problem.keys.first()?.time;
     let last = problem.keys.last()?.time;
     let (end, pointer) = match problem.closure {
-        Closure::Open => (last, format!("/keys/{}/time", problem.keys.len() - 1)),
+        Closure::Open => (last, time_pointer(origins, problem.keys.len() - 1)),
         Closure::Closed { period } => (first + period, "/period".to_string()),
     };
     if (end - first).is_finite() && end.is_finite() {
@@ -721,13 +907,17 @@ fn time_range(problem: &Problem, errors: &mut Findings) -> Option<(f64, f64)> {
 /// Refuses grids whose node steps would be lost in the rounding of the node
 /// times themselves (the energies divide by the steps). Returns the smallest
 /// node step when every step is resolved.
-fn check_time_resolution(problem: &Problem, errors: &mut Findings) -> Option<f64> {
+fn check_time_resolution(
+    problem: &Problem,
+    origins: &[Origin],
+    errors: &mut Findings,
+) -> Option<f64> {
     let keys = &problem.keys;
     let first = keys[0].time;
     let mut intervals: Vec<(f64, f64, String)> = keys
         .windows(2)
         .enumerate()
-        .map(|(i, w)| (w[0].time, w[1].time, format!("/keys/{}/time", i + 1)))
+        .map(|(i, w)| (w[0].time, w[1].time, time_pointer(origins, i + 1)))
         .collect();
     if let Closure::Closed { period } = problem.closure {
         intervals.push((

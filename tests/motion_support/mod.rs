@@ -146,6 +146,7 @@ pub fn problem(
         },
         discretization: Discretization::StepsPerInterval(steps),
         max_nodes: 100_000,
+        loss: Default::default(),
     }
 }
 
