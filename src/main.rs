@@ -51,6 +51,14 @@ struct SolveArgs {
     /// still goes to stdout, in the job's `output.format`).
     #[arg(long, value_name = "OUT.svg")]
     plot: Option<PathBuf>,
+    /// A TUM trajectory file (`timestamp tx ty tz qx qy qz qw` a line), read
+    /// into the job's `key_stream.text`: each line an approximated key.
+    #[arg(long, value_name = "FILE.tum")]
+    key_stream: Option<PathBuf>,
+    /// The weight of the stream's keys, when the job has no
+    /// `key_stream.weight` of its own.
+    #[arg(long, value_name = "RHO", requires = "key_stream")]
+    stream_weight: Option<f64>,
 }
 
 /// Logs to stderr, filtered by `RUST_LOG` (else `default`), so that stdout
@@ -95,7 +103,17 @@ fn solve(args: &SolveArgs) -> ExitCode {
         max_nodes: args.max_nodes,
         max_samples: args.max_samples,
     };
-    match answer(&job, &limits, args.plot.as_ref()) {
+    let job = match &args.key_stream {
+        None => Ok(job),
+        Some(path) => match std::fs::read_to_string(path) {
+            Ok(text) => schema::with_key_stream(&job, text, args.stream_weight),
+            Err(error) => {
+                eprintln!("motion-design: cannot read {}: {error}", path.display());
+                return ExitCode::from(1);
+            }
+        },
+    };
+    match job.and_then(|job| answer(&job, &limits, args.plot.as_ref())) {
         Ok(result) => {
             let mut stdout = std::io::stdout().lock();
             match writeln!(stdout, "{result}").and_then(|()| stdout.flush()) {

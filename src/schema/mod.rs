@@ -49,8 +49,8 @@ pub use job::{
     LossSpec, OutputFormat, OutputSpec, RotationSpec, SamplesSpec, SolverSpec, StreamFormat,
 };
 pub use result::{
-    AnswerShape, ConvergenceOut, DiscretizationOut, EnergyOut, EstimatedErrorOut, HistoryOut,
-    JSON_CHUNK_BYTES, JsonChunks, KeyOut, MotionResult, NodeOut, QuaternionOut, ReasonOut,
+    AnswerShape, ConvergenceOut, DiscretizationOut, EnergyOut, EstimatedErrorOut, FitOut, HistoryOut,
+    JSON_CHUNK_BYTES, JsonChunks, KeyOut, LossOut, MotionResult, NodeOut, QuaternionOut, ReasonOut,
     SampleOut,
 };
 pub use validate::{MAX_ITERATIONS_LIMIT, ROTATION_TOLERANCE};
@@ -200,6 +200,71 @@ pub fn parse_job(body: &[u8], limits: &Limits) -> Result<ValidJob, ProblemDetail
             Err(ProblemDetails::invalid_job(errors))
         }
     }
+}
+
+/// The job document with `text` as its `key_stream.text` (the CLI's
+/// `--key-stream FILE`): the stream's `format` defaults to `"tum"` and its
+/// `weight` to `weight`. A job that is not a JSON object is returned as it
+/// is, for [`parse_job`] to refuse; one with a text of its own, or without
+/// a weight either way, is refused here, at the member's pointer.
+pub fn with_key_stream(
+    body: &[u8],
+    text: String,
+    weight: Option<f64>,
+) -> Result<Vec<u8>, ProblemDetails> {
+    let Ok(serde_json::Value::Object(mut job)) = serde_json::from_slice(body) else {
+        return Ok(body.to_vec());
+    };
+    let refuse = |pointer: &str, message: &str| {
+        ProblemDetails::invalid_job(vec![FieldError {
+            pointer: pointer.into(),
+            message: message.into(),
+        }])
+    };
+    let stream = job
+        .entry("key_stream")
+        .or_insert_with(|| serde_json::Value::Object(Default::default()));
+    if stream.is_null() {
+        *stream = serde_json::Value::Object(Default::default());
+    }
+    let Some(stream) = stream.as_object_mut() else {
+        return Err(refuse(
+            "/key_stream",
+            "expected a key stream object {format, text, weight} for --key-stream's lines",
+        ));
+    };
+    if stream.get("text").is_some_and(|t| !t.is_null()) {
+        return Err(refuse(
+            "/key_stream/text",
+            "the job has a stream text of its own and --key-stream gives another: give one",
+        ));
+    }
+    stream
+        .entry("format")
+        .or_insert_with(|| serde_json::Value::from("tum"));
+    match (stream.get("weight").filter(|w| !w.is_null()), weight) {
+        (Some(_), Some(_)) => {
+            return Err(refuse(
+                "/key_stream/weight",
+                "the job has a stream weight of its own and --stream-weight gives another: give one",
+            ));
+        }
+        (None, Some(weight)) => {
+            // A non-finite weight has no JSON number: null, then refused
+            // by the validation at its pointer.
+            stream.insert("weight".into(), serde_json::Value::from(weight));
+        }
+        (Some(_), None) => {}
+        (None, None) => {
+            return Err(refuse(
+                "/key_stream/weight",
+                "the stream's keys need a weight: give --stream-weight RHO or key_stream.weight",
+            ));
+        }
+    }
+    stream.insert("text".into(), serde_json::Value::String(text));
+    serde_json::to_vec(&job)
+        .map_err(|error| ProblemDetails::internal(format!("could not write the job: {error}")))
 }
 
 /// Parses a job document without validating it.

@@ -20,10 +20,15 @@ pub struct MotionResult {
     /// The motion at the requested sample times, in that order.
     pub samples: Vec<SampleOut>,
     pub energy: EnergyOut,
-    /// One entry per key of the job, in the job's order.
+    /// One entry per key in time order: the job's keys, and with a
+    /// `key_stream` its lines, merged by time.
     pub keys: Vec<KeyOut>,
     pub convergence: ConvergenceOut,
     pub discretization: DiscretizationOut,
+    /// The robust fit's report: present only for a job with
+    /// `fit.loss: "huber"`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fit: Option<FitOut>,
     /// The node poses of the grid (one period, without repeating the first
     /// node, for a closed motion); only when `output.nodes` is true.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -183,6 +188,30 @@ pub struct DiscretizationOut {
     pub estimated_error: Option<EstimatedErrorOut>,
 }
 
+/// How the Huber loss was met (`fit`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FitOut {
+    /// Always `"huber"` (a least-squares result has no `fit`).
+    pub loss: LossOut,
+    /// The job's `fit.scale`, in length units.
+    pub scale: f64,
+    /// The approximated keys whose deviation exceeds the scale: those
+    /// treated as outliers (the fit grows only linearly in their deviation).
+    pub outliers: usize,
+    /// The reweighted least-squares rounds solved, the first (plain least
+    /// squares) included.
+    pub rounds: usize,
+    /// Whether the keys' weights settled (changed by less than 1e-3,
+    /// relative, in the last round) before the round cap of 20 or a stop.
+    pub settled: bool,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LossOut {
+    Huber,
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EstimatedErrorOut {
     /// Of `energy.objective`, relative.
@@ -330,6 +359,13 @@ impl MotionResult {
                     translation: e.translation,
                 }),
             },
+            fit: solution.robust.map(|r| FitOut {
+                loss: LossOut::Huber,
+                scale: r.scale,
+                outliers: r.outliers,
+                rounds: r.rounds,
+                settled: r.settled,
+            }),
             nodes,
             feature_paths,
             warnings: warnings.to_vec(),
@@ -377,7 +413,7 @@ impl MotionResult {
         }
         let e = &self.energy;
         let c = &self.convergence;
-        let scalars: [(&str, &[f64]); 11] = [
+        let scalars: [(&str, &[f64]); 12] = [
             ("energy/objective", &[e.objective]),
             ("energy/e1", &[e.e1]),
             ("energy/e2", &[e.e2]),
@@ -392,6 +428,7 @@ impl MotionResult {
                 &[c.constraint_violation],
             ),
             ("convergence/solve_ms", &[c.solve_ms]),
+            ("fit/scale", &[self.fit.map_or(0.0, |f| f.scale)]),
         ];
         if let found @ Some(_) = first("", &scalars) {
             return found;
@@ -547,6 +584,13 @@ impl AnswerShape {
                     translation: 0.0,
                 }),
             },
+            fit: Some(FitOut {
+                loss: LossOut::Huber,
+                scale: 0.0,
+                outliers: 0,
+                rounds: 0,
+                settled: false,
+            }),
             nodes: Some(Vec::new()),
             feature_paths: Some(Vec::new()),
             warnings: Vec::new(),
@@ -623,6 +667,7 @@ impl JsonChunks {
                     keys: &result.keys,
                     convergence: &result.convergence,
                     discretization: &result.discretization,
+                    fit: &result.fit,
                 })?;
                 out.push(b',');
                 // The members of `{...}`, without its braces.
@@ -709,6 +754,8 @@ struct Rest<'a> {
     keys: &'a [KeyOut],
     convergence: &'a ConvergenceOut,
     discretization: &'a DiscretizationOut,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    fit: &'a Option<FitOut>,
 }
 
 impl Iterator for JsonChunks {
@@ -806,6 +853,14 @@ mod tests {
                     translation: f64::MAX,
                 }),
             },
+            // Streamed in its place too (the chunks' tests compare).
+            fit: (paths > 0).then_some(FitOut {
+                loss: LossOut::Huber,
+                scale: -number(5),
+                outliers: usize::MAX,
+                rounds: 20,
+                settled: true,
+            }),
             nodes: (nodes > 0).then(|| {
                 (0..nodes)
                     .map(|i| NodeOut {
