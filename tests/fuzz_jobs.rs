@@ -141,6 +141,11 @@ const KEYS: &[&str] = &[
     "feature_paths",
     "format",
     "plot_point",
+    "key_stream",
+    "text",
+    "fit",
+    "loss",
+    "scale",
     "unknown",
     "",
 ];
@@ -171,6 +176,11 @@ fn vocabulary() -> Vec<Value> {
         json!({"e1": 1e300}),
         json!({"time_limit_ms": null, "max_iterations": 0}),
         json!({"format": "gltf", "feature_paths": true, "nodes": true}),
+        json!("tum"),
+        json!("huber"),
+        json!("0 0 0 0 0 0 0 1\n# c\n\n0.5 1e300 0 0 0.6 0 0 0.8\n0.5 x"),
+        json!({"format": "tum", "text": "0 0 0 0 0 0 0 1\n1 1 0 0 0 0 1 0", "weight": 1}),
+        json!({"loss": "huber", "scale": 1e-300}),
     ]
 }
 

@@ -1012,3 +1012,202 @@ fn a_twist_is_refused_by_pointer_when_it_cannot_be_honoured() {
         json!({"steps_per_interval": 2}),
     ));
 }
+
+// Key streams and the robust fit (issue 10, part 2).
+
+/// A job whose keys all come from a TUM stream of these lines.
+fn streamed(lines: &[&str]) -> Value {
+    json!({
+        "body": {"points": [[1, 0, 0], [-1, 0, 0], [0, 1, 0]]},
+        "key_stream": {"format": "tum", "text": lines.join("\n"), "weight": 10},
+        "discretization": {"steps_per_interval": 1}
+    })
+}
+
+/// The messages at `/key_stream/text`.
+fn stream_messages(job: &Value) -> Vec<String> {
+    let problem = parse(job).expect_err("refused");
+    assert_eq!(problem.status, 422);
+    problem
+        .errors
+        .into_iter()
+        .filter(|e| e.pointer == "/key_stream/text")
+        .map(|e| e.message)
+        .collect()
+}
+
+const GOOD: &str = "0 0 0 0 0 0 0 1";
+
+#[test]
+fn a_stream_with_comments_and_blank_lines_gives_one_approximated_key_a_line() {
+    let job = accepted(&streamed(&[
+        "# timestamp tx ty tz qx qy qz qw",
+        "",
+        "0.0 1 2 3 0 0 0 1",
+        "   # an indented comment",
+        "0.5 1 2 3 0 0 0.7071068 0.7071068\r",
+        "1.0\t2 2 3 0 0 1 0",
+        "",
+    ]));
+    let keys = &job.problem().keys;
+    assert_eq!(keys.len(), 3);
+    assert!(keys.iter().all(|k| k.weight == Some(10.0)));
+    assert_eq!(keys[1].time, 0.5);
+    // qz qw = sin, cos of 45 degrees: a quarter turn about z.
+    let angle = keys[1].pose.rotation.angle();
+    assert!((angle - std::f64::consts::FRAC_PI_2).abs() < 1e-6, "{angle}");
+    assert_eq!(keys[2].pose.translation, nalgebra::Vector3::new(2.0, 2.0, 3.0));
+    // Seven-digit quaternions are normalized, with one warning for all.
+    let warnings: Vec<_> = job
+        .warnings()
+        .iter()
+        .filter(|w| w.pointer == "/key_stream/text")
+        .collect();
+    assert_eq!(warnings.len(), 1, "{:?}", job.warnings());
+    assert!(warnings[0].message.contains("line 5"), "{warnings:?}");
+}
+
+#[test]
+fn malformed_stream_lines_are_refused_with_their_line_numbers() {
+    let messages = stream_messages(&streamed(&[
+        "# header",
+        GOOD,
+        "0.1 1 2 3 0 0 1",
+        "0.2 1 2 3 0 0 0 1 9",
+        "0.3 1 two 3 0 0 0 1",
+        "0.4 1 2 3 0 0 0 nan",
+        "0.5 1 2 3 0 0 0 1",
+    ]));
+    assert_eq!(messages.len(), 4, "{messages:?}");
+    assert!(messages[0].starts_with("line 3: expected 8 numbers"), "{messages:?}");
+    assert!(messages[0].contains("got 7"), "{messages:?}");
+    assert!(messages[1].starts_with("line 4: expected 8 numbers"), "{messages:?}");
+    assert!(messages[1].contains("got 9"), "{messages:?}");
+    assert!(messages[2].starts_with("line 5: field 3 `two`"), "{messages:?}");
+    assert!(messages[3].starts_with("line 6: field 8 must be a finite"), "{messages:?}");
+}
+
+#[test]
+fn non_increasing_timestamps_are_refused_at_their_line() {
+    let messages = stream_messages(&streamed(&[
+        "0 0 0 0 0 0 0 1",
+        "1 0 0 0 0 0 0 1",
+        "1 0 0 0 0 0 0 1",
+        "2 0 0 0 0 0 0 1",
+        "1.5 0 0 0 0 0 0 1",
+        "3 0 0 0 0 0 0 1",
+    ]));
+    assert_eq!(messages.len(), 2, "{messages:?}");
+    assert!(
+        messages[0].starts_with("line 3: timestamp 1 is not later than line 2's 1"),
+        "{messages:?}"
+    );
+    assert!(
+        messages[1].starts_with("line 5: timestamp 1.5 is not later than line 4's 2"),
+        "{messages:?}"
+    );
+}
+
+#[test]
+fn a_stream_quaternion_off_unit_norm_is_refused_at_its_line() {
+    let messages = stream_messages(&streamed(&[GOOD, "1 0 0 0 0 0 0 1.01", "2 0 0 0 0 0 0 0"]));
+    assert_eq!(messages.len(), 2, "{messages:?}");
+    assert!(messages[0].starts_with("line 2: the quaternion"), "{messages:?}");
+    assert!(messages[0].contains("norm 1.01"), "{messages:?}");
+    assert!(messages[1].starts_with("line 3: the quaternion"), "{messages:?}");
+}
+
+#[test]
+fn a_stream_of_only_comments_and_a_bad_weight_or_format_are_refused() {
+    let empty = streamed(&["# nothing", ""]);
+    assert_eq!(refused(&empty), ["/key_stream/text", "/keys"]);
+    for weight in [json!(0), json!(-1)] {
+        let job = with(streamed(&[GOOD, "1 0 0 0 0 0 0 1"]), "/key_stream/weight", weight);
+        assert_eq!(refused(&job), ["/key_stream/weight"]);
+    }
+    let job = with(streamed(&[GOOD]), "/key_stream/format", json!("kitti"));
+    assert_eq!(refused(&job), ["/key_stream/format"]);
+    let job = without(streamed(&[GOOD]), "/key_stream/text");
+    assert_eq!(refused(&job), ["/key_stream/text"]);
+    let job = with(streamed(&[GOOD, "1 0 0 0 0 0 0 1"]), "/key_stream/extra", json!(1));
+    assert_eq!(refused(&job), ["/key_stream/extra"]);
+}
+
+#[test]
+fn stream_lines_merge_with_keys_by_time_and_equal_times_are_refused() {
+    let key = |t: f64| {
+        json!({"time": t, "rotation": {"w": 1, "x": 0, "y": 0, "z": 0}, "translation": [0, 0, 0]})
+    };
+    let mut job = streamed(&["0.5 0 0 0 0 0 0 1", "1.5 0 0 0 0 0 0 1"]);
+    job["keys"] = json!([key(0.0), key(1.0), key(2.0)]);
+    let valid = accepted(&job);
+    let times: Vec<f64> = valid.problem().keys.iter().map(|k| k.time).collect();
+    assert_eq!(times, [0.0, 0.5, 1.0, 1.5, 2.0]);
+    let interpolated: Vec<bool> = valid.problem().keys.iter().map(|k| k.weight.is_none()).collect();
+    assert_eq!(interpolated, [true, false, true, false, true]);
+
+    // A line at a key's time: refused at the key, naming the line.
+    job["keys"][1] = key(1.5);
+    job["keys"][2] = key(3.0);
+    assert_eq!(refused(&job), ["/keys/1/time"]);
+    let message = message_at(&job, "/keys/1/time");
+    assert!(message.contains("stream line 2"), "{message}");
+    // The keys' own order still points at the keys.
+    job["keys"] = json!([key(0.0), key(2.0), key(1.8)]);
+    assert_eq!(refused(&job), ["/keys/2/time"]);
+    // A twist on a key beside stream lines keeps its pointer (refused
+    // here because a pure E1 motion takes none).
+    job["energy"] = json!({"e1": 1});
+    job["keys"] = json!([key(0.0), key(2.0)]);
+    job["keys"][1]["velocity"] = json!([0, 0, 0]);
+    job["keys"][1]["angular_velocity"] = json!([0, 0, 0]);
+    assert_eq!(refused(&job), ["/keys/1/velocity"]);
+}
+
+#[test]
+fn the_fit_loss_needs_a_positive_scale_for_huber_and_none_otherwise() {
+    let base = streamed(&[GOOD, "1 0 0 0 0 0 0 1"]);
+    let ok = with(base.clone(), "/fit", json!({"loss": "huber", "scale": 0.1}));
+    assert_eq!(
+        accepted(&ok).problem().loss,
+        motion_design::motion::Loss::Huber { scale: 0.1 }
+    );
+    let ls = with(base.clone(), "/fit", json!({"loss": "least_squares"}));
+    assert_eq!(
+        accepted(&ls).problem().loss,
+        motion_design::motion::Loss::LeastSquares
+    );
+    for scale in [json!(0), json!(-1), json!(1e-320)] {
+        let job = with(base.clone(), "/fit", json!({"loss": "huber", "scale": scale}));
+        if scale == json!(1e-320) {
+            // Subnormal but positive: taken.
+            accepted(&job);
+            continue;
+        }
+        assert_eq!(refused(&job), ["/fit/scale"], "{scale}");
+    }
+    let job = with(base.clone(), "/fit", json!({"loss": "huber"}));
+    assert_eq!(refused(&job), ["/fit/scale"]);
+    let job = with(base.clone(), "/fit", json!({"scale": 1}));
+    assert_eq!(refused(&job), ["/fit/scale"]);
+    let job = with(base, "/fit", json!({"loss": "cauchy"}));
+    assert_eq!(refused(&job), ["/fit/loss"]);
+}
+
+#[test]
+fn a_long_stream_counts_against_the_node_cap() {
+    let lines: Vec<String> = (0..2000).map(|i| format!("{i} 0 0 0 0 0 0 1")).collect();
+    let lines: Vec<&str> = lines.iter().map(String::as_str).collect();
+    let job = with(streamed(&lines), "/discretization", json!({"steps_per_interval": 2}));
+    let limits = Limits {
+        max_nodes: 3000,
+        ..Limits::default()
+    };
+    assert_eq!(refused_with(&job, &limits), ["/discretization"]);
+    let problem = parse_job(job.to_string().as_bytes(), &limits).unwrap_err();
+    assert!(
+        problem.errors[0].message.contains("3999 nodes"),
+        "{:?}",
+        problem.errors
+    );
+}
