@@ -752,16 +752,65 @@ components:
     JobDocument:
       description: A motion-design job. Unknown fields are rejected.
       type: object
-      required: [body, keys]
+      required: [body]
       additionalProperties: false
       properties:
         body:
           $ref: '#/components/schemas/Body'
         keys:
-          type: array
-          minItems: 2
+          description: Key poses with strictly increasing times. Two or more in all, counting the lines of `key_stream`, with which they are merged by time (a key and a stream line may not share a time). Absent or null when the stream gives every key.
+          type: [array, 'null']
           items:
             $ref: '#/components/schemas/Key'
+        key_stream:
+          description: |
+            Approximated keys as a trajectory text: every pose line is a key
+            with the weight `weight`, merged with `keys` by time. Refusals
+            in the text point at `/key_stream/text` and name the line
+            (numbered from 1, comments and blank lines included), e.g.
+            "line 17: expected 8 numbers ..., got 7".
+          type: [object, 'null']
+          required: [format, text, weight]
+          additionalProperties: false
+          properties:
+            format:
+              description: |
+                `tum`: the TUM RGB-D benchmark's trajectory format (evo's
+                `tum`), one pose a line, `timestamp tx ty tz qx qy qz qw`
+                separated by blanks, the quaternion's scalar part last;
+                lines starting with `#` are comments, blank lines are
+                skipped. Timestamps must strictly increase; a quaternion's
+                norm must be within 1e-3 of 1 (it is then normalized, with
+                one warning for the whole stream).
+              type: string
+              enum: [tum]
+            text:
+              description: The stream's lines, separated by newlines (CRLF too). The CLI's `solve --key-stream FILE` reads a file into it.
+              type: string
+            weight:
+              description: The weight rho > 0 of every line's key (the fit adds rho d^2 for each).
+              type: number
+              exclusiveMinimum: 0
+        fit:
+          description: |
+            How the approximated keys' fit counts a key's deviation d (its
+            RMS feature-point distance, `keys[i].deviation` of the result):
+            `least_squares` (default) adds `rho m d^2`; `huber` adds
+            `rho m d^2` for d up to `scale` and `rho m (2 scale d - scale^2)`
+            beyond (m the body's mass), so that outliers pull with a bounded
+            force. Solved by iteratively reweighted least squares (weights
+            `rho min(1, scale / d)`, until no weight changes by 1e-3
+            relative, at most 20 rounds); the result's `fit` reports it.
+          type: [object, 'null']
+          additionalProperties: false
+          properties:
+            loss:
+              type: [string, 'null']
+              enum: [least_squares, huber, null]
+            scale:
+              description: Required for `huber` (refused otherwise); a positive length, in the units of a key's deviation.
+              type: [number, 'null']
+              exclusiveMinimum: 0
         energy:
           description: "Weights of the objective e2 * E2 + e1 * E1: non-negative, not both zero. Default e2 = 1, e1 = 0."
           type: [object, 'null']
@@ -944,7 +993,29 @@ components:
             e2_barycentric: {type: number}
             e2_rotational: {type: number}
             fit: {type: number}
+        fit:
+          description: Only for a job with `fit.loss` `huber`. `energy.fit` and `energy.objective` are then the Huber loss's (at the answer's deviations), while `convergence.history` is the last reweighted least-squares round's.
+          type: object
+          required: [loss, scale, outliers, rounds, settled]
+          additionalProperties: false
+          properties:
+            loss:
+              type: string
+              enum: [huber]
+            scale: {type: number}
+            outliers:
+              description: The approximated keys whose deviation exceeds `scale`, those treated as outliers.
+              type: integer
+              minimum: 0
+            rounds:
+              description: The reweighted least-squares rounds solved, the first (plain least squares) included; at most 20.
+              type: integer
+              minimum: 0
+            settled:
+              description: Whether the weights settled (no change beyond 1e-3 relative) before the round cap or a stop.
+              type: boolean
         keys:
+          description: One entry per key in time order (the job's keys and the stream's lines, merged by time).
           type: array
           items:
             type: object

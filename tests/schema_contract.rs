@@ -205,7 +205,14 @@ fn jobs() -> Vec<Value> {
     other["output"] = json!({"format": "gltf", "plot_point": 1, "gltf": {"time": "absolute", "interpolation": "cubicspline", "tolerance": 1e-3}});
     let mut rate = example.clone();
     rate["samples"] = json!({"rate": 10});
-    vec![example, other, rate]
+    let mut stream = example.clone();
+    stream["key_stream"] = json!({
+        "format": "tum",
+        "text": "# t tx ty tz qx qy qz qw\n0.5 0.5 0 0 0 0 0.38 0.925\n2.0 1.6 0.8 0 0 0 0.5 0.866",
+        "weight": 20
+    });
+    stream["fit"] = json!({"loss": "huber", "scale": 0.1});
+    vec![example, other, rate, stream]
 }
 
 /// Every object of every job here: the job and the object's site.
