@@ -130,7 +130,11 @@ fn raw_errors(poses: &[(f64, Vector3<f64>, UnitQuaternion<f64>)]) -> (f64, f64) 
 
 fn solved_errors(result: &MotionResult) -> (f64, f64) {
     let nodes = result.nodes.as_ref().expect("nodes asked for");
-    assert_eq!(nodes.len(), COUNT, "one node a key at one step per interval");
+    assert_eq!(
+        nodes.len(),
+        COUNT,
+        "one node a key at one step per interval"
+    );
     errors(nodes.iter().map(|n| {
         let q = n.rotation;
         (
@@ -190,15 +194,29 @@ fn with_outliers_the_huber_loss_keeps_the_smoothing_and_least_squares_does_not()
         "{fit:?}"
     );
     for &i in &outliers {
-        assert!(huber.keys[i].deviation > 0.05, "key {i}: {:?}", huber.keys[i]);
+        assert!(
+            huber.keys[i].deviation > 0.05,
+            "key {i}: {:?}",
+            huber.keys[i]
+        );
     }
     // The reported objective is the Huber one: `rho m h(d)` summed over the
     // keys (m = 4, the points' total weight), plus the smoothness.
     let m = 4.0;
-    let h = |d: f64| if d <= 0.05 { d * d } else { 0.05 * (2.0 * d - 0.05) };
+    let h = |d: f64| {
+        if d <= 0.05 {
+            d * d
+        } else {
+            0.05 * (2.0 * d - 0.05)
+        }
+    };
     let fit_term: f64 = huber.keys.iter().map(|k| WEIGHT * m * h(k.deviation)).sum();
     let e = &huber.energy;
-    assert!((e.fit - fit_term).abs() <= 1e-9 * fit_term, "{} {fit_term}", e.fit);
+    assert!(
+        (e.fit - fit_term).abs() <= 1e-9 * fit_term,
+        "{} {fit_term}",
+        e.fit
+    );
     assert!((e.objective - (e.e2 + e.fit)).abs() <= 1e-9 * e.objective);
 
     // Least squares on the same stream is dragged by the outliers.
@@ -278,10 +296,21 @@ fn the_cli_reads_a_tum_file_into_the_job() {
     let path = file.to_str().unwrap();
     let weight = WEIGHT.to_string();
     let out = run(
-        &["solve", "--key-stream", path, "--stream-weight", &weight, "-"],
+        &[
+            "solve",
+            "--key-stream",
+            path,
+            "--stream-weight",
+            &weight,
+            "-",
+        ],
         &document,
     );
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let cli: MotionResult = serde_json::from_slice(&out.stdout).unwrap();
     // The same as the job with the text inline.
     let inline = solve(&job(&tum(&poses), None));
@@ -311,14 +340,24 @@ fn the_cli_reads_a_tum_file_into_the_job() {
     lines[6] = "0.05 1 2 3 0 0 0".into();
     std::fs::write(&file, lines.join("\n")).unwrap();
     let out = run(
-        &["solve", "--key-stream", path, "--stream-weight", &weight, "-"],
+        &[
+            "solve",
+            "--key-stream",
+            path,
+            "--stream-weight",
+            &weight,
+            "-",
+        ],
         &document,
     );
     assert_eq!(out.status.code(), Some(2));
     let problem: Value = serde_json::from_slice(&out.stderr).unwrap();
     assert_eq!(problem["errors"][0]["pointer"], "/key_stream/text");
     let message = problem["errors"][0]["message"].as_str().unwrap();
-    assert!(message.starts_with("line 7: expected 8 numbers"), "{message}");
+    assert!(
+        message.starts_with("line 7: expected 8 numbers"),
+        "{message}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -1055,8 +1055,14 @@ fn a_stream_with_comments_and_blank_lines_gives_one_approximated_key_a_line() {
     assert_eq!(keys[1].time, 0.5);
     // qz qw = sin, cos of 45 degrees: a quarter turn about z.
     let angle = keys[1].pose.rotation.angle();
-    assert!((angle - std::f64::consts::FRAC_PI_2).abs() < 1e-6, "{angle}");
-    assert_eq!(keys[2].pose.translation, nalgebra::Vector3::new(2.0, 2.0, 3.0));
+    assert!(
+        (angle - std::f64::consts::FRAC_PI_2).abs() < 1e-6,
+        "{angle}"
+    );
+    assert_eq!(
+        keys[2].pose.translation,
+        nalgebra::Vector3::new(2.0, 2.0, 3.0)
+    );
     // Seven-digit quaternions are normalized, with one warning for all.
     let warnings: Vec<_> = job
         .warnings()
@@ -1079,12 +1085,24 @@ fn malformed_stream_lines_are_refused_with_their_line_numbers() {
         "0.5 1 2 3 0 0 0 1",
     ]));
     assert_eq!(messages.len(), 4, "{messages:?}");
-    assert!(messages[0].starts_with("line 3: expected 8 numbers"), "{messages:?}");
+    assert!(
+        messages[0].starts_with("line 3: expected 8 numbers"),
+        "{messages:?}"
+    );
     assert!(messages[0].contains("got 7"), "{messages:?}");
-    assert!(messages[1].starts_with("line 4: expected 8 numbers"), "{messages:?}");
+    assert!(
+        messages[1].starts_with("line 4: expected 8 numbers"),
+        "{messages:?}"
+    );
     assert!(messages[1].contains("got 9"), "{messages:?}");
-    assert!(messages[2].starts_with("line 5: field 3 `two`"), "{messages:?}");
-    assert!(messages[3].starts_with("line 6: field 8 must be a finite"), "{messages:?}");
+    assert!(
+        messages[2].starts_with("line 5: field 3 `two`"),
+        "{messages:?}"
+    );
+    assert!(
+        messages[3].starts_with("line 6: field 8 must be a finite"),
+        "{messages:?}"
+    );
 }
 
 #[test]
@@ -1112,9 +1130,15 @@ fn non_increasing_timestamps_are_refused_at_their_line() {
 fn a_stream_quaternion_off_unit_norm_is_refused_at_its_line() {
     let messages = stream_messages(&streamed(&[GOOD, "1 0 0 0 0 0 0 1.01", "2 0 0 0 0 0 0 0"]));
     assert_eq!(messages.len(), 2, "{messages:?}");
-    assert!(messages[0].starts_with("line 2: the quaternion"), "{messages:?}");
+    assert!(
+        messages[0].starts_with("line 2: the quaternion"),
+        "{messages:?}"
+    );
     assert!(messages[0].contains("norm 1.01"), "{messages:?}");
-    assert!(messages[1].starts_with("line 3: the quaternion"), "{messages:?}");
+    assert!(
+        messages[1].starts_with("line 3: the quaternion"),
+        "{messages:?}"
+    );
 }
 
 #[test]
@@ -1122,28 +1146,39 @@ fn a_stream_of_only_comments_and_a_bad_weight_or_format_are_refused() {
     let empty = streamed(&["# nothing", ""]);
     assert_eq!(refused(&empty), ["/key_stream/text", "/keys"]);
     for weight in [json!(0), json!(-1)] {
-        let job = with(streamed(&[GOOD, "1 0 0 0 0 0 0 1"]), "/key_stream/weight", weight);
+        let job = with(
+            streamed(&[GOOD, "1 0 0 0 0 0 0 1"]),
+            "/key_stream/weight",
+            weight,
+        );
         assert_eq!(refused(&job), ["/key_stream/weight"]);
     }
     let job = with(streamed(&[GOOD]), "/key_stream/format", json!("kitti"));
     assert_eq!(refused(&job), ["/key_stream/format"]);
     let job = without(streamed(&[GOOD]), "/key_stream/text");
     assert_eq!(refused(&job), ["/key_stream/text"]);
-    let job = with(streamed(&[GOOD, "1 0 0 0 0 0 0 1"]), "/key_stream/extra", json!(1));
+    let job = with(
+        streamed(&[GOOD, "1 0 0 0 0 0 0 1"]),
+        "/key_stream/extra",
+        json!(1),
+    );
     assert_eq!(refused(&job), ["/key_stream/extra"]);
 }
 
 #[test]
 fn stream_lines_merge_with_keys_by_time_and_equal_times_are_refused() {
-    let key = |t: f64| {
-        json!({"time": t, "rotation": {"w": 1, "x": 0, "y": 0, "z": 0}, "translation": [0, 0, 0]})
-    };
+    let key = |t: f64| json!({"time": t, "rotation": {"w": 1, "x": 0, "y": 0, "z": 0}, "translation": [0, 0, 0]});
     let mut job = streamed(&["0.5 0 0 0 0 0 0 1", "1.5 0 0 0 0 0 0 1"]);
     job["keys"] = json!([key(0.0), key(1.0), key(2.0)]);
     let valid = accepted(&job);
     let times: Vec<f64> = valid.problem().keys.iter().map(|k| k.time).collect();
     assert_eq!(times, [0.0, 0.5, 1.0, 1.5, 2.0]);
-    let interpolated: Vec<bool> = valid.problem().keys.iter().map(|k| k.weight.is_none()).collect();
+    let interpolated: Vec<bool> = valid
+        .problem()
+        .keys
+        .iter()
+        .map(|k| k.weight.is_none())
+        .collect();
     assert_eq!(interpolated, [true, false, true, false, true]);
 
     // A line at a key's time: refused at the key, naming the line.
@@ -1178,7 +1213,11 @@ fn the_fit_loss_needs_a_positive_scale_for_huber_and_none_otherwise() {
         motion_design::motion::Loss::LeastSquares
     );
     for scale in [json!(0), json!(-1), json!(1e-320)] {
-        let job = with(base.clone(), "/fit", json!({"loss": "huber", "scale": scale}));
+        let job = with(
+            base.clone(),
+            "/fit",
+            json!({"loss": "huber", "scale": scale}),
+        );
         if scale == json!(1e-320) {
             // Subnormal but positive: taken.
             accepted(&job);
@@ -1198,7 +1237,11 @@ fn the_fit_loss_needs_a_positive_scale_for_huber_and_none_otherwise() {
 fn a_long_stream_counts_against_the_node_cap() {
     let lines: Vec<String> = (0..2000).map(|i| format!("{i} 0 0 0 0 0 0 1")).collect();
     let lines: Vec<&str> = lines.iter().map(String::as_str).collect();
-    let job = with(streamed(&lines), "/discretization", json!({"steps_per_interval": 2}));
+    let job = with(
+        streamed(&lines),
+        "/discretization",
+        json!({"steps_per_interval": 2}),
+    );
     let limits = Limits {
         max_nodes: 3000,
         ..Limits::default()

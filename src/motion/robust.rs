@@ -174,7 +174,10 @@ fn huber_weights(problem: &Problem, deviations: &[f64], scale: f64) -> Vec<Optio
         .keys
         .iter()
         .zip(deviations)
-        .map(|(key, &d)| key.weight.map(|rho| if d > scale { rho * (scale / d) } else { rho }))
+        .map(|(key, &d)| {
+            key.weight
+                .map(|rho| if d > scale { rho * (scale / d) } else { rho })
+        })
         .collect()
 }
 

@@ -49,9 +49,9 @@ pub use job::{
     LossSpec, OutputFormat, OutputSpec, RotationSpec, SamplesSpec, SolverSpec, StreamFormat,
 };
 pub use result::{
-    AnswerShape, ConvergenceOut, DiscretizationOut, EnergyOut, EstimatedErrorOut, FitOut, HistoryOut,
-    JSON_CHUNK_BYTES, JsonChunks, KeyOut, LossOut, MotionResult, NodeOut, QuaternionOut, ReasonOut,
-    SampleOut,
+    AnswerShape, ConvergenceOut, DiscretizationOut, EnergyOut, EstimatedErrorOut, FitOut,
+    HistoryOut, JSON_CHUNK_BYTES, JsonChunks, KeyOut, LossOut, MotionResult, NodeOut,
+    QuaternionOut, ReasonOut, SampleOut,
 };
 pub use validate::{MAX_ITERATIONS_LIMIT, ROTATION_TOLERANCE};
 

@@ -138,10 +138,7 @@ fn tum_line(content: &str, previous: Option<(f64, usize)>) -> Result<(f64, Pose,
              {ROTATION_TOLERANCE:e})"
         ));
     }
-    let pose = Pose::new(
-        UnitQuaternion::new_normalize(q),
-        Vector3::new(tx, ty, tz),
-    );
+    let pose = Pose::new(UnitQuaternion::new_normalize(q), Vector3::new(tx, ty, tz));
     Ok((time, pose, off))
 }
 
@@ -151,11 +148,15 @@ mod tests {
 
     #[test]
     fn lines_count_comments_and_blanks() {
-        let parsed = parse_tum("# t x y z qx qy qz qw\n\n0 1 2 3 0 0 0 1\r\n  # more\n1 0 0 0 0 0 1 0\n");
+        let parsed =
+            parse_tum("# t x y z qx qy qz qw\n\n0 1 2 3 0 0 0 1\r\n  # more\n1 0 0 0 0 0 1 0\n");
         assert!(parsed.errors.is_empty(), "{:?}", parsed.errors);
         let lines: Vec<usize> = parsed.poses.iter().map(|p| p.line).collect();
         assert_eq!(lines, [3, 5]);
-        assert_eq!(parsed.poses[0].pose.translation, Vector3::new(1.0, 2.0, 3.0));
+        assert_eq!(
+            parsed.poses[0].pose.translation,
+            Vector3::new(1.0, 2.0, 3.0)
+        );
         // qz = 1: a half turn about z.
         let r = parsed.poses[1].pose.rotation;
         assert!((r.angle() - std::f64::consts::PI).abs() < 1e-12);
@@ -164,7 +165,8 @@ mod tests {
 
     #[test]
     fn one_misplaced_line_is_one_error() {
-        let parsed = parse_tum("0 0 0 0 0 0 0 1\n2 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 1\n3 0 0 0 0 0 0 1");
+        let parsed =
+            parse_tum("0 0 0 0 0 0 0 1\n2 0 0 0 0 0 0 1\n1 0 0 0 0 0 0 1\n3 0 0 0 0 0 0 1");
         assert_eq!(parsed.errors.len(), 1, "{:?}", parsed.errors);
         assert!(parsed.errors[0].starts_with("line 3: timestamp 1"));
     }

@@ -15,9 +15,9 @@ use super::job::{
     KeySpec, KeyStreamSpec, LossSpec, OutputFormat, OutputSpec, RotationSpec, SamplesSpec,
     SolverSpec, StreamFormat,
 };
-use super::stream;
 use super::result::QuaternionOut;
 use super::shape::ROTATION_FORMS;
+use super::stream;
 use super::{FieldError, Limits, ValidJob};
 use crate::motion::{
     ACCURACY_FIRST_STEPS, Body, BodyError, Closure, Discretization, EnergyWeights, Key, Loss, Pose,
@@ -885,11 +885,7 @@ fn loss(spec: Option<&FitSpec>, errors: &mut Findings) -> Loss {
 
 /// `[t_first, t_last]`, or `[t_first, t_first + period]`, of a problem whose
 /// times passed `Problem::check`; `None` (with an error) if it overflows.
-fn time_range(
-    problem: &Problem,
-    origins: &[Origin],
-    errors: &mut Findings,
-) -> Option<(f64, f64)> {
+fn time_range(problem: &Problem, origins: &[Origin], errors: &mut Findings) -> Option<(f64, f64)> {
     let first = problem.keys.first()?.time;
     let last = problem.keys.last()?.time;
     let (end, pointer) = match problem.closure {
