@@ -230,7 +230,7 @@ fn with_outliers_the_huber_loss_keeps_the_smoothing_and_least_squares_does_not()
 }
 
 #[test]
-fn a_time_limit_during_the_rounds_answers_a_completed_round() {
+fn a_time_limit_before_any_round_still_answers_with_the_huber_fit() {
     let poses = stream(13, &planted());
     let mut job = job(&tum(&poses), Some(json!({"loss": "huber", "scale": 0.05})));
     job["solver"] = json!({"time_limit_ms": 1e-3});
@@ -238,7 +238,54 @@ fn a_time_limit_during_the_rounds_answers_a_completed_round() {
     assert!(!result.convergence.converged);
     let fit = result.fit.expect("reported even when stopped");
     assert!(!fit.settled);
+    // (A microsecond: stopped before the first round, or at the latest in
+    // the second.)
+    assert!(fit.rounds <= 1, "{fit:?}");
     assert!(result.energy.objective.is_finite());
+    assert!(result.energy.fit > 0.0);
+}
+
+#[test]
+fn a_cancel_during_the_second_round_answers_the_first() {
+    use motion_design::motion::{Phase, Progress};
+    use motion_design::schema::ReasonOut;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    let poses = stream(23, &planted());
+    let text = tum(&poses);
+    let huber = job(&text, Some(json!({"loss": "huber", "scale": 0.05})));
+    let valid = parse_job(huber.to_string().as_bytes(), &Limits::default()).unwrap();
+    // The first round solves the job's grid, then the grid of twice its
+    // steps for the estimate; the second round's setup is the job's grid
+    // again: cancel there.
+    let cancel = AtomicBool::new(false);
+    let mut setups = 0;
+    let mut progress = |p: &Progress| {
+        if p.phase == Phase::Setup && p.nodes == COUNT {
+            setups += 1;
+            if setups == 2 {
+                cancel.store(true, Ordering::Relaxed);
+            }
+        }
+    };
+    let stopped = valid.run(Some(&cancel), Some(&mut progress), None).unwrap();
+    assert_eq!(stopped.convergence.reason, ReasonOut::Cancelled);
+    let fit = stopped.fit.expect("reported");
+    assert_eq!((fit.rounds, fit.settled), (1, false), "{fit:?}");
+    // The first round is the least-squares motion, its energies the Huber
+    // loss's.
+    let squares = solve(&job(&text, None));
+    let apart = stopped
+        .nodes
+        .as_ref()
+        .unwrap()
+        .iter()
+        .zip(squares.nodes.as_ref().unwrap())
+        .map(|(a, b)| (Vector3::from(a.translation) - Vector3::from(b.translation)).norm())
+        .fold(0.0, f64::max);
+    assert!(apart < 1e-12, "{apart:e}");
+    assert!(stopped.energy.fit < squares.energy.fit);
+    assert_eq!(stopped.energy.e2, squares.energy.e2);
 }
 
 #[test]
