@@ -160,24 +160,8 @@ fn with_estimate(
         return Ok(fine);
     }
     let mut answer = sequencing::solve(problem, control, watch, start, Phase::Newton)?;
-    if let Some((fine_problem, ratio)) = regridded(problem, 2.0)
-        && let Ok(fine) = solve_grid(
-            &fine_problem,
-            control,
-            watch,
-            start,
-            Phase::Coarse,
-            Some(&answer),
-        )
-        && let Some(error) = estimate(&fine, &answer, ratio, watch)
-    {
-        let coarse = ratio * ratio;
-        answer.estimated_error = Some(EstimatedError {
-            objective: error.objective * coarse,
-            rotation: error.rotation * coarse,
-            translation: error.translation * coarse,
-        });
-    }
+    // The steps cannot be halved: the estimate from twice the steps.
+    answer.estimated_error = estimate_around(problem, &answer, control, watch, start);
     Ok(answer)
 }
 
