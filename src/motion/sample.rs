@@ -302,7 +302,8 @@ fn clamped_pieces(
         bounds.push(n - 1);
     }
     let twist_at = |node: usize| {
-        let key = grid.key_nodes.iter().position(|&k| k == node)?;
+        // (Key nodes ascend.)
+        let key = grid.key_nodes.binary_search(&node).ok()?;
         Some((&problem.keys[key], problem.keys[key].twist?))
     };
     let s = problem.body.barycenter();
