@@ -151,8 +151,8 @@ paths:
       operationId: deleteJob
       summary: Forget a job, cancelling it first if it has not finished.
       description: |
-        The job is cancelled if it is queued or running (its solver stops at
-        its next iteration) and forgotten at once: from then on its id
+        The job is cancelled if it is queued or running (its solver stops
+        within milliseconds, in any phase) and forgotten at once: from then on its id
         answers 404. To stop a job and still read it, use
         `POST /v1/jobs/{id}/cancel`.
       responses:
@@ -173,8 +173,9 @@ paths:
       summary: Cancel a queued or running job; it stays readable.
       description: |
         A queued job reads `cancelled` at once. A running job's solver stops
-        at its next iteration; the job then reads `cancelled`, with the best
-        motion found so far as its `result`. Both answer 202 with the job as
+        within milliseconds, in any phase; the job then reads `cancelled`,
+        with the finest grid's motion solved before the stop as its `result`
+        (see `solver.time_limit_ms`). Both answer 202 with the job as
         it reads now. A job that had already finished is left as it is (200).
       responses:
         '401':

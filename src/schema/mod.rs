@@ -483,7 +483,8 @@ impl ValidJob {
     }
 
     /// Solves the job. `time_cap` caps the job's own time limit; `cancel` is
-    /// checked at every iteration; `progress` hears every iteration. A run
+    /// looked at inside every phase of the run; `progress` hears every
+    /// grid's setup and every iteration. A run
     /// that stops early still gives its best motion; an error is only a job
     /// whose numbers overflow double precision once combined (422).
     pub fn run(

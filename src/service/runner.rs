@@ -63,7 +63,7 @@ impl<T> Ending<T> {
 /// Runs a job on the calling (solver) thread and writes its result as
 /// `representation`.
 ///
-/// `on_progress` hears every iteration. The outcome is `Cancelled` when the
+/// `on_progress` hears every grid's setup and every iteration. The outcome is `Cancelled` when the
 /// solver says it stopped for the cancel flag (a run that converged just
 /// before the flag was set still succeeded).
 pub fn run(

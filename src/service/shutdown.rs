@@ -15,7 +15,7 @@ use super::connections::{ConnectionLimits, listen, serve_connections};
 use super::routes::{RESPONSE_GRACE, app};
 use super::state::AppState;
 
-/// After cancellation the solvers stop at their next iteration; this bounds
+/// After cancellation the solvers stop within milliseconds; this bounds
 /// how long that may take before the server gives up waiting for them.
 const CANCEL_GRACE: Duration = Duration::from_secs(10);
 

@@ -195,7 +195,7 @@ pub struct Retention {
 pub enum Cancellation {
     /// The job was queued and now reads cancelled.
     Cancelled(JobView),
-    /// The job is running; its solver stops at its next iteration.
+    /// The job is running; its solver stops within milliseconds.
     Requested(JobView),
     /// The job had already finished; nothing changed.
     AlreadyFinished(JobView),
