@@ -831,7 +831,9 @@ components:
           additionalProperties: false
           properties:
             steps_per_interval: {type: [integer, 'null'], minimum: 1}
-            max_step: {type: [number, 'null']}
+            max_step:
+              description: "The grid of the step alone (time units): nodes at the interpolated keys and at the first and last key (the first only, for a closed motion), each interval between them split into the fewest equal steps no longer than this. Approximated keys fall between nodes wherever their times are: their fit takes the motion at the key's time on the chord between the two neighboring nodes, `(1 - a) X_k + a X_{k+1}`. So a dense stream of 10^5 lines can be fitted on 2 10^4 nodes."
+              type: [number, 'null']
             accuracy:
               description: The relative accuracy asked of the objective of the continuous minimizer, between 1e-14 and 1. The solver halves the steps from 4 per key interval, each grid starting from the one before, until the Richardson estimate of the extrapolated objective meets it; the answer has the extrapolated energies and the finest grid's motion. At the node cap it stops, with a warning at /discretization/accuracy.
               type: [number, 'null']

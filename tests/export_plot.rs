@@ -571,3 +571,50 @@ fn path_coordinates_are_finer_than_whole_pixels() {
         fractions.len()
     );
 }
+
+#[test]
+fn a_dense_stream_draws_its_raw_keys_as_dots_around_the_smoothed_path() {
+    // 1000 poses of a helix with a deterministic jitter, fitted on 101 nodes.
+    let mut text = String::from("# timestamp tx ty tz qx qy qz qw\n");
+    let mut state = 12345u64;
+    let mut jitter = || {
+        state = state.wrapping_mul(6364136223846793005).wrapping_add(1);
+        ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.02
+    };
+    for i in 0..1000 {
+        let t = f64::from(i) / 100.0;
+        let (x, y, z) = (
+            (0.5 * t).cos() + jitter(),
+            (0.5 * t).sin() + jitter(),
+            0.1 * t + jitter(),
+        );
+        text.push_str(&format!("{t:.2} {x} {y} {z} 0 0 0 1\n"));
+    }
+    let job = json!({
+        "body": {"points": [[0.1, 0, 0], [-0.1, 0, 0], [0, 0.1, 0]]},
+        "key_stream": {"format": "tum", "text": text, "weight": 1000},
+        "discretization": {"max_step": 0.1},
+        "samples": {"count": 2000}
+    });
+    let (job, result) = solve(&job);
+    assert_eq!(result.discretization.nodes, 101);
+    let picture = Picture::parse(&plot::svg(&job, &result).expect("a picture"));
+    let brown = hex(colors::KEY_TARGET);
+    let dots: Vec<&CircleMark> = picture.marks.iter().filter(|m| m.fill == brown).collect();
+    assert_eq!(dots.len(), 1000 + 1, "one dot a key and the legend's");
+    assert!(picture.has_text("point 0 at the stream's keys"));
+    // The dots scatter about the drawn path of the same point: near it on
+    // the whole (the jitter is 1 % of the helix's radius), not on it.
+    let path = path_of(&picture, colors::FEATURE_PATH);
+    let mut gaps: Vec<f64> = dots
+        .iter()
+        .map(|d| {
+            path.iter()
+                .map(|p| distance(d.centre, *p))
+                .fold(f64::INFINITY, f64::min)
+        })
+        .collect();
+    gaps.sort_by(f64::total_cmp);
+    let median = gaps[gaps.len() / 2];
+    assert!(median > 0.05 && median < 5.0, "median gap {median} px");
+}

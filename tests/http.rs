@@ -1425,6 +1425,49 @@ async fn a_large_result_is_streamed_as_it_is_written() {
     assert_eq!(result["samples"].as_array().unwrap().len(), 20_000);
 }
 
+/// A stream job of `lines` poses at 100 Hz fitted on a grid of step 0.1.
+fn stream_job(lines: usize) -> Value {
+    let mut text = String::with_capacity(lines * 40);
+    for i in 0..lines {
+        let t = i as f64 / 100.0;
+        text.push_str(&format!("{t:.2} {:.4} 0 0 0 0 0 1\n", t.sin()));
+    }
+    json!({
+        "body": {"points": [[1, 0, 0], [-1, 0, 0], [0, 1, 0]]},
+        "key_stream": {"format": "tum", "text": text, "weight": 100},
+        "discretization": {"max_step": 0.1},
+        "samples": {"count": 2}
+    })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_dense_streams_keys_count_against_the_memory_budget_not_only_its_nodes() {
+    let app = spawn_app_with(Config {
+        max_memory: Some(32 << 20),
+        ..test_config()
+    })
+    .await;
+    // 3 10^4 keys on 3 001 nodes: about 4.6 MB for the grid, but 30 MB for
+    // the keys' working set (1 KiB a key), past the budget with the input.
+    let answer = app.post_json("/v1/motions", &stream_job(30_000)).await;
+    assert_eq!(
+        answer.status,
+        StatusCode::SERVICE_UNAVAILABLE,
+        "{}",
+        answer.text
+    );
+    assert_eq!(
+        answer.problem_type(),
+        "urn:motion-design:problem:memory-budget"
+    );
+    // A tenth of it fits, and is fitted between the nodes.
+    let answer = app.post_json("/v1/motions", &stream_job(3_000)).await;
+    assert_eq!(answer.status, StatusCode::OK, "{}", answer.text);
+    let result = answer.json();
+    assert_eq!(result["discretization"]["nodes"], 301);
+    assert_eq!(result["keys"].as_array().unwrap().len(), 3_000);
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn jobs_beyond_the_memory_budget_wait_for_room() {
     let app = spawn_app_with(Config {

@@ -295,3 +295,70 @@ fn pick_and_place_starts_and_stops_at_rest() {
     let unconstrained = solved(&free);
     assert!(unconstrained.energies.e2 < solution.energies.e2);
 }
+
+/// The true motion behind `stream-smoothing.json` (examples/README.md).
+fn tracked_gripper(t: f64) -> Pose {
+    let rotation = nalgebra::UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, 0.5 * t))
+        * nalgebra::UnitQuaternion::from_scaled_axis(Vector3::new(0.2 * (0.7 * t).sin(), 0.0, 0.0));
+    let translation = Vector3::new(
+        0.8 * (0.5 * t).cos(),
+        0.8 * (0.5 * t).sin(),
+        0.3 + 0.1 * t.sin(),
+    );
+    Pose::new(rotation, translation)
+}
+
+#[test]
+fn stream_smoothing_finds_the_tracked_motion_and_its_marker_swaps() {
+    let path = format!(
+        "{}/examples/stream-smoothing.json",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let bytes = std::fs::read(&path).unwrap();
+    let job = parse_job(&bytes, &Limits::default()).expect("a valid job");
+    let result = job.run(None, None, None).expect("solved");
+    assert!(result.convergence.converged);
+    // 600 keys on the grid of the step alone: 6 s in steps of 0.05.
+    assert_eq!(result.keys.len(), 600);
+    assert_eq!(result.discretization.nodes, 121);
+    // The six planted swaps, and only they, are the outliers.
+    let fit = result.fit.as_ref().expect("a huber fit");
+    assert_eq!(fit.outliers, 6);
+    let swaps = [100, 250, 251, 400, 520, 580];
+    for (i, key) in result.keys.iter().enumerate() {
+        assert_eq!(
+            key.deviation > 0.05,
+            swaps.contains(&i),
+            "key {i}: {}",
+            key.deviation
+        );
+    }
+    // Against the true motion, at the keys' times (samples every 0.01):
+    // at least 3x closer than the stream's good lines.
+    let problem = job.problem();
+    let (mut raw, mut smoothed, mut n) = ([0.0; 2], [0.0; 2], 0.0);
+    for (i, key) in problem.keys.iter().enumerate() {
+        if swaps.contains(&i) {
+            continue;
+        }
+        let truth = tracked_gripper(key.time);
+        let sample = &result.samples[i];
+        assert!((sample.time - key.time).abs() < 1e-9);
+        let q = sample.rotation;
+        let rotation =
+            nalgebra::UnitQuaternion::new_normalize(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z));
+        raw[0] += (key.pose.translation - truth.translation).norm_squared();
+        raw[1] += key.pose.rotation.angle_to(&truth.rotation).powi(2);
+        smoothed[0] += (Vector3::from(sample.translation) - truth.translation).norm_squared();
+        smoothed[1] += rotation.angle_to(&truth.rotation).powi(2);
+        n += 1.0;
+    }
+    for c in 0..2 {
+        let (raw, smoothed) = ((raw[c] / n).sqrt(), (smoothed[c] / n).sqrt());
+        eprintln!("raw {raw:e}, smoothed {smoothed:e}");
+        assert!(
+            3.0 * smoothed < raw,
+            "{c}: raw {raw:e}, smoothed {smoothed:e}"
+        );
+    }
+}

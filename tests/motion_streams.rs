@@ -6,7 +6,7 @@
 use std::io::Write;
 use std::process::{Command, Stdio};
 
-use motion_design::schema::{Limits, MotionResult, parse_job};
+use motion_design::schema::{Limits, MotionResult, QuaternionOut, parse_job};
 use nalgebra::{UnitQuaternion, Vector3};
 use serde_json::{Value, json};
 
@@ -436,4 +436,199 @@ fn a_stream_of_a_hundred_thousand_lines_validates_in_well_under_a_second() {
         "{:?}",
         refused.errors
     );
+}
+
+/// The stream on a grid set by `max_step` alone: 400 keys on 201 nodes.
+fn coarse_job(text: &str, max_step: f64) -> Value {
+    let mut job = job(text, None);
+    job["discretization"] = json!({"max_step": max_step});
+    job
+}
+
+/// The body's feature points at a pose, as the result gives it.
+fn feature_points(rotation: &QuaternionOut, translation: &[f64; 3]) -> Vec<Vector3<f64>> {
+    let r = UnitQuaternion::new_normalize(nalgebra::Quaternion::new(
+        rotation.w, rotation.x, rotation.y, rotation.z,
+    ));
+    let points = [
+        [0.3, 0.0, 0.0],
+        [-0.3, 0.0, 0.0],
+        [0.0, 0.2, 0.0],
+        [0.0, 0.0, 0.25],
+    ];
+    points
+        .iter()
+        .map(|p| r * Vector3::from(*p) + Vector3::from(*translation))
+        .collect()
+}
+
+#[test]
+fn a_stream_fitted_between_the_nodes_of_a_coarser_grid_is_smoothed_as_well() {
+    let poses = stream(7, &[]);
+    let (raw_p, raw_r) = raw_errors(&poses);
+    let mut job = coarse_job(&tum(&poses), 0.02);
+    job["samples"] = json!({"times": poses.iter().map(|p| p.0).collect::<Vec<f64>>()});
+    let result = solve(&job);
+    assert!(result.convergence.converged, "{:?}", result.convergence);
+    // The grid is the step's alone: 3.99 s in 200 steps, whatever the keys.
+    let nodes = result.nodes.as_ref().expect("nodes asked for");
+    assert_eq!(nodes.len(), 201);
+    assert_eq!(result.discretization.nodes, 201);
+    assert_eq!(result.keys.len(), COUNT);
+    // The errors at the stream's own times, from the samples there.
+    let (p, r) = errors(result.samples.iter().map(|s| {
+        let q = s.rotation;
+        (
+            s.time,
+            Vector3::from(s.translation),
+            UnitQuaternion::new_normalize(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z)),
+        )
+    }));
+    assert_eq!(result.samples.len(), COUNT);
+    eprintln!("raw {raw_p:e} {raw_r:e}, smoothed on 201 nodes {p:e} {r:e}");
+    assert!(p * 3.0 <= raw_p, "position: raw {raw_p:e}, smoothed {p:e}");
+    assert!(r * 3.0 <= raw_r, "rotation: raw {raw_r:e}, smoothed {r:e}");
+
+    // The reported fit, recomputed from the nodes: each key against the
+    // chord between the feature points of its two neighboring nodes.
+    let mut fit = 0.0;
+    for (key, (t, p, q)) in result.keys.iter().zip(as_written(&poses)) {
+        let (t, p, q) = (&t, &p, &q);
+        assert_eq!(key.time, *t);
+        let k = nodes.partition_point(|n| n.time <= *t) - 1;
+        let here = feature_points(&nodes[k].rotation, &nodes[k].translation);
+        let (a, next) = if nodes[k].time == *t {
+            (0.0, here.clone())
+        } else {
+            let a = (t - nodes[k].time) / (nodes[k + 1].time - nodes[k].time);
+            (
+                a,
+                feature_points(&nodes[k + 1].rotation, &nodes[k + 1].translation),
+            )
+        };
+        let quaternion = QuaternionOut {
+            w: q.w,
+            x: q.i,
+            y: q.j,
+            z: q.k,
+        };
+        let target = feature_points(&quaternion, &[p.x, p.y, p.z]);
+        let d2: f64 = (0..4)
+            .map(|i| (here[i] * (1.0 - a) + next[i] * a - target[i]).norm_squared())
+            .sum();
+        let deviation = (d2 / 4.0).sqrt();
+        assert!(
+            (key.deviation - deviation).abs() <= 1e-9 * deviation.max(1e-6),
+            "{} vs {deviation}",
+            key.deviation
+        );
+        fit += WEIGHT * d2;
+    }
+    let reported = result.energy.fit;
+    assert!((reported - fit).abs() < 1e-8 * fit, "{reported} vs {fit}");
+}
+
+/// The poses as the TUM text carries them: rounded to its digits.
+fn as_written(
+    poses: &[(f64, Vector3<f64>, UnitQuaternion<f64>)],
+) -> Vec<(f64, Vector3<f64>, UnitQuaternion<f64>)> {
+    let text = tum(poses);
+    text.lines()
+        .filter(|l| !l.is_empty() && !l.starts_with('#'))
+        .map(|line| {
+            let v: Vec<f64> = line.split(' ').map(|x| x.parse().unwrap()).collect();
+            let q = nalgebra::Quaternion::new(v[7], v[4], v[5], v[6]);
+            (
+                v[0],
+                Vector3::new(v[1], v[2], v[3]),
+                UnitQuaternion::new_normalize(q),
+            )
+        })
+        .collect()
+}
+
+/// The cubic smoothing spline of data `(t_i, y_i)` with weights `w_i`:
+/// the minimizer of `sum w_i (y_i - g(t_i))^2 + lambda int g''^2`, a
+/// natural cubic spline with knots at the data, by Reinsch's formulation
+/// `(W + lambda Q R^-1 Q^T) g = W y`, solved densely.
+fn smoothing_spline(t: &[f64], y: &[f64], w: &[f64], lambda: f64) -> Vec<f64> {
+    let n = t.len();
+    let h: Vec<f64> = t.windows(2).map(|p| p[1] - p[0]).collect();
+    let mut q = nalgebra::DMatrix::<f64>::zeros(n, n - 2);
+    let mut r = nalgebra::DMatrix::<f64>::zeros(n - 2, n - 2);
+    for j in 0..n - 2 {
+        q[(j, j)] = 1.0 / h[j];
+        q[(j + 1, j)] = -1.0 / h[j] - 1.0 / h[j + 1];
+        q[(j + 2, j)] = 1.0 / h[j + 1];
+        r[(j, j)] = (h[j] + h[j + 1]) / 3.0;
+        if j + 1 < n - 2 {
+            r[(j, j + 1)] = h[j + 1] / 6.0;
+            r[(j + 1, j)] = h[j + 1] / 6.0;
+        }
+    }
+    let k = &q * r.try_inverse().expect("R is diagonally dominant") * q.transpose();
+    let wm = nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_column_slice(w));
+    let a = &wm + k * lambda;
+    let b = &wm * nalgebra::DVector::from_column_slice(y);
+    a.lu().solve(&b).expect("SPD").iter().copied().collect()
+}
+
+#[test]
+fn keys_between_nodes_converge_to_the_cubic_smoothing_spline_at_second_order() {
+    // Seed, Theorem 3: the barycenter path splits off and, for E2 with
+    // approximated keys, is the continuous cubic smoothing spline of the
+    // keys' barycenters; the grid's nodes do not sit at the keys.
+    let times = [0.0, 0.31, 0.7, 1.13, 1.4, 2.02, 2.5, 2.77, 3.3];
+    let weights = [40.0, 25.0, 60.0, 30.0, 80.0, 45.0, 20.0, 55.0, 35.0];
+    let position = |t: f64| [t.sin() + 0.2 * t, (1.7 * t).cos(), 0.3 * t * t - t];
+    let lambda = 0.7;
+    let reference: Vec<Vec<f64>> = (0..3)
+        .map(|c| {
+            let y: Vec<f64> = times.iter().map(|&t| position(t)[c]).collect();
+            smoothing_spline(&times, &y, &weights, lambda)
+        })
+        .collect();
+    let keys: Vec<Value> = times
+        .iter()
+        .zip(&weights)
+        .map(|(&t, &w)| {
+            json!({
+                "time": t,
+                "rotation": {"w": 1, "x": 0, "y": 0, "z": 0},
+                "translation": position(t),
+                "weight": w
+            })
+        })
+        .collect();
+    let mut errors = Vec::new();
+    for steps in [20.0, 40.0, 80.0, 160.0] {
+        let job = json!({
+            "body": {"points": [[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]]},
+            "keys": keys,
+            "energy": {"e2": lambda},
+            "discretization": {"max_step": 3.3 / steps},
+            "samples": {"times": times},
+        });
+        let result = solve(&job);
+        assert!(result.convergence.converged);
+        assert_eq!(result.discretization.nodes, steps as usize + 1);
+        let error = result
+            .samples
+            .iter()
+            .enumerate()
+            .flat_map(|(i, s)| (0..3).map(move |c| (i, c, s.translation[c])))
+            .map(|(i, c, x)| (x - reference[c][i]).abs())
+            .fold(0.0, f64::max);
+        errors.push(error);
+    }
+    eprintln!("errors against the smoothing spline: {errors:?}");
+    // Second order: the error is `C h^2` with a `C` that varies with where
+    // the keys fall between the nodes (a key at fraction `a` of a step is
+    // off the chord by `a (1 - a) h^2 g'' / 2`), so the ratios of single
+    // halvings scatter about 4; over three halvings the order is 2.
+    let order = (errors[0] / errors[3]).log2() / 3.0;
+    assert!(order > 1.9, "order {order}: {errors:?}");
+    for (i, e) in errors.iter().enumerate() {
+        assert!(*e <= 1.5 * errors[0] / 4f64.powi(i as i32), "{errors:?}");
+    }
 }

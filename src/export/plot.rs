@@ -47,7 +47,7 @@ pub mod colors {
     /// on its path.
     pub const FEATURE_PATH: [u8; 3] = [0xD6, 0x27, 0x28];
     /// The body at an approximated key's pose: a target the motion passes
-    /// near, not through.
+    /// near, not through; and the dots of a dense stream's keys.
     pub const KEY_TARGET: [u8; 3] = [0x8C, 0x56, 0x4B];
     /// The cubic spline through the feature point's key positions.
     pub const SPLINE: [u8; 3] = [0x2C, 0xA0, 0x2C];
@@ -72,6 +72,14 @@ const MAX_SPLINE_POINTS: usize = 20_000;
 
 /// The most key poses drawn; a job with more has every n-th drawn.
 const MAX_DRAWN_KEYS: usize = 200;
+
+/// With more keys than [`MAX_DRAWN_KEYS`] (a dense stream), the feature
+/// point at the approximated keys is drawn as a dot each, the raw stream
+/// the motion smooths; beyond this many, every n-th.
+const MAX_STREAM_DOTS: usize = 5000;
+
+/// SVG bytes of one dot, counted in vertices.
+const VERTICES_PER_DOT: usize = 3;
 
 /// Bytes of SVG per drawn vertex at most: two coordinates with their
 /// decimals and separators.
@@ -100,7 +108,13 @@ pub fn max_bytes(job: &ValidJob) -> usize {
         .saturating_mul(points.saturating_mul(2).saturating_add(1));
     let path_vertices = job.sample_count().saturating_mul(2);
     let spline_vertices = MAX_SPLINE_POINTS + SPLINE_POINTS_PER_INTERVAL + 1;
+    let dot_vertices = if keys > MAX_DRAWN_KEYS {
+        MAX_STREAM_DOTS * VERTICES_PER_DOT
+    } else {
+        0
+    };
     body_vertices
+        .saturating_add(dot_vertices)
         .saturating_add(path_vertices)
         .saturating_add(spline_vertices)
         .saturating_add(drawn_keys.saturating_mul(8))
@@ -202,6 +216,9 @@ struct Scene {
     key_approximated: Vec<bool>,
     /// Every how many keys a key pose is drawn (1: all).
     key_stride: usize,
+    /// With a key stride above 1, the feature point at (up to
+    /// [`MAX_STREAM_DOTS`] of) the approximated keys: the raw stream.
+    stream_dots: Vec<Vector3<f64>>,
     /// The body's wireframe at the poses between keys.
     between_bodies: Vec<Vec<Vector3<f64>>>,
     barycenter_path: Vec<Vector3<f64>>,
@@ -328,6 +345,16 @@ impl Scene {
             .map(|t| spline.value(t))
             .collect();
 
+        let stream_dots = if key_stride > 1 {
+            let approximated = || keys.iter().filter(|k| k.weight.is_some());
+            let dot_stride = approximated().count().div_ceil(MAX_STREAM_DOTS).max(1);
+            approximated()
+                .step_by(dot_stride)
+                .map(|k| k.pose.apply(&feature))
+                .collect()
+        } else {
+            Vec::new()
+        };
         let drawn_keys = || keys.iter().step_by(key_stride);
         let direction_marks = intervals
             .iter()
@@ -347,6 +374,7 @@ impl Scene {
                 .collect(),
             key_approximated: drawn_keys().map(|k| k.weight.is_some()).collect(),
             key_stride,
+            stream_dots,
             between_bodies,
             barycenter_path: samples.iter().map(|m| m.pose.apply(&barycenter)).collect(),
             feature_path: samples.iter().map(|m| m.pose.apply(&feature)).collect(),
@@ -365,6 +393,7 @@ impl Scene {
             .chain(&self.barycenter_path)
             .chain(&self.feature_path)
             .chain(&self.key_positions)
+            .chain(&self.stream_dots)
             .chain(self.key_passes.iter().flatten())
             .chain(&self.spline)
             .copied()
@@ -568,6 +597,7 @@ fn draw(
     draw_axes(&mut chart, view)?;
     draw_bodies_between_keys(&mut chart, scene, view)?;
     draw_spline(&mut chart, scene, view)?;
+    draw_stream(&mut chart, scene, view)?;
     draw_paths(&mut chart, scene, view)?;
     draw_key_poses(&mut chart, scene, view)?;
     draw_key_positions(&mut chart, scene, view)?;
@@ -691,6 +721,14 @@ fn draw_bodies_between_keys(chart: &mut Chart<'_, '_>, scene: &Scene, view: &Vie
         }
     }
     Ok(())
+}
+
+/// The raw stream: a small dot at the feature point of each approximated key.
+fn draw_stream(chart: &mut Chart<'_, '_>, scene: &Scene, view: &View) -> Drawn {
+    let dots = project(view, &scene.stream_dots);
+    let style = ShapeStyle::from(rgb(colors::KEY_TARGET)).filled();
+    let name = format!("point {} at the stream's keys", scene.feature_point);
+    draw_marks(chart, dots, px(1), style, name)
 }
 
 /// The plain cubic spline through the feature point's key positions.

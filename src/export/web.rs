@@ -98,6 +98,10 @@ pub const EXAMPLES: &[(&str, &str)] = &[
         "pick-and-place",
         include_str!("../../examples/pick-and-place.json"),
     ),
+    (
+        "stream-smoothing",
+        include_str!("../../examples/stream-smoothing.json"),
+    ),
 ];
 
 /// The example job `name`, as its file has it.

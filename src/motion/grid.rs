@@ -2,16 +2,20 @@
 
 use super::problem::Problem;
 
-/// Node times `tau_0 < ... < tau_{n-1}`; every key time is a node. A closed
-/// grid wraps: node `n - 1` is followed by node 0 one period later.
+/// Node times `tau_0 < ... < tau_{n-1}`; every anchor key's time
+/// ([`Problem::is_anchor`]) is a node, and other keys fall between nodes. A
+/// closed grid wraps: node `n - 1` is followed by node 0 one period later.
 #[derive(Clone, Debug)]
 pub struct Grid {
     pub times: Vec<f64>,
     /// `steps[k] = tau_{k+1} - tau_k` (to rounding: equal within an interval);
     /// for a closed grid the last step closes the loop.
     pub steps: Vec<f64>,
-    /// The node index of each key.
+    /// For each key, the node at its time, or the last node before it.
     pub key_nodes: Vec<usize>,
+    /// For each key, how far into the step after its node it falls, in
+    /// `[0, 1)`: exactly 0 for a key on its node (every anchor key).
+    pub key_fractions: Vec<f64>,
     /// The nodes of keys with a twist, ascending: E2's second difference
     /// there is replaced by one-sided end rows ([`Grid::second_difference_weight`]).
     pub twist_nodes: Vec<usize>,
@@ -21,15 +25,16 @@ pub struct Grid {
 impl Grid {
     pub fn new(problem: &Problem) -> Grid {
         let closed = problem.is_closed();
+        let anchors = problem.anchors();
         let mut times = Vec::with_capacity(problem.count_nodes());
-        let mut key_nodes = Vec::with_capacity(problem.keys.len());
+        let mut anchor_nodes = Vec::with_capacity(anchors.len() + 1);
         let t0 = problem.keys[0].time;
         // Every step of an interval gets the very same length, so that the
         // energies' difference quotients see exactly equal steps (energy.rs).
         let mut steps = Vec::with_capacity(times.capacity());
         let mut start = t0;
         for length in problem.intervals() {
-            key_nodes.push(times.len());
+            anchor_nodes.push(times.len());
             let count = problem.discretization.steps_for(length);
             let step = length / count as f64;
             for j in 0..count {
@@ -39,16 +44,33 @@ impl Grid {
             start += length;
         }
         if closed {
-            // The seam interval was the last one; its start is the last key.
+            // The seam interval was the last one; its start is the last anchor.
         } else {
-            key_nodes.push(times.len());
+            anchor_nodes.push(times.len());
             times.push(problem.keys[problem.keys.len() - 1].time);
         }
-        // Use the keys' own times at key nodes, free of accumulated rounding.
-        for (key, &node) in problem.keys.iter().zip(&key_nodes) {
-            times[node] = key.time;
+        anchor_nodes.truncate(anchors.len());
+        // Use the anchors' own times at their nodes, free of accumulated rounding.
+        for (&i, &node) in anchors.iter().zip(&anchor_nodes) {
+            times[node] = problem.keys[i].time;
         }
-        key_nodes.truncate(problem.keys.len());
+        // Every other key on the node before it (times ascend, and the
+        // first key is an anchor, so there is one).
+        let mut key_nodes = Vec::with_capacity(problem.keys.len());
+        let mut key_fractions = Vec::with_capacity(problem.keys.len());
+        let mut anchored = anchors.iter().zip(&anchor_nodes).peekable();
+        for (i, key) in problem.keys.iter().enumerate() {
+            if let Some((_, &node)) = anchored.next_if(|(a, _)| **a == i) {
+                key_nodes.push(node);
+                key_fractions.push(0.0);
+                continue;
+            }
+            let node = times.partition_point(|&t| t <= key.time) - 1;
+            let fraction = (key.time - times[node]) / steps[node];
+            key_nodes.push(node);
+            // (Rounding of a node time just below the key's cannot reach 1.)
+            key_fractions.push(fraction.clamp(0.0, 1.0 - f64::EPSILON / 2.0));
+        }
         let twist_nodes = problem
             .keys
             .iter()
@@ -60,9 +82,27 @@ impl Grid {
             times,
             steps,
             key_nodes,
+            key_fractions,
             twist_nodes,
             closed,
         }
+    }
+
+    /// The nodes key `i`'s fit evaluates the motion at, with their
+    /// weights: `X(t_i) = (1 - a) X_k + a X_{k+1}` for the key at fraction
+    /// `a` of the step after node `k`, the chord between the neighboring
+    /// nodes (within `h^2 |X''| / 8` of the samples' spline). A key on its
+    /// node has the node alone.
+    pub fn key_stencil(&self, i: usize) -> (usize, Option<(usize, f64)>) {
+        let k = self.key_nodes[i];
+        let a = self.key_fractions[i];
+        if a == 0.0 {
+            return (k, None);
+        }
+        let next = self
+            .neighbor(k, 1)
+            .expect("a key between nodes has a node after it");
+        (k, Some((next, a)))
     }
 
     pub fn len(&self) -> usize {

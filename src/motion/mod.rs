@@ -304,15 +304,8 @@ fn solve_internal(
         .map(|(rotation, q)| Pose::new(*rotation, q - rotation * s))
         .collect();
     look(watch)?;
-    let energies = report::energies(&setup, &barycenters, &x.matrices, &nodes);
-    let key_deviations = problem
-        .keys
-        .iter()
-        .zip(&setup.grid.key_nodes)
-        .map(|(key, &node)| {
-            (problem.body.distance_squared(&nodes[node], &key.pose) / problem.body.mass()).sqrt()
-        })
-        .collect();
+    let energies = report::energies(&setup, &barycenters, &x.matrices);
+    let key_deviations = report::key_deviations(&setup, &barycenters, &x.matrices);
     look(watch)?;
     let relative_imbalance = report::relative_imbalance(&setup, &x.matrices, &g);
     look(watch)?;

@@ -125,7 +125,7 @@ mod tests {
     use crate::motion::EnergyWeights;
     use crate::motion::setup::matrices;
     use crate::motion::setup::tests::perturbed;
-    use crate::motion::testing::{Stream, random_problem, with_twists};
+    use crate::motion::testing::{Stream, random_problem, with_keys_between_nodes, with_twists};
 
     #[test]
     fn square_root_newton_system_is_the_formed_hessian() {
@@ -133,7 +133,8 @@ mod tests {
             EnergyWeights { e2: 1.0, e1: 0.0 },
             EnergyWeights { e2: 1.0, e1: 0.3 },
         ];
-        // (Seeds 15 to 18 with twists at the interpolated keys.)
+        // (Seeds 15 to 18 with twists at the interpolated keys, 19 to 22
+        // with approximated keys between nodes.)
         for (seed, closed, energy) in [
             (11, false, 0),
             (12, true, 0),
@@ -143,6 +144,10 @@ mod tests {
             (16, true, 0),
             (17, false, 1),
             (18, true, 1),
+            (19, false, 0),
+            (20, true, 0),
+            (21, false, 1),
+            (22, true, 1),
         ] {
             let mut problem = random_problem(seed, closed, energies[energy]);
             if seed == 14 || seed == 18 {
@@ -150,8 +155,11 @@ mod tests {
                 problem.keys[0].weight = Some(2.0);
                 problem.keys[1].weight = None;
             }
-            if seed >= 15 {
+            if (15..19).contains(&seed) {
                 problem = with_twists(problem, seed);
+            }
+            if seed >= 19 {
+                problem = with_keys_between_nodes(problem, seed);
             }
             let setup = Setup::new(&problem);
             let mut rng = Stream(seed + 100);

@@ -194,15 +194,39 @@ impl Problem {
     /// `k-2..k+2` would wrap onto itself.
     pub const MIN_CLOSED_NODES: usize = 5;
 
-    /// The key intervals' lengths: between consecutive keys, plus the seam
-    /// back to the first key for a closed motion.
+    /// Whether key `i` is a node of every grid of this problem: an
+    /// interpolated key is; so are the first key and an open motion's last
+    /// (the span's ends); and every key unless the grid is set by
+    /// `max_step`, whose grid is the step's alone, its approximated keys
+    /// falling between nodes wherever their times are (issue: dense
+    /// streams, 10^5 keys fitted on 2 10^4 nodes). A step count per key
+    /// interval and the accuracy mode's halvings are counted per interval
+    /// between keys, so there every key is a node.
+    pub(super) fn is_anchor(&self, i: usize) -> bool {
+        !matches!(self.discretization, Discretization::MaxStep(_))
+            || self.keys[i].weight.is_none()
+            || i == 0
+            || (i + 1 == self.keys.len() && !self.is_closed())
+    }
+
+    /// The indices of the keys that are nodes ([`Problem::is_anchor`]), ascending.
+    pub(super) fn anchors(&self) -> Vec<usize> {
+        (0..self.keys.len())
+            .filter(|&i| self.is_anchor(i))
+            .collect()
+    }
+
+    /// The anchor intervals' lengths: between consecutive anchors (keys
+    /// that are nodes), plus the seam back to the first for a closed motion.
+    /// Every such interval is split into equal steps.
     pub(super) fn intervals(&self) -> impl Iterator<Item = f64> + '_ {
-        let keys = &self.keys;
+        let times: Vec<f64> = self.anchors().iter().map(|&i| self.keys[i].time).collect();
         let seam = match self.closure {
             Closure::Open => None,
-            Closure::Closed { period } => Some(keys[0].time + period - keys[keys.len() - 1].time),
+            Closure::Closed { period } => Some(times[0] + period - times[times.len() - 1]),
         };
-        keys.windows(2).map(|w| w[1].time - w[0].time).chain(seam)
+        let inner: Vec<f64> = times.windows(2).map(|w| w[1] - w[0]).collect();
+        inner.into_iter().chain(seam)
     }
 
     /// The node count of a checked problem, without building the grid.
@@ -251,11 +275,12 @@ impl Problem {
             .intervals()
             .map(|l| self.discretization.steps_for(l))
             .collect();
-        let pinned = |i: usize| self.keys[i % self.keys.len()].weight.is_none();
-        if !(0..self.keys.len()).any(pinned) {
+        let anchors = self.anchors();
+        let pinned = |i: usize| self.keys[anchors[i % anchors.len()]].weight.is_none();
+        if !(0..anchors.len()).any(pinned) {
             return steps.iter().fold(0, |a, &b| a.saturating_add(b));
         }
-        // Interval i runs from key i to key i + 1 (the seam back to key 0 when closed).
+        // Interval i runs from anchor i to anchor i + 1 (the seam back to anchor 0 when closed).
         let laps = if self.is_closed() { 2 } else { 1 };
         let (mut longest, mut run) = (0usize, 0usize);
         for i in 0..steps.len() * laps {
@@ -378,18 +403,20 @@ impl Problem {
     /// another interpolated key: the twist is imposed through the node next
     /// to its own (`terms/clamp.rs`), which must then be free.
     fn twist_next_to_one_step(&self) -> Option<usize> {
-        let n = self.keys.len();
         let steps: Vec<usize> = self
             .intervals()
             .map(|l| self.discretization.steps_for(l))
             .collect();
-        let pinned = |i: usize| self.keys[i % n].weight.is_none();
-        (0..n).find(|&i| {
-            self.keys[i].twist.is_some() && {
-                // Interval i follows key i, interval i - 1 precedes it.
-                let after = steps.get(i).is_some_and(|&s| s == 1 && pinned(i + 1));
-                let before_index = if i > 0 {
-                    Some(i - 1)
+        // (Keys with a twist are interpolated, so anchors.)
+        let anchors = self.anchors();
+        let n = anchors.len();
+        let pinned = |a: usize| self.keys[anchors[a % n]].weight.is_none();
+        (0..n).map(|a| (a, anchors[a])).find_map(|(a, i)| {
+            let twisted = self.keys[i].twist.is_some() && {
+                // Interval a follows anchor a, interval a - 1 precedes it.
+                let after = steps.get(a).is_some_and(|&s| s == 1 && pinned(a + 1));
+                let before_index = if a > 0 {
+                    Some(a - 1)
                 } else if self.is_closed() {
                     Some(steps.len() - 1)
                 } else {
@@ -397,7 +424,8 @@ impl Problem {
                 };
                 let before = before_index.is_some_and(|b| steps[b] == 1 && pinned(b));
                 after || before
-            }
+            };
+            twisted.then_some(i)
         })
     }
 }

@@ -8,9 +8,9 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::energy::{self, Energies};
 use super::grid::Grid;
-use super::pose::{Pose, vee};
+use super::pose::vee;
 use super::setup::Setup;
-use super::terms::{Barycentric, Metric};
+use super::terms::{Barycentric, FitSpring, Metric};
 use super::watch::Stop;
 
 /// Why a run ended.
@@ -95,17 +95,21 @@ pub(super) fn relative_imbalance(setup: &Setup<'_>, r: &[Matrix3<f64>], g: &[Vec
     };
     let weights = &setup.objective.weights;
     let grid = &setup.grid;
-    // The clamped end rows' pulls, node by node (few nodes have one).
-    let mut clamp_pulls = vec![
-        0.0;
-        if setup.clamp.springs.is_empty() {
-            0
-        } else {
-            r.len()
+    // The pulls toward targets, node by node: the fit's springs (a key
+    // between nodes pulls on both by their weights) and the clamped end rows.
+    let mut pulls = vec![0.0; r.len()];
+    let targets = setup.rotation_targets();
+    for (s, p) in setup.objective.fit().springs.iter().zip(targets.keys) {
+        match s.next {
+            None => pulls[s.node] += s.weight * moment(&r[s.node], p),
+            Some((l, a)) => {
+                pulls[s.node] += s.weight * (1.0 - a) * moment(&r[s.node], p);
+                pulls[l] += s.weight * a * moment(&r[l], p);
+            }
         }
-    ];
+    }
     for s in &setup.clamp.springs {
-        clamp_pulls[s.node] += setup.clamp.e2 * s.weight * moment(&r[s.node], &s.rotation);
+        pulls[s.node] += setup.clamp.e2 * s.weight * moment(&r[s.node], &s.rotation);
     }
     (0..r.len())
         .filter(|&k| !setup.fixed[k])
@@ -121,10 +125,7 @@ pub(super) fn relative_imbalance(setup: &Setup<'_>, r: &[Matrix3<f64>], g: &[Vec
                     total += weights.band[l][d - 1].abs() * moment(&r[k], &r[l]);
                 }
             }
-            if setup.spring[k] > 0.0 {
-                total += setup.spring[k] * moment(&r[k], &setup.target[k].matrix());
-            }
-            total += clamp_pulls.get(k).copied().unwrap_or(0.0);
+            total += pulls[k];
             let net = 0.5 * g[k].norm();
             if net == 0.0 { 0.0 } else { net / total }
         })
@@ -140,12 +141,7 @@ pub(super) fn constraint_violation(rotations: &[Matrix3<f64>]) -> f64 {
 }
 
 /// The energies of the solved motion, each part reported apart.
-pub(super) fn energies(
-    setup: &Setup<'_>,
-    q: &[Vector3<f64>],
-    r: &[Matrix3<f64>],
-    nodes: &[Pose],
-) -> Energies {
+pub(super) fn energies(setup: &Setup<'_>, q: &[Vector3<f64>], r: &[Matrix3<f64>]) -> Energies {
     let body = &setup.problem.body;
     let barycentric = Barycentric { mass: body.mass() };
     let rotational = setup.rotational();
@@ -158,11 +154,10 @@ pub(super) fn energies(
     rot.e2 += setup
         .clamp
         .e2(r, setup.rotation_targets().clamp, &rotational);
-    let fit: f64 = (0..nodes.len())
-        .filter(|&k| setup.spring[k] > 0.0)
-        .map(|k| setup.spring[k] * body.distance_squared(&nodes[k], &setup.target[k]))
-        // Not `sum()`: the sum of no f64 terms is -0.0, which a result would print.
-        .fold(0.0, |a, b| a + b);
+    // `d^2` in its two halves (seed, eqs. 2-4), at the keys' times.
+    let fit_term = setup.objective.fit();
+    let fit = fit_term.value(q, setup.barycenter_targets().keys, &barycentric)
+        + fit_term.value(r, setup.rotation_targets().keys, &rotational);
     let weights = setup.problem.energy;
     let e1 = bary.e1 + rot.e1;
     let e2 = bary.e2 + rot.e2;
@@ -174,4 +169,35 @@ pub(super) fn energies(
         e2_rotational: rot.e2,
         fit,
     }
+}
+
+/// The RMS feature-point distance of the motion from each key,
+/// `sqrt(d^2(X(t_i), P_i) / m)`, with the motion at the key's time as the
+/// fit takes it ([`super::grid::Grid::key_stencil`]).
+pub(super) fn key_deviations(
+    setup: &Setup<'_>,
+    q: &[Vector3<f64>],
+    r: &[Matrix3<f64>],
+) -> Vec<f64> {
+    let body = &setup.problem.body;
+    let barycentric = Barycentric { mass: body.mass() };
+    let rotational = setup.rotational();
+    setup
+        .problem
+        .keys
+        .iter()
+        .enumerate()
+        .map(|(i, key)| {
+            let (node, next) = setup.grid.key_stencil(i);
+            let spring = FitSpring {
+                key: i,
+                weight: 1.0,
+                node,
+                next,
+            };
+            let d2 = barycentric.weighted(1.0, &(spring.at(q) - body.barycenter_at(&key.pose)))
+                + rotational.weighted(1.0, &(spring.at(r) - key.pose.matrix()));
+            (d2.max(0.0) / body.mass()).sqrt()
+        })
+        .collect()
 }

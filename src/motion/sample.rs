@@ -230,7 +230,15 @@ impl Paths {
                 // next key's; a closed grid's last one reaches node 0 again at
                 // the end of the period, its quaternion in the last node's
                 // hemisphere.
-                let mut ends = grid.key_nodes.clone();
+                // (A key between nodes, of a stream fitted on a coarser
+                // grid, spreads its pull over two nodes and ends no piece.)
+                let mut ends: Vec<usize> = grid
+                    .key_nodes
+                    .iter()
+                    .zip(&grid.key_fractions)
+                    .filter(|(_, a)| **a == 0.0)
+                    .map(|(&node, _)| node)
+                    .collect();
                 if grid.closed {
                     ends.push(n);
                 }
@@ -302,8 +310,10 @@ fn clamped_pieces(
         bounds.push(n - 1);
     }
     let twist_at = |node: usize| {
-        // (Key nodes ascend.)
-        let key = grid.key_nodes.binary_search(&node).ok()?;
+        // (Key nodes ascend, and a key on a node comes before those
+        // between it and the next.)
+        let key = grid.key_nodes.partition_point(|&k| k < node);
+        (grid.key_nodes.get(key) == Some(&node) && grid.key_fractions[key] == 0.0).then_some(())?;
         Some((&problem.keys[key], problem.keys[key].twist?))
     };
     let s = problem.body.barycenter();

@@ -17,7 +17,9 @@ use super::linalg::systems::{self, FlatSystem, Frame, Order, OrderedFactor, Rota
 use super::linalg::{self, Factored};
 use super::pose::{Pose, hat, vee};
 use super::problem::{EnergyWeights, Problem};
-use super::terms::{Barycentric, Clamp, Fit, Objective, Rotational, Smoothness, Targets, Term};
+use super::terms::{
+    Barycentric, Clamp, Fit, FitSpring, Objective, Rotational, Smoothness, Targets, Term,
+};
 use super::watch::{Stop, Watch};
 
 /// The fixed data of one problem: grid, energy matrix, keys on nodes.
@@ -28,25 +30,26 @@ pub(super) struct Setup<'p> {
     pub objective: Objective,
     /// Interpolated keys' nodes.
     pub fixed: Vec<bool>,
-    /// The fit weight `rho` of an approximated key at its node, else 0.
-    pub spring: Vec<f64>,
     /// The clamped end rows of keys with a twist ([`Clamp`]).
     pub clamp: Clamp,
-    /// The Hessian weight of every one-node term at each node (fit and
-    /// clamp): the square-root systems' diagonal rows.
+    /// The Hessian weight of every one-node term at each node (the fit of
+    /// keys on nodes, and clamp): the square-root systems' diagonal rows.
     pub one_node: Vec<f64>,
-    /// The key pose at key nodes (identity elsewhere).
+    /// The interpolated key's pose at its node (identity elsewhere).
     pub target: Vec<Pose>,
-    /// Its two halves: the barycenter and the rotation matrix.
-    target_barycenters: Vec<Vector3<f64>>,
-    target_rotations: Vec<Matrix3<f64>>,
+    /// The approximated keys' two halves, the barycenter and the rotation
+    /// matrix, one per fit spring.
+    fit_barycenters: Vec<Vector3<f64>>,
+    fit_rotations: Vec<Matrix3<f64>>,
     /// The clamped end rows' targets, the same two halves.
     clamp_barycenters: Vec<Vector3<f64>>,
     clamp_rotations: Vec<Matrix3<f64>>,
     pub second_moment: Matrix3<f64>,
     pub inertia: Matrix3<f64>,
-    /// The E1 part of the form alone, for the square-root systems.
-    e1_form: Option<QuadraticForm>,
+    /// The Hessian weights besides E2's and the one-node terms' (E1, and
+    /// the fit of keys between nodes), for the square-root systems' small
+    /// part; `None` when there are none.
+    small_form: Option<QuadraticForm>,
     /// With E2, the node order of the square-root systems (see
     /// [`super::linalg::square_root`]); `None` where the matrices are formed and
     /// Cholesky-factored (E1 alone, or a closed grid with no interpolated key).
@@ -75,24 +78,25 @@ impl<'p> Setup<'p> {
         look()?;
         let n = grid.len();
         let mut fixed = vec![false; n];
-        let mut spring = vec![0.0; n];
         let mut target = vec![Pose::identity(); n];
         for (key, &node) in problem.keys.iter().zip(&grid.key_nodes) {
-            target[node] = key.pose;
-            match key.weight {
-                Some(rho) => spring[node] = rho,
-                None => fixed[node] = true,
+            if key.weight.is_none() {
+                target[node] = key.pose;
+                fixed[node] = true;
             }
         }
+        let fit = Fit::new(problem, &grid);
         look()?;
-        let e1_form = (problem.energy.e1 != 0.0).then(|| {
-            QuadraticForm::new(
+        let small_form = (problem.energy.e1 != 0.0 || fit.couples_neighbors()).then(|| {
+            let mut form = QuadraticForm::new(
                 &grid,
                 EnergyWeights {
                     e2: 0.0,
                     e1: problem.energy.e1,
                 },
-            )
+            );
+            fit.add_weights_where(&mut form, false);
+            form
         });
         // The square root only where the formed matrix is too ill-conditioned
         // (see `linalg::FORMED_RUN`): it costs about twice as much per factorization.
@@ -110,42 +114,46 @@ impl<'p> Setup<'p> {
         let clamp = Clamp::new(problem, &grid, &problem.body);
         let clamp_barycenters = clamp.springs.iter().map(|s| s.barycenter).collect();
         let clamp_rotations = clamp.springs.iter().map(|s| s.rotation).collect();
-        let mut one_node = spring.clone();
+        let mut one_node = QuadraticForm {
+            diag: vec![0.0; n],
+            band: Vec::new(),
+            bandwidth: 0,
+        };
+        fit.add_weights_where(&mut one_node, true);
+        let mut one_node = one_node.diag;
         for s in &clamp.springs {
             one_node[s.node] += clamp.e2 * s.weight;
         }
+        let key_pose = |s: &FitSpring| &problem.keys[s.key].pose;
+        let fit_barycenters = fit
+            .springs
+            .iter()
+            .map(|s| problem.body.barycenter_at(key_pose(s)))
+            .collect();
+        let fit_rotations = fit.springs.iter().map(|s| key_pose(s).matrix()).collect();
         let mut terms = vec![
             Term::Smoothness(Smoothness::new(&grid, problem.energy)),
-            Term::Fit(Fit {
-                spring: spring.clone(),
-            }),
+            Term::Fit(fit),
         ];
         if !clamp.springs.is_empty() {
             terms.push(Term::Clamp(clamp.clone()));
         }
         let objective = Objective::new(&grid, terms);
         look()?;
-        let target_barycenters = target
-            .iter()
-            .map(|p| problem.body.barycenter_at(p))
-            .collect();
-        let target_rotations = target.iter().map(Pose::matrix).collect();
-        look()?;
         Ok(Setup {
             problem,
             objective,
             fixed,
-            spring,
             clamp,
             one_node,
-            target_barycenters,
-            target_rotations,
+            fit_barycenters,
+            fit_rotations,
             clamp_barycenters,
             clamp_rotations,
             target,
             second_moment,
             inertia,
-            e1_form,
+            small_form,
             order,
             hat_root: RotationSystem::hat_root(&second_moment),
             inertia_root: systems::symmetric_root(&inertia),
@@ -161,7 +169,7 @@ impl<'p> Setup<'p> {
             fixed: &self.fixed,
             spring: &self.one_node,
             e2: self.problem.energy.e2,
-            e1_form: self.e1_form.as_ref(),
+            small_form: self.small_form.as_ref(),
             order,
         }
     }
@@ -195,7 +203,7 @@ impl<'p> Setup<'p> {
     /// What the terms pull the barycenters toward.
     pub(super) fn barycenter_targets(&self) -> Targets<'_, Vector3<f64>> {
         Targets {
-            keys: &self.target_barycenters,
+            keys: &self.fit_barycenters,
             clamp: &self.clamp_barycenters,
         }
     }
@@ -203,7 +211,7 @@ impl<'p> Setup<'p> {
     /// What the terms pull the rotation matrices toward.
     pub(super) fn rotation_targets(&self) -> Targets<'_, Matrix3<f64>> {
         Targets {
-            keys: &self.target_rotations,
+            keys: &self.fit_rotations,
             clamp: &self.clamp_rotations,
         }
     }
@@ -215,12 +223,13 @@ impl<'p> Setup<'p> {
         }
     }
 
-    /// The key segment containing node `k`: the keys before and after it and
-    /// the fraction of the way between them.
+    /// The key segment containing node `k`: the keys before and after its
+    /// time and the fraction of the way between them.
     pub(super) fn key_segment(&self, k: usize) -> (usize, usize, f64) {
-        let keys = &self.grid.key_nodes;
+        let keys = &self.problem.keys;
         let last = keys.len() - 1;
-        let segment = keys.partition_point(|&node| node <= k) - 1;
+        let t = self.grid.times[k];
+        let segment = keys.partition_point(|key| key.time <= t).max(1) - 1;
         let (a, b) = match (segment == last, self.grid.closed) {
             (false, _) => (segment, segment + 1),
             // The last node of an open grid is the last key.
@@ -228,13 +237,13 @@ impl<'p> Setup<'p> {
             // Only a closed grid has nodes after its last key: the seam.
             (true, true) => (last, 0),
         };
-        let ta = self.grid.times[keys[a]];
+        let ta = keys[a].time;
         let tb = if b == 0 {
             self.grid.range().1
         } else {
-            self.grid.times[keys[b]]
+            keys[b].time
         };
-        (a, b, (self.grid.times[k] - ta) / (tb - ta))
+        (a, b, (t - ta) / (tb - ta))
     }
 
     /// Minimizes the flat quadratic `sum L_kl <x_k, x_l> + sum rho_k |x_k - y_k|^2`
@@ -515,7 +524,7 @@ pub(super) mod tests {
     use super::*;
     use crate::motion::EnergyWeights;
     use crate::motion::guess;
-    use crate::motion::testing::{Stream, random_problem, with_twists};
+    use crate::motion::testing::{Stream, random_problem, with_keys_between_nodes, with_twists};
     pub(in crate::motion) fn perturbed(
         setup: &Setup<'_>,
         rng: &mut Stream,
@@ -550,25 +559,35 @@ pub(super) mod tests {
             EnergyWeights { e2: 0.0, e1: 1.0 },
             EnergyWeights { e2: 1.0, e1: 0.3 },
         ];
-        // (The last four with twists at the interpolated keys: the clamped
-        // end rows, terms/clamp.rs.)
-        for (seed, closed, energy, twists) in [
-            (1, false, 0, false),
-            (2, true, 0, false),
-            (3, false, 1, false),
-            (4, true, 1, false),
-            (5, false, 2, false),
-            (6, true, 2, false),
-            (7, false, 0, true),
-            (8, true, 0, true),
-            (9, false, 2, true),
-            (10, true, 2, true),
+        // (Seeds 7 to 10 with twists at the interpolated keys: the clamped
+        // end rows, terms/clamp.rs; 11 to 14 with approximated keys between
+        // nodes, terms/fit.rs.)
+        for (seed, closed, energy, twists, between) in [
+            (1, false, 0, false, false),
+            (2, true, 0, false, false),
+            (3, false, 1, false, false),
+            (4, true, 1, false, false),
+            (5, false, 2, false, false),
+            (6, true, 2, false, false),
+            (7, false, 0, true, false),
+            (8, true, 0, true, false),
+            (9, false, 2, true, false),
+            (10, true, 2, true, false),
+            (11, false, 0, false, true),
+            (12, true, 0, false, true),
+            (13, false, 1, false, true),
+            (14, true, 2, true, true),
         ] {
             let mut problem = random_problem(seed, closed, energies[energy]);
             if twists {
                 problem = with_twists(problem, seed + 50);
-                assert!(problem.check().is_empty(), "{:?}", problem.check());
             }
+            if between {
+                problem = with_keys_between_nodes(problem, seed + 70);
+                let grid = Grid::new(&problem);
+                assert!(grid.key_fractions.iter().filter(|a| **a > 0.0).count() >= 3);
+            }
+            assert!(problem.check().is_empty(), "{:?}", problem.check());
             let setup = Setup::new(&problem);
             let mut rng = Stream(seed + 100);
             let q = perturbed(&setup, &mut rng);

@@ -83,3 +83,33 @@ pub fn with_twists(mut problem: Problem, seed: u64) -> Problem {
     }
     problem
 }
+
+/// The problem on a grid set by `max_step`, with three more approximated
+/// keys at random times: its approximated keys fall between nodes
+/// ([`Problem::is_anchor`]).
+pub fn with_keys_between_nodes(mut problem: Problem, seed: u64) -> Problem {
+    let mut rng = Stream(seed);
+    let (first, last) = (
+        problem.keys[0].time,
+        problem.keys[problem.keys.len() - 1].time,
+    );
+    for _ in 0..3 {
+        let time = first + (last - first) * (0.5 + 0.45 * rng.next());
+        let at = problem.keys.partition_point(|k| k.time < time);
+        problem.keys.insert(
+            at,
+            Key {
+                time,
+                pose: Pose::new(
+                    UnitQuaternion::from_scaled_axis(rng.vector(1.5)),
+                    rng.vector(2.0),
+                ),
+                weight: Some(2.0 + rng.next()),
+                twist: None,
+            },
+        );
+    }
+    problem.discretization =
+        Discretization::MaxStep(0.37 * (last - first) / problem.keys.len() as f64);
+    problem
+}

@@ -186,12 +186,16 @@ pub struct EnergySpec {
     pub e1: f64,
 }
 
-/// The time grid, in one of three forms (every key time is a node):
+/// The time grid, in one of three forms:
 /// - `steps_per_interval`: each key interval split into this many equal steps;
-/// - `max_step` (time units): each interval split into the fewest equal steps
-///   no longer than this;
+/// - `max_step` (time units): the grid of the step alone, its nodes at the
+///   interpolated keys and the span's ends, each interval between them
+///   split into the fewest equal steps no longer than this; approximated
+///   keys fall between nodes wherever their times are;
 /// - `accuracy`: the objective of the continuous minimizer to this relative
 ///   accuracy; the solver picks the grids.
+///
+/// With `steps_per_interval` and `accuracy` every key time is a node.
 #[derive(Clone, Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DiscretizationSpec {

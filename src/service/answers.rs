@@ -18,7 +18,7 @@ use axum::http::{HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use http_body::{Frame, SizeHint};
 
-use super::budget::{BYTES_PER_NODE, Reservation};
+use super::budget::{self, Reservation};
 use super::error::ApiError;
 use super::runner::Answer;
 use super::state::AppState;
@@ -66,7 +66,7 @@ pub fn admit(
     representation: Representation,
 ) -> Result<Reservation, ApiError> {
     let answer = export::check_answer_size(job, representation, state.config().max_answer_bytes)?;
-    let solve = job.nodes().saturating_mul(BYTES_PER_NODE);
+    let solve = budget::solve_bytes(job);
     state.reserve(job_bytes(job).saturating_add(solve).saturating_add(answer))
 }
 

@@ -13,12 +13,27 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
 use super::metrics;
+use crate::schema::ValidJob;
 
 /// Bytes a grid node takes while a job is solved: measured peak resident
 /// memory at 10^6 nodes is about 1.2 KiB a node (README, benchmarks: the
 /// C2 sampler's splines and the solution on the grid of half the steps,
 /// kept for the error estimate, came on top of 0.8 KiB).
 pub const BYTES_PER_NODE: usize = 1536;
+
+/// Bytes a key takes while a job is solved, besides its share of the parsed
+/// job: a dense stream's keys outnumber the nodes of a grid set by
+/// `max_step`, and each is copied into every grid's problem, its fit
+/// spring and targets, and the solution. Measured: 10^5 stream keys on a
+/// 201-node grid peak at 99 MB resident, the parsed job included.
+pub const BYTES_PER_KEY: usize = 1024;
+
+/// The working set a job's solve is budgeted for: its grid's nodes and its keys.
+pub fn solve_bytes(job: &ValidJob) -> usize {
+    job.nodes()
+        .saturating_mul(BYTES_PER_NODE)
+        .saturating_add(job.problem().keys.len().saturating_mul(BYTES_PER_KEY))
+}
 
 /// The budget; shared by every request and worker.
 #[derive(Debug)]

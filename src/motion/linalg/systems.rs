@@ -62,8 +62,9 @@ pub struct Frame<'a> {
     pub fixed: &'a [bool],
     pub spring: &'a [f64],
     pub e2: f64,
-    /// The E1 part alone (`None` without E1).
-    pub e1_form: Option<&'a QuadraticForm>,
+    /// The Hessian weights of the small part (E1, and the fit of keys
+    /// between nodes; `None` without either).
+    pub small_form: Option<&'a QuadraticForm>,
     pub order: Order,
 }
 
@@ -170,8 +171,8 @@ impl<'a> RotationSystem<'a> {
         MAX_ROWS
     }
 
-    /// The E1 block `H(k, l)` for neighbors `l = k + 1`.
-    fn e1_coupling(&self, k: usize, l: usize, weight: f64) -> Matrix3<f64> {
+    /// The small part's block `H(k, l)` for neighbors `l = k + 1`.
+    fn small_coupling(&self, k: usize, l: usize, weight: f64) -> Matrix3<f64> {
         rotation_coupling(
             &self.r[k],
             &self.r[l],
@@ -239,12 +240,12 @@ impl SquareRoot for RotationSystem<'_> {
             diag += Matrix3::identity() * *d;
         }
         let mut off = Matrix3::zeros();
-        if let Some(form) = self.frame.e1_form {
+        if let Some(form) = self.frame.small_form {
             diag += self.inertia * (2.0 * form.diag[k]);
             if p + 1 < self.frame.order.n {
                 let l = self.frame.order.node(p + 1);
                 if !self.frame.fixed[l] && self.frame.grid.neighbor(k, 1) == Some(l) {
-                    off = self.e1_coupling(k, l, form.band[k][0]);
+                    off = self.small_coupling(k, l, form.band[k][0]);
                 }
             }
         }
@@ -325,7 +326,7 @@ impl SquareRoot for FlatSystem<'_> {
 
     fn small(&self, p: usize) -> (Matrix3<f64>, Matrix3<f64>) {
         let k = self.frame.order.node(p);
-        let (Some(form), false) = (self.frame.e1_form, self.frame.fixed[k]) else {
+        let (Some(form), false) = (self.frame.small_form, self.frame.fixed[k]) else {
             return (Matrix3::zeros(), Matrix3::zeros());
         };
         let mut off = Matrix3::zeros();

@@ -19,13 +19,13 @@ mod smoothness;
 use super::energy::{NodeValue, QuadraticForm};
 use super::grid::Grid;
 pub(super) use clamp::Clamp;
-pub(super) use fit::Fit;
+pub(super) use fit::{Fit, FitSpring};
 pub(super) use metric::{Barycentric, Metric, Rotational};
 pub(super) use smoothness::Smoothness;
 
-/// What the terms pull toward on one half of the motion: the keys' values
-/// at their nodes (the fit) and the clamped end rows' targets, one per
-/// clamped end row.
+/// What the terms pull toward on one half of the motion: the approximated
+/// keys' values, one per fit spring ([`Fit`]), and the clamped end rows'
+/// targets, one per clamped end row.
 #[derive(Clone, Copy)]
 pub(super) struct Targets<'a, T> {
     pub keys: &'a [T],
@@ -85,7 +85,8 @@ impl Term {
     fn bandwidth(&self) -> usize {
         match self {
             Term::Smoothness(term) => term.form.bandwidth,
-            Term::Fit(_) | Term::Clamp(_) => 0,
+            Term::Fit(term) => usize::from(term.couples_neighbors()),
+            Term::Clamp(_) => 0,
         }
     }
 
@@ -134,6 +135,17 @@ impl Objective {
             .iter()
             .map(|term| term.value(grid, x, targets, metric))
             .fold(0.0, |a, b| a + b)
+    }
+
+    /// The fit of approximated keys.
+    pub(super) fn fit(&self) -> &Fit {
+        self.terms
+            .iter()
+            .find_map(|term| match term {
+                Term::Fit(fit) => Some(fit),
+                _ => None,
+            })
+            .expect("every objective has a fit term")
     }
 
     /// The objective's quadratic part at `x` ([`Term::quadratic_part`]).

@@ -23,7 +23,7 @@ use super::{Claim, ProgressView, work};
 use crate::export::{self, Representation};
 use crate::motion;
 use crate::schema::{ProblemDetails, parse_job};
-use crate::service::budget::BYTES_PER_NODE;
+use crate::service::budget;
 use crate::service::error::{ApiError, problem_type};
 use crate::service::runner::{Ending, Outcome};
 use crate::service::{answers, lock, metrics};
@@ -475,7 +475,7 @@ impl RedisStore {
         let answer =
             export::check_answer_size(&job, representation, self.max_answer_bytes).unwrap_or(0);
         let bytes = answers::job_bytes(&job)
-            .saturating_add(job.nodes().saturating_mul(BYTES_PER_NODE))
+            .saturating_add(budget::solve_bytes(&job))
             .saturating_add(answer);
         let Some(memory) = self.budget.try_reserve(bytes) else {
             // No room here now: back to the queue, the attempt not counted.
