@@ -632,3 +632,20 @@ fn keys_between_nodes_converge_to_the_cubic_smoothing_spline_at_second_order() {
         assert!(*e <= 1.5 * errors[0] / 4f64.powi(i as i32), "{errors:?}");
     }
 }
+
+#[test]
+fn a_stream_stopped_before_any_grid_keeps_its_keys_between_nodes() {
+    // The answer of a run stopped at once is the motion on the keys' own
+    // grid; with `max_step` that is one step between anchors (here the two
+    // ends), never finer than the job's grid, nor the stream's keys as nodes.
+    let poses = stream(7, &[]);
+    let mut job = coarse_job(&tum(&poses), 0.5);
+    job["solver"] = json!({"time_limit_ms": 1e-6});
+    let result = solve(&job);
+    assert!(!result.convergence.converged);
+    assert_eq!(result.convergence.iterations, 0);
+    assert_eq!(result.discretization.nodes, 2, "one step over 3.99 s");
+    assert_eq!(result.keys.len(), COUNT);
+    assert!(result.energy.objective.is_finite());
+    assert!(result.keys.iter().all(|k| k.deviation.is_finite()));
+}

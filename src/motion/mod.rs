@@ -150,15 +150,26 @@ fn look(watch: &Watch<'_>) -> Result<(), Failure> {
 /// the keys' own grid (one step per key interval, enough for a closed
 /// grid's stencil), from the initial guess with no Newton iteration. It
 /// costs a few passes over the keys, and its samples interpolate the keys
-/// smoothly ([`Solution::sample`]).
+/// smoothly ([`Solution::sample`]). A grid set by `max_step` keeps its
+/// approximated keys between nodes: then one step per interval between
+/// anchors, or the job's own step where that is longer, so that the grid
+/// is never finer than the job's (a dense stream's keys as nodes would be,
+/// past the memory the job was admitted with).
 fn key_motion(problem: &Problem, start: Instant) -> Result<Solution, Vec<ProblemError>> {
     let steps = if problem.is_closed() {
         Problem::MIN_CLOSED_NODES.div_ceil(problem.intervals().count())
     } else {
         1
     };
+    let discretization = match problem.discretization {
+        Discretization::MaxStep(h) => {
+            let shortest = problem.intervals().fold(f64::INFINITY, f64::min);
+            Discretization::MaxStep(h.max(shortest / steps as f64))
+        }
+        _ => Discretization::StepsPerInterval(steps),
+    };
     let keys = Problem {
-        discretization: Discretization::StepsPerInterval(steps),
+        discretization,
         ..problem.clone()
     };
     let mut control = Control {
