@@ -153,8 +153,8 @@ fn scaling(max_nodes: usize) {
 fn stops(max_nodes: usize) {
     let nodes = max_nodes.min(1_000_000);
     println!(
-        "\n{:<12} {:>9} {:>8} {:>9} {:>12}",
-        "stop", "nodes", "at_ms", "late_ms", "reason"
+        "\n{:<12} {:>9} {:>8} {:>9} {:>9} {:>12}",
+        "stop", "nodes", "at_ms", "late_ms", "late_cpu", "reason"
     );
     for (name, intervals, build) in [
         ("open-8-E2", 7, open_eight as fn(usize) -> Problem),
@@ -168,35 +168,64 @@ fn stops(max_nodes: usize) {
     }
 }
 
+/// The CPU time a thread has run, by its clock (Linux: `pthread_getcpuclockid`).
+fn cpu_time(clock: libc::clockid_t) -> Duration {
+    let mut now = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `clock` is a thread CPU clock of a live thread (the solver's,
+    // which outlives every reading) and `now` is a valid timespec.
+    unsafe { libc::clock_gettime(clock, &mut now) };
+    Duration::new(now.tv_sec as u64, now.tv_nsec as u32)
+}
+
+/// The calling thread's CPU clock.
+fn own_cpu_clock() -> libc::clockid_t {
+    let mut clock: libc::clockid_t = 0;
+    // SAFETY: `pthread_self` is the calling thread, `clock` a valid out pointer.
+    unsafe { libc::pthread_getcpuclockid(libc::pthread_self(), &mut clock) };
+    clock
+}
+
 /// Stops one run `at` after its start, by cancellation or by time limit,
-/// and prints how late the solver returned.
+/// and prints how late the solver returned: in wall time, and in the
+/// solver thread's own CPU time from the moment the stop was due (what
+/// "solver time" means, whatever else the machine runs).
 fn stop(name: &str, problem: &Problem, at: Duration, cancel: bool) {
     let flag = AtomicBool::new(false);
     let start = Instant::now();
-    let (solution, late) = std::thread::scope(|scope| {
-        if cancel {
-            scope.spawn(|| {
-                std::thread::sleep(at);
+    let solver_clock = own_cpu_clock();
+    let (solution, late, late_cpu) = std::thread::scope(|scope| {
+        // At the moment the stop is due: raise the flag (a cancellation)
+        // and read the solver's CPU clock.
+        let due = scope.spawn(|| {
+            std::thread::sleep(at);
+            if cancel {
                 flag.store(true, Ordering::Relaxed);
-            });
-        }
+            }
+            cpu_time(solver_clock)
+        });
         let mut control = Control {
             cancel: Some(&flag),
             time_limit: (!cancel).then_some(at),
             ..Control::default()
         };
         let solution = motion::solve(problem, &mut control);
-        (solution, start.elapsed().saturating_sub(at))
+        let (late, end_cpu) = (start.elapsed().saturating_sub(at), cpu_time(solver_clock));
+        let due_cpu = due.join().expect("the stop thread");
+        (solution, late, end_cpu.saturating_sub(due_cpu))
     });
     let reason = solution.map_or("refused".to_string(), |s| {
         format!("{:?}", s.convergence.reason)
     });
     println!(
-        "{:<12} {:>9} {:>8} {:>9.1} {:>12}",
+        "{:<12} {:>9} {:>8} {:>9.1} {:>9.1} {:>12}",
         format!("{name}:{}", if cancel { "cancel" } else { "limit" }),
         problem.count_nodes(),
         at.as_millis(),
         late.as_secs_f64() * 1e3,
+        late_cpu.as_secs_f64() * 1e3,
         reason
     );
 }
