@@ -7,6 +7,8 @@
 //! `MOTION_DESIGN_BENCH_HISTORY=1` prints each run's Newton history on the
 //! requested grid: iteration, objective, gradient norm, step in radians).
 
+mod support;
+
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
@@ -81,18 +83,6 @@ fn closed_five(steps: usize) -> Problem {
         max_nodes: 2_000_000,
         loss: Default::default(),
     }
-}
-
-/// The process's peak resident memory in MiB (Linux), monotone over the run.
-fn peak_memory_mib() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
-        })
-        .map_or(f64::NAN, |kib| kib / 1024.0)
 }
 
 fn main() {
@@ -254,7 +244,7 @@ fn run(name: &str, problem: &Problem) {
         format!("{:?}", c.reason),
         c.relative_imbalance,
         solution.estimated_error.map_or(f64::NAN, |e| e.objective),
-        peak_memory_mib()
+        support::peak_memory_mib()
     );
     if std::env::var_os("MOTION_DESIGN_BENCH_HISTORY").is_some() {
         println!(

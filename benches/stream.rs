@@ -8,6 +8,8 @@
 //! `cargo bench --bench stream` (add `-- --max-keys 100000` to skip the
 //! 10^6-key run).
 
+mod support;
+
 use std::time::Instant;
 
 use motion_design::motion::{
@@ -53,17 +55,6 @@ impl Rng {
         };
         Vector3::new(g(), g(), g()) * NOISE
     }
-}
-
-fn peak_memory_mib() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .and_then(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
-        })
-        .map_or(f64::NAN, |kib| kib / 1024.0)
 }
 
 /// RMS position and rotation errors of poses at times against the truth.
@@ -130,7 +121,7 @@ fn fit(keys: usize) {
         smoothed.0,
         raw.1,
         smoothed.1,
-        peak_memory_mib()
+        support::peak_memory_mib()
     );
 }
 
