@@ -54,18 +54,22 @@ impl Grid {
         for (&i, &node) in anchors.iter().zip(&anchor_nodes) {
             times[node] = problem.keys[i].time;
         }
-        // Every other key on the node before it (times ascend, and the
-        // first key is an anchor, so there is one).
+        // Every other key on the node before it (the first key is an
+        // anchor, so there is one; times ascend, so the node only advances).
         let mut key_nodes = Vec::with_capacity(problem.keys.len());
         let mut key_fractions = Vec::with_capacity(problem.keys.len());
         let mut anchored = anchors.iter().zip(&anchor_nodes).peekable();
+        let mut node = 0;
         for (i, key) in problem.keys.iter().enumerate() {
-            if let Some((_, &node)) = anchored.next_if(|(a, _)| **a == i) {
+            if let Some((_, &at)) = anchored.next_if(|(a, _)| **a == i) {
+                node = at;
                 key_nodes.push(node);
                 key_fractions.push(0.0);
                 continue;
             }
-            let node = times.partition_point(|&t| t <= key.time) - 1;
+            while node + 1 < times.len() && times[node + 1] <= key.time {
+                node += 1;
+            }
             let fraction = (key.time - times[node]) / steps[node];
             key_nodes.push(node);
             // (Rounding of a node time just below the key's cannot reach 1.)
@@ -196,6 +200,53 @@ impl Grid {
             Some(j as usize)
         } else {
             None
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::EnergyWeights;
+    use crate::motion::testing::{random_problem, with_keys_between_nodes};
+
+    #[test]
+    fn keys_between_nodes_sit_on_the_step_that_holds_their_time() {
+        for (seed, closed) in [(1, false), (2, true), (3, false), (4, true)] {
+            let problem = with_keys_between_nodes(
+                random_problem(seed, closed, EnergyWeights::default()),
+                seed + 10,
+            );
+            let grid = Grid::new(&problem);
+            let (_, end) = grid.range();
+            for (i, key) in problem.keys.iter().enumerate() {
+                let (k, a) = (grid.key_nodes[i], grid.key_fractions[i]);
+                let next = if k + 1 < grid.len() {
+                    grid.times[k + 1]
+                } else {
+                    end
+                };
+                // (An open grid's last key is its last node, with no step after.)
+                let on_last = !closed && k + 1 == grid.len() && key.time == grid.times[k];
+                assert!(
+                    grid.times[k] <= key.time && (key.time < next || on_last),
+                    "key {i}"
+                );
+                if !on_last {
+                    let expected = (key.time - grid.times[k]) / grid.steps[k];
+                    assert!((a - expected).abs() < 1e-12 && (0.0..1.0).contains(&a));
+                }
+                if problem.is_anchor(i) {
+                    assert_eq!((grid.times[k], a), (key.time, 0.0), "an anchor is a node");
+                }
+            }
+            // The grid is the step's alone: anchors are the interpolated keys
+            // and the span's ends.
+            let anchors = problem.anchors();
+            assert!(anchors.len() < problem.keys.len());
+            assert!(anchors.iter().all(|&i| {
+                problem.keys[i].weight.is_none() || i == 0 || i + 1 == problem.keys.len()
+            }));
         }
     }
 }
