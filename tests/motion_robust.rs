@@ -383,3 +383,51 @@ fn a_thousand_hard_random_jobs_converge_fast_but_the_known_few() {
     // A known failure fixed is good news: take it off the list.
     assert_eq!(known, KNOWN_FAILURES, "fixed: update KNOWN_FAILURES");
 }
+
+#[test]
+fn random_approximations_with_keys_between_nodes_converge_fast() {
+    // Grids set by `max_step`: the approximated keys fall between nodes
+    // (the fit on the chord between two neighbors), in random numbers,
+    // weights and places, open and closed, E2 and tension.
+    let mut rng = Rng(10_072_026);
+    // (`uniform` is in [-1, 1).)
+    let unit = |rng: &mut Rng| 0.5 * (rng.uniform() + 1.0);
+    let mut failures = Vec::new();
+    for case in 0..200 {
+        let count = 3 + (rng.next_u64() % 10) as usize;
+        let point_count = 3 + (rng.next_u64() % 4) as usize;
+        let points = random_points(&mut rng, point_count);
+        let mut keys = random_keys(&mut rng, count, 2.0);
+        for key in keys.iter_mut() {
+            if unit(&mut rng) < 0.7 {
+                key.weight = Some(10f64.powf(3.0 * unit(&mut rng)));
+            }
+        }
+        let closed = rng.next_u64() % 2 == 0;
+        let span = keys[count - 1].time - keys[0].time;
+        let period = closed.then(|| span + 0.5 + unit(&mut rng));
+        let energy = if rng.next_u64() % 3 == 0 {
+            EnergyWeights { e2: 1.0, e1: 0.3 }
+        } else {
+            E2
+        };
+        let mut job = problem(&points, keys, energy, period, 1);
+        let nodes = 20.0 + 180.0 * unit(&mut rng);
+        job.discretization = Discretization::MaxStep(period.unwrap_or(span) / nodes);
+        let label =
+            format!("case {case}: {count} keys closed {closed} {energy:?} {nodes:.0} nodes");
+        let control = &mut Control {
+            max_iterations: MAX_ITERATIONS,
+            ..Control::default()
+        };
+        match solve(&job, control) {
+            Ok(solution) => {
+                if let Err(e) = check(&solution, &label) {
+                    failures.push(e);
+                }
+            }
+            Err(errors) => failures.push(format!("{label}: refused: {errors:?}")),
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
