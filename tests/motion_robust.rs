@@ -403,10 +403,10 @@ fn random_approximations_with_keys_between_nodes_converge_fast() {
                 key.weight = Some(10f64.powf(3.0 * unit(&mut rng)));
             }
         }
-        let closed = rng.next_u64() % 2 == 0;
+        let closed = rng.next_u64().is_multiple_of(2);
         let span = keys[count - 1].time - keys[0].time;
         let period = closed.then(|| span + 0.5 + unit(&mut rng));
-        let energy = if rng.next_u64() % 3 == 0 {
+        let energy = if rng.next_u64().is_multiple_of(3) {
             EnergyWeights { e2: 1.0, e1: 0.3 }
         } else {
             E2
