@@ -24,6 +24,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::grid::Grid;
 use super::problem::EnergyWeights;
+use super::watch::Watch;
 
 /// The energies of a motion, as the result reports them.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -85,12 +86,22 @@ fn second_difference<T: NodeValue>(grid: &Grid, x: &[T], k: usize) -> T {
     }
 }
 
-/// E1 and E2 of node values under a squared norm.
-pub fn parts<T: NodeValue>(grid: &Grid, x: &[T], norm_squared: impl Fn(&T) -> f64) -> Parts {
+/// E1 and E2 of node values under a squared norm. A pass that `watch`
+/// stops ends early with a partial sum (its caller looks at the watch
+/// before using it).
+pub fn parts<T: NodeValue>(
+    grid: &Grid,
+    x: &[T],
+    norm_squared: impl Fn(&T) -> f64,
+    watch: &Watch<'_>,
+) -> Parts {
+    let going = |k: &usize| watch.stopped_at(*k).is_none();
     let e1 = (0..grid.steps.len())
+        .take_while(going)
         .map(|k| norm_squared(&first_difference(grid, x, k)) / grid.steps[k])
         .fold(0.0, |a, b| a + b);
     let e2 = (0..grid.len())
+        .take_while(going)
         .filter_map(|k| {
             let w = grid.second_difference_weight(k)?;
             Some(w * norm_squared(&second_difference(grid, x, k)))
@@ -100,7 +111,14 @@ pub fn parts<T: NodeValue>(grid: &Grid, x: &[T], norm_squared: impl Fn(&T) -> f6
 }
 
 /// `(L X)_k`, half the gradient of `e2 E2 + e1 E1` in the flat coordinates.
-pub fn apply<T: NodeValue>(grid: &Grid, weights: EnergyWeights, x: &[T]) -> Vec<T> {
+/// A pass that `watch` stops ends early, the rest zero (its caller looks at
+/// the watch before using it).
+pub fn apply<T: NodeValue>(
+    grid: &Grid,
+    weights: EnergyWeights,
+    x: &[T],
+    watch: &Watch<'_>,
+) -> Vec<T> {
     // `D~_k = (w_k / c_k) D_k`: the ratio is exactly 1 but at an open
     // grid's ends (and 0 at a twist).
     let scaled = |k: usize| {
@@ -117,6 +135,10 @@ pub fn apply<T: NodeValue>(grid: &Grid, weights: EnergyWeights, x: &[T]) -> Vec<
     let mut here_d = if n > 0 { scaled(0) } else { T::zero() };
     let mut out = Vec::with_capacity(n);
     for k in 0..n {
+        if watch.stopped_at(k).is_some() {
+            out.resize(n, T::zero());
+            break;
+        }
         let ahead_d = scaled_at(grid.neighbor(k, 1));
         let before = grid.step_before(k);
         let after = grid.step_after(k);
@@ -268,12 +290,12 @@ mod tests {
                     lx[l] += x[k] * form.band[k][d - 1];
                 }
             }
-            let applied = apply(&grid, weights, &x);
+            let applied = apply(&grid, weights, &x, &Watch::default());
             for k in 0..n {
                 assert!((applied[k] - lx[k]).norm() < 1e-12, "closed={closed} k={k}");
             }
             // And the form's value is the energy.
-            let p = parts(&grid, &x, |v| v.norm_squared());
+            let p = parts(&grid, &x, |v| v.norm_squared(), &Watch::default());
             let quadratic: f64 = (0..n).map(|k| x[k].dot(&lx[k])).sum();
             let energy = weights.e2 * p.e2 + weights.e1 * p.e1;
             assert!((quadratic - energy).abs() < 1e-12 * energy);
@@ -287,7 +309,7 @@ mod tests {
         // half-cells add up to it.
         let grid = grid(false, &[0.0, 1.0, 3.0], 4);
         let x: Vec<Vector3<f64>> = grid.times.iter().map(|&t| Vector3::x() * (t * t)).collect();
-        let p = parts(&grid, &x, |v| v.norm_squared());
+        let p = parts(&grid, &x, |v| v.norm_squared(), &Watch::default());
         assert!((p.e2 - 4.0 * 3.0).abs() < 1e-12, "{}", p.e2);
         let e1: f64 = grid
             .times

@@ -326,9 +326,9 @@ fn solve_internal(
         iterations: run.iterations,
         coarse_iterations: 0,
         gradient_norm: setup.gradient_norm(&g),
-        max_imbalance: report::max_imbalance(&setup.grid, &setup.fixed, &g),
+        max_imbalance: report::max_imbalance(&setup, &g),
         relative_imbalance,
-        constraint_violation: report::constraint_violation(&x.matrices),
+        constraint_violation: report::constraint_violation(&setup, &x.matrices),
         solve_time: Default::default(),
         history: run.history,
     };

@@ -38,7 +38,7 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use super::linalg::banded::FactorError;
 use super::newton_system::NewtonMatrix;
 use super::report::{HistoryEntry, Reason};
-use super::setup::{Decrease, Setup, matrices};
+use super::setup::{Decrease, Setup};
 
 /// How a caller steers and observes a run.
 pub struct Control<'a> {
@@ -113,7 +113,7 @@ pub(super) struct Iterate {
 
 impl Iterate {
     pub(super) fn new(setup: &Setup<'_>, rotations: Vec<UnitQuaternion<f64>>) -> Iterate {
-        let matrices = matrices(&rotations);
+        let matrices = setup.matrices(&rotations);
         let objective = setup.objective(&matrices);
         Iterate {
             rotations,
@@ -123,16 +123,12 @@ impl Iterate {
     }
 
     fn retract(&self, setup: &Setup<'_>, w: &[Vector3<f64>], scale: f64) -> Iterate {
-        let rotations = self
-            .rotations
-            .iter()
-            .zip(w)
-            .map(|(q, w)| {
-                let mut next = q * UnitQuaternion::from_scaled_axis(w * scale);
-                next.renormalize();
-                next
-            })
-            .collect();
+        let identity = UnitQuaternion::identity();
+        let rotations = setup.watch.map_nodes(w.len(), identity, |k| {
+            let mut next = self.rotations[k] * UnitQuaternion::from_scaled_axis(w[k] * scale);
+            next.renormalize();
+            next
+        });
         Iterate::new(setup, rotations)
     }
 }
@@ -203,7 +199,7 @@ pub(super) fn newton(
             match hessian.factor(setup, &diagonal) {
                 Ok(factor) => {
                     let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
-                    factor.solve_in_place(&mut w);
+                    factor.solve_watched(&mut w, &setup.watch);
                     if let Some(stop) = setup.watch.stopped() {
                         return finish(stop.into(), iterations, history);
                     }

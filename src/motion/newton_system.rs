@@ -123,7 +123,6 @@ impl<'s> NewtonMatrix<'s> {
 mod tests {
     use super::*;
     use crate::motion::EnergyWeights;
-    use crate::motion::setup::matrices;
     use crate::motion::setup::tests::perturbed;
     use crate::motion::testing::{Stream, random_problem, with_keys_between_nodes, with_twists};
 
@@ -163,7 +162,7 @@ mod tests {
             }
             let setup = Setup::new(&problem);
             let mut rng = Stream(seed + 100);
-            let r = matrices(&perturbed(&setup, &mut rng));
+            let r = setup.matrices(&perturbed(&setup, &mut rng));
             let (euclidean, g) = setup.gradient(&r);
             let mut formed = NewtonMatrix::Formed(setup.hessian(&r, &euclidean));
             let order = Order::new(&setup.grid, &setup.fixed).expect("an interpolated key");
@@ -186,7 +185,9 @@ mod tests {
             let damping = setup.damping_metric(&r, &euclidean);
             let solve = |m: &mut NewtonMatrix<'_>| {
                 let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
-                m.factor(&setup, &damping).unwrap().solve_in_place(&mut w);
+                m.factor(&setup, &damping)
+                    .unwrap()
+                    .solve_watched(&mut w, &Default::default());
                 w
             };
             let (a, b) = (solve(&mut formed), solve(&mut root));

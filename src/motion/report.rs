@@ -7,7 +7,6 @@ use std::time::Duration;
 use nalgebra::{Matrix3, Vector3};
 
 use super::energy::{self, Energies};
-use super::grid::Grid;
 use super::pose::vee;
 use super::setup::Setup;
 use super::terms::{Barycentric, FitSpring, Metric};
@@ -72,8 +71,10 @@ pub struct Convergence {
 /// Seed, Theorems 1 and 3: the largest moment per unit time of the discrete
 /// force system at a free node, `|g_k| / (2 c_k)` with `g` the Riemannian
 /// gradient and `c_k` the node's dual length.
-pub(super) fn max_imbalance(grid: &Grid, fixed: &[bool], g: &[Vector3<f64>]) -> f64 {
+pub(super) fn max_imbalance(setup: &Setup<'_>, g: &[Vector3<f64>]) -> f64 {
+    let (grid, fixed) = (&setup.grid, &setup.fixed);
     (0..g.len())
+        .take_while(|&k| setup.watch.stopped_at(k).is_none())
         .filter(|&k| !fixed[k])
         .map(|k| g[k].norm() / (2.0 * grid.dual_length(k)))
         .fold(0.0, f64::max)
@@ -112,6 +113,7 @@ pub(super) fn relative_imbalance(setup: &Setup<'_>, r: &[Matrix3<f64>], g: &[Vec
         pulls[s.node] += setup.clamp.e2 * s.weight * moment(&r[s.node], &s.rotation);
     }
     (0..r.len())
+        .take_while(|&k| setup.watch.stopped_at(k).is_none())
         .filter(|&k| !setup.fixed[k])
         .map(|k| {
             let mut total = 0.0;
@@ -133,10 +135,10 @@ pub(super) fn relative_imbalance(setup: &Setup<'_>, r: &[Matrix3<f64>], g: &[Vec
 }
 
 /// The largest `|R^T R - 1|` over the node rotations.
-pub(super) fn constraint_violation(rotations: &[Matrix3<f64>]) -> f64 {
-    rotations
-        .iter()
-        .map(|r| (r.tr_mul(r) - Matrix3::identity()).norm())
+pub(super) fn constraint_violation(setup: &Setup<'_>, rotations: &[Matrix3<f64>]) -> f64 {
+    (0..rotations.len())
+        .take_while(|&k| setup.watch.stopped_at(k).is_none())
+        .map(|k| (rotations[k].tr_mul(&rotations[k]) - Matrix3::identity()).norm())
         .fold(0.0, f64::max)
 }
 
@@ -145,8 +147,18 @@ pub(super) fn energies(setup: &Setup<'_>, q: &[Vector3<f64>], r: &[Matrix3<f64>]
     let body = &setup.problem.body;
     let barycentric = Barycentric { mass: body.mass() };
     let rotational = setup.rotational();
-    let mut bary = energy::parts(&setup.grid, q, |v| barycentric.weighted(1.0, v));
-    let mut rot = energy::parts(&setup.grid, r, |v| rotational.weighted(1.0, v));
+    let mut bary = energy::parts(
+        &setup.grid,
+        q,
+        |v| barycentric.weighted(1.0, v),
+        &setup.watch,
+    );
+    let mut rot = energy::parts(
+        &setup.grid,
+        r,
+        |v| rotational.weighted(1.0, v),
+        &setup.watch,
+    );
     // The clamped end rows are E2's too.
     bary.e2 += setup
         .clamp

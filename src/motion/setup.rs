@@ -27,7 +27,7 @@ pub(super) struct Setup<'p> {
     pub problem: &'p Problem,
     pub grid: Grid,
     /// The objective as a sum of its terms ([`super::terms`]).
-    pub objective: Objective,
+    pub objective: Objective<'p>,
     /// Interpolated keys' nodes.
     pub fixed: Vec<bool>,
     /// The clamped end rows of keys with a twist ([`Clamp`]).
@@ -138,7 +138,7 @@ impl<'p> Setup<'p> {
         if !clamp.springs.is_empty() {
             terms.push(Term::Clamp(clamp.clone()));
         }
-        let objective = Objective::new(&grid, terms);
+        let objective = Objective::new(&grid, terms, watch);
         look()?;
         Ok(Setup {
             problem,
@@ -279,7 +279,7 @@ impl<'p> Setup<'p> {
                     }
                 })
                 .collect();
-            factor.solve_in_place(&mut r);
+            factor.solve_watched(&mut r, &self.watch);
             let correction = r.iter().map(|v| v.amax()).fold(0.0, f64::max);
             for (x, dx) in x.iter_mut().zip(&r) {
                 *x += dx;
@@ -383,20 +383,17 @@ impl<'p> Setup<'p> {
         euclidean: &[Matrix3<f64>],
         trial: &[Matrix3<f64>],
     ) -> Decrease {
-        let delta: Vec<Matrix3<f64>> = trial.iter().zip(r).map(|(t, r)| t - r).collect();
-        let first: f64 = euclidean.iter().zip(&delta).map(|(g, d)| g.dot(d)).sum();
-        let size: f64 = euclidean
-            .iter()
-            .zip(&delta)
-            .map(|(g, d)| g.norm() * d.norm())
-            .sum();
+        let watch = &self.watch;
+        let delta = watch.map_nodes(r.len(), Matrix3::zeros(), |k| trial[k] - r[k]);
+        let first = watch.sum_nodes(r.len(), |k| euclidean[k].dot(&delta[k]));
+        let size = watch.sum_nodes(r.len(), |k| euclidean[k].norm() * delta[k].norm());
         let second = self
             .objective
             .quadratic_part(&self.grid, &delta, &self.rotational());
         Decrease {
             value: -(first + second),
             rounding: 16.0 * f64::EPSILON * (size + second),
-            quantization: 2.0 * f64::EPSILON * euclidean.iter().map(|g| g.norm()).sum::<f64>(),
+            quantization: 2.0 * f64::EPSILON * watch.sum_nodes(r.len(), |k| euclidean[k].norm()),
         }
     }
 
@@ -407,21 +404,20 @@ impl<'p> Setup<'p> {
             .objective
             .half_gradient(&self.grid, r, self.rotation_targets());
         let j = self.second_moment;
-        for (g, &fixed) in euclidean.iter_mut().zip(&self.fixed) {
+        for (k, (g, &fixed)) in euclidean.iter_mut().zip(&self.fixed).enumerate() {
+            if self.watch.stopped_at(k).is_some() {
+                break;
+            }
             *g = if fixed {
                 Matrix3::zeros()
             } else {
                 *g * j * 2.0
             };
         }
-        let riemannian = r
-            .iter()
-            .zip(&euclidean)
-            .map(|(r, g)| {
-                let m = r.tr_mul(g);
-                vee(&(m - m.transpose()))
-            })
-            .collect();
+        let riemannian = self.watch.map_nodes(r.len(), Vector3::zeros(), |k| {
+            let m = r[k].tr_mul(&euclidean[k]);
+            vee(&(m - m.transpose()))
+        });
         (euclidean, riemannian)
     }
 
@@ -485,16 +481,21 @@ impl<'p> Setup<'p> {
         euclidean: &[Matrix3<f64>],
     ) -> Vec<f64> {
         let largest = self.inertia.symmetric_eigenvalues().max();
-        (0..r.len())
-            .map(|k| {
-                if self.fixed[k] {
-                    return 0.0;
-                }
-                let curvature = systems::curvature_block(&euclidean[k], &r[k]);
-                let stiffness = 2.0 * self.objective.weights.diag[k] * largest;
-                curvature.norm().max(1e-12 * stiffness)
-            })
-            .collect()
+        self.watch.map_nodes(r.len(), 0.0, |k| {
+            if self.fixed[k] {
+                return 0.0;
+            }
+            let curvature = systems::curvature_block(&euclidean[k], &r[k]);
+            let stiffness = 2.0 * self.objective.weights.diag[k] * largest;
+            curvature.norm().max(1e-12 * stiffness)
+        })
+    }
+
+    /// The rotation matrices of unit quaternions, as the objective takes them.
+    pub(super) fn matrices(&self, q: &[UnitQuaternion<f64>]) -> Vec<Matrix3<f64>> {
+        self.watch.map_nodes(q.len(), Matrix3::identity(), |k| {
+            q[k].to_rotation_matrix().into_inner()
+        })
     }
 
     pub(super) fn gradient_norm(&self, g: &[Vector3<f64>]) -> f64 {
@@ -510,13 +511,6 @@ pub(super) struct Decrease {
     pub rounding: f64,
     /// How far below this no predicted change can be realized.
     pub quantization: f64,
-}
-
-/// The rotation matrices of unit quaternions, as the objective takes them.
-pub(super) fn matrices(q: &[UnitQuaternion<f64>]) -> Vec<Matrix3<f64>> {
-    q.iter()
-        .map(|q| q.to_rotation_matrix().into_inner())
-        .collect()
 }
 
 #[cfg(test)]
@@ -549,7 +543,7 @@ pub(super) mod tests {
             .zip(w)
             .map(|(q, w)| q * UnitQuaternion::from_scaled_axis(*w))
             .collect();
-        setup.objective(&matrices(&moved))
+        setup.objective(&setup.matrices(&moved))
     }
 
     #[test]
@@ -591,7 +585,7 @@ pub(super) mod tests {
             let setup = Setup::new(&problem);
             let mut rng = Stream(seed + 100);
             let q = perturbed(&setup, &mut rng);
-            let r = matrices(&q);
+            let r = setup.matrices(&q);
             let (euclidean, g) = setup.gradient(&r);
             let hessian = setup.hessian(&r, &euclidean).to_dense();
             let n = r.len();

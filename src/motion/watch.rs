@@ -59,6 +59,35 @@ impl<'a> Watch<'a> {
             None
         }
     }
+
+    /// `node(k)` for every node `k < n`, looking at the watch as it goes;
+    /// once it says stop, the rest are `rest` (the caller looks at the
+    /// watch before using them).
+    pub fn map_nodes<T: Clone>(
+        &self,
+        n: usize,
+        rest: T,
+        mut node: impl FnMut(usize) -> T,
+    ) -> Vec<T> {
+        let mut out = Vec::with_capacity(n);
+        for k in 0..n {
+            if self.stopped_at(k).is_some() {
+                out.resize(n, rest);
+                break;
+            }
+            out.push(node(k));
+        }
+        out
+    }
+
+    /// The sum of `node(k)` over the nodes `k < n`, looking at the watch as
+    /// it goes; once it says stop, the partial sum.
+    pub fn sum_nodes(&self, n: usize, node: impl FnMut(usize) -> f64) -> f64 {
+        (0..n)
+            .take_while(|&k| self.stopped_at(k).is_none())
+            .map(node)
+            .fold(0.0, |a, b| a + b)
+    }
 }
 
 #[cfg(test)]

@@ -278,10 +278,19 @@ pub struct Factor {
 impl Factor {
     /// Solves `A x = rhs` in place.
     pub fn solve_in_place(&self, x: &mut [Vector3<f64>]) {
+        self.solve_watched(x, &Watch::default());
+    }
+
+    /// [`Factor::solve_in_place`], ending early, `x` partly solved, when
+    /// `watch` says stop (each substitution is one pass over the nodes).
+    pub fn solve_watched(&self, x: &mut [Vector3<f64>], watch: &Watch<'_>) {
         assert_eq!(x.len(), self.n);
         let b = self.bandwidth;
         let m = self.lower.len();
         for k in 0..m {
+            if watch.stopped_at(k).is_some() {
+                return;
+            }
             let mut r = x[k];
             for d in 1..=b.min(k) {
                 r -= self.lower[k][d - 1] * x[k - d];
@@ -302,6 +311,9 @@ impl Factor {
             solved
         });
         for k in (0..m).rev() {
+            if watch.stopped_at(k).is_some() {
+                return;
+            }
             let mut r = x[k];
             for d in 1..=b {
                 if k + d < m {

@@ -16,6 +16,7 @@ pub(super) mod systems;
 use nalgebra::Vector3;
 
 use super::problem::Problem;
+use super::watch::Watch;
 use banded::Factor;
 use systems::OrderedFactor;
 
@@ -39,11 +40,13 @@ pub(super) enum Factored {
 }
 
 impl Factored {
-    /// Overwrites `x` with the solution of `A y = x`.
-    pub(super) fn solve_in_place(&self, x: &mut [Vector3<f64>]) {
+    /// Overwrites `x` with the solution of `A y = x`, ending early (`x`
+    /// partly solved) when `watch` says stop: each substitution is a pass
+    /// over the nodes.
+    pub(super) fn solve_watched(&self, x: &mut [Vector3<f64>], watch: &Watch<'_>) {
         match self {
-            Factored::Formed(f) => f.solve_in_place(x),
-            Factored::SquareRoot(f) => f.solve_in_place(x),
+            Factored::Formed(f) => f.solve_watched(x, watch),
+            Factored::SquareRoot(f) => f.solve_watched(x, watch),
         }
     }
 }

@@ -364,9 +364,19 @@ fn inverse_blocks(factor: &Factor, last: usize) -> Matrix6<f64> {
 
 impl SquareRootFactor {
     /// Solves `H x = rhs` in place.
+    #[cfg(test)]
     pub fn solve_in_place(&self, x: &mut [Vector3<f64>]) {
-        self.factor.solve_in_place(x);
+        self.solve_watched(x, &Watch::default());
+    }
+
+    /// [`SquareRootFactor::solve_in_place`], ending early, `x` partly
+    /// solved, when `watch` says stop.
+    pub fn solve_watched(&self, x: &mut [Vector3<f64>], watch: &Watch<'_>) {
+        self.factor.solve_watched(x, watch);
         let Some(wrap) = &self.wrap else { return };
+        if watch.stopped().is_some() {
+            return;
+        }
         // (P + E V E^T)^-1 = P^-1 - P^-1 E V (1 + Z V)^-1 E^T P^-1, and
         // 1 + Z V = L K L^-1.
         let s = SVector::<f64, 6>::from_iterator(x[0].iter().chain(x[wrap.last].iter()).copied());
@@ -381,7 +391,7 @@ impl SquareRootFactor {
         let mut correction = vec![Vector3::zeros(); x.len()];
         correction[0] = back.fixed_rows::<3>(0).into_owned();
         correction[wrap.last] = back.fixed_rows::<3>(3).into_owned();
-        self.factor.solve_in_place(&mut correction);
+        self.factor.solve_watched(&mut correction, watch);
         for (x, c) in x.iter_mut().zip(&correction) {
             *x -= c;
         }

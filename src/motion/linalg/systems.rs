@@ -364,10 +364,11 @@ impl OrderedFactor {
         })
     }
 
-    /// Solves in node order, in place.
-    pub fn solve_in_place(&self, x: &mut [Vector3<f64>]) {
+    /// Solves in node order, in place, ending early (`x` partly solved)
+    /// when `watch` says stop.
+    pub fn solve_watched(&self, x: &mut [Vector3<f64>], watch: &Watch<'_>) {
         let mut y = self.order.gather(x);
-        self.factor.solve_in_place(&mut y);
+        self.factor.solve_watched(&mut y, watch);
         self.order.scatter(&y, x);
     }
 }

@@ -18,6 +18,7 @@ mod smoothness;
 
 use super::energy::{NodeValue, QuadraticForm};
 use super::grid::Grid;
+use super::watch::Watch;
 pub(super) use clamp::Clamp;
 pub(super) use fit::{Fit, FitSpring};
 pub(super) use metric::{Barycentric, Metric, Rotational};
@@ -47,9 +48,10 @@ impl Term {
         x: &[T],
         targets: Targets<'_, T>,
         metric: &impl Metric<T>,
+        watch: &Watch<'_>,
     ) -> f64 {
         match self {
-            Term::Smoothness(term) => term.value(grid, x, metric),
+            Term::Smoothness(term) => term.value(grid, x, metric, watch),
             Term::Fit(term) => term.value(x, targets.keys, metric),
             Term::Clamp(term) => term.value(x, targets.clamp, metric),
         }
@@ -58,9 +60,15 @@ impl Term {
     /// The term's quadratic part at `x`: its value with every target at
     /// zero (the change of a quadratic term along a step `x` is its
     /// gradient's part plus this).
-    fn quadratic_part<T: NodeValue>(&self, grid: &Grid, x: &[T], metric: &impl Metric<T>) -> f64 {
+    fn quadratic_part<T: NodeValue>(
+        &self,
+        grid: &Grid,
+        x: &[T],
+        metric: &impl Metric<T>,
+        watch: &Watch<'_>,
+    ) -> f64 {
         match self {
-            Term::Smoothness(term) => term.value(grid, x, metric),
+            Term::Smoothness(term) => term.value(grid, x, metric, watch),
             Term::Fit(term) => term.quadratic_part(x, metric),
             Term::Clamp(term) => term.quadratic_part(x, metric),
         }
@@ -73,9 +81,10 @@ impl Term {
         x: &[T],
         targets: Targets<'_, T>,
         out: &mut [T],
+        watch: &Watch<'_>,
     ) {
         match self {
-            Term::Smoothness(term) => term.add_half_gradient(grid, x, out),
+            Term::Smoothness(term) => term.add_half_gradient(grid, x, out, watch),
             Term::Fit(term) => term.add_half_gradient(x, targets.keys, out),
             Term::Clamp(term) => term.add_half_gradient(x, targets.clamp, out),
         }
@@ -102,15 +111,18 @@ impl Term {
 }
 
 /// The objective: the sum of its terms, in a fixed order (so that every sum
-/// rounds alike wherever it is taken).
-pub(super) struct Objective {
+/// rounds alike wherever it is taken). Its passes over the nodes end early
+/// when its run's watch says stop, with partial values that the run looks
+/// at the watch before using ([`super::watch`]).
+pub(super) struct Objective<'w> {
     terms: Vec<Term>,
     /// The Hessian weights of the whole objective.
     pub weights: QuadraticForm,
+    watch: Watch<'w>,
 }
 
-impl Objective {
-    pub(super) fn new(grid: &Grid, terms: Vec<Term>) -> Objective {
+impl<'w> Objective<'w> {
+    pub(super) fn new(grid: &Grid, terms: Vec<Term>, watch: Watch<'w>) -> Objective<'w> {
         let bandwidth = terms.iter().map(Term::bandwidth).max().unwrap_or(0);
         let mut weights = QuadraticForm {
             diag: vec![0.0; grid.len()],
@@ -120,7 +132,11 @@ impl Objective {
         for term in &terms {
             term.add_weights(&mut weights);
         }
-        Objective { terms, weights }
+        Objective {
+            terms,
+            weights,
+            watch,
+        }
     }
 
     /// The objective's value on one half of the motion.
@@ -133,7 +149,7 @@ impl Objective {
     ) -> f64 {
         self.terms
             .iter()
-            .map(|term| term.value(grid, x, targets, metric))
+            .map(|term| term.value(grid, x, targets, metric, &self.watch))
             .fold(0.0, |a, b| a + b)
     }
 
@@ -157,7 +173,7 @@ impl Objective {
     ) -> f64 {
         self.terms
             .iter()
-            .map(|term| term.quadratic_part(grid, x, metric))
+            .map(|term| term.quadratic_part(grid, x, metric, &self.watch))
             .fold(0.0, |a, b| a + b)
     }
 
@@ -170,7 +186,7 @@ impl Objective {
     ) -> Vec<T> {
         let mut out = vec![T::zero(); x.len()];
         for term in &self.terms {
-            term.add_half_gradient(grid, x, targets, &mut out);
+            term.add_half_gradient(grid, x, targets, &mut out, &self.watch);
         }
         out
     }

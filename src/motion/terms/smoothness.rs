@@ -7,6 +7,7 @@ use super::metric::Metric;
 use crate::motion::energy::{self, NodeValue, QuadraticForm};
 use crate::motion::grid::Grid;
 use crate::motion::problem::EnergyWeights;
+use crate::motion::watch::Watch;
 
 pub(in crate::motion) struct Smoothness {
     pub weights: EnergyWeights,
@@ -22,14 +23,26 @@ impl Smoothness {
         }
     }
 
-    pub(super) fn value<T: NodeValue>(&self, grid: &Grid, x: &[T], metric: &impl Metric<T>) -> f64 {
-        let parts = energy::parts(grid, x, |v| metric.weighted(1.0, v));
+    pub(super) fn value<T: NodeValue>(
+        &self,
+        grid: &Grid,
+        x: &[T],
+        metric: &impl Metric<T>,
+        watch: &Watch<'_>,
+    ) -> f64 {
+        let parts = energy::parts(grid, x, |v| metric.weighted(1.0, v), watch);
         self.weights.e2 * parts.e2 + self.weights.e1 * parts.e1
     }
 
     /// `(L X)_k`.
-    pub(super) fn add_half_gradient<T: NodeValue>(&self, grid: &Grid, x: &[T], out: &mut [T]) {
-        let lx = energy::apply(grid, self.weights, x);
+    pub(super) fn add_half_gradient<T: NodeValue>(
+        &self,
+        grid: &Grid,
+        x: &[T],
+        out: &mut [T],
+        watch: &Watch<'_>,
+    ) {
+        let lx = energy::apply(grid, self.weights, x, watch);
         for (out, lx) in out.iter_mut().zip(lx) {
             *out = *out + lx;
         }
