@@ -52,7 +52,7 @@ fn open_eight(steps: usize) -> Problem {
     Problem {
         body: gripper(),
         keys,
-        energy: EnergyWeights { e2: 1.0, e1: 0.0 },
+        energy: EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.0 },
         closure: Closure::Open,
         discretization: Discretization::StepsPerInterval(steps),
         max_nodes: 2_000_000,
@@ -75,7 +75,7 @@ fn closed_five(steps: usize) -> Problem {
     Problem {
         body: gripper(),
         keys,
-        energy: EnergyWeights { e2: 1.0, e1: 0.0 },
+        energy: EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.0 },
         closure: Closure::Closed { period: 5.0 },
         discretization: Discretization::StepsPerInterval(steps),
         max_nodes: 2_000_000,

@@ -102,9 +102,9 @@ fn random_problem(
 
 fn energy_strategy() -> impl Strategy<Value = EnergyWeights> {
     prop_oneof![
-        (0.1..10.0f64).prop_map(|e2| EnergyWeights { e2, e1: 0.0 }),
-        (0.1..10.0f64).prop_map(|e1| EnergyWeights { e2: 0.0, e1 }),
-        (0.1..10.0f64, 0.01..10.0f64).prop_map(|(e2, e1)| EnergyWeights { e2, e1 }),
+        (0.1..10.0f64).prop_map(|e2| EnergyWeights { e3: 0.0, e2, e1: 0.0 }),
+        (0.1..10.0f64).prop_map(|e1| EnergyWeights { e3: 0.0, e2: 0.0, e1 }),
+        (0.1..10.0f64, 0.01..10.0f64).prop_map(|(e2, e1)| EnergyWeights { e3: 0.0, e2, e1 }),
     ]
 }
 
@@ -332,6 +332,7 @@ fn newton_endgame_is_quadratic_on_1500_random_problems() {
 #[test]
 fn newton_escapes_a_saddle_within_the_default_iteration_cap() {
     let energy = EnergyWeights {
+        e3: 0.0,
         e2: 7.441862783627305,
         e1: 0.010490837621641961,
     };
@@ -358,6 +359,7 @@ fn newton_endgame_is_quadratic_on_a_small_closed_motion() {
     // Found by proptest against the solver at 34a6a6c (damped endgame: steps
     // 7.3e-4, 3.8e-6, 2.1e-9, 1.2e-13, then 5.4e-16 and 2.8e-16 three times).
     let energy = EnergyWeights {
+        e3: 0.0,
         e2: 2.166024092602697,
         e1: 0.01,
     };
@@ -378,6 +380,7 @@ fn newton_endgame_is_quadratic_on_a_fine_strongly_curved_closed_motion() {
     // the square-root solve was indefinite at the optimum (damping never
     // reached zero and the run stopped at max_iterations).
     let energy = EnergyWeights {
+        e3: 0.0,
         e2: 1.764876862709765,
         e1: 0.02968782723284127,
     };

@@ -183,6 +183,7 @@ fn in_units(problem: &Problem, length: f64, mass: f64, time: f64) -> Problem {
     let mut scaled = problem.clone();
     scaled.body = body_of(&points);
     scaled.energy = EnergyWeights {
+        e3: 0.0,
         e2: problem.energy.e2,
         e1: problem.energy.e1 / (time * time),
     };
@@ -214,7 +215,7 @@ fn any_units_the_numbers_can_carry_give_the_same_motion() {
         let base = problem(
             &points,
             keys.clone(),
-            EnergyWeights { e2: 1.0, e1: 0.2 },
+            EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.2 },
             period,
             16,
         );

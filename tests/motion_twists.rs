@@ -85,6 +85,7 @@ fn rest() -> Option<Twist> {
     Some(Twist {
         velocity: Vector3::zeros(),
         angular_velocity: Vector3::zeros(),
+        acceleration: None,
     })
 }
 
@@ -96,6 +97,7 @@ fn handover(steps: usize) -> (Points, Problem) {
     keys[2].twist = Some(Twist {
         velocity: Vector3::new(1.5, -0.5, 0.8),
         angular_velocity: Vector3::new(0.3, 0.9, -0.4),
+        acceleration: None,
     });
     keys[4].twist = rest();
     let problem = problem(&points, keys, E2, None, steps);
@@ -254,6 +256,7 @@ fn a_closed_motion_with_a_twist_is_continuous_round_the_seam() {
     keys[1].twist = Some(Twist {
         velocity: Vector3::new(0.0, 1.0, 0.5),
         angular_velocity: Vector3::new(0.5, 0.0, -0.2),
+        acceleration: None,
     });
     let period = keys[3].time - keys[0].time + 1.3;
     let problem = problem(&points, keys.clone(), E2, Some(period), 32);
@@ -286,6 +289,7 @@ fn unconstrained_keys_are_unchanged_by_a_twist_that_the_motion_already_has() {
     constrained[1].twist = Some(Twist {
         velocity: own.velocity,
         angular_velocity: own.angular_velocity,
+        acceleration: None,
     });
     let clamped = solved(&problem(&points, constrained, E2, None, 64));
     let largest = free

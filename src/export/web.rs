@@ -132,6 +132,7 @@ pub struct Scene {
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct SceneEnergy {
+    pub e3: f64,
     pub e2: f64,
     pub e1: f64,
 }
@@ -176,6 +177,7 @@ pub fn scene(job: &ValidJob) -> Scene {
         weights,
         plot_point: job.plot_point(),
         energy: SceneEnergy {
+            e3: problem.energy.e3,
             e2: problem.energy.e2,
             e1: problem.energy.e1,
         },

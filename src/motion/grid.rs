@@ -141,6 +141,41 @@ impl Grid {
         Some(weight)
     }
 
+    /// The weight `v_k` of step `k`'s third difference in
+    /// `E3 = sum_k v_k |T_k|^2` (`T_k` on nodes `k - 1 .. k + 2`,
+    /// [`crate::motion::energy`]); `None` where there is none (the first and
+    /// last steps of an open grid). It is `h_k`, the step's own cell (the
+    /// midpoint rule: `T_k` is centered on the step), except that an open
+    /// grid's first and last rows also take the end steps' cells,
+    /// `v_1 = h_1 + h_0` and `v_{N-2} = h_{N-2} + h_{N-1}` (the quadrature
+    /// of `T_0 = T_1` and `T_{N-1} = T_{N-2}`): the cells then add up to the
+    /// whole span, and the end rows err by `O(h)` over a cell of length `h`,
+    /// so E3 keeps second order (as E2's end half-cells do).
+    ///
+    /// At a key with a twist the motion is split in two, each side ending
+    /// there in the key's prescribed state: the two rows whose stencil
+    /// crosses the key have weight 0, and their cells are the E3 end rows of
+    /// `terms/clamp.rs`.
+    pub fn third_difference_weight(&self, k: usize) -> Option<f64> {
+        let before = self.step_before(k)?;
+        let next = self.neighbor(k, 1)?;
+        let after = self.step_after(next)?;
+        let here = self.steps[k];
+        if self.has_twist(k) || self.has_twist(next) {
+            return Some(0.0);
+        }
+        let mut weight = here;
+        if !self.closed {
+            if k == 1 && !self.has_twist(0) {
+                weight += before;
+            }
+            if k + 3 == self.len() && !self.has_twist(k + 2) {
+                weight += after;
+            }
+        }
+        Some(weight)
+    }
+
     /// Whether node `k` is a key with a twist.
     pub fn has_twist(&self, k: usize) -> bool {
         self.twist_nodes.binary_search(&k).is_ok()

@@ -49,8 +49,8 @@ pub use linalg::banded::{BlockBanded, Factor, FactorError};
 pub use newton::{Control, Phase, Progress};
 pub use pose::{Pose, hat, so3_exp, so3_log, vee};
 pub use problem::{
-    ACCURACY_FIRST_STEPS, Closure, DEFAULT_MAX_NODES, Discretization, EnergyWeights, Key, Loss,
-    Problem, ProblemError, Twist,
+    ACCURACY_FIRST_STEPS, Acceleration, Closure, DEFAULT_MAX_NODES, Discretization, EnergyWeights,
+    Key, Loss, MAX_E3_RUN, Problem, ProblemError, Twist,
 };
 pub use refinement::EstimatedError;
 pub use report::{Convergence, HistoryEntry, Reason};
@@ -153,7 +153,7 @@ fn look(watch: &Watch<'_>) -> Result<(), Failure> {
 /// smoothly ([`Solution::sample`]).
 fn key_motion(problem: &Problem, start: Instant) -> Result<Solution, Vec<ProblemError>> {
     let steps = if problem.is_closed() {
-        Problem::MIN_CLOSED_NODES.div_ceil(problem.intervals().count())
+        problem.min_closed_nodes().div_ceil(problem.intervals().count())
     } else {
         1
     };

@@ -378,9 +378,9 @@ mod tests {
     fn newton_converges_quadratically_on_random_problems() {
         for seed in 0..12 {
             let energy = [
-                EnergyWeights { e2: 1.0, e1: 0.0 },
-                EnergyWeights { e2: 0.0, e1: 1.0 },
-                EnergyWeights { e2: 1.0, e1: 0.2 },
+                EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.0 },
+                EnergyWeights { e3: 0.0, e2: 0.0, e1: 1.0 },
+                EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.2 },
             ][seed as usize % 3];
             let mut problem = random_problem(seed, seed % 2 == 0, energy);
             problem.discretization = Discretization::StepsPerInterval(16);

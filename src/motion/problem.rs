@@ -13,29 +13,45 @@ pub struct Key {
     pub pose: Pose,
     pub weight: Option<f64>,
     /// The motion's velocity at the key, a constraint (interpolated keys of
-    /// an E2 job only: [`Problem::check`]).
+    /// an E2 or E3 job only: [`Problem::check`]).
     pub twist: Option<Twist>,
 }
 
 /// A rigid body's velocity: that of the body frame's origin and the angular
-/// velocity, both in the fixed frame (the quantities the samples report).
+/// velocity, both in the fixed frame (the quantities the samples report);
+/// with E3, also its acceleration.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Twist {
     pub velocity: Vector3<f64>,
     pub angular_velocity: Vector3<f64>,
+    /// The motion's acceleration at the key, a constraint too. Required with
+    /// E3 (`e3 > 0`), refused without it ([`Problem::check`]).
+    pub acceleration: Option<Acceleration>,
 }
 
-/// The objective's weights: `e2 * E2 + e1 * E1` (seed: E2 gives the cubic
-/// spline analogue, E1 geodesics, both the splines in tension with w = e1/e2).
+/// The second derivative of a pose: the acceleration of the body frame's
+/// origin and the angular acceleration (the derivative of the fixed-frame
+/// angular velocity), both in the fixed frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Acceleration {
+    pub linear: Vector3<f64>,
+    pub angular: Vector3<f64>,
+}
+
+/// The objective's weights: `e3 * E3 + e2 * E2 + e1 * E1` (seed: E2 gives
+/// the cubic spline analogue, E1 geodesics, both the splines in tension with
+/// w = e1/e2; E3, the integral of the squared jerk, the quintic spline
+/// analogue of minimum-jerk motions, one of the seed's "other spline types").
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EnergyWeights {
+    pub e3: f64,
     pub e2: f64,
     pub e1: f64,
 }
 
 impl Default for EnergyWeights {
     fn default() -> Self {
-        EnergyWeights { e2: 1.0, e1: 0.0 }
+        EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.0 }
     }
 }
 
@@ -124,6 +140,14 @@ pub const DEFAULT_MAX_NODES: usize = 1_000_000;
 /// that run); beyond it, untested.
 pub const MAX_FREE_RUN: usize = 200_000;
 
+/// The most grid steps an E3 problem may have between interpolated keys.
+/// Its matrix is formed and Cholesky-factored (E3 has no square-root path
+/// yet), and the formed E3 matrix's entries reach `h^-5` while its
+/// smallest eigenvalues are of order `h`: its condition number grows like
+/// the sixth power of the run (E2's like the fourth), so a solve's relative
+/// error grows like `eps N^6`. See `linalg::FORMED_E3_RUN` for the measure.
+pub const MAX_E3_RUN: usize = super::linalg::FORMED_E3_RUN;
+
 /// The same limit for a closed E2 motion without an interpolated key, whose
 /// matrix is still formed and Cholesky-factored (there is no node to cut the
 /// loop at): beyond this, the Newton steps lose their accuracy, and at
@@ -151,9 +175,19 @@ pub enum ProblemError {
     )]
     TwistOnApproximated { key: usize },
     #[error(
-        "a prescribed velocity needs e2 > 0: the pure E1 motion is a free motion between keys, which the poses alone determine"
+        "a prescribed velocity needs e2 > 0 or e3 > 0: the pure E1 motion is a free motion between keys, which the poses alone determine"
     )]
     TwistWithoutE2 { key: usize },
+    #[error(
+        "a prescribed acceleration needs e3 > 0: without E3 the minimizer cannot honour it smoothly (E2 motions are only C1 at a key with a velocity)"
+    )]
+    AccelerationWithoutE3 { key: usize },
+    #[error(
+        "with e3 > 0 a prescribed velocity needs its acceleration and angular_acceleration too: the minimum-jerk motion is split at the key, and each side ends in the key's full state (give [0, 0, 0] for rest)"
+    )]
+    TwistNeedsAcceleration { key: usize },
+    #[error("acceleration and angular_acceleration must be finite")]
+    AccelerationNotFinite { key: usize },
     #[error(
         "a prescribed velocity needs at least two grid steps on each side of its key, and an interval next to it has one: ask for more steps"
     )]
@@ -162,8 +196,12 @@ pub enum ProblemError {
     LossScale,
     #[error("energy weights must be finite and non-negative")]
     EnergyWeight,
-    #[error("energy weights e2 and e1 must not both be zero")]
+    #[error("energy weights e3, e2 and e1 must not all be zero")]
     EnergyZero,
+    #[error(
+        "a pure E3 motion needs at least three conditions to be unique (interpolated or approximated keys, prescribed velocities and accelerations): quadratic motions have no jerk; add keys, or e2 or e1"
+    )]
+    E3Underdetermined,
     #[error("period {period} must be finite and longer than the keys' time span {span}")]
     Period { period: f64, span: f64 },
     #[error("steps per interval must be at least 1")]
@@ -181,6 +219,11 @@ pub enum ProblemError {
          in double precision: at most {max}; use fewer steps or more interpolated keys"
     )]
     TooFine { run: usize, max: usize },
+    #[error(
+        "{run} grid steps between interpolated keys is finer than the E3 solver is verified for \
+         in double precision: at most {max}; use fewer steps or more interpolated keys"
+    )]
+    TooFineE3 { run: usize, max: usize },
     /// Found while solving, not by [`Problem::check`]: the energies of this
     /// combination of lengths, masses and times overflow double precision.
     #[error(
@@ -193,6 +236,18 @@ impl Problem {
     /// The fewest nodes of a closed grid: below this, the E2 stencil
     /// `k-2..k+2` would wrap onto itself.
     pub const MIN_CLOSED_NODES: usize = 5;
+
+    /// The same for E3, whose stencil is `k-3..k+3`.
+    pub const MIN_CLOSED_NODES_E3: usize = 7;
+
+    /// The fewest nodes of this problem's closed grid.
+    pub fn min_closed_nodes(&self) -> usize {
+        if self.energy.e3 > 0.0 {
+            Problem::MIN_CLOSED_NODES_E3
+        } else {
+            Problem::MIN_CLOSED_NODES
+        }
+    }
 
     /// The key intervals' lengths: between consecutive keys, plus the seam
     /// back to the first key for a closed motion.
@@ -298,8 +353,16 @@ impl Problem {
                     errors.push(ProblemError::TwistNotFinite { key: i });
                 } else if key.weight.is_some() {
                     errors.push(ProblemError::TwistOnApproximated { key: i });
-                } else if self.energy.e2 == 0.0 {
+                } else if self.energy.e2 == 0.0 && self.energy.e3 == 0.0 {
                     errors.push(ProblemError::TwistWithoutE2 { key: i });
+                } else if let Some(a) = twist.acceleration {
+                    if !a.linear.iter().chain(&a.angular).all(|c| c.is_finite()) {
+                        errors.push(ProblemError::AccelerationNotFinite { key: i });
+                    } else if self.energy.e3 == 0.0 {
+                        errors.push(ProblemError::AccelerationWithoutE3 { key: i });
+                    }
+                } else if self.energy.e3 > 0.0 {
+                    errors.push(ProblemError::TwistNeedsAcceleration { key: i });
                 }
             }
         }
@@ -308,11 +371,16 @@ impl Problem {
         {
             errors.push(ProblemError::LossScale);
         }
-        let EnergyWeights { e2, e1 } = self.energy;
-        if !(e2.is_finite() && e1.is_finite() && e2 >= 0.0 && e1 >= 0.0) {
+        let EnergyWeights { e3, e2, e1 } = self.energy;
+        let valid = |w: f64| w.is_finite() && w >= 0.0;
+        if !(valid(e3) && valid(e2) && valid(e1)) {
             errors.push(ProblemError::EnergyWeight);
-        } else if e2 == 0.0 && e1 == 0.0 {
+        } else if e3 == 0.0 && e2 == 0.0 && e1 == 0.0 {
             errors.push(ProblemError::EnergyZero);
+        } else if e2 == 0.0 && e1 == 0.0 && !self.is_closed() && self.conditions() < 3 {
+            // E3's null space on an open grid is the quadratics (a closed
+            // grid's, the constants, which one key fixes).
+            errors.push(ProblemError::E3Underdetermined);
         }
         match self.discretization {
             Discretization::StepsPerInterval(0) => errors.push(ProblemError::Steps),
@@ -346,14 +414,19 @@ impl Problem {
                     max: self.max_nodes,
                 });
             } else if matches!(self.closure, Closure::Closed { .. })
-                && nodes < Problem::MIN_CLOSED_NODES
+                && nodes < self.min_closed_nodes()
             {
                 errors.push(ProblemError::TooFewNodes {
                     nodes,
-                    min: Problem::MIN_CLOSED_NODES,
+                    min: self.min_closed_nodes(),
                 });
             } else if let Some(key) = self.twist_next_to_one_step() {
                 errors.push(ProblemError::TwistNeedsSteps { key });
+            } else if self.energy.e3 > 0.0 && self.longest_free_run() > MAX_E3_RUN {
+                errors.push(ProblemError::TooFineE3 {
+                    run: self.longest_free_run(),
+                    max: MAX_E3_RUN,
+                });
             } else if self.energy.e2 > 0.0 {
                 let run = self.longest_free_run();
                 let pinned = self.keys.iter().any(|k| k.weight.is_none());
@@ -368,6 +441,21 @@ impl Problem {
             }
         }
         errors
+    }
+
+    /// The conditions the keys put on a motion: one per key, and one per
+    /// prescribed derivative (velocity, acceleration).
+    fn conditions(&self) -> usize {
+        self.keys
+            .iter()
+            .map(|k| match k.twist {
+                None => 1,
+                Some(Twist {
+                    acceleration: None, ..
+                }) => 2,
+                Some(_) => 3,
+            })
+            .sum()
     }
 
     pub fn is_closed(&self) -> bool {
@@ -467,7 +555,7 @@ mod tests {
         // Two intervals: 4, 8, ... 256 steps (513 nodes; 1025 would pass the cap).
         assert_eq!(accurate.max_grid_nodes(), 513);
         let mut e1 = problem(&[None, Some(1.0), None], 120_000, Closure::Open);
-        e1.energy = EnergyWeights { e2: 0.0, e1: 1.0 };
+        e1.energy = EnergyWeights { e3: 0.0, e2: 0.0, e1: 1.0 };
         assert!(e1.check().is_empty(), "E1 alone is well conditioned");
     }
 }

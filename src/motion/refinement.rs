@@ -218,6 +218,9 @@ fn extrapolated(fine: &Energies, coarse: &Energies) -> Energies {
         e2: e(fine.e2, coarse.e2),
         e2_barycentric: e(fine.e2_barycentric, coarse.e2_barycentric),
         e2_rotational: e(fine.e2_rotational, coarse.e2_rotational),
+        e3: e(fine.e3, coarse.e3),
+        e3_barycentric: e(fine.e3_barycentric, coarse.e3_barycentric),
+        e3_rotational: e(fine.e3_rotational, coarse.e3_rotational),
         fit: e(fine.fit, coarse.fit),
     }
 }

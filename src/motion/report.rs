@@ -10,7 +10,7 @@ use super::energy::{self, Energies};
 use super::grid::Grid;
 use super::pose::{Pose, vee};
 use super::setup::Setup;
-use super::terms::{Barycentric, Metric};
+use super::terms::{Barycentric, Metric, Order};
 use super::watch::Stop;
 
 /// Why a run ended.
@@ -105,7 +105,7 @@ pub(super) fn relative_imbalance(setup: &Setup<'_>, r: &[Matrix3<f64>], g: &[Vec
         }
     ];
     for s in &setup.clamp.springs {
-        clamp_pulls[s.node] += setup.clamp.e2 * s.weight * moment(&r[s.node], &s.rotation);
+        clamp_pulls[s.node] += setup.clamp.weight(s) * moment(&r[s.node], &s.rotation);
     }
     (0..r.len())
         .filter(|&k| !setup.fixed[k])
@@ -151,27 +151,41 @@ pub(super) fn energies(
     let rotational = setup.rotational();
     let mut bary = energy::parts(&setup.grid, q, |v| barycentric.weighted(1.0, v));
     let mut rot = energy::parts(&setup.grid, r, |v| rotational.weighted(1.0, v));
-    // The clamped end rows are E2's too.
-    bary.e2 += setup
-        .clamp
-        .e2(q, setup.barycenter_targets().clamp, &barycentric);
-    rot.e2 += setup
-        .clamp
-        .e2(r, setup.rotation_targets().clamp, &rotational);
+    // The clamped end rows are E2's and E3's too.
+    let (bary_clamp, rot_clamp) = (
+        setup.barycenter_targets().clamp,
+        setup.rotation_targets().clamp,
+    );
+    bary.e2 += setup.clamp.part(Order::E2, q, bary_clamp, &barycentric);
+    rot.e2 += setup.clamp.part(Order::E2, r, rot_clamp, &rotational);
+    let weights = setup.problem.energy;
+    let (bary_e3, rot_e3) = if weights.e3 != 0.0 {
+        (
+            energy::jerk(&setup.grid, q, |v| barycentric.weighted(1.0, v))
+                + setup.clamp.part(Order::E3, q, bary_clamp, &barycentric),
+            energy::jerk(&setup.grid, r, |v| rotational.weighted(1.0, v))
+                + setup.clamp.part(Order::E3, r, rot_clamp, &rotational),
+        )
+    } else {
+        (0.0, 0.0)
+    };
     let fit: f64 = (0..nodes.len())
         .filter(|&k| setup.spring[k] > 0.0)
         .map(|k| setup.spring[k] * body.distance_squared(&nodes[k], &setup.target[k]))
         // Not `sum()`: the sum of no f64 terms is -0.0, which a result would print.
         .fold(0.0, |a, b| a + b);
-    let weights = setup.problem.energy;
     let e1 = bary.e1 + rot.e1;
     let e2 = bary.e2 + rot.e2;
+    let e3 = bary_e3 + rot_e3;
     Energies {
-        objective: weights.e2 * e2 + weights.e1 * e1 + fit,
+        objective: weights.e3 * e3 + weights.e2 * e2 + weights.e1 * e1 + fit,
         e1,
         e2,
         e2_barycentric: bary.e2,
         e2_rotational: rot.e2,
+        e3,
+        e3_barycentric: bary_e3,
+        e3_rotational: rot_e3,
         fit,
     }
 }

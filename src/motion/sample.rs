@@ -203,12 +203,12 @@ impl Paths {
         let (_, end) = grid.range();
         let quaternions = sign_continuous(nodes);
         let pieces: Result<Vec<(f64, Piece)>, SplineError> =
-            if energy.e2 > 0.0 && !grid.twist_nodes.is_empty() {
+            if (energy.e2 > 0.0 || energy.e3 > 0.0) && !grid.twist_nodes.is_empty() {
                 if grid.closed && grid.twist_nodes[0] > 0 {
                     wrap = Some(end - times[0]);
                 }
                 clamped_pieces(problem, grid, barycenters, quaternions)
-            } else if energy.e2 > 0.0 {
+            } else if energy.e2 > 0.0 || energy.e3 > 0.0 {
                 let mut all = Knots {
                     times: times.clone(),
                     barycenters,

@@ -89,6 +89,7 @@ impl<'p> Setup<'p> {
             QuadraticForm::new(
                 &grid,
                 EnergyWeights {
+                    e3: 0.0,
                     e2: 0.0,
                     e1: problem.energy.e1,
                 },
@@ -112,7 +113,7 @@ impl<'p> Setup<'p> {
         let clamp_rotations = clamp.springs.iter().map(|s| s.rotation).collect();
         let mut one_node = spring.clone();
         for s in &clamp.springs {
-            one_node[s.node] += clamp.e2 * s.weight;
+            one_node[s.node] += clamp.weight(s);
         }
         let mut terms = vec![
             Term::Smoothness(Smoothness::new(&grid, problem.energy)),
@@ -546,9 +547,11 @@ pub(super) mod tests {
     #[test]
     fn gradient_and_hessian_match_finite_differences() {
         let energies = [
-            EnergyWeights { e2: 1.0, e1: 0.0 },
-            EnergyWeights { e2: 0.0, e1: 1.0 },
-            EnergyWeights { e2: 1.0, e1: 0.3 },
+            EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.0 },
+            EnergyWeights { e3: 0.0, e2: 0.0, e1: 1.0 },
+            EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.3 },
+            EnergyWeights { e3: 1.0, e2: 0.0, e1: 0.0 },
+            EnergyWeights { e3: 0.4, e2: 1.0, e1: 0.3 },
         ];
         // (The last four with twists at the interpolated keys: the clamped
         // end rows, terms/clamp.rs.)
@@ -563,6 +566,14 @@ pub(super) mod tests {
             (8, true, 0, true),
             (9, false, 2, true),
             (10, true, 2, true),
+            (11, false, 3, false),
+            (12, true, 3, false),
+            (13, false, 4, false),
+            (14, true, 4, false),
+            (15, false, 3, true),
+            (16, true, 3, true),
+            (17, false, 4, true),
+            (18, true, 4, true),
         ] {
             let mut problem = random_problem(seed, closed, energies[energy]);
             if twists {

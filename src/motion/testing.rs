@@ -7,7 +7,7 @@ use nalgebra::{DMatrix, UnitQuaternion, Vector3};
 
 use super::body::Body;
 use super::pose::Pose;
-use super::problem::{Closure, Discretization, EnergyWeights, Key, Problem, Twist};
+use super::problem::{Acceleration, Closure, Discretization, EnergyWeights, Key, Problem, Twist};
 
 /// A deterministic pseudo-random stream in [-1, 1) (a 64-bit LCG's high bits).
 pub struct Stream(pub u64);
@@ -72,13 +72,20 @@ pub fn random_problem(seed: u64, closed: bool, energy: EnergyWeights) -> Problem
     }
 }
 
-/// The problem with a random twist at each interpolated key.
+/// The problem with a random twist at each interpolated key (with a random
+/// acceleration too when it has E3).
 pub fn with_twists(mut problem: Problem, seed: u64) -> Problem {
     let mut rng = Stream(seed);
+    let jerk = problem.energy.e3 > 0.0;
     for key in problem.keys.iter_mut().filter(|k| k.weight.is_none()) {
+        let (velocity, angular_velocity) = (rng.vector(2.0), rng.vector(1.5));
         key.twist = Some(Twist {
-            velocity: rng.vector(2.0),
-            angular_velocity: rng.vector(1.5),
+            velocity,
+            angular_velocity,
+            acceleration: jerk.then(|| Acceleration {
+                linear: rng.vector(2.0),
+                angular: rng.vector(1.5),
+            }),
         });
     }
     problem

@@ -15,7 +15,9 @@
 use super::energy::Energies;
 use super::newton::Progress;
 use super::pose::Pose;
-use super::problem::{Closure, Discretization, EnergyWeights, Key, Loss, Problem, Twist};
+use super::problem::{
+    Acceleration, Closure, Discretization, EnergyWeights, Key, Loss, Problem, Twist,
+};
 use super::report::{Convergence, HistoryEntry};
 
 /// Binary exponents of the internal units, in the job's units: a time of
@@ -28,7 +30,8 @@ pub(super) struct Units {
     /// Half the mass exponent: `sqrt(mass)` is a power of two too, so the
     /// gradient norm (per square root of inertia) converts exactly.
     half_mass: i32,
-    /// The smoothness weight's exponent: `e2`, or `e1 T^2` without E2.
+    /// The smoothness weight's exponent: the largest of `e2`, `e1 T^2` and
+    /// `e3 / T^2`.
     weight: i32,
 }
 
@@ -65,16 +68,17 @@ impl Units {
         let half_mass = exponent(body.mass()) / 2;
         let gyration = (body.second_moment().trace() / body.mass()).sqrt();
         let length = exponent(gyration);
-        let EnergyWeights { e2, e1 } = problem.energy;
-        // The larger of the two smoothness weights in internal time: e2, or
-        // e1 T^2 (a tension job in long time units is nearly all E1).
+        let EnergyWeights { e3, e2, e1 } = problem.energy;
+        // The largest of the smoothness weights in internal time: e2, e1 T^2
+        // (a tension job in long time units is nearly all E1), or e3 / T^2.
         let tension = (e1 > 0.0).then(|| e1.log2() + 2.0 * time as f64);
-        let weight = match (e2 > 0.0, tension) {
-            (true, Some(t)) => exponent(e2).max(nearest(t)),
-            (true, None) => exponent(e2),
-            (false, Some(t)) => nearest(t),
-            (false, None) => 0,
-        };
+        let jerk = (e3 > 0.0).then(|| e3.log2() - 2.0 * time as f64);
+        let weight = [(e2 > 0.0).then(|| e2.log2()), tension, jerk]
+            .into_iter()
+            .flatten()
+            .map(nearest)
+            .max()
+            .unwrap_or(0);
         Units {
             time,
             length,
@@ -96,8 +100,10 @@ impl Units {
         let body = problem
             .body
             .scaled(ldexp(1.0, -self.length), ldexp(1.0, -2 * self.half_mass));
-        // e2' = e2 / sigma, e1' = e1 T^2 / sigma, rho' = rho T^3 / sigma.
+        // e2' = e2 / sigma, e1' = e1 T^2 / sigma, e3' = e3 / (T^2 sigma),
+        // rho' = rho T^3 / sigma.
         let energy = EnergyWeights {
+            e3: ldexp(problem.energy.e3, -2 * self.time - self.weight),
             e2: ldexp(problem.energy.e2, -self.weight),
             e1: ldexp(problem.energy.e1, 2 * self.time - self.weight),
         };
@@ -114,6 +120,11 @@ impl Units {
                 twist: key.twist.map(|twist| Twist {
                     velocity: twist.velocity.map(|c| ldexp(c, self.time - self.length)),
                     angular_velocity: twist.angular_velocity.map(|c| ldexp(c, self.time)),
+                    // An acceleration per time squared.
+                    acceleration: twist.acceleration.map(|a| Acceleration {
+                        linear: a.linear.map(|c| ldexp(c, 2 * self.time - self.length)),
+                        angular: a.angular.map(|c| ldexp(c, 2 * self.time)),
+                    }),
                 }),
             })
             .collect();
@@ -121,9 +132,11 @@ impl Units {
             k.time.is_finite()
                 && k.pose.translation.iter().all(|c| c.is_finite())
                 && k.twist.is_none_or(|t| {
+                    let a = t.acceleration.iter().flat_map(|a| a.linear.iter().chain(&a.angular));
                     t.velocity
                         .iter()
                         .chain(&t.angular_velocity)
+                        .chain(a)
                         .all(|c| c.is_finite())
                 })
                 && k.weight.is_none_or(|w| w.is_finite() && w > 0.0)
@@ -167,12 +180,17 @@ impl Units {
         let mass_length = 2 * self.half_mass + 2 * self.length;
         let e1 = |x: f64| ldexp(x, mass_length - self.time);
         let e2 = |x: f64| ldexp(x, mass_length - 3 * self.time);
+        // E3 ~ M L^2 / T^5.
+        let e3 = |x: f64| ldexp(x, mass_length - 5 * self.time);
         Energies {
             objective: ldexp(e.objective, self.objective()),
             e1: e1(e.e1),
             e2: e2(e.e2),
             e2_barycentric: e2(e.e2_barycentric),
             e2_rotational: e2(e.e2_rotational),
+            e3: e3(e.e3),
+            e3_barycentric: e3(e.e3_barycentric),
+            e3_rotational: e3(e.e3_rotational),
             fit: ldexp(e.fit, self.objective()),
         }
     }
@@ -233,7 +251,7 @@ mod tests {
     #[test]
     fn internal_grid_is_the_jobs_grid_scaled_exactly() {
         for (seed, closed) in [(1, false), (2, true)] {
-            let mut problem = random_problem(seed, closed, EnergyWeights { e2: 1.0, e1: 0.3 });
+            let mut problem = random_problem(seed, closed, EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.3 });
             problem.discretization = Discretization::MaxStep(0.037);
             for key in &mut problem.keys {
                 key.time *= 1e-7;

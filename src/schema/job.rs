@@ -37,7 +37,7 @@ pub struct Job {
     /// squares.
     #[serde(default, deserialize_with = "optional_object")]
     pub fit: Option<FitSpec>,
-    /// Absent: `{"e2": 1, "e1": 0}`.
+    /// Absent: `{"e3": 0, "e2": 1, "e1": 0}`.
     #[serde(default, deserialize_with = "optional_object")]
     pub energy: Option<EnergySpec>,
     /// A closed (cyclic) motion returns to the first key at `t_first + period`.
@@ -98,9 +98,11 @@ pub struct KeySpec {
     pub velocity: Option<[f64; 3]>,
     #[serde(default)]
     pub angular_velocity: Option<[f64; 3]>,
-    /// Accelerations at a key belong to minimum-jerk (E3) motions, which
-    /// this service does not solve yet: read so that they are refused by
-    /// name rather than as unknown fields.
+    /// The motion's acceleration at an interpolated key of an E3 job (a
+    /// constraint): that of the body frame's origin and the angular
+    /// acceleration (the derivative of the fixed-frame angular velocity),
+    /// fixed frame, in the job's units; both or neither, only with the
+    /// velocities, and required with them when `e3 > 0`.
     #[serde(default)]
     pub acceleration: Option<[f64; 3]>,
     #[serde(default)]
@@ -173,13 +175,16 @@ pub struct RotationSpec {
     pub degrees: Option<f64>,
 }
 
-/// The objective `e2 E2 + e1 E1` (+ the fit term of approximated keys):
-/// `e1 = 0` gives the cubic-spline analogue, `e2 = 0` geodesics (free
-/// motions), both the splines in tension. A weight left out of a given
-/// object is 0, so `{"e1": 1}` is the pure E1 motion; both may not be 0.
+/// The objective `e3 E3 + e2 E2 + e1 E1` (+ the fit term of approximated
+/// keys): `e1 = 0` gives the cubic-spline analogue, `e2 = 0` geodesics (free
+/// motions), both the splines in tension; `e3` alone minimum-jerk motions
+/// (the quintic-spline analogue). A weight left out of a given object is 0,
+/// so `{"e1": 1}` is the pure E1 motion; all may not be 0.
 #[derive(Clone, Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EnergySpec {
+    #[serde(default, deserialize_with = "or_default")]
+    pub e3: f64,
     #[serde(default, deserialize_with = "or_default")]
     pub e2: f64,
     #[serde(default, deserialize_with = "or_default")]

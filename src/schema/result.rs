@@ -96,7 +96,7 @@ pub struct NodeOut {
 /// anyone can recompute them from `nodes`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EnergyOut {
-    /// `e2 * E2 + e1 * E1 + fit`.
+    /// `e3 * E3 + e2 * E2 + e1 * E1 + fit`.
     pub objective: f64,
     pub e1: f64,
     pub e2: f64,
@@ -104,6 +104,10 @@ pub struct EnergyOut {
     pub e2_barycentric: f64,
     /// The rotations' part of E2 (the second-moment-weighted differences).
     pub e2_rotational: f64,
+    /// E3 (the third differences; 0 for a job without E3) and its parts.
+    pub e3: f64,
+    pub e3_barycentric: f64,
+    pub e3_rotational: f64,
     /// `sum rho_i d^2(X(t_i), P_i)` over the approximated keys.
     pub fit: f64,
 }
@@ -319,6 +323,9 @@ impl MotionResult {
                 e2: e.e2,
                 e2_barycentric: e.e2_barycentric,
                 e2_rotational: e.e2_rotational,
+                e3: e.e3,
+                e3_barycentric: e.e3_barycentric,
+                e3_rotational: e.e3_rotational,
                 fit: e.fit,
             },
             keys: solution
@@ -413,12 +420,15 @@ impl MotionResult {
         }
         let e = &self.energy;
         let c = &self.convergence;
-        let scalars: [(&str, &[f64]); 12] = [
+        let scalars: [(&str, &[f64]); 15] = [
             ("energy/objective", &[e.objective]),
             ("energy/e1", &[e.e1]),
             ("energy/e2", &[e.e2]),
             ("energy/e2_barycentric", &[e.e2_barycentric]),
             ("energy/e2_rotational", &[e.e2_rotational]),
+            ("energy/e3", &[e.e3]),
+            ("energy/e3_barycentric", &[e.e3_barycentric]),
+            ("energy/e3_rotational", &[e.e3_rotational]),
             ("energy/fit", &[e.fit]),
             ("convergence/gradient_norm", &[c.gradient_norm]),
             ("convergence/max_imbalance", &[c.max_imbalance]),
@@ -561,6 +571,9 @@ impl AnswerShape {
                 e2: 0.0,
                 e2_barycentric: 0.0,
                 e2_rotational: 0.0,
+                e3: 0.0,
+                e3_barycentric: 0.0,
+                e3_rotational: 0.0,
                 fit: 0.0,
             },
             keys: Vec::new(),
@@ -818,6 +831,9 @@ mod tests {
                 e2: 3.0,
                 e2_barycentric: 4.0,
                 e2_rotational: 5.0,
+                e3: 6.0,
+                e3_barycentric: 2.0,
+                e3_rotational: 4.0,
                 fit: 0.0,
             },
             keys: (0..3)

@@ -20,7 +20,7 @@ use super::shape::ROTATION_FORMS;
 use super::stream;
 use super::{FieldError, Limits, ValidJob};
 use crate::motion::{
-    ACCURACY_FIRST_STEPS, Body, BodyError, Closure, Discretization, EnergyWeights, Key, Loss, Pose,
+    ACCURACY_FIRST_STEPS, Acceleration, Body, BodyError, Closure, Discretization, EnergyWeights, Key, Loss, Pose,
     Problem, ProblemError, Twist,
 };
 
@@ -90,25 +90,46 @@ enum BodyForm {
     Moments,
 }
 
-/// A key's twist: `velocity` and `angular_velocity` together or not at all;
-/// accelerations refused (they need E3).
+/// A key's twist: `velocity` and `angular_velocity` together or not at all,
+/// and `acceleration` and `angular_acceleration` likewise, only with a
+/// velocity (whether E3 is there to honour them, [`Problem::check`] says).
 fn twist(key: &KeySpec, i: usize, errors: &mut Findings) -> Option<Twist> {
-    for (field, given) in [
-        ("acceleration", key.acceleration.is_some()),
-        ("angular_acceleration", key.angular_acceleration.is_some()),
-    ] {
-        if given {
+    let acceleration = match (key.acceleration, key.angular_acceleration) {
+        (Some(a), Some(alpha)) => Some(Acceleration {
+            linear: Vector3::from(a),
+            angular: Vector3::from(alpha),
+        }),
+        (None, None) => None,
+        (Some(_), None) => {
             errors.push(
-                format!("/keys/{i}/{field}"),
-                "accelerations at keys need a minimum-jerk (E3) energy, which this service does \
-                 not solve yet; give velocity and angular_velocity alone",
+                format!("/keys/{i}/angular_acceleration"),
+                "an acceleration needs its angular_acceleration too (give [0, 0, 0] for none): \
+                 both or neither",
             );
+            None
         }
+        (None, Some(_)) => {
+            errors.push(
+                format!("/keys/{i}/acceleration"),
+                "an angular_acceleration needs its acceleration too (give [0, 0, 0] for none): \
+                 both or neither",
+            );
+            None
+        }
+    };
+    if acceleration.is_some() && key.velocity.is_none() && key.angular_velocity.is_none() {
+        errors.push(
+            format!("/keys/{i}/acceleration"),
+            "an acceleration needs the key's velocity and angular_velocity too: a minimum-jerk \
+             motion is split at a key with a prescribed state, which is its velocity and \
+             acceleration together",
+        );
     }
     match (key.velocity, key.angular_velocity) {
         (Some(v), Some(w)) => Some(Twist {
             velocity: Vector3::from(v),
             angular_velocity: Vector3::from(w),
+            acceleration,
         }),
         (None, None) => None,
         (Some(_), None) => {
@@ -167,6 +188,7 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
         .energy
         .as_ref()
         .map_or_else(EnergyWeights::default, |spec| EnergyWeights {
+            e3: spec.e3,
             e2: spec.e2,
             e1: spec.e1,
         });
@@ -754,23 +776,36 @@ pub(crate) fn problem_error(
             // (Stream keys have no twist.)
             Origin::Line(_) => "/key_stream".into(),
         },
+        ProblemError::AccelerationNotFinite { key }
+        | ProblemError::AccelerationWithoutE3 { key }
+        | ProblemError::TwistNeedsAcceleration { key } => match origin(origins, key) {
+            Origin::Key(i) => format!("/keys/{i}/acceleration"),
+            Origin::Line(_) => "/key_stream".into(),
+        },
         ProblemError::LossScale => "/fit/scale".to_string(),
         ProblemError::EnergyWeight => {
             let valid = |w: f64| w.is_finite() && w >= 0.0;
-            let field = if valid(problem.energy.e2) { "e1" } else { "e2" };
+            let field = if !valid(problem.energy.e3) {
+                "e3"
+            } else if !valid(problem.energy.e2) {
+                "e2"
+            } else {
+                "e1"
+            };
             return (
                 format!("/energy/{field}"),
                 format!("{field} must be a non-negative number"),
             );
         }
-        ProblemError::EnergyZero => "/energy".to_string(),
+        ProblemError::EnergyZero | ProblemError::E3Underdetermined => "/energy".to_string(),
         ProblemError::Period { .. } => "/period".to_string(),
         ProblemError::Steps => "/discretization/steps_per_interval".to_string(),
         ProblemError::MaxStep => "/discretization/max_step".to_string(),
         ProblemError::Accuracy => "/discretization/accuracy".to_string(),
         ProblemError::TooManyNodes { .. }
         | ProblemError::TooFewNodes { .. }
-        | ProblemError::TooFine { .. } => "/discretization".to_string(),
+        | ProblemError::TooFine { .. }
+        | ProblemError::TooFineE3 { .. } => "/discretization".to_string(),
         ProblemError::OutOfRange => String::new(),
     };
     (pointer, message)
@@ -1018,6 +1053,7 @@ fn check_scales(problem: &Problem, smallest_step: f64, errors: &mut Findings) {
     let base = ln(body.mass()) + 2.0 * ln(length);
     let ln_h = ln(smallest_step);
     let estimate = [
+        ln(energy.e3) + base - 5.0 * ln_h,
         ln(energy.e2) + base - 3.0 * ln_h,
         ln(energy.e1) + base - ln_h,
         ln(largest_key_weight) + base,

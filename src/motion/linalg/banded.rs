@@ -2,24 +2,31 @@
 //!
 //! faer and nalgebra have dense and general sparse Cholesky factorizations but
 //! no banded one; this is the small piece that exploits the structure of the
-//! Newton systems: 3x3 blocks, block bandwidth 1 (E1) or 2 (E2), plus corner
-//! blocks for a closed motion. Factor and solve are O(n). (The E2 Newton
+//! Newton systems: 3x3 blocks, block bandwidth 1 (E1), 2 (E2) or 3 (E3),
+//! plus corner blocks for a closed motion. Factor and solve are O(n). (The E2 Newton
 //! systems on fine grids are factored from their square root instead, see
 //! `square_root.rs`, into the same [`Factor`].)
 //!
 //! A periodic matrix is factored as an arrow: the first `n - b` nodes form a
-//! plain banded matrix `B`, the last `b` nodes a dense border,
+//! plain banded matrix `B`, the last `b` nodes (`b = max(2, bandwidth)`:
+//! the corner blocks of node `k` reach `bandwidth` nodes around the loop,
+//! so the border must be as wide) a dense border,
 //! `A = [[B, C], [C^T, D]]`, `L = [[L_B, 0], [W^T, L_S]]` with `W = L_B^-1 C`
 //! and `L_S L_S^T = D - W^T W`.
 
-use nalgebra::{DMatrix, Matrix3, Matrix6, SMatrix, Vector3, Vector6};
+use nalgebra::{DMatrix, Matrix3, SMatrix, SVector, Vector3};
 
 use crate::motion::watch::{Stop, Watch};
 
-/// The border of a periodic matrix: its last two nodes, whatever the bandwidth.
-const BORDER: usize = 2;
+/// The widest block band: E3's third differences couple nodes three apart.
+pub const MAX_BANDWIDTH: usize = 3;
 
-type BorderRow = SMatrix<f64, 3, 6>;
+/// The border of a periodic matrix of this bandwidth: its last two nodes
+/// (bandwidth 1 or 2), or three (bandwidth 3), so that no band block
+/// reaches past the border around the loop.
+fn border_width(bandwidth: usize) -> usize {
+    bandwidth.max(2)
+}
 
 /// A symmetric block-banded matrix of 3x3 blocks, stored by its upper band.
 #[derive(Clone, Debug)]
@@ -28,8 +35,10 @@ pub struct BlockBanded {
     bandwidth: usize,
     periodic: bool,
     diag: Vec<Matrix3<f64>>,
-    /// `upper[k][d - 1]` is the block `(k, k + d)`, the column wrapping when periodic.
-    upper: Vec<[Matrix3<f64>; 2]>,
+    /// `upper[k * bandwidth + d - 1]` is the block `(k, k + d)`, the column
+    /// wrapping when periodic (strided by the bandwidth, so that E1 and E2
+    /// matrices carry no unused blocks).
+    upper: Vec<Matrix3<f64>>,
 }
 
 /// Why a factorization did not finish.
@@ -43,17 +52,24 @@ pub enum FactorError {
 }
 
 impl BlockBanded {
-    /// The zero matrix with `n` block rows. A periodic one needs `n >= 5` so
-    /// that no block couples a node with itself or a neighbor twice.
+    /// The zero matrix with `n` block rows. A periodic one needs
+    /// `n >= 2 bandwidth + 1` (and at least 5) so that no block couples a
+    /// node with itself or a neighbor twice.
     pub fn zeros(n: usize, bandwidth: usize, periodic: bool) -> BlockBanded {
-        assert!((1..=2).contains(&bandwidth), "bandwidth must be 1 or 2");
-        assert!(!periodic || n >= 5, "periodic matrix too small");
+        assert!(
+            (1..=MAX_BANDWIDTH).contains(&bandwidth),
+            "bandwidth must be 1, 2 or 3"
+        );
+        assert!(
+            !periodic || n >= (2 * bandwidth + 1).max(5),
+            "periodic matrix too small"
+        );
         BlockBanded {
             n,
             bandwidth,
             periodic,
             diag: vec![Matrix3::zeros(); n],
-            upper: vec![[Matrix3::zeros(); 2]; n],
+            upper: vec![Matrix3::zeros(); n * bandwidth],
         }
     }
 
@@ -75,7 +91,11 @@ impl BlockBanded {
 
     /// The block `(k, k + d)`, `1 <= d <= bandwidth`.
     pub fn upper_mut(&mut self, k: usize, d: usize) -> &mut Matrix3<f64> {
-        &mut self.upper[k][d - 1]
+        &mut self.upper[k * self.bandwidth + d - 1]
+    }
+
+    fn upper(&self, k: usize, d: usize) -> &Matrix3<f64> {
+        &self.upper[k * self.bandwidth + d - 1]
     }
 
     /// The block `(row, col)` (zero outside the band), for tests and dense copies.
@@ -88,7 +108,7 @@ impl BlockBanded {
             };
             (1..=self.bandwidth)
                 .contains(&d)
-                .then(|| self.upper[from][d - 1])
+                .then(|| *self.upper(from, d))
         };
         if row == col {
             self.diag[row]
@@ -118,7 +138,7 @@ impl BlockBanded {
         for k in 0..self.n {
             for d in 1..=self.bandwidth {
                 if let Some(l) = self.column(k, d) {
-                    let a = &self.upper[k][d - 1];
+                    let a = self.upper(k, d);
                     y[k] += a * x[l];
                     y[l] += a.tr_mul(&x[k]);
                 }
@@ -149,11 +169,11 @@ impl BlockBanded {
     pub fn factor_watched(&self, watch: &Watch<'_>) -> Result<Factor, FactorError> {
         let b = self.bandwidth;
         let m = if self.periodic {
-            self.n - BORDER
+            self.n - border_width(b)
         } else {
             self.n
         };
-        let mut lower = vec![[Matrix3::zeros(); 2]; m];
+        let mut lower = vec![Matrix3::zeros(); m * b];
         let mut diag_inverse = vec![Matrix3::zeros(); m];
         for k in 0..m {
             if let Some(stop) = watch.stopped_at(k) {
@@ -161,18 +181,18 @@ impl BlockBanded {
             }
             for d in (1..=b).rev() {
                 let Some(j) = k.checked_sub(d) else { continue };
-                let mut s = self.upper[j][d - 1].transpose();
+                let mut s = self.upper(j, d).transpose();
                 // Columns i < j that both rows k and j reach inside the band.
                 for e in (d + 1)..=b {
                     if k >= e {
-                        s -= lower[k][e - 1] * lower[j][e - d - 1].transpose();
+                        s -= lower[k * b + e - 1] * lower[j * b + e - d - 1].transpose();
                     }
                 }
-                lower[k][d - 1] = s * diag_inverse[j].transpose();
+                lower[k * b + d - 1] = s * diag_inverse[j].transpose();
             }
             let mut s = self.diag[k];
             for d in 1..=b.min(k) {
-                let l = lower[k][d - 1];
+                let l = lower[k * b + d - 1];
                 s -= l * l.transpose();
             }
             diag_inverse[k] =
@@ -186,33 +206,42 @@ impl BlockBanded {
             border: None,
         };
         if self.periodic {
-            factor.border = Some(self.factor_border(&factor, m)?);
+            factor.border = Some(if b == MAX_BANDWIDTH {
+                Border::Three(self.factor_border(&factor, m)?)
+            } else {
+                Border::Two(self.factor_border(&factor, m)?)
+            });
         }
         Ok(factor)
     }
 
-    /// The arrow's border: `W = L_B^-1 C` and the Cholesky factor of `D - W^T W`.
-    fn factor_border(&self, factor: &Factor, m: usize) -> Result<Border, FactorError> {
+    /// The arrow's border of `C / 3` nodes: `W = L_B^-1 C` and the Cholesky
+    /// factor of `D - W^T W`.
+    fn factor_border<const C: usize>(
+        &self,
+        factor: &Factor,
+        m: usize,
+    ) -> Result<BorderOf<C>, FactorError> {
         let b = self.bandwidth;
         // C = A[0..m, m..n]: nonzero only near both ends of the interior, but
-        // W = L_B^-1 C fills in, one 3 x 6 block row per interior node.
-        let mut w = vec![BorderRow::zeros(); m];
+        // W = L_B^-1 C fills in, one 3 x C block row per interior node.
+        let mut w = vec![SMatrix::<f64, 3, C>::zeros(); m];
         for k in 0..m {
-            let mut row = BorderRow::zeros();
+            let mut row = SMatrix::<f64, 3, C>::zeros();
             if k < b || k + b >= m {
-                for j in 0..BORDER {
+                for j in 0..C / 3 {
                     row.fixed_view_mut::<3, 3>(0, 3 * j)
                         .copy_from(&self.block(k, m + j));
                 }
             }
             for d in 1..=b.min(k) {
-                row -= factor.lower[k][d - 1] * w[k - d];
+                row -= factor.lower[k * b + d - 1] * w[k - d];
             }
             w[k] = factor.diag_inverse[k] * row;
         }
-        let mut schur = Matrix6::zeros();
-        for i in 0..BORDER {
-            for j in 0..BORDER {
+        let mut schur = SMatrix::<f64, C, C>::zeros();
+        for i in 0..C / 3 {
+            for j in 0..C / 3 {
                 schur
                     .fixed_view_mut::<3, 3>(3 * i, 3 * j)
                     .copy_from(&self.block(m + i, m + j));
@@ -224,7 +253,7 @@ impl BlockBanded {
         let cholesky = schur
             .cholesky()
             .ok_or(FactorError::NotPositiveDefinite { block: m })?;
-        Ok(Border {
+        Ok(BorderOf {
             w,
             schur: cholesky.l(),
         })
@@ -255,12 +284,38 @@ fn cholesky_inverse(s: &Matrix3<f64>) -> Option<Matrix3<f64>> {
     inverse.iter().all(|x| x.is_finite()).then_some(inverse)
 }
 
+/// A periodic factor's border, `C` columns wide (two or three nodes).
 #[derive(Clone, Debug)]
-pub(super) struct Border {
-    /// `W = L_B^-1 C`, one 3 x 6 block row per interior node.
-    w: Vec<BorderRow>,
+pub(super) struct BorderOf<const C: usize> {
+    /// `W = L_B^-1 C`, one 3 x C block row per interior node.
+    w: Vec<SMatrix<f64, 3, C>>,
     /// The lower Cholesky factor of the Schur complement `D - W^T W`.
-    schur: Matrix6<f64>,
+    schur: SMatrix<f64, C, C>,
+}
+
+#[derive(Clone, Debug)]
+pub(super) enum Border {
+    Two(BorderOf<6>),
+    Three(BorderOf<9>),
+}
+
+impl<const C: usize> BorderOf<C> {
+    /// The border's part of the forward substitution: solves for the
+    /// border's nodes `x[m..]` given the interior's `x[..m]`, in place.
+    fn solve(&self, x: &mut [Vector3<f64>], m: usize) -> SVector<f64, C> {
+        let mut r =
+            SVector::<f64, C>::from_iterator(x[m..].iter().flat_map(|v| v.iter().copied()));
+        for (row, y) in self.w.iter().zip(&x[..m]) {
+            r -= row.tr_mul(y);
+        }
+        // The factor's diagonal is positive, so neither solve can fail.
+        let y = self.schur.solve_lower_triangular(&r).unwrap_or(r);
+        let solved = self.schur.tr_solve_lower_triangular(&y).unwrap_or(y);
+        for (j, v) in x[m..].iter_mut().enumerate() {
+            *v = solved.fixed_rows::<3>(3 * j).into_owned();
+        }
+        solved
+    }
 }
 
 /// A Cholesky factorization `A = L L^T` of a [`BlockBanded`] matrix.
@@ -268,8 +323,8 @@ pub(super) struct Border {
 pub struct Factor {
     pub(super) n: usize,
     pub(super) bandwidth: usize,
-    /// `lower[k][d - 1] = L(k, k - d)`.
-    pub(super) lower: Vec<[Matrix3<f64>; 2]>,
+    /// `lower[k * bandwidth + d - 1] = L(k, k - d)`.
+    pub(super) lower: Vec<Matrix3<f64>>,
     /// `L(k, k)^-1`.
     pub(super) diag_inverse: Vec<Matrix3<f64>>,
     pub(super) border: Option<Border>,
@@ -280,36 +335,46 @@ impl Factor {
     pub fn solve_in_place(&self, x: &mut [Vector3<f64>]) {
         assert_eq!(x.len(), self.n);
         let b = self.bandwidth;
-        let m = self.lower.len();
+        let m = self.diag_inverse.len();
         for k in 0..m {
             let mut r = x[k];
             for d in 1..=b.min(k) {
-                r -= self.lower[k][d - 1] * x[k - d];
+                r -= self.lower[k * b + d - 1] * x[k - d];
             }
             x[k] = self.diag_inverse[k] * r;
         }
-        let border_solution = self.border.as_ref().map(|border| {
-            let mut r = Vector6::from_iterator(x[m..].iter().flat_map(|v| v.iter().copied()));
-            for (row, y) in border.w.iter().zip(&x[..m]) {
-                r -= row.tr_mul(y);
+        match &self.border {
+            None => self.back_substitute(x, m, |_| Vector3::zeros()),
+            Some(Border::Two(border)) => {
+                let s = border.solve(x, m);
+                self.back_substitute(x, m, |k| border.w[k] * s);
             }
-            // The factor's diagonal is positive, so neither solve can fail.
-            let y = border.schur.solve_lower_triangular(&r).unwrap_or(r);
-            let solved = border.schur.tr_solve_lower_triangular(&y).unwrap_or(y);
-            for (j, v) in x[m..].iter_mut().enumerate() {
-                *v = solved.fixed_rows::<3>(3 * j).into_owned();
+            Some(Border::Three(border)) => {
+                let s = border.solve(x, m);
+                self.back_substitute(x, m, |k| border.w[k] * s);
             }
-            solved
-        });
+        }
+    }
+
+    /// The backward substitution over the interior nodes `0..m`, less the
+    /// border's solution's part `coupling(k)` at node `k`.
+    fn back_substitute(
+        &self,
+        x: &mut [Vector3<f64>],
+        m: usize,
+        coupling: impl Fn(usize) -> Vector3<f64>,
+    ) {
+        let b = self.bandwidth;
+        let bordered = self.border.is_some();
         for k in (0..m).rev() {
             let mut r = x[k];
             for d in 1..=b {
                 if k + d < m {
-                    r -= self.lower[k + d][d - 1].tr_mul(&x[k + d]);
+                    r -= self.lower[(k + d) * b + d - 1].tr_mul(&x[k + d]);
                 }
             }
-            if let (Some(border), Some(s)) = (&self.border, &border_solution) {
-                r -= border.w[k] * s;
+            if bordered {
+                r -= coupling(k);
             }
             x[k] = self.diag_inverse[k].tr_mul(&r);
         }
@@ -349,6 +414,13 @@ mod tests {
             (5, 2, true),
             (12, 1, true),
             (17, 2, true),
+            (1, 3, false),
+            (3, 3, false),
+            (4, 3, false),
+            (11, 3, false),
+            (7, 3, true),
+            (8, 3, true),
+            (19, 3, true),
         ] {
             let a = random_spd(n, bandwidth, periodic, 17 + n as u64);
             let rhs: Vec<Vector3<f64>> = (0..n)

@@ -24,11 +24,19 @@ use systems::OrderedFactor;
 /// relative solve error, about eps N^3.5, is below 1e-4 here.
 pub(super) const FORMED_RUN: usize = 2000;
 
+/// The longest run of steps between interpolated keys of an E3 grid (whose
+/// matrices are always formed: the square root has no E3 rows yet). The
+/// formed E3 matrix's entries reach `h^-5` while its smallest eigenvalues
+/// are of order `h`, so its condition number grows like `N^6` and a
+/// Cholesky solve's relative error like `eps N^6`; measured (the E3 tests in
+/// tests/motion_jerk.rs), Newton still reaches its tolerance here.
+pub(super) const FORMED_E3_RUN: usize = 256;
+
 /// Whether the problem's Newton and flat matrices are factored from their
-/// square root (E2 with a free run longer than [`FORMED_RUN`]) rather than
-/// formed.
+/// square root (E2 without E3, with a free run longer than [`FORMED_RUN`])
+/// rather than formed.
 pub(super) fn uses_square_root(problem: &Problem) -> bool {
-    problem.energy.e2 != 0.0 && problem.longest_free_run() > FORMED_RUN
+    problem.energy.e3 == 0.0 && problem.energy.e2 != 0.0 && problem.longest_free_run() > FORMED_RUN
 }
 
 /// A factored symmetric positive definite matrix, formed or from its square

@@ -168,7 +168,7 @@ pub fn factor<S: SquareRoot + ?Sized>(
     watch: &Watch<'_>,
 ) -> Result<SquareRootFactor, FactorError> {
     let n = system.len();
-    let mut lower = vec![[Matrix3::zeros(); 2]; n];
+    let mut lower = vec![Matrix3::zeros(); 2 * n];
     let mut diag_inverse = vec![Matrix3::zeros(); n];
     // The window's state: the triangular rows `T` left over for column blocks
     // k, k + 1 and the explicit small part `E` of their Schur complement.
@@ -260,7 +260,7 @@ pub fn factor<S: SquareRoot + ?Sized>(
         let y = u_inverse.transpose() * (z + delta);
         for d in 1..=2 {
             if k + d < n {
-                lower[k + d][d - 1] = y.fixed_view::<3, 3>(0, 3 * (d - 1)).transpose();
+                lower[(k + d) * 2 + d - 1] = y.fixed_view::<3, 3>(0, 3 * (d - 1)).transpose();
             }
         }
         // The Schur complement of the rest: T_new^T T_new + E_new.
@@ -325,10 +325,10 @@ fn inverse_blocks(factor: &Factor, last: usize) -> Matrix6<f64> {
             Matrix3::zeros()
         };
         if k >= 1 {
-            r -= factor.lower[k][0] * previous[0];
+            r -= factor.lower[2 * k] * previous[0];
         }
         if k >= 2 {
-            r -= factor.lower[k][1] * previous[1];
+            r -= factor.lower[2 * k + 1] * previous[1];
         }
         let y = factor.diag_inverse[k] * r;
         first += y.tr_mul(&y);
@@ -339,9 +339,9 @@ fn inverse_blocks(factor: &Factor, last: usize) -> Matrix6<f64> {
             Matrix3::zeros()
         };
         if k > last {
-            s -= factor.lower[k][0] * tail[0];
+            s -= factor.lower[2 * k] * tail[0];
             if k >= last + 2 {
-                s -= factor.lower[k][1] * tail[1];
+                s -= factor.lower[2 * k + 1] * tail[1];
             }
         }
         if k >= last {

@@ -1,4 +1,5 @@
-//! Prescribed velocities at keys: the clamped end rows of E2.
+//! Prescribed velocities and accelerations at keys: the clamped end rows of
+//! E2 and E3.
 //!
 //! A key with a twist splits the motion in two, each side ending at the
 //! key with the given velocity. Each side's end half-cell is the second
@@ -19,6 +20,29 @@
 //! 0 ([`crate::motion::Grid::second_difference_weight`]). The ghost row is
 //! `X''(t_n) + O(h)` over a half-cell, so E2 keeps its second order, and
 //! the minimizer's velocity at the key converges to the prescribed one.
+//!
+//! E3 (a key with a twist must then prescribe its acceleration too,
+//! [`crate::motion::Problem::check`]) is split at the key alike: the two
+//! third-difference rows whose stencils cross the key have weight 0
+//! ([`crate::motion::Grid::third_difference_weight`]), and each side's end
+//! cell, the step from the key to neighbor `l`, is the row of the cubic
+//! Taylor polynomial at the key through `X_l`:
+//! `T = 6 s (X_l - X_n - s h X' - h^2 X'' / 2) / h^3 = X'''(t_n) + O(h)`.
+//! Why this row and not ghost nodes for the four-node stencil: a ghost
+//! `X_{n-s}` would have to be accurate to `O(h^4)` for the row through it
+//! to be consistent, i.e. know `X'''`, which is free; the Taylor row needs
+//! only the prescribed state. It errs by `O(h)` over a cell of length `h`,
+//! so E3 keeps its second order, and weighted by its cell it is again a
+//! spring on the neighbor alone,
+//!
+//! `h |T|^2 = (36 / h^5) |X_l - T_l|^2`, `T_l = X_n + s h X' + h^2 X'' / 2`,
+//!
+//! with `X'' = ([alpha]x + [omega]x^2) R` for the rotation (`alpha` the
+//! angular acceleration, fixed frame) and
+//! `q'' = a + alpha x (R s) + omega x (omega x (R s))` for the barycenter
+//! (`a` the body frame origin's acceleration). The spring pins `X_l` to
+//! `O(h^3)`, so the minimizer's velocity and acceleration at the key converge
+//! to the prescribed ones.
 
 use nalgebra::{Matrix3, Vector3};
 
@@ -29,11 +53,21 @@ use crate::motion::grid::Grid;
 use crate::motion::pose::hat;
 use crate::motion::problem::Problem;
 
+/// Which energy a clamped end row belongs to.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(in crate::motion) enum Order {
+    E2,
+    E3,
+}
+
 /// One clamped end row: a spring on `node` toward the target pose halves.
 #[derive(Clone, Debug)]
 pub(in crate::motion) struct ClampSpring {
     pub node: usize,
-    /// `2 / h^3`: the spring's weight in E2 (the objective's is `e2` times it).
+    /// The energy it is a row of.
+    pub order: Order,
+    /// `2 / h^3` (E2) or `36 / h^5` (E3): the spring's weight in its energy
+    /// (the objective's is `e2` or `e3` times it).
     pub weight: f64,
     pub barycenter: Vector3<f64>,
     pub rotation: Matrix3<f64>,
@@ -42,6 +76,7 @@ pub(in crate::motion) struct ClampSpring {
 #[derive(Clone, Debug, Default)]
 pub(in crate::motion) struct Clamp {
     pub e2: f64,
+    pub e3: f64,
     pub springs: Vec<ClampSpring>,
 }
 
@@ -60,23 +95,57 @@ impl Clamp {
                 let (Some(h), Some(node)) = (step, grid.neighbor(n, side as isize)) else {
                     continue;
                 };
-                springs.push(ClampSpring {
-                    node,
-                    weight: 2.0 / (h * h * h),
-                    barycenter: barycenter + barycenter_rate * (side * h),
-                    rotation: rotation + rotation_rate * (side * h),
-                });
+                if problem.energy.e2 != 0.0 {
+                    springs.push(ClampSpring {
+                        node,
+                        order: Order::E2,
+                        weight: 2.0 / (h * h * h),
+                        barycenter: barycenter + barycenter_rate * (side * h),
+                        rotation: rotation + rotation_rate * (side * h),
+                    });
+                }
+                if let (true, Some(acceleration)) = (problem.energy.e3 != 0.0, twist.acceleration)
+                {
+                    let omega = hat(&twist.angular_velocity);
+                    let rotation_acceleration = (hat(&acceleration.angular) + omega * omega) * rotation;
+                    let barycenter_acceleration = acceleration.linear
+                        + acceleration.angular.cross(&arm)
+                        + twist.angular_velocity.cross(&twist.angular_velocity.cross(&arm));
+                    let half_square = 0.5 * h * h;
+                    springs.push(ClampSpring {
+                        node,
+                        order: Order::E3,
+                        weight: 36.0 / (h * h * h * h * h),
+                        barycenter: barycenter
+                            + barycenter_rate * (side * h)
+                            + barycenter_acceleration * half_square,
+                        rotation: rotation
+                            + rotation_rate * (side * h)
+                            + rotation_acceleration * half_square,
+                    });
+                }
             }
         }
         Clamp {
             e2: problem.energy.e2,
+            e3: problem.energy.e3,
             springs,
         }
     }
 
-    /// The rows' part of E2 (without the weight `e2`), `targets` one per spring.
-    pub(in crate::motion) fn e2<T: NodeValue>(
+    /// The objective's weight of one spring: its energy's weight times its own.
+    pub(in crate::motion) fn weight(&self, spring: &ClampSpring) -> f64 {
+        match spring.order {
+            Order::E2 => self.e2 * spring.weight,
+            Order::E3 => self.e3 * spring.weight,
+        }
+    }
+
+    /// The rows' part of E2 or E3 (without the weight `e2` or `e3`),
+    /// `targets` one per spring.
+    pub(in crate::motion) fn part<T: NodeValue>(
         &self,
+        order: Order,
         x: &[T],
         targets: &[T],
         metric: &impl Metric<T>,
@@ -84,6 +153,7 @@ impl Clamp {
         self.springs
             .iter()
             .zip(targets)
+            .filter(|(s, _)| s.order == order)
             .map(|(s, target)| metric.weighted(s.weight, &(x[s.node] - *target)))
             .fold(0.0, |a, b| a + b)
     }
@@ -94,25 +164,29 @@ impl Clamp {
         targets: &[T],
         metric: &impl Metric<T>,
     ) -> f64 {
-        self.e2 * self.e2(x, targets, metric)
+        self.springs
+            .iter()
+            .zip(targets)
+            .map(|(s, target)| metric.weighted(self.weight(s), &(x[s.node] - *target)))
+            .fold(0.0, |a, b| a + b)
     }
 
     pub(super) fn quadratic_part<T: NodeValue>(&self, x: &[T], metric: &impl Metric<T>) -> f64 {
         self.springs
             .iter()
-            .map(|s| metric.weighted(self.e2 * s.weight, &x[s.node]))
+            .map(|s| metric.weighted(self.weight(s), &x[s.node]))
             .fold(0.0, |a, b| a + b)
     }
 
     pub(super) fn add_half_gradient<T: NodeValue>(&self, x: &[T], targets: &[T], out: &mut [T]) {
         for (s, target) in self.springs.iter().zip(targets) {
-            out[s.node] = out[s.node] + (x[s.node] - *target) * (self.e2 * s.weight);
+            out[s.node] = out[s.node] + (x[s.node] - *target) * self.weight(s);
         }
     }
 
     pub(super) fn add_weights(&self, weights: &mut QuadraticForm) {
         for s in &self.springs {
-            weights.diag[s.node] += self.e2 * s.weight;
+            weights.diag[s.node] += self.weight(s);
         }
     }
 }

@@ -1,6 +1,7 @@
-//! The objective as a sum of terms: the smoothness energies, the fit of
-//! approximated keys and the clamped end rows of prescribed velocities today; later energies (E3, velocity constraints,
-//! obstacle barriers, dense fits) are each one more file here and one more
+//! The objective as a sum of terms: the smoothness energies (E1, E2, E3),
+//! the fit of approximated keys and the clamped end rows of prescribed
+//! velocities and accelerations today; later energies (obstacle barriers,
+//! dense fits) are each one more file here and one more
 //! arm of [`Term`]'s matches, with no change to the iteration.
 //!
 //! Each of today's terms is a quadratic form in the node poses with scalar
@@ -18,7 +19,7 @@ mod smoothness;
 
 use super::energy::{NodeValue, QuadraticForm};
 use super::grid::Grid;
-pub(super) use clamp::Clamp;
+pub(super) use clamp::{Clamp, Order};
 pub(super) use fit::Fit;
 pub(super) use metric::{Barycentric, Metric, Rotational};
 pub(super) use smoothness::Smoothness;
@@ -113,7 +114,7 @@ impl Objective {
         let bandwidth = terms.iter().map(Term::bandwidth).max().unwrap_or(0);
         let mut weights = QuadraticForm {
             diag: vec![0.0; grid.len()],
-            band: vec![[0.0; 2]; grid.len()],
+            band: vec![[0.0; crate::motion::linalg::banded::MAX_BANDWIDTH]; grid.len()],
             bandwidth,
         };
         for term in &terms {

@@ -1,7 +1,8 @@
-//! The smoothness energies `e2 E2 + e1 E1` (seed: E2 gives the cubic spline
-//! analogue, E1 geodesics, both the splines in tension), discretized in
-//! [`crate::motion::energy`]. They are one term, not two: they share the
-//! banded scalar matrix `L`, and one pass gives both.
+//! The smoothness energies `e3 E3 + e2 E2 + e1 E1` (seed: E2 gives the
+//! cubic spline analogue, E1 geodesics, both the splines in tension; E3 the
+//! quintic, minimum-jerk analogue), discretized in
+//! [`crate::motion::energy`]. They are one term, not three: they share the
+//! banded scalar matrix `L`, and one pass gives E1 and E2 (E3 one more).
 
 use super::metric::Metric;
 use crate::motion::energy::{self, NodeValue, QuadraticForm};
@@ -10,7 +11,7 @@ use crate::motion::problem::EnergyWeights;
 
 pub(in crate::motion) struct Smoothness {
     pub weights: EnergyWeights,
-    /// `L` of `e2 E2 + e1 E1 = sum_kl L_kl <X_k, X_l>`.
+    /// `L` of `e3 E3 + e2 E2 + e1 E1 = sum_kl L_kl <X_k, X_l>`.
     pub form: QuadraticForm,
 }
 
@@ -24,7 +25,12 @@ impl Smoothness {
 
     pub(super) fn value<T: NodeValue>(&self, grid: &Grid, x: &[T], metric: &impl Metric<T>) -> f64 {
         let parts = energy::parts(grid, x, |v| metric.weighted(1.0, v));
-        self.weights.e2 * parts.e2 + self.weights.e1 * parts.e1
+        let smooth = self.weights.e2 * parts.e2 + self.weights.e1 * parts.e1;
+        if self.weights.e3 == 0.0 {
+            smooth
+        } else {
+            smooth + self.weights.e3 * energy::jerk(grid, x, |v| metric.weighted(1.0, v))
+        }
     }
 
     /// `(L X)_k`.
