@@ -112,7 +112,12 @@ pub(super) struct Iterate {
 }
 
 impl Iterate {
-    pub(super) fn new(setup: &Setup<'_>, rotations: Vec<UnitQuaternion<f64>>) -> Iterate {
+    pub(super) fn new(setup: &Setup<'_>, mut rotations: Vec<UnitQuaternion<f64>>) -> Iterate {
+        // The nodes E3's prescribed states fix, wherever a guess put them.
+        for (node, pose) in &setup.clamp.pinned {
+            let q = pose.rotation;
+            rotations[*node] = if q.dot(&rotations[*node]) < 0.0 { UnitQuaternion::new_unchecked(-q.into_inner()) } else { q };
+        }
         let matrices = matrices(&rotations);
         let objective = setup.objective(&matrices);
         Iterate {

@@ -189,7 +189,7 @@ pub enum ProblemError {
     #[error("acceleration and angular_acceleration must be finite")]
     AccelerationNotFinite { key: usize },
     #[error(
-        "a prescribed velocity needs at least two grid steps on each side of its key, and an interval next to it has one: ask for more steps"
+        "a prescribed velocity needs at least two grid steps on each side of its key (three with e3 > 0), and an interval next to it has fewer: ask for more steps"
     )]
     TwistNeedsSteps { key: usize },
     #[error("the huber loss's scale must be a positive, finite length")]
@@ -464,7 +464,10 @@ impl Problem {
 
     /// The first key with a twist that an interval of one step joins to
     /// another interpolated key: the twist is imposed through the node next
-    /// to its own (`terms/clamp.rs`), which must then be free.
+    /// to its own (`terms/clamp.rs`), which must then be free. With E3, the
+    /// first key with a twist next to an interval of fewer than three steps:
+    /// its state fixes the next node and puts a spring on the one after
+    /// (`terms/clamp.rs`), neither of which may be another key's.
     fn twist_next_to_one_step(&self) -> Option<usize> {
         let n = self.keys.len();
         let steps: Vec<usize> = self
@@ -472,10 +475,12 @@ impl Problem {
             .map(|l| self.discretization.steps_for(l))
             .collect();
         let pinned = |i: usize| self.keys[i % n].weight.is_none();
+        let jerk = self.energy.e3 > 0.0;
+        let short = |s: usize, other: usize| if jerk { s < 3 } else { s == 1 && pinned(other) };
         (0..n).find(|&i| {
             self.keys[i].twist.is_some() && {
                 // Interval i follows key i, interval i - 1 precedes it.
-                let after = steps.get(i).is_some_and(|&s| s == 1 && pinned(i + 1));
+                let after = steps.get(i).is_some_and(|&s| short(s, i + 1));
                 let before_index = if i > 0 {
                     Some(i - 1)
                 } else if self.is_closed() {
@@ -483,7 +488,7 @@ impl Problem {
                 } else {
                     None
                 };
-                let before = before_index.is_some_and(|b| steps[b] == 1 && pinned(b));
+                let before = before_index.is_some_and(|b| short(steps[b], b));
                 after || before
             }
         })

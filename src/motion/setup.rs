@@ -84,6 +84,12 @@ impl<'p> Setup<'p> {
                 None => fixed[node] = true,
             }
         }
+        let clamp = Clamp::new(problem, &grid, &problem.body);
+        // E3's prescribed states fix the nodes next to their keys.
+        for &(node, pose) in &clamp.pinned {
+            fixed[node] = true;
+            target[node] = pose;
+        }
         look()?;
         let e1_form = (problem.energy.e1 != 0.0).then(|| {
             QuadraticForm::new(
@@ -108,7 +114,6 @@ impl<'p> Setup<'p> {
         let second_moment = problem.body.second_moment();
         let inertia = problem.body.inertia();
         look()?;
-        let clamp = Clamp::new(problem, &grid, &problem.body);
         let clamp_barycenters = clamp.springs.iter().map(|s| s.barycenter).collect();
         let clamp_rotations = clamp.springs.iter().map(|s| s.rotation).collect();
         let mut one_node = spring.clone();
@@ -327,6 +332,10 @@ impl<'p> Setup<'p> {
                 keys[a] * (1.0 - s) + keys[b] * s
             })
             .collect();
+        // (The flat solve keeps fixed nodes where they start.)
+        for (node, pose) in &self.clamp.pinned {
+            q[*node] = body.barycenter_at(pose);
+        }
         self.watch.stopped().is_none().then_some(())?;
         self.solve_flat(&mut q, self.barycenter_targets(), 6)?;
         Some(q)

@@ -24,33 +24,41 @@
 //! E3 (a key with a twist must then prescribe its acceleration too,
 //! [`crate::motion::Problem::check`]) is split at the key alike: the two
 //! third-difference rows whose stencils cross the key have weight 0
-//! ([`crate::motion::Grid::third_difference_weight`]), and each side's end
-//! cell, the step from the key to neighbor `l`, is the row of the cubic
-//! Taylor polynomial at the key through `X_l`:
-//! `T = 6 s (X_l - X_n - s h X' - h^2 X'' / 2) / h^3 = X'''(t_n) + O(h)`.
-//! Why this row and not ghost nodes for the four-node stencil: a ghost
-//! `X_{n-s}` would have to be accurate to `O(h^4)` for the row through it
-//! to be consistent, i.e. know `X'''`, which is free; the Taylor row needs
-//! only the prescribed state. It errs by `O(h)` over a cell of length `h`,
-//! so E3 keeps its second order, and weighted by its cell it is again a
-//! spring on the neighbor alone,
+//! ([`crate::motion::Grid::third_difference_weight`]). On each side, with
+//! `l1 = n + s` and `l2 = n + 2 s`:
+//! - the ghost `X_{n-s} = 2 X_n - X_l1 + h^2 X''` (the second central
+//!   difference at the key is the prescribed `X''`, so the ghost is exact to
+//!   `O(h^4)`, as a third difference through it needs) turns the end cell's
+//!   row into `T = (D_l1 - X'') / h`: the first difference of the second
+//!   differences, whose start `X''` is given. Its weights at the free
+//!   nodes sum to zero like the interior rows' (so that a smooth motion
+//!   leaves no `1/h^2` residual there), which a one-sided Taylor row
+//!   through `X_l1` alone does not: measured, that one does not converge.
+//! - the velocity is the constraint that pins `X_l1` at the Taylor
+//!   polynomial of the prescribed state,
+//!   `X_l1 = X_n + s h X' + h^2 X'' / 2` (the barycenter; the rotation is
+//!   `exp(s h [omega]x + h^2 [alpha]x / 2) R_n`, on SO(3) and of the same
+//!   expansion): node `l1` is fixed like a key ([`Clamp::pinned`]). It errs
+//!   by `O(h^3)`, a velocity off by `O(h^2)`, so the order is kept.
 //!
-//! `h |T|^2 = (36 / h^5) |X_l - T_l|^2`, `T_l = X_n + s h X' + h^2 X'' / 2`,
+//! With `X_l1` fixed the end row is a spring on `X_l2` alone,
+//!
+//! `h |T|^2 = (1 / h^5) |X_l2 - T_l2|^2`, `T_l2 = 2 X_l1 - X_n + h^2 X''`,
 //!
 //! with `X'' = ([alpha]x + [omega]x^2) R` for the rotation (`alpha` the
 //! angular acceleration, fixed frame) and
 //! `q'' = a + alpha x (R s) + omega x (omega x (R s))` for the barycenter
-//! (`a` the body frame origin's acceleration). The spring pins `X_l` to
-//! `O(h^3)`, so the minimizer's velocity and acceleration at the key converge
-//! to the prescribed ones.
+//! (`a` the body frame origin's acceleration). With E2 too, E2's own spring
+//! on the now fixed `X_l1` is a constant: `(2 / h^3) |h^2 X'' / 2|^2`, its
+//! end half-cell `(h / 2) |X''|^2`.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use super::metric::Metric;
 use crate::motion::body::Body;
 use crate::motion::energy::{NodeValue, QuadraticForm};
 use crate::motion::grid::Grid;
-use crate::motion::pose::hat;
+use crate::motion::pose::{Pose, hat};
 use crate::motion::problem::Problem;
 
 /// Which energy a clamped end row belongs to.
@@ -66,7 +74,7 @@ pub(in crate::motion) struct ClampSpring {
     pub node: usize,
     /// The energy it is a row of.
     pub order: Order,
-    /// `2 / h^3` (E2) or `36 / h^5` (E3): the spring's weight in its energy
+    /// `2 / h^3` (E2) or `1 / h^5` (E3): the spring's weight in its energy
     /// (the objective's is `e2` or `e3` times it).
     pub weight: f64,
     pub barycenter: Vector3<f64>,
@@ -78,12 +86,16 @@ pub(in crate::motion) struct Clamp {
     pub e2: f64,
     pub e3: f64,
     pub springs: Vec<ClampSpring>,
+    /// E3's nodes next to a key with a prescribed state, fixed at the
+    /// state's Taylor pose (see the module's comment), with that pose.
+    pub pinned: Vec<(usize, Pose)>,
 }
 
 impl Clamp {
     pub(in crate::motion) fn new(problem: &Problem, grid: &Grid, body: &Body) -> Clamp {
         let s = body.barycenter();
         let mut springs = Vec::new();
+        let mut pinned = Vec::new();
         for (key, &n) in problem.keys.iter().zip(&grid.key_nodes) {
             let Some(twist) = key.twist else { continue };
             let rotation = key.pose.matrix();
@@ -104,25 +116,34 @@ impl Clamp {
                         rotation: rotation + rotation_rate * (side * h),
                     });
                 }
-                if let (true, Some(acceleration)) = (problem.energy.e3 != 0.0, twist.acceleration)
-                {
+                if let (true, Some(acceleration), Some(far)) = (
+                    problem.energy.e3 != 0.0,
+                    twist.acceleration,
+                    grid.neighbor(n, 2 * side as isize),
+                ) {
                     let omega = hat(&twist.angular_velocity);
-                    let rotation_acceleration = (hat(&acceleration.angular) + omega * omega) * rotation;
+                    let rotation_acceleration =
+                        (hat(&acceleration.angular) + omega * omega) * rotation;
                     let barycenter_acceleration = acceleration.linear
                         + acceleration.angular.cross(&arm)
                         + twist.angular_velocity.cross(&twist.angular_velocity.cross(&arm));
-                    let half_square = 0.5 * h * h;
+                    let square = h * h;
+                    let near_barycenter =
+                        barycenter + barycenter_rate * (side * h) + barycenter_acceleration * (0.5 * square);
+                    let turn = UnitQuaternion::from_scaled_axis(
+                        twist.angular_velocity * (side * h) + acceleration.angular * (0.5 * square),
+                    );
+                    let near_rotation = turn * key.pose.rotation;
+                    let near = Pose::new(near_rotation, near_barycenter - near_rotation * s);
                     springs.push(ClampSpring {
-                        node,
+                        node: far,
                         order: Order::E3,
-                        weight: 36.0 / (h * h * h * h * h),
-                        barycenter: barycenter
-                            + barycenter_rate * (side * h)
-                            + barycenter_acceleration * half_square,
-                        rotation: rotation
-                            + rotation_rate * (side * h)
-                            + rotation_acceleration * half_square,
+                        weight: 1.0 / (square * square * h),
+                        barycenter: near_barycenter * 2.0 - barycenter
+                            + barycenter_acceleration * square,
+                        rotation: near.matrix() * 2.0 - rotation + rotation_acceleration * square,
                     });
+                    pinned.push((node, near));
                 }
             }
         }
@@ -130,6 +151,7 @@ impl Clamp {
             e2: problem.energy.e2,
             e3: problem.energy.e3,
             springs,
+            pinned,
         }
     }
 
