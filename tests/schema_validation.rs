@@ -985,15 +985,15 @@ fn a_twist_is_refused_by_pointer_when_it_cannot_be_honoured() {
     let approximated = whole(example(), 2);
     assert_eq!(refused(&approximated), ["/keys/2/velocity"]);
     assert!(message_at(&approximated, "/keys/2/velocity").contains("approximated"));
-    // Accelerations need E3.
+    // Accelerations come in pairs (and need E3: the test of E3's fields).
     let accelerated = with(
         whole(example(), 0),
         "/keys/0/acceleration",
         json!([0, 0, 0]),
     );
-    assert_eq!(refused(&accelerated), ["/keys/0/acceleration"]);
+    assert_eq!(refused(&accelerated), ["/keys/0/angular_acceleration"]);
     let spun_up = with(example(), "/keys/1/angular_acceleration", json!([0, 0, 1]));
-    assert_eq!(refused(&spun_up), ["/keys/1/angular_acceleration"]);
+    assert_eq!(refused(&spun_up), ["/keys/1/acceleration"]);
     // The pure E1 motion cannot take one.
     let e1 = with(whole(example(), 0), "/energy", json!({"e1": 1.0}));
     assert_eq!(refused(&e1), ["/keys/0/velocity"]);
@@ -1253,4 +1253,75 @@ fn a_long_stream_counts_against_the_node_cap() {
         "{:?}",
         problem.errors
     );
+}
+
+#[test]
+fn e3_weights_and_accelerations_are_read_and_every_misuse_is_refused_at_its_field() {
+    let e3 = with(example(), "/energy", json!({"e3": 2.0}));
+    let energy = accepted(&e3).problem().energy;
+    assert_eq!((energy.e3, energy.e2, energy.e1), (2.0, 0.0, 0.0));
+    let negative = with(example(), "/energy/e3", json!(-1));
+    assert_eq!(refused(&negative), ["/energy/e3"]);
+    let zero = with(example(), "/energy", json!({"e3": 0, "e2": 0, "e1": 0}));
+    assert_eq!(refused(&zero), ["/energy"]);
+    // A full state at key 0: read in the job's units, fixed frame.
+    let state = |job: Value, key: usize| {
+        let mut job = job;
+        for (field, value) in [
+            ("velocity", json!([0.5, 0, 0])),
+            ("angular_velocity", json!([0, 0, 1])),
+            ("acceleration", json!([0, -2, 0])),
+            ("angular_acceleration", json!([0.25, 0, 0])),
+        ] {
+            job = with(job, &format!("/keys/{key}/{field}"), value);
+        }
+        job
+    };
+    let job = accepted(&state(e3.clone(), 0));
+    let twist = job.problem().keys[0].twist.expect("a twist");
+    let acceleration = twist.acceleration.expect("an acceleration");
+    assert_eq!(acceleration.linear.y, -2.0);
+    assert_eq!(acceleration.angular.x, 0.25);
+    // Half an acceleration, in either order.
+    let half = without(state(e3.clone(), 0), "/keys/0/angular_acceleration");
+    assert_eq!(refused(&half), ["/keys/0/angular_acceleration"]);
+    let half = without(state(e3.clone(), 0), "/keys/0/acceleration");
+    assert_eq!(refused(&half), ["/keys/0/acceleration"]);
+    // An acceleration without a velocity.
+    let bare = without(
+        without(state(e3.clone(), 0), "/keys/0/velocity"),
+        "/keys/0/angular_velocity",
+    );
+    assert_eq!(refused(&bare), ["/keys/0/acceleration"]);
+    // An acceleration without E3.
+    let e2 = state(example(), 0);
+    assert_eq!(refused(&e2), ["/keys/0/acceleration"]);
+    assert!(message_at(&e2, "/keys/0/acceleration").contains("e3"));
+    // A velocity without its acceleration under E3.
+    let velocity_only = without(
+        without(state(e3.clone(), 0), "/keys/0/acceleration"),
+        "/keys/0/angular_acceleration",
+    );
+    assert_eq!(refused(&velocity_only), ["/keys/0/acceleration"]);
+    // A state on an approximated key.
+    let approximated = with(state(e3.clone(), 1), "/keys/1/weight", json!(2.0));
+    assert_eq!(refused(&approximated), ["/keys/1/velocity"]);
+    // Too few steps beside a state.
+    let coarse = with(
+        state(e3.clone(), 0),
+        "/discretization",
+        json!({"steps_per_interval": 2}),
+    );
+    assert_eq!(refused(&coarse), ["/keys/0/velocity"]);
+    // A run the formed E3 solver is not verified for.
+    let fine = with(
+        e3.clone(),
+        "/discretization",
+        json!({"steps_per_interval": motion_design::motion::MAX_E3_RUN + 1}),
+    );
+    assert_eq!(refused(&fine), ["/discretization"]);
+    // Two keys alone leave a quadratic free.
+    let mut two = e3;
+    two["keys"] = json!([two["keys"][0].clone(), two["keys"][1].clone()]);
+    assert_eq!(refused(&two), ["/energy"]);
 }

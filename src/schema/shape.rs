@@ -121,8 +121,12 @@ static KEY: Kind = Kind {
 static KEY_SHAPE: Shape = Shape::Object(&KEY);
 
 static ENERGY: Kind = Kind {
-    expected: "an energy object {e2, e1}",
-    members: &[optional("e2", Shape::Number), optional("e1", Shape::Number)],
+    expected: "an energy object {e3, e2, e1}",
+    members: &[
+        optional("e3", Shape::Number),
+        optional("e2", Shape::Number),
+        optional("e1", Shape::Number),
+    ],
 };
 
 static DISCRETIZATION: Kind = Kind {

@@ -100,13 +100,14 @@ fn twist(key: &KeySpec, i: usize, errors: &mut Findings) -> Option<Twist> {
             angular: Vector3::from(alpha),
         }),
         (None, None) => None,
+        // (No twist then, so that the half is refused once, not again as missing.)
         (Some(_), None) => {
             errors.push(
                 format!("/keys/{i}/angular_acceleration"),
                 "an acceleration needs its angular_acceleration too (give [0, 0, 0] for none): \
                  both or neither",
             );
-            None
+            return None;
         }
         (None, Some(_)) => {
             errors.push(
@@ -114,7 +115,7 @@ fn twist(key: &KeySpec, i: usize, errors: &mut Findings) -> Option<Twist> {
                 "an angular_acceleration needs its acceleration too (give [0, 0, 0] for none): \
                  both or neither",
             );
-            None
+            return None;
         }
     };
     if acceleration.is_some() && key.velocity.is_none() && key.angular_velocity.is_none() {

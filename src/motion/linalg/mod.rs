@@ -25,12 +25,21 @@ use systems::OrderedFactor;
 pub(super) const FORMED_RUN: usize = 2000;
 
 /// The longest run of steps between interpolated keys of an E3 grid (whose
-/// matrices are always formed: the square root has no E3 rows yet). The
-/// formed E3 matrix's entries reach `h^-5` while its smallest eigenvalues
-/// are of order `h`, so its condition number grows like `N^6` and a
-/// Cholesky solve's relative error like `eps N^6`; measured (the E3 tests in
-/// tests/motion_jerk.rs), Newton still reaches its tolerance here.
-pub(super) const FORMED_E3_RUN: usize = 256;
+/// matrices are always formed: the square root has no E3 rows yet).
+///
+/// Why so much shorter than E2's [`FORMED_RUN`]: the formed E3 matrix's
+/// entries reach `h^-5` while its smallest eigenvalues are of order `h`, so
+/// its condition number grows like `N^6` (E2's like `N^4`) and a Cholesky
+/// solve's relative error like `eps N^6`: a tenfold longer run costs six
+/// digits, not four. Measured on an open three-key E3 job (`e3_probe`, run
+/// once at commit 7f80f3b): Newton reaches its tolerance in 3 iterations at
+/// 512 steps, takes 100 iterations without reaching it at 1024 (its steps
+/// from the inexact solve no longer converge), and at 2048 the matrix no
+/// longer factors in double precision. The barycenter's flat solve, with
+/// its iterative refinement from residuals formed by differences, keeps
+/// second-order accuracy to 1024 (the Flash-Hogan profile). Longer runs
+/// need the square-root factorization with four-block E3 rows.
+pub(super) const FORMED_E3_RUN: usize = 512;
 
 /// Whether the problem's Newton and flat matrices are factored from their
 /// square root (E2 without E3, with a free run longer than [`FORMED_RUN`])
