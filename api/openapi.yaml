@@ -730,8 +730,9 @@ components:
             With `angular_velocity` (both or neither), a prescribed velocity of
             the body frame's origin at this key, in the fixed frame: a
             constraint the motion meets exactly in its samples. Interpolated
-            keys of a job with e2 > 0 only, with at least two grid steps on
-            each side.
+            keys of a job with e2 > 0 or e3 > 0 only, with at least two grid
+            steps on each side (three with e3 > 0). With e3 > 0 it needs
+            `acceleration` and `angular_acceleration` too.
           oneOf:
             - $ref: '#/components/schemas/Vector3'
             - type: 'null'
@@ -741,12 +742,18 @@ components:
             - $ref: '#/components/schemas/Vector3'
             - type: 'null'
         acceleration:
-          description: Refused (422) - accelerations at keys need minimum-jerk (E3) motions, which the service does not solve yet.
+          description: >-
+            With `angular_acceleration` (both or neither), a prescribed
+            acceleration of the body frame's origin at this key, fixed frame:
+            a constraint of minimum-jerk motions, met by the nodes to the
+            discretization's order. Only with the key's velocity and
+            angular_velocity, and only in a job with e3 > 0 (refused
+            otherwise, 422, pointer at this field).
           oneOf:
             - $ref: '#/components/schemas/Vector3'
             - type: 'null'
         angular_acceleration:
-          description: Refused (422), as `acceleration`.
+          description: With `acceleration`, the prescribed angular acceleration at this key (the derivative of the fixed-frame angular velocity).
           oneOf:
             - $ref: '#/components/schemas/Vector3'
             - type: 'null'
@@ -813,10 +820,11 @@ components:
               type: [number, 'null']
               exclusiveMinimum: 0
         energy:
-          description: "Weights of the objective e2 * E2 + e1 * E1: non-negative, not both zero. Default e2 = 1, e1 = 0."
+          description: "Weights of the objective e3 * E3 + e2 * E2 + e1 * E1: non-negative, not all zero. Default e3 = 0, e2 = 1, e1 = 0; a weight left out of a given object is 0. E3 (minimum jerk) allows at most 512 grid steps between interpolated keys, and alone (e2 = e1 = 0, open) at least three conditions (keys, velocities, accelerations)."
           type: [object, 'null']
           additionalProperties: false
           properties:
+            e3: {type: [number, 'null']}
             e2: {type: [number, 'null']}
             e1: {type: [number, 'null']}
         closed:
@@ -985,7 +993,7 @@ components:
             $ref: '#/components/schemas/FieldError'
         energy:
           type: object
-          required: [objective, e1, e2, e2_barycentric, e2_rotational, fit]
+          required: [objective, e1, e2, e2_barycentric, e2_rotational, e3, e3_barycentric, e3_rotational, fit]
           additionalProperties: false
           properties:
             objective: {type: number}
@@ -993,6 +1001,11 @@ components:
             e2: {type: number}
             e2_barycentric: {type: number}
             e2_rotational: {type: number}
+            e3:
+              description: The discrete E3 of the nodes (README, "The method"); 0 for a job without E3.
+              type: number
+            e3_barycentric: {type: number}
+            e3_rotational: {type: number}
             fit: {type: number}
         fit:
           description: Only for a job with `fit.loss` `huber`. `energy.fit` and `energy.objective` are then the Huber loss's (at the answer's deviations), while `convergence.history` is the last reweighted least-squares round's.
@@ -1246,9 +1259,10 @@ components:
           minimum: 0
         energy:
           type: object
-          required: [e2, e1]
+          required: [e3, e2, e1]
           additionalProperties: false
           properties:
+            e3: {type: number}
             e2: {type: number}
             e1: {type: number}
         closed:

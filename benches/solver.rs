@@ -1,6 +1,9 @@
 //! Solver scaling: an 8-key open E2 motion and a 5-key closed motion at
-//! 10^3 .. 10^6 nodes. Prints time, Newton iterations and peak memory, and
-//! how late a cancellation or a time limit stops a 10^6-node run.
+//! 10^3 .. 10^6 nodes; then E3 (minimum jerk) against E2 on the same grids
+//! of 250 steps per key interval (E3's runs between interpolated keys are
+//! capped at 512 steps), from 4 to 4 000 keys. Prints time, Newton
+//! iterations and peak memory, and how late a cancellation or a time limit
+//! stops a 10^6-node run.
 //!
 //! `cargo bench --bench solver` (add `-- --max-nodes 100000` for a quick run,
 //! `-- --stops-only` for the stop latencies alone;
@@ -52,7 +55,11 @@ fn open_eight(steps: usize) -> Problem {
     Problem {
         body: gripper(),
         keys,
-        energy: EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.0 },
+        energy: EnergyWeights {
+            e3: 0.0,
+            e2: 1.0,
+            e1: 0.0,
+        },
         closure: Closure::Open,
         discretization: Discretization::StepsPerInterval(steps),
         max_nodes: 2_000_000,
@@ -75,9 +82,37 @@ fn closed_five(steps: usize) -> Problem {
     Problem {
         body: gripper(),
         keys,
-        energy: EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.0 },
+        energy: EnergyWeights {
+            e3: 0.0,
+            e2: 1.0,
+            e1: 0.0,
+        },
         closure: Closure::Closed { period: 5.0 },
         discretization: Discretization::StepsPerInterval(steps),
+        max_nodes: 2_000_000,
+        loss: Default::default(),
+    }
+}
+
+/// Keys along the open path of [`open_eight`], one per time unit, 250 grid
+/// steps apart: the same grid for E2 and E3.
+fn open_many(intervals: usize, energy: EnergyWeights) -> Problem {
+    let keys = (0..=intervals)
+        .map(|i| {
+            let t = i as f64;
+            key(
+                t,
+                [0.5 * (0.7 * t).sin(), 0.9 * (0.4 * t).cos(), 0.6 * t],
+                [2.0 * t, 1.5 * (0.8 * t).sin(), 0.5 * t * (0.3 * t).cos()],
+            )
+        })
+        .collect();
+    Problem {
+        body: gripper(),
+        keys,
+        energy,
+        closure: Closure::Open,
+        discretization: Discretization::StepsPerInterval(250),
         max_nodes: 2_000_000,
         loss: Default::default(),
     }
@@ -102,8 +137,13 @@ fn main() {
         .position(|a| a == "--max-nodes")
         .and_then(|i| args.get(i + 1)?.parse().ok())
         .unwrap_or(1_000_000usize);
+    if args.iter().any(|a| a == "--jerk-only") {
+        jerk(max_nodes);
+        return;
+    }
     if !args.iter().any(|a| a == "--stops-only") {
         scaling(max_nodes);
+        jerk(max_nodes);
     }
     stops(max_nodes);
 }
@@ -144,6 +184,29 @@ fn scaling(max_nodes: usize) {
         ] {
             run(name, &build(target / intervals));
         }
+    }
+}
+
+/// E3 against E2 on the same grids (`-- --jerk-only` for this part alone).
+fn jerk(max_nodes: usize) {
+    println!();
+    for target in [1_000usize, 10_000, 100_000, 1_000_000] {
+        if target > max_nodes {
+            break;
+        }
+        let intervals = target / 250;
+        let e2 = EnergyWeights {
+            e3: 0.0,
+            e2: 1.0,
+            e1: 0.0,
+        };
+        let e3 = EnergyWeights {
+            e3: 1.0,
+            e2: 0.0,
+            e1: 0.0,
+        };
+        run("open-k-E2", &open_many(intervals, e2));
+        run("open-k-E3", &open_many(intervals, e3));
     }
 }
 

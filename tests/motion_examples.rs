@@ -295,3 +295,60 @@ fn pick_and_place_starts_and_stops_at_rest() {
     let unconstrained = solved(&free);
     assert!(unconstrained.energies.e2 < solution.energies.e2);
 }
+
+#[test]
+fn minimum_jerk_pick_and_place_starts_and_stops_at_rest_and_exports() {
+    let (job, problem) = read("pick-and-place-e3");
+    let solution = solved(&problem);
+    let (start, end) = solution.range();
+    for t in [start, end] {
+        let at = solution.sample(t);
+        assert!(at.velocity.norm() < 1e-9, "{at:?}");
+        assert!(at.angular_velocity.norm() < 1e-9, "{at:?}");
+    }
+    for key in &problem.keys {
+        let at = solution.sample(key.time);
+        assert!(at.pose.rotation.angle_to(&key.pose.rotation) < 1e-9);
+        assert!((at.pose.translation - key.pose.translation).norm() < 1e-9);
+    }
+    // At rest to second order in the acceleration too: the first two steps
+    // move the body by O(h^3) of the motion's scale.
+    let h = solution.grid.times[1] - solution.grid.times[0];
+    let second = solution.nodes[2].translation - solution.nodes[0].translation;
+    // (The jerk there is about 100: without the rest acceleration, the
+    // body would have moved about 2 h^2 |a|, some 1e-3.)
+    assert!(second.norm() < 500.0 * h * h * h, "{second:?} over {h}");
+    // A state never lowers the minimum: without the rest states, less E3.
+    let mut free = problem.clone();
+    for key in &mut free.keys {
+        key.twist = None;
+    }
+    let unconstrained = solved(&free);
+    assert!(unconstrained.energies.e3 < solution.energies.e3);
+    // The exports take E3 motions unchanged: the result, a picture, glTF.
+    let path = format!(
+        "{}/examples/pick-and-place-e3.json",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let bytes = std::fs::read(path).unwrap();
+    let text = solve_document(&bytes, &Limits::default()).unwrap();
+    let result: Value = serde_json::from_str(&text).unwrap();
+    let energy = &result["energy"];
+    // (E2 and E1 are reported as the nodes have them, whatever their weights.)
+    assert!(energy["e2"].as_f64().unwrap() > 0.0, "{energy}");
+    let e3 = energy["e3"].as_f64().unwrap();
+    let parts =
+        energy["e3_barycentric"].as_f64().unwrap() + energy["e3_rotational"].as_f64().unwrap();
+    assert!(e3 > 0.0 && (parts - e3).abs() < 1e-12 * e3, "{energy}");
+    let valid = parse_job(&bytes, &Limits::default()).unwrap();
+    let answer = valid.run(None, None, None).expect("a solved job");
+    let svg = motion_design::export::plot::svg(&valid, &answer).expect("a picture");
+    assert!(
+        svg.starts_with("<svg") || svg.starts_with("<?xml"),
+        "{}",
+        &svg[..40]
+    );
+    let gltf = motion_design::export::gltf::document(&valid, &answer).expect("a glTF motion");
+    assert!(gltf.to_json().expect("serializable").contains("animations"));
+    let _ = job;
+}

@@ -125,7 +125,9 @@ impl Quintic {
             .saturating_sub(1)
             .min(self.coefficients.len() - 1);
         let u = (t - self.times[i]) / (self.times[i + 1] - self.times[i]);
-        (0..6).map(|p| self.coefficients[i][p] * u.powi(p as i32)).sum()
+        (0..6)
+            .map(|p| self.coefficients[i][p] * u.powi(p as i32))
+            .sum()
     }
 }
 
@@ -359,9 +361,16 @@ fn assert_quadratic(solution: &Solution, label: &str) {
     let c = &solution.convergence;
     assert_eq!(c.reason, Reason::Tolerance, "{label}: {:#?}", c.history);
     assert!(c.iterations <= 30, "{label}: {:#?}", c.history);
-    assert!(c.relative_imbalance <= 1e-9, "{label}: {}", c.relative_imbalance);
+    assert!(
+        c.relative_imbalance <= 1e-9,
+        "{label}: {}",
+        c.relative_imbalance
+    );
     for pair in c.history.windows(2) {
-        assert!(pair[1].objective <= pair[0].objective * (1.0 + 1e-12), "{label}");
+        assert!(
+            pair[1].objective <= pair[0].objective * (1.0 + 1e-12),
+            "{label}"
+        );
     }
     let steps = taken_steps(solution);
     let start = (1..steps.len())
@@ -504,7 +513,12 @@ fn rotations_refine_at_second_order_rest_to_rest() {
                 .grid
                 .times
                 .iter()
-                .map(|&t| w[0].sample(t).pose.rotation.angle_to(&w[1].sample(t).pose.rotation))
+                .map(|&t| {
+                    w[0].sample(t)
+                        .pose
+                        .rotation
+                        .angle_to(&w[1].sample(t).pose.rotation)
+                })
                 .fold(0.0, f64::max)
         })
         .collect();
@@ -549,11 +563,13 @@ fn misuses_are_refused() {
     );
     // A negative weight, and a run past the formed solver's reach.
     let negative = EnergyWeights { e3: -1.0, ..E2 };
-    assert_eq!(check(keys.clone(), negative, 8), vec![ProblemError::EnergyWeight]);
+    assert_eq!(
+        check(keys.clone(), negative, 8),
+        vec![ProblemError::EnergyWeight]
+    );
     let max = motion_design::motion::MAX_E3_RUN;
     assert_eq!(
         check(keys, E3, max + 1),
         vec![ProblemError::TooFineE3 { run: max + 1, max }]
     );
 }
-

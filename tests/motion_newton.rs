@@ -102,8 +102,16 @@ fn random_problem(
 
 fn energy_strategy() -> impl Strategy<Value = EnergyWeights> {
     prop_oneof![
-        (0.1..10.0f64).prop_map(|e2| EnergyWeights { e3: 0.0, e2, e1: 0.0 }),
-        (0.1..10.0f64).prop_map(|e1| EnergyWeights { e3: 0.0, e2: 0.0, e1 }),
+        (0.1..10.0f64).prop_map(|e2| EnergyWeights {
+            e3: 0.0,
+            e2,
+            e1: 0.0
+        }),
+        (0.1..10.0f64).prop_map(|e1| EnergyWeights {
+            e3: 0.0,
+            e2: 0.0,
+            e1
+        }),
         (0.1..10.0f64, 0.01..10.0f64).prop_map(|(e2, e1)| EnergyWeights { e3: 0.0, e2, e1 }),
     ]
 }

@@ -58,7 +58,15 @@ fn test_set() -> Vec<(String, Problem)> {
     ];
     for (seed, closed, energy) in [
         (91, false, E1),
-        (92, true, EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.5 }),
+        (
+            92,
+            true,
+            EnergyWeights {
+                e3: 0.0,
+                e2: 1.0,
+                e1: 0.5,
+            },
+        ),
         (93, false, E2),
     ] {
         let mut rng = Rng(seed);

@@ -215,7 +215,11 @@ fn any_units_the_numbers_can_carry_give_the_same_motion() {
         let base = problem(
             &points,
             keys.clone(),
-            EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.2 },
+            EnergyWeights {
+                e3: 0.0,
+                e2: 1.0,
+                e1: 0.2,
+            },
             period,
             16,
         );

@@ -13,7 +13,11 @@ use motion_design::motion::{Control, EnergyWeights, Pose, Problem, Sample, Solut
 use motion_support::*;
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
-const TENSION: EnergyWeights = EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.5 };
+const TENSION: EnergyWeights = EnergyWeights {
+    e3: 0.0,
+    e2: 1.0,
+    e1: 0.5,
+};
 
 /// Random keys (one approximated), open or closed.
 fn random_problem(seed: u64, energy: EnergyWeights, closed: bool, steps: usize) -> Problem {

@@ -51,7 +51,11 @@ fn big(closed: bool, nodes: usize) -> Problem {
     Problem {
         body: body_of(&gripper_points()),
         keys,
-        energy: EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.0 },
+        energy: EnergyWeights {
+            e3: 0.0,
+            e2: 1.0,
+            e1: 0.0,
+        },
         closure: if closed {
             Closure::Closed {
                 period: count as f64,

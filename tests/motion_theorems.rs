@@ -417,7 +417,11 @@ fn translated_keys_give_a_pure_translation() {
     mixed[1].weight = Some(3.0);
     mixed[4].weight = Some(0.5);
     let span = keys[4].time - keys[0].time;
-    let tension = EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.3 };
+    let tension = EnergyWeights {
+        e3: 0.0,
+        e2: 1.0,
+        e1: 0.3,
+    };
     for (keys, energy, period) in [
         (&keys, E2, None),
         (&keys, E1, None),
@@ -473,7 +477,11 @@ fn assert_same_energies(a: &Solution, b: &Solution, tolerance: f64) {
 
 #[test]
 fn moving_every_key_by_a_rigid_motion_moves_the_solution() {
-    let tension = EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.4 };
+    let tension = EnergyWeights {
+        e3: 0.0,
+        e2: 1.0,
+        e1: 0.4,
+    };
     for (seed, energy, closed) in [(41, E2, false), (42, tension, true), (43, E1, false)] {
         let (_, problem) = mixed_problem(seed, energy, closed);
         let base = solved(&problem);
@@ -502,7 +510,15 @@ fn moving_every_key_by_a_rigid_motion_moves_the_solution() {
 #[test]
 fn shifting_all_times_changes_nothing() {
     for (seed, closed) in [(44, false), (45, true)] {
-        let (_, problem) = mixed_problem(seed, EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.2 }, closed);
+        let (_, problem) = mixed_problem(
+            seed,
+            EnergyWeights {
+                e3: 0.0,
+                e2: 1.0,
+                e1: 0.2,
+            },
+            closed,
+        );
         let base = solved(&problem);
         let mut shifted = problem.clone();
         let shift = 123.456;
@@ -536,7 +552,11 @@ fn scaling_times_scales_e2_by_s_cubed_inverse_and_e1_by_s_inverse() {
             ..k.clone()
         })
         .collect();
-    let tension = EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.7 };
+    let tension = EnergyWeights {
+        e3: 0.0,
+        e2: 1.0,
+        e1: 0.7,
+    };
     let scaled_tension = EnergyWeights {
         e3: 0.0,
         e2: 1.0,
@@ -613,7 +633,11 @@ fn rotation_changes(solutions: &[Solution]) -> Vec<f64> {
 
 #[test]
 fn halving_the_step_changes_the_energies_by_o_h_squared() {
-    let tension = EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.5 };
+    let tension = EnergyWeights {
+        e3: 0.0,
+        e2: 1.0,
+        e1: 0.5,
+    };
     for (seed, energy, closed) in [(52, tension, true), (54, E2, true), (53, E1, false)] {
         let (_, solutions) = refinements(seed, energy, closed);
         let e1: Vec<f64> = solutions.iter().map(|s| s.energies.e1).collect();
@@ -730,7 +754,11 @@ fn the_optimum_has_lower_e2_than_slerp_and_the_projected_spline() {
 
 #[test]
 fn reported_energies_equal_their_recomputation_from_the_nodes() {
-    let tension = EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.3 };
+    let tension = EnergyWeights {
+        e3: 0.0,
+        e2: 1.0,
+        e1: 0.3,
+    };
     for (seed, energy, closed) in [(71, E2, false), (72, tension, true), (73, E1, true)] {
         let (points, problem) = mixed_problem(seed, energy, closed);
         let period = period_of(&problem);
@@ -777,7 +805,11 @@ fn reported_energies_equal_their_recomputation_from_the_nodes() {
 
 #[test]
 fn force_systems_are_balanced_at_the_solution() {
-    let tension = EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.3 };
+    let tension = EnergyWeights {
+        e3: 0.0,
+        e2: 1.0,
+        e1: 0.3,
+    };
     for (seed, energy, closed) in [(74, E2, false), (75, tension, true), (76, E1, false)] {
         let (points, problem) = mixed_problem(seed, energy, closed);
         let period = period_of(&problem);
@@ -847,7 +879,11 @@ fn node_gradient(
 
 #[test]
 fn finite_difference_gradient_vanishes_at_free_nodes() {
-    let tension = EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.3 };
+    let tension = EnergyWeights {
+        e3: 0.0,
+        e2: 1.0,
+        e1: 0.3,
+    };
     for (seed, energy, closed) in [(77, E2, false), (78, tension, true)] {
         let (points, problem) = mixed_problem(seed, energy, closed);
         let period = period_of(&problem);

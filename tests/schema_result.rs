@@ -411,6 +411,9 @@ fn the_result_document_has_exactly_the_issues_members() {
             "e2",
             "e2_barycentric",
             "e2_rotational",
+            "e3",
+            "e3_barycentric",
+            "e3_rotational",
             "fit",
             "objective"
         ]

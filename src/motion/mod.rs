@@ -153,7 +153,9 @@ fn look(watch: &Watch<'_>) -> Result<(), Failure> {
 /// smoothly ([`Solution::sample`]).
 fn key_motion(problem: &Problem, start: Instant) -> Result<Solution, Vec<ProblemError>> {
     let steps = if problem.is_closed() {
-        problem.min_closed_nodes().div_ceil(problem.intervals().count())
+        problem
+            .min_closed_nodes()
+            .div_ceil(problem.intervals().count())
     } else {
         1
     };

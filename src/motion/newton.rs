@@ -116,7 +116,11 @@ impl Iterate {
         // The nodes E3's prescribed states fix, wherever a guess put them.
         for (node, pose) in &setup.clamp.pinned {
             let q = pose.rotation;
-            rotations[*node] = if q.dot(&rotations[*node]) < 0.0 { UnitQuaternion::new_unchecked(-q.into_inner()) } else { q };
+            rotations[*node] = if q.dot(&rotations[*node]) < 0.0 {
+                UnitQuaternion::new_unchecked(-q.into_inner())
+            } else {
+                q
+            };
         }
         let matrices = matrices(&rotations);
         let objective = setup.objective(&matrices);
@@ -383,9 +387,21 @@ mod tests {
     fn newton_converges_quadratically_on_random_problems() {
         for seed in 0..12 {
             let energy = [
-                EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.0 },
-                EnergyWeights { e3: 0.0, e2: 0.0, e1: 1.0 },
-                EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.2 },
+                EnergyWeights {
+                    e3: 0.0,
+                    e2: 1.0,
+                    e1: 0.0,
+                },
+                EnergyWeights {
+                    e3: 0.0,
+                    e2: 0.0,
+                    e1: 1.0,
+                },
+                EnergyWeights {
+                    e3: 0.0,
+                    e2: 1.0,
+                    e1: 0.2,
+                },
             ][seed as usize % 3];
             let mut problem = random_problem(seed, seed % 2 == 0, energy);
             problem.discretization = Discretization::StepsPerInterval(16);

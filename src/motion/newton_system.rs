@@ -130,8 +130,16 @@ mod tests {
     #[test]
     fn square_root_newton_system_is_the_formed_hessian() {
         let energies = [
-            EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.0 },
-            EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.3 },
+            EnergyWeights {
+                e3: 0.0,
+                e2: 1.0,
+                e1: 0.0,
+            },
+            EnergyWeights {
+                e3: 0.0,
+                e2: 1.0,
+                e1: 0.3,
+            },
         ];
         // (Seeds 15 to 18 with twists at the interpolated keys.)
         for (seed, closed, energy) in [

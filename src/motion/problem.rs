@@ -51,7 +51,11 @@ pub struct EnergyWeights {
 
 impl Default for EnergyWeights {
     fn default() -> Self {
-        EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.0 }
+        EnergyWeights {
+            e3: 0.0,
+            e2: 1.0,
+            e1: 0.0,
+        }
     }
 }
 
@@ -560,7 +564,11 @@ mod tests {
         // Two intervals: 4, 8, ... 256 steps (513 nodes; 1025 would pass the cap).
         assert_eq!(accurate.max_grid_nodes(), 513);
         let mut e1 = problem(&[None, Some(1.0), None], 120_000, Closure::Open);
-        e1.energy = EnergyWeights { e3: 0.0, e2: 0.0, e1: 1.0 };
+        e1.energy = EnergyWeights {
+            e3: 0.0,
+            e2: 0.0,
+            e1: 1.0,
+        };
         assert!(e1.check().is_empty(), "E1 alone is well conditioned");
     }
 }

@@ -98,7 +98,15 @@ mod tests {
     #[test]
     fn fine_grids_start_from_the_coarse_solution() {
         for closed in [false, true] {
-            let mut problem = random_problem(31, closed, EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.1 });
+            let mut problem = random_problem(
+                31,
+                closed,
+                EnergyWeights {
+                    e3: 0.0,
+                    e2: 1.0,
+                    e1: 0.1,
+                },
+            );
             problem.discretization = Discretization::StepsPerInterval(5000);
             problem.max_nodes = 100_000;
             let solution = crate::motion::solve(&problem, &mut Control::default()).unwrap();

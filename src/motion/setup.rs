@@ -556,11 +556,31 @@ pub(super) mod tests {
     #[test]
     fn gradient_and_hessian_match_finite_differences() {
         let energies = [
-            EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.0 },
-            EnergyWeights { e3: 0.0, e2: 0.0, e1: 1.0 },
-            EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.3 },
-            EnergyWeights { e3: 1.0, e2: 0.0, e1: 0.0 },
-            EnergyWeights { e3: 0.4, e2: 1.0, e1: 0.3 },
+            EnergyWeights {
+                e3: 0.0,
+                e2: 1.0,
+                e1: 0.0,
+            },
+            EnergyWeights {
+                e3: 0.0,
+                e2: 0.0,
+                e1: 1.0,
+            },
+            EnergyWeights {
+                e3: 0.0,
+                e2: 1.0,
+                e1: 0.3,
+            },
+            EnergyWeights {
+                e3: 1.0,
+                e2: 0.0,
+                e1: 0.0,
+            },
+            EnergyWeights {
+                e3: 0.4,
+                e2: 1.0,
+                e1: 0.3,
+            },
         ];
         // (The last four with twists at the interpolated keys: the clamped
         // end rows, terms/clamp.rs.)

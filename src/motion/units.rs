@@ -132,7 +132,10 @@ impl Units {
             k.time.is_finite()
                 && k.pose.translation.iter().all(|c| c.is_finite())
                 && k.twist.is_none_or(|t| {
-                    let a = t.acceleration.iter().flat_map(|a| a.linear.iter().chain(&a.angular));
+                    let a = t
+                        .acceleration
+                        .iter()
+                        .flat_map(|a| a.linear.iter().chain(&a.angular));
                     t.velocity
                         .iter()
                         .chain(&t.angular_velocity)
@@ -251,7 +254,15 @@ mod tests {
     #[test]
     fn internal_grid_is_the_jobs_grid_scaled_exactly() {
         for (seed, closed) in [(1, false), (2, true)] {
-            let mut problem = random_problem(seed, closed, EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.3 });
+            let mut problem = random_problem(
+                seed,
+                closed,
+                EnergyWeights {
+                    e3: 0.0,
+                    e2: 1.0,
+                    e1: 0.3,
+                },
+            );
             problem.discretization = Discretization::MaxStep(0.037);
             for key in &mut problem.keys {
                 key.time *= 1e-7;

@@ -20,8 +20,8 @@ use super::shape::ROTATION_FORMS;
 use super::stream;
 use super::{FieldError, Limits, ValidJob};
 use crate::motion::{
-    ACCURACY_FIRST_STEPS, Acceleration, Body, BodyError, Closure, Discretization, EnergyWeights, Key, Loss, Pose,
-    Problem, ProblemError, Twist,
+    ACCURACY_FIRST_STEPS, Acceleration, Body, BodyError, Closure, Discretization, EnergyWeights,
+    Key, Loss, Pose, Problem, ProblemError, Twist,
 };
 
 /// How far a quaternion's norm, or a matrix's orthonormality and determinant,

@@ -157,8 +157,16 @@ pub fn period_of(problem: &Problem) -> Option<f64> {
     }
 }
 
-pub const E2: EnergyWeights = EnergyWeights { e3: 0.0, e2: 1.0, e1: 0.0 };
-pub const E1: EnergyWeights = EnergyWeights { e3: 0.0, e2: 0.0, e1: 1.0 };
+pub const E2: EnergyWeights = EnergyWeights {
+    e3: 0.0,
+    e2: 1.0,
+    e1: 0.0,
+};
+pub const E1: EnergyWeights = EnergyWeights {
+    e3: 0.0,
+    e2: 0.0,
+    e1: 1.0,
+};
 
 /// The node grid as the issue defines it: node times, and the steps
 /// `h_k = tau_{k+1} - tau_k`, the last one closing the loop when closed.
@@ -589,8 +597,20 @@ pub fn random_energy(rng: &mut Rng) -> EnergyWeights {
     let a = 0.1 * 100f64.powf(0.5 * (rng.uniform() + 1.0));
     let b = 0.01 * 1000f64.powf(0.5 * (rng.uniform() + 1.0));
     match rng.next_u64() % 3 {
-        0 => EnergyWeights { e3: 0.0, e2: a, e1: 0.0 },
-        1 => EnergyWeights { e3: 0.0, e2: 0.0, e1: a },
-        _ => EnergyWeights { e3: 0.0, e2: a, e1: b },
+        0 => EnergyWeights {
+            e3: 0.0,
+            e2: a,
+            e1: 0.0,
+        },
+        1 => EnergyWeights {
+            e3: 0.0,
+            e2: 0.0,
+            e1: a,
+        },
+        _ => EnergyWeights {
+            e3: 0.0,
+            e2: a,
+            e1: b,
+        },
     }
 }

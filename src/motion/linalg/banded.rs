@@ -303,8 +303,7 @@ impl<const C: usize> BorderOf<C> {
     /// The border's part of the forward substitution: solves for the
     /// border's nodes `x[m..]` given the interior's `x[..m]`, in place.
     fn solve(&self, x: &mut [Vector3<f64>], m: usize) -> SVector<f64, C> {
-        let mut r =
-            SVector::<f64, C>::from_iterator(x[m..].iter().flat_map(|v| v.iter().copied()));
+        let mut r = SVector::<f64, C>::from_iterator(x[m..].iter().flat_map(|v| v.iter().copied()));
         for (row, y) in self.w.iter().zip(&x[..m]) {
             r -= row.tr_mul(y);
         }

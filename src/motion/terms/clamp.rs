@@ -126,10 +126,13 @@ impl Clamp {
                         (hat(&acceleration.angular) + omega * omega) * rotation;
                     let barycenter_acceleration = acceleration.linear
                         + acceleration.angular.cross(&arm)
-                        + twist.angular_velocity.cross(&twist.angular_velocity.cross(&arm));
+                        + twist
+                            .angular_velocity
+                            .cross(&twist.angular_velocity.cross(&arm));
                     let square = h * h;
-                    let near_barycenter =
-                        barycenter + barycenter_rate * (side * h) + barycenter_acceleration * (0.5 * square);
+                    let near_barycenter = barycenter
+                        + barycenter_rate * (side * h)
+                        + barycenter_acceleration * (0.5 * square);
                     let turn = UnitQuaternion::from_scaled_axis(
                         twist.angular_velocity * (side * h) + acceleration.angular * (0.5 * square),
                     );
@@ -186,11 +189,13 @@ impl Clamp {
         targets: &[T],
         metric: &impl Metric<T>,
     ) -> f64 {
-        self.springs
-            .iter()
-            .zip(targets)
-            .map(|(s, target)| metric.weighted(self.weight(s), &(x[s.node] - *target)))
-            .fold(0.0, |a, b| a + b)
+        // (Weighted as a whole, as before E3, so E2 jobs round alike.)
+        let e2 = self.e2 * self.part(Order::E2, x, targets, metric);
+        if self.e3 == 0.0 {
+            e2
+        } else {
+            e2 + self.e3 * self.part(Order::E3, x, targets, metric)
+        }
     }
 
     pub(super) fn quadratic_part<T: NodeValue>(&self, x: &[T], metric: &impl Metric<T>) -> f64 {
