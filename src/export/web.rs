@@ -98,6 +98,10 @@ pub const EXAMPLES: &[(&str, &str)] = &[
         "pick-and-place",
         include_str!("../../examples/pick-and-place.json"),
     ),
+    (
+        "pick-and-place-e3",
+        include_str!("../../examples/pick-and-place-e3.json"),
+    ),
 ];
 
 /// The example job `name`, as its file has it.

@@ -207,9 +207,9 @@ impl BlockBanded {
         };
         if self.periodic {
             factor.border = Some(if b == MAX_BANDWIDTH {
-                Border::Three(self.factor_border(&factor, m)?)
+                Border::Three(Box::new(self.factor_border(&factor, m)?))
             } else {
-                Border::Two(self.factor_border(&factor, m)?)
+                Border::Two(Box::new(self.factor_border(&factor, m)?))
             });
         }
         Ok(factor)
@@ -295,8 +295,8 @@ pub(super) struct BorderOf<const C: usize> {
 
 #[derive(Clone, Debug)]
 pub(super) enum Border {
-    Two(BorderOf<6>),
-    Three(BorderOf<9>),
+    Two(Box<BorderOf<6>>),
+    Three(Box<BorderOf<9>>),
 }
 
 impl<const C: usize> BorderOf<C> {

@@ -31,8 +31,10 @@ pub(super) const FORMED_RUN: usize = 2000;
 /// entries reach `h^-5` while its smallest eigenvalues are of order `h`, so
 /// its condition number grows like `N^6` (E2's like `N^4`) and a Cholesky
 /// solve's relative error like `eps N^6`: a tenfold longer run costs six
-/// digits, not four. Measured on an open three-key E3 job (`e3_probe`, run
-/// once at commit 7f80f3b): Newton reaches its tolerance in 3 iterations at
+/// digits, not four. Measured on an open three-key E3 job of the gripper
+/// with the limit lifted (a one-off probe at commit 7f80f3b, not kept:
+/// `random_keys(Rng(5), 3, 2.0)` of tests/motion_support, `steps_per_interval`
+/// 64 to 2048): Newton reaches its tolerance in 3 iterations at
 /// 512 steps, takes 100 iterations without reaching it at 1024 (its steps
 /// from the inexact solve no longer converge), and at 2048 the matrix no
 /// longer factors in double precision. The barycenter's flat solve, with

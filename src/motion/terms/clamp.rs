@@ -107,15 +107,15 @@ impl Clamp {
                 let (Some(h), Some(node)) = (step, grid.neighbor(n, side as isize)) else {
                     continue;
                 };
-                if problem.energy.e2 != 0.0 {
-                    springs.push(ClampSpring {
-                        node,
-                        order: Order::E2,
-                        weight: 2.0 / (h * h * h),
-                        barycenter: barycenter + barycenter_rate * (side * h),
-                        rotation: rotation + rotation_rate * (side * h),
-                    });
-                }
+                // (Also with e2 = 0: the objective weighs it 0, and the
+                // reported E2 of the motion keeps its end half-cells.)
+                springs.push(ClampSpring {
+                    node,
+                    order: Order::E2,
+                    weight: 2.0 / (h * h * h),
+                    barycenter: barycenter + barycenter_rate * (side * h),
+                    rotation: rotation + rotation_rate * (side * h),
+                });
                 if let (true, Some(acceleration), Some(far)) = (
                     problem.energy.e3 != 0.0,
                     twist.acceleration,
