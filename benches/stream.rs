@@ -96,7 +96,11 @@ fn fit(keys: usize) {
     let problem = Problem {
         body: Body::from_points(&points, None).expect("a body"),
         keys: stream,
-        energy: EnergyWeights { e2: 1.0, e1: 0.0 },
+        energy: EnergyWeights {
+            e3: 0.0,
+            e2: 1.0,
+            e1: 0.0,
+        },
         closure: Closure::Open,
         discretization: Discretization::MaxStep(0.05),
         max_nodes: 1_000_000,

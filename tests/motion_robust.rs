@@ -183,6 +183,7 @@ fn in_units(problem: &Problem, length: f64, mass: f64, time: f64) -> Problem {
     let mut scaled = problem.clone();
     scaled.body = body_of(&points);
     scaled.energy = EnergyWeights {
+        e3: 0.0,
         e2: problem.energy.e2,
         e1: problem.energy.e1 / (time * time),
     };
@@ -214,7 +215,11 @@ fn any_units_the_numbers_can_carry_give_the_same_motion() {
         let base = problem(
             &points,
             keys.clone(),
-            EnergyWeights { e2: 1.0, e1: 0.2 },
+            EnergyWeights {
+                e3: 0.0,
+                e2: 1.0,
+                e1: 0.2,
+            },
             period,
             16,
         );
@@ -407,7 +412,11 @@ fn random_approximations_with_keys_between_nodes_converge_fast() {
         let span = keys[count - 1].time - keys[0].time;
         let period = closed.then(|| span + 0.5 + unit(&mut rng));
         let energy = if rng.next_u64().is_multiple_of(3) {
-            EnergyWeights { e2: 1.0, e1: 0.3 }
+            EnergyWeights {
+                e3: 0.0,
+                e2: 1.0,
+                e1: 0.3,
+            }
         } else {
             E2
         };

@@ -99,6 +99,10 @@ pub const EXAMPLES: &[(&str, &str)] = &[
         include_str!("../../examples/pick-and-place.json"),
     ),
     (
+        "pick-and-place-e3",
+        include_str!("../../examples/pick-and-place-e3.json"),
+    ),
+    (
         "stream-smoothing",
         include_str!("../../examples/stream-smoothing.json"),
     ),
@@ -136,6 +140,7 @@ pub struct Scene {
 
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct SceneEnergy {
+    pub e3: f64,
     pub e2: f64,
     pub e1: f64,
 }
@@ -180,6 +185,7 @@ pub fn scene(job: &ValidJob) -> Scene {
         weights,
         plot_point: job.plot_point(),
         energy: SceneEnergy {
+            e3: problem.energy.e3,
             e2: problem.energy.e2,
             e1: problem.energy.e1,
         },

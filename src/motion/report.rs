@@ -9,7 +9,7 @@ use nalgebra::{Matrix3, Vector3};
 use super::energy::{self, Energies};
 use super::pose::vee;
 use super::setup::Setup;
-use super::terms::{Barycentric, FitSpring, Metric};
+use super::terms::{Barycentric, FitSpring, Metric, Order};
 use super::watch::Stop;
 
 /// Why a run ended.
@@ -110,7 +110,7 @@ pub(super) fn relative_imbalance(setup: &Setup<'_>, r: &[Matrix3<f64>], g: &[Vec
         }
     }
     for s in &setup.clamp.springs {
-        pulls[s.node] += setup.clamp.e2 * s.weight * moment(&r[s.node], &s.rotation);
+        pulls[s.node] += setup.clamp.weight(s) * moment(&r[s.node], &s.rotation);
     }
     (0..r.len())
         .take_while(|&k| setup.watch.stopped_at(k).is_none())
@@ -147,38 +147,43 @@ pub(super) fn energies(setup: &Setup<'_>, q: &[Vector3<f64>], r: &[Matrix3<f64>]
     let body = &setup.problem.body;
     let barycentric = Barycentric { mass: body.mass() };
     let rotational = setup.rotational();
-    let mut bary = energy::parts(
-        &setup.grid,
-        q,
-        |v| barycentric.weighted(1.0, v),
-        &setup.watch,
+    let watch = &setup.watch;
+    let mut bary = energy::parts(&setup.grid, q, |v| barycentric.weighted(1.0, v), watch);
+    let mut rot = energy::parts(&setup.grid, r, |v| rotational.weighted(1.0, v), watch);
+    // The clamped end rows are E2's and E3's too.
+    let (bary_clamp, rot_clamp) = (
+        setup.barycenter_targets().clamp,
+        setup.rotation_targets().clamp,
     );
-    let mut rot = energy::parts(
-        &setup.grid,
-        r,
-        |v| rotational.weighted(1.0, v),
-        &setup.watch,
-    );
-    // The clamped end rows are E2's too.
-    bary.e2 += setup
-        .clamp
-        .e2(q, setup.barycenter_targets().clamp, &barycentric);
-    rot.e2 += setup
-        .clamp
-        .e2(r, setup.rotation_targets().clamp, &rotational);
+    bary.e2 += setup.clamp.part(Order::E2, q, bary_clamp, &barycentric);
+    rot.e2 += setup.clamp.part(Order::E2, r, rot_clamp, &rotational);
+    let weights = setup.problem.energy;
+    let (bary_e3, rot_e3) = if weights.e3 != 0.0 {
+        (
+            energy::jerk(&setup.grid, q, |v| barycentric.weighted(1.0, v), watch)
+                + setup.clamp.part(Order::E3, q, bary_clamp, &barycentric),
+            energy::jerk(&setup.grid, r, |v| rotational.weighted(1.0, v), watch)
+                + setup.clamp.part(Order::E3, r, rot_clamp, &rotational),
+        )
+    } else {
+        (0.0, 0.0)
+    };
     // `d^2` in its two halves (seed, eqs. 2-4), at the keys' times.
     let fit_term = setup.objective.fit();
     let fit = fit_term.value(q, setup.barycenter_targets().keys, &barycentric)
         + fit_term.value(r, setup.rotation_targets().keys, &rotational);
-    let weights = setup.problem.energy;
     let e1 = bary.e1 + rot.e1;
     let e2 = bary.e2 + rot.e2;
+    let e3 = bary_e3 + rot_e3;
     Energies {
-        objective: weights.e2 * e2 + weights.e1 * e1 + fit,
+        objective: weights.e3 * e3 + weights.e2 * e2 + weights.e1 * e1 + fit,
         e1,
         e2,
         e2_barycentric: bary.e2,
         e2_rotational: rot.e2,
+        e3,
+        e3_barycentric: bary_e3,
+        e3_rotational: rot_e3,
         fit,
     }
 }

@@ -85,12 +85,19 @@ impl<'p> Setup<'p> {
                 fixed[node] = true;
             }
         }
+        let clamp = Clamp::new(problem, &grid, &problem.body);
+        // E3's prescribed states fix the nodes next to their keys.
+        for &(node, pose) in &clamp.pinned {
+            fixed[node] = true;
+            target[node] = pose;
+        }
         let fit = Fit::new(problem, &grid);
         look()?;
         let small_form = (problem.energy.e1 != 0.0 || fit.couples_neighbors()).then(|| {
             let mut form = QuadraticForm::new(
                 &grid,
                 EnergyWeights {
+                    e3: 0.0,
                     e2: 0.0,
                     e1: problem.energy.e1,
                 },
@@ -111,7 +118,6 @@ impl<'p> Setup<'p> {
         let second_moment = problem.body.second_moment();
         let inertia = problem.body.inertia();
         look()?;
-        let clamp = Clamp::new(problem, &grid, &problem.body);
         let clamp_barycenters = clamp.springs.iter().map(|s| s.barycenter).collect();
         let clamp_rotations = clamp.springs.iter().map(|s| s.rotation).collect();
         let mut one_node = QuadraticForm {
@@ -122,7 +128,7 @@ impl<'p> Setup<'p> {
         fit.add_weights_where(&mut one_node, true);
         let mut one_node = one_node.diag;
         for s in &clamp.springs {
-            one_node[s.node] += clamp.e2 * s.weight;
+            one_node[s.node] += clamp.weight(s);
         }
         let key_pose = |s: &FitSpring| &problem.keys[s.key].pose;
         let fit_barycenters = fit
@@ -335,6 +341,10 @@ impl<'p> Setup<'p> {
                 keys[a] * (1.0 - s) + keys[b] * s
             })
             .collect();
+        // (The flat solve keeps fixed nodes where they start.)
+        for (node, pose) in &self.clamp.pinned {
+            q[*node] = body.barycenter_at(pose);
+        }
         self.watch.stopped().is_none().then_some(())?;
         self.solve_flat(&mut q, self.barycenter_targets(), 6)?;
         Some(q)
@@ -549,13 +559,35 @@ pub(super) mod tests {
     #[test]
     fn gradient_and_hessian_match_finite_differences() {
         let energies = [
-            EnergyWeights { e2: 1.0, e1: 0.0 },
-            EnergyWeights { e2: 0.0, e1: 1.0 },
-            EnergyWeights { e2: 1.0, e1: 0.3 },
+            EnergyWeights {
+                e3: 0.0,
+                e2: 1.0,
+                e1: 0.0,
+            },
+            EnergyWeights {
+                e3: 0.0,
+                e2: 0.0,
+                e1: 1.0,
+            },
+            EnergyWeights {
+                e3: 0.0,
+                e2: 1.0,
+                e1: 0.3,
+            },
+            EnergyWeights {
+                e3: 1.0,
+                e2: 0.0,
+                e1: 0.0,
+            },
+            EnergyWeights {
+                e3: 0.4,
+                e2: 1.0,
+                e1: 0.3,
+            },
         ];
-        // (Seeds 7 to 10 with twists at the interpolated keys: the clamped
-        // end rows, terms/clamp.rs; 11 to 14 with approximated keys between
-        // nodes, terms/fit.rs.)
+        // (Seeds 7 to 10 and 15 to 18 with twists at the interpolated keys:
+        // the clamped end rows, terms/clamp.rs; 11 to 18 with E3; 23 to 26
+        // with approximated keys between nodes, terms/fit.rs.)
         for (seed, closed, energy, twists, between) in [
             (1, false, 0, false, false),
             (2, true, 0, false, false),
@@ -567,10 +599,18 @@ pub(super) mod tests {
             (8, true, 0, true, false),
             (9, false, 2, true, false),
             (10, true, 2, true, false),
-            (11, false, 0, false, true),
-            (12, true, 0, false, true),
-            (13, false, 1, false, true),
-            (14, true, 2, true, true),
+            (11, false, 3, false, false),
+            (12, true, 3, false, false),
+            (13, false, 4, false, false),
+            (14, true, 4, false, false),
+            (15, false, 3, true, false),
+            (16, true, 3, true, false),
+            (17, false, 4, true, false),
+            (18, true, 4, true, false),
+            (23, false, 0, false, true),
+            (24, true, 0, false, true),
+            (25, false, 1, false, true),
+            (26, true, 2, true, true),
         ] {
             let mut problem = random_problem(seed, closed, energies[energy]);
             if twists {
