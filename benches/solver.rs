@@ -57,6 +57,7 @@ fn open_eight(steps: usize) -> Problem {
         discretization: Discretization::StepsPerInterval(steps),
         max_nodes: 2_000_000,
         loss: Default::default(),
+        obstacles: Default::default(),
     }
 }
 
@@ -80,6 +81,7 @@ fn closed_five(steps: usize) -> Problem {
         discretization: Discretization::StepsPerInterval(steps),
         max_nodes: 2_000_000,
         loss: Default::default(),
+        obstacles: Default::default(),
     }
 }
 

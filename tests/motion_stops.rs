@@ -62,6 +62,7 @@ fn big(closed: bool, nodes: usize) -> Problem {
         discretization: Discretization::StepsPerInterval(nodes / intervals),
         max_nodes: 2_000_000,
         loss: Default::default(),
+        obstacles: Default::default(),
     }
 }
 

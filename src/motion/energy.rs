@@ -237,6 +237,7 @@ mod tests {
             discretization: Discretization::StepsPerInterval(steps),
             max_nodes: 1000,
             loss: Default::default(),
+            obstacles: Default::default(),
         };
         Grid::new(&problem)
     }

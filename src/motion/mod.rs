@@ -21,12 +21,14 @@ use std::time::Instant;
 use nalgebra::UnitQuaternion;
 
 mod body;
+mod constrained;
 mod energy;
 mod grid;
 pub mod guess;
 mod linalg;
 mod newton;
 mod newton_system;
+mod obstacles;
 mod pose;
 mod problem;
 mod refinement;
@@ -47,6 +49,7 @@ pub use energy::Energies;
 pub use grid::Grid;
 pub use linalg::banded::{BlockBanded, Factor, FactorError};
 pub use newton::{Control, Phase, Progress};
+pub use obstacles::{Clearance, Contact, MAX_CONSTRAINTS, MAX_OBSTACLES, Obstacle, Obstacles};
 pub use pose::{Pose, hat, so3_exp, so3_log, vee};
 pub use problem::{
     ACCURACY_FIRST_STEPS, Closure, DEFAULT_MAX_NODES, Discretization, EnergyWeights, Key, Loss,
@@ -225,7 +228,7 @@ fn solve_grid(
         convergence.coarse_iterations =
             coarse.convergence.iterations + coarse.convergence.coarse_iterations;
     }
-    let solution = Solution::new(
+    let mut solution = Solution::new(
         problem,
         grid,
         nodes,
@@ -236,6 +239,16 @@ fn solve_grid(
             .collect(),
         convergence,
     );
+    if let Some(run) = &raw.obstacles {
+        look(watch)?;
+        let mut clearance = obstacles::clearance(&problem.obstacles, &solution);
+        clearance.active_constraints = run.active;
+        clearance.max_multiplier = units.multiplier(run.max_multiplier);
+        clearance.min_multiplier = units.multiplier(run.min_multiplier);
+        clearance.kkt_residual = run.kkt_residual;
+        clearance.feasible = run.feasible;
+        solution.clearance = Some(clearance);
+    }
     look(watch)?;
     Ok(solution)
 }
@@ -269,6 +282,16 @@ struct Raw {
     energies: Energies,
     key_deviations: Vec<f64>,
     convergence: Convergence,
+    obstacles: Option<ObstacleRun>,
+}
+
+/// What the constrained solve reports, in internal units.
+struct ObstacleRun {
+    active: usize,
+    max_multiplier: f64,
+    min_multiplier: f64,
+    kkt_residual: f64,
+    feasible: bool,
 }
 
 fn solve_internal(
@@ -292,10 +315,44 @@ fn solve_internal(
     let mut x = x.ok_or_else(Failure::out_of_range)?;
     let barycentric = setup.barycentric_objective(&barycenters);
     look(watch)?;
-    let run = newton::newton(&setup, control, phase, &mut x, barycentric);
+    let mut run = newton::newton(&setup, control, phase, &mut x, barycentric);
     look(watch)?;
-    let (_, g) = setup.gradient(&x.matrices);
+    let (_, mut g) = setup.gradient(&x.matrices);
     look(watch)?;
+    let mut barycenters = barycenters;
+    // With obstacles, the unconstrained motion is the constrained solve's
+    // start (`constrained.rs`); without, nothing below changes.
+    let mut obstacles = None;
+    if !problem.obstacles.is_empty() {
+        let outcome = constrained::solve(&setup, &problem.obstacles, watch, barycenters, x)
+            .map_err(Failure::stopped)?;
+        for (objective, gradient_norm) in &outcome.history {
+            run.history.push(HistoryEntry {
+                iteration: run.history.len(),
+                objective: *objective,
+                gradient_norm: *gradient_norm,
+                step: 0.0,
+            });
+        }
+        run.iterations += outcome.iterations;
+        if run.reason == Reason::Tolerance && !outcome.converged {
+            run.reason = if outcome.feasible {
+                Reason::MaxIterations
+            } else {
+                Reason::Infeasible
+            };
+        }
+        barycenters = outcome.barycenters;
+        x = outcome.x;
+        g = outcome.rotational_gradient;
+        obstacles = Some(ObstacleRun {
+            active: outcome.active,
+            max_multiplier: outcome.max_multiplier,
+            min_multiplier: outcome.min_multiplier,
+            kkt_residual: outcome.kkt_residual,
+            feasible: outcome.feasible,
+        });
+    }
     let s = problem.body.barycenter();
     let nodes: Vec<Pose> = x
         .rotations
@@ -333,5 +390,6 @@ fn solve_internal(
         energies,
         key_deviations,
         convergence,
+        obstacles,
     })
 }

@@ -3,6 +3,8 @@
 use nalgebra::Vector3;
 
 use super::body::Body;
+use super::linalg::FORMED_RUN;
+use super::obstacles::{MAX_CONSTRAINTS, MAX_OBSTACLES, Obstacle, Obstacles};
 use super::pose::Pose;
 
 /// A key pose at a time. A key with a weight is approximated (the objective
@@ -108,6 +110,9 @@ pub struct Problem {
     pub max_nodes: usize,
     /// How the approximated keys' fit counts their deviations.
     pub loss: Loss,
+    /// What the body's feature points must keep clear of at every node
+    /// (empty: nothing; the solve is then exactly the unconstrained one).
+    pub obstacles: Obstacles,
 }
 
 /// Default cap on the number of nodes.
@@ -181,6 +186,39 @@ pub enum ProblemError {
          in double precision: at most {max}; use fewer steps or more interpolated keys"
     )]
     TooFine { run: usize, max: usize },
+    #[error("at most {max} obstacles, got {count}")]
+    TooManyObstacles { count: usize, max: usize },
+    #[error("an obstacle's numbers must be finite")]
+    ObstacleNotFinite { obstacle: usize },
+    #[error("a sphere's radius must be positive")]
+    ObstacleRadius { obstacle: usize },
+    #[error("a box's half extents must all be positive")]
+    ObstacleHalfExtents { obstacle: usize },
+    #[error("a half-space's normal must not be zero")]
+    ObstacleNormal { obstacle: usize },
+    #[error("there are {count} radii for {points} feature points: give one per point")]
+    RadiiLength { count: usize, points: usize },
+    #[error("a feature point's radius must be finite and non-negative")]
+    PointRadius { point: usize },
+    #[error(
+        "the key pose collides: feature point {point}'s ball penetrates obstacle {obstacle} by {depth} (length units)"
+    )]
+    KeyCollides {
+        key: usize,
+        obstacle: usize,
+        point: usize,
+        depth: f64,
+    },
+    #[error(
+        "{run} grid steps between interpolated keys is finer than the obstacle solver takes \
+         (at most {max}: its Newton matrix is formed, see the README's limits); use fewer steps"
+    )]
+    ObstaclesTooFine { run: usize, max: usize },
+    #[error(
+        "{count} clearance constraints (free nodes x feature points x obstacles), more than \
+         the limit of {max}: use fewer nodes, points or obstacles"
+    )]
+    TooManyConstraints { count: usize, max: usize },
     /// Found while solving, not by [`Problem::check`]: the energies of this
     /// combination of lengths, masses and times overflow double precision.
     #[error(
@@ -324,6 +362,7 @@ impl Problem {
             }
             _ => {}
         }
+        self.check_obstacles(&mut errors);
         let times_ok = errors.iter().all(|e| {
             !matches!(
                 e,
@@ -354,6 +393,18 @@ impl Problem {
                 });
             } else if let Some(key) = self.twist_next_to_one_step() {
                 errors.push(ProblemError::TwistNeedsSteps { key });
+            } else if !self.obstacles.is_empty() && self.longest_free_run() > FORMED_RUN {
+                errors.push(ProblemError::ObstaclesTooFine {
+                    run: self.longest_free_run(),
+                    max: FORMED_RUN,
+                });
+            } else if !self.obstacles.is_empty()
+                && self.constraint_count() > MAX_CONSTRAINTS
+            {
+                errors.push(ProblemError::TooManyConstraints {
+                    count: self.constraint_count(),
+                    max: MAX_CONSTRAINTS,
+                });
             } else if self.energy.e2 > 0.0 {
                 let run = self.longest_free_run();
                 let pinned = self.keys.iter().any(|k| k.weight.is_none());
@@ -368,6 +419,113 @@ impl Problem {
             }
         }
         errors
+    }
+
+    /// The clearance constraints of the largest grid: nodes x points x
+    /// obstacles (an upper bound: the interpolated keys' nodes are fixed).
+    pub fn constraint_count(&self) -> usize {
+        self.max_grid_nodes()
+            .saturating_mul(self.body.feature_points().len())
+            .saturating_mul(self.obstacles.shapes.len())
+    }
+
+    /// The obstacles' own checks, and every interpolated key's clearance
+    /// (an approximated key may lie inside: the motion need not pass
+    /// through it).
+    fn check_obstacles(&self, errors: &mut Vec<ProblemError>) {
+        let obstacles = &self.obstacles;
+        if obstacles.shapes.len() > MAX_OBSTACLES {
+            errors.push(ProblemError::TooManyObstacles {
+                count: obstacles.shapes.len(),
+                max: MAX_OBSTACLES,
+            });
+        }
+        let finite = |v: &Vector3<f64>| v.iter().all(|c| c.is_finite());
+        let mut shapes_ok = true;
+        for (i, obstacle) in obstacles.shapes.iter().enumerate() {
+            let error = match obstacle {
+                Obstacle::Sphere { center, radius } => {
+                    if !(finite(center) && radius.is_finite()) {
+                        Some(ProblemError::ObstacleNotFinite { obstacle: i })
+                    } else if *radius <= 0.0 {
+                        Some(ProblemError::ObstacleRadius { obstacle: i })
+                    } else {
+                        None
+                    }
+                }
+                Obstacle::Box {
+                    center,
+                    half_extents,
+                    rotation,
+                } => {
+                    let q = rotation.coords;
+                    if !(finite(center) && finite(half_extents) && q.iter().all(|c| c.is_finite()))
+                    {
+                        Some(ProblemError::ObstacleNotFinite { obstacle: i })
+                    } else if half_extents.iter().any(|h| *h <= 0.0) {
+                        Some(ProblemError::ObstacleHalfExtents { obstacle: i })
+                    } else {
+                        None
+                    }
+                }
+                Obstacle::HalfSpace { point, normal } => {
+                    if !(finite(point) && finite(normal) && normal.norm().is_finite()) {
+                        Some(ProblemError::ObstacleNotFinite { obstacle: i })
+                    } else if normal.norm() == 0.0 {
+                        Some(ProblemError::ObstacleNormal { obstacle: i })
+                    } else {
+                        None
+                    }
+                }
+            };
+            if let Some(error) = error {
+                shapes_ok = false;
+                errors.push(error);
+            }
+        }
+        let points = self.body.feature_points().len();
+        let mut radii_ok = true;
+        if !obstacles.radii.is_empty() && obstacles.radii.len() != points {
+            radii_ok = false;
+            errors.push(ProblemError::RadiiLength {
+                count: obstacles.radii.len(),
+                points,
+            });
+        }
+        for (j, r) in obstacles.radii.iter().enumerate() {
+            if !(r.is_finite() && *r >= 0.0) {
+                radii_ok = false;
+                errors.push(ProblemError::PointRadius { point: j });
+            }
+        }
+        if !(shapes_ok && radii_ok) || obstacles.is_empty() {
+            return;
+        }
+        let body_points: Vec<Vector3<f64>> =
+            self.body.feature_points().iter().map(|(p, _)| *p).collect();
+        for (k, key) in self.keys.iter().enumerate() {
+            if key.weight.is_some() || !key.pose.translation.iter().all(|c| c.is_finite()) {
+                continue;
+            }
+            // The deepest penetration of each obstacle, one error per obstacle.
+            let mut deepest: Vec<Option<(usize, f64)>> = vec![None; obstacles.shapes.len()];
+            for contact in obstacles.penetrations(&body_points, &key.pose) {
+                let slot = &mut deepest[contact.obstacle];
+                if slot.is_none_or(|(_, c)| contact.clearance < c) {
+                    *slot = Some((contact.point, contact.clearance));
+                }
+            }
+            for (o, found) in deepest.iter().enumerate() {
+                if let Some((point, clearance)) = found {
+                    errors.push(ProblemError::KeyCollides {
+                        key: k,
+                        obstacle: o,
+                        point: *point,
+                        depth: -clearance,
+                    });
+                }
+            }
+        }
     }
 
     pub fn is_closed(&self) -> bool {
@@ -427,6 +585,7 @@ mod tests {
             discretization: Discretization::StepsPerInterval(steps),
             max_nodes: DEFAULT_MAX_NODES,
             loss: Loss::LeastSquares,
+            obstacles: Obstacles::default(),
         }
     }
 

@@ -20,6 +20,9 @@ pub enum Reason {
     MaxIterations,
     TimeLimit,
     Cancelled,
+    /// Obstacles: the feasibility phase could not push the motion clear of
+    /// every obstacle (see `constrained.rs`).
+    Infeasible,
 }
 
 impl From<Stop> for Reason {

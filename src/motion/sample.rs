@@ -39,6 +39,7 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector4};
 use super::body::Body;
 use super::energy::Energies;
 use super::grid::Grid;
+use super::obstacles::Clearance;
 use super::pose::Pose;
 use super::problem::{Key, Problem};
 use super::refinement::EstimatedError;
@@ -79,6 +80,8 @@ pub struct Solution {
     pub estimated_error: Option<EstimatedError>,
     /// The Huber loss's report (`None` for least squares).
     pub robust: Option<RobustFit>,
+    /// The obstacles' clearance report (`None` without obstacles).
+    pub clearance: Option<Clearance>,
     /// The barycenter and rotation paths through the nodes.
     paths: Paths,
 }
@@ -393,6 +396,7 @@ impl Solution {
             convergence,
             estimated_error: None,
             robust: None,
+            clearance: None,
             paths,
         }
     }

@@ -69,6 +69,7 @@ pub fn random_problem(seed: u64, closed: bool, energy: EnergyWeights) -> Problem
         discretization: Discretization::StepsPerInterval(3),
         max_nodes: 1000,
         loss: Default::default(),
+        obstacles: Default::default(),
     }
 }
 

@@ -146,6 +146,7 @@ impl Units {
             // The loss is applied outside the grid solves, in the job's
             // units (`robust.rs`): each grid solves a weighted least squares.
             loss: Loss::LeastSquares,
+            obstacles: problem.obstacles.scaled(ldexp(1.0, -self.length)),
         })
     }
 
@@ -175,6 +176,11 @@ impl Units {
             e2_rotational: e2(e.e2_rotational),
             fit: ldexp(e.fit, self.objective()),
         }
+    }
+
+    /// A clearance constraint's multiplier: objective per length.
+    pub(super) fn multiplier(&self, x: f64) -> f64 {
+        ldexp(x, self.objective() - self.length)
     }
 
     /// The objective's value.

@@ -56,6 +56,53 @@ pub struct Job {
     pub solver: Option<SolverSpec>,
     #[serde(default, deserialize_with = "optional_object")]
     pub output: Option<OutputSpec>,
+    /// What the body's feature points (balls of `body.radius` or
+    /// `body.radii`) must keep clear of at every node (absent or `null`:
+    /// nothing). At most [`crate::motion::MAX_OBSTACLES`].
+    #[serde(default, deserialize_with = "optional_objects")]
+    pub obstacles: Vec<ObstacleSpec>,
+}
+
+/// One obstacle, in one of three forms (exactly one member), world
+/// coordinates in the job's length unit:
+/// - `sphere`: `{center, radius}`, radius > 0;
+/// - `box`: `{center, half_extents, rotation}`, half extents > 0 along the
+///   box's own axes, `rotation` (box to world, any rotation form; absent:
+///   none);
+/// - `half_space`: `{point, normal}`: the body stays on the side the
+///   (non-zero, any length) normal points to.
+#[derive(Clone, Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObstacleSpec {
+    #[serde(default, deserialize_with = "optional_object")]
+    pub sphere: Option<SphereSpec>,
+    #[serde(default, rename = "box", deserialize_with = "optional_object")]
+    pub cuboid: Option<BoxSpec>,
+    #[serde(default, deserialize_with = "optional_object")]
+    pub half_space: Option<HalfSpaceSpec>,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SphereSpec {
+    pub center: [f64; 3],
+    pub radius: f64,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BoxSpec {
+    pub center: [f64; 3],
+    pub half_extents: [f64; 3],
+    #[serde(default, deserialize_with = "optional_object")]
+    pub rotation: Option<RotationSpec>,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HalfSpaceSpec {
+    pub point: [f64; 3],
+    pub normal: [f64; 3],
 }
 
 /// The moving body, in body coordinates, in one of two forms:
@@ -75,6 +122,11 @@ pub struct BodySpec {
     pub mass: Option<f64>,
     pub barycenter: Option<[f64; 3]>,
     pub second_moment: Option<[[f64; 3]; 3]>,
+    /// The radius (length units, >= 0) of the ball every feature point
+    /// carries against obstacles; absent: 0. Only with `points`.
+    pub radius: Option<f64>,
+    /// One radius per point instead (not with `radius`).
+    pub radii: Option<Vec<f64>>,
 }
 
 /// A key pose: at `time`, the body point `x0` (body coordinates) is at
@@ -258,6 +310,10 @@ pub struct OutputSpec {
     /// Report each feature point's world position at every sample time.
     #[serde(default, deserialize_with = "or_default")]
     pub feature_paths: bool,
+    /// With obstacles: report each sample's clearance (the smallest over
+    /// points and obstacles, and where).
+    #[serde(default, deserialize_with = "or_default")]
+    pub sample_clearance: bool,
     /// The document the job answers with: `"json"` (the result document,
     /// the default) or `"gltf"` (a glTF 2.0 animation of the samples, see
     /// [`crate::export::gltf`]).

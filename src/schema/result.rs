@@ -125,6 +125,8 @@ pub enum ReasonOut {
     MaxIterations,
     TimeLimit,
     Cancelled,
+    /// Obstacles: the motion could not be pushed clear of every obstacle.
+    Infeasible,
 }
 
 impl From<Reason> for ReasonOut {
@@ -134,6 +136,7 @@ impl From<Reason> for ReasonOut {
             Reason::MaxIterations => ReasonOut::MaxIterations,
             Reason::TimeLimit => ReasonOut::TimeLimit,
             Reason::Cancelled => ReasonOut::Cancelled,
+            Reason::Infeasible => ReasonOut::Infeasible,
         }
     }
 }

@@ -77,6 +77,8 @@ static BODY: Kind = Kind {
         optional("mass", Shape::Number),
         optional("barycenter", Shape::Vector3),
         optional("second_moment", Shape::Matrix3),
+        optional("radius", Shape::Number),
+        optional("radii", NUMBERS),
     ],
 };
 
@@ -162,10 +164,11 @@ static GLTF: Kind = Kind {
 };
 
 static OUTPUT: Kind = Kind {
-    expected: "an output object {nodes, feature_paths, format, plot_point, gltf}",
+    expected: "an output object {nodes, feature_paths, sample_clearance, format, plot_point, gltf}",
     members: &[
         optional("nodes", Shape::Boolean),
         optional("feature_paths", Shape::Boolean),
+        optional("sample_clearance", Shape::Boolean),
         optional("format", Shape::Word(&["json", "gltf"])),
         optional("plot_point", Shape::Count),
         optional("gltf", Shape::Object(&GLTF)),
@@ -189,6 +192,42 @@ static FIT: Kind = Kind {
     ],
 };
 
+static SPHERE: Kind = Kind {
+    expected: "a sphere object {center, radius}",
+    members: &[
+        required("center", Shape::Vector3),
+        required("radius", Shape::Number),
+    ],
+};
+
+static BOX: Kind = Kind {
+    expected: "a box object {center, half_extents (, rotation)}",
+    members: &[
+        required("center", Shape::Vector3),
+        required("half_extents", Shape::Vector3),
+        optional("rotation", Shape::Object(&ROTATION)),
+    ],
+};
+
+static HALF_SPACE: Kind = Kind {
+    expected: "a half-space object {point, normal}",
+    members: &[
+        required("point", Shape::Vector3),
+        required("normal", Shape::Vector3),
+    ],
+};
+
+static OBSTACLE: Kind = Kind {
+    expected: "an obstacle object: {sphere}, {box} or {half_space}",
+    members: &[
+        optional("sphere", Shape::Object(&SPHERE)),
+        optional("box", Shape::Object(&BOX)),
+        optional("half_space", Shape::Object(&HALF_SPACE)),
+    ],
+};
+
+static OBSTACLE_SHAPE: Shape = Shape::Object(&OBSTACLE);
+
 static JOB: Kind = Kind {
     expected: "a job object {body, keys, ...}",
     members: &[
@@ -203,6 +242,7 @@ static JOB: Kind = Kind {
         optional("samples", Shape::Object(&SAMPLES)),
         optional("solver", Shape::Object(&SOLVER)),
         optional("output", Shape::Object(&OUTPUT)),
+        optional("obstacles", Shape::List(&OBSTACLE_SHAPE)),
     ],
 };
 

@@ -12,16 +12,16 @@ use nalgebra::{Matrix3, Quaternion, Rotation3, Unit, UnitQuaternion, Vector3};
 
 use super::job::{
     BodySpec, DEFAULT_SAMPLE_COUNT, DEFAULT_STEPS_PER_INTERVAL, DiscretizationSpec, FitSpec, Job,
-    KeySpec, KeyStreamSpec, LossSpec, OutputFormat, OutputSpec, RotationSpec, SamplesSpec,
-    SolverSpec, StreamFormat,
+    KeySpec, KeyStreamSpec, LossSpec, ObstacleSpec, OutputFormat, OutputSpec, RotationSpec,
+    SamplesSpec, SolverSpec, StreamFormat,
 };
 use super::result::QuaternionOut;
 use super::shape::ROTATION_FORMS;
 use super::stream;
 use super::{FieldError, Limits, ValidJob};
 use crate::motion::{
-    ACCURACY_FIRST_STEPS, Body, BodyError, Closure, Discretization, EnergyWeights, Key, Loss, Pose,
-    Problem, ProblemError, Twist,
+    ACCURACY_FIRST_STEPS, Body, BodyError, Closure, Discretization, EnergyWeights, Key, Loss,
+    MAX_OBSTACLES, Obstacle, Obstacles, Pose, Problem, ProblemError, Twist,
 };
 
 /// How far a quaternion's norm, or a matrix's orthonormality and determinant,
@@ -189,6 +189,9 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
     };
 
     let discretization = discretization(job.discretization.as_ref(), &mut errors);
+    let before = errors.len();
+    let obstacles = obstacles(&job, body.as_ref(), &mut errors);
+    rotations_ok &= errors.len() == before;
 
     let problem = Problem {
         body: body.unwrap_or_else(stand_in_body),
@@ -199,6 +202,7 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
         discretization: discretization.unwrap_or_default(),
         max_nodes: limits.max_nodes,
         loss: loss(job.fit.as_ref(), &mut errors),
+        obstacles,
     };
 
     let problem_errors = problem.check();
@@ -260,6 +264,123 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
     } else {
         Err(errors.errors)
     }
+}
+
+/// The obstacles and the feature points' radii. Invalid obstacles are
+/// refused here by form; their numbers are checked by `Problem::check`
+/// (mapped to pointers in [`problem_error`]). The body's radii are
+/// checked here, where it is known whether they came as one `radius`.
+fn obstacles(job: &Job, body: Option<&Body>, errors: &mut Findings) -> Obstacles {
+    let spec = &job.body;
+    let points = spec.points.as_ref().map(Vec::len);
+    let mut radii = Vec::new();
+    match (spec.radius, &spec.radii) {
+        (Some(_), Some(_)) => errors.push(
+            "/body/radii",
+            "give either radius (one for every point) or radii (one per point), not both",
+        ),
+        (Some(r), None) => {
+            if !(r.is_finite() && r >= 0.0) {
+                errors.push("/body/radius", "radius must be a finite, non-negative length");
+            } else if let Some(n) = points {
+                radii = vec![r; n];
+            }
+        }
+        (None, Some(given)) => {
+            let mut ok = true;
+            for (j, r) in given.iter().enumerate() {
+                if !(r.is_finite() && *r >= 0.0) {
+                    ok = false;
+                    errors.push(
+                        format!("/body/radii/{j}"),
+                        "a radius must be a finite, non-negative length",
+                    );
+                }
+            }
+            match points {
+                Some(n) if n != given.len() => errors.push(
+                    "/body/radii",
+                    format!(
+                        "{} radii for {n} points: give one radius per point",
+                        given.len()
+                    ),
+                ),
+                _ if ok => radii = given.clone(),
+                _ => {}
+            }
+        }
+        (None, None) => {}
+    }
+    let moments = spec.mass.is_some() || spec.barycenter.is_some() || spec.second_moment.is_some();
+    if moments && (spec.radius.is_some() || spec.radii.is_some() || !job.obstacles.is_empty()) {
+        let at = if job.obstacles.is_empty() {
+            "/body"
+        } else {
+            "/obstacles"
+        };
+        errors.push(
+            at,
+            "obstacles and radii need a body given by its points: a mass distribution's \
+             equivalent points are not where the body is",
+        );
+    }
+    if job.obstacles.len() > MAX_OBSTACLES {
+        // Problem::check refuses the count; reading thousands is not needed.
+        return Obstacles {
+            shapes: vec![
+                Obstacle::HalfSpace {
+                    point: Vector3::zeros(),
+                    normal: Vector3::z(),
+                };
+                job.obstacles.len()
+            ],
+            radii: Vec::new(),
+        };
+    }
+    let _ = body;
+    let shapes = job
+        .obstacles
+        .iter()
+        .enumerate()
+        .filter_map(|(i, o)| obstacle(o, i, errors))
+        .collect();
+    Obstacles { shapes, radii }
+}
+
+/// One obstacle from its form (exactly one of sphere, box, half_space).
+fn obstacle(spec: &ObstacleSpec, i: usize, errors: &mut Findings) -> Option<Obstacle> {
+    let forms = usize::from(spec.sphere.is_some())
+        + usize::from(spec.cuboid.is_some())
+        + usize::from(spec.half_space.is_some());
+    if forms != 1 {
+        errors.push(
+            format!("/obstacles/{i}"),
+            "an obstacle is exactly one of {\"sphere\": {center, radius}}, {\"box\": {center, \
+             half_extents, rotation}} or {\"half_space\": {point, normal}}",
+        );
+        return None;
+    }
+    if let Some(sphere) = &spec.sphere {
+        return Some(Obstacle::Sphere {
+            center: Vector3::from(sphere.center),
+            radius: sphere.radius,
+        });
+    }
+    if let Some(cuboid) = &spec.cuboid {
+        let rotation = match &cuboid.rotation {
+            Some(r) => rotation(r, &format!("/obstacles/{i}/box/rotation"), errors)?,
+            None => UnitQuaternion::identity(),
+        };
+        return Some(Obstacle::Box {
+            center: Vector3::from(cuboid.center),
+            half_extents: Vector3::from(cuboid.half_extents),
+            rotation,
+        });
+    }
+    spec.half_space.as_ref().map(|h| Obstacle::HalfSpace {
+        point: Vector3::from(h.point),
+        normal: Vector3::from(h.normal),
+    })
 }
 
 /// A regular body standing in for an invalid one while the rest is checked.
@@ -771,6 +892,39 @@ pub(crate) fn problem_error(
         ProblemError::TooManyNodes { .. }
         | ProblemError::TooFewNodes { .. }
         | ProblemError::TooFine { .. } => "/discretization".to_string(),
+        ProblemError::TooManyObstacles { .. } | ProblemError::TooManyConstraints { .. } => {
+            "/obstacles".to_string()
+        }
+        ProblemError::ObstacleNotFinite { obstacle } => format!("/obstacles/{obstacle}"),
+        ProblemError::ObstacleRadius { obstacle } => format!("/obstacles/{obstacle}/sphere/radius"),
+        ProblemError::ObstacleHalfExtents { obstacle } => {
+            format!("/obstacles/{obstacle}/box/half_extents")
+        }
+        ProblemError::ObstacleNormal { obstacle } => {
+            format!("/obstacles/{obstacle}/half_space/normal")
+        }
+        ProblemError::RadiiLength { .. } => "/body/radii".to_string(),
+        ProblemError::PointRadius { point } => format!("/body/radii/{point}"),
+        ProblemError::KeyCollides {
+            key,
+            obstacle,
+            point,
+            depth,
+        } => {
+            let this = origin(origins, key);
+            let message = format!(
+                "{}: the key pose collides with obstacle {obstacle} (/obstacles/{obstacle}): \
+                 feature point {point}'s ball penetrates it by {depth} length units; an \
+                 interpolated key must be clear of every obstacle",
+                this.describe()
+            );
+            let at = match this {
+                Origin::Key(i) => format!("/keys/{i}"),
+                Origin::Line(_) => "/key_stream/text".into(),
+            };
+            return (at, message);
+        }
+        ProblemError::ObstaclesTooFine { .. } => "/discretization".to_string(),
         ProblemError::OutOfRange => String::new(),
     };
     (pointer, message)

@@ -147,6 +147,7 @@ pub fn problem(
         discretization: Discretization::StepsPerInterval(steps),
         max_nodes: 100_000,
         loss: Default::default(),
+        obstacles: Default::default(),
     }
 }
 
