@@ -14,15 +14,14 @@
 //!
 //! Method, in three phases, all inside one damped Newton iteration:
 //!
-//! 1. **Feasibility by homotopy.** The unconstrained motion (the starting
-//!    point) may pass through an obstacle. Every obstacle `o` is first
-//!    shrunk by a shift `t_o` (its clearances read `c + t_o`) just enough
-//!    that the path is strictly outside, and the shifts are then lowered
-//!    after every barrier solve by most of the clearance the barrier has
-//!    pushed out, until they reach 0. Pushing along the clearance gradient
-//!    is what the barrier's force does; if the shifts stall (a path
-//!    pinched symmetrically against an obstacle can be pushed only along
-//!    itself) the run ends not converged and says so (`feasible: false`).
+//! 1. **Feasibility.** The unconstrained motion (the starting point) may
+//!    pass through an obstacle. A quadratic penalty on every clearance
+//!    below a small margin pushes the path out along the clearance
+//!    gradient, its weight raised tenfold until every node is strictly
+//!    clear. This only finds a start inside the feasible set; the answer
+//!    is the barrier's and the finish's. A path that cannot be pushed out
+//!    (14 raises, a weight 10^14 times the first) ends not converged,
+//!    with reason `infeasible`.
 //! 2. **Log-barrier continuation** `F - mu sum log c` with `mu` divided by
 //!    ten per stage down to `1e-9` of its start. Each constraint touches one
 //!    node, so the barrier adds a 6x6 block per node and keeps the band.
@@ -63,8 +62,12 @@ use super::pose::hat;
 use super::setup::Setup;
 use super::watch::{Stop, Watch};
 
-/// Stages of the homotopy (phase 1) before it is declared stalled.
-const MAX_HOMOTOPY_STAGES: usize = 400;
+/// The clearance (internal length units, where the body's radius of
+/// gyration is about 1) the feasibility phase aims for.
+const FEASIBILITY_MARGIN: f64 = 1e-2;
+/// Tenfold raises of the feasibility phase's penalty weight before the
+/// motion is declared stuck.
+const MAX_PENALTY_ROUNDS: usize = 14;
 /// Newton iterations per barrier stage.
 const MAX_STAGE_ITERATIONS: usize = 60;
 /// The last barrier parameter, relative to the first.
@@ -78,6 +81,13 @@ const MAX_ACTIVE: usize = 3000;
 /// The largest rotation one step may give a node (as in the unconstrained
 /// iteration: far from the exponential's cut locus).
 const MAX_STEP_ROTATION: f64 = 1.0;
+
+/// The Newton step `-A^-1 g` from a factored `A`.
+fn solve_with(llt: &Llt<usize, f64>, g: &DVector<f64>) -> DVector<f64> {
+    let mut d = faer::Mat::from_fn(g.len(), 1, |i, _| -g[i]);
+    llt.solve_in_place(d.as_mut());
+    DVector::from_fn(g.len(), |i, _| d[(i, 0)])
+}
 
 /// One constraint: feature point `point`'s ball at free node `node` (index
 /// into the free nodes) against obstacle `obstacle`.
@@ -272,12 +282,12 @@ impl<'a> Solver<'a> {
         self.setup.barycentric_objective(&state.q) + state.x.objective
     }
 
-    /// `F - mu sum log(c + t_o)`, or `None` where a shifted clearance is
-    /// not positive (or the value is not finite).
-    fn merit(&self, state: &State, mu: f64, shifts: &[f64]) -> Option<f64> {
+    /// `F - mu sum log c`, or `None` where a clearance is not positive (or
+    /// the value is not finite).
+    fn merit(&self, state: &State, mu: f64) -> Option<f64> {
         let mut barrier = 0.0;
         for c in self.all_constraints() {
-            let value = self.clearance(state, c) + shifts[c.obstacle];
+            let value = self.clearance(state, c);
             if !(value > 0.0) {
                 return None;
             }
@@ -435,88 +445,108 @@ impl<'a> Solver<'a> {
         }
     }
 
-    /// Phases 1 and 2: returns whether the obstacles reached their full
-    /// size (the state is then the last barrier stage's minimizer).
+    /// Phases 1 and 2: returns whether the motion was made strictly clear
+    /// of every obstacle (the state is then the last barrier stage's
+    /// minimizer).
     fn feasibility_and_barrier(&mut self, state: &mut State) -> Result<bool, Stop> {
         let constraints = self.all_constraints();
         if constraints.is_empty() {
             return Ok(true);
         }
-        let obstacles = self.obstacles.shapes.len();
-        // Each obstacle shrunk just enough that the start is strictly clear.
-        let mut shifts = vec![0.0f64; obstacles];
-        for &c in &constraints {
-            let value = self.clearance(state, c);
-            if !value.is_finite() {
+        let scale = self.objective(state).abs().max(1e-3);
+        let clear = |solver: &Self, state: &State| {
+            constraints
+                .iter()
+                .all(|&c| solver.clearance(state, c) > 0.0)
+        };
+        // Phase 1: a penalty on the clearance below the margin, its weight
+        // raised tenfold until the motion is strictly clear.
+        let mut weight = 1e2 * scale / (FEASIBILITY_MARGIN * FEASIBILITY_MARGIN);
+        let mut rounds = 0;
+        while !clear(self, state) {
+            if rounds == MAX_PENALTY_ROUNDS {
                 return Ok(false);
             }
-            shifts[c.obstacle] = shifts[c.obstacle].max(-value);
+            self.penalty_stage(state, weight)?;
+            weight *= 10.0;
+            rounds += 1;
         }
-        for shift in &mut shifts {
-            if *shift > 0.0 {
-                *shift = *shift * 1.1 + 1e-3;
-            }
-        }
-        // Constraints exactly at 0 (a start touching an obstacle) need a shift too.
-        for &c in &constraints {
-            if self.clearance(state, c) + shifts[c.obstacle] <= 0.0 {
-                shifts[c.obstacle] += 1e-3;
-            }
-        }
-        // The first barrier parameter: a fraction of the objective per free
-        // node, so that the barrier's push is felt at clearances of a
-        // hundredth of the motion's scale.
-        let mu0 = 1e-2 * self.objective(state).abs().max(1e-3) / self.free.len().max(1) as f64;
+        // Phase 2: the barrier continuation, from a parameter at which the
+        // barrier's push is felt at clearances of about a hundredth of the
+        // motion's scale.
+        let mu0 = 1e-2 * scale / self.free.len().max(1) as f64;
         let mut mu = mu0;
-        let mut stalled = 0;
-        for _ in 0..MAX_HOMOTOPY_STAGES {
-            self.barrier_stage(state, mu, &shifts)?;
-            if shifts.iter().all(|t| *t == 0.0) {
-                break;
-            }
-            let mut least = vec![f64::INFINITY; obstacles];
-            for &c in &constraints {
-                let value = self.clearance(state, c) + shifts[c.obstacle];
-                least[c.obstacle] = least[c.obstacle].min(value);
-            }
-            let before: f64 = shifts.iter().sum();
-            for (shift, least) in shifts.iter_mut().zip(&least) {
-                if *shift == 0.0 {
-                    continue;
-                }
-                // Clear at full size: the whole shift can go.
-                *shift = if *least > *shift {
-                    0.0
-                } else {
-                    *shift - 0.9 * least
-                };
-            }
-            let after: f64 = shifts.iter().sum();
-            if before - after <= 1e-9 * before {
-                stalled += 1;
-                if stalled >= 20 {
-                    return Ok(false);
-                }
-            } else {
-                stalled = 0;
-            }
-        }
-        if shifts.iter().any(|t| *t > 0.0) {
-            return Ok(false);
-        }
+        self.barrier_stage(state, mu)?;
         while mu > mu0 * FINAL_MU {
             mu *= 0.1;
-            self.barrier_stage(state, mu, &shifts)?;
+            self.barrier_stage(state, mu)?;
         }
-        Ok(true)
+        Ok(clear(self, state))
+    }
+
+    /// The penalty `weight sum max(0, margin - c)^2` added to the
+    /// objective, minimized by damped Newton steps with a line search.
+    fn penalty_stage(&mut self, state: &mut State, weight: f64) -> Result<(), Stop> {
+        let constraints = self.all_constraints();
+        let value = |solver: &Self, state: &State| {
+            let deficit: f64 = constraints
+                .iter()
+                .map(|&c| (FEASIBILITY_MARGIN - solver.clearance(state, c)).max(0.0).powi(2))
+                .sum();
+            solver.objective(state) + weight * deficit
+        };
+        let mut current = value(self, state);
+        for _ in 0..MAX_STAGE_ITERATIONS {
+            self.look()?;
+            let (mut g, rotations) = self.objective_derivatives(state);
+            let mut extra = vec![Matrix6::zeros(); self.free.len()];
+            for &c in &constraints {
+                let l = self.linearized(state, c);
+                let deficit = FEASIBILITY_MARGIN - l.value;
+                if deficit <= 0.0 {
+                    continue;
+                }
+                let mut node_g = g.fixed_rows_mut::<6>(6 * c.node);
+                node_g -= l.gradient * (2.0 * weight * deficit);
+                extra[c.node] += (l.gradient * l.gradient.transpose() - l.hessian * deficit)
+                    * (2.0 * weight);
+            }
+            let Some(llt) = self.factor_damped(&rotations, &extra)? else {
+                return Ok(());
+            };
+            let d = solve_with(&llt, &g);
+            let slope = g.dot(&d);
+            self.iterations += 1;
+            if !slope.is_finite() || -slope <= 1e-14 * current.abs() {
+                return Ok(());
+            }
+            let mut alpha = self.step_limit(&d);
+            let mut accepted = false;
+            for _ in 0..60 {
+                let trial = self.step(state, &d, alpha);
+                let trial_value = value(self, &trial);
+                if trial_value <= current + 1e-4 * alpha * slope {
+                    accepted = trial_value < current;
+                    *state = trial;
+                    current = trial_value;
+                    break;
+                }
+                alpha *= 0.5;
+            }
+            self.history.push((self.objective(state), g.norm()));
+            if !accepted {
+                return Ok(());
+            }
+        }
+        Ok(())
     }
 
     /// Newton on the barrier function at `mu` until its decrement is a
     /// small fraction of `mu` (or the line search can no longer tell a
     /// decrease from rounding).
-    fn barrier_stage(&mut self, state: &mut State, mu: f64, shifts: &[f64]) -> Result<(), Stop> {
+    fn barrier_stage(&mut self, state: &mut State, mu: f64) -> Result<(), Stop> {
         let constraints = self.all_constraints();
-        let Some(mut merit) = self.merit(state, mu, shifts) else {
+        let Some(mut merit) = self.merit(state, mu) else {
             return Ok(());
         };
         for _ in 0..MAX_STAGE_ITERATIONS {
@@ -525,7 +555,7 @@ impl<'a> Solver<'a> {
             let mut extra = vec![Matrix6::zeros(); self.free.len()];
             for &c in &constraints {
                 let l = self.linearized(state, c);
-                let value = l.value + shifts[c.obstacle];
+                let value = l.value;
                 let f = c.node;
                 let mut node_g = g.fixed_rows_mut::<6>(6 * f);
                 node_g -= l.gradient * (mu / value);
@@ -536,16 +566,15 @@ impl<'a> Solver<'a> {
             let Some(llt) = self.factor_damped(&rotations, &extra)? else {
                 return Ok(());
             };
-            let mut d = faer::Mat::from_fn(g.len(), 1, |i, _| -g[i]);
-            llt.solve_in_place(d.as_mut());
-            let d = DVector::from_fn(g.len(), |i, _| d[(i, 0)]);
+            let d = solve_with(&llt, &g);
             let slope = g.dot(&d);
             self.iterations += 1;
             if !slope.is_finite() {
                 return Ok(());
             }
             let decrement = -slope;
-            if decrement <= 1e-3 * mu || decrement <= 1e-15 * merit.abs() {
+            // Converged, or at what the merit's rounding can tell.
+            if decrement <= 1e-3 * mu || decrement <= 1e-14 * merit.abs() {
                 self.history.push((self.objective(state), g.norm()));
                 return Ok(());
             }
@@ -553,12 +582,13 @@ impl<'a> Solver<'a> {
             let mut accepted = false;
             for _ in 0..60 {
                 let trial = self.step(state, &d, alpha);
-                if let Some(value) = self.merit(&trial, mu, shifts)
+                if let Some(value) = self.merit(&trial, mu)
                     && value <= merit + 1e-4 * alpha * slope
                 {
+                    // A step the merit cannot tell from none ends the stage.
+                    accepted = value < merit;
                     *state = trial;
                     merit = value;
-                    accepted = true;
                     break;
                 }
                 alpha *= 0.5;
