@@ -326,7 +326,12 @@ fn solve_internal(
     if !problem.obstacles.is_empty() {
         let outcome = constrained::solve(&setup, &problem.obstacles, watch, barycenters, x)
             .map_err(Failure::stopped)?;
+        // (The history stays within the iteration cap that bounds the
+        // answer's size; the count below is the whole.)
         for (objective, gradient_norm) in &outcome.history {
+            if run.history.len() > control.max_iterations {
+                break;
+            }
             run.history.push(HistoryEntry {
                 iteration: run.history.len(),
                 objective: *objective,

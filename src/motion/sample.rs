@@ -39,7 +39,7 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector4};
 use super::body::Body;
 use super::energy::Energies;
 use super::grid::Grid;
-use super::obstacles::Clearance;
+use super::obstacles::{Clearance, Obstacles};
 use super::pose::Pose;
 use super::problem::{Key, Problem};
 use super::refinement::EstimatedError;
@@ -82,6 +82,8 @@ pub struct Solution {
     pub robust: Option<RobustFit>,
     /// The obstacles' clearance report (`None` without obstacles).
     pub clearance: Option<Clearance>,
+    /// The problem's obstacles (job units), for the samples' clearance.
+    pub obstacles: Obstacles,
     /// The barycenter and rotation paths through the nodes.
     paths: Paths,
 }
@@ -397,6 +399,7 @@ impl Solution {
             estimated_error: None,
             robust: None,
             clearance: None,
+            obstacles: problem.obstacles.clone(),
             paths,
         }
     }

@@ -426,6 +426,11 @@ impl ValidJob {
             keys: self.problem.keys.len(),
             iterations: self.max_iterations,
             warnings: self.warnings.len(),
+            sample_clearance: if self.output.sample_clearance {
+                self.sample_times.len()
+            } else {
+                0
+            },
         }
     }
 

@@ -38,12 +38,59 @@ pub struct MotionResult {
     /// given as a mass distribution has the six equivalent points of seed eq. (5).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub feature_paths: Option<Vec<Vec<[f64; 3]>>>,
+    /// The clearance report: present only for a job with `obstacles`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clearance: Option<ClearanceOut>,
+    /// Each sample's smallest clearance, in the samples' order; only when
+    /// `output.sample_clearance` is true.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sample_clearance: Option<Vec<ContactOut>>,
     /// What was changed in the job or looks like a mistake in it, each at
     /// its pointer into the job: a rounded quaternion normalized, a matrix
     /// replaced by the nearest rotation, an angle beyond a full turn. Always
     /// present, empty when the job was taken as written.
     #[serde(default)]
     pub warnings: Vec<FieldError>,
+}
+
+/// How close the motion comes to the obstacles (length units: the
+/// clearance is the signed distance of a feature point's ball, its center's
+/// distance minus its radius, negative inside).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ClearanceOut {
+    /// The smallest clearance over the nodes, at node time `time`, of
+    /// feature point `point` (index into the body's points) from obstacle
+    /// `obstacle` (index into `obstacles`). Active constraints hold at 0 to
+    /// rounding.
+    pub minimum: f64,
+    pub time: f64,
+    pub point: usize,
+    pub obstacle: usize,
+    /// How far the motion between nodes dips below its nodes' clearance,
+    /// measured at the middle of every node interval (0 if it does not):
+    /// it shrinks like the square of the step.
+    pub between_nodes: f64,
+    /// Constraints (node, point, obstacle) held at equality.
+    pub active_constraints: usize,
+    /// The largest and smallest multiplier of an active constraint
+    /// (objective per length; >= 0 at a KKT point, 0 with none active).
+    pub max_multiplier: f64,
+    pub min_multiplier: f64,
+    /// The Lagrangian's gradient norm relative to the objective's gradient
+    /// and the constraint forces: about 1e-12 or less at a KKT point.
+    pub kkt_residual: f64,
+    /// False when the motion could not be pushed clear of every obstacle
+    /// (then `convergence.reason` is `"infeasible"`).
+    pub feasible: bool,
+}
+
+/// The smallest clearance at one time, and where.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ContactOut {
+    pub time: f64,
+    pub clearance: f64,
+    pub point: usize,
+    pub obstacle: usize,
 }
 
 /// A unit quaternion; `w` is the scalar part.
@@ -312,9 +359,45 @@ impl MotionResult {
                 .collect()
         });
 
+        let points: Vec<nalgebra::Vector3<f64>> = solution
+            .body
+            .feature_points()
+            .iter()
+            .map(|(p, _)| *p)
+            .collect();
+        let sample_clearance = output.sample_clearance.then(|| {
+            samples
+                .iter()
+                .zip(sample_times)
+                .filter_map(|(sample, &time)| {
+                    let contact = solution.obstacles.contact(&points, &sample.pose)?;
+                    Some(ContactOut {
+                        time,
+                        clearance: contact.clearance,
+                        point: contact.point,
+                        obstacle: contact.obstacle,
+                    })
+                })
+                .collect()
+        });
+        let clearance = solution.clearance.as_ref().map(|c| ClearanceOut {
+            minimum: c.minimum,
+            time: c.time,
+            point: c.point,
+            obstacle: c.obstacle,
+            between_nodes: c.between_nodes,
+            active_constraints: c.active_constraints,
+            max_multiplier: c.max_multiplier,
+            min_multiplier: c.min_multiplier,
+            kkt_residual: c.kkt_residual,
+            feasible: c.feasible,
+        });
+
         let e = &solution.energies;
         let c = &solution.convergence;
         let result = MotionResult {
+            clearance,
+            sample_clearance,
             samples: samples_out,
             energy: EnergyOut {
                 objective: e.objective,
@@ -516,6 +599,8 @@ pub struct AnswerShape {
     pub iterations: usize,
     /// Warnings of the validation.
     pub warnings: usize,
+    /// Samples whose clearance is reported (0 unless asked for).
+    pub sample_clearance: usize,
 }
 
 /// The longest warning: a pointer into the job and a sentence.
@@ -596,7 +681,26 @@ impl AnswerShape {
             }),
             nodes: Some(Vec::new()),
             feature_paths: Some(Vec::new()),
+            clearance: Some(ClearanceOut {
+                minimum: 0.0,
+                time: 0.0,
+                point: usize::MAX,
+                obstacle: usize::MAX,
+                between_nodes: 0.0,
+                active_constraints: usize::MAX,
+                max_multiplier: 0.0,
+                min_multiplier: 0.0,
+                kkt_residual: 0.0,
+                feasible: false,
+            }),
+            sample_clearance: Some(Vec::new()),
             warnings: Vec::new(),
+        });
+        let contact = widest(&ContactOut {
+            time: 0.0,
+            clearance: 0.0,
+            point: usize::MAX,
+            obstacle: usize::MAX,
         });
         // Each element is followed by a comma, each path has its brackets.
         let paths = self
@@ -609,6 +713,7 @@ impl AnswerShape {
             .saturating_add(self.keys.saturating_mul(key + 1))
             .saturating_add(self.iterations.saturating_mul(history + 1))
             .saturating_add(self.warnings.saturating_mul(MAX_WARNING_BYTES))
+            .saturating_add(self.sample_clearance.saturating_mul(contact + 1))
     }
 }
 
@@ -937,6 +1042,7 @@ mod tests {
                 keys: result.keys.len(),
                 iterations: result.convergence.history.len(),
                 warnings: result.warnings.len(),
+                sample_clearance: 0,
             };
             let bound = shape.max_json_bytes();
             assert!(bound >= length, "{bound} < {length}");

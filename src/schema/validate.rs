@@ -243,6 +243,12 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
     let solver = job.solver.clone().unwrap_or_default();
     let (tolerance, max_iterations, time_limit) = solver_settings(&solver, &mut errors);
     let output = job.output.clone().unwrap_or_default();
+    if output.sample_clearance && job.obstacles.is_empty() {
+        errors.push(
+            "/output/sample_clearance",
+            "the samples' clearance needs obstacles: the job lists none",
+        );
+    }
     check_output(
         &output,
         body_ok.then_some(&problem.body),
