@@ -27,7 +27,7 @@ use plotters::coord::ranged3d::Cartesian3d;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
-use crate::motion::{Closure, CubicSpline, Pose};
+use crate::motion::{Closure, CubicSpline, Obstacle, Pose};
 use crate::schema::{FieldError, MotionResult, ProblemDetails, ValidJob};
 
 /// The media type of the picture.
@@ -51,6 +51,8 @@ pub mod colors {
     pub const KEY_TARGET: [u8; 3] = [0x8C, 0x56, 0x4B];
     /// The cubic spline through the feature point's key positions.
     pub const SPLINE: [u8; 3] = [0x2C, 0xA0, 0x2C];
+    /// The obstacles' wireframes.
+    pub const OBSTACLE: [u8; 3] = [0x6A, 0x3D, 0x9A];
 }
 
 /// The picture is drawn at this many times its size, then declared at its
@@ -213,6 +215,8 @@ struct Scene {
     /// motion, from point `i` towards point `i + 1`: one per drawn interval.
     direction_marks: Vec<usize>,
     closed: bool,
+    /// Each obstacle's wireframe, as polylines.
+    obstacles: Vec<Vec<Vec<Vector3<f64>>>>,
 }
 
 /// One sample of the motion, as the picture reads it.
@@ -354,6 +358,12 @@ impl Scene {
             spline: spline_points,
             direction_marks,
             closed: period.is_some(),
+            obstacles: problem
+                .obstacles
+                .shapes
+                .iter()
+                .map(|o| obstacle_wireframe(o, &samples))
+                .collect(),
         })
     }
 
@@ -367,8 +377,73 @@ impl Scene {
             .chain(&self.key_positions)
             .chain(self.key_passes.iter().flatten())
             .chain(&self.spline)
+            .chain(self.obstacles.iter().flatten().flatten())
             .copied()
             .collect()
+    }
+}
+
+/// Segments of a drawn circle.
+const CIRCLE_SEGMENTS: usize = 48;
+
+/// An obstacle as polylines: a sphere's three great circles, a box's twelve
+/// edges, a half-space's boundary as a square as wide as the motion's
+/// origin path, around the point nearest its middle, with a tick along the
+/// normal.
+fn obstacle_wireframe(obstacle: &Obstacle, samples: &[Moment]) -> Vec<Vec<Vector3<f64>>> {
+    match obstacle {
+        Obstacle::Sphere { center, radius } => (0..3)
+            .map(|axis| {
+                let (u, v) = (Vector3::ith((axis + 1) % 3, 1.0), Vector3::ith((axis + 2) % 3, 1.0));
+                (0..=CIRCLE_SEGMENTS)
+                    .map(|i| {
+                        let a = std::f64::consts::TAU * i as f64 / CIRCLE_SEGMENTS as f64;
+                        center + (u * a.cos() + v * a.sin()) * *radius
+                    })
+                    .collect()
+            })
+            .collect(),
+        Obstacle::Box {
+            center,
+            half_extents,
+            rotation,
+        } => {
+            let corner = |x: f64, y: f64, z: f64| {
+                center + rotation * Vector3::new(x, y, z).component_mul(half_extents)
+            };
+            let face = |z: f64| {
+                vec![
+                    corner(-1.0, -1.0, z),
+                    corner(1.0, -1.0, z),
+                    corner(1.0, 1.0, z),
+                    corner(-1.0, 1.0, z),
+                    corner(-1.0, -1.0, z),
+                ]
+            };
+            let mut lines = vec![face(-1.0), face(1.0)];
+            for (x, y) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)] {
+                lines.push(vec![corner(x, y, -1.0), corner(x, y, 1.0)]);
+            }
+            lines
+        }
+        Obstacle::HalfSpace { point, normal } => {
+            let n = normal.normalize();
+            let origins: Vec<Vector3<f64>> = samples.iter().map(|m| m.pose.translation).collect();
+            let middle = origins.iter().sum::<Vector3<f64>>() / origins.len().max(1) as f64;
+            let size = origins
+                .iter()
+                .map(|p| (p - middle).norm())
+                .fold(1e-3, f64::max);
+            let foot = middle - n * (middle - point).dot(&n);
+            // Two directions in the plane.
+            let helper = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+            let u = n.cross(&helper).normalize() * size;
+            let v = n.cross(&u);
+            vec![
+                vec![foot - u - v, foot + u - v, foot + u + v, foot - u + v, foot - u - v],
+                vec![foot, foot + n * (0.2 * size)],
+            ]
+        }
     }
 }
 
@@ -566,6 +641,7 @@ fn draw(
         projection.into_matrix()
     });
     draw_axes(&mut chart, view)?;
+    draw_obstacles(&mut chart, scene, view)?;
     draw_bodies_between_keys(&mut chart, scene, view)?;
     draw_spline(&mut chart, scene, view)?;
     draw_paths(&mut chart, scene, view)?;
@@ -719,6 +795,25 @@ fn draw_curve(
         ))?
         .label(name)
         .legend(legend_line(color, 2));
+    Ok(())
+}
+
+/// The obstacles' wireframes, one legend entry for all.
+fn draw_obstacles(chart: &mut Chart<'_, '_>, scene: &Scene, view: &View) -> Drawn {
+    let color = rgb(colors::OBSTACLE);
+    for (i, lines) in scene.obstacles.iter().enumerate() {
+        for (j, line) in lines.iter().enumerate() {
+            let series = chart.draw_series(LineSeries::new(
+                project(view, line),
+                color.stroke_width(px(1)),
+            ))?;
+            if i == 0 && j == 0 {
+                series
+                    .label(format!("obstacles ({})", scene.obstacles.len()))
+                    .legend(legend_line(color, 1));
+            }
+        }
+    }
     Ok(())
 }
 

@@ -83,6 +83,10 @@ pub const EXAMPLES: &[(&str, &str)] = &[
         "export-demo",
         include_str!("../../examples/export-demo.json"),
     ),
+    (
+        "fig1-around-post",
+        include_str!("../../examples/fig1-around-post.json"),
+    ),
     ("fig1-e1", include_str!("../../examples/fig1-e1.json")),
     ("fig1-e2", include_str!("../../examples/fig1-e2.json")),
     (
