@@ -707,6 +707,16 @@ components:
           oneOf:
             - $ref: '#/components/schemas/Matrix3'
             - type: 'null'
+        radius:
+          description: The radius (length units, >= 0, default 0) of the ball every feature point carries against `obstacles`. Only with `points`; not with `radii`.
+          type: [number, 'null']
+          minimum: 0
+        radii:
+          description: One ball radius per point instead of `radius` (422 at `/body/radii` when the count differs from the points').
+          type: [array, 'null']
+          items:
+            type: number
+            minimum: 0
       oneOf:
         - required: [points]
         - required: [mass, barycenter, second_moment]
@@ -885,12 +895,33 @@ components:
                 interval) from the initial guess.
               type: [number, 'null']
               minimum: 0
+        obstacles:
+          description: |
+            What the body's feature points, balls of `body.radius` (or
+            `body.radii`), must keep clear of at every grid node: the answer
+            is the constrained minimizer of the same objective, a KKT point
+            with active clearances 0 to rounding (see `clearance` in the
+            result). At most 64 obstacles. Each is exactly one of `sphere`,
+            `box` (its exact Euclidean distance outside, no smoothing) or
+            `half_space` (the body stays on the side the normal points to).
+            Refused: a non-positive radius or half extent, a zero normal, an
+            interpolated key whose pose collides (422 at `/keys/i`, naming
+            the obstacle, the point and the depth), a body given as a mass
+            distribution, and grids finer than 2000 steps between
+            interpolated keys.
+          type: [array, 'null']
+          maxItems: 64
+          items:
+            $ref: '#/components/schemas/Obstacle'
         output:
           type: [object, 'null']
           additionalProperties: false
           properties:
             nodes: {type: [boolean, 'null']}
             feature_paths: {type: [boolean, 'null']}
+            sample_clearance:
+              description: With `obstacles`, report each sample's smallest clearance and where (`sample_clearance` in the result); 422 without obstacles.
+              type: [boolean, 'null']
             format:
               description: "The document the job answers with: `json` (the result, default) or `gltf` (a glTF 2.0 animation of the samples)."
               type: [string, 'null']
@@ -960,9 +991,58 @@ components:
             Angular acceleration in the fixed (world) frame: the time
             derivative of `angular_velocity`.
           $ref: '#/components/schemas/Vector3'
+    Obstacle:
+      type: object
+      additionalProperties: false
+      properties:
+        sphere:
+          type: [object, 'null']
+          required: [center, radius]
+          additionalProperties: false
+          properties:
+            center: {$ref: '#/components/schemas/Vector3'}
+            radius: {type: number, exclusiveMinimum: 0}
+        box:
+          type: [object, 'null']
+          required: [center, half_extents]
+          additionalProperties: false
+          properties:
+            center: {$ref: '#/components/schemas/Vector3'}
+            half_extents:
+              description: Half the box's sides along its own axes, each > 0.
+              $ref: '#/components/schemas/Vector3'
+            rotation:
+              description: Box frame to world, any rotation form; absent or null for none.
+              oneOf:
+                - $ref: '#/components/schemas/Rotation'
+                - type: 'null'
+        half_space:
+          type: [object, 'null']
+          required: [point, normal]
+          additionalProperties: false
+          properties:
+            point: {$ref: '#/components/schemas/Vector3'}
+            normal:
+              description: Non-zero, any length; points to the side the body stays on.
+              $ref: '#/components/schemas/Vector3'
+      oneOf:
+        - required: [sphere]
+        - required: [box]
+        - required: [half_space]
+    Contact:
+      description: The smallest clearance (length units, negative inside) at one time, of feature point `point` from obstacle `obstacle`.
+      type: object
+      required: [time, clearance, point, obstacle]
+      additionalProperties: false
+      properties:
+        time: {type: number}
+        clearance: {type: number}
+        point: {type: integer, minimum: 0}
+        obstacle: {type: integer, minimum: 0}
     ConvergenceReason:
+      description: "`infeasible`: with obstacles, the motion could not be pushed clear of every obstacle."
       type: string
-      enum: [tolerance, max_iterations, time_limit, cancelled]
+      enum: [tolerance, max_iterations, time_limit, cancelled, infeasible]
     MotionResult:
       description: The solved motion (the same document `motion-design solve` writes).
       type: object
@@ -1101,6 +1181,47 @@ components:
             type: array
             items:
               $ref: '#/components/schemas/Vector3'
+        clearance:
+          description: |
+            Only for a job with `obstacles`. A clearance is a feature point
+            ball's signed distance from an obstacle (length units, negative
+            inside).
+          type: object
+          required: [minimum, time, point, obstacle, between_nodes, active_constraints, max_multiplier, min_multiplier, kkt_residual, feasible]
+          additionalProperties: false
+          properties:
+            minimum:
+              description: The smallest clearance over the nodes (0 to rounding where a constraint is active), at node time `time`, of `point` (index into `body.points`) from `obstacle` (index into `obstacles`).
+              type: number
+            time: {type: number}
+            point: {type: integer, minimum: 0}
+            obstacle: {type: integer, minimum: 0}
+            between_nodes:
+              description: How far the motion between nodes dips below the clearance of the nodes around it, measured at the middle of every node interval (0 if nowhere); it shrinks like the square of the step.
+              type: number
+              minimum: 0
+            active_constraints:
+              description: Constraints (node, point, obstacle) held at equality.
+              type: integer
+              minimum: 0
+            max_multiplier:
+              description: The largest multiplier of an active constraint (objective per length unit); 0 with none.
+              type: number
+            min_multiplier:
+              description: The smallest; >= 0 at a KKT point, 0 with none active.
+              type: number
+            kkt_residual:
+              description: The Lagrangian's gradient norm relative to the objective's gradient, the constraint forces and the objective (about 1e-12 or less at a KKT point).
+              type: number
+              minimum: 0
+            feasible:
+              description: False when the motion could not be pushed clear of every obstacle (`convergence.reason` is then `infeasible`).
+              type: boolean
+        sample_clearance:
+          description: Only when `output.sample_clearance`; one per sample, in the samples' order.
+          type: array
+          items:
+            $ref: '#/components/schemas/Contact'
     JobStatus:
       type: string
       enum: [queued, running, succeeded, failed, cancelled]

@@ -439,6 +439,7 @@ impl Problem {
                 count: obstacles.shapes.len(),
                 max: MAX_OBSTACLES,
             });
+            return;
         }
         let finite = |v: &Vector3<f64>| v.iter().all(|c| c.is_finite());
         let mut shapes_ok = true;

@@ -190,7 +190,7 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
 
     let discretization = discretization(job.discretization.as_ref(), &mut errors);
     let before = errors.len();
-    let obstacles = obstacles(&job, body.as_ref(), &mut errors);
+    let obstacles = obstacles(&job, &mut errors);
     rotations_ok &= errors.len() == before;
 
     let problem = Problem {
@@ -276,7 +276,7 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
 /// refused here by form; their numbers are checked by `Problem::check`
 /// (mapped to pointers in [`problem_error`]). The body's radii are
 /// checked here, where it is known whether they came as one `radius`.
-fn obstacles(job: &Job, body: Option<&Body>, errors: &mut Findings) -> Obstacles {
+fn obstacles(job: &Job, errors: &mut Findings) -> Obstacles {
     let spec = &job.body;
     let points = spec.points.as_ref().map(Vec::len);
     let mut radii = Vec::new();
@@ -329,9 +329,11 @@ fn obstacles(job: &Job, body: Option<&Body>, errors: &mut Findings) -> Obstacles
             "obstacles and radii need a body given by its points: a mass distribution's \
              equivalent points are not where the body is",
         );
+        return Obstacles::default();
     }
     if job.obstacles.len() > MAX_OBSTACLES {
-        // Problem::check refuses the count; reading thousands is not needed.
+        // Problem::check refuses the count (and checks nothing else of
+        // them); reading thousands is not needed.
         return Obstacles {
             shapes: vec![
                 Obstacle::HalfSpace {
@@ -343,7 +345,6 @@ fn obstacles(job: &Job, body: Option<&Body>, errors: &mut Findings) -> Obstacles
             radii: Vec::new(),
         };
     }
-    let _ = body;
     let shapes = job
         .obstacles
         .iter()
