@@ -44,8 +44,14 @@ fn every_answer_fits_its_bound() {
         ] {
             if let Some(output) = output {
                 job["output"] = output;
+                if job.get("obstacles").is_some() && variant == "with paths and nodes" {
+                    job["output"]["sample_clearance"] = json!(true);
+                }
             }
             if let Some(count) = points {
+                // (Random points would collide with an example's obstacles
+                // at its keys.)
+                job.as_object_mut().unwrap().remove("obstacles");
                 let points: Vec<Value> = (0..count)
                     .map(|i| {
                         let a = f64::from(i) * 0.61;

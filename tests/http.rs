@@ -1976,3 +1976,37 @@ impl Spec {
         }
     }
 }
+
+// -------------------------------------------------------------- obstacles
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_with_an_obstacle_round_trips_with_its_clearance() {
+    let app = spawn_app().await;
+    let mut job: Value =
+        serde_json::from_str(include_str!("../examples/fig1-around-post.json")).unwrap();
+    job["discretization"] = json!({"steps_per_interval": 16});
+    job["samples"] = json!({"count": 41});
+    job["output"] = json!({"sample_clearance": true});
+    let answer = app.post_json("/v1/motions", &job).await;
+    assert_eq!(answer.status, StatusCode::OK, "{}", answer.text);
+    let result = answer.json();
+    assert_eq!(result["convergence"]["reason"], "tolerance", "{result}");
+    let clearance = &result["clearance"];
+    assert!(clearance["minimum"].as_f64().unwrap().abs() < 1e-12, "{clearance}");
+    assert!(clearance["active_constraints"].as_u64().unwrap() >= 1);
+    let dip = clearance["between_nodes"].as_f64().unwrap();
+    let samples = result["sample_clearance"].as_array().unwrap();
+    assert_eq!(samples.len(), 41);
+    // Samples between nodes dip below the nodes' clearance by at most
+    // about the reported estimate (it is measured at interval midpoints).
+    for s in samples {
+        assert!(s["clearance"].as_f64().unwrap() > -2.0 * dip - 1e-12, "{s}");
+    }
+
+    // A key inside the obstacle is refused at the key.
+    job["obstacles"] = json!([{"sphere": {"center": [2.0, 0.0, 0.0], "radius": 0.5}}]);
+    let answer = app.post_json("/v1/motions", &job).await;
+    assert_eq!(answer.status, StatusCode::UNPROCESSABLE_ENTITY, "{}", answer.text);
+    assert_eq!(answer.json()["errors"][0]["pointer"], "/keys/0");
+    app.shut_down(Duration::from_secs(10)).await.unwrap();
+}

@@ -29,6 +29,13 @@ pub struct MotionResult {
     /// `fit.loss: "huber"`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fit: Option<FitOut>,
+    /// The clearance report: present only for a job with `obstacles`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clearance: Option<ClearanceOut>,
+    /// Each sample's smallest clearance, in the samples' order; only when
+    /// `output.sample_clearance` is true.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sample_clearance: Option<Vec<ContactOut>>,
     /// The node poses of the grid (one period, without repeating the first
     /// node, for a closed motion); only when `output.nodes` is true.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -38,13 +45,6 @@ pub struct MotionResult {
     /// given as a mass distribution has the six equivalent points of seed eq. (5).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub feature_paths: Option<Vec<Vec<[f64; 3]>>>,
-    /// The clearance report: present only for a job with `obstacles`.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub clearance: Option<ClearanceOut>,
-    /// Each sample's smallest clearance, in the samples' order; only when
-    /// `output.sample_clearance` is true.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub sample_clearance: Option<Vec<ContactOut>>,
     /// What was changed in the job or looks like a mistake in it, each at
     /// its pointer into the job: a rounded quaternion normalized, a matrix
     /// replaced by the nearest rotation, an angle beyond a full turn. Always
@@ -561,6 +561,24 @@ impl MotionResult {
                 return Some(format!("/feature_paths/{j}/{i}"));
             }
         }
+        if let Some(c) = &self.clearance {
+            let parts: [(&str, &[f64]); 6] = [
+                ("minimum", &[c.minimum]),
+                ("time", &[c.time]),
+                ("between_nodes", &[c.between_nodes]),
+                ("max_multiplier", &[c.max_multiplier]),
+                ("min_multiplier", &[c.min_multiplier]),
+                ("kkt_residual", &[c.kkt_residual]),
+            ];
+            if let found @ Some(_) = first("/clearance", &parts) {
+                return found;
+            }
+        }
+        for (i, c) in self.sample_clearance.iter().flatten().enumerate() {
+            if !finite(&[c.time, c.clearance]) {
+                return Some(format!("/sample_clearance/{i}/clearance"));
+            }
+        }
         None
     }
 }
@@ -776,6 +794,8 @@ impl JsonChunks {
                     convergence: &result.convergence,
                     discretization: &result.discretization,
                     fit: &result.fit,
+                    clearance: &result.clearance,
+                    sample_clearance: &result.sample_clearance,
                 })?;
                 out.push(b',');
                 // The members of `{...}`, without its braces.
@@ -864,6 +884,11 @@ struct Rest<'a> {
     discretization: &'a DiscretizationOut,
     #[serde(skip_serializing_if = "Option::is_none")]
     fit: &'a Option<FitOut>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    clearance: &'a Option<ClearanceOut>,
+    /// (At most one small object a sample: written with the rest.)
+    #[serde(skip_serializing_if = "Option::is_none")]
+    sample_clearance: &'a Option<Vec<ContactOut>>,
 }
 
 impl Iterator for JsonChunks {

@@ -48,6 +48,7 @@ pub fn result_bytes(result: &MotionResult) -> usize {
             paths.iter().map(|path| size_of_val(path.as_slice())).sum()
         })
         + size_of_val(result.convergence.history.as_slice())
+        + result.sample_clearance.as_deref().map_or(0, size_of_val)
 }
 
 /// What a finished run keeps of its memory reservation: the job (to draw
