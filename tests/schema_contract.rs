@@ -212,7 +212,15 @@ fn jobs() -> Vec<Value> {
         "weight": 20
     });
     stream["fit"] = json!({"loss": "huber", "scale": 0.1});
-    vec![example, other, rate, stream]
+    let mut obstacles = example.clone();
+    obstacles["body"]["radius"] = json!(0.05);
+    obstacles["obstacles"] = json!([
+        {"sphere": {"center": [50, 50, 50], "radius": 1}},
+        {"box": {"center": [-50, 0, 0], "half_extents": [1, 2, 3], "rotation": {"axis": [0, 0, 1], "angle": 0.3}}},
+        {"half_space": {"point": [0, 0, -50], "normal": [0, 0, 1]}}
+    ]);
+    obstacles["output"] = json!({"sample_clearance": true});
+    vec![example, other, rate, stream, obstacles]
 }
 
 /// Every object of every job here: the job and the object's site.

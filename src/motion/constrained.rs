@@ -468,10 +468,6 @@ impl<'a> Solver<'a> {
                 return Ok(false);
             }
             self.penalty_stage(state, weight)?;
-            if std::env::var("OBSTACLE_DEBUG").is_ok() {
-                let least = constraints.iter().map(|&c| self.clearance(state, c)).fold(f64::INFINITY, f64::min);
-                eprintln!("penalty {weight:e} least {least} F {} it {}", self.objective(state), self.iterations);
-            }
             weight *= 10.0;
             rounds += 1;
         }
@@ -516,13 +512,11 @@ impl<'a> Solver<'a> {
                     * (2.0 * weight);
             }
             let Some(llt) = self.factor_damped(&rotations, &extra)? else {
-                if std::env::var("OBSTACLE_DEBUG").is_ok() { eprintln!("  no factor"); }
                 return Ok(());
             };
             let d = solve_with(&llt, &g);
             let slope = g.dot(&d);
             self.iterations += 1;
-            if std::env::var("OBSTACLE_DEBUG").is_ok() { eprintln!("  slope {slope:e} current {current:e} |g| {:e}", g.norm()); }
             if !slope.is_finite() || -slope <= 1e-14 * current.abs() {
                 return Ok(());
             }
