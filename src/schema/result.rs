@@ -754,6 +754,7 @@ enum Stage {
     Start,
     Samples(usize),
     Rest,
+    Contacts(usize),
     Nodes(usize),
     Path { path: usize, sample: usize },
     End,
@@ -765,6 +766,21 @@ impl JsonChunks {
         JsonChunks {
             result,
             stage: Stage::Start,
+        }
+    }
+
+    /// What follows the samples' clearance: the nodes, the paths, or the end.
+    fn after_contacts(result: &MotionResult, out: &mut Vec<u8>) -> Stage {
+        match (&result.nodes, &result.feature_paths) {
+            (Some(_), _) => {
+                out.extend_from_slice(b",\"nodes\":[");
+                Stage::Nodes(0)
+            }
+            (None, Some(_)) => {
+                out.extend_from_slice(b",\"feature_paths\":[");
+                Stage::Path { path: 0, sample: 0 }
+            }
+            (None, None) => Stage::End,
         }
     }
 
@@ -795,21 +811,28 @@ impl JsonChunks {
                     discretization: &result.discretization,
                     fit: &result.fit,
                     clearance: &result.clearance,
-                    sample_clearance: &result.sample_clearance,
                 })?;
                 out.push(b',');
                 // The members of `{...}`, without its braces.
                 out.extend_from_slice(&rest[1..rest.len() - 1]);
-                match (&result.nodes, &result.feature_paths) {
-                    (Some(_), _) => {
-                        out.extend_from_slice(b",\"nodes\":[");
-                        Stage::Nodes(0)
+                if result.sample_clearance.is_some() {
+                    out.extend_from_slice(b",\"sample_clearance\":[");
+                    Stage::Contacts(0)
+                } else {
+                    Self::after_contacts(result, out)
+                }
+            }
+            Stage::Contacts(i) => {
+                let contacts = result.sample_clearance.as_deref().unwrap_or_default();
+                if i < contacts.len() {
+                    if i > 0 {
+                        out.push(b',');
                     }
-                    (None, Some(_)) => {
-                        out.extend_from_slice(b",\"feature_paths\":[");
-                        Stage::Path { path: 0, sample: 0 }
-                    }
-                    (None, None) => Stage::End,
+                    serde_json::to_writer(&mut *out, &contacts[i])?;
+                    Stage::Contacts(i + 1)
+                } else {
+                    out.push(b']');
+                    Self::after_contacts(result, out)
                 }
             }
             Stage::Nodes(i) => {
@@ -886,9 +909,6 @@ struct Rest<'a> {
     fit: &'a Option<FitOut>,
     #[serde(skip_serializing_if = "Option::is_none")]
     clearance: &'a Option<ClearanceOut>,
-    /// (At most one small object a sample: written with the rest.)
-    #[serde(skip_serializing_if = "Option::is_none")]
-    sample_clearance: &'a Option<Vec<ContactOut>>,
 }
 
 impl Iterator for JsonChunks {
@@ -994,6 +1014,29 @@ mod tests {
                 rounds: 20,
                 settled: true,
             }),
+            // And the obstacles' report, with one contact a sample.
+            clearance: (paths > 0).then_some(ClearanceOut {
+                minimum: -number(6),
+                time: number(7),
+                point: usize::MAX,
+                obstacle: usize::MAX,
+                between_nodes: number(8),
+                active_constraints: usize::MAX,
+                max_multiplier: number(9),
+                min_multiplier: -number(10),
+                kkt_residual: number(11),
+                feasible: false,
+            }),
+            sample_clearance: (paths > 0).then(|| {
+                (0..samples)
+                    .map(|i| ContactOut {
+                        time: number(i),
+                        clearance: -number(i + 1),
+                        point: usize::MAX,
+                        obstacle: usize::MAX,
+                    })
+                    .collect()
+            }),
             nodes: (nodes > 0).then(|| {
                 (0..nodes)
                     .map(|i| NodeOut {
@@ -1067,7 +1110,7 @@ mod tests {
                 keys: result.keys.len(),
                 iterations: result.convergence.history.len(),
                 warnings: result.warnings.len(),
-                sample_clearance: 0,
+                sample_clearance: result.sample_clearance.as_ref().map_or(0, Vec::len),
             };
             let bound = shape.max_json_bytes();
             assert!(bound >= length, "{bound} < {length}");
