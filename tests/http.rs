@@ -1992,7 +1992,10 @@ async fn a_job_with_an_obstacle_round_trips_with_its_clearance() {
     let result = answer.json();
     assert_eq!(result["convergence"]["reason"], "tolerance", "{result}");
     let clearance = &result["clearance"];
-    assert!(clearance["minimum"].as_f64().unwrap().abs() < 1e-12, "{clearance}");
+    assert!(
+        clearance["minimum"].as_f64().unwrap().abs() < 1e-12,
+        "{clearance}"
+    );
     assert!(clearance["active_constraints"].as_u64().unwrap() >= 1);
     let dip = clearance["between_nodes"].as_f64().unwrap();
     let samples = result["sample_clearance"].as_array().unwrap();
@@ -2006,7 +2009,12 @@ async fn a_job_with_an_obstacle_round_trips_with_its_clearance() {
     // A key inside the obstacle is refused at the key.
     job["obstacles"] = json!([{"sphere": {"center": [2.0, 0.0, 0.0], "radius": 0.5}}]);
     let answer = app.post_json("/v1/motions", &job).await;
-    assert_eq!(answer.status, StatusCode::UNPROCESSABLE_ENTITY, "{}", answer.text);
+    assert_eq!(
+        answer.status,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "{}",
+        answer.text
+    );
     assert_eq!(answer.json()["errors"][0]["pointer"], "/keys/0");
     app.shut_down(Duration::from_secs(10)).await.unwrap();
 }

@@ -46,7 +46,13 @@ fn through_sphere(steps: usize) -> Problem {
         key(0.0, Vector3::new(-3.0, 0.0, 0.0), 0.0),
         key(2.0, Vector3::new(3.0, 0.0, 0.0), 1.0),
     ];
-    let mut p = problem(&small_gripper(), keys, EnergyWeights::default(), None, steps);
+    let mut p = problem(
+        &small_gripper(),
+        keys,
+        EnergyWeights::default(),
+        None,
+        steps,
+    );
     p.obstacles = Obstacles {
         shapes: vec![sphere([0.0, -0.2, 0.0], 1.0)],
         radii: vec![],
@@ -96,7 +102,11 @@ fn node_clearances(problem: &Problem, poses: &[Pose]) -> Vec<Vec<f64>> {
 }
 
 fn smallest(values: &[Vec<f64>]) -> f64 {
-    values.iter().flatten().copied().fold(f64::INFINITY, f64::min)
+    values
+        .iter()
+        .flatten()
+        .copied()
+        .fold(f64::INFINITY, f64::min)
 }
 
 fn solved(problem: &Problem) -> Solution {
@@ -124,7 +134,13 @@ fn points_of(problem: &Problem) -> Points {
 /// The reference objective of node poses (feature-point paths, seed eq. 2).
 fn reference_objective(problem: &Problem, times: &[f64], poses: &[Pose]) -> f64 {
     let nodes = Nodes::new(times, None);
-    objective(&points_of(problem), &nodes, problem.energy, &problem.keys, poses)
+    objective(
+        &points_of(problem),
+        &nodes,
+        problem.energy,
+        &problem.keys,
+        poses,
+    )
 }
 
 /// Node `k`'s pose moved by `z = (dt, w)`: translation plus `dt`, rotation
@@ -220,7 +236,7 @@ fn the_motion_that_passed_through_a_sphere_goes_around_it() {
     let after = node_clearances(&p, &around.nodes);
     let least = smallest(&after);
     // Every node clear to rounding, and the constraint active (touching).
-    assert!(least >= -1e-12 && least < 1e-12, "least clearance {least}");
+    assert!((-1e-12..1e-12).contains(&least), "least clearance {least}");
     let report = around.clearance.as_ref().expect("a clearance report");
     assert!((report.minimum - least).abs() < 1e-12, "{report:?}");
     assert!(report.active_constraints >= 1, "{report:?}");
@@ -253,7 +269,10 @@ fn inactive_obstacles_change_nothing() {
     ];
     let free = solved(&without_obstacles(&p));
     let constrained = solved(&p);
-    assert_eq!(constrained.clearance.as_ref().unwrap().active_constraints, 0);
+    assert_eq!(
+        constrained.clearance.as_ref().unwrap().active_constraints,
+        0
+    );
     for (a, b) in free.nodes.iter().zip(&constrained.nodes) {
         assert!((a.translation - b.translation).amax() < 1e-12);
         assert!(a.rotation.angle_to(&b.rotation) < 1e-12);
@@ -274,7 +293,13 @@ fn over_a_floor(steps: usize) -> Problem {
         key(2.0, Vector3::new(0.5, 0.0, 0.4), -0.3),
         key(3.0, Vector3::new(2.0, 0.0, 2.0), 0.0),
     ];
-    let mut p = problem(&small_gripper(), keys, EnergyWeights::default(), None, steps);
+    let mut p = problem(
+        &small_gripper(),
+        keys,
+        EnergyWeights::default(),
+        None,
+        steps,
+    );
     p.obstacles = Obstacles {
         shapes: vec![Obstacle::HalfSpace {
             point: Vector3::new(0.0, 0.0, FLOOR),
@@ -322,10 +347,16 @@ fn a_closed_loop_keeps_clear_of_a_turned_box() {
     let keys = vec![
         key(0.0, Vector3::new(2.0, 0.0, 0.0), 0.0),
         key(1.0, Vector3::new(0.0, 2.0, 0.0), 1.57),
-        key(2.0, Vector3::new(-2.0, 0.0, 0.0), 3.14),
+        key(2.0, Vector3::new(-2.0, 0.0, 0.0), std::f64::consts::PI),
         key(3.0, Vector3::new(0.0, -2.0, 0.0), 4.71),
     ];
-    let mut p = problem(&small_gripper(), keys, EnergyWeights::default(), Some(4.0), 8);
+    let mut p = problem(
+        &small_gripper(),
+        keys,
+        EnergyWeights::default(),
+        Some(4.0),
+        8,
+    );
     p.obstacles = Obstacles {
         shapes: vec![Obstacle::Box {
             center: Vector3::new(1.2, 1.2, 0.0),
@@ -338,7 +369,7 @@ fn a_closed_loop_keeps_clear_of_a_turned_box() {
     assert!(smallest(&node_clearances(&p, &free.nodes)) < -0.05);
     let kept = solved(&p);
     let least = smallest(&node_clearances(&p, &kept.nodes));
-    assert!(least >= -1e-12 && least < 1e-9, "least clearance {least}");
+    assert!((-1e-12..1e-9).contains(&least), "least clearance {least}");
 }
 
 #[test]
@@ -424,7 +455,7 @@ fn reference_minimum(problem: &Problem, times: &[f64], start: Vec<Pose>) -> (f64
                     break Some(ch.solve(&-&g));
                 }
                 tau = if tau == 0.0 { 1e-8 * scale } else { tau * 10.0 };
-                if !(tau < 1e20 * scale) {
+                if tau.is_nan() || tau >= 1e20 * scale {
                     break None;
                 }
             };
@@ -436,7 +467,10 @@ fn reference_minimum(problem: &Problem, times: &[f64], start: Vec<Pose>) -> (f64
             }
             let current = f(&DVector::zeros(n));
             let mut alpha = 1.0;
-            while alpha > 1e-12 && !(f(&(&step * alpha)) < current) {
+            while alpha > 1e-12 {
+                if f(&(&step * alpha)) < current {
+                    break;
+                }
                 alpha *= 0.5;
             }
             poses = apply(&poses, &free, &(&step * alpha));
@@ -530,8 +564,14 @@ fn the_objective_equals_a_dense_interior_point_reference() {
     let report = solution.clearance.as_ref().unwrap();
     let largest = multipliers.iter().copied().fold(0.0, f64::max);
     let least = multipliers.iter().copied().fold(f64::INFINITY, f64::min);
-    assert!((report.max_multiplier - largest).abs() < 1e-6 * largest, "{report:?} {multipliers:?}");
-    assert!((report.min_multiplier - least).abs() < 1e-6 * largest, "{report:?} {multipliers:?}");
+    assert!(
+        (report.max_multiplier - largest).abs() < 1e-6 * largest,
+        "{report:?} {multipliers:?}"
+    );
+    assert!(
+        (report.min_multiplier - least).abs() < 1e-6 * largest,
+        "{report:?} {multipliers:?}"
+    );
     let ours = reference_objective(&p, &times, &solution.nodes);
     assert!(
         (ours - reference).abs() < 1e-6 * reference,

@@ -35,11 +35,8 @@ fn with_obstacles(obstacles: Value) -> Value {
 
 #[test]
 fn the_example_is_accepted() {
-    let job = parse_job(
-        around_post().to_string().as_bytes(),
-        &Limits::default(),
-    )
-    .expect("accepted");
+    let job =
+        parse_job(around_post().to_string().as_bytes(), &Limits::default()).expect("accepted");
     assert_eq!(job.problem().obstacles.shapes.len(), 1);
     assert_eq!(job.problem().obstacles.radii, vec![0.1; 4]);
 }
@@ -84,7 +81,10 @@ fn wrong_members_and_types_are_found_by_the_shape_check() {
         "/obstacles/1/box/center",
         "/obstacles/2/cylinder",
     ] {
-        assert!(found.contains(&pointer.to_string()), "{pointer} in {found:?}");
+        assert!(
+            found.contains(&pointer.to_string()),
+            "{pointer} in {found:?}"
+        );
     }
 }
 

@@ -394,7 +394,10 @@ fn obstacle_wireframe(obstacle: &Obstacle, samples: &[Moment]) -> Vec<Vec<Vector
     match obstacle {
         Obstacle::Sphere { center, radius } => (0..3)
             .map(|axis| {
-                let (u, v) = (Vector3::ith((axis + 1) % 3, 1.0), Vector3::ith((axis + 2) % 3, 1.0));
+                let (u, v) = (
+                    Vector3::ith((axis + 1) % 3, 1.0),
+                    Vector3::ith((axis + 2) % 3, 1.0),
+                );
                 (0..=CIRCLE_SEGMENTS)
                     .map(|i| {
                         let a = std::f64::consts::TAU * i as f64 / CIRCLE_SEGMENTS as f64;
@@ -436,11 +439,21 @@ fn obstacle_wireframe(obstacle: &Obstacle, samples: &[Moment]) -> Vec<Vec<Vector
                 .fold(1e-3, f64::max);
             let foot = middle - n * (middle - point).dot(&n);
             // Two directions in the plane.
-            let helper = if n.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+            let helper = if n.x.abs() < 0.9 {
+                Vector3::x()
+            } else {
+                Vector3::y()
+            };
             let u = n.cross(&helper).normalize() * size;
             let v = n.cross(&u);
             vec![
-                vec![foot - u - v, foot + u - v, foot + u + v, foot - u + v, foot - u - v],
+                vec![
+                    foot - u - v,
+                    foot + u - v,
+                    foot + u + v,
+                    foot - u + v,
+                    foot - u - v,
+                ],
                 vec![foot, foot + n * (0.2 * size)],
             ]
         }

@@ -202,7 +202,11 @@ pub(super) fn solve(
         max_multiplier: lambda.iter().copied().fold(0.0, f64::max),
         min_multiplier: lambda.iter().copied().fold(f64::INFINITY, f64::min).min(
             // No active constraint: no multiplier below 0.
-            if lambda.is_empty() { 0.0 } else { f64::INFINITY },
+            if lambda.is_empty() {
+                0.0
+            } else {
+                f64::INFINITY
+            },
         ),
         kkt_residual: residual.norm() / scale,
         feasible,
@@ -218,9 +222,8 @@ impl<'a> Solver<'a> {
     }
 
     fn all_constraints(&self) -> Vec<Constraint> {
-        let mut all = Vec::with_capacity(
-            self.free.len() * self.arms.len() * self.obstacles.shapes.len(),
-        );
+        let mut all =
+            Vec::with_capacity(self.free.len() * self.arms.len() * self.obstacles.shapes.len());
         for node in 0..self.free.len() {
             for point in 0..self.arms.len() {
                 for obstacle in 0..self.obstacles.shapes.len() {
@@ -257,16 +260,16 @@ impl<'a> Solver<'a> {
         let jw = -r * hat(&a);
         let mut gradient = Vector6::zeros();
         gradient.fixed_rows_mut::<3>(0).copy_from(&d.gradient);
-        gradient
-            .fixed_rows_mut::<3>(3)
-            .copy_from(&a.cross(&n_body));
+        gradient.fixed_rows_mut::<3>(3).copy_from(&a.cross(&n_body));
         let na = n_body * a.transpose();
         let curvature = (na + na.transpose()) * 0.5 - Matrix3::identity() * n_body.dot(&a);
         let qw = d.hessian * jw;
         let mut hessian = Matrix6::zeros();
         hessian.fixed_view_mut::<3, 3>(0, 0).copy_from(&d.hessian);
         hessian.fixed_view_mut::<3, 3>(0, 3).copy_from(&qw);
-        hessian.fixed_view_mut::<3, 3>(3, 0).copy_from(&qw.transpose());
+        hessian
+            .fixed_view_mut::<3, 3>(3, 0)
+            .copy_from(&qw.transpose());
         hessian
             .fixed_view_mut::<3, 3>(3, 3)
             .copy_from(&(jw.transpose() * d.hessian * jw + curvature));
@@ -288,7 +291,7 @@ impl<'a> Solver<'a> {
         let mut barrier = 0.0;
         for c in self.all_constraints() {
             let value = self.clearance(state, c);
-            if !(value > 0.0) {
+            if value.is_nan() || value <= 0.0 {
                 return None;
             }
             barrier -= value.ln();
@@ -301,10 +304,9 @@ impl<'a> Solver<'a> {
     /// rotations' Hessian.
     fn objective_derivatives(&self, state: &State) -> (DVector<f64>, BlockBanded) {
         let setup = self.setup;
-        let half =
-            setup
-                .objective
-                .half_gradient(&setup.grid, &state.q, setup.barycenter_targets());
+        let half = setup
+            .objective
+            .half_gradient(&setup.grid, &state.q, setup.barycenter_targets());
         let (euclidean, riemannian) = setup.gradient(&state.x.matrices);
         let hessian = setup.hessian(&state.x.matrices, &euclidean);
         let mut g = DVector::zeros(6 * self.free.len());
@@ -491,7 +493,11 @@ impl<'a> Solver<'a> {
         let value = |solver: &Self, state: &State| {
             let deficit: f64 = constraints
                 .iter()
-                .map(|&c| (FEASIBILITY_MARGIN - solver.clearance(state, c)).max(0.0).powi(2))
+                .map(|&c| {
+                    (FEASIBILITY_MARGIN - solver.clearance(state, c))
+                        .max(0.0)
+                        .powi(2)
+                })
                 .sum();
             solver.objective(state) + weight * deficit
         };
@@ -508,8 +514,8 @@ impl<'a> Solver<'a> {
                 }
                 let mut node_g = g.fixed_rows_mut::<6>(6 * c.node);
                 node_g -= l.gradient * (2.0 * weight * deficit);
-                extra[c.node] += (l.gradient * l.gradient.transpose() - l.hessian * deficit)
-                    * (2.0 * weight);
+                extra[c.node] +=
+                    (l.gradient * l.gradient.transpose() - l.hessian * deficit) * (2.0 * weight);
             }
             let Some(llt) = self.factor_damped(&rotations, &extra)? else {
                 return Ok(());
@@ -684,8 +690,7 @@ impl<'a> Solver<'a> {
                 .collect();
             let mut extra = vec![Matrix6::zeros(); self.free.len()];
             for (((c, l), lam), weight) in active.iter().zip(&lin).zip(&lambda).zip(&augmentation) {
-                extra[c.node] +=
-                    l.gradient * l.gradient.transpose() * *weight - l.hessian * *lam;
+                extra[c.node] += l.gradient * l.gradient.transpose() * *weight - l.hessian * *lam;
             }
             let Some(llt) = self.factor_damped(&rotations, &extra)? else {
                 return Ok(None);

@@ -398,9 +398,7 @@ impl Problem {
                     run: self.longest_free_run(),
                     max: FORMED_RUN,
                 });
-            } else if !self.obstacles.is_empty()
-                && self.constraint_count() > MAX_CONSTRAINTS
-            {
+            } else if !self.obstacles.is_empty() && self.constraint_count() > MAX_CONSTRAINTS {
                 errors.push(ProblemError::TooManyConstraints {
                     count: self.constraint_count(),
                     max: MAX_CONSTRAINTS,

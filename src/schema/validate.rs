@@ -287,7 +287,10 @@ fn obstacles(job: &Job, errors: &mut Findings) -> Obstacles {
         ),
         (Some(r), None) => {
             if !(r.is_finite() && r >= 0.0) {
-                errors.push("/body/radius", "radius must be a finite, non-negative length");
+                errors.push(
+                    "/body/radius",
+                    "radius must be a finite, non-negative length",
+                );
             } else if let Some(n) = points {
                 radii = vec![r; n];
             }
