@@ -154,3 +154,15 @@ fn obstacle_grids_are_limited_to_formed_matrices() {
     let errors = refused(&job);
     assert_eq!(errors[0].0, "/discretization", "{errors:?}");
 }
+
+#[test]
+fn the_number_of_constraints_is_limited() {
+    // 5 intervals of 2000 steps, 4 points, 64 obstacles: 2.56 million.
+    let far = json!({"sphere": {"center": [50, 50, 50], "radius": 1}});
+    let mut job = with_obstacles(Value::Array(vec![far; 64]));
+    job["discretization"] = json!({"steps_per_interval": 2000});
+    let errors = refused(&job);
+    assert_eq!(errors.len(), 1, "{errors:?}");
+    assert_eq!(errors[0].0, "/obstacles");
+    assert!(errors[0].1.contains("2560000"), "{errors:?}");
+}

@@ -53,9 +53,11 @@ pub enum Obstacle {
 /// points, a few milliseconds a pass.
 pub const MAX_OBSTACLES: usize = 64;
 
-/// The most constraints (free nodes x feature points x obstacles) an
-/// obstacle job may have on a grid: bounds a solve's memory and time.
-pub const MAX_CONSTRAINTS: usize = 4_000_000;
+/// The most constraints (nodes x feature points x obstacles) an obstacle
+/// job may have on its largest grid: bounds a solve's memory (the list of
+/// constraints and a pass over them per line-search step, tens of
+/// megabytes here) and time (tens of milliseconds a pass).
+pub const MAX_CONSTRAINTS: usize = 1_000_000;
 
 /// The obstacles of a problem and the radii of the feature points' balls.
 #[derive(Clone, Debug, Default, PartialEq)]
