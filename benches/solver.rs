@@ -66,6 +66,7 @@ fn open_eight(steps: usize) -> Problem {
         discretization: Discretization::StepsPerInterval(steps),
         max_nodes: 2_000_000,
         loss: Default::default(),
+        obstacles: Default::default(),
     }
 }
 
@@ -93,6 +94,7 @@ fn closed_five(steps: usize) -> Problem {
         discretization: Discretization::StepsPerInterval(steps),
         max_nodes: 2_000_000,
         loss: Default::default(),
+        obstacles: Default::default(),
     }
 }
 
@@ -117,6 +119,7 @@ fn open_many(intervals: usize, energy: EnergyWeights) -> Problem {
         discretization: Discretization::StepsPerInterval(250),
         max_nodes: 2_000_000,
         loss: Default::default(),
+        obstacles: Default::default(),
     }
 }
 

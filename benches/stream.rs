@@ -105,6 +105,7 @@ fn fit(keys: usize) {
         discretization: Discretization::MaxStep(0.05),
         max_nodes: 1_000_000,
         loss: Default::default(),
+        obstacles: Default::default(),
     };
     let start = Instant::now();
     let solution = motion::solve(&problem, &mut Control::default()).expect("solved");

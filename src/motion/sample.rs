@@ -39,6 +39,7 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector4};
 use super::body::Body;
 use super::energy::Energies;
 use super::grid::Grid;
+use super::obstacles::{Clearance, Obstacles};
 use super::pose::Pose;
 use super::problem::{Key, Problem};
 use super::refinement::EstimatedError;
@@ -79,6 +80,10 @@ pub struct Solution {
     pub estimated_error: Option<EstimatedError>,
     /// The Huber loss's report (`None` for least squares).
     pub robust: Option<RobustFit>,
+    /// The obstacles' clearance report (`None` without obstacles).
+    pub clearance: Option<Clearance>,
+    /// The problem's obstacles (job units), for the samples' clearance.
+    pub obstacles: Obstacles,
     /// The barycenter and rotation paths through the nodes.
     paths: Paths,
 }
@@ -403,6 +408,8 @@ impl Solution {
             convergence,
             estimated_error: None,
             robust: None,
+            clearance: None,
+            obstacles: problem.obstacles.clone(),
             paths,
         }
     }

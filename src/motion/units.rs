@@ -162,6 +162,7 @@ impl Units {
             // The loss is applied outside the grid solves, in the job's
             // units (`robust.rs`): each grid solves a weighted least squares.
             loss: Loss::LeastSquares,
+            obstacles: problem.obstacles.scaled(ldexp(1.0, -self.length)),
         })
     }
 
@@ -196,6 +197,11 @@ impl Units {
             e3_rotational: e3(e.e3_rotational),
             fit: ldexp(e.fit, self.objective()),
         }
+    }
+
+    /// A clearance constraint's multiplier: objective per length.
+    pub(super) fn multiplier(&self, x: f64) -> f64 {
+        ldexp(x, self.objective() - self.length)
     }
 
     /// The objective's value.

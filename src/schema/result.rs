@@ -29,6 +29,13 @@ pub struct MotionResult {
     /// `fit.loss: "huber"`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fit: Option<FitOut>,
+    /// The clearance report: present only for a job with `obstacles`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clearance: Option<ClearanceOut>,
+    /// Each sample's smallest clearance, in the samples' order; only when
+    /// `output.sample_clearance` is true.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sample_clearance: Option<Vec<ContactOut>>,
     /// The node poses of the grid (one period, without repeating the first
     /// node, for a closed motion); only when `output.nodes` is true.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -44,6 +51,46 @@ pub struct MotionResult {
     /// present, empty when the job was taken as written.
     #[serde(default)]
     pub warnings: Vec<FieldError>,
+}
+
+/// How close the motion comes to the obstacles (length units: the
+/// clearance is the signed distance of a feature point's ball, its center's
+/// distance minus its radius, negative inside).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ClearanceOut {
+    /// The smallest clearance over the nodes, at node time `time`, of
+    /// feature point `point` (index into the body's points) from obstacle
+    /// `obstacle` (index into `obstacles`). Active constraints hold at 0 to
+    /// rounding.
+    pub minimum: f64,
+    pub time: f64,
+    pub point: usize,
+    pub obstacle: usize,
+    /// How far the motion between nodes dips below its nodes' clearance,
+    /// measured at the middle of every node interval (0 if it does not):
+    /// it shrinks like the square of the step.
+    pub between_nodes: f64,
+    /// Constraints (node, point, obstacle) held at equality.
+    pub active_constraints: usize,
+    /// The largest and smallest multiplier of an active constraint
+    /// (objective per length; >= 0 at a KKT point, 0 with none active).
+    pub max_multiplier: f64,
+    pub min_multiplier: f64,
+    /// The Lagrangian's gradient norm relative to the objective's gradient
+    /// and the constraint forces: about 1e-12 or less at a KKT point.
+    pub kkt_residual: f64,
+    /// False when the motion could not be pushed clear of every obstacle
+    /// (then `convergence.reason` is `"infeasible"`).
+    pub feasible: bool,
+}
+
+/// The smallest clearance at one time, and where.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ContactOut {
+    pub time: f64,
+    pub clearance: f64,
+    pub point: usize,
+    pub obstacle: usize,
 }
 
 /// A unit quaternion; `w` is the scalar part.
@@ -129,6 +176,8 @@ pub enum ReasonOut {
     MaxIterations,
     TimeLimit,
     Cancelled,
+    /// Obstacles: the motion could not be pushed clear of every obstacle.
+    Infeasible,
 }
 
 impl From<Reason> for ReasonOut {
@@ -138,6 +187,7 @@ impl From<Reason> for ReasonOut {
             Reason::MaxIterations => ReasonOut::MaxIterations,
             Reason::TimeLimit => ReasonOut::TimeLimit,
             Reason::Cancelled => ReasonOut::Cancelled,
+            Reason::Infeasible => ReasonOut::Infeasible,
         }
     }
 }
@@ -313,9 +363,45 @@ impl MotionResult {
                 .collect()
         });
 
+        let points: Vec<nalgebra::Vector3<f64>> = solution
+            .body
+            .feature_points()
+            .iter()
+            .map(|(p, _)| *p)
+            .collect();
+        let sample_clearance = output.sample_clearance.then(|| {
+            samples
+                .iter()
+                .zip(sample_times)
+                .filter_map(|(sample, &time)| {
+                    let contact = solution.obstacles.contact(&points, &sample.pose)?;
+                    Some(ContactOut {
+                        time,
+                        clearance: contact.clearance,
+                        point: contact.point,
+                        obstacle: contact.obstacle,
+                    })
+                })
+                .collect()
+        });
+        let clearance = solution.clearance.as_ref().map(|c| ClearanceOut {
+            minimum: c.minimum,
+            time: c.time,
+            point: c.point,
+            obstacle: c.obstacle,
+            between_nodes: c.between_nodes,
+            active_constraints: c.active_constraints,
+            max_multiplier: c.max_multiplier,
+            min_multiplier: c.min_multiplier,
+            kkt_residual: c.kkt_residual,
+            feasible: c.feasible,
+        });
+
         let e = &solution.energies;
         let c = &solution.convergence;
         let result = MotionResult {
+            clearance,
+            sample_clearance,
             samples: samples_out,
             energy: EnergyOut {
                 objective: e.objective,
@@ -485,6 +571,24 @@ impl MotionResult {
                 return Some(format!("/feature_paths/{j}/{i}"));
             }
         }
+        if let Some(c) = &self.clearance {
+            let parts: [(&str, &[f64]); 6] = [
+                ("minimum", &[c.minimum]),
+                ("time", &[c.time]),
+                ("between_nodes", &[c.between_nodes]),
+                ("max_multiplier", &[c.max_multiplier]),
+                ("min_multiplier", &[c.min_multiplier]),
+                ("kkt_residual", &[c.kkt_residual]),
+            ];
+            if let found @ Some(_) = first("/clearance", &parts) {
+                return found;
+            }
+        }
+        for (i, c) in self.sample_clearance.iter().flatten().enumerate() {
+            if !finite(&[c.time, c.clearance]) {
+                return Some(format!("/sample_clearance/{i}/clearance"));
+            }
+        }
         None
     }
 }
@@ -523,6 +627,8 @@ pub struct AnswerShape {
     pub iterations: usize,
     /// Warnings of the validation.
     pub warnings: usize,
+    /// Samples whose clearance is reported (0 unless asked for).
+    pub sample_clearance: usize,
 }
 
 /// The longest warning: a pointer into the job and a sentence.
@@ -606,7 +712,26 @@ impl AnswerShape {
             }),
             nodes: Some(Vec::new()),
             feature_paths: Some(Vec::new()),
+            clearance: Some(ClearanceOut {
+                minimum: 0.0,
+                time: 0.0,
+                point: usize::MAX,
+                obstacle: usize::MAX,
+                between_nodes: 0.0,
+                active_constraints: usize::MAX,
+                max_multiplier: 0.0,
+                min_multiplier: 0.0,
+                kkt_residual: 0.0,
+                feasible: false,
+            }),
+            sample_clearance: Some(Vec::new()),
             warnings: Vec::new(),
+        });
+        let contact = widest(&ContactOut {
+            time: 0.0,
+            clearance: 0.0,
+            point: usize::MAX,
+            obstacle: usize::MAX,
         });
         // Each element is followed by a comma, each path has its brackets.
         let paths = self
@@ -619,6 +744,7 @@ impl AnswerShape {
             .saturating_add(self.keys.saturating_mul(key + 1))
             .saturating_add(self.iterations.saturating_mul(history + 1))
             .saturating_add(self.warnings.saturating_mul(MAX_WARNING_BYTES))
+            .saturating_add(self.sample_clearance.saturating_mul(contact + 1))
     }
 }
 
@@ -641,6 +767,7 @@ enum Stage {
     Start,
     Samples(usize),
     Rest,
+    Contacts(usize),
     Nodes(usize),
     Path { path: usize, sample: usize },
     End,
@@ -652,6 +779,21 @@ impl JsonChunks {
         JsonChunks {
             result,
             stage: Stage::Start,
+        }
+    }
+
+    /// What follows the samples' clearance: the nodes, the paths, or the end.
+    fn after_contacts(result: &MotionResult, out: &mut Vec<u8>) -> Stage {
+        match (&result.nodes, &result.feature_paths) {
+            (Some(_), _) => {
+                out.extend_from_slice(b",\"nodes\":[");
+                Stage::Nodes(0)
+            }
+            (None, Some(_)) => {
+                out.extend_from_slice(b",\"feature_paths\":[");
+                Stage::Path { path: 0, sample: 0 }
+            }
+            (None, None) => Stage::End,
         }
     }
 
@@ -681,20 +823,29 @@ impl JsonChunks {
                     convergence: &result.convergence,
                     discretization: &result.discretization,
                     fit: &result.fit,
+                    clearance: &result.clearance,
                 })?;
                 out.push(b',');
                 // The members of `{...}`, without its braces.
                 out.extend_from_slice(&rest[1..rest.len() - 1]);
-                match (&result.nodes, &result.feature_paths) {
-                    (Some(_), _) => {
-                        out.extend_from_slice(b",\"nodes\":[");
-                        Stage::Nodes(0)
+                if result.sample_clearance.is_some() {
+                    out.extend_from_slice(b",\"sample_clearance\":[");
+                    Stage::Contacts(0)
+                } else {
+                    Self::after_contacts(result, out)
+                }
+            }
+            Stage::Contacts(i) => {
+                let contacts = result.sample_clearance.as_deref().unwrap_or_default();
+                if i < contacts.len() {
+                    if i > 0 {
+                        out.push(b',');
                     }
-                    (None, Some(_)) => {
-                        out.extend_from_slice(b",\"feature_paths\":[");
-                        Stage::Path { path: 0, sample: 0 }
-                    }
-                    (None, None) => Stage::End,
+                    serde_json::to_writer(&mut *out, &contacts[i])?;
+                    Stage::Contacts(i + 1)
+                } else {
+                    out.push(b']');
+                    Self::after_contacts(result, out)
                 }
             }
             Stage::Nodes(i) => {
@@ -769,6 +920,8 @@ struct Rest<'a> {
     discretization: &'a DiscretizationOut,
     #[serde(skip_serializing_if = "Option::is_none")]
     fit: &'a Option<FitOut>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    clearance: &'a Option<ClearanceOut>,
 }
 
 impl Iterator for JsonChunks {
@@ -877,6 +1030,29 @@ mod tests {
                 rounds: 20,
                 settled: true,
             }),
+            // And the obstacles' report, with one contact a sample.
+            clearance: (paths > 0).then_some(ClearanceOut {
+                minimum: -number(6),
+                time: number(7),
+                point: usize::MAX,
+                obstacle: usize::MAX,
+                between_nodes: number(8),
+                active_constraints: usize::MAX,
+                max_multiplier: number(9),
+                min_multiplier: -number(10),
+                kkt_residual: number(11),
+                feasible: false,
+            }),
+            sample_clearance: (paths > 0).then(|| {
+                (0..samples)
+                    .map(|i| ContactOut {
+                        time: number(i),
+                        clearance: -number(i + 1),
+                        point: usize::MAX,
+                        obstacle: usize::MAX,
+                    })
+                    .collect()
+            }),
             nodes: (nodes > 0).then(|| {
                 (0..nodes)
                     .map(|i| NodeOut {
@@ -950,6 +1126,7 @@ mod tests {
                 keys: result.keys.len(),
                 iterations: result.convergence.history.len(),
                 warnings: result.warnings.len(),
+                sample_clearance: result.sample_clearance.as_ref().map_or(0, Vec::len),
             };
             let bound = shape.max_json_bytes();
             assert!(bound >= length, "{bound} < {length}");
