@@ -265,9 +265,10 @@ pub struct Clearance {
     /// halves, the barycenters' per square root of mass, the rotations'
     /// per square root of inertia), relative to the objective gradient's.
     pub kkt_residual: f64,
-    /// Whether the feasibility phase and the continuation reached the
-    /// obstacles' full size (false: the motion is only clear of shrunk
-    /// obstacles, and `minimum` is negative).
+    /// Whether the feasibility phase pushed every node clear of every
+    /// obstacle (false: its penalty reached its last raise with some node
+    /// still inside, `minimum` is negative and the run's reason is
+    /// `infeasible`).
     pub feasible: bool,
 }
 
