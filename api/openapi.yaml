@@ -894,6 +894,9 @@ components:
               type: [integer, 'null']
               minimum: 0
               maximum: 10000
+            refine_collisions:
+              description: "With obstacles: after the solve, the motion's clearance at the sample times; wherever it dips into an obstacle deeper than this (length units, > 0), the intervals between interpolated keys holding those times get twice the steps and the job is solved again, until none dips that deep, after 6 rounds, or when the grid would pass 16 times its first nodes or the node cap. The result's `clearance.refinements` and `clearance.sample_minimum` report it. Not with `discretization.accuracy`."
+              type: [number, 'null']
             time_limit_ms:
               description: >-
                 Default 30000 (also when absent); null for none. Capped by the
@@ -1202,7 +1205,7 @@ components:
             ball's signed distance from an obstacle (length units, negative
             inside).
           type: object
-          required: [minimum, time, point, obstacle, between_nodes, active_constraints, max_multiplier, min_multiplier, kkt_residual, feasible]
+          required: [minimum, time, point, obstacle, between_nodes, active_constraints, max_multiplier, min_multiplier, kkt_residual, feasible, refinements]
           additionalProperties: false
           properties:
             minimum:
@@ -1232,6 +1235,13 @@ components:
             feasible:
               description: False when the motion could not be pushed clear of every obstacle (`convergence.reason` is then `infeasible`).
               type: boolean
+            refinements:
+              description: Rounds of refinement (`solver.refine_collisions`) where the motion dipped into an obstacle too deep at a sample time; 0 without the check.
+              type: integer
+              minimum: 0
+            sample_minimum:
+              description: With `solver.refine_collisions`, the smallest clearance at the sample times after the last round.
+              type: [number, 'null']
         sample_clearance:
           description: Only when `output.sample_clearance`; one per sample, in the samples' order.
           type: array

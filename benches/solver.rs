@@ -67,6 +67,7 @@ fn open_eight(steps: usize) -> Problem {
         max_nodes: 2_000_000,
         loss: Default::default(),
         obstacles: Default::default(),
+        refinement: Vec::new(),
     }
 }
 
@@ -95,6 +96,7 @@ fn closed_five(steps: usize) -> Problem {
         max_nodes: 2_000_000,
         loss: Default::default(),
         obstacles: Default::default(),
+        refinement: Vec::new(),
     }
 }
 
@@ -120,6 +122,7 @@ fn open_many(intervals: usize, energy: EnergyWeights) -> Problem {
         max_nodes: 2_000_000,
         loss: Default::default(),
         obstacles: Default::default(),
+        refinement: Vec::new(),
     }
 }
 

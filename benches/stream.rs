@@ -106,6 +106,7 @@ fn fit(keys: usize) {
         max_nodes: 1_000_000,
         loss: Default::default(),
         obstacles: Default::default(),
+        refinement: Vec::new(),
     };
     let start = Instant::now();
     let solution = motion::solve(&problem, &mut Control::default()).expect("solved");

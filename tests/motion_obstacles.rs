@@ -7,7 +7,7 @@
 mod motion_support;
 
 use motion_design::motion::{
-    Control, EnergyWeights, Key, Obstacle, Obstacles, Pose, Problem, ProblemError, Reason,
+    Control, EnergyWeights, Key, Obstacle, Obstacles, Pose, Problem, ProblemError, Reason, Refine,
     Solution, solve,
 };
 use motion_support::{Nodes, Points, fixed_nodes, gripper_points, objective, problem};
@@ -56,6 +56,7 @@ fn through_sphere(steps: usize) -> Problem {
     p.obstacles = Obstacles {
         shapes: vec![sphere([0.0, -0.2, 0.0], 1.0)],
         radii: vec![],
+        refine: None,
     };
     p
 }
@@ -123,6 +124,7 @@ fn solved(problem: &Problem) -> Solution {
 fn without_obstacles(problem: &Problem) -> Problem {
     Problem {
         obstacles: Obstacles::default(),
+        refinement: Vec::new(),
         ..problem.clone()
     }
 }
@@ -306,6 +308,7 @@ fn over_a_floor(steps: usize) -> Problem {
             normal: Vector3::z(),
         }],
         radii: vec![BALL; 4],
+        refine: None,
     };
     p
 }
@@ -364,6 +367,7 @@ fn a_closed_loop_keeps_clear_of_a_turned_box() {
             rotation: UnitQuaternion::from_scaled_axis(Vector3::z() * 0.785),
         }],
         radii: vec![0.05; 4],
+        refine: None,
     };
     let free = solved(&without_obstacles(&p));
     assert!(smallest(&node_clearances(&p, &free.nodes)) < -0.05);
@@ -582,4 +586,69 @@ fn the_objective_equals_a_dense_interior_point_reference() {
         "reported {} vs recomputed {ours}",
         solution.energies.objective
     );
+}
+
+/// Three keys along x, the first interval through a sphere, the second far
+/// from it; `steps` a key interval.
+fn past_a_sphere_then_on(steps: usize) -> Problem {
+    let keys = vec![
+        key(0.0, Vector3::new(-3.0, 0.0, 0.0), 0.0),
+        key(2.0, Vector3::new(3.0, 0.0, 0.0), 1.0),
+        key(4.0, Vector3::new(9.0, 1.0, 0.0), 1.5),
+    ];
+    let mut p = problem(
+        &small_gripper(),
+        keys,
+        EnergyWeights::default(),
+        None,
+        steps,
+    );
+    p.obstacles.shapes = vec![sphere([0.0, -0.2, 0.0], 1.0)];
+    p
+}
+
+/// The smallest clearance of the motion at `times`, from its samples'
+/// poses and the shapes' own definitions.
+fn sampled_minimum(problem: &Problem, solution: &Solution, times: &[f64]) -> f64 {
+    let poses: Vec<Pose> = times.iter().map(|&t| solution.sample(t).pose).collect();
+    smallest(&node_clearances(problem, &poses))
+}
+
+#[test]
+fn a_sample_that_dips_into_an_obstacle_refines_the_grid_where_it_does() {
+    let times: Vec<f64> = (0..=400).map(|i| f64::from(i) * 0.01).collect();
+    let depth = 1e-3;
+    // On 6 steps a key interval the constraint holds at the nodes, and the
+    // motion between them dips into the sphere deeper than allowed.
+    let coarse = past_a_sphere_then_on(6);
+    let unrefined = solved(&coarse);
+    let dip = sampled_minimum(&coarse, &unrefined, &times);
+    assert!(dip < -depth, "the test needs a dip: {dip}");
+    assert_eq!(unrefined.clearance.as_ref().unwrap().refinements, 0);
+
+    let mut checked = coarse.clone();
+    checked.obstacles.refine = Some(Refine {
+        times: times.clone(),
+        depth,
+    });
+    let refined = solved(&checked);
+    let report = refined.clearance.as_ref().expect("a clearance report");
+    assert!(report.refinements >= 1, "{report:?}");
+    let after = sampled_minimum(&checked, &refined, &times);
+    assert!(
+        after >= -depth,
+        "still dips {after} after {} rounds",
+        report.refinements
+    );
+    let reported = report.sample_minimum.expect("reported with the check");
+    assert!((reported - after).abs() < 1e-12, "{reported} vs {after}");
+    // Only where it dipped: the first interval's steps halved each round,
+    // the second's kept (the grid's steps, from its node times).
+    let steps = &refined.grid.steps;
+    let first = 6 * (1 << report.refinements);
+    assert_eq!(refined.grid.len(), first + 6 + 1);
+    assert!((steps[0] - 2.0 / first as f64).abs() < 1e-12);
+    assert!((steps[steps.len() - 1] - 2.0 / 6.0).abs() < 1e-12);
+    // Every node still clear, the answer a KKT point of its refined grid.
+    assert!(smallest(&node_clearances(&checked, &refined.nodes)) > -1e-12);
 }

@@ -67,6 +67,7 @@ fn big(closed: bool, nodes: usize) -> Problem {
         max_nodes: 2_000_000,
         loss: Default::default(),
         obstacles: Default::default(),
+        refinement: Vec::new(),
     }
 }
 

@@ -166,3 +166,68 @@ fn the_number_of_constraints_is_limited() {
     assert_eq!(errors[0].0, "/obstacles");
     assert!(errors[0].1.contains("2560000"), "{errors:?}");
 }
+
+#[test]
+fn the_check_between_nodes_is_refused_where_it_cannot_work() {
+    for depth in [json!(0), json!(-1e-3)] {
+        let mut job = around_post();
+        job["solver"] = json!({"refine_collisions": depth});
+        assert_eq!(pointers(&job), ["/solver/refine_collisions"]);
+    }
+    let mut job = around_post();
+    job["solver"] = json!({"refine_collisions": 1e-3});
+    job.as_object_mut().unwrap().remove("obstacles");
+    let refusals = refused(&job);
+    assert_eq!(refusals.len(), 1, "{refusals:?}");
+    assert_eq!(refusals[0].0, "/solver/refine_collisions");
+    assert!(refusals[0].1.contains("needs obstacles"), "{refusals:?}");
+    let mut job = around_post();
+    job["solver"] = json!({"refine_collisions": 1e-3});
+    job["discretization"] = json!({"accuracy": 1e-4});
+    // (Beside the accuracy mode's own refusal with obstacles at this node cap.)
+    assert!(pointers(&job).contains(&"/solver/refine_collisions".to_string()));
+}
+
+#[test]
+fn the_check_between_nodes_reports_its_rounds_in_the_result() {
+    // The example on 8 steps a key interval dips between nodes; asked to
+    // keep its samples within 1e-3 of clear, it refines.
+    let depth = 1e-3;
+    let mut job = around_post();
+    job["discretization"] = json!({"steps_per_interval": 8});
+    job["samples"] = json!({"count": 501});
+    job["output"] = json!({"sample_clearance": true});
+    let plain = parse_job(job.to_string().as_bytes(), &Limits::default())
+        .expect("accepted")
+        .run(None, None, None)
+        .expect("solved");
+    let dip = plain
+        .sample_clearance
+        .as_ref()
+        .unwrap()
+        .iter()
+        .map(|c| c.clearance)
+        .fold(f64::INFINITY, f64::min);
+    assert!(dip < -depth, "the test needs a dip: {dip}");
+    assert_eq!(plain.clearance.as_ref().unwrap().refinements, 0);
+    assert!(plain.clearance.as_ref().unwrap().sample_minimum.is_none());
+
+    job["solver"] = json!({"refine_collisions": depth});
+    let valid = parse_job(job.to_string().as_bytes(), &Limits::default()).expect("accepted");
+    // The memory and answer bounds are the refined grid's largest.
+    assert_eq!(valid.nodes(), 16 * 40);
+    let result = valid.run(None, None, None).expect("solved");
+    assert!(result.convergence.converged);
+    let clearance = result.clearance.as_ref().unwrap();
+    assert!(clearance.refinements >= 1, "{clearance:?}");
+    let samples = result.sample_clearance.as_ref().unwrap();
+    let after = samples
+        .iter()
+        .map(|c| c.clearance)
+        .fold(f64::INFINITY, f64::min);
+    assert!(after >= -depth, "{after}");
+    assert_eq!(clearance.sample_minimum, Some(after));
+    assert!(result.discretization.nodes > 40 && result.discretization.nodes <= 16 * 40);
+    let text = serde_json::to_value(&result).unwrap();
+    assert!(text["clearance"]["refinements"].as_u64().unwrap() >= 1);
+}

@@ -420,6 +420,7 @@ mod tests {
             max_nodes: 1000,
             loss: Default::default(),
             obstacles: Default::default(),
+            refinement: Vec::new(),
         };
         Grid::new(&problem)
     }

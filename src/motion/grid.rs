@@ -33,9 +33,8 @@ impl Grid {
         // energies' difference quotients see exactly equal steps (energy.rs).
         let mut steps = Vec::with_capacity(times.capacity());
         let mut start = t0;
-        for length in problem.intervals() {
+        for (length, count) in problem.intervals().zip(problem.interval_steps()) {
             anchor_nodes.push(times.len());
-            let count = problem.discretization.steps_for(length);
             let step = length / count as f64;
             for j in 0..count {
                 times.push(start + step * j as f64);

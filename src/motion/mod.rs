@@ -49,7 +49,10 @@ pub use energy::Energies;
 pub use grid::Grid;
 pub use linalg::banded::{BlockBanded, Factor, FactorError};
 pub use newton::{Control, Phase, Progress};
-pub use obstacles::{Clearance, Contact, MAX_CONSTRAINTS, MAX_OBSTACLES, Obstacle, Obstacles};
+pub use obstacles::{
+    Clearance, Contact, MAX_CONSTRAINTS, MAX_OBSTACLES, MAX_REFINEMENTS, Obstacle, Obstacles,
+    REFINED_NODES, Refine,
+};
 pub use pose::{Pose, hat, so3_exp, so3_log, vee};
 pub use problem::{
     ACCURACY_FIRST_STEPS, Acceleration, Closure, DEFAULT_MAX_NODES, Discretization, EnergyWeights,
@@ -89,6 +92,126 @@ pub fn solve(problem: &Problem, control: &mut Control<'_>) -> Result<Solution, V
     }
     let start = Instant::now();
     let watch = Watch::new(control.cancel, control.time_limit, start);
+    let answer = solve_watched(problem, control, &watch, start)?;
+    match &problem.obstacles.refine {
+        None => Ok(answer),
+        Some(refine) => Ok(refine_collisions(
+            problem, refine, answer, control, &watch, start,
+        )),
+    }
+}
+
+/// [`Obstacles::refine`]: the job solved again, with twice the steps in
+/// every anchor interval where the motion dips into an obstacle deeper
+/// than allowed at a check time, until none does (or the rounds, the node
+/// bound or the watch end it). A stop during a round answers the round
+/// before, with the stop's reason.
+fn refine_collisions(
+    problem: &Problem,
+    refine: &obstacles::Refine,
+    mut answer: Solution,
+    control: &mut Control<'_>,
+    watch: &Watch<'_>,
+    start: Instant,
+) -> Solution {
+    let limit = problem
+        .count_nodes()
+        .saturating_mul(obstacles::REFINED_NODES)
+        .min(problem.max_nodes);
+    let mut current = problem.clone();
+    let mut rounds = 0;
+    loop {
+        let deep = deep_intervals(&current, refine, &mut answer);
+        if let Some(clearance) = answer.clearance.as_mut() {
+            clearance.refinements = rounds;
+        }
+        let stopped = matches!(
+            answer.convergence.reason,
+            Reason::Cancelled | Reason::TimeLimit
+        );
+        if deep.is_empty() || rounds == obstacles::MAX_REFINEMENTS || stopped {
+            return answer;
+        }
+        let mut next = current.clone();
+        next.refinement.resize(next.intervals().count(), 1);
+        for i in deep {
+            next.refinement[i] *= 2;
+        }
+        if next.count_nodes() > limit || !next.check().is_empty() {
+            return answer;
+        }
+        match solve_watched(&next, control, watch, start) {
+            Ok(refined)
+                if !matches!(
+                    refined.convergence.reason,
+                    Reason::Cancelled | Reason::TimeLimit
+                ) =>
+            {
+                answer = refined;
+                current = next;
+                rounds += 1;
+            }
+            Ok(stopped) => {
+                answer.convergence.reason = stopped.convergence.reason;
+                answer.convergence.converged = false;
+                answer.convergence.solve_time = start.elapsed();
+                return answer;
+            }
+            Err(_) => return answer,
+        }
+    }
+}
+
+/// The anchor intervals ([`Problem::intervals`]) holding a check time where
+/// the motion's clearance is below `-refine.depth`; records the smallest
+/// clearance at the check times in `answer`'s report.
+fn deep_intervals(
+    problem: &Problem,
+    refine: &obstacles::Refine,
+    answer: &mut Solution,
+) -> Vec<usize> {
+    let points: Vec<nalgebra::Vector3<f64>> = problem
+        .body
+        .feature_points()
+        .iter()
+        .map(|(p, _)| *p)
+        .collect();
+    let anchors: Vec<f64> = problem
+        .anchors()
+        .iter()
+        .map(|&i| problem.keys[i].time)
+        .collect();
+    let mut deep = Vec::new();
+    let mut minimum = f64::INFINITY;
+    for &t in &refine.times {
+        let Some(contact) = problem.obstacles.contact(&points, &answer.sample(t).pose) else {
+            continue;
+        };
+        minimum = minimum.min(contact.clearance);
+        if contact.clearance < -refine.depth {
+            // (Before the first anchor only a closed motion's seam can be,
+            // which is the last interval.)
+            let i = anchors.partition_point(|&a| a <= t);
+            let interval = if i == 0 { anchors.len() - 1 } else { i - 1 };
+            if !deep.contains(&interval) {
+                deep.push(interval);
+            }
+        }
+    }
+    if let Some(clearance) = answer.clearance.as_mut() {
+        clearance.sample_minimum = minimum.is_finite().then_some(minimum);
+    }
+    deep
+}
+
+/// [`solve`] of a checked problem under `watch`.
+fn solve_watched(
+    problem: &Problem,
+    control: &mut Control<'_>,
+    watch: &Watch<'_>,
+    start: Instant,
+) -> Result<Solution, Vec<ProblemError>> {
+    let watch = *watch;
     // With the Huber loss the answer's energies are put in its terms, stop
     // or not (`robust::report`).
     match robust::solve(problem, control, &watch, start) {

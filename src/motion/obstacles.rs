@@ -65,7 +65,30 @@ pub struct Obstacles {
     pub shapes: Vec<Obstacle>,
     /// One radius per feature point of the body (empty: all 0).
     pub radii: Vec<f64>,
+    /// The check of the motion between nodes, if asked for.
+    pub refine: Option<Refine>,
 }
+
+/// The check of the samples' clearance: the constraint holds at the nodes,
+/// and between them the motion may dip below it by `O(h^2)`. After a solve,
+/// the motion's clearance is evaluated at `times`; wherever it is below
+/// `-depth`, the anchor intervals holding those times get twice the steps
+/// (`Problem::refinement`) and the job is solved again, until no time dips
+/// that deep, or after [`MAX_REFINEMENTS`] rounds, or when the next grid
+/// would pass [`REFINED_NODES`] times the job's own nodes or the node cap.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Refine {
+    pub times: Vec<f64>,
+    /// How deep (length units, > 0) a sample may dip into an obstacle.
+    pub depth: f64,
+}
+
+/// The most rounds of refinement of [`Refine`].
+pub const MAX_REFINEMENTS: usize = 6;
+
+/// The most nodes a refined grid may have, in multiples of the job's own
+/// (what the memory budget and the answer's bound reserve for such a job).
+pub const REFINED_NODES: usize = 16;
 
 /// A signed distance with its gradient and Hessian in world coordinates.
 #[derive(Clone, Copy, Debug)]
@@ -236,6 +259,8 @@ impl Obstacles {
         Obstacles {
             shapes: self.shapes.iter().map(|o| o.scaled(factor)).collect(),
             radii: self.radii.iter().map(|r| r * factor).collect(),
+            // (The check runs around the grid solves, in the job's units.)
+            refine: None,
         }
     }
 }
@@ -261,6 +286,11 @@ pub struct Clearance {
     /// length), and the smallest (>= 0 at a KKT point).
     pub max_multiplier: f64,
     pub min_multiplier: f64,
+    /// Rounds of refinement where samples dipped too deep ([`Refine`]).
+    pub refinements: usize,
+    /// With [`Refine`], the smallest clearance of the motion at its check
+    /// times, after the last round.
+    pub sample_minimum: Option<f64>,
     /// The KKT residual: the norm of the Lagrangian's gradient (both
     /// halves, the barycenters' per square root of mass, the rotations'
     /// per square root of inertia), relative to the objective gradient's.
@@ -307,6 +337,8 @@ pub(super) fn clearance(obstacles: &Obstacles, solution: &Solution) -> Clearance
         min_multiplier: 0.0,
         kkt_residual: 0.0,
         feasible: true,
+        refinements: 0,
+        sample_minimum: None,
     };
     for (k, values) in at_nodes.iter().enumerate() {
         for (i, &c) in values.iter().enumerate() {

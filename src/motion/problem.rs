@@ -4,7 +4,7 @@ use nalgebra::Vector3;
 
 use super::body::Body;
 use super::linalg::FORMED_RUN;
-use super::obstacles::{MAX_CONSTRAINTS, MAX_OBSTACLES, Obstacle, Obstacles};
+use super::obstacles::{MAX_CONSTRAINTS, MAX_OBSTACLES, Obstacle, Obstacles, REFINED_NODES};
 use super::pose::Pose;
 
 /// A key pose at a time. A key with a weight is approximated (the objective
@@ -133,6 +133,10 @@ pub struct Problem {
     /// What the body's feature points must keep clear of at every node
     /// (empty: nothing; the solve is then exactly the unconstrained one).
     pub obstacles: Obstacles,
+    /// A factor on the steps of each anchor interval (empty, or missing
+    /// entries: 1): where the check of the samples' clearance refined the
+    /// grid (`Obstacles::refine`).
+    pub refinement: Vec<usize>,
 }
 
 /// Default cap on the number of nodes.
@@ -326,11 +330,23 @@ impl Problem {
         inner.into_iter().chain(seam)
     }
 
+    /// The steps of each anchor interval ([`Problem::intervals`]): the
+    /// discretization's, times the interval's refinement.
+    pub(super) fn interval_steps(&self) -> Vec<usize> {
+        self.intervals()
+            .enumerate()
+            .map(|(i, l)| {
+                let factor = self.refinement.get(i).copied().unwrap_or(1);
+                self.discretization.steps_for(l).saturating_mul(factor)
+            })
+            .collect()
+    }
+
     /// The node count of a checked problem, without building the grid.
     pub fn count_nodes(&self) -> usize {
         let steps = self
-            .intervals()
-            .map(|l| self.discretization.steps_for(l))
+            .interval_steps()
+            .into_iter()
             .fold(0usize, usize::saturating_add);
         if self.is_closed() {
             steps
@@ -344,7 +360,15 @@ impl Problem {
     /// node cap (what memory and answer bounds must be sized for).
     pub fn max_grid_nodes(&self) -> usize {
         let Discretization::Accuracy(_) = self.discretization else {
-            return self.count_nodes();
+            // The check between nodes may refine up to a bound (obstacles.rs).
+            let nodes = self.count_nodes();
+            return match self.obstacles.refine {
+                Some(_) => nodes
+                    .saturating_mul(REFINED_NODES)
+                    .min(self.max_nodes)
+                    .max(nodes),
+                None => nodes,
+            };
         };
         // Every grid of the accuracy mode has the same steps in each interval.
         let intervals = self.intervals().count();
@@ -359,19 +383,13 @@ impl Problem {
 
     /// The most steps in one key interval.
     pub fn max_interval_steps(&self) -> usize {
-        self.intervals()
-            .map(|l| self.discretization.steps_for(l))
-            .max()
-            .unwrap_or(0)
+        self.interval_steps().into_iter().max().unwrap_or(0)
     }
 
     /// The most steps between two interpolated keys (across approximated
     /// ones), wrapping around a closed grid.
     pub fn longest_free_run(&self) -> usize {
-        let steps: Vec<usize> = self
-            .intervals()
-            .map(|l| self.discretization.steps_for(l))
-            .collect();
+        let steps = self.interval_steps();
         let anchors = self.anchors();
         let pinned = |i: usize| self.keys[anchors[i % anchors.len()]].weight.is_none();
         if !(0..anchors.len()).any(pinned) {
@@ -655,10 +673,7 @@ impl Problem {
     /// its state fixes the next node and puts a spring on the one after
     /// (`terms/clamp.rs`), neither of which may be another key's.
     fn twist_next_to_one_step(&self) -> Option<usize> {
-        let steps: Vec<usize> = self
-            .intervals()
-            .map(|l| self.discretization.steps_for(l))
-            .collect();
+        let steps = self.interval_steps();
         // (Keys with a twist are interpolated, so anchors.)
         let anchors = self.anchors();
         let n = anchors.len();
@@ -710,6 +725,7 @@ mod tests {
             max_nodes: DEFAULT_MAX_NODES,
             loss: Loss::LeastSquares,
             obstacles: Obstacles::default(),
+            refinement: Vec::new(),
         }
     }
 

@@ -88,11 +88,11 @@ fn regridded(problem: &Problem, factor: f64) -> Option<(Problem, f64)> {
     } else {
         (&other, problem)
     };
-    let ratio = problem
-        .intervals()
-        .map(|l| {
-            fine.discretization.steps_for(l) as f64 / coarse.discretization.steps_for(l) as f64
-        })
+    let ratio = fine
+        .interval_steps()
+        .iter()
+        .zip(coarse.interval_steps())
+        .map(|(&f, c)| f as f64 / c as f64)
         .fold(f64::INFINITY, f64::min);
     (ratio >= 1.5 && other.check().is_empty()).then_some((other, ratio))
 }

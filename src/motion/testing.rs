@@ -70,6 +70,7 @@ pub fn random_problem(seed: u64, closed: bool, energy: EnergyWeights) -> Problem
         max_nodes: 1000,
         loss: Default::default(),
         obstacles: Default::default(),
+        refinement: Vec::new(),
     }
 }
 

@@ -163,6 +163,7 @@ impl Units {
             // units (`robust.rs`): each grid solves a weighted least squares.
             loss: Loss::LeastSquares,
             obstacles: problem.obstacles.scaled(ldexp(1.0, -self.length)),
+            refinement: problem.refinement.clone(),
         })
     }
 

@@ -297,6 +297,11 @@ pub struct SolverSpec {
     /// (a server still applies its cap).
     #[serde(default = "default_time_limit_ms", deserialize_with = "nullable")]
     pub time_limit_ms: Option<f64>,
+    /// With obstacles: check the motion's clearance at the sample times and
+    /// refine the grid where it dips into an obstacle deeper than this
+    /// (length units); `null` for no check.
+    #[serde(default, deserialize_with = "nullable")]
+    pub refine_collisions: Option<f64>,
 }
 
 impl Default for SolverSpec {
@@ -305,6 +310,7 @@ impl Default for SolverSpec {
             tolerance: default_tolerance(),
             max_iterations: default_max_iterations(),
             time_limit_ms: default_time_limit_ms(),
+            refine_collisions: None,
         }
     }
 }

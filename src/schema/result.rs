@@ -82,6 +82,13 @@ pub struct ClearanceOut {
     /// False when the motion could not be pushed clear of every obstacle
     /// (then `convergence.reason` is `"infeasible"`).
     pub feasible: bool,
+    /// Rounds of refinement where the motion dipped into an obstacle deeper
+    /// than `solver.refine_collisions` at a sample time.
+    pub refinements: usize,
+    /// With `solver.refine_collisions`, the smallest clearance at the
+    /// sample times after the last round.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sample_minimum: Option<f64>,
 }
 
 /// The smallest clearance at one time, and where.
@@ -395,6 +402,8 @@ impl MotionResult {
             min_multiplier: c.min_multiplier,
             kkt_residual: c.kkt_residual,
             feasible: c.feasible,
+            refinements: c.refinements,
+            sample_minimum: c.sample_minimum,
         });
 
         let e = &solution.energies;
@@ -572,13 +581,18 @@ impl MotionResult {
             }
         }
         if let Some(c) = &self.clearance {
-            let parts: [(&str, &[f64]); 6] = [
+            let sample_minimum: &[f64] = match &c.sample_minimum {
+                Some(m) => std::slice::from_ref(m),
+                None => &[],
+            };
+            let parts: [(&str, &[f64]); 7] = [
                 ("minimum", &[c.minimum]),
                 ("time", &[c.time]),
                 ("between_nodes", &[c.between_nodes]),
                 ("max_multiplier", &[c.max_multiplier]),
                 ("min_multiplier", &[c.min_multiplier]),
                 ("kkt_residual", &[c.kkt_residual]),
+                ("sample_minimum", sample_minimum),
             ];
             if let found @ Some(_) = first("/clearance", &parts) {
                 return found;
@@ -723,6 +737,8 @@ impl AnswerShape {
                 min_multiplier: 0.0,
                 kkt_residual: 0.0,
                 feasible: false,
+                refinements: usize::MAX,
+                sample_minimum: Some(0.0),
             }),
             sample_clearance: Some(Vec::new()),
             warnings: Vec::new(),
@@ -1042,6 +1058,8 @@ mod tests {
                 min_multiplier: -number(10),
                 kkt_residual: number(11),
                 feasible: false,
+                refinements: usize::MAX,
+                sample_minimum: Some(-number(12)),
             }),
             sample_clearance: (paths > 0).then(|| {
                 (0..samples)

@@ -150,11 +150,12 @@ static SAMPLES: Kind = Kind {
 };
 
 static SOLVER: Kind = Kind {
-    expected: "a solver object {tolerance, max_iterations, time_limit_ms}",
+    expected: "a solver object {tolerance, max_iterations, time_limit_ms, refine_collisions}",
     members: &[
         optional("tolerance", Shape::Number),
         optional("max_iterations", Shape::Count),
         optional("time_limit_ms", Shape::Number),
+        optional("refine_collisions", Shape::Number),
     ],
 };
 

@@ -21,7 +21,7 @@ use super::stream;
 use super::{FieldError, Limits, ValidJob};
 use crate::motion::{
     ACCURACY_FIRST_STEPS, Acceleration, Body, BodyError, Closure, Discretization, EnergyWeights,
-    Key, Loss, MAX_OBSTACLES, Obstacle, Obstacles, Pose, Problem, ProblemError, Twist,
+    Key, Loss, MAX_OBSTACLES, Obstacle, Obstacles, Pose, Problem, ProblemError, Refine, Twist,
 };
 
 /// How far a quaternion's norm, or a matrix's orthonormality and determinant,
@@ -216,7 +216,7 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
     let obstacles = obstacles(&job, &mut errors);
     rotations_ok &= errors.len() == before;
 
-    let problem = Problem {
+    let mut problem = Problem {
         body: body.unwrap_or_else(stand_in_body),
         keys,
         energy,
@@ -226,6 +226,7 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
         max_nodes: limits.max_nodes,
         loss: loss(job.fit.as_ref(), &mut errors),
         obstacles,
+        refinement: Vec::new(),
     };
 
     let problem_errors = problem.check();
@@ -265,6 +266,31 @@ pub(super) fn validate(job: Job, limits: &Limits) -> Result<ValidJob, Vec<FieldE
     let sample_times = sample_times(job.samples.as_ref(), range, limits, &mut errors);
     let solver = job.solver.clone().unwrap_or_default();
     let (tolerance, max_iterations, time_limit) = solver_settings(&solver, &mut errors);
+    if let Some(depth) = solver.refine_collisions {
+        let pointer = "/solver/refine_collisions";
+        if !(depth.is_finite() && depth > 0.0) {
+            errors.push(
+                pointer,
+                "must be a positive length: how deep a sample may dip into an obstacle",
+            );
+        } else if job.obstacles.is_empty() {
+            errors.push(
+                pointer,
+                "the check of the samples' clearance needs obstacles: the job lists none",
+            );
+        } else if matches!(problem.discretization, Discretization::Accuracy(_)) {
+            errors.push(
+                pointer,
+                "not with discretization.accuracy, whose grids are halved everywhere: give \
+                 steps_per_interval or max_step",
+            );
+        } else if let Some(times) = &sample_times {
+            problem.obstacles.refine = Some(Refine {
+                times: times.clone(),
+                depth,
+            });
+        }
+    }
     let output = job.output.clone().unwrap_or_default();
     if output.sample_clearance && job.obstacles.is_empty() {
         errors.push(
@@ -361,6 +387,7 @@ fn obstacles(job: &Job, errors: &mut Findings) -> Obstacles {
         // Problem::check refuses the count (and checks nothing else of
         // them); reading thousands is not needed.
         return Obstacles {
+            refine: None,
             shapes: vec![
                 Obstacle::HalfSpace {
                     point: Vector3::zeros(),
@@ -377,7 +404,11 @@ fn obstacles(job: &Job, errors: &mut Findings) -> Obstacles {
         .enumerate()
         .filter_map(|(i, o)| obstacle(o, i, errors))
         .collect();
-    Obstacles { shapes, radii }
+    Obstacles {
+        shapes,
+        radii,
+        refine: None,
+    }
 }
 
 /// One obstacle from its form (exactly one of sphere, box, half_space).

@@ -148,6 +148,7 @@ pub fn problem(
         max_nodes: 100_000,
         loss: Default::default(),
         obstacles: Default::default(),
+        refinement: Vec::new(),
     }
 }
 
