@@ -174,21 +174,20 @@ fn quintic_case(ends: Ends, seed: u64) -> (Points, Vec<Key>, Option<f64>) {
     (points, keys, period)
 }
 
-/// The node barycenters converge to the spline: at second order with
-/// clamped and periodic ends; at natural ends, measured, between second
-/// order on coarse grids and first order on fine ones (errors 6.2e-3,
-/// 1.4e-3, 2.9e-4, 6.2e-5, 2.9e-5, 1.6e-5 for 8 to 256 steps): the end
-/// cells' quadrature is second order, but the discrete natural conditions
-/// `X''' = X'''' = 0` hold only to `O(h)` in `X''''` (README, limits).
+/// The node barycenters converge to the spline at second order, with
+/// natural, clamped and periodic ends, through key intervals of uneven
+/// lengths (so uneven steps at the keys), to 128 steps. With row weights `v_k = h_k` the errors there had fallen to first
+/// order (6.2e-3, 1.4e-3, 2.9e-4, 6.2e-5, 2.9e-5, 1.6e-5 for 8 to 256
+/// steps), from the jump of the second derivative those weights leave at
+/// keys between uneven steps (`Grid::third_difference_weight`).
 fn assert_barycenter_is_the_quintic_spline(ends: Ends, seed: u64) {
-    let natural = matches!(ends, Ends::Natural);
     let (points, keys, period) = quintic_case(ends, seed);
     let ends = match (ends, period) {
         (Ends::Periodic(_), Some(p)) => Ends::Periodic(p),
         (e, _) => e,
     };
     let splines = barycenter_spline(&points, &keys, ends);
-    let errors: Vec<f64> = [8, 16, 32]
+    let errors: Vec<f64> = [8, 16, 32, 64, 128]
         .iter()
         .map(|&steps| {
             let solution = solved(&problem(&points, keys.clone(), E3, period, steps));
@@ -196,8 +195,7 @@ fn assert_barycenter_is_the_quintic_spline(ends: Ends, seed: u64) {
         })
         .collect();
     assert!(errors[2] < 1e-2, "{}", scientific(&errors));
-    let (low, high) = if natural { (1.8, 5.0) } else { (3.3, 4.7) };
-    assert_ratios("barycenter against the quintic spline", &errors, low, high);
+    assert_ratios("barycenter against the quintic spline", &errors, 3.3, 4.7);
 }
 
 #[test]
@@ -254,29 +252,36 @@ fn two_keys_rest_to_rest_translating_is_the_flash_hogan_profile() {
 
 /// The README's E3 of one unit-weight point path on the grid:
 /// `sum_k v_k |T_k|^2`, `T_k = (D_{k+1} - D_k) / e_k` over steps whose
-/// nodes `k - 1 .. k + 2` exist, `e_k` a third of their span, `v_k = h_k`
-/// with the end steps' cells added to the first and last rows when open.
+/// nodes `k - 1 .. k + 2` exist, `e_k` a third of their span, and
+/// `v_k = e_k`, plus the end steps' share at an open grid's first and last
+/// rows: `(2 h_0 + h_1) / 3` and `(h_{N-2} + 2 h_{N-1}) / 3`. Recomputed
+/// here from the node times, unwrapped across a closed grid's seam.
 fn path_jerk(nodes: &Nodes, x: &[Vector3<f64>]) -> f64 {
     let d = nodes.second_differences(x);
-    let n = nodes.len();
-    let steps = nodes.steps.len();
-    (0..steps)
-        .filter_map(|k| {
-            let before = nodes.at(k, -1)?;
-            let next = nodes.at(k, 1)?;
-            nodes.at(k, 2)?;
-            let after = *nodes.steps.get(next)?;
-            let e = (nodes.steps[before] + nodes.steps[k] + after) / 3.0;
-            let mut v = nodes.steps[k];
-            if !nodes.closed {
-                if k == 1 {
-                    v += nodes.steps[0];
-                }
-                if k + 3 == n {
-                    v += nodes.steps[n - 2];
-                }
+    let n = nodes.len() as isize;
+    let period = nodes.steps.iter().sum::<f64>();
+    // Node time `j` for any `j`, continued across the seam when closed.
+    let time = |j: isize| {
+        let wraps = j.div_euclid(n) as f64;
+        nodes.times[j.rem_euclid(n) as usize] + wraps * period
+    };
+    let rows: Vec<isize> = if nodes.closed {
+        (0..n).collect()
+    } else {
+        (1..n - 2).collect()
+    };
+    rows.iter()
+        .map(|&k| {
+            let e = (time(k + 2) - time(k - 1)) / 3.0;
+            let mut v = e;
+            if !nodes.closed && k == 1 {
+                v += (time(2) + time(1) - 2.0 * time(0)) / 3.0;
             }
-            Some(v * ((d[next] - d[k]) / e).norm_squared())
+            if !nodes.closed && k == n - 3 {
+                v += (2.0 * time(n - 1) - time(n - 2) - time(n - 3)) / 3.0;
+            }
+            let at = |j: isize| d[j.rem_euclid(n) as usize];
+            v * ((at(k + 1) - at(k)) / e).norm_squared()
         })
         .sum()
 }

@@ -9,9 +9,10 @@
 //!   [`Grid::second_difference_weight`]).
 //! - `E3 = sum_k v_k |T_k|^2` over the steps `k` whose nodes `k - 1 .. k + 2`
 //!   exist (all steps when closed), with `T_k = (D_{k+1} - D_k) / e_k`,
-//!   `e_k = (h_{k-1} + h_k + h_{k+1}) / 3`, and row weights `v_k = h_k`,
-//!   except `v_1 = h_1 + h_0` and `v_{N-2} = h_{N-2} + h_{N-1}` on an open
-//!   grid ([`Grid::third_difference_weight`]). `D_k` is twice the second
+//!   `e_k = (h_{k-1} + h_k + h_{k+1}) / 3`, and row weights `v_k = e_k`,
+//!   plus `(2 h_0 + h_1) / 3` at `v_1` and `(h_{N-2} + 2 h_{N-1}) / 3` at
+//!   `v_{N-2}` on an open grid ([`Grid::third_difference_weight`]: these
+//!   weights keep second order where the steps change). `D_k` is twice the second
 //!   divided difference on nodes `k - 1, k, k + 1`, so `T_k` is six times
 //!   the third divided difference on `k - 1 .. k + 2`: exact for a cubic,
 //!   whose E3 the row weights (adding up to the span) then give exactly.

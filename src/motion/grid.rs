@@ -185,20 +185,32 @@ impl Grid {
     }
 
     /// The weight `v_k` of step `k`'s third difference in
-    /// `E3 = sum_k v_k |T_k|^2` (`T_k` on nodes `k - 1 .. k + 2`,
-    /// [`crate::motion::energy`]); `None` where there is none (the first and
-    /// last steps of an open grid). It is `h_k`, the step's own cell (the
-    /// midpoint rule: `T_k` is centered on the step), except that an open
-    /// grid's first and last rows also take the end steps' cells,
-    /// `v_1 = h_1 + h_0` and `v_{N-2} = h_{N-2} + h_{N-1}` (the quadrature
-    /// of `T_0 = T_1` and `T_{N-1} = T_{N-2}`): the cells then add up to the
-    /// whole span, and the end rows err by `O(h)` over a cell of length `h`,
-    /// so E3 keeps second order (as E2's end half-cells do).
+    /// `E3 = sum_k v_k |T_k|^2` (`T_k = (D_{k+1} - D_k) / e_k` on nodes
+    /// `k - 1 .. k + 2`, [`crate::motion::energy`]); `None` where there is
+    /// none (the first and last steps of an open grid).
+    ///
+    /// It is `e_k = (h_{k-1} + h_k + h_{k+1}) / 3`, a third of the row's
+    /// span, so that `E3 = sum_k |D_{k+1} - D_k|^2 / e_k` as
+    /// `E2 = sum_k c_k |D_k|^2` and `E1 = sum_k |X_{k+1} - X_k|^2 / h_k`.
+    /// Where the steps change (at a key between intervals of different
+    /// lengths) that is what keeps the discrete motion second order: the
+    /// discrete Euler-Lagrange equations of the rows around the key, solved
+    /// on the two sides' quintics, match the minimizer's C4 junction to
+    /// `O(h^2)` only when `sum e_k^2 / v_k = 2 (h_before + h_after)` over
+    /// the four rows through the key, and otherwise leave an `O(h)` jump in
+    /// the second derivative (a symbolic expansion of those equations; the
+    /// simpler `v_k = h_k` fails it, measured: node errors against the
+    /// natural quintic spline fall to first order at 64 steps and beyond).
+    ///
+    /// An open grid's first and last rows also take the end steps' share,
+    /// `(2 h_0 + h_1) / 3` and `(h_{N-2} + 2 h_{N-1}) / 3`, so that the
+    /// weights add up to the span (E3 of a cubic is exact; on even steps
+    /// the end rows weigh `2 h`, the quadrature of `T_0 = T_1`).
     ///
     /// At a key with a twist the motion is split in two, each side ending
     /// there in the key's prescribed state: the two rows whose stencil
-    /// crosses the key have weight 0, and their cells are the E3 end rows of
-    /// `terms/clamp.rs`.
+    /// crosses the key have weight 0, and their cells are the E3 end rows
+    /// of `terms/clamp.rs`.
     pub fn third_difference_weight(&self, k: usize) -> Option<f64> {
         let before = self.step_before(k)?;
         let next = self.neighbor(k, 1)?;
@@ -207,13 +219,15 @@ impl Grid {
         if self.has_twist(k) || self.has_twist(next) {
             return Some(0.0);
         }
-        let mut weight = here;
+        // Written as `h_k` plus what uneven steps add, so that even steps
+        // give `h` (and the end rows `2 h`) to the bit.
+        let mut weight = here + ((before - here) + (after - here)) / 3.0;
         if !self.closed {
             if k == 1 && !self.has_twist(0) {
-                weight += before;
+                weight += before + (here - before) / 3.0;
             }
             if k + 3 == self.len() && !self.has_twist(k + 2) {
-                weight += after;
+                weight += after + (here - after) / 3.0;
             }
         }
         Some(weight)
