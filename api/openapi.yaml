@@ -741,8 +741,9 @@ components:
             the body frame's origin at this key, in the fixed frame: a
             constraint the motion meets exactly in its samples. Interpolated
             keys of a job with e2 > 0 or e3 > 0 only, with at least two grid
-            steps on each side (three with e3 > 0). With e3 > 0 it needs
-            `acceleration` and `angular_acceleration` too.
+            steps on each side (three with e3 > 0). With e3 > 0 it may come
+            with `acceleration` and `angular_acceleration`; without them the
+            acceleration at the key is the minimizer's own.
           oneOf:
             - $ref: '#/components/schemas/Vector3'
             - type: 'null'

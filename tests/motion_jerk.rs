@@ -61,6 +61,21 @@ fn monomial(p: usize, k: usize, u: f64) -> f64 {
 
 impl Quintic {
     fn new(times: &[f64], values: &[f64], ends: Ends) -> Quintic {
+        Quintic::with_velocities(times, values, ends, &[])
+    }
+
+    /// The same with a first derivative given at some keys
+    /// (`velocities[i]`, none past the slice's end): there the pieces meet
+    /// with that slope on both sides and continuous second and third
+    /// derivatives (the minimizer's natural conditions when `x, x'` are
+    /// fixed and `x''` is free), and at a natural end `x' = v, x''' = 0`.
+    fn with_velocities(
+        times: &[f64],
+        values: &[f64],
+        ends: Ends,
+        velocities: &[Option<f64>],
+    ) -> Quintic {
+        let velocity = |i: usize| velocities.get(i).copied().flatten();
         let mut knots = times.to_vec();
         let mut values = values.to_vec();
         if let Ends::Periodic(period) = ends {
@@ -91,22 +106,34 @@ impl Quintic {
             _ => (0..m - 1).map(|i| (i, i + 1)).collect(),
         };
         for (left, right) in joins {
-            for k in 1..=4 {
+            let orders = if let Some(v) = velocity(right) {
+                for (piece, u) in [(left, 1.0), (right, 0.0)] {
+                    put(&mut a, row, piece, 1, u, 1.0);
+                    b[row] = v;
+                    row += 1;
+                }
+                2..=3
+            } else {
+                1..=4
+            };
+            for k in orders {
                 put(&mut a, row, left, k, 1.0, 1.0);
                 put(&mut a, row, right, k, 0.0, -1.0);
                 row += 1;
             }
         }
-        let end_orders = match ends {
-            Ends::Natural => vec![3, 4],
-            Ends::Rest => vec![1, 2],
-            Ends::Periodic(_) => vec![],
-        };
-        for k in end_orders {
-            put(&mut a, row, 0, k, 0.0, 1.0);
-            row += 1;
-            put(&mut a, row, m - 1, k, 1.0, 1.0);
-            row += 1;
+        for (piece, u, key) in [(0, 0.0, 0), (m - 1, 1.0, m)] {
+            let orders = match (ends, velocity(key)) {
+                (Ends::Natural, None) => vec![(3, 0.0), (4, 0.0)],
+                (Ends::Natural, Some(v)) => vec![(1, v), (3, 0.0)],
+                (Ends::Rest, _) => vec![(1, 0.0), (2, 0.0)],
+                (Ends::Periodic(_), _) => vec![],
+            };
+            for (k, value) in orders {
+                put(&mut a, row, piece, k, u, 1.0);
+                b[row] = value;
+                row += 1;
+            }
         }
         assert_eq!(row, 6 * m);
         let c = a.lu().solve(&b).expect("the quintic spline exists");
@@ -425,6 +452,113 @@ fn near_half_turn_keys_converge_quadratically_natural_and_rest_to_rest() {
     }
 }
 
+/// A problem that starts at rest with its acceleration free and passes key
+/// 2 at a given velocity alone (E3 alone, a natural end at key 4).
+fn velocity_only(steps: usize) -> (Points, Problem) {
+    let points = gripper_points();
+    let mut keys = random_keys(&mut Rng(23), 5, 1.2);
+    keys[0].twist = Some(Twist {
+        velocity: Vector3::zeros(),
+        angular_velocity: Vector3::zeros(),
+        acceleration: None,
+    });
+    keys[2].twist = Some(Twist {
+        velocity: Vector3::new(1.0, -0.5, 0.6),
+        angular_velocity: Vector3::new(0.3, 0.7, -0.4),
+        acceleration: None,
+    });
+    let problem = problem(&points, keys, E3, None, steps);
+    (points, problem)
+}
+
+#[test]
+fn a_velocity_alone_gives_the_quintic_spline_with_that_slope() {
+    let (points, problem) = velocity_only(8);
+    let (_, s, _) = moments(&points);
+    let keys = &problem.keys;
+    let times: Vec<f64> = keys.iter().map(|k| k.time).collect();
+    // The barycenter's velocity at a key: q' = v + omega x (R s).
+    let slopes: Vec<Option<Vector3<f64>>> = keys
+        .iter()
+        .map(|k| {
+            k.twist
+                .map(|t| t.velocity + t.angular_velocity.cross(&(k.pose.rotation * s)))
+        })
+        .collect();
+    let splines: [Quintic; 3] = std::array::from_fn(|c| {
+        let values: Vec<f64> = keys
+            .iter()
+            .map(|k| (k.pose.rotation * s + k.pose.translation)[c])
+            .collect();
+        let velocities: Vec<Option<f64>> = slopes.iter().map(|v| v.map(|v| v[c])).collect();
+        Quintic::with_velocities(&times, &values, Ends::Natural, &velocities)
+    });
+    let mut errors = Vec::new();
+    let mut rotations = Vec::new();
+    for steps in [8, 16, 32, 64, 128, 256] {
+        let (_, problem) = velocity_only(steps);
+        let solution = solved(&problem);
+        assert_quadratic(&solution, &format!("velocity alone, {steps} steps"));
+        errors.push(spline_error(&points, &splines, &solution));
+        // The samples take the twist exactly at both keys.
+        for i in [0, 2] {
+            let twist = problem.keys[i].twist.unwrap();
+            let at = solution.sample(problem.keys[i].time);
+            assert!((at.velocity - twist.velocity).norm() < 1e-9);
+            assert!((at.angular_velocity - twist.angular_velocity).norm() < 1e-9);
+        }
+        rotations.push(solution);
+    }
+    assert!(errors[2] < 1e-2, "{}", scientific(&errors));
+    assert_ratios("barycenter against the quintic spline", &errors, 3.3, 4.7);
+    // The rotations refine at second order too, the key's angular
+    // velocity among them: the nodes' central difference at key 2 meets it.
+    let coarse = &rotations[0];
+    let differences: Vec<f64> = rotations
+        .windows(2)
+        .map(|w| {
+            coarse
+                .grid
+                .times
+                .iter()
+                .map(|&t| {
+                    w[0].sample(t)
+                        .pose
+                        .rotation
+                        .angle_to(&w[1].sample(t).pose.rotation)
+                })
+                .fold(0.0, f64::max)
+        })
+        .collect();
+    assert_ratios("rotations", &differences, 3.3, 4.7);
+    let misses: Vec<f64> = rotations
+        .iter()
+        .map(|solution| {
+            let n = solution.grid.key_nodes[2];
+            let h = solution.grid.times[n + 1] - solution.grid.times[n];
+            let (before, after) = (
+                &solution.nodes[n - 1].rotation,
+                &solution.nodes[n + 1].rotation,
+            );
+            // Equal steps on both sides here (key intervals of one length
+            // would be a coincidence; these are not): the quadratic's slope
+            // through three nodes, from the two one-sided ones.
+            let h_before = solution.grid.times[n] - solution.grid.times[n - 1];
+            let key = &solution.nodes[n].rotation;
+            let ahead = (key.inverse() * after).scaled_axis() / h;
+            let behind = (before.inverse() * key).scaled_axis() / h_before;
+            let body = (ahead * h_before + behind * h) / (h + h_before);
+            (key * body - problem.keys[2].twist.unwrap().angular_velocity).norm()
+        })
+        .collect();
+    assert!(misses[4] < 1e-3, "{}", scientific(&misses));
+    assert!(
+        misses.windows(2).all(|w| w[1] < 0.5 * w[0]),
+        "{}",
+        scientific(&misses)
+    );
+}
+
 /// A problem whose key 2 hands over at a given state (velocity and
 /// acceleration), from rest to rest.
 fn handover(steps: usize) -> (Points, Problem) {
@@ -544,16 +678,6 @@ fn misuses_are_refused() {
     assert_eq!(
         check(with_acceleration.clone(), E2, 8),
         vec![ProblemError::AccelerationWithoutE3 { key: 0 }]
-    );
-    // A velocity without its acceleration under E3.
-    let mut velocity_only = keys.clone();
-    velocity_only[0].twist = Some(Twist {
-        acceleration: None,
-        ..rest().unwrap()
-    });
-    assert_eq!(
-        check(velocity_only, E3, 8),
-        vec![ProblemError::TwistNeedsAcceleration { key: 0 }]
     );
     // A state on an approximated key.
     with_acceleration[0].weight = Some(2.0);

@@ -1297,12 +1297,13 @@ fn e3_weights_and_accelerations_are_read_and_every_misuse_is_refused_at_its_fiel
     let e2 = state(example(), 0);
     assert_eq!(refused(&e2), ["/keys/0/acceleration"]);
     assert!(message_at(&e2, "/keys/0/acceleration").contains("e3"));
-    // A velocity without its acceleration under E3.
+    // A velocity without its acceleration under E3 is a job (the
+    // acceleration is then the minimizer's own).
     let velocity_only = without(
         without(state(e3.clone(), 0), "/keys/0/acceleration"),
         "/keys/0/angular_acceleration",
     );
-    assert_eq!(refused(&velocity_only), ["/keys/0/acceleration"]);
+    accepted(&velocity_only);
     // A state on an approximated key.
     let approximated = with(state(e3.clone(), 1), "/keys/1/weight", json!(2.0));
     assert_eq!(refused(&approximated), ["/keys/1/velocity"]);

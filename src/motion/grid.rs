@@ -1,6 +1,6 @@
 //! The time grid: node times, which node each key sits on, periodic wrap.
 
-use super::problem::Problem;
+use super::problem::{Problem, Twist};
 
 /// Node times `tau_0 < ... < tau_{n-1}`; every anchor key's time
 /// ([`Problem::is_anchor`]) is a node, and other keys fall between nodes. A
@@ -19,6 +19,10 @@ pub struct Grid {
     /// The nodes of keys with a twist, ascending: E2's second difference
     /// there is replaced by one-sided end rows ([`Grid::second_difference_weight`]).
     pub twist_nodes: Vec<usize>,
+    /// The nodes of keys with a prescribed acceleration too, ascending: E3's
+    /// third differences across them are replaced by end rows
+    /// ([`Grid::third_difference_weight`]).
+    pub state_nodes: Vec<usize>,
     pub closed: bool,
 }
 
@@ -74,19 +78,24 @@ impl Grid {
             // (Rounding of a node time just below the key's cannot reach 1.)
             key_fractions.push(fraction.clamp(0.0, 1.0 - f64::EPSILON / 2.0));
         }
-        let twist_nodes = problem
-            .keys
-            .iter()
-            .zip(&key_nodes)
-            .filter(|(key, _)| key.twist.is_some())
-            .map(|(_, &node)| node)
-            .collect();
+        let nodes_where = |has: fn(&Twist) -> bool| -> Vec<usize> {
+            problem
+                .keys
+                .iter()
+                .zip(&key_nodes)
+                .filter(|(key, _)| key.twist.as_ref().is_some_and(has))
+                .map(|(_, &node)| node)
+                .collect()
+        };
+        let twist_nodes = nodes_where(|_| true);
+        let state_nodes = nodes_where(|twist| twist.acceleration.is_some());
         Grid {
             times,
             steps,
             key_nodes,
             key_fractions,
             twist_nodes,
+            state_nodes,
             closed,
         }
     }
@@ -207,26 +216,28 @@ impl Grid {
     /// weights add up to the span (E3 of a cubic is exact; on even steps
     /// the end rows weigh `2 h`, the quadrature of `T_0 = T_1`).
     ///
-    /// At a key with a twist the motion is split in two, each side ending
-    /// there in the key's prescribed state: the two rows whose stencil
-    /// crosses the key have weight 0, and their cells are the E3 end rows
-    /// of `terms/clamp.rs`.
+    /// At a key with a prescribed state (velocity and acceleration) the
+    /// motion is split in two, each side ending there in that state: the
+    /// two rows whose stencil crosses the key have weight 0, and their cells
+    /// are the E3 end rows of `terms/clamp.rs`. A key with a velocity alone
+    /// splits nothing (the minimizer stays C3 there); its velocity is a row
+    /// of its own in `terms/clamp.rs`.
     pub fn third_difference_weight(&self, k: usize) -> Option<f64> {
         let before = self.step_before(k)?;
         let next = self.neighbor(k, 1)?;
         let after = self.step_after(next)?;
         let here = self.steps[k];
-        if self.has_twist(k) || self.has_twist(next) {
+        if self.has_state(k) || self.has_state(next) {
             return Some(0.0);
         }
         // Written as `h_k` plus what uneven steps add, so that even steps
         // give `h` (and the end rows `2 h`) to the bit.
         let mut weight = here + ((before - here) + (after - here)) / 3.0;
         if !self.closed {
-            if k == 1 && !self.has_twist(0) {
+            if k == 1 && !self.has_state(0) {
                 weight += before + (here - before) / 3.0;
             }
-            if k + 3 == self.len() && !self.has_twist(k + 2) {
+            if k + 3 == self.len() && !self.has_state(k + 2) {
                 weight += after + (here - after) / 3.0;
             }
         }
@@ -236,6 +247,11 @@ impl Grid {
     /// Whether node `k` is a key with a twist.
     pub fn has_twist(&self, k: usize) -> bool {
         self.twist_nodes.binary_search(&k).is_ok()
+    }
+
+    /// Whether node `k` is a key with a prescribed acceleration too.
+    pub fn has_state(&self, k: usize) -> bool {
+        self.state_nodes.binary_search(&k).is_ok()
     }
 
     /// Neighbor index `k + offset`, wrapping when closed; `None` off an open end.

@@ -195,10 +195,6 @@ pub enum ProblemError {
         "a prescribed acceleration needs e3 > 0: without E3 the minimizer cannot honour it smoothly (E2 motions are only C1 at a key with a velocity)"
     )]
     AccelerationWithoutE3 { key: usize },
-    #[error(
-        "with e3 > 0 a prescribed velocity needs its acceleration and angular_acceleration too: the minimum-jerk motion is split at the key, and each side ends in the key's full state (give [0, 0, 0] for rest)"
-    )]
-    TwistNeedsAcceleration { key: usize },
     #[error("acceleration and angular_acceleration must be finite")]
     AccelerationNotFinite { key: usize },
     #[error(
@@ -446,8 +442,6 @@ impl Problem {
                     } else if self.energy.e3 == 0.0 {
                         errors.push(ProblemError::AccelerationWithoutE3 { key: i });
                     }
-                } else if self.energy.e3 > 0.0 {
-                    errors.push(ProblemError::TwistNeedsAcceleration { key: i });
                 }
             }
         }

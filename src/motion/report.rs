@@ -113,7 +113,15 @@ pub(super) fn relative_imbalance(setup: &Setup<'_>, r: &[Matrix3<f64>], g: &[Vec
         }
     }
     for s in &setup.clamp.springs {
-        pulls[s.node] += setup.clamp.weight(s) * moment(&r[s.node], &s.rotation);
+        // Node `k`'s row pull is `w c_k (sum_j c_j R_j - T)`.
+        let w = setup.clamp.weight(s);
+        pulls[s.node] += w * s.coefficient.abs() * moment(&r[s.node], &s.rotation);
+        if let Some((l, c, _)) = s.partner {
+            let between = w * (s.coefficient * c).abs();
+            pulls[l] +=
+                w * c.abs() * moment(&r[l], &s.rotation) + between * moment(&r[l], &r[s.node]);
+            pulls[s.node] += between * moment(&r[s.node], &r[l]);
+        }
     }
     (0..r.len())
         .take_while(|&k| setup.watch.stopped_at(k).is_none())

@@ -126,10 +126,10 @@ impl<'p> Setup<'p> {
             bandwidth: 0,
         };
         fit.add_weights_where(&mut one_node, true);
-        let mut one_node = one_node.diag;
-        for s in &clamp.springs {
-            one_node[s.node] += clamp.weight(s);
-        }
+        // (E3's velocity rows couple two nodes; they come only with E3,
+        // whose matrices are formed, `linalg::uses_square_root`.)
+        clamp.add_weights_where(&mut one_node, false);
+        let one_node = one_node.diag;
         let key_pose = |s: &FitSpring| &problem.keys[s.key].pose;
         let fit_barycenters = fit
             .springs

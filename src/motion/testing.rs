@@ -74,12 +74,15 @@ pub fn random_problem(seed: u64, closed: bool, energy: EnergyWeights) -> Problem
     }
 }
 
-/// The problem with a random twist at each interpolated key (with a random
-/// acceleration too when it has E3).
+/// The problem with a random twist at each interpolated key (with E3, a
+/// random acceleration too at every other key, so that both kinds of E3
+/// rows are there).
 pub fn with_twists(mut problem: Problem, seed: u64) -> Problem {
     let mut rng = Stream(seed);
-    let jerk = problem.energy.e3 > 0.0;
-    for key in problem.keys.iter_mut().filter(|k| k.weight.is_none()) {
+    let e3 = problem.energy.e3 > 0.0;
+    let interpolated = problem.keys.iter_mut().filter(|k| k.weight.is_none());
+    for (i, key) in interpolated.enumerate() {
+        let jerk = e3 && i % 2 == 0;
         let (velocity, angular_velocity) = (rng.vector(2.0), rng.vector(1.5));
         key.twist = Some(Twist {
             velocity,

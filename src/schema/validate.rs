@@ -940,8 +940,7 @@ pub(crate) fn problem_error(
             Origin::Line(_) => "/key_stream".into(),
         },
         ProblemError::AccelerationNotFinite { key }
-        | ProblemError::AccelerationWithoutE3 { key }
-        | ProblemError::TwistNeedsAcceleration { key } => match origin(origins, key) {
+        | ProblemError::AccelerationWithoutE3 { key } => match origin(origins, key) {
             Origin::Key(i) => format!("/keys/{i}/acceleration"),
             Origin::Line(_) => "/key_stream".into(),
         },

@@ -96,7 +96,7 @@ impl Term {
         match self {
             Term::Smoothness(term) => term.form.bandwidth,
             Term::Fit(term) => usize::from(term.couples_neighbors()),
-            Term::Clamp(_) => 0,
+            Term::Clamp(term) => term.bandwidth(),
         }
     }
 
