@@ -18,12 +18,11 @@ use motion_design::motion::{
 use motion_support::*;
 use nalgebra::{UnitQuaternion, Vector3};
 
-/// How late a stop may take effect here. The benchmark's real figures
-/// are in the README: a few tens of milliseconds at most moments, but since
-/// the E3 merge up to 0.9 s at two moments of the open run, a phase not yet
-/// found that runs without a look; beside the other tests on two cores
-/// that became 1.2 s once. Before the watch, stops came 4 to 58 s late.
-const GENEROUS: Duration = Duration::from_secs(3);
+/// How late a stop may take effect here, in wall time beside the other
+/// tests on two cores. The benchmark's real figures are in the README: at
+/// most 26 ms of the solver thread's time at every moment measured. Before
+/// the watch, stops came 4 to 58 s late.
+const GENEROUS: Duration = Duration::from_millis(400);
 
 fn key(time: f64, axis_angle: [f64; 3], translation: [f64; 3]) -> Key {
     Key {

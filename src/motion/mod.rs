@@ -397,6 +397,7 @@ fn interpolated(
     coarse: &Solution,
     watch: &Watch<'_>,
 ) -> Result<Vec<UnitQuaternion<f64>>, Failure> {
+    coarse.interpolate(watch).map_err(Failure::stopped)?;
     let mut rotations = Vec::with_capacity(grid.len());
     for (k, &t) in grid.times.iter().enumerate() {
         if let Some(stop) = watch.stopped_at(k) {

@@ -116,6 +116,7 @@ fn estimate(
     watch: &Watch<'_>,
 ) -> Option<EstimatedError> {
     let factor = SAFETY / (ratio * ratio - 1.0);
+    fine.interpolate(watch).ok()?;
     let (mut rotation, mut translation) = (0.0f64, 0.0f64);
     for (k, (&t, pose)) in coarse.grid.times.iter().zip(&coarse.nodes).enumerate() {
         if watch.stopped_at(k).is_some() {

@@ -34,6 +34,8 @@
 //! path is straight there, and extrapolated quaternion ends), C2 between
 //! the keys and with the motion's own kink at each.
 
+use std::sync::OnceLock;
+
 use nalgebra::{Quaternion, UnitQuaternion, Vector3, Vector4};
 
 use super::body::Body;
@@ -41,11 +43,12 @@ use super::energy::Energies;
 use super::grid::Grid;
 use super::obstacles::{Clearance, Obstacles};
 use super::pose::Pose;
-use super::problem::{Key, Problem};
+use super::problem::{EnergyWeights, Key, Problem};
 use super::refinement::EstimatedError;
 use super::report::Convergence;
 use super::robust::RobustFit;
 use super::spline::{self, CubicSpline, End, SplineError};
+use super::watch::{Stop, Watch};
 
 /// The motion at one time.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -84,8 +87,12 @@ pub struct Solution {
     pub clearance: Option<Clearance>,
     /// The problem's obstacles (job units), for the samples' clearance.
     pub obstacles: Obstacles,
-    /// The barycenter and rotation paths through the nodes.
-    paths: Paths,
+    /// The objective's weights, which choose the interpolant.
+    energy: EnergyWeights,
+    /// The barycenter and rotation paths through the nodes, made at the
+    /// first sample: a grid a stop discards is never interpolated (at 10^6
+    /// nodes the splines take about 100 ms, which would delay the stop).
+    paths: OnceLock<Paths>,
 }
 
 /// The interpolants.
@@ -116,6 +123,25 @@ struct Piece {
     barycenter: CubicSpline<3>,
     /// Quaternion coordinates `(x, y, z, w)`, sign-continuous.
     rotation: CubicSpline<4>,
+}
+
+/// Why no paths were made: a spline refused its knots, or the watch said
+/// stop (the paths of a grid that a stop discards are not needed).
+enum Unmade {
+    Spline,
+    Stopped,
+}
+
+impl From<SplineError> for Unmade {
+    fn from(_: SplineError) -> Unmade {
+        Unmade::Spline
+    }
+}
+
+/// `Err(Stopped)` when the watch says stop: looked at between the splines,
+/// each one or two passes over the nodes (about 40 ms at 10^6 nodes).
+fn look(watch: &Watch<'_>) -> Result<(), Unmade> {
+    watch.stopped().map_or(Ok(()), |_| Err(Unmade::Stopped))
 }
 
 /// The nodes a piece runs through.
@@ -152,19 +178,22 @@ impl Knots {
 
     /// The open splines through the knots: the barycenter natural, the
     /// quaternions with extrapolated end curvatures (module doc).
-    fn open(self) -> Result<Piece, SplineError> {
+    fn open(self, watch: &Watch<'_>) -> Result<Piece, Unmade> {
+        let barycenter = CubicSpline::natural(self.times.clone(), self.barycenters)?;
+        look(watch)?;
         Ok(Piece {
-            barycenter: CubicSpline::natural(self.times.clone(), self.barycenters)?,
+            barycenter,
             rotation: CubicSpline::extrapolated(self.times, self.quaternions)?,
         })
     }
 
     /// The periodic splines through the knots of a whole closed grid;
     /// antiperiodic in the quaternions when the loop comes back as `-q_0`.
-    fn closed(self, period: f64) -> Result<Piece, SplineError> {
+    fn closed(self, period: f64, watch: &Watch<'_>) -> Result<Piece, Unmade> {
         let q = &self.quaternions;
         let flipped = q[0].dot(&q[q.len() - 1]) < 0.0;
         let barycenter = CubicSpline::periodic(self.times.clone(), self.barycenters, period)?;
+        look(watch)?;
         let rotation = if flipped {
             CubicSpline::antiperiodic(self.times, self.quaternions, period)?
         } else {
@@ -192,27 +221,33 @@ fn sign_continuous(nodes: &[Pose]) -> Vec<Vector4<f64>> {
 }
 
 impl Paths {
+    /// The paths through `nodes`; `None` when `watch` says stop first.
     fn new(
-        problem: &Problem,
+        energy: &EnergyWeights,
+        keys: &[Key],
+        body: &Body,
         grid: &Grid,
         nodes: &[Pose],
-        barycenters: Vec<Vector3<f64>>,
-    ) -> Paths {
+        watch: &Watch<'_>,
+    ) -> Option<Paths> {
         let Some(&first) = nodes.first() else {
-            return Paths::Still(Pose::identity());
+            return Some(Paths::Still(Pose::identity()));
         };
-        let energy = &problem.energy;
+        let barycenters: Vec<Vector3<f64>> = nodes.iter().map(|p| body.barycenter_at(p)).collect();
         let mut wrap = None;
         let n = nodes.len();
         let times = &grid.times;
         let (_, end) = grid.range();
         let quaternions = sign_continuous(nodes);
-        let pieces: Result<Vec<(f64, Piece)>, SplineError> =
+        if watch.stopped().is_some() {
+            return None;
+        }
+        let pieces: Result<Vec<(f64, Piece)>, Unmade> =
             if (energy.e2 > 0.0 || energy.e3 > 0.0) && !grid.twist_nodes.is_empty() {
                 if grid.closed && grid.twist_nodes[0] > 0 {
                     wrap = Some(end - times[0]);
                 }
-                clamped_pieces(problem, grid, barycenters, quaternions)
+                clamped_pieces(keys, body, grid, barycenters, quaternions, watch)
             } else if energy.e2 > 0.0 || energy.e3 > 0.0 {
                 let mut all = Knots {
                     times: times.clone(),
@@ -227,8 +262,10 @@ impl Paths {
                 }
                 match all.times.len() {
                     0 | 1 => Ok(Vec::new()),
-                    _ if grid.closed => all.closed(end - times[0]).map(|p| vec![(times[0], p)]),
-                    _ => all.open().map(|p| vec![(times[0], p)]),
+                    _ if grid.closed => all
+                        .closed(end - times[0], watch)
+                        .map(|p| vec![(times[0], p)]),
+                    _ => all.open(watch).map(|p| vec![(times[0], p)]),
                 }
             } else {
                 // One piece per key interval, from its first key's node to the
@@ -268,11 +305,11 @@ impl Paths {
                         let piece = piece.increasing();
                         let start = piece.times[0];
                         // A key interval no time falls in needs no piece.
-                        (piece.times.len() > 1).then(|| piece.open().map(|p| (start, p)))
+                        (piece.times.len() > 1).then(|| piece.open(watch).map(|p| (start, p)))
                     })
                     .collect()
             };
-        match pieces {
+        Some(match pieces {
             Ok(pieces) if pieces.is_empty() => Paths::Still(first),
             Ok(pieces) => {
                 let (starts, pieces) = pieces.into_iter().unzip();
@@ -282,8 +319,9 @@ impl Paths {
                     wrap,
                 }
             }
-            Err(_) => Paths::NotFinite,
-        }
+            Err(Unmade::Spline) => Paths::NotFinite,
+            Err(Unmade::Stopped) => return None,
+        })
     }
 }
 
@@ -296,11 +334,13 @@ impl Paths {
 /// `q' = v + omega x (R s)`: sampled there, the motion has the key's twist
 /// exactly.
 fn clamped_pieces(
-    problem: &Problem,
+    keys: &[Key],
+    body: &Body,
     grid: &Grid,
     barycenters: Vec<Vector3<f64>>,
     quaternions: Vec<Vector4<f64>>,
-) -> Result<Vec<(f64, Piece)>, SplineError> {
+    watch: &Watch<'_>,
+) -> Result<Vec<(f64, Piece)>, Unmade> {
     let n = grid.len();
     let (start, end) = grid.range();
     let period = end - start;
@@ -319,9 +359,9 @@ fn clamped_pieces(
         // between it and the next.)
         let key = grid.key_nodes.partition_point(|&k| k < node);
         (grid.key_nodes.get(key) == Some(&node) && grid.key_fractions[key] == 0.0).then_some(())?;
-        Some((&problem.keys[key], problem.keys[key].twist?))
+        Some((&keys[key], keys[key].twist?))
     };
-    let s = problem.body.barycenter();
+    let s = body.barycenter();
     bounds
         .windows(2)
         .filter_map(|w| {
@@ -367,21 +407,23 @@ fn clamped_pieces(
             let (bary_start, rot_start) = end_of(w[0], 0);
             let (bary_end, rot_end) = end_of(w[1], last);
             let first_time = knots.times[0];
-            let barycenter = match CubicSpline::with_ends(
-                knots.times.clone(),
-                knots.barycenters,
-                bary_start,
-                bary_end,
-            ) {
-                Ok(spline) => spline,
-                Err(error) => return Some(Err(error)),
-            };
-            let piece = CubicSpline::with_ends(knots.times, knots.quaternions, rot_start, rot_end)
-                .map(|rotation| Piece {
+            let piece = || -> Result<Piece, Unmade> {
+                look(watch)?;
+                let barycenter = CubicSpline::with_ends(
+                    knots.times.clone(),
+                    knots.barycenters,
+                    bary_start,
+                    bary_end,
+                )?;
+                look(watch)?;
+                let rotation =
+                    CubicSpline::with_ends(knots.times, knots.quaternions, rot_start, rot_end)?;
+                Ok(Piece {
                     barycenter,
                     rotation,
-                });
-            Some(piece.map(|p| (first_time, p)))
+                })
+            };
+            Some(piece().map(|p| (first_time, p)))
         })
         .collect()
 }
@@ -395,11 +437,8 @@ impl Solution {
         key_deviations: Vec<f64>,
         convergence: Convergence,
     ) -> Solution {
-        let body = problem.body.clone();
-        let barycenters: Vec<Vector3<f64>> = nodes.iter().map(|p| body.barycenter_at(p)).collect();
-        let paths = Paths::new(problem, &grid, &nodes, barycenters);
         Solution {
-            body,
+            body: problem.body.clone(),
             keys: problem.keys.clone(),
             grid,
             nodes,
@@ -410,8 +449,46 @@ impl Solution {
             robust: None,
             clearance: None,
             obstacles: problem.obstacles.clone(),
-            paths,
+            energy: problem.energy,
+            paths: OnceLock::new(),
         }
+    }
+
+    fn paths(&self) -> &Paths {
+        self.paths.get_or_init(|| {
+            Paths::new(
+                &self.energy,
+                &self.keys,
+                &self.body,
+                &self.grid,
+                &self.nodes,
+                &Watch::default(),
+            )
+            .expect("an unwatched interpolation never stops")
+        })
+    }
+
+    /// Makes the interpolant now, looking at `watch` between its splines:
+    /// for a run about to sample this motion at every node of another grid
+    /// (the next grid's start, the error estimate). `Err` when it says stop.
+    pub(super) fn interpolate(&self, watch: &Watch<'_>) -> Result<(), Stop> {
+        if self.paths.get().is_none() {
+            let paths = Paths::new(
+                &self.energy,
+                &self.keys,
+                &self.body,
+                &self.grid,
+                &self.nodes,
+                watch,
+            );
+            match paths {
+                Some(paths) => {
+                    let _ = self.paths.set(paths);
+                }
+                None => return Err(watch.stopped().unwrap_or(Stop::Cancelled)),
+            }
+        }
+        Ok(())
     }
 
     /// The time span: `[t_first, t_last]`, or one period for a closed motion.
@@ -427,7 +504,7 @@ impl Solution {
         } else {
             t.clamp(start, end)
         };
-        let (barycenter, rotation, at) = match &self.paths {
+        let (barycenter, rotation, at) = match self.paths() {
             Paths::NotFinite => {
                 let nan = Vector3::repeat(f64::NAN);
                 return Sample {

@@ -137,10 +137,10 @@ impl<'p> Setup<'p> {
             .map(|s| problem.body.barycenter_at(key_pose(s)))
             .collect();
         let fit_rotations = fit.springs.iter().map(|s| key_pose(s).matrix()).collect();
-        let mut terms = vec![
-            Term::Smoothness(Smoothness::new(&grid, problem.energy)),
-            Term::Fit(fit),
-        ];
+        look()?;
+        let smoothness = Smoothness::new(&grid, problem.energy);
+        look()?;
+        let mut terms = vec![Term::Smoothness(smoothness), Term::Fit(fit)];
         if !clamp.springs.is_empty() {
             terms.push(Term::Clamp(clamp.clone()));
         }

@@ -68,8 +68,8 @@ impl BlockBanded {
             n,
             bandwidth,
             periodic,
-            diag: vec![Matrix3::zeros(); n],
-            upper: vec![Matrix3::zeros(); n * bandwidth],
+            diag: super::zero_blocks(n),
+            upper: super::zero_blocks(n * bandwidth),
         }
     }
 
@@ -173,8 +173,8 @@ impl BlockBanded {
         } else {
             self.n
         };
-        let mut lower = vec![Matrix3::zeros(); m * b];
-        let mut diag_inverse = vec![Matrix3::zeros(); m];
+        let mut lower = super::zero_blocks(m * b);
+        let mut diag_inverse = super::zero_blocks(m);
         for k in 0..m {
             if let Some(stop) = watch.stopped_at(k) {
                 return Err(FactorError::Stopped(stop));

@@ -69,3 +69,13 @@ impl Factored {
         }
     }
 }
+
+/// `n` zero 3x3 blocks, for a factor's or a matrix's storage. Taken from
+/// the allocator already zeroed (`calloc`, fresh pages from the system for
+/// large sizes) rather than written zero by zero: at 10^6 nodes a factor's
+/// 3 x 10^6 blocks are 216 MB, whose filling took 50-90 ms before the
+/// factorization's first look at the watch. Zeroed pages cost nothing
+/// until the factorization writes them, inside its watched loop.
+pub(super) fn zero_blocks(n: usize) -> Vec<nalgebra::Matrix3<f64>> {
+    bytemuck::zeroed_vec(n)
+}

@@ -168,8 +168,8 @@ pub fn factor<S: SquareRoot + ?Sized>(
     watch: &Watch<'_>,
 ) -> Result<SquareRootFactor, FactorError> {
     let n = system.len();
-    let mut lower = vec![Matrix3::zeros(); 2 * n];
-    let mut diag_inverse = vec![Matrix3::zeros(); n];
+    let mut lower = super::zero_blocks(2 * n);
+    let mut diag_inverse = super::zero_blocks(n);
     // The window's state: the triangular rows `T` left over for column blocks
     // k, k + 1 and the explicit small part `E` of their Schur complement.
     let mut carry = [[0.0f64; 6]; 6];
