@@ -368,27 +368,38 @@ impl QuadraticForm {
             }
         }
         if weights.e3 != 0.0 {
-            // D_j's stencil on nodes j - 1, j, j + 1.
-            let second = |j: usize| {
-                let (hb, ha) = (grid.step_before(j), grid.step_after(j));
-                let (hb, ha) = (hb.expect("interior node"), ha.expect("interior node"));
-                let c = 0.5 * (hb + ha);
-                [1.0 / (hb * c), -(1.0 / hb + 1.0 / ha) / c, 1.0 / (ha * c)]
-            };
             for k in 0..grid.steps.len() {
-                let Some(v) = grid.third_difference_weight(k) else {
+                let Some((stencil, v)) = third_difference_row(grid, k) else {
                     continue;
                 };
-                let next = grid.neighbor(k, 1).expect("a row's next node");
-                let (a, b) = (second(k), second(next));
-                let e = third_length(grid, k);
-                let stencil = [-a[0] / e, (b[0] - a[1]) / e, (b[1] - a[2]) / e, b[2] / e];
                 let previous = grid.neighbor(k, -1).expect("a row's node before");
                 add(previous, &stencil, weights.e3 * v);
             }
         }
         form
     }
+}
+
+/// Step `k`'s third difference `T_k` as a row: its stencil on nodes
+/// `k - 1 .. k + 2` and its weight `v_k` in E3 (`None` where E3 has no row,
+/// [`Grid::third_difference_weight`]). The formed matrix and the square
+/// root's rows (`linalg::systems`) are built from the same numbers.
+pub fn third_difference_row(grid: &Grid, k: usize) -> Option<([f64; 4], f64)> {
+    let v = grid.third_difference_weight(k)?;
+    // D_j's stencil on nodes j - 1, j, j + 1.
+    let second = |j: usize| {
+        let (hb, ha) = (grid.step_before(j), grid.step_after(j));
+        let (hb, ha) = (hb.expect("interior node"), ha.expect("interior node"));
+        let c = 0.5 * (hb + ha);
+        [1.0 / (hb * c), -(1.0 / hb + 1.0 / ha) / c, 1.0 / (ha * c)]
+    };
+    let next = grid.neighbor(k, 1).expect("a row's next node");
+    let (a, b) = (second(k), second(next));
+    let e = third_length(grid, k);
+    Some((
+        [-a[0] / e, (b[0] - a[1]) / e, (b[1] - a[2]) / e, b[2] / e],
+        v,
+    ))
 }
 
 #[cfg(test)]

@@ -123,6 +123,7 @@ impl<'s> NewtonMatrix<'s> {
 mod tests {
     use super::*;
     use crate::motion::EnergyWeights;
+    use crate::motion::linalg::systems::FlatSystem;
     use crate::motion::setup::tests::perturbed;
     use crate::motion::testing::{Stream, random_problem, with_keys_between_nodes, with_twists};
 
@@ -139,9 +140,21 @@ mod tests {
                 e2: 1.0,
                 e1: 0.3,
             },
+            EnergyWeights {
+                e3: 1.0,
+                e2: 0.0,
+                e1: 0.0,
+            },
+            EnergyWeights {
+                e3: 0.4,
+                e2: 1.0,
+                e1: 0.3,
+            },
         ];
-        // (Seeds 15 to 18 with twists at the interpolated keys, 19 to 22
-        // with approximated keys between nodes.)
+        // (Seeds 15 to 18 and 27 to 30 with twists at the interpolated keys
+        // (with E3: prescribed states, their springs and pinned nodes), 19
+        // to 22 and 31, 32 with approximated keys between nodes; 23 to 32
+        // with E3's four-node rows, whose cut has two wrapping rows.)
         for (seed, closed, energy) in [
             (11, false, 0),
             (12, true, 0),
@@ -155,17 +168,27 @@ mod tests {
             (20, true, 0),
             (21, false, 1),
             (22, true, 1),
+            (23, false, 2),
+            (24, true, 2),
+            (25, false, 3),
+            (26, true, 3),
+            (27, false, 2),
+            (28, true, 2),
+            (29, false, 3),
+            (30, true, 3),
+            (31, false, 3),
+            (32, true, 2),
         ] {
             let mut problem = random_problem(seed, closed, energies[energy]);
-            if seed == 14 || seed == 18 {
+            if [14, 18, 26, 30].contains(&seed) {
                 // Cut the loop at an inner key: key 0 is approximated.
                 problem.keys[0].weight = Some(2.0);
                 problem.keys[1].weight = None;
             }
-            if (15..19).contains(&seed) {
+            if (15..19).contains(&seed) || (27..31).contains(&seed) {
                 problem = with_twists(problem, seed);
             }
-            if seed >= 19 {
+            if (19..23).contains(&seed) || seed >= 31 {
                 problem = with_keys_between_nodes(problem, seed);
             }
             let setup = Setup::new(&problem);
@@ -211,6 +234,26 @@ mod tests {
                 (qa - qb).abs() < 1e-9 * qa.abs(),
                 "seed {seed}: {qa} vs {qb}"
             );
+            // The barycenter's flat system: its rows against the formed matrix.
+            let flat = setup.flat_matrix();
+            let system = FlatSystem {
+                frame: setup.frame(order),
+            };
+            let w: Vec<Vector3<f64>> = (0..r.len()).map(|_| rng.vector(1.0)).collect();
+            let aw = flat.mul(&w);
+            let a: f64 = w.iter().zip(&aw).map(|(w, a)| w.dot(a)).sum();
+            let b = crate::motion::linalg::square_root::quadratic(&system, &order.gather(&w));
+            assert!((a - b).abs() < 1e-10 * a.abs(), "seed {seed}: {a} vs {b}");
+            let mut x = w.clone();
+            flat.factor().unwrap().solve_in_place(&mut x);
+            let mut y = w.clone();
+            OrderedFactor::new(&system, order, &Default::default())
+                .unwrap()
+                .solve_watched(&mut y, &Default::default());
+            let scale = x.iter().map(|v| v.amax()).fold(0.0, f64::max);
+            for (x, y) in x.iter().zip(&y) {
+                assert!((x - y).amax() < 1e-9 * scale, "seed {seed}: {x} vs {y}");
+            }
         }
     }
 }

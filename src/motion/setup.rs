@@ -175,6 +175,7 @@ impl<'p> Setup<'p> {
             fixed: &self.fixed,
             spring: &self.one_node,
             e2: self.problem.energy.e2,
+            e3: self.problem.energy.e3,
             small_form: self.small_form.as_ref(),
             order,
         }

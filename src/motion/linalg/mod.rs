@@ -45,10 +45,15 @@ pub(super) const FORMED_RUN: usize = 2000;
 pub(super) const FORMED_E3_RUN: usize = 512;
 
 /// Whether the problem's Newton and flat matrices are factored from their
-/// square root (E2 without E3, with a free run longer than [`FORMED_RUN`])
-/// rather than formed.
+/// square root (E2 without E3 with a free run longer than [`FORMED_RUN`],
+/// E3 with one longer than [`FORMED_E3_RUN`]) rather than formed.
 pub(super) fn uses_square_root(problem: &Problem) -> bool {
-    problem.energy.e3 == 0.0 && problem.energy.e2 != 0.0 && problem.longest_free_run() > FORMED_RUN
+    let run = problem.longest_free_run();
+    if problem.energy.e3 != 0.0 {
+        run > FORMED_E3_RUN
+    } else {
+        problem.energy.e2 != 0.0 && run > FORMED_RUN
+    }
 }
 
 /// A factored symmetric positive definite matrix, formed or from its square

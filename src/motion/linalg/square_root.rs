@@ -8,68 +8,94 @@
 //! order `h`, so the rounding of the entries alone moves those eigenvalues
 //! by a relative `eps N^3.5` over `N` steps between interpolated keys, and a
 //! Cholesky factorization of it loses every digit beyond about 10^5 steps.
+//! With E3 the rows are also the third differences, touching four nodes
+//! (block bandwidth 3): the formed E3 matrix's entries reach `h^-5` and its
+//! condition number `N^6`, its rows' only `N^3`.
 //!
 //! Here `H = R^T R` is factored without forming `H`: the rows of `Y` are
 //! reduced by Householder reflections in a window sliding along the band
 //! (the QR factorization of `Y`, whose condition number is only that of the
-//! second difference, `N^2`), and the small part `S` is carried along
-//! explicitly as a symmetric correction to the window's Schur complement, so
-//! that it is never rounded against the large entries. The result is an
-//! ordinary lower factor `L = R^T` ([`Factor`]), solved by the same
-//! substitutions as a Cholesky factor.
+//! second or third difference, `N^2` or `N^3`), and the small part `S` is
+//! carried along explicitly as a symmetric correction to the window's Schur
+//! complement, so that it is never rounded against the large entries. The
+//! result is an ordinary lower factor `L = R^T` ([`Factor`]), solved by the
+//! same substitutions as a Cholesky factor. One implementation serves both
+//! bandwidths, its window's sizes as const parameters ([`factor_band`]).
 //!
-//! A closed motion is cut at an interpolated node: the one row block that
-//! couples the nodes on both sides of the cut (the second difference at the
-//! cut) is added back exactly by the Sherman-Morrison-Woodbury formula.
+//! A closed motion is cut at an interpolated node: the rows that couple the
+//! nodes on both sides of the cut (those whose stencil crosses it: E2's
+//! second difference at the cut, E3's two third differences around it) are
+//! added back exactly by the Sherman-Morrison-Woodbury formula.
 
-use nalgebra::{Matrix3, Matrix6, SMatrix, SVector, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3, SMatrix, Vector3};
 
 use super::banded::{Factor, FactorError};
 use crate::motion::watch::Watch;
 
-/// The most rows a row block may have.
-pub const MAX_ROWS: usize = 9;
+/// The most rows a row block may have: E3's nine and E2's nine (the
+/// rotations' J-weighted rows, when both energies are present).
+pub const MAX_ROWS: usize = 18;
 
-/// Rows of a row block: columns are the three column blocks `m - 1, m, m + 1`.
-pub type RowBlock = [[f64; 9]; MAX_ROWS];
+/// The most columns of a row block: four column blocks (E3).
+pub const MAX_COLUMNS: usize = 12;
 
-type Matrix3x6 = SMatrix<f64, 3, 6>;
-type WrapRows = SMatrix<f64, MAX_ROWS, 6>;
+/// Rows of a row block: columns are the column blocks `m - 1, m, ..,
+/// m + bandwidth - 1` (E2: `m - 1, m, m + 1`; the columns past them zero).
+pub type RowBlock = [[f64; MAX_COLUMNS]; MAX_ROWS];
+
+/// The rows of a closed motion's cut ([`SquareRoot::cut_rows`]): their
+/// columns act on column blocks `0 .. b - 1` and then `n - b .. n - 1`
+/// ([`cut_blocks`]), `6 (b - 1)` columns in all.
+pub type CutRows = DMatrix<f64>;
 
 /// A matrix `H = sum_m Y_m^T Y_m + sum_k D_k^T D_k + S` on column blocks
 /// `0..len` (3 columns each), given block by block.
 pub trait SquareRoot {
     fn len(&self) -> usize;
-    /// Writes the row block `Y_m` (columns: blocks `m - 1, m, m + 1`, zero
-    /// where a block does not exist) and returns its row count.
+    /// The block bandwidth of `H`: 2 (rows over three column blocks) or 3
+    /// (rows over four).
+    fn bandwidth(&self) -> usize {
+        2
+    }
+    /// Writes the row block `Y_m` (columns: blocks `m - 1 .. m + bandwidth
+    /// - 1`, zero where a block does not exist) and returns its row count.
     fn row_block(&self, m: usize, out: &mut RowBlock) -> usize;
     /// Writes rows that touch only column block `k` (3 columns) and returns
     /// their count (at most 3).
     fn diagonal_rows(&self, k: usize, out: &mut [[f64; 3]; 3]) -> usize;
     /// The small symmetric part: blocks `S(k, k)` and `S(k, k + 1)`.
     fn small(&self, k: usize) -> (Matrix3<f64>, Matrix3<f64>);
-    /// Rows coupling column block 0 with column block `len - 2` (a closed
-    /// motion's cut): columns 0..3 act on block 0, 3..6 on block `len - 2`.
-    fn wrap_rows(&self) -> Option<(usize, WrapRows)> {
+    /// The rows coupling the column blocks on both sides of a closed
+    /// motion's cut, on [`cut_blocks`]; `None` when open.
+    fn cut_rows(&self) -> Option<CutRows> {
         None
     }
 }
 
+/// The column blocks a cut's rows act on, for `n` blocks and bandwidth
+/// `b`: the first `b - 1` and the last `b - 1` before block `n - 1` (the
+/// cut's own node, interpolated, so fixed). A row over `b + 1` consecutive
+/// blocks of the loop that crosses from block `n - 1` to block 0 reaches
+/// no further on either side.
+pub fn cut_blocks(n: usize, b: usize) -> Vec<usize> {
+    (0..b - 1).chain(n - b..n - 1).collect()
+}
+
 /// The most rows of the window: the carried triangle, two row blocks (at
 /// the first column), the diagonal rows and the cut's penalty rows.
-const STACK: usize = 6 + 2 * MAX_ROWS + 6;
+const STACK: usize = 9 + 2 * MAX_ROWS + 6;
 
-/// The window's rows, column by column (so that the reflections run along
-/// contiguous memory).
-type Stack = [[f64; STACK]; 9];
+/// The window's rows over its `W` columns, column by column (so that the
+/// reflections run along contiguous memory).
+type Stack<const W: usize> = [[f64; STACK]; W];
 
 /// Householder QR of the window's `rows` rows in place: on return its first
-/// `min(rows, 9)` rows hold the upper triangular factor. Rows `0..6` must be
+/// `min(rows, W)` rows hold the upper triangular factor. Rows `0..C` must be
 /// upper triangular on entry (the carried triangle), so that the reflection
-/// of column `j < 6` touches only row `j` and rows `6..`.
-fn householder(a: &mut Stack, rows: usize) {
-    for j in 0..9.min(rows) {
-        let tail = 6.max(j + 1).min(rows);
+/// of column `j < C` touches only row `j` and rows `C..`.
+fn householder<const C: usize, const W: usize>(a: &mut Stack<W>, rows: usize) {
+    for j in 0..W.min(rows) {
+        let tail = C.max(j + 1).min(rows);
         let (left, right) = a.split_at_mut(j + 1);
         let column = &mut left[j];
         let head = column[j];
@@ -145,20 +171,21 @@ pub struct SquareRootFactor {
 
 #[derive(Clone, Debug)]
 struct Wrap {
-    last: usize,
-    /// `V = U^T U - beta 1` on blocks 0 and `last`: the cut's rows `U`, less
-    /// the penalty rows `sqrt(beta) 1` the banded part `P` got in their place.
-    v: Matrix6<f64>,
-    /// `L` with `L L^T = Z`, the 6x6 block of `P^-1`.
-    z_root: Matrix6<f64>,
+    /// The column blocks the cut's rows act on ([`cut_blocks`]).
+    blocks: Vec<usize>,
+    /// `V = U^T U - beta 1` on those blocks: the cut's rows `U`, less the
+    /// penalty rows `sqrt(beta) 1` the banded part `P` got in their place.
+    v: DMatrix<f64>,
+    /// `L` with `L L^T = Z`, the blocks' part of `P^-1`.
+    z_root: DMatrix<f64>,
     /// The Cholesky factor of `K = 1 + L^T V L` (positive definite exactly
     /// when `P + E V E^T` is).
-    k_root: Matrix6<f64>,
+    k_root: DMatrix<f64>,
 }
 
 /// The penalty `beta` for the cut's rows `U`: their mean squared column.
-fn cut_penalty(rows: &WrapRows) -> f64 {
-    rows.norm_squared() / 6.0
+fn cut_penalty(rows: &CutRows) -> f64 {
+    rows.norm_squared() / rows.ncols() as f64
 }
 
 /// Factors `H` from its square root; fails where `H` is not positive
@@ -167,22 +194,38 @@ pub fn factor<S: SquareRoot + ?Sized>(
     system: &S,
     watch: &Watch<'_>,
 ) -> Result<SquareRootFactor, FactorError> {
+    match system.bandwidth() {
+        2 => factor_band::<S, 6, 9>(system, watch),
+        3 => factor_band::<S, 9, 12>(system, watch),
+        b => panic!("no square root of bandwidth {b}"),
+    }
+}
+
+/// [`factor`] for bandwidth `b = C / 3`: the carried triangle and small part
+/// have `C = 3 b` columns (column blocks `k .. k + b - 1`), the window
+/// `W = C + 3` (blocks `k .. k + b`).
+fn factor_band<S: SquareRoot + ?Sized, const C: usize, const W: usize>(
+    system: &S,
+    watch: &Watch<'_>,
+) -> Result<SquareRootFactor, FactorError> {
+    debug_assert_eq!(W, C + 3);
+    let b = C / 3;
     let n = system.len();
-    let mut lower = vec![Matrix3::zeros(); 2 * n];
+    let mut lower = vec![Matrix3::zeros(); b * n];
     let mut diag_inverse = vec![Matrix3::zeros(); n];
     // The window's state: the triangular rows `T` left over for column blocks
-    // k, k + 1 and the explicit small part `E` of their Schur complement.
-    let mut carry = [[0.0f64; 6]; 6];
-    let mut small = Matrix6::<f64>::zeros();
-    let mut stack: Stack = [[0.0; STACK]; 9];
+    // k .. k + b - 1 and the explicit small part `E` of their Schur complement.
+    let mut carry = [[0.0f64; C]; C];
+    let mut small = SMatrix::<f64, C, C>::zeros();
+    let mut stack: Stack<W> = [[0.0; STACK]; W];
     // A closed motion's cut: its rows are left out of the band, and penalty
-    // rows `sqrt(beta) 1` on the two blocks they couple keep the band as
+    // rows `sqrt(beta) 1` on the blocks they couple keep the band as
     // stiff there as the whole matrix (so that it stays positive definite
     // where the whole does, and its inverse has no soft hinge at the cut).
-    let cut = system.wrap_rows();
-    let cut_last = cut.map(|(last, _)| last);
-    let penalty = cut.map(|(_, rows)| cut_penalty(&rows).sqrt());
-    let mut block: RowBlock = [[0.0; 9]; MAX_ROWS];
+    let cut = system.cut_rows();
+    let blocks = cut_blocks(n, b);
+    let penalty = cut.as_ref().map(|rows| cut_penalty(rows).sqrt());
+    let mut block: RowBlock = [[0.0; MAX_COLUMNS]; MAX_ROWS];
     for k in 0..n {
         if let Some(stop) = watch.stopped_at(k) {
             return Err(FactorError::Stopped(stop));
@@ -191,11 +234,11 @@ pub fn factor<S: SquareRoot + ?Sized>(
             for (j, c) in row.iter().enumerate() {
                 stack[j][i] = *c;
             }
-            for column in &mut stack[6..] {
+            for column in &mut stack[C..] {
                 column[i] = 0.0;
             }
         }
-        let mut rows = 6;
+        let mut rows = C;
         let mut push = |rows: &mut usize, row: &[f64], shift: usize| {
             for (j, column) in stack.iter_mut().enumerate() {
                 column[*rows] = row.get(j + shift).copied().unwrap_or(0.0);
@@ -220,29 +263,35 @@ pub fn factor<S: SquareRoot + ?Sized>(
         for row in &diagonal[..count] {
             push(&mut rows, row, 0);
         }
-        if let Some(root) = penalty.filter(|_| k == 0 || Some(k) == cut_last) {
+        if let Some(root) = penalty.filter(|_| blocks.contains(&k)) {
             for i in 0..3 {
                 let mut row = [0.0; 3];
                 row[i] = root;
                 push(&mut rows, &row, 0);
             }
         }
-        householder(&mut stack, rows);
+        householder::<C, W>(&mut stack, rows);
         let r = |i: usize, j: usize| if i < rows { stack[j][i] } else { 0.0 };
         let r11 = Matrix3::from_fn(&r);
-        let z = Matrix3x6::from_fn(|i, j| r(i, j + 3));
-        // The small part of the window: E, plus S(k, k) and S(k, k + 1).
-        let mut e = SMatrix::<f64, 9, 9>::zeros();
-        e.fixed_view_mut::<6, 6>(0, 0).copy_from(&small);
+        let z = SMatrix::<f64, 3, C>::from_fn(|i, j| r(i, j + 3));
+        // The small part of the window: E (on blocks k .. k + b - 1, zero on
+        // block k + b), plus S(k, k) and S(k, k + 1).
         let (s_kk, s_kl) = system.small(k);
-        let mut e11 = e.fixed_view::<3, 3>(0, 0) + s_kk;
+        let mut e11 = small.fixed_view::<3, 3>(0, 0) + s_kk;
         e11 = (e11 + e11.transpose()) * 0.5;
-        let mut e12 = e.fixed_view::<3, 6>(0, 3).into_owned();
+        let mut e12 =
+            SMatrix::<f64, 3, C>::from_fn(|i, j| if j + 3 < C { small[(i, j + 3)] } else { 0.0 });
         if k + 1 < n {
             let mut left = e12.fixed_view_mut::<3, 3>(0, 0);
             left += s_kl;
         }
-        let e22 = e.fixed_view::<6, 6>(3, 3).into_owned();
+        let e22 = SMatrix::<f64, C, C>::from_fn(|i, j| {
+            if i + 3 < C && j + 3 < C {
+                small[(i + 3, j + 3)]
+            } else {
+                0.0
+            }
+        });
         let error = FactorError::NotPositiveDefinite { block: k };
         let r11_inverse = upper_inverse(&r11).ok_or(error)?;
         // Pivot: R11^T (1 + X) R11 with X = R11^-T E11 R11^-1.
@@ -258,9 +307,9 @@ pub fn factor<S: SquareRoot + ?Sized>(
         diag_inverse[k] = upper_inverse(&pivot).ok_or(error)?.transpose();
         let delta = r11_inverse.transpose() * e12;
         let y = u_inverse.transpose() * (z + delta);
-        for d in 1..=2 {
+        for d in 1..=b {
             if k + d < n {
-                lower[(k + d) * 2 + d - 1] = y.fixed_view::<3, 3>(0, 3 * (d - 1)).transpose();
+                lower[(k + d) * b + d - 1] = y.fixed_view::<3, 3>(0, 3 * (d - 1)).transpose();
             }
         }
         // The Schur complement of the rest: T_new^T T_new + E_new.
@@ -271,7 +320,7 @@ pub fn factor<S: SquareRoot + ?Sized>(
         let cross = z.transpose() * vd;
         let mut next = e22 + zq * z - cross - cross.transpose() - delta.transpose() * vd;
         next = (next + next.transpose()) * 0.5;
-        // Shift: the new window's blocks k + 1, k + 2 become k, k + 1.
+        // Shift: the new window's blocks k + 1 .. k + b become k .. k + b - 1.
         small = next;
         for (i, row) in carry.iter_mut().enumerate() {
             for (j, c) in row.iter_mut().enumerate() {
@@ -281,24 +330,28 @@ pub fn factor<S: SquareRoot + ?Sized>(
     }
     let factor = Factor {
         n,
-        bandwidth: 2,
+        bandwidth: b,
         lower,
         diag_inverse,
         border: None,
     };
     let wrap = match cut {
         None => None,
-        Some((last, rows)) => {
-            assert!(last > 0 && last < n, "the cut's second block is inside");
-            let error = FactorError::NotPositiveDefinite { block: last };
-            let z = inverse_blocks(&factor, last);
+        Some(rows) => {
+            assert!(
+                n > 2 * b && rows.ncols() == 3 * blocks.len(),
+                "the cut's blocks are distinct and inside"
+            );
+            let error = FactorError::NotPositiveDefinite { block: n - 1 };
+            let z = inverse_blocks(&factor, &blocks);
             let z_root = z.cholesky().ok_or(error)?.l();
-            let v = rows.transpose() * rows - Matrix6::identity() * cut_penalty(&rows);
-            let k = Matrix6::identity() + z_root.transpose() * v * z_root;
-            let k = (k + k.transpose()) * 0.5;
+            let size = rows.ncols();
+            let v = rows.transpose() * &rows - DMatrix::identity(size, size) * cut_penalty(&rows);
+            let k = DMatrix::identity(size, size) + z_root.transpose() * &v * &z_root;
+            let k = (&k + k.transpose()) * 0.5;
             let k_root = k.cholesky().ok_or(error)?.l();
             Some(Wrap {
-                last,
+                blocks,
                 v,
                 z_root,
                 k_root,
@@ -308,58 +361,49 @@ pub fn factor<S: SquareRoot + ?Sized>(
     Ok(SquareRootFactor { factor, wrap })
 }
 
-/// The 6x6 block of `P^-1 = L^-T L^-1` on column blocks 0 and `last`:
-/// `(L^-1 E)^T (L^-1 E)` with `E` selecting those blocks, in one forward sweep.
-fn inverse_blocks(factor: &Factor, last: usize) -> Matrix6<f64> {
+/// The block of `P^-1 = L^-T L^-1` on the column blocks `blocks`
+/// (ascending): `(L^-1 E)^T (L^-1 E)` with `E` selecting them, in one
+/// forward sweep. The sweep's column for block `j` is zero before `j`, so
+/// over most of the band only the first blocks' columns are carried.
+fn inverse_blocks(factor: &Factor, blocks: &[usize]) -> DMatrix<f64> {
     let n = factor.n;
-    // y_k = L^-1 E_0 at block k; only the two before are needed.
-    let mut previous = [Matrix3::<f64>::zeros(); 2];
-    let mut tail = [Matrix3::<f64>::zeros(); 2];
-    let mut z = Matrix6::zeros();
-    let mut first = Matrix3::zeros();
-    for k in 0..n {
-        // y_k = L(k, k)^-1 (e_k - sum_d L(k, k - d) y_{k - d}).
-        let mut r = if k == 0 {
-            Matrix3::identity()
-        } else {
-            Matrix3::zeros()
-        };
-        if k >= 1 {
-            r -= factor.lower[2 * k] * previous[0];
+    let b = factor.bandwidth;
+    let count = blocks.len();
+    // y_{k - d} for d = 1..=b, by column block of `blocks`.
+    let mut previous = vec![vec![Matrix3::<f64>::zeros(); count]; b];
+    let mut z = vec![vec![Matrix3::<f64>::zeros(); count]; count];
+    let mut y = vec![Matrix3::<f64>::zeros(); count];
+    for k in blocks[0]..n {
+        // y_k = L(k, k)^-1 (e_k - sum_d L(k, k - d) y_{k - d}), for the
+        // blocks the sweep has reached.
+        let active = blocks.partition_point(|&j| j <= k);
+        for (i, yi) in y.iter_mut().enumerate().take(active) {
+            let mut r = if blocks[i] == k {
+                Matrix3::identity()
+            } else {
+                Matrix3::zeros()
+            };
+            for d in 1..=b.min(k) {
+                r -= factor.lower[k * b + d - 1] * previous[d - 1][i];
+            }
+            *yi = factor.diag_inverse[k] * r;
         }
-        if k >= 2 {
-            r -= factor.lower[2 * k + 1] * previous[1];
-        }
-        let y = factor.diag_inverse[k] * r;
-        first += y.tr_mul(&y);
-        // The second column's sweep starts at `last`.
-        let mut s = if k == last {
-            Matrix3::identity()
-        } else {
-            Matrix3::zeros()
-        };
-        if k > last {
-            s -= factor.lower[2 * k] * tail[0];
-            if k >= last + 2 {
-                s -= factor.lower[2 * k + 1] * tail[1];
+        for i in 0..active {
+            for j in i..active {
+                z[i][j] += y[i].tr_mul(&y[j]);
             }
         }
-        if k >= last {
-            let t = factor.diag_inverse[k] * s;
-            let cross = y.tr_mul(&t);
-            let own = t.tr_mul(&t);
-            let mut block = z.fixed_view_mut::<3, 3>(0, 3);
-            block += cross;
-            let mut block = z.fixed_view_mut::<3, 3>(3, 3);
-            block += own;
-            tail = [t, tail[0]];
-        }
-        previous = [y, previous[0]];
+        previous.rotate_right(1);
+        previous[0].copy_from_slice(&y);
     }
-    z.fixed_view_mut::<3, 3>(0, 0).copy_from(&first);
-    let upper = z.fixed_view::<3, 3>(0, 3).transpose();
-    z.fixed_view_mut::<3, 3>(3, 0).copy_from(&upper);
-    z
+    DMatrix::from_fn(3 * count, 3 * count, |r, c| {
+        let (i, j) = (r / 3, c / 3);
+        if i <= j {
+            z[i][j][(r % 3, c % 3)]
+        } else {
+            z[j][i][(c % 3, r % 3)]
+        }
+    })
 }
 
 impl SquareRootFactor {
@@ -379,18 +423,22 @@ impl SquareRootFactor {
         }
         // (P + E V E^T)^-1 = P^-1 - P^-1 E V (1 + Z V)^-1 E^T P^-1, and
         // 1 + Z V = L K L^-1.
-        let s = SVector::<f64, 6>::from_iterator(x[0].iter().chain(x[wrap.last].iter()).copied());
-        let lower = |m: &Matrix6<f64>, b: &SVector<f64, 6>| m.solve_lower_triangular(b);
-        let upper = |m: &Matrix6<f64>, b: &SVector<f64, 6>| m.tr_solve_lower_triangular(b);
-        let y = lower(&wrap.z_root, &s)
-            .and_then(|a| lower(&wrap.k_root, &a))
-            .and_then(|a| upper(&wrap.k_root, &a))
-            .map(|a| wrap.z_root * a)
+        let s = DVector::from_iterator(
+            3 * wrap.blocks.len(),
+            wrap.blocks.iter().flat_map(|&j| x[j].iter().copied()),
+        );
+        let y = wrap
+            .z_root
+            .solve_lower_triangular(&s)
+            .and_then(|a| wrap.k_root.solve_lower_triangular(&a))
+            .and_then(|a| wrap.k_root.tr_solve_lower_triangular(&a))
+            .map(|a| &wrap.z_root * a)
             .unwrap_or(s);
-        let back = wrap.v * y;
+        let back = &wrap.v * y;
         let mut correction = vec![Vector3::zeros(); x.len()];
-        correction[0] = back.fixed_rows::<3>(0).into_owned();
-        correction[wrap.last] = back.fixed_rows::<3>(3).into_owned();
+        for (i, &j) in wrap.blocks.iter().enumerate() {
+            correction[j] = back.fixed_rows::<3>(3 * i).into_owned();
+        }
         self.factor.solve_watched(&mut correction, watch);
         for (x, c) in x.iter_mut().zip(&correction) {
             *x -= c;
@@ -402,7 +450,8 @@ impl SquareRootFactor {
 #[cfg(test)]
 pub fn quadratic<S: SquareRoot + ?Sized>(system: &S, w: &[Vector3<f64>]) -> f64 {
     let n = system.len();
-    let mut block: RowBlock = [[0.0; 9]; MAX_ROWS];
+    let b = system.bandwidth();
+    let mut block: RowBlock = [[0.0; MAX_COLUMNS]; MAX_ROWS];
     let mut total = 0.0;
     let at = |k: isize| -> Vector3<f64> {
         if k >= 0 && (k as usize) < n {
@@ -413,10 +462,11 @@ pub fn quadratic<S: SquareRoot + ?Sized>(system: &S, w: &[Vector3<f64>]) -> f64 
     };
     for m in 0..n {
         let count = system.row_block(m, &mut block);
-        let x: [f64; 9] = {
-            let (a, b, c) = (at(m as isize - 1), at(m as isize), at(m as isize + 1));
-            [a.x, a.y, a.z, b.x, b.y, b.z, c.x, c.y, c.z]
-        };
+        let mut x = [0.0; MAX_COLUMNS];
+        for slot in 0..=b {
+            let v = at(m as isize - 1 + slot as isize);
+            x[3 * slot..3 * slot + 3].copy_from_slice(v.as_slice());
+        }
         for row in &block[..count] {
             let v: f64 = row.iter().zip(&x).map(|(a, b)| a * b).sum();
             total += v * v;
@@ -433,8 +483,12 @@ pub fn quadratic<S: SquareRoot + ?Sized>(system: &S, w: &[Vector3<f64>]) -> f64 
             total += 2.0 * w[m].dot(&(s_kl * w[m + 1]));
         }
     }
-    if let Some((last, rows)) = system.wrap_rows() {
-        let ends = SVector::<f64, 6>::from_iterator(w[0].iter().chain(w[last].iter()).copied());
+    if let Some(rows) = system.cut_rows() {
+        let blocks = cut_blocks(n, b);
+        let ends = DVector::from_iterator(
+            3 * blocks.len(),
+            blocks.iter().flat_map(|&j| w[j].iter().copied()),
+        );
         total += (rows * ends).norm_squared();
     }
     total
@@ -444,24 +498,24 @@ pub fn quadratic<S: SquareRoot + ?Sized>(system: &S, w: &[Vector3<f64>]) -> f64 
 mod tests {
     use super::*;
     use crate::motion::testing::{Stream, dense_cholesky_solve};
-    use nalgebra::DMatrix;
 
     /// A random system stored explicitly.
     struct Random {
+        bandwidth: usize,
         blocks: Vec<(RowBlock, usize)>,
         diagonal: Vec<([[f64; 3]; 3], usize)>,
         small: Vec<(Matrix3<f64>, Matrix3<f64>)>,
-        wrap: Option<(usize, WrapRows)>,
+        wrap: Option<CutRows>,
     }
 
     impl Random {
-        fn new(n: usize, rows: usize, wrap: bool, seed: u64) -> Random {
+        fn new(n: usize, bandwidth: usize, rows: usize, wrap: bool, seed: u64) -> Random {
             let mut rng = Stream(seed);
             let blocks = (0..n)
                 .map(|m| {
-                    let mut b = [[0.0; 9]; MAX_ROWS];
+                    let mut b = [[0.0; MAX_COLUMNS]; MAX_ROWS];
                     for row in b.iter_mut().take(rows) {
-                        for (j, c) in row.iter_mut().enumerate() {
+                        for (j, c) in row.iter_mut().enumerate().take(3 * bandwidth + 3) {
                             let block = m as isize - 1 + (j / 3) as isize;
                             if block >= 0 && (block as usize) < n {
                                 *c = rng.next();
@@ -491,8 +545,10 @@ mod tests {
                     ((a + a.transpose()) * 0.5, b)
                 })
                 .collect();
-            let wrap = wrap.then(|| (n - 2, WrapRows::from_fn(|_, _| rng.next())));
+            let columns = 6 * (bandwidth - 1);
+            let wrap = wrap.then(|| CutRows::from_fn(2 * rows, columns, |_, _| rng.next()));
             Random {
+                bandwidth,
                 blocks,
                 diagonal,
                 small,
@@ -503,7 +559,7 @@ mod tests {
         fn dense(&self) -> DMatrix<f64> {
             let n = self.len();
             let mut h = DMatrix::zeros(3 * n, 3 * n);
-            let mut block = [[0.0; 9]; MAX_ROWS];
+            let mut block = [[0.0; MAX_COLUMNS]; MAX_ROWS];
             for m in 0..n {
                 let count = self.row_block(m, &mut block);
                 for row in &block[..count] {
@@ -538,12 +594,14 @@ mod tests {
                     }
                 }
             }
-            if let Some((last, rows)) = self.wrap_rows() {
-                let mut full = DMatrix::zeros(MAX_ROWS, 3 * n);
-                for i in 0..MAX_ROWS {
-                    for j in 0..3 {
-                        full[(i, j)] = rows[(i, j)];
-                        full[(i, 3 * last + j)] = rows[(i, 3 + j)];
+            if let Some(rows) = self.cut_rows() {
+                let blocks = cut_blocks(n, self.bandwidth);
+                let mut full = DMatrix::zeros(rows.nrows(), 3 * n);
+                for (b, &j) in blocks.iter().enumerate() {
+                    for i in 0..rows.nrows() {
+                        for c in 0..3 {
+                            full[(i, 3 * j + c)] = rows[(i, 3 * b + c)];
+                        }
                     }
                 }
                 h += full.transpose() * &full;
@@ -556,6 +614,9 @@ mod tests {
         fn len(&self) -> usize {
             self.blocks.len()
         }
+        fn bandwidth(&self) -> usize {
+            self.bandwidth
+        }
         fn row_block(&self, m: usize, out: &mut RowBlock) -> usize {
             *out = self.blocks[m].0;
             self.blocks[m].1
@@ -567,24 +628,33 @@ mod tests {
         fn small(&self, k: usize) -> (Matrix3<f64>, Matrix3<f64>) {
             self.small[k]
         }
-        fn wrap_rows(&self) -> Option<(usize, WrapRows)> {
-            self.wrap
+        fn cut_rows(&self) -> Option<CutRows> {
+            self.wrap.clone()
         }
     }
 
     #[test]
     fn square_root_solve_agrees_with_faer_dense_cholesky() {
-        for (n, rows, wrap) in [
-            (1, 9, false),
-            (2, 9, false),
-            (3, 3, false),
-            (8, 9, false),
-            (13, 3, false),
-            (4, 9, true),
-            (9, 9, true),
-            (16, 3, true),
+        for (n, bandwidth, rows, wrap) in [
+            (1, 2, 9, false),
+            (2, 2, 9, false),
+            (3, 2, 3, false),
+            (8, 2, 9, false),
+            (13, 2, 3, false),
+            (5, 2, 9, true),
+            (9, 2, 9, true),
+            (16, 2, 3, true),
+            (1, 3, 9, false),
+            (2, 3, 18, false),
+            (3, 3, 3, false),
+            (4, 3, 12, false),
+            (9, 3, 18, false),
+            (14, 3, 6, false),
+            (7, 3, 9, true),
+            (10, 3, 18, true),
+            (17, 3, 6, true),
         ] {
-            let system = Random::new(n, rows, wrap, 5 + n as u64);
+            let system = Random::new(n, bandwidth, rows, wrap, 5 + n as u64);
             let dense = system.dense();
             let rhs: Vec<Vector3<f64>> = (0..n)
                 .map(|k| Vector3::new(k as f64, 1.0 - k as f64, (k as f64).sin()))
@@ -598,7 +668,10 @@ mod tests {
             for (k, v) in x.iter().enumerate() {
                 for i in 0..3 {
                     let err = (v[i] - reference[3 * k + i]).abs();
-                    assert!(err < 1e-10 * scale, "n={n} rows={rows} wrap={wrap}: {err}");
+                    assert!(
+                        err < 1e-10 * scale,
+                        "n={n} b={bandwidth} rows={rows} wrap={wrap}: {err}"
+                    );
                 }
             }
             let flat = DMatrix::from_iterator(3 * n, 1, x.iter().flat_map(|v| v.iter().copied()));
@@ -613,9 +686,11 @@ mod tests {
 
     #[test]
     fn indefinite_system_is_reported() {
-        let mut system = Random::new(6, 9, false, 1);
-        system.small[3].0 = Matrix3::identity() * -1e6;
-        assert!(factor(&system, &Watch::default()).is_err());
+        for bandwidth in [2, 3] {
+            let mut system = Random::new(6, bandwidth, 9, false, 1);
+            system.small[3].0 = Matrix3::identity() * -1e6;
+            assert!(factor(&system, &Watch::default()).is_err());
+        }
     }
 
     /// The scalar E2 matrix of `N` equal steps between two fixed ends, as rows
@@ -635,7 +710,7 @@ mod tests {
             // Nodes 0..n are the free nodes 1..n of a grid with fixed ends;
             // the row at free node m is the second difference there.
             let s = self.h.sqrt() / (self.h * self.h);
-            *out = [[0.0; 9]; MAX_ROWS];
+            *out = [[0.0; MAX_COLUMNS]; MAX_ROWS];
             for axis in 0..3 {
                 if m > 0 {
                     out[axis][axis] = s;
@@ -655,37 +730,52 @@ mod tests {
         }
     }
 
-    /// The periodic version: nodes 0..n of a loop, node n - 1 fixed (the
-    /// cut), positions 0..n - 1 the free nodes; the second difference at the
-    /// fixed node wraps around.
-    struct PeriodicBiharmonic {
+    /// The periodic version, of order 2 (E2) or 3 (E3): nodes 0..n of a
+    /// loop, node n - 1 fixed (the cut), positions 0..n - 1 the free nodes;
+    /// the differences whose stencils cross the fixed node wrap around.
+    struct Periodic {
         n: usize,
         h: f64,
+        order: usize,
     }
 
-    impl PeriodicBiharmonic {
-        fn s(&self) -> f64 {
-            self.h.sqrt() / (self.h * self.h)
+    impl Periodic {
+        /// The difference's stencil on positions `p - 1 ..`, times `sqrt(h) /
+        /// h^order`.
+        fn stencil(&self) -> (Vec<f64>, f64) {
+            let s = self.h.sqrt() / self.h.powi(self.order as i32);
+            match self.order {
+                2 => (vec![1.0, -2.0, 1.0], s),
+                _ => (vec![-1.0, 3.0, -3.0, 1.0], s),
+            }
+        }
+
+        /// Whether the row at position `p` reaches past position n - 1.
+        fn wraps(&self, p: usize) -> bool {
+            p + self.order > self.n
         }
     }
 
-    impl SquareRoot for PeriodicBiharmonic {
+    impl SquareRoot for Periodic {
         fn len(&self) -> usize {
             self.n
         }
-        fn row_block(&self, m: usize, out: &mut RowBlock) -> usize {
-            *out = [[0.0; 9]; MAX_ROWS];
-            if m + 1 == self.n {
+        fn bandwidth(&self) -> usize {
+            self.order
+        }
+        fn row_block(&self, p: usize, out: &mut RowBlock) -> usize {
+            *out = [[0.0; MAX_COLUMNS]; MAX_ROWS];
+            if self.wraps(p) {
                 return 0;
             }
-            let s = self.s();
-            for axis in 0..3 {
-                if m > 0 {
-                    out[axis][axis] = s;
+            let (stencil, s) = self.stencil();
+            for (slot, c) in stencil.iter().enumerate() {
+                let q = p as isize - 1 + slot as isize;
+                if q < 0 || q as usize >= self.n - 1 {
+                    continue;
                 }
-                out[axis][3 + axis] = -2.0 * s;
-                if m + 2 < self.n {
-                    out[axis][6 + axis] = s;
+                for axis in 0..3 {
+                    out[axis][3 * slot + axis] = s * c;
                 }
             }
             3
@@ -701,23 +791,45 @@ mod tests {
         fn small(&self, _: usize) -> (Matrix3<f64>, Matrix3<f64>) {
             (Matrix3::zeros(), Matrix3::zeros())
         }
-        fn wrap_rows(&self) -> Option<(usize, WrapRows)> {
-            let mut u = WrapRows::zeros();
-            for axis in 0..3 {
-                u[(axis, axis)] = self.s();
-                u[(axis, 3 + axis)] = self.s();
+        fn cut_rows(&self) -> Option<CutRows> {
+            let (n, b) = (self.n, self.order);
+            let blocks = cut_blocks(n, b);
+            let (stencil, s) = self.stencil();
+            let wrapping: Vec<usize> = (0..n).filter(|&p| self.wraps(p)).collect();
+            let mut u = CutRows::zeros(3 * wrapping.len(), 3 * blocks.len());
+            for (r, &p) in wrapping.iter().enumerate() {
+                for (slot, c) in stencil.iter().enumerate() {
+                    let q = (p + slot + n - 1) % n;
+                    let Some(column) = blocks.iter().position(|&j| j == q) else {
+                        assert_eq!(q, n - 1, "only the cut is left out");
+                        continue;
+                    };
+                    for axis in 0..3 {
+                        u[(3 * r + axis, 3 * column + axis)] = s * c;
+                    }
+                }
             }
-            Some((self.n - 2, u))
+            Some(u)
         }
     }
 
     #[test]
-    fn fine_periodic_fourth_order_problem_keeps_its_digits() {
-        for n in [1000, 20_000, 200_000] {
+    fn fine_periodic_fourth_and_sixth_order_problems_keep_their_digits() {
+        // The E3 operator's condition number grows like N^6, its square
+        // root's like N^3, and so does the error of a smooth mode's solve:
+        // measured 3.8e-3 at 20 000 nodes (eps N^3 = 1.8e-3), where the
+        // formed operator has lost every digit (eps N^6 ~ 1e10).
+        for (order, n, tolerance) in [
+            (2, 1000, 1e-4),
+            (2, 20_000, 1e-4),
+            (2, 200_000, 1e-4),
+            (3, 1000, 1e-6),
+            (3, 4000, 1e-4),
+        ] {
             let h = 1.0 / n as f64;
-            let system = PeriodicBiharmonic { n, h };
+            let system = Periodic { n, h, order };
             let theta = std::f64::consts::TAU * h;
-            let symbol = (2.0 - 2.0 * theta.cos()).powi(2) / h.powi(4);
+            let symbol = (2.0 - 2.0 * theta.cos()).powi(order as i32) / h.powi(2 * order as i32);
             // Position p is node p + 1 of the loop whose node 0 is fixed.
             let u: Vec<f64> = (0..n)
                 .map(|p| (theta * ((p + 1) % n) as f64).sin())
@@ -732,7 +844,7 @@ mod tests {
                 .zip(&u)
                 .map(|(x, u)| (x - Vector3::repeat(*u)).amax())
                 .fold(0.0, f64::max);
-            assert!(error < 1e-4, "{error}");
+            assert!(error < tolerance, "order {order}, n {n}: {error}");
         }
     }
 

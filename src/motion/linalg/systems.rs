@@ -1,19 +1,25 @@
-//! The E2 Newton and flat systems in square-root form ([`super::square_root`]).
+//! The E2 and E3 Newton and flat systems in square-root form
+//! ([`super::square_root`]).
 //!
 //! Rows are built node by node when the factorization asks for them, so the
-//! only O(n) storage is the factor itself. Nodes are visited in an order
-//! that starts just after an interpolated node when the motion is closed:
-//! that node is the cut, and the second difference at it is the one row
-//! block that wraps around.
+//! only O(n) storage is the factor itself: at each node E3's third
+//! difference of the step after it (nodes `k - 1 .. k + 2`, seed's
+//! minimum-jerk energy) and E2's second difference at it, with the formed
+//! matrix's row weights. Nodes are visited in an order that starts just
+//! after an interpolated node when the motion is closed: that node is the
+//! cut, and the rows whose stencils cross it (E2's second difference at it,
+//! E3's third differences of the two steps around it) wrap around.
 
-use nalgebra::{Matrix3, SMatrix, Vector3};
+use nalgebra::{Matrix3, Vector3};
 
-use crate::motion::energy::QuadraticForm;
+use crate::motion::energy::{self, QuadraticForm};
 use crate::motion::grid::Grid;
 use crate::motion::pose::hat;
 
 use super::banded::FactorError;
-use super::square_root::{self, MAX_ROWS, RowBlock, SquareRoot, SquareRootFactor};
+use super::square_root::{
+    self, CutRows, MAX_COLUMNS, MAX_ROWS, RowBlock, SquareRoot, SquareRootFactor,
+};
 use crate::motion::watch::Watch;
 
 /// Positions `0..n` of the factorization and the nodes they stand for.
@@ -56,44 +62,156 @@ impl Order {
     }
 }
 
-/// What the E2 rows of both systems share.
+/// What the E2 and E3 rows of both systems share.
 pub struct Frame<'a> {
     pub grid: &'a Grid,
     pub fixed: &'a [bool],
     pub spring: &'a [f64],
     pub e2: f64,
+    pub e3: f64,
     /// The Hessian weights of the small part (E1, and the fit of keys
     /// between nodes; `None` without either).
     pub small_form: Option<&'a QuadraticForm>,
     pub order: Order,
 }
 
+/// One difference as a row over consecutive nodes: E2's second difference
+/// at a node (three nodes) or E3's third difference of a step (four).
+struct Stencil {
+    /// The nodes of positions `p - 1, p, ..` (`None` off an open end).
+    nodes: [Option<usize>; 4],
+    coefficients: [f64; 4],
+    len: usize,
+    /// The row's weight in the quadratic form (`e2 w_m / c_m^2`, or `e3 v_k`).
+    weight: f64,
+}
+
+impl Stencil {
+    /// The node whose frame the rotation rows are written in (any node's
+    /// rotation would do: it is orthogonal).
+    fn center(&self) -> usize {
+        self.nodes[1].expect("a row's own node")
+    }
+}
+
 impl Frame<'_> {
+    /// The block bandwidth of the systems: 3 with E3's four-node rows.
+    pub fn bandwidth(&self) -> usize {
+        if self.e3 != 0.0 { 3 } else { 2 }
+    }
+
     /// The second difference's stencil at node `m` and its row weight
     /// (`e2 w_m / c_m^2`, [`Grid::second_difference_weight`]), `None` where
     /// E2 has no term.
-    fn stencil(&self, m: usize) -> Option<([Option<usize>; 3], [f64; 3], f64)> {
+    fn second(&self, m: usize) -> Option<Stencil> {
+        if self.e2 == 0.0 {
+            return None;
+        }
         let hb = self.grid.step_before(m)?;
         let ha = self.grid.step_after(m)?;
         let w = self.grid.second_difference_weight(m)?;
         let c = 0.5 * (hb + ha);
-        let nodes = [self.grid.neighbor(m, -1), Some(m), self.grid.neighbor(m, 1)];
-        Some((
-            nodes,
-            [1.0 / hb, -(1.0 / hb + 1.0 / ha), 1.0 / ha],
-            self.e2 / c * (w / c),
-        ))
+        Some(Stencil {
+            nodes: [
+                self.grid.neighbor(m, -1),
+                Some(m),
+                self.grid.neighbor(m, 1),
+                None,
+            ],
+            coefficients: [1.0 / hb, -(1.0 / hb + 1.0 / ha), 1.0 / ha, 0.0],
+            len: 3,
+            weight: self.e2 / c * (w / c),
+        })
     }
 
-    fn is_cut(&self, m: usize) -> bool {
-        self.order.cut == Some(m)
+    /// The third difference of step `k` on nodes `k - 1 .. k + 2` and its
+    /// row weight `e3 v_k` (the formed matrix's numbers,
+    /// [`energy::third_difference_row`]), `None` where E3 has no term.
+    fn third(&self, k: usize) -> Option<Stencil> {
+        if self.e3 == 0.0 {
+            return None;
+        }
+        let (coefficients, v) = energy::third_difference_row(self.grid, k)?;
+        let node = |d| self.grid.neighbor(k, d);
+        Some(Stencil {
+            nodes: [node(-1), Some(k), node(1), node(2)],
+            coefficients,
+            len: 4,
+            weight: self.e3 * v,
+        })
     }
 
-    /// The node whose second-difference rows sit at position `p`; `None` at
-    /// the cut, whose wrapping rows the Woodbury correction carries instead.
-    fn row_node(&self, p: usize) -> Option<usize> {
+    /// The rows at position `p` (E3's, then E2's, of the node there), each
+    /// with whether it crosses a closed motion's cut: a stencil over
+    /// positions `p - 1 .. p + len - 2` that reaches past position `n - 1`
+    /// (the cut's interpolated node) couples the blocks on both sides of it.
+    fn stencils(&self, p: usize) -> impl Iterator<Item = (Stencil, bool)> + '_ {
         let m = self.order.node(p);
-        (!self.is_cut(m)).then_some(m)
+        let n = self.order.n;
+        let closed = self.order.cut.is_some();
+        [self.third(m), self.second(m)]
+            .into_iter()
+            .flatten()
+            .filter(|s| s.weight != 0.0)
+            .map(move |s| {
+                let wraps = closed && p + s.len - 2 >= n;
+                (s, wraps)
+            })
+    }
+
+    /// The row block at position `p`: the rows that do not cross the cut.
+    fn row_block(
+        &self,
+        p: usize,
+        out: &mut RowBlock,
+        rows: impl Fn(&Stencil, &mut [[f64; MAX_COLUMNS]]) -> usize,
+    ) -> usize {
+        let mut count = 0;
+        for (stencil, wraps) in self.stencils(p) {
+            if !wraps {
+                count += rows(&stencil, &mut out[count..]);
+            }
+        }
+        count
+    }
+
+    /// The rows that cross the cut, their columns on
+    /// [`square_root::cut_blocks`].
+    fn cut_rows(
+        &self,
+        rows: impl Fn(&Stencil, &mut [[f64; MAX_COLUMNS]]) -> usize,
+    ) -> Option<CutRows> {
+        self.order.cut?;
+        let n = self.order.n;
+        let blocks = square_root::cut_blocks(n, self.bandwidth());
+        let mut collected: Vec<[f64; 3 * 4]> = Vec::new();
+        let mut block = [[0.0; MAX_COLUMNS]; MAX_ROWS];
+        for p in n.saturating_sub(2)..n {
+            for (stencil, wraps) in self.stencils(p) {
+                if !wraps {
+                    continue;
+                }
+                let count = rows(&stencil, &mut block);
+                for row in &block[..count] {
+                    let mut mapped = [0.0; 3 * 4];
+                    for slot in 0..stencil.len {
+                        // Position p - 1 + slot around the loop.
+                        let q = (p + slot + n - 1) % n;
+                        let Some(column) = blocks.iter().position(|&j| j == q) else {
+                            // The cut's own node: fixed, its columns zero.
+                            continue;
+                        };
+                        mapped[3 * column..3 * column + 3]
+                            .copy_from_slice(&row[3 * slot..3 * slot + 3]);
+                    }
+                    collected.push(mapped);
+                }
+            }
+        }
+        let columns = 3 * blocks.len();
+        Some(CutRows::from_fn(collected.len(), columns, |i, j| {
+            collected[i][j]
+        }))
     }
 }
 
@@ -136,16 +254,17 @@ impl<'a> RotationSystem<'a> {
         [0, 1, 2].map(|b| hat(&Vector3::ith(b, 1.0)) * root)
     }
 
-    /// The row block at node `m` with its columns for the nodes before, at
-    /// and after `m` (zero at fixed nodes).
-    fn node_rows(&self, m: usize, out: &mut RowBlock) -> usize {
-        let Some((nodes, stencil, weight)) = self.frame.stencil(m) else {
-            return 0;
-        };
-        let scale = (2.0 * weight).sqrt();
-        *out = [[0.0; 9]; MAX_ROWS];
+    /// A difference's rows in the frame of its node (zero columns at fixed
+    /// nodes): nine, the difference of the J-weighted body-frame increments.
+    fn stencil_rows(&self, stencil: &Stencil, out: &mut [[f64; MAX_COLUMNS]]) -> usize {
+        let m = stencil.center();
+        let scale = (2.0 * stencil.weight).sqrt();
+        for row in out.iter_mut().take(9) {
+            *row = [0.0; MAX_COLUMNS];
+        }
         let rm = &self.r[m];
-        for (slot, (node, s)) in nodes.iter().zip(stencil).enumerate() {
+        let coefficients = &stencil.coefficients[..stencil.len];
+        for (slot, (node, s)) in stencil.nodes.iter().zip(coefficients).enumerate() {
             let Some(l) = *node else { continue };
             if self.frame.fixed[l] {
                 continue;
@@ -168,7 +287,7 @@ impl<'a> RotationSystem<'a> {
                 }
             }
         }
-        MAX_ROWS
+        9
     }
 
     /// The small part's block `H(k, l)` for neighbors `l = k + 1`.
@@ -209,8 +328,13 @@ impl SquareRoot for RotationSystem<'_> {
         self.frame.order.n
     }
 
+    fn bandwidth(&self) -> usize {
+        self.frame.bandwidth()
+    }
+
     fn row_block(&self, p: usize, out: &mut RowBlock) -> usize {
-        self.frame.row_node(p).map_or(0, |m| self.node_rows(m, out))
+        self.frame
+            .row_block(p, out, |stencil, out| self.stencil_rows(stencil, out))
     }
 
     fn diagonal_rows(&self, p: usize, out: &mut [[f64; 3]; 3]) -> usize {
@@ -252,28 +376,10 @@ impl SquareRoot for RotationSystem<'_> {
         (diag, off)
     }
 
-    fn wrap_rows(&self) -> Option<(usize, SMatrix<f64, MAX_ROWS, 6>)> {
-        let k0 = self.frame.order.cut?;
-        wrap_from(|out| self.node_rows(k0, out), self.frame.order.n)
+    fn cut_rows(&self) -> Option<CutRows> {
+        self.frame
+            .cut_rows(|stencil, out| self.stencil_rows(stencil, out))
     }
-}
-
-/// The cut's row block as the wrap rows: its "after" columns act on
-/// position 0, its "before" columns on position `n - 2`.
-fn wrap_from(
-    rows: impl Fn(&mut RowBlock) -> usize,
-    n: usize,
-) -> Option<(usize, SMatrix<f64, MAX_ROWS, 6>)> {
-    let mut block = [[0.0; 9]; MAX_ROWS];
-    let count = rows(&mut block);
-    let mut wrap = SMatrix::<f64, MAX_ROWS, 6>::zeros();
-    for (i, row) in block.iter().take(count).enumerate() {
-        for j in 0..3 {
-            wrap[(i, j)] = row[6 + j];
-            wrap[(i, 3 + j)] = row[j];
-        }
-    }
-    Some((n - 2, wrap))
 }
 
 /// The flat quadratic `sum L_kl <x_k, x_l> + sum rho_k |x_k|^2` on free
@@ -283,13 +389,14 @@ pub struct FlatSystem<'a> {
 }
 
 impl FlatSystem<'_> {
-    fn node_rows(&self, m: usize, out: &mut RowBlock) -> usize {
-        let Some((nodes, stencil, weight)) = self.frame.stencil(m) else {
-            return 0;
-        };
-        let scale = weight.sqrt();
-        *out = [[0.0; 9]; MAX_ROWS];
-        for (slot, (node, s)) in nodes.iter().zip(stencil).enumerate() {
+    /// A difference's rows: three, one per coordinate.
+    fn stencil_rows(&self, stencil: &Stencil, out: &mut [[f64; MAX_COLUMNS]]) -> usize {
+        let scale = stencil.weight.sqrt();
+        for row in out.iter_mut().take(3) {
+            *row = [0.0; MAX_COLUMNS];
+        }
+        let coefficients = &stencil.coefficients[..stencil.len];
+        for (slot, (node, s)) in stencil.nodes.iter().zip(coefficients).enumerate() {
             let Some(l) = *node else { continue };
             if self.frame.fixed[l] {
                 continue;
@@ -307,8 +414,13 @@ impl SquareRoot for FlatSystem<'_> {
         self.frame.order.n
     }
 
+    fn bandwidth(&self) -> usize {
+        self.frame.bandwidth()
+    }
+
     fn row_block(&self, p: usize, out: &mut RowBlock) -> usize {
-        self.frame.row_node(p).map_or(0, |m| self.node_rows(m, out))
+        self.frame
+            .row_block(p, out, |stencil, out| self.stencil_rows(stencil, out))
     }
 
     fn diagonal_rows(&self, p: usize, out: &mut [[f64; 3]; 3]) -> usize {
@@ -339,9 +451,9 @@ impl SquareRoot for FlatSystem<'_> {
         (Matrix3::identity() * form.diag[k], off)
     }
 
-    fn wrap_rows(&self) -> Option<(usize, SMatrix<f64, MAX_ROWS, 6>)> {
-        let k0 = self.frame.order.cut?;
-        wrap_from(|out| self.node_rows(k0, out), self.frame.order.n)
+    fn cut_rows(&self) -> Option<CutRows> {
+        self.frame
+            .cut_rows(|stencil, out| self.stencil_rows(stencil, out))
     }
 }
 
