@@ -215,6 +215,56 @@ fn closed_motions_give_the_periodic_quintic_spline() {
     assert_barycenter_is_the_quintic_spline(Ends::Periodic(1.4), 7);
 }
 
+/// Past the formed matrix's reach (512 steps between interpolated keys,
+/// where its Newton steps stop converging) the Newton and flat matrices are
+/// factored from their square root: the motion still converges, and its
+/// barycenter to the spline at second order.
+///
+/// On keys equally spaced in time, so that the grid's steps are all equal:
+/// where the steps change at a key the discrete motion converges at first
+/// order on fine grids, formed or not (measured, rest to rest on
+/// `quintic_case`'s keys: 3.3e-5, 1.6e-5, 8.0e-6 at 512, 1024, 2048 steps,
+/// 1.7e-3, 4.8e-4, 1.6e-4 at 32, 64, 128; on equal steps 5.7e-6, 1.4e-6,
+/// 3.5e-7 and 1.5e-3, 3.6e-4, 9.1e-5).
+fn assert_fine_barycenter_is_the_quintic_spline(ends: Ends, seed: u64) {
+    let (points, mut keys, period) = quintic_case(ends, seed);
+    let spacing = 1.1;
+    for (i, key) in keys.iter_mut().enumerate() {
+        key.time = 0.3 + spacing * i as f64;
+    }
+    let period = period.map(|_| spacing * keys.len() as f64);
+    let ends = match (ends, period) {
+        (Ends::Periodic(_), Some(p)) => Ends::Periodic(p),
+        (e, _) => e,
+    };
+    let splines = barycenter_spline(&points, &keys, ends);
+    let errors: Vec<f64> = [512, 1024, 2048]
+        .iter()
+        .map(|&steps| {
+            let solution = solved(&problem(&points, keys.clone(), E3, period, steps));
+            assert!(solution.convergence.iterations <= 12, "{steps} steps");
+            spline_error(&points, &splines, &solution)
+        })
+        .collect();
+    assert!(errors[2] < 1e-6, "{}", scientific(&errors));
+    assert_ratios(
+        "fine barycenter against the quintic spline",
+        &errors,
+        3.3,
+        4.7,
+    );
+}
+
+#[test]
+fn rest_to_rest_past_the_formed_reach_is_the_clamped_quintic_spline() {
+    assert_fine_barycenter_is_the_quintic_spline(Ends::Rest, 6);
+}
+
+#[test]
+fn closed_past_the_formed_reach_is_the_periodic_quintic_spline() {
+    assert_fine_barycenter_is_the_quintic_spline(Ends::Periodic(1.4), 7);
+}
+
 #[test]
 fn two_keys_rest_to_rest_translating_is_the_flash_hogan_profile() {
     let points = gripper_points();
@@ -561,15 +611,34 @@ fn misuses_are_refused() {
         check(keys[..2].to_vec(), E3, 8),
         vec![ProblemError::E3Underdetermined]
     );
-    // A negative weight, and a run past the formed solver's reach.
+    // A negative weight, and a run past the solver's reach.
     let negative = EnergyWeights { e3: -1.0, ..E2 };
     assert_eq!(
         check(keys.clone(), negative, 8),
         vec![ProblemError::EnergyWeight]
     );
     let max = motion_design::motion::MAX_E3_RUN;
+    assert!(check(keys.clone(), E3, max).is_empty());
     assert_eq!(
-        check(keys, E3, max + 1),
+        check(keys.clone(), E3, max + 1),
         vec![ProblemError::TooFineE3 { run: max + 1, max }]
+    );
+    // A loop without an interpolated key has no node to cut it at: its
+    // matrices stay formed, and so does its limit (the whole loop's steps).
+    let formed = motion_design::motion::MAX_FORMED_E3_RUN;
+    let mut approximated = keys;
+    for key in &mut approximated {
+        key.weight = Some(10.0);
+    }
+    let loop_of = |steps: usize| {
+        let mut p = problem(&points, approximated.clone(), E3, Some(4.0), steps);
+        p.max_nodes = 1_000_000;
+        p.check()
+    };
+    assert!(loop_of(formed / 3).is_empty());
+    let run = 3 * (formed / 3 + 1);
+    assert_eq!(
+        loop_of(formed / 3 + 1),
+        vec![ProblemError::TooFineE3 { run, max: formed }]
     );
 }

@@ -56,7 +56,7 @@ pub use obstacles::{
 pub use pose::{Pose, hat, so3_exp, so3_log, vee};
 pub use problem::{
     ACCURACY_FIRST_STEPS, Acceleration, Closure, DEFAULT_MAX_NODES, Discretization, EnergyWeights,
-    Key, Loss, MAX_E3_RUN, Problem, ProblemError, Twist,
+    Key, Loss, MAX_E3_RUN, MAX_FORMED_E3_RUN, Problem, ProblemError, Twist,
 };
 pub use refinement::EstimatedError;
 pub use report::{Convergence, HistoryEntry, Reason};

@@ -153,13 +153,33 @@ pub const DEFAULT_MAX_NODES: usize = 1_000_000;
 /// that run); beyond it, untested.
 pub const MAX_FREE_RUN: usize = 200_000;
 
-/// The most grid steps an E3 problem may have between interpolated keys.
-/// Its matrix is formed and Cholesky-factored (E3 has no square-root path
-/// yet), and the formed E3 matrix's entries reach `h^-5` while its
+/// The most grid steps an E3 problem may have between interpolated keys
+/// (beyond `linalg::FORMED_E3_RUN` its matrices are factored from their
+/// square root, accurate to about `eps N^3`).
+///
+/// What limits it now is the gradient, not the solve: E3's half gradient
+/// is a sixth difference, formed from differences but still rounded at
+/// about `eps h^-5` per node, and the Newton steps it drives stall at a
+/// floor that grows with the run, reaching the step tolerance (1e-10
+/// radians). Measured on open three-key E3 jobs of the gripper
+/// (`random_keys(Rng(seed), 3, 2.0)` of tests/motion_support, 2026-12-15):
+/// Newton reaches its tolerance in 3 iterations at 1024 steps per interval
+/// (seeds 5 to 8: 3, 2, 3, 2), in 4, 1, 9 and 4 at 2048, in 5 at 1536 and
+/// 12 at 3000 (seed 5), its steps stalling between 1e-10 and 6e-10
+/// radians; at 2500 it took 73 and at 4096 it did not reach the tolerance
+/// in 100 (steps stalled at 3e-10 to 1e-9), though the motion was as
+/// balanced (relative imbalance 1e-11). Closed three-key jobs converged in
+/// 3 iterations up to 4096, the limit is the open one's.
+pub const MAX_E3_RUN: usize = 2048;
+
+/// The same limit for an E3 problem whose matrices are always formed and
+/// Cholesky-factored: a closed motion without an interpolated key (no node
+/// to cut the loop at) and a job with obstacles (whose KKT matrix is
+/// formed). The formed E3 matrix's entries reach `h^-5` while its
 /// smallest eigenvalues are of order `h`: its condition number grows like
 /// the sixth power of the run (E2's like the fourth), so a solve's relative
 /// error grows like `eps N^6`. See `linalg::FORMED_E3_RUN` for the measure.
-pub const MAX_E3_RUN: usize = super::linalg::FORMED_E3_RUN;
+pub const MAX_FORMED_E3_RUN: usize = super::linalg::FORMED_E3_RUN;
 
 /// The same limit for a closed E2 motion without an interpolated key, whose
 /// matrix is still formed and Cholesky-factored (there is no node to cut the
@@ -408,6 +428,20 @@ impl Problem {
         longest
     }
 
+    /// The longest run between interpolated keys an E3 job may have: its
+    /// matrices are factored from their square root beyond the formed
+    /// matrix's reach ([`MAX_E3_RUN`]), unless a closed motion has no
+    /// interpolated key to cut the loop at or obstacles need the formed
+    /// matrix ([`MAX_FORMED_E3_RUN`]).
+    pub fn max_e3_run(&self) -> usize {
+        let pinned = self.keys.iter().any(|k| k.weight.is_none());
+        if self.is_closed() && !pinned || !self.obstacles.is_empty() {
+            MAX_FORMED_E3_RUN
+        } else {
+            MAX_E3_RUN
+        }
+    }
+
     /// All reasons why this problem is not well posed (empty when it is).
     /// The body was checked when it was built.
     pub fn check(&self) -> Vec<ProblemError> {
@@ -508,10 +542,10 @@ impl Problem {
                 });
             } else if let Some(key) = self.twist_next_to_one_step() {
                 errors.push(ProblemError::TwistNeedsSteps { key });
-            } else if self.energy.e3 > 0.0 && self.longest_free_run() > MAX_E3_RUN {
+            } else if self.energy.e3 > 0.0 && self.longest_free_run() > self.max_e3_run() {
                 errors.push(ProblemError::TooFineE3 {
                     run: self.longest_free_run(),
-                    max: MAX_E3_RUN,
+                    max: self.max_e3_run(),
                 });
             } else if !self.obstacles.is_empty() && self.longest_free_run() > FORMED_RUN {
                 errors.push(ProblemError::ObstaclesTooFine {

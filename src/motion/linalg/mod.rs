@@ -4,10 +4,11 @@
 //! them.
 //!
 //! With E2 the formed matrices lose their smallest eigenvalues to rounding on
-//! fine grids: their entries reach `h^-3` while those eigenvalues are of
-//! order `h`. Factoring them from their square root keeps a solve accurate to
-//! about `eps N^2`, at about twice the cost, so it is chosen only where the
-//! formed matrix is too ill-conditioned ([`FORMED_RUN`]).
+//! fine grids: their entries reach `h^-3` (E3: `h^-5`) while those
+//! eigenvalues are of order `h`. Factoring them from their square root keeps
+//! a solve accurate to about `eps N^2` (E3: `eps N^3`), at about twice the
+//! cost, so it is chosen only where the formed matrix is too ill-conditioned
+//! ([`FORMED_RUN`], [`FORMED_E3_RUN`]).
 
 pub(super) mod banded;
 pub(super) mod square_root;
@@ -25,23 +26,26 @@ use systems::OrderedFactor;
 /// relative solve error, about eps N^3.5, is below 1e-4 here.
 pub(super) const FORMED_RUN: usize = 2000;
 
-/// The longest run of steps between interpolated keys of an E3 grid (whose
-/// matrices are always formed: the square root has no E3 rows yet).
+/// The longest run of steps between interpolated keys of an E3 grid whose
+/// Newton and flat matrices are still formed and Cholesky-factored; longer
+/// runs are factored from their square root (E3's four-node rows, seed's
+/// minimum-jerk energy), whose condition number grows like `N^3` only.
 ///
 /// Why so much shorter than E2's [`FORMED_RUN`]: the formed E3 matrix's
 /// entries reach `h^-5` while its smallest eigenvalues are of order `h`, so
 /// its condition number grows like `N^6` (E2's like `N^4`) and a Cholesky
 /// solve's relative error like `eps N^6`: a tenfold longer run costs six
 /// digits, not four. Measured on an open three-key E3 job of the gripper
-/// with the limit lifted (a one-off probe at commit 7f80f3b, not kept:
-/// `random_keys(Rng(5), 3, 2.0)` of tests/motion_support, `steps_per_interval`
-/// 64 to 2048): Newton reaches its tolerance in 3 iterations at
-/// 512 steps, takes 100 iterations without reaching it at 1024 (its steps
-/// from the inexact solve no longer converge), and at 2048 the matrix no
-/// longer factors in double precision. The barycenter's flat solve, with
-/// its iterative refinement from residuals formed by differences, keeps
-/// second-order accuracy to 1024 (the Flash-Hogan profile). Longer runs
-/// need the square-root factorization with four-block E3 rows.
+/// (`random_keys(Rng(5), 3, 2.0)` of tests/motion_support): with the
+/// formed matrix Newton reaches its tolerance in 3 iterations at 512 steps
+/// per interval and takes 100 without reaching it at 1024 (at 2048 the
+/// matrix no longer factors); with the square root, 3 iterations at 1024.
+/// Why not the square root everywhere: it costs more per factorization,
+/// and below this the formed matrix still converges in as many or a few
+/// more iterations: an open E3 job of 10^5 nodes took 1.2 s formed
+/// against 1.8 s from the square root at 250 steps per interval, 1.7 s
+/// against 2.0 s at 350, 1.7 s (5 iterations) against 2.0 s (3) at 500
+/// (2026-12-15, the 2-core machine under a load of about 4).
 pub(super) const FORMED_E3_RUN: usize = 512;
 
 /// Whether the problem's Newton and flat matrices are factored from their
