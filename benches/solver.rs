@@ -1,9 +1,9 @@
 //! Solver scaling: an 8-key open E2 motion and a 5-key closed motion at
 //! 10^3 .. 10^6 nodes; then E3 (minimum jerk) against E2 on the same grids
-//! of 250 steps per key interval (E3's runs between interpolated keys are
-//! capped at 512 steps), from 4 to 4 000 keys. Prints time, Newton
-//! iterations and peak memory, and how late a cancellation or a time limit
-//! stops a 10^6-node run.
+//! of 250 steps per key interval, from 4 to 4 000 keys, and on the open
+//! 8-key motion at 2048 steps per interval (E3's limit: both factored from
+//! their square root). Prints time, Newton iterations and peak memory, and
+//! how late a cancellation or a time limit stops a 10^6-node run.
 //!
 //! `cargo bench --bench solver` (add `-- --max-nodes 100000` for a quick run,
 //! `-- --stops-only` for the stop latencies alone;
@@ -203,6 +203,23 @@ fn jerk(max_nodes: usize) {
         };
         run("open-k-E2", &open_many(intervals, e2));
         run("open-k-E3", &open_many(intervals, e3));
+    }
+    // Both from the square root: 2048 steps between interpolated keys is
+    // past E2's formed reach (2000) and E3's (512), and E3's limit.
+    if 7 * 2048 <= max_nodes {
+        let fine = open_eight(2048);
+        run("open-8-E2", &fine);
+        run(
+            "open-8-E3",
+            &Problem {
+                energy: EnergyWeights {
+                    e3: 1.0,
+                    e2: 0.0,
+                    e1: 0.0,
+                },
+                ..fine
+            },
+        );
     }
 }
 

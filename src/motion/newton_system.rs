@@ -1,6 +1,6 @@
 //! The Newton system at one iterate, `(H + nu D) w = -g`: the Hessian formed
-//! and Cholesky-factored, or (E2 on fine grids, where the formed matrix loses
-//! its smallest eigenvalues to rounding) factored from its square root
+//! and Cholesky-factored, or (E2 and E3 on fine grids, where the formed
+//! matrix loses its smallest eigenvalues to rounding) factored from its square root
 //! ([`super::linalg`]); its factorization with damping, and the quadratic
 //! model's `w^T H w` for the reduction ratio.
 
@@ -18,8 +18,8 @@ pub(super) enum NewtonMatrix<'s> {
 }
 
 impl<'s> NewtonMatrix<'s> {
-    /// The Newton matrix at `r`: as a square root where E2 makes the formed
-    /// matrix too ill-conditioned to factor at fine grids.
+    /// The Newton matrix at `r`: as a square root where E2 or E3 makes the
+    /// formed matrix too ill-conditioned to factor at fine grids.
     pub(super) fn new(
         setup: &'s Setup<'_>,
         r: &'s [Matrix3<f64>],

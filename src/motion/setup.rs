@@ -50,7 +50,7 @@ pub(super) struct Setup<'p> {
     /// the fit of keys between nodes), for the square-root systems' small
     /// part; `None` when there are none.
     small_form: Option<QuadraticForm>,
-    /// With E2, the node order of the square-root systems (see
+    /// With E2 or E3, the node order of the square-root systems (see
     /// [`super::linalg::square_root`]); `None` where the matrices are formed and
     /// Cholesky-factored (E1 alone, or a closed grid with no interpolated key).
     pub order: Option<Order>,

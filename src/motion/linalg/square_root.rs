@@ -29,7 +29,7 @@
 
 use nalgebra::{DMatrix, DVector, Matrix3, SMatrix, Vector3};
 
-use super::banded::{Factor, FactorError};
+use super::banded::{Factor, FactorError, MAX_BANDWIDTH};
 use crate::motion::watch::Watch;
 
 /// The most rows a row block may have: E3's nine and E2's nine (the
@@ -366,17 +366,23 @@ fn factor_band<S: SquareRoot + ?Sized, const C: usize, const W: usize>(
 /// forward sweep. The sweep's column for block `j` is zero before `j`, so
 /// over most of the band only the first blocks' columns are carried.
 fn inverse_blocks(factor: &Factor, blocks: &[usize]) -> DMatrix<f64> {
+    const MAX_BLOCKS: usize = 2 * (MAX_BANDWIDTH - 1);
     let n = factor.n;
     let b = factor.bandwidth;
     let count = blocks.len();
-    // y_{k - d} for d = 1..=b, by column block of `blocks`.
-    let mut previous = vec![vec![Matrix3::<f64>::zeros(); count]; b];
-    let mut z = vec![vec![Matrix3::<f64>::zeros(); count]; count];
-    let mut y = vec![Matrix3::<f64>::zeros(); count];
+    assert!(count <= MAX_BLOCKS && b <= MAX_BANDWIDTH);
+    // y_{k - d} for d = 1..=b, by column block of `blocks` (fixed arrays:
+    // this sweep runs over every node at every factorization).
+    let mut previous = [[Matrix3::<f64>::zeros(); MAX_BLOCKS]; MAX_BANDWIDTH];
+    let mut z = [[Matrix3::<f64>::zeros(); MAX_BLOCKS]; MAX_BLOCKS];
+    let mut active = 0;
     for k in blocks[0]..n {
         // y_k = L(k, k)^-1 (e_k - sum_d L(k, k - d) y_{k - d}), for the
         // blocks the sweep has reached.
-        let active = blocks.partition_point(|&j| j <= k);
+        while active < count && blocks[active] <= k {
+            active += 1;
+        }
+        let mut y = [Matrix3::<f64>::zeros(); MAX_BLOCKS];
         for (i, yi) in y.iter_mut().enumerate().take(active) {
             let mut r = if blocks[i] == k {
                 Matrix3::identity()
@@ -393,8 +399,8 @@ fn inverse_blocks(factor: &Factor, blocks: &[usize]) -> DMatrix<f64> {
                 z[i][j] += y[i].tr_mul(&y[j]);
             }
         }
-        previous.rotate_right(1);
-        previous[0].copy_from_slice(&y);
+        previous.copy_within(0..MAX_BANDWIDTH - 1, 1);
+        previous[0] = y;
     }
     DMatrix::from_fn(3 * count, 3 * count, |r, c| {
         let (i, j) = (r / 3, c / 3);
