@@ -27,7 +27,8 @@
 //! between interpolated keys the formed matrix has lost them to rounding.
 //! It is factored from its square root instead ([`super::linalg::square_root`], rows
 //! built in [`super::linalg::systems`], chosen in [`super::setup`]), which keeps the steps accurate to about
-//! `eps N^2`. Large grids also start from the solution on a grid ten times
+//! `eps N^2`. So is E3's beyond 512 steps (entries `h^-5`; from the square
+//! root, `eps N^3`). Large grids also start from the solution on a grid ten times
 //! coarser (grid sequencing, [`super::sequencing`]), so that they need only the last two or three
 //! Newton steps.
 use std::sync::atomic::AtomicBool;

@@ -106,9 +106,9 @@ impl<'p> Setup<'p> {
             form
         });
         // The square root only where the formed matrix is too ill-conditioned
-        // (see `linalg::FORMED_RUN`): it costs about twice as much per factorization.
-        // (The random-problem sweeps of tests/motion_newton.rs also pass with
-        // the square root everywhere.)
+        // (see `linalg::FORMED_RUN`, `linalg::FORMED_E3_RUN`): it costs about
+        // twice as much per factorization. (The random-problem sweeps of
+        // tests/motion_newton.rs also passed with the E2 square root everywhere.)
         look()?;
         let order = if linalg::uses_square_root(problem) {
             Order::new(&grid, &fixed)

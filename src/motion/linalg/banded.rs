@@ -3,9 +3,9 @@
 //! faer and nalgebra have dense and general sparse Cholesky factorizations but
 //! no banded one; this is the small piece that exploits the structure of the
 //! Newton systems: 3x3 blocks, block bandwidth 1 (E1), 2 (E2) or 3 (E3),
-//! plus corner blocks for a closed motion. Factor and solve are O(n). (The E2 Newton
-//! systems on fine grids are factored from their square root instead, see
-//! `square_root.rs`, into the same [`Factor`].)
+//! plus corner blocks for a closed motion. Factor and solve are O(n). (The E2 and E3
+//! Newton systems on fine grids are factored from their square root
+//! instead, see `square_root.rs`, into the same [`Factor`].)
 //!
 //! A periodic matrix is factored as an arrow: the first `n - b` nodes form a
 //! plain banded matrix `B`, the last `b` nodes (`b = max(2, bandwidth)`:
