@@ -158,10 +158,10 @@ pub const MAX_FREE_RUN: usize = 200_000;
 /// square root, accurate to about `eps N^3`).
 ///
 /// What limits it now is the gradient, not the solve: E3's half gradient
-/// is a sixth difference, formed from differences but still rounded at
-/// about `eps h^-5` per node, and the Newton steps it drives stall at a
-/// floor that grows with the run, reaching the step tolerance (1e-10
-/// radians). Measured on open three-key E3 jobs of the gripper
+/// is a sixth difference, formed from differences but rounded relative to
+/// terms that grow like `h^-5` (an estimate, not measured), and the Newton
+/// steps it drives stall at a floor that grows with the run, reaching the
+/// step tolerance (1e-10 radians). Measured on open three-key E3 jobs of the gripper
 /// (`random_keys(Rng(seed), 3, 2.0)` of tests/motion_support, 2026-12-15):
 /// Newton reaches its tolerance in 3 iterations at 1024 steps per interval
 /// (seeds 5 to 8: 3, 2, 3, 2), in 4, 1, 9 and 4 at 2048, in 5 at 1536 and
