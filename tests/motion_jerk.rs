@@ -240,6 +240,47 @@ fn closed_motions_give_the_periodic_quintic_spline() {
     assert_barycenter_is_the_quintic_spline(Ends::Periodic(1.4), 7);
 }
 
+/// Past the formed matrix's reach (512 steps between interpolated keys,
+/// where its Newton steps stop converging) the Newton and flat matrices are
+/// factored from their square root: the motion still converges, and its
+/// barycenter to the spline at second order, through `quintic_case`'s key
+/// intervals of different lengths (with row weights `v_k = h_k` instead of
+/// `e_k`, measured: 3.3e-5, 1.6e-5, 8.0e-6 at 512, 1024, 2048 steps, first
+/// order).
+fn assert_fine_barycenter_is_the_quintic_spline(ends: Ends, seed: u64) {
+    let (points, keys, period) = quintic_case(ends, seed);
+    let ends = match (ends, period) {
+        (Ends::Periodic(_), Some(p)) => Ends::Periodic(p),
+        (e, _) => e,
+    };
+    let splines = barycenter_spline(&points, &keys, ends);
+    let errors: Vec<f64> = [512, 1024, 2048]
+        .iter()
+        .map(|&steps| {
+            let solution = solved(&problem(&points, keys.clone(), E3, period, steps));
+            assert!(solution.convergence.iterations <= 12, "{steps} steps");
+            spline_error(&points, &splines, &solution)
+        })
+        .collect();
+    assert!(errors[2] < 1e-6, "{}", scientific(&errors));
+    assert_ratios(
+        "fine barycenter against the quintic spline",
+        &errors,
+        3.3,
+        4.7,
+    );
+}
+
+#[test]
+fn rest_to_rest_past_the_formed_reach_is_the_clamped_quintic_spline() {
+    assert_fine_barycenter_is_the_quintic_spline(Ends::Rest, 6);
+}
+
+#[test]
+fn closed_past_the_formed_reach_is_the_periodic_quintic_spline() {
+    assert_fine_barycenter_is_the_quintic_spline(Ends::Periodic(1.4), 7);
+}
+
 #[test]
 fn two_keys_rest_to_rest_translating_is_the_flash_hogan_profile() {
     let points = gripper_points();
@@ -511,6 +552,13 @@ fn a_velocity_alone_gives_the_quintic_spline_with_that_slope() {
     }
     assert!(errors[2] < 1e-2, "{}", scientific(&errors));
     assert_ratios("barycenter against the quintic spline", &errors, 3.3, 4.7);
+    // Past the formed reach the velocity rows are row blocks of the square
+    // root: four times the steps, a sixteenth of the error.
+    let (_, fine) = velocity_only(1024);
+    let solution = solved(&fine);
+    assert_quadratic(&solution, "velocity alone, 1024 steps");
+    let ratio = errors[errors.len() - 1] / spline_error(&points, &splines, &solution);
+    assert!((11.0..23.0).contains(&ratio), "256 to 1024 steps: {ratio}");
     // The rotations refine at second order too, the key's angular
     // velocity among them: the nodes' central difference at key 2 meets it.
     let coarse = &rotations[0];
@@ -690,15 +738,34 @@ fn misuses_are_refused() {
         check(keys[..2].to_vec(), E3, 8),
         vec![ProblemError::E3Underdetermined]
     );
-    // A negative weight, and a run past the formed solver's reach.
+    // A negative weight, and a run past the solver's reach.
     let negative = EnergyWeights { e3: -1.0, ..E2 };
     assert_eq!(
         check(keys.clone(), negative, 8),
         vec![ProblemError::EnergyWeight]
     );
     let max = motion_design::motion::MAX_E3_RUN;
+    assert!(check(keys.clone(), E3, max).is_empty());
     assert_eq!(
-        check(keys, E3, max + 1),
+        check(keys.clone(), E3, max + 1),
         vec![ProblemError::TooFineE3 { run: max + 1, max }]
+    );
+    // A loop without an interpolated key has no node to cut it at: its
+    // matrices stay formed, and so does its limit (the whole loop's steps).
+    let formed = motion_design::motion::MAX_FORMED_E3_RUN;
+    let mut approximated = keys;
+    for key in &mut approximated {
+        key.weight = Some(10.0);
+    }
+    let loop_of = |steps: usize| {
+        let mut p = problem(&points, approximated.clone(), E3, Some(4.0), steps);
+        p.max_nodes = 1_000_000;
+        p.check()
+    };
+    assert!(loop_of(formed / 3).is_empty());
+    let run = 3 * (formed / 3 + 1);
+    assert_eq!(
+        loop_of(formed / 3 + 1),
+        vec![ProblemError::TooFineE3 { run, max: formed }]
     );
 }

@@ -50,7 +50,7 @@ pub(super) struct Setup<'p> {
     /// the fit of keys between nodes), for the square-root systems' small
     /// part; `None` when there are none.
     small_form: Option<QuadraticForm>,
-    /// With E2, the node order of the square-root systems (see
+    /// With E2 or E3, the node order of the square-root systems (see
     /// [`super::linalg::square_root`]); `None` where the matrices are formed and
     /// Cholesky-factored (E1 alone, or a closed grid with no interpolated key).
     pub order: Option<Order>,
@@ -106,9 +106,9 @@ impl<'p> Setup<'p> {
             form
         });
         // The square root only where the formed matrix is too ill-conditioned
-        // (see `linalg::FORMED_RUN`): it costs about twice as much per factorization.
-        // (The random-problem sweeps of tests/motion_newton.rs also pass with
-        // the square root everywhere.)
+        // (see `linalg::FORMED_RUN`, `linalg::FORMED_E3_RUN`): it costs about
+        // twice as much per factorization. (The random-problem sweeps of
+        // tests/motion_newton.rs also passed with the E2 square root everywhere.)
         look()?;
         let order = if linalg::uses_square_root(problem) {
             Order::new(&grid, &fixed)
@@ -126,8 +126,8 @@ impl<'p> Setup<'p> {
             bandwidth: 0,
         };
         fit.add_weights_where(&mut one_node, true);
-        // (E3's velocity rows couple two nodes; they come only with E3,
-        // whose matrices are formed, `linalg::uses_square_root`.)
+        // (E3's velocity rows couple two nodes: the square-root systems
+        // take them as row blocks, `Frame::velocity`.)
         clamp.add_weights_where(&mut one_node, false);
         let one_node = one_node.diag;
         let key_pose = |s: &FitSpring| &problem.keys[s.key].pose;
@@ -175,7 +175,9 @@ impl<'p> Setup<'p> {
             fixed: &self.fixed,
             spring: &self.one_node,
             e2: self.problem.energy.e2,
+            e3: self.problem.energy.e3,
             small_form: self.small_form.as_ref(),
+            velocity: &self.clamp.velocity_stencils,
             order,
         }
     }

@@ -160,6 +160,11 @@ pub(in crate::motion) struct Clamp {
     /// E3's nodes next to a key with a prescribed state, fixed at the
     /// state's Taylor pose (see the module's comment), with that pose.
     pub pinned: Vec<(usize, Pose)>,
+    /// The velocity rows as three-node stencils for the square-root
+    /// systems' row blocks: the middle node, the coefficients on it and its
+    /// two neighbors (0 on the key's own, fixed node) and the row's weight in
+    /// E3; ascending by middle node.
+    pub velocity_stencils: Vec<(usize, [f64; 3], f64)>,
 }
 
 impl Clamp {
@@ -167,6 +172,7 @@ impl Clamp {
         let s = body.barycenter();
         let mut springs = Vec::new();
         let mut pinned = Vec::new();
+        let mut velocity_stencils = Vec::new();
         let mean_interval = {
             let (sum, count) = problem
                 .intervals()
@@ -230,20 +236,26 @@ impl Clamp {
                 }
             }
             if problem.energy.e3 != 0.0 && twist.acceleration.is_none() {
-                springs.extend(velocity_row(
+                let row = velocity_row(
                     grid,
                     mean_interval,
                     n,
                     (barycenter, rotation),
                     (barycenter_rate, rotation_rate),
-                ));
+                );
+                if let Some((spring, (middle, coefficients))) = row {
+                    velocity_stencils.push((middle, coefficients, spring.weight));
+                    springs.push(spring);
+                }
             }
         }
+        velocity_stencils.sort_by_key(|v| v.0);
         Clamp {
             e2: problem.energy.e2,
             e3: problem.energy.e3,
             springs,
             pinned,
+            velocity_stencils,
         }
     }
 
@@ -340,15 +352,16 @@ impl Clamp {
 /// (see the module's comment): the derivative at the key of the quadratic
 /// through its node and two neighbors, toward the key's `X'`, with the key's
 /// own (fixed) node moved into the target. `key` and `rate` are `X` and
-/// `X'` at the key in the two halves (barycenter, rotation matrix). `None`
-/// where the grid has no two nodes on either side.
+/// `X'` at the key in the two halves (barycenter, rotation matrix). With it
+/// the row as a stencil on its middle node and that node's neighbors (0 on
+/// the key's). `None` where the grid has no two nodes on either side.
 fn velocity_row(
     grid: &Grid,
     interval: f64,
     n: usize,
     key: (Vector3<f64>, Matrix3<f64>),
     rate: (Vector3<f64>, Matrix3<f64>),
-) -> Option<ClampSpring> {
+) -> Option<(ClampSpring, (usize, [f64; 3]))> {
     let node = |offset: isize| grid.neighbor(n, offset);
     // The stencil's first node relative to the key: centered where there
     // are nodes on both sides, else the two after (before) an open end.
@@ -372,7 +385,9 @@ fn velocity_row(
     let half_span = 0.5 * (offsets[2] - offsets[0]);
     let free: Vec<usize> = (0..3).filter(|&j| j != key_at).collect();
     let (i, k) = (free[0], free[1]);
-    Some(ClampSpring {
+    let mut stencil = a;
+    stencil[key_at] = 0.0;
+    let spring = ClampSpring {
         node: nodes[i],
         coefficient: a[i],
         partner: Some((nodes[k], a[k], k - i)),
@@ -380,5 +395,6 @@ fn velocity_row(
         weight: VELOCITY_ROW_STIFFNESS / (half_span * half_span * interval),
         barycenter: rate.0 - key.0 * a[key_at],
         rotation: rate.1 - key.1 * a[key_at],
-    })
+    };
+    Some((spring, (nodes[1], stencil)))
 }
