@@ -4,7 +4,7 @@
 //! intervals apart, in at most 30 iterations, with the objective never
 //! rising; and the dimensionless certificate `relative_imbalance` (part 4)
 //! at rounding level whenever a job converges. What does not yet hold (keys
-//! 1e-7 apart and closer, four named sweep cases) is said in the ignored
+//! 1e-7 apart and closer, two named sweep cases) is said in the ignored
 //! test and in `KNOWN_FAILURES`.
 
 mod motion_support;
@@ -161,11 +161,14 @@ fn keys_close_in_time_converge() {
 
 #[test]
 #[ignore = "open (issue 8, part 3): keys 1e-7 and 1e-9 apart reach the representation floor. \
-            Rotations are stored absolutely, each to eps, and the normal force there is 10^15 \
-            times the objective, so the objective cannot tell steps apart below about eps |G|: \
-            the runs stop at that floor, but the reported objective rises within it (1.4e-6 \
-            relative at 1e-7) and some closed runs reach max_iterations. Needs node rotations \
-            stored relative to their neighbors."]
+            Rotations are stored absolutely, each matrix rounded to eps on its own, while \
+            neighbors there differ by 1e-8 to 1e-10 rad: the objective on the stored matrices \
+            moves by about eps sum |G_k| (1e-4 to 1e-3 at 1e-7, 80 to 1000 at 1e-9) from \
+            rounding alone, the acceptance test takes steps within that floor, so the \
+            reported objective rises within it, and the gradient's noise drives steps of \
+            5e-10 rad at 1e-9 (max_iterations). Needs the objective, gradient and decrease \
+            formed from the increments R_k^T R_{k+1} (or rotations stored relative to \
+            their neighbors)."]
 fn keys_very_close_in_time_converge() {
     close_keys(&[1e-7, 1e-9]);
 }
@@ -351,11 +354,12 @@ fn sweep_job(rng: &mut Rng) -> (String, Problem) {
 
 /// The sweep's jobs that fail today, by case: two slow escapes from a
 /// saddle of a coarse closed two-key loop (the Hessian stays indefinite for
-/// every damping below 1, and the convexified steps gain linearly), and two
-/// closed or E1-tension jobs with keys 1.3e-4 apart (one barycenter solve
-/// that does not factor in the formed matrix, one run at the rounding floor
-/// above the tolerance). Issue 8 stays open for them.
-const KNOWN_FAILURES: [usize; 4] = [630, 728, 849, 876];
+/// every damping below 1, and the convexified steps gain linearly). Issue 8
+/// stays open for them. (Two jobs with keys 1.3e-4 apart, 630 and 728,
+/// whose formed barycenter or Newton matrices were indefinite by their
+/// rounding alone, converge since these matrices are factored from their
+/// square root where the formed ones fail.)
+const KNOWN_FAILURES: [usize; 2] = [849, 876];
 
 #[test]
 fn a_thousand_hard_random_jobs_converge_fast_but_the_known_few() {

@@ -219,7 +219,19 @@ pub(super) fn newton(
                 Err(FactorError::Stopped(stop)) => {
                     return finish(stop.into(), iterations, history);
                 }
-                Err(FactorError::NotPositiveDefinite { .. }) => {}
+                Err(FactorError::NotPositiveDefinite { .. }) => {
+                    // An undamped formed matrix that fails may be one
+                    // indefinite only by its rounding: its square root
+                    // first. (Should that fail too, the matrix is
+                    // indefinite, and the square root is damped: its damped
+                    // steps are as accurate as its undamped ones.)
+                    if damping == 0.0
+                        && let Some(root) = hessian.rooted(setup, &x.matrices, &euclidean)
+                    {
+                        hessian = root;
+                        continue;
+                    }
+                }
             }
             // Grow from where we are: jumping back to a fixed floor would
             // over-damp the escape from a saddle, where the needed damping

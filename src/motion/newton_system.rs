@@ -31,6 +31,37 @@ impl<'s> NewtonMatrix<'s> {
         }
     }
 
+    /// The square-root form of a formed matrix that failed to factor
+    /// undamped, where the grid has one (E2 without E3; an open grid, or a
+    /// closed one with an interpolated node to cut at); `None` otherwise.
+    ///
+    /// Why: the formed matrix's entries reach `h^-3` of the shortest step,
+    /// so with keys 1e-4 of the other intervals apart they are 10^12 above
+    /// the soft modes of the long intervals, and further where every key
+    /// is approximated (the fit's springs alone hold the rigid modes). Its
+    /// rounding then makes it indefinite near the optimum, the damping that
+    /// lets it factor is far larger than those eigenvalues, and the damped
+    /// steps gain only linearly (sweep cases 630 and 728 of
+    /// tests/motion_robust.rs: 30 iterations without converging, now 3 and
+    /// 9). The square root's condition is the square root of the formed
+    /// one's. (Where the matrix is indefinite in exact arithmetic the
+    /// square root fails to factor too, and is damped as the formed one
+    /// would be.)
+    pub(super) fn rooted(
+        &self,
+        setup: &'s Setup<'_>,
+        r: &'s [Matrix3<f64>],
+        euclidean: &'s [Matrix3<f64>],
+    ) -> Option<NewtonMatrix<'s>> {
+        let energy = setup.problem.energy;
+        let formed = matches!(self, NewtonMatrix::Formed(_));
+        if !formed || energy.e3 != 0.0 || energy.e2 == 0.0 {
+            return None;
+        }
+        let order = Order::new(&setup.grid, &setup.fixed)?;
+        Some(NewtonMatrix::square_root(setup, order, r, euclidean))
+    }
+
     /// The square-root form, whatever the grid (tests compare it with the formed).
     pub(super) fn square_root(
         setup: &'s Setup<'_>,

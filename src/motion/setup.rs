@@ -12,7 +12,7 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use super::body::Body;
 use super::energy::QuadraticForm;
 use super::grid::Grid;
-use super::linalg::banded::BlockBanded;
+use super::linalg::banded::{BlockBanded, FactorError};
 use super::linalg::systems::{self, FlatSystem, Frame, Order, OrderedFactor, RotationSystem};
 use super::linalg::{self, Factored};
 use super::pose::{Pose, hat, vee};
@@ -180,21 +180,35 @@ impl<'p> Setup<'p> {
         }
     }
 
+    /// The flat matrix factored: from its square root where the Newton
+    /// matrix is, else formed, and from its square root after all where the
+    /// formed matrix fails to factor. (The formed matrix's entries reach
+    /// `h^-3` of the shortest step while, with every key approximated, its
+    /// smallest eigenvalue is the fit's: keys 1.3e-4 of the other
+    /// intervals apart put the two some 10^16 apart, and the rounding of
+    /// the formed entries made it indefinite, refusing a valid job, sweep
+    /// case 630 of tests/motion_robust.rs. Its square root's condition is
+    /// the square root of that.)
     pub(super) fn flat_factor(&self) -> Option<Factored> {
-        match self.order {
-            Some(order) => {
-                let system = FlatSystem {
-                    frame: self.frame(order),
-                };
-                OrderedFactor::new(&system, order, &self.watch)
-                    .ok()
-                    .map(|f| Factored::SquareRoot(Box::new(f)))
-            }
-            None => self
-                .flat_matrix()
-                .factor_watched(&self.watch)
+        let from_root = |order: Order| {
+            let system = FlatSystem {
+                frame: self.frame(order),
+            };
+            OrderedFactor::new(&system, order, &self.watch)
                 .ok()
-                .map(|f| Factored::Formed(Box::new(f))),
+                .map(|f| Factored::SquareRoot(Box::new(f)))
+        };
+        match self.order {
+            Some(order) => from_root(order),
+            None => match self.flat_matrix().factor_watched(&self.watch) {
+                Ok(f) => Some(Factored::Formed(Box::new(f))),
+                Err(FactorError::NotPositiveDefinite { .. })
+                    if self.problem.energy.e3 == 0.0 && self.problem.energy.e2 != 0.0 =>
+                {
+                    Order::new(&self.grid, &self.fixed).and_then(from_root)
+                }
+                Err(_) => None,
+            },
         }
     }
 
