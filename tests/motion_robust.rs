@@ -4,8 +4,7 @@
 //! intervals apart, in at most 30 iterations, with the objective never
 //! rising; and the dimensionless certificate `relative_imbalance` (part 4)
 //! at rounding level whenever a job converges. What does not yet hold (keys
-//! 1e-7 apart and closer, two named sweep cases) is said in the ignored
-//! test and in `KNOWN_FAILURES`.
+//! 1e-7 apart and closer) is said in the ignored test.
 
 mod motion_support;
 
@@ -352,14 +351,15 @@ fn sweep_job(rng: &mut Rng) -> (String, Problem) {
     (label, job)
 }
 
-/// The sweep's jobs that fail today, by case: two slow escapes from a
-/// saddle of a coarse closed two-key loop (the Hessian stays indefinite for
-/// every damping below 1, and the convexified steps gain linearly). Issue 8
-/// stays open for them. (Two jobs with keys 1.3e-4 apart, 630 and 728,
-/// whose formed barycenter or Newton matrices were indefinite by their
-/// rounding alone, converge since these matrices are factored from their
-/// square root where the formed ones fail.)
-const KNOWN_FAILURES: [usize; 2] = [849, 876];
+/// The sweep's jobs that fail today: none. (The last four: two jobs with
+/// keys 1.3e-4 apart, 630 and 728, whose formed barycenter or Newton
+/// matrices were indefinite by their rounding alone, converge since these
+/// are factored from their square root where the formed ones fail; two
+/// coarse closed two-key loops near a saddle, 849 and 876, where the
+/// Hessian stays indefinite for every damping below 1 and the damped steps
+/// gained linearly, since a step along the most negative curvature is
+/// tried first there.)
+const KNOWN_FAILURES: [usize; 0] = [];
 
 #[test]
 fn a_thousand_hard_random_jobs_converge_fast_but_the_known_few() {

@@ -35,6 +35,7 @@ use std::time::Duration;
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
+use super::linalg::Factored;
 use super::linalg::banded::FactorError;
 use super::newton_system::NewtonMatrix;
 use super::report::{HistoryEntry, Reason};
@@ -103,6 +104,103 @@ const MIN_DAMPING: f64 = 1e-8;
 /// Damping used when an undamped step fails.
 const FIRST_DAMPING: f64 = 1e-4;
 const MAX_DAMPING: f64 = 1e16;
+/// The first step along a direction of negative curvature (radians at the
+/// node moved most), doubled after each that realizes its prediction and
+/// quartered after each that fails.
+const FIRST_ESCAPE: f64 = 0.1;
+/// Inverse iterations for the direction of most negative curvature.
+const CURVATURE_ITERATIONS: usize = 8;
+
+/// The direction of most negative curvature of `H` in the damping metric
+/// `D`, scaled to move its node moved most by one radian and turned
+/// downhill, where `H` is formed and has one that the damping `damping`
+/// was needed for; `None` otherwise.
+///
+/// Found by inverse iteration with the damped matrix `H + nu D` already
+/// factored: its smallest eigenvalue belongs to `H`'s most negative one,
+/// and with `nu` just large enough to be positive definite it is far
+/// smaller than the rest, so a few solves separate it. Started from the
+/// damped step, which already leans that way.
+fn negative_curvature(
+    setup: &Setup<'_>,
+    hessian: &NewtonMatrix<'_>,
+    factor: &Factored,
+    metric: &[f64],
+    damping: f64,
+    g: &[Vector3<f64>],
+    w: &[Vector3<f64>],
+) -> Option<Vec<Vector3<f64>>> {
+    hessian.curvature(w)?;
+    let mut v: Vec<Vector3<f64>> = w.to_vec();
+    for _ in 0..CURVATURE_ITERATIONS {
+        let size = v.iter().map(|v| v.amax()).fold(0.0, f64::max);
+        if !(size > 0.0 && size.is_finite()) {
+            return None;
+        }
+        for (v, d) in v.iter_mut().zip(metric) {
+            *v *= d / size;
+        }
+        factor.solve_watched(&mut v, &setup.watch);
+    }
+    let largest = v.iter().map(|v| v.norm()).fold(0.0, f64::max);
+    if !(largest > 0.0 && largest.is_finite()) {
+        return None;
+    }
+    for v in v.iter_mut() {
+        *v /= largest;
+    }
+    // Only a curvature of the size of the damping it took to factor (the
+    // matrix failed at a smaller one): a formed matrix indefinite by its
+    // rounding alone (its entries reach `h^-3`) shows one far smaller, and
+    // a step along it would follow noise.
+    let metric_size: f64 = v
+        .iter()
+        .zip(metric)
+        .map(|(v, d)| d * v.norm_squared())
+        .sum();
+    if hessian.curvature(&v)? >= -0.01 * damping * metric_size {
+        return None;
+    }
+    let slope: f64 = g.iter().zip(&v).map(|(g, v)| g.dot(v)).sum();
+    if slope > 0.0 {
+        for v in v.iter_mut() {
+            *v = -*v;
+        }
+    }
+    Some(v)
+}
+
+/// The iterate after `step` (within [`MAX_STEP_ROTATION`]), its largest
+/// node rotation, its reduction ratio and the objective's decrease, if the
+/// ratio test accepts it.
+fn escaped(
+    setup: &Setup<'_>,
+    hessian: &NewtonMatrix<'_>,
+    x: &Iterate,
+    euclidean: &[Matrix3<f64>],
+    g: &[Vector3<f64>],
+    step: &[Vector3<f64>],
+) -> Option<(Iterate, f64, f64, f64)> {
+    let largest = step.iter().map(|w| w.norm()).fold(0.0, f64::max);
+    let scale = (MAX_STEP_ROTATION / largest).min(1.0);
+    let slope: f64 = g.iter().zip(step).map(|(g, w)| g.dot(w)).sum();
+    let curvature = hessian.curvature(step)?;
+    let predicted = -(scale * slope + 0.5 * scale * scale * curvature);
+    let trial = x.retract(setup, step, scale);
+    setup.watch.stopped().is_none().then_some(())?;
+    let decrease = setup.decrease(&x.matrices, euclidean, &trial.matrices);
+    setup.watch.stopped().is_none().then_some(())?;
+    let reduction = Reduction::new(predicted, &decrease);
+    // (Only a real gain: a step this long below the rounding is no escape.)
+    let gains = !reduction.negligible && reduction.accepts();
+    let ratio = reduction.ratio;
+    (trial.objective.is_finite() && gains).then_some((
+        trial,
+        largest * scale,
+        ratio,
+        reduction.actual,
+    ))
+}
 
 /// The state of the rotation iteration at one iterate.
 pub(super) struct Iterate {
@@ -177,6 +275,9 @@ pub(super) fn newton(
     }];
     let mut damping = 0.0f64;
     let mut last_damping = FIRST_DAMPING;
+    // How far (radians, at the node moved most) a step goes along a
+    // direction of negative curvature.
+    let mut escape_radius = FIRST_ESCAPE;
     let mut iterations = 0;
     let finish = |reason, iterations, history| Run {
         reason,
@@ -203,7 +304,9 @@ pub(super) fn newton(
         if let Some(stop) = setup.watch.stopped() {
             return finish(stop.into(), iterations, history);
         }
-        let (w, used_damping, diagonal) = loop {
+        // Whether a smaller damping was found indefinite this iteration.
+        let mut indefinite = false;
+        let (w, used_damping, diagonal, factor) = loop {
             let diagonal: Vec<f64> = metric.iter().map(|d| d * damping).collect();
             match hessian.factor(setup, &diagonal) {
                 Ok(factor) => {
@@ -213,13 +316,14 @@ pub(super) fn newton(
                         return finish(stop.into(), iterations, history);
                     }
                     if w.iter().all(|w| w.iter().all(|c| c.is_finite())) {
-                        break (w, damping, diagonal);
+                        break (w, damping, diagonal, factor);
                     }
                 }
                 Err(FactorError::Stopped(stop)) => {
                     return finish(stop.into(), iterations, history);
                 }
                 Err(FactorError::NotPositiveDefinite { .. }) => {
+                    indefinite = true;
                     // An undamped formed matrix that fails may be one
                     // indefinite only by its rounding: its square root
                     // first. (Should that fail too, the matrix is
@@ -247,6 +351,9 @@ pub(super) fn newton(
                 return finish(Reason::MaxIterations, iterations, history);
             }
         };
+        if used_damping > 0.0 {
+            last_damping = used_damping;
+        }
         let largest = w.iter().map(|w| w.norm()).fold(0.0, f64::max);
         let scale = if largest > MAX_STEP_ROTATION {
             MAX_STEP_ROTATION / largest
@@ -254,11 +361,65 @@ pub(super) fn newton(
             1.0
         };
         let gw: f64 = g.iter().zip(&w).map(|(g, w)| g.dot(w)).sum();
-        if used_damping > 0.0 {
-            last_damping = used_damping;
-        }
         let whw = hessian.quadratic(setup, &w, &g, &diagonal);
         let predicted = -(scale * gw + 0.5 * scale * scale * whw);
+        // Near a saddle the damped step hardly moves along the negative
+        // curvature (the gradient is small there, and the damping shrinks
+        // the step most where the curvature is least), so it escapes only
+        // linearly. A step that goes on along that direction, as far as a
+        // radius the outcomes adapt, is tried first, and taken where it
+        // gains more than the damped step promises; else the damped step is
+        // tried in the same iteration, so that a negative curvature the
+        // model does not hold far costs no iteration.
+        // (Damping up to `FIRST_DAMPING` is what a formed matrix singular
+        // to rounding needs, as `at_floor` below takes it: no saddle.)
+        let escape = if indefinite && used_damping > FIRST_DAMPING {
+            negative_curvature(setup, &hessian, &factor, &metric, used_damping, &g, &w)
+        } else {
+            None
+        };
+        drop(factor);
+        if let Some(v) = escape {
+            let step: Vec<Vector3<f64>> = w
+                .iter()
+                .zip(&v)
+                .map(|(w, v)| w + v * escape_radius)
+                .collect();
+            match escaped(setup, &hessian, x, &euclidean, &g, &step) {
+                Some((trial, length, ratio, gain)) if gain > predicted => {
+                    *x = trial;
+                    (euclidean, g) = setup.gradient(&x.matrices);
+                    if let Some(stop) = setup.watch.stopped() {
+                        return finish(stop.into(), iterations, history);
+                    }
+                    let gradient_norm = setup.gradient_norm(&g);
+                    history.push(HistoryEntry {
+                        iteration: iterations,
+                        objective: barycentric + x.objective,
+                        gradient_norm,
+                        step: length,
+                    });
+                    if let Some(progress) = control.progress.as_mut() {
+                        progress(&Progress {
+                            phase,
+                            nodes: setup.grid.len(),
+                            iteration: iterations,
+                            objective: Some(barycentric + x.objective),
+                            gradient_norm: Some(gradient_norm),
+                        });
+                    }
+                    if ratio > 0.75 {
+                        escape_radius = (escape_radius * 2.0).min(MAX_STEP_ROTATION);
+                    }
+                    damping = next_damping(used_damping, true, ratio, false);
+                    continue;
+                }
+                _ => escape_radius /= 4.0,
+            }
+            if let Some(stop) = setup.watch.stopped() {
+                return finish(stop.into(), iterations, history);
+            }
+        }
         if let Some(stop) = setup.watch.stopped() {
             return finish(stop.into(), iterations, history);
         }

@@ -122,6 +122,18 @@ impl<'s> NewtonMatrix<'s> {
         }
     }
 
+    /// `v^T H v` (undamped) for any `v`, where `H` is formed (`None` for
+    /// the square root, whose `H` is never formed).
+    pub(super) fn curvature(&self, v: &[Vector3<f64>]) -> Option<f64> {
+        match self {
+            NewtonMatrix::Formed(hessian) => {
+                let hv = hessian.mul(v);
+                Some(v.iter().zip(&hv).map(|(v, hv)| v.dot(hv)).sum())
+            }
+            NewtonMatrix::SquareRoot(_) => None,
+        }
+    }
+
     /// `w^T H w` (undamped) for the step `w` that solved
     /// `(H + diag(damping_k 1)) w = -g`. The formed matrix is multiplied
     /// out; the square root's `H` is never formed, and
