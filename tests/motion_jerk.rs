@@ -561,23 +561,7 @@ fn a_velocity_alone_gives_the_quintic_spline_with_that_slope() {
     assert!((11.0..23.0).contains(&ratio), "256 to 1024 steps: {ratio}");
     // The rotations refine at second order too, the key's angular
     // velocity among them: the nodes' central difference at key 2 meets it.
-    let coarse = &rotations[0];
-    let differences: Vec<f64> = rotations
-        .windows(2)
-        .map(|w| {
-            coarse
-                .grid
-                .times
-                .iter()
-                .map(|&t| {
-                    w[0].sample(t)
-                        .pose
-                        .rotation
-                        .angle_to(&w[1].sample(t).pose.rotation)
-                })
-                .fold(0.0, f64::max)
-        })
-        .collect();
+    let differences = rotation_differences(&rotations);
     assert_ratios("rotations", &differences, 3.3, 4.7);
     let misses: Vec<f64> = rotations
         .iter()
@@ -692,23 +676,7 @@ fn rotations_refine_at_second_order_rest_to_rest() {
         .iter()
         .map(|&steps| solved(&problem(&points, keys.clone(), E3, None, steps)))
         .collect();
-    let coarse = &solutions[0];
-    let differences: Vec<f64> = solutions
-        .windows(2)
-        .map(|w| {
-            coarse
-                .grid
-                .times
-                .iter()
-                .map(|&t| {
-                    w[0].sample(t)
-                        .pose
-                        .rotation
-                        .angle_to(&w[1].sample(t).pose.rotation)
-                })
-                .fold(0.0, f64::max)
-        })
-        .collect();
+    let differences = rotation_differences(&solutions);
     assert_ratios("rotations", &differences, 3.3, 4.7);
 }
 

@@ -193,23 +193,7 @@ fn rotations_refine_at_second_order_with_twists() {
         .map(|&steps| solved(&handover(steps).1))
         .collect();
     // Successive differences at the coarsest grid's nodes.
-    let coarse = &solutions[0];
-    let differences: Vec<f64> = solutions
-        .windows(2)
-        .map(|w| {
-            coarse
-                .grid
-                .times
-                .iter()
-                .map(|&t| {
-                    w[0].sample(t)
-                        .pose
-                        .rotation
-                        .angle_to(&w[1].sample(t).pose.rotation)
-                })
-                .fold(0.0, f64::max)
-        })
-        .collect();
+    let differences = rotation_differences(&solutions);
     assert_ratios("rotations", &differences, 3.3, 4.7);
 }
 

@@ -253,6 +253,26 @@ pub(super) struct Run {
 /// the progress report so that they name the whole objective; `phase` is
 /// what the progress reports call it. Stops when the setup's watch says so,
 /// looked at between the passes over the nodes and inside factorizations.
+/// Keeps an iteration in the history and reports it as the run's progress.
+fn record(
+    history: &mut Vec<HistoryEntry>,
+    control: &mut Control<'_>,
+    phase: Phase,
+    nodes: usize,
+    entry: HistoryEntry,
+) {
+    if let Some(progress) = control.progress.as_mut() {
+        progress(&Progress {
+            phase,
+            nodes,
+            iteration: entry.iteration,
+            objective: Some(entry.objective),
+            gradient_norm: Some(entry.gradient_norm),
+        });
+    }
+    history.push(entry);
+}
+
 pub(super) fn newton(
     setup: &Setup<'_>,
     control: &mut Control<'_>,
@@ -393,22 +413,13 @@ pub(super) fn newton(
                     if let Some(stop) = setup.watch.stopped() {
                         return finish(stop.into(), iterations, history);
                     }
-                    let gradient_norm = setup.gradient_norm(&g);
-                    history.push(HistoryEntry {
+                    let entry = HistoryEntry {
                         iteration: iterations,
                         objective: barycentric + x.objective,
-                        gradient_norm,
+                        gradient_norm: setup.gradient_norm(&g),
                         step: length,
-                    });
-                    if let Some(progress) = control.progress.as_mut() {
-                        progress(&Progress {
-                            phase,
-                            nodes: setup.grid.len(),
-                            iteration: iterations,
-                            objective: Some(barycentric + x.objective),
-                            gradient_norm: Some(gradient_norm),
-                        });
-                    }
+                    };
+                    record(&mut history, control, phase, setup.grid.len(), entry);
                     if ratio > 0.75 {
                         escape_radius = (escape_radius * 2.0).min(MAX_STEP_ROTATION);
                     }
@@ -455,22 +466,13 @@ pub(super) fn newton(
                 return finish(stop.into(), iterations, history);
             }
         }
-        let gradient_norm = setup.gradient_norm(&g);
-        history.push(HistoryEntry {
+        let entry = HistoryEntry {
             iteration: iterations,
             objective: barycentric + x.objective,
-            gradient_norm,
+            gradient_norm: setup.gradient_norm(&g),
             step: if accepted { largest * scale } else { 0.0 },
-        });
-        if let Some(progress) = control.progress.as_mut() {
-            progress(&Progress {
-                phase,
-                nodes: setup.grid.len(),
-                iteration: iterations,
-                objective: Some(barycentric + x.objective),
-                gradient_norm: Some(gradient_norm),
-            });
-        }
+        };
+        record(&mut history, control, phase, setup.grid.len(), entry);
         if at_floor {
             return finish(Reason::Tolerance, iterations, history);
         }

@@ -616,3 +616,26 @@ pub fn random_energy(rng: &mut Rng) -> EnergyWeights {
         },
     }
 }
+
+/// The largest angle between successive solutions' rotations, sampled at
+/// the coarsest one's node times (which every finer grid has as nodes):
+/// one entry per pair, for refinement ratios.
+pub fn rotation_differences(solutions: &[Solution]) -> Vec<f64> {
+    let coarse = &solutions[0];
+    solutions
+        .windows(2)
+        .map(|w| {
+            coarse
+                .grid
+                .times
+                .iter()
+                .map(|&t| {
+                    w[0].sample(t)
+                        .pose
+                        .rotation
+                        .angle_to(&w[1].sample(t).pose.rotation)
+                })
+                .fold(0.0, f64::max)
+        })
+        .collect()
+}

@@ -90,6 +90,17 @@ struct Stencil {
 }
 
 impl Stencil {
+    /// A row on node `m` and its two neighbors.
+    fn around(grid: &Grid, m: usize, coefficients: [f64; 3], weight: f64) -> Stencil {
+        let [a, b, c] = coefficients;
+        Stencil {
+            nodes: [grid.neighbor(m, -1), Some(m), grid.neighbor(m, 1), None],
+            coefficients: [a, b, c, 0.0],
+            len: 3,
+            weight,
+        }
+    }
+
     /// The node whose frame the rotation rows are written in (any node's
     /// rotation would do: it is orthogonal).
     fn center(&self) -> usize {
@@ -114,17 +125,13 @@ impl Frame<'_> {
         let ha = self.grid.step_after(m)?;
         let w = self.grid.second_difference_weight(m)?;
         let c = 0.5 * (hb + ha);
-        Some(Stencil {
-            nodes: [
-                self.grid.neighbor(m, -1),
-                Some(m),
-                self.grid.neighbor(m, 1),
-                None,
-            ],
-            coefficients: [1.0 / hb, -(1.0 / hb + 1.0 / ha), 1.0 / ha, 0.0],
-            len: 3,
-            weight: self.e2 / c * (w / c),
-        })
+        let coefficients = [1.0 / hb, -(1.0 / hb + 1.0 / ha), 1.0 / ha];
+        Some(Stencil::around(
+            self.grid,
+            m,
+            coefficients,
+            self.e2 / c * (w / c),
+        ))
     }
 
     /// The third difference of step `k` on nodes `k - 1 .. k + 2` and its
@@ -148,18 +155,13 @@ impl Frame<'_> {
     /// velocity alone under E3 there or next to it).
     fn velocity_row(&self, m: usize) -> Option<Stencil> {
         let i = self.velocity.binary_search_by_key(&m, |v| v.0).ok()?;
-        let (_, [a, b, c], weight) = self.velocity[i];
-        Some(Stencil {
-            nodes: [
-                self.grid.neighbor(m, -1),
-                Some(m),
-                self.grid.neighbor(m, 1),
-                None,
-            ],
-            coefficients: [a, b, c, 0.0],
-            len: 3,
-            weight: self.e3 * weight,
-        })
+        let (_, coefficients, weight) = self.velocity[i];
+        Some(Stencil::around(
+            self.grid,
+            m,
+            coefficients,
+            self.e3 * weight,
+        ))
     }
 
     /// The rows at position `p` (E3's, then E2's, of the node there), each
