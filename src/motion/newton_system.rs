@@ -165,35 +165,15 @@ impl<'s> NewtonMatrix<'s> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::motion::EnergyWeights;
     use crate::motion::linalg::systems::FlatSystem;
     use crate::motion::setup::tests::perturbed;
-    use crate::motion::testing::{Stream, random_problem, with_keys_between_nodes, with_twists};
+    use crate::motion::testing::{
+        SAMPLE_ENERGIES, Stream, random_problem, with_keys_between_nodes, with_twists,
+    };
 
     #[test]
     fn square_root_newton_system_is_the_formed_hessian() {
-        let energies = [
-            EnergyWeights {
-                e3: 0.0,
-                e2: 1.0,
-                e1: 0.0,
-            },
-            EnergyWeights {
-                e3: 0.0,
-                e2: 1.0,
-                e1: 0.3,
-            },
-            EnergyWeights {
-                e3: 1.0,
-                e2: 0.0,
-                e1: 0.0,
-            },
-            EnergyWeights {
-                e3: 0.4,
-                e2: 1.0,
-                e1: 0.3,
-            },
-        ];
+        let energies = SAMPLE_ENERGIES;
         // (Seeds 15 to 18 and 27 to 30 with twists at the interpolated keys
         // (with E3: prescribed states, their springs and pinned nodes), 19
         // to 22 and 31, 32 with approximated keys between nodes; 23 to 32
@@ -201,26 +181,26 @@ mod tests {
         for (seed, closed, energy) in [
             (11, false, 0),
             (12, true, 0),
-            (13, false, 1),
-            (14, true, 1),
+            (13, false, 2),
+            (14, true, 2),
             (15, false, 0),
             (16, true, 0),
-            (17, false, 1),
-            (18, true, 1),
+            (17, false, 2),
+            (18, true, 2),
             (19, false, 0),
             (20, true, 0),
-            (21, false, 1),
-            (22, true, 1),
-            (23, false, 2),
-            (24, true, 2),
-            (25, false, 3),
-            (26, true, 3),
-            (27, false, 2),
-            (28, true, 2),
-            (29, false, 3),
-            (30, true, 3),
-            (31, false, 3),
-            (32, true, 2),
+            (21, false, 2),
+            (22, true, 2),
+            (23, false, 3),
+            (24, true, 3),
+            (25, false, 4),
+            (26, true, 4),
+            (27, false, 3),
+            (28, true, 3),
+            (29, false, 4),
+            (30, true, 4),
+            (31, false, 4),
+            (32, true, 3),
         ] {
             let mut problem = random_problem(seed, closed, energies[energy]);
             if [14, 18, 26, 30].contains(&seed) {

@@ -542,9 +542,10 @@ pub(super) struct Decrease {
 #[cfg(test)]
 pub(super) mod tests {
     use super::*;
-    use crate::motion::EnergyWeights;
     use crate::motion::guess;
-    use crate::motion::testing::{Stream, random_problem, with_keys_between_nodes, with_twists};
+    use crate::motion::testing::{
+        SAMPLE_ENERGIES, Stream, random_problem, with_keys_between_nodes, with_twists,
+    };
     pub(in crate::motion) fn perturbed(
         setup: &Setup<'_>,
         rng: &mut Stream,
@@ -574,33 +575,7 @@ pub(super) mod tests {
 
     #[test]
     fn gradient_and_hessian_match_finite_differences() {
-        let energies = [
-            EnergyWeights {
-                e3: 0.0,
-                e2: 1.0,
-                e1: 0.0,
-            },
-            EnergyWeights {
-                e3: 0.0,
-                e2: 0.0,
-                e1: 1.0,
-            },
-            EnergyWeights {
-                e3: 0.0,
-                e2: 1.0,
-                e1: 0.3,
-            },
-            EnergyWeights {
-                e3: 1.0,
-                e2: 0.0,
-                e1: 0.0,
-            },
-            EnergyWeights {
-                e3: 0.4,
-                e2: 1.0,
-                e1: 0.3,
-            },
-        ];
+        let energies = SAMPLE_ENERGIES;
         // (Seeds 7 to 10 and 15 to 18 with twists at the interpolated keys:
         // the clamped end rows, terms/clamp.rs; 11 to 18 with E3; 23 to 26
         // with approximated keys between nodes, terms/fit.rs.)

@@ -125,3 +125,33 @@ pub fn with_keys_between_nodes(mut problem: Problem, seed: u64) -> Problem {
         Discretization::MaxStep(0.37 * (last - first) / problem.keys.len() as f64);
     problem
 }
+
+/// The energy weights the unit tests sweep: E2, E1, tension, E3, and all
+/// three.
+pub const SAMPLE_ENERGIES: [EnergyWeights; 5] = [
+    EnergyWeights {
+        e3: 0.0,
+        e2: 1.0,
+        e1: 0.0,
+    },
+    EnergyWeights {
+        e3: 0.0,
+        e2: 0.0,
+        e1: 1.0,
+    },
+    EnergyWeights {
+        e3: 0.0,
+        e2: 1.0,
+        e1: 0.3,
+    },
+    EnergyWeights {
+        e3: 1.0,
+        e2: 0.0,
+        e1: 0.0,
+    },
+    EnergyWeights {
+        e3: 0.4,
+        e2: 1.0,
+        e1: 0.3,
+    },
+];
