@@ -553,28 +553,12 @@ fn next_damping(used_damping: f64, accepted: bool, ratio: f64, tiny: bool) -> f6
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::motion::testing::random_problem;
-    use crate::motion::{Discretization, EnergyWeights};
+    use crate::motion::Discretization;
+    use crate::motion::testing::{SAMPLE_ENERGIES, random_problem};
     #[test]
     fn newton_converges_quadratically_on_random_problems() {
         for seed in 0..12 {
-            let energy = [
-                EnergyWeights {
-                    e3: 0.0,
-                    e2: 1.0,
-                    e1: 0.0,
-                },
-                EnergyWeights {
-                    e3: 0.0,
-                    e2: 0.0,
-                    e1: 1.0,
-                },
-                EnergyWeights {
-                    e3: 0.0,
-                    e2: 1.0,
-                    e1: 0.2,
-                },
-            ][seed as usize % 3];
+            let energy = SAMPLE_ENERGIES[seed as usize % 3];
             let mut problem = random_problem(seed, seed % 2 == 0, energy);
             problem.discretization = Discretization::StepsPerInterval(16);
             let solution = crate::motion::solve(&problem, &mut Control::default()).unwrap();
