@@ -434,6 +434,35 @@ impl<'a> Solver<'a> {
         }
     }
 
+    /// The backtracking line search of both stages: from the longest step
+    /// [`Solver::step_limit`] allows, halved up to 60 times, the first whose
+    /// `merit` (`None` where it is not defined) meets Armijo's condition
+    /// against `current` and the slope along `d` is taken: `state` and
+    /// `current` move to it. Returns whether the merit strictly decreased.
+    fn backtrack(
+        &self,
+        state: &mut State,
+        d: &DVector<f64>,
+        slope: f64,
+        current: &mut f64,
+        merit: impl Fn(&Self, &State) -> Option<f64>,
+    ) -> bool {
+        let mut alpha = self.step_limit(d);
+        for _ in 0..60 {
+            let trial = self.step(state, d, alpha);
+            if let Some(value) = merit(self, &trial)
+                && value <= *current + 1e-4 * alpha * slope
+            {
+                let decreased = value < *current;
+                *state = trial;
+                *current = value;
+                return decreased;
+            }
+            alpha *= 0.5;
+        }
+        false
+    }
+
     /// The largest fraction of `d` that keeps every node's rotation within
     /// [`MAX_STEP_ROTATION`].
     fn step_limit(&self, d: &DVector<f64>) -> f64 {
@@ -526,19 +555,9 @@ impl<'a> Solver<'a> {
             if !slope.is_finite() || -slope <= 1e-14 * current.abs() {
                 return Ok(());
             }
-            let mut alpha = self.step_limit(&d);
-            let mut accepted = false;
-            for _ in 0..60 {
-                let trial = self.step(state, &d, alpha);
-                let trial_value = value(self, &trial);
-                if trial_value <= current + 1e-4 * alpha * slope {
-                    accepted = trial_value < current;
-                    *state = trial;
-                    current = trial_value;
-                    break;
-                }
-                alpha *= 0.5;
-            }
+            let accepted = self.backtrack(state, &d, slope, &mut current, |solver, trial| {
+                Some(value(solver, trial))
+            });
             self.history.push((self.objective(state), g.norm()));
             if !accepted {
                 return Ok(());
@@ -584,21 +603,10 @@ impl<'a> Solver<'a> {
                 self.history.push((self.objective(state), g.norm()));
                 return Ok(());
             }
-            let mut alpha = self.step_limit(&d);
-            let mut accepted = false;
-            for _ in 0..60 {
-                let trial = self.step(state, &d, alpha);
-                if let Some(value) = self.merit(&trial, mu)
-                    && value <= merit + 1e-4 * alpha * slope
-                {
-                    // A step the merit cannot tell from none ends the stage.
-                    accepted = value < merit;
-                    *state = trial;
-                    merit = value;
-                    break;
-                }
-                alpha *= 0.5;
-            }
+            // (A step the merit cannot tell from none ends the stage.)
+            let accepted = self.backtrack(state, &d, slope, &mut merit, |solver, trial| {
+                solver.merit(trial, mu)
+            });
             self.history.push((self.objective(state), g.norm()));
             if !accepted {
                 // No decrease the merit can tell from rounding.
