@@ -849,7 +849,10 @@ components:
           type: [object, 'null']
           additionalProperties: false
           properties:
-            steps_per_interval: {type: [integer, 'null'], minimum: 1}
+            steps_per_interval:
+              description: "Steps in every key interval. In every mode no node step is shorter than 2^-22 of the motion's time span: an interval that would be split finer gets fewer steps (at least one), with a warning at its key's time."
+              type: [integer, 'null']
+              minimum: 1
             max_step:
               description: "The grid of the step alone (time units): nodes at the interpolated keys and at the first and last key (the first only, for a closed motion), each interval between them split into the fewest equal steps no longer than this. Approximated keys fall between nodes wherever their times are: their fit takes the motion at the key's time on the chord between the two neighboring nodes, `(1 - a) X_k + a X_{k+1}`. So a dense stream of 10^5 lines can be fitted on 2 10^4 nodes."
               type: [number, 'null']

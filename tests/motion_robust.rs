@@ -39,7 +39,13 @@ fn check(solution: &Solution, label: &str) -> Result<(), String> {
         // The reported objective is a sum of rounded terms: a change below
         // its rounding is no rise.
         if after > before + 1e-9 * before.abs() {
-            return Err(format!("{label}: objective rose from {before} to {after}"));
+            return Err(format!(
+                "{label}: objective rose from {before} to {after}: {:?}",
+                c.history
+                    .iter()
+                    .map(|h| (h.objective, h.step))
+                    .collect::<Vec<_>>()
+            ));
         }
     }
     // Neighboring nodes closer than about 1e-7 rad (keys 1e-9 apart) are
@@ -142,11 +148,21 @@ fn close_keys(gaps: &[f64]) {
             keys[2].weight = weight;
             let period = closed.then(|| keys[3].time - keys[0].time + 1.0);
             let problem = problem(&points, keys, E2, period, 32);
-            check(
-                &solved(&problem),
-                &format!("gap {gap} closed {closed} {weight:?}"),
-            )
-            .unwrap();
+            let label = format!("gap {gap} closed {closed} {weight:?}");
+            let solution = solved(&problem);
+            check(&solution, &label).unwrap();
+            // The grid of half the steps still gives the error estimate,
+            // though an interval held at the shortest step keeps its steps.
+            assert!(solution.estimated_error.is_some(), "{label}");
+            // An interpolated key's node keeps the key's rotation to the bit
+            // (a rounding move there, between keys this close, moved the
+            // objective by 1e-8 of itself).
+            for (key, &node) in problem.keys.iter().zip(&solution.grid.key_nodes) {
+                if key.weight.is_none() {
+                    let at = solution.nodes[node].rotation;
+                    assert_eq!(at.coords, key.pose.rotation.coords, "{label}");
+                }
+            }
         }
     }
 }
@@ -159,17 +175,10 @@ fn keys_close_in_time_converge() {
 }
 
 #[test]
-#[ignore = "open (issue 8, part 3): keys 1e-7 and 1e-9 apart reach the representation floor. \
-            Rotations are stored absolutely, each matrix rounded to eps on its own, while \
-            neighbors there differ by 1e-8 to 1e-10 rad: the objective on the stored matrices \
-            moves by about eps sum |G_k| (1e-4 to 1e-3 at 1e-7, 80 to 1000 at 1e-9) from \
-            rounding alone, the acceptance test takes steps within that floor, so the \
-            reported objective rises within it, and the gradient's noise drives steps of \
-            5e-10 rad at 1e-9 (max_iterations). Needs the objective, gradient and decrease \
-            formed from the increments R_k^T R_{k+1} (or rotations stored relative to \
-            their neighbors)."]
 fn keys_very_close_in_time_converge() {
-    close_keys(&[1e-7, 1e-9]);
+    // 1e-5 and 1e-6: steps held at the shortest step (2^-22 of the span,
+    // `MIN_STEP_FRACTION`) or fewer than asked; 1e-7 and 1e-9: one step.
+    close_keys(&[1e-5, 1e-6, 1e-7, 1e-9]);
 }
 
 /// The same job with lengths times `length`, masses times `mass` and times

@@ -354,14 +354,20 @@ fn sampled_rotations_converge_at_second_order() {
 
 #[test]
 fn nodes_closer_than_their_times_resolve_are_sampled_without_them() {
-    // Two keys 1e-15 apart near time 1: the grid's 32 steps between them
-    // are below the resolution of the times, which the validation lets
-    // through; the samples skip the nodes no time can tell apart.
+    // Keys near time 2^40 (times resolved to 2.4e-4), two of them 1e-3
+    // apart: the grid's 32 steps between them, 3e-5 long (above the
+    // shortest step the grid allows, 2^-22 of the span), are below the
+    // resolution of the times, which the library lets through (the
+    // service refuses them); the samples skip the nodes no time can tell
+    // apart.
     for (energy, closed) in [(E2, false), (E2, true), (E1, false), (E1, true)] {
         let mut rng = Rng(79);
         let points = random_points(&mut rng, 5);
         let mut keys = random_keys(&mut rng, 4, 1.0);
-        keys[2].time = keys[1].time + 1e-15;
+        for key in &mut keys {
+            key.time += 2f64.powi(40);
+        }
+        keys[2].time = keys[1].time + 1e-3;
         let period = closed.then(|| keys[3].time - keys[0].time + 1.0);
         let solution = solve(
             &problem(&points, keys, energy, period, 32),

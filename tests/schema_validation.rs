@@ -130,6 +130,22 @@ fn the_three_rotation_forms_give_the_same_rotations_a_person_means() {
 }
 
 #[test]
+fn an_interval_held_at_the_shortest_step_is_named_in_a_warning() {
+    let mut job = example();
+    let first = job["keys"][0]["time"].as_f64().unwrap();
+    job["keys"][1]["time"] = json!(first + 1e-9);
+    let valid = accepted(&job);
+    let warnings = valid.warnings();
+    assert_eq!(warnings.len(), 1, "{warnings:?}");
+    assert_eq!(warnings[0].pointer, "/keys/1/time");
+    assert!(warnings[0].message.contains("gets 1 steps"), "{warnings:?}");
+    assert!(warnings[0].message.contains("2^-22"), "{warnings:?}");
+    // The grid is the one warned of: that interval is one step.
+    let problem = valid.problem();
+    assert_eq!(problem.count_nodes(), 32 * (problem.keys.len() - 2) + 1 + 1);
+}
+
+#[test]
 // 0.7071 is 1/sqrt(2) rounded on purpose: the rounding is what is tested.
 #[allow(clippy::approx_constant)]
 fn a_quaternion_rounded_to_four_digits_is_normalized_with_a_warning() {

@@ -233,6 +233,13 @@ impl Iterate {
     fn retract(&self, setup: &Setup<'_>, w: &[Vector3<f64>], scale: f64) -> Iterate {
         let identity = UnitQuaternion::identity();
         let rotations = setup.watch.map_nodes(w.len(), identity, |k| {
+            // A fixed node keeps its key's rotation to the bit: renormalizing
+            // it would move it by rounding at every step, which the decrease
+            // (zero gradient there) does not see, and between keys 1e-9
+            // apart such a move changes the objective by 1e-8 of itself.
+            if setup.fixed[k] {
+                return self.rotations[k];
+            }
             let mut next = self.rotations[k] * UnitQuaternion::from_scaled_axis(w[k] * scale);
             next.renormalize();
             next

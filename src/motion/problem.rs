@@ -86,6 +86,29 @@ pub enum Discretization {
 /// The steps per key interval of the first grid of [`Discretization::Accuracy`].
 pub const ACCURACY_FIRST_STEPS: usize = 4;
 
+/// The shortest node step, as a fraction of the motion's time span `T`:
+/// `2^-22`, about 2.4e-7.
+///
+/// Each node's pose is stored to `eps` on its own, so a second difference
+/// over steps `h` carries a rounding of `eps / h^2` (in the span's units,
+/// against accelerations of order one), and the energy a bias of about
+/// `eps^2 T^3 sum_k h_k^-3`. Steps far below their neighbors gain nothing
+/// (their interval's discretization error is already `(h / T)^2`), but
+/// below about 1e-9 T their second differences are rounding alone: keys
+/// 1e-7 and 1e-9 apart at 32 steps each (4e-10 T and less) never
+/// converged, the objective moving by 1e-8 of itself from rounding. The
+/// floor sits below the steps of every even grid under the node cap (T /
+/// 10^6), which it leaves alone, and an interval shorter than it still
+/// gets one step.
+pub const MIN_STEP_FRACTION: f64 = 1.0 / (1u64 << 22) as f64;
+
+/// The most steps an interval of length `length` can take no shorter than
+/// [`MIN_STEP_FRACTION`] of the span `span`; at least one.
+fn resolvable_steps(length: f64, span: f64) -> usize {
+    // `as` saturates: an interval of many floors gives usize::MAX, no cap.
+    ((length / (MIN_STEP_FRACTION * span)).floor() as usize).max(1)
+}
+
 impl Default for Discretization {
     fn default() -> Self {
         Discretization::StepsPerInterval(32)
@@ -93,8 +116,18 @@ impl Default for Discretization {
 }
 
 impl Discretization {
-    /// The steps of a key interval of this length.
-    pub(super) fn steps_for(self, length: f64) -> usize {
+    /// The steps of an interval of length `length` in a motion of time
+    /// span `span`, refined by `factor`: as many as asked, but none shorter
+    /// than [`MIN_STEP_FRACTION`] of the span.
+    pub fn steps_in(self, length: f64, span: f64, factor: usize) -> usize {
+        self.steps_for(length)
+            .saturating_mul(factor)
+            .min(resolvable_steps(length, span))
+    }
+
+    /// The steps of a key interval of this length, as asked (before the
+    /// floor of [`Discretization::steps_in`]).
+    pub fn steps_for(self, length: f64) -> usize {
         match self {
             Discretization::StepsPerInterval(s) => s,
             // `as` saturates, so an absurd ratio becomes usize::MAX, not UB.
@@ -347,15 +380,26 @@ impl Problem {
     }
 
     /// The steps of each anchor interval ([`Problem::intervals`]): the
-    /// discretization's, times the interval's refinement.
+    /// discretization's, times the interval's refinement, but never shorter
+    /// than [`MIN_STEP_FRACTION`] of the time span ([`resolvable_steps`]).
     pub(super) fn interval_steps(&self) -> Vec<usize> {
+        let span = self.time_span();
         self.intervals()
             .enumerate()
             .map(|(i, l)| {
                 let factor = self.refinement.get(i).copied().unwrap_or(1);
-                self.discretization.steps_for(l).saturating_mul(factor)
+                self.discretization.steps_in(l, span, factor)
             })
             .collect()
+    }
+
+    /// The motion's time span: the period of a closed motion, else from the
+    /// first key to the last.
+    pub fn time_span(&self) -> f64 {
+        match self.closure {
+            Closure::Closed { period } => period,
+            Closure::Open => self.keys[self.keys.len() - 1].time - self.keys[0].time,
+        }
     }
 
     /// The node count of a checked problem, without building the grid.
@@ -755,6 +799,34 @@ mod tests {
             obstacles: Obstacles::default(),
             refinement: Vec::new(),
         }
+    }
+
+    #[test]
+    fn no_step_is_shorter_than_the_floor() {
+        let mut close = problem(&[None, None, None, None], 32, Closure::Open);
+        close.keys[2].time = 1.0 + 1e-9;
+        close.keys[3].time = 3.0;
+        // Keys 1e-9 apart: one step; the others keep the 32 asked.
+        assert_eq!(close.interval_steps(), vec![32, 1, 32]);
+        let span = 3.0;
+        let floor = MIN_STEP_FRACTION * span;
+        // 1e-5 apart: as many steps as the floor allows, each no shorter.
+        close.keys[2].time = 1.0 + 1e-5;
+        let held = close.interval_steps()[1];
+        assert_eq!(held, (1e-5 / floor).floor() as usize);
+        assert!(1e-5 / held as f64 >= floor && 1e-5 / ((held + 1) as f64) < floor);
+        assert!(held < 32);
+        // An even grid at the node cap is left alone.
+        let even = problem(&[None; 8], 142_857, Closure::Open);
+        assert_eq!(even.count_nodes(), 1_000_000);
+        let closed = problem(&[None; 5], 200_000, Closure::Closed { period: 5.0 });
+        assert_eq!(closed.count_nodes(), 1_000_000);
+        // The accuracy mode's and max_step's grids are held the same way.
+        close.keys[2].time = 1.0 + 1e-9;
+        close.discretization = Discretization::MaxStep(1e-10);
+        assert_eq!(close.interval_steps()[1], 1);
+        close.discretization = Discretization::Accuracy(1e-6);
+        assert_eq!(close.interval_steps(), vec![4, 1, 4]);
     }
 
     #[test]

@@ -68,8 +68,12 @@ pub(super) fn solve(
 
 /// The problem on the grid of `factor` times the steps (1/2: half the
 /// steps, 2: twice), and the smallest ratio of the finer grid's steps to the
-/// coarser's over the key intervals; `None` where that ratio is below 1.5
-/// (intervals of one step either way) or the grid is not a valid problem.
+/// coarser's over the key intervals whose steps differ; `None` where that
+/// ratio is below 1.5 (intervals of one step either way) or the grid is not
+/// a valid problem. (An interval held at the shortest step,
+/// [`Discretization::steps_in`], keeps its steps
+/// on both grids: its discretization error, about `(h / T)^2`, is below
+/// 1e-13 of the objective there, under any estimate's.)
 fn regridded(problem: &Problem, factor: f64) -> Option<(Problem, f64)> {
     let discretization = match problem.discretization {
         Discretization::StepsPerInterval(s) if factor < 1.0 => {
@@ -92,9 +96,10 @@ fn regridded(problem: &Problem, factor: f64) -> Option<(Problem, f64)> {
         .interval_steps()
         .iter()
         .zip(coarse.interval_steps())
+        .filter(|&(&f, c)| f != c)
         .map(|(&f, c)| f as f64 / c as f64)
         .fold(f64::INFINITY, f64::min);
-    (ratio >= 1.5 && other.check().is_empty()).then_some((other, ratio))
+    (ratio.is_finite() && ratio >= 1.5 && other.check().is_empty()).then_some((other, ratio))
 }
 
 /// `|a - b|` relative to the larger (0 when both vanish).

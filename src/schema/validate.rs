@@ -20,8 +20,8 @@ use super::shape::ROTATION_FORMS;
 use super::stream;
 use super::{FieldError, Limits, ValidJob};
 use crate::motion::{
-    ACCURACY_FIRST_STEPS, Acceleration, Body, BodyError, Closure, Discretization, EnergyWeights,
-    Key, Loss, MAX_OBSTACLES, Obstacle, Obstacles, Pose, Problem, ProblemError, Refine, Twist,
+    Acceleration, Body, BodyError, Closure, Discretization, EnergyWeights, Key, Loss,
+    MAX_OBSTACLES, Obstacle, Obstacles, Pose, Problem, ProblemError, Refine, Twist,
 };
 
 /// How far a quaternion's norm, or a matrix's orthonormality and determinant,
@@ -1152,15 +1152,13 @@ fn check_time_resolution(
             "/period".to_string(),
         ));
     }
+    let span = problem.time_span();
     let mut smallest = Some(f64::INFINITY);
     for (start, end, pointer) in intervals {
         let length = end - start;
-        let steps = match problem.discretization {
-            Discretization::StepsPerInterval(s) => s as f64,
-            Discretization::MaxStep(h) => (length / h).ceil().max(1.0),
-            // The first grid (the finer ones are bounded by the node cap).
-            Discretization::Accuracy(_) => ACCURACY_FIRST_STEPS as f64,
-        };
+        // (In the accuracy mode, the first grid: the finer ones are bounded
+        // by the node cap.)
+        let steps = problem.discretization.steps_in(length, span, 1) as f64;
         let step = length / steps;
         let resolution = TIME_RESOLUTION * start.abs().max(end.abs());
         let (shortest, longest) = STEP_RANGE;
@@ -1195,6 +1193,16 @@ fn check_time_resolution(
                 ),
             );
             smallest = None;
+        } else if steps < problem.discretization.steps_for(length) as f64 {
+            errors.warn(
+                pointer,
+                format!(
+                    "the interval [{start}, {end}] gets {steps} steps of {step:e}, fewer than \
+                     asked: no node step is shorter than 2^-22 of the motion's time span \
+                     ({span:e}), below which the rounding of the stored poses swamps the \
+                     energy's differences"
+                ),
+            );
         }
         smallest = smallest.map(|s| s.min(step));
     }
