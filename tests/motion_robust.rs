@@ -351,22 +351,18 @@ fn sweep_job(rng: &mut Rng) -> (String, Problem) {
     (label, job)
 }
 
-/// The sweep's jobs that fail today, by case: 728, a closed E2 job with
-/// keys 1.3e-4 apart (its formed Newton matrix indefinite by rounding alone,
-/// factored from its square root since), converged in 17 iterations on the
-/// branch that fixed it but takes more than 30 after the E3 square root's
-/// rewrite of the closed cut (results equal to 13 digits, not to the bit):
-/// its last iterations gain linearly with steps of 3e-6 rad and some
-/// damping. Of the four known before, 630 (refused: its formed barycenter
-/// matrix indefinite), 849 and 876 (coarse closed two-key loops near a
-/// saddle, now with a step along the most negative curvature) converge.
-const KNOWN_FAILURES: [usize; 1] = [728];
-
+/// Every job of the sweep converges within `MAX_ITERATIONS`. The last to
+/// fail were 728, a closed E2 job with keys 1.3e-4 apart whose formed Newton
+/// matrix is indefinite by rounding alone (factored from its square root):
+/// from its 12th iteration it took damped steps of 3e-6 rad driven by the
+/// gradient's rounding, until three in a row that the objective could not
+/// tell were taken as the rounding floor; 630 (refused: its formed
+/// barycenter matrix indefinite); and 849 and 876 (coarse closed two-key
+/// loops near a saddle, now with a step along the most negative curvature).
 #[test]
-fn a_thousand_hard_random_jobs_converge_fast_but_the_known_few() {
+fn a_thousand_hard_random_jobs_converge_fast() {
     let mut rng = Rng(20_261_215);
     let mut failures = Vec::new();
-    let mut known = Vec::new();
     for case in 0..1000 {
         let (label, job) = sweep_job(&mut rng);
         let control = &mut Control {
@@ -377,21 +373,15 @@ fn a_thousand_hard_random_jobs_converge_fast_but_the_known_few() {
             .map_err(|e| format!("case {case}: {label}: refused: {e:?}"))
             .and_then(|solution| check(&solution, &format!("case {case}: {label}")));
         if let Err(e) = outcome {
-            if KNOWN_FAILURES.contains(&case) {
-                known.push(case);
-            } else {
-                failures.push(e);
-            }
+            failures.push(e);
         }
     }
     assert!(
         failures.is_empty(),
-        "{} new failures of 1000:\n{}",
+        "{} failures of 1000:\n{}",
         failures.len(),
         failures.join("\n")
     );
-    // A known failure fixed is good news: take it off the list.
-    assert_eq!(known, KNOWN_FAILURES, "fixed: update KNOWN_FAILURES");
 }
 
 #[test]

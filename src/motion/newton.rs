@@ -104,6 +104,15 @@ const MAX_STEP_ROTATION: f64 = 1.0;
 const MIN_DAMPING: f64 = 1e-8;
 /// Damping used when an undamped step fails.
 const FIRST_DAMPING: f64 = 1e-4;
+/// Nearly undamped full steps in a row whose predicted gains the objective
+/// cannot tell, after which a run is at its rounding floor: steps driven by
+/// the gradient's rounding, whose damping (about `FIRST_DAMPING`) keeps them
+/// from the undamped floor test and whose length from the tolerance (sweep
+/// case 728 took steps of 3e-6 rad with damping 1e-5, each predicting a
+/// third of what the objective can tell, from its 12th iteration on). One
+/// such step alone may be a last Newton step that still gains: the next
+/// ones tell.
+const UNTOLD_STEPS: usize = 3;
 const MAX_DAMPING: f64 = 1e16;
 /// The first step along a direction of negative curvature (radians at the
 /// node moved most), doubled after each that realizes its prediction and
@@ -299,6 +308,9 @@ pub(super) fn newton(
     // How far (radians, at the node moved most) a step goes along a
     // direction of negative curvature.
     let mut escape_radius = FIRST_ESCAPE;
+    // Nearly undamped full steps in a row whose gains the objective could
+    // not tell (see `UNTOLD_STEPS`).
+    let mut untold = 0;
     let mut iterations = 0;
     let finish = |reason, iterations, history| Run {
         reason,
@@ -424,6 +436,7 @@ pub(super) fn newton(
                         escape_radius = (escape_radius * 2.0).min(MAX_STEP_ROTATION);
                     }
                     damping = next_damping(used_damping, true, ratio, false);
+                    untold = 0;
                     continue;
                 }
                 _ => escape_radius /= 4.0,
@@ -454,11 +467,18 @@ pub(super) fn newton(
         // So is an undamped Newton step whose predicted gain is far below
         // what the objective can tell, however long: its length lies along
         // directions the objective hardly sees (a slender body's own axis),
-        // driven by the gradient's rounding.
-        let at_floor = scale == 1.0
-            && used_damping <= FIRST_DAMPING
+        // driven by the gradient's rounding. And so are `UNTOLD_STEPS`
+        // nearly undamped steps in a row whose gains it cannot tell at all.
+        let nearly_undamped = scale == 1.0 && used_damping <= FIRST_DAMPING;
+        untold = if nearly_undamped && reduction.negligible {
+            untold + 1
+        } else {
+            0
+        };
+        let at_floor = nearly_undamped
             && (largest <= control.tolerance && (accepted || reduction.negligible)
-                || used_damping == 0.0 && predicted.abs() <= 1e-6 * reduction.noise);
+                || used_damping == 0.0 && predicted.abs() <= 1e-6 * reduction.noise
+                || untold >= UNTOLD_STEPS);
         if accepted {
             *x = trial;
             (euclidean, g) = setup.gradient(&x.matrices);
