@@ -20,6 +20,9 @@ use serde_json::{Value, json};
 #[path = "common/server.rs"]
 mod server;
 use server::{TestApp, spawn_app, spawn_app_with, test_config};
+#[path = "common/busy.rs"]
+mod busy;
+use busy::slow_job;
 
 /// A response with its body read, checked against the spec on the way.
 struct Answer {
@@ -173,9 +176,9 @@ fn example_job() -> Value {
         .clone()
 }
 
-/// A job big enough (40001 nodes, ~60 ms a Newton step) to run until its
-/// `time_limit_ms`: its tolerance is out of reach.
-fn slow_job(time_limit_ms: u64) -> Value {
+/// A job whose solve alone takes about 60 MiB (40 001 nodes of about
+/// 1.5 KiB each), solved in about half a second.
+fn big_job() -> Value {
     json!({
         "body": {"points": [[0.6, 0, 0], [-0.6, 0, 0], [0, 0.25, 0], [0, 0, 0.9]]},
         "keys": [
@@ -185,8 +188,7 @@ fn slow_job(time_limit_ms: u64) -> Value {
         ],
         "energy": {"e2": 1.0, "e1": 0.1},
         "discretization": {"steps_per_interval": 20000},
-        "samples": {"count": 11},
-        "solver": {"tolerance": 1e-300, "max_iterations": 10000, "time_limit_ms": time_limit_ms}
+        "samples": {"count": 11}
     })
 }
 
@@ -1475,9 +1477,9 @@ async fn jobs_beyond_the_memory_budget_wait_for_room() {
         ..test_config()
     })
     .await;
-    // A job whose solve alone would pass the budget (40001 nodes of about
-    // 1 KiB each) is refused now, with Retry-After.
-    let answer = app.post_json("/v1/motions", &slow_job(1000)).await;
+    // A job whose solve alone would pass the budget is refused now, with
+    // Retry-After.
+    let answer = app.post_json("/v1/motions", &big_job()).await;
     assert_eq!(
         answer.status,
         StatusCode::SERVICE_UNAVAILABLE,

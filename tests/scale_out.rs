@@ -13,6 +13,10 @@ use std::time::{Duration, Instant};
 use reqwest::StatusCode;
 use serde_json::{Value, json};
 
+#[path = "common/busy.rs"]
+mod busy;
+use busy::slow_job;
+
 const BINARY: &str = env!("CARGO_BIN_EXE_motion-design");
 
 fn free_port() -> u16 {
@@ -348,19 +352,6 @@ fn small_job() -> Value {
         ],
         "samples": {"count": 5}
     })
-}
-
-/// Runs until its time limit, then succeeds: the small job on a fine grid
-/// (200 001 nodes, some seconds of solving). (An unreachable tolerance no
-/// longer always keeps a run going: the 10 001-node grid this used stopped
-/// at the rounding floor in 2 iterations.)
-fn slow_job(time_limit_ms: u64) -> Value {
-    let mut job = small_job();
-    job["energy"] = json!({"e2": 1.0, "e1": 0.1});
-    job["discretization"] = json!({"steps_per_interval": 100_000});
-    job["samples"] = json!({"count": 11});
-    job["solver"] = json!({"max_iterations": 10000, "time_limit_ms": time_limit_ms});
-    job
 }
 
 /// A finished job's run ended by itself (converged or at its own time

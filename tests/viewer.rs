@@ -12,12 +12,15 @@
 //! takes. Without Chromium installed (`apt-get install chromium`) the test
 //! fails and says so; `.ci/run` installs it.
 
+#[path = "common/busy.rs"]
+mod busy;
 #[path = "common/server.rs"]
 mod server;
 
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use busy::slow_job;
 use chromiumoxide::cdp::browser_protocol::browser::{
     SetDownloadBehaviorBehavior, SetDownloadBehaviorParams,
 };
@@ -872,15 +875,13 @@ fn assert_only_failed_requests(logged: &[String], status: &str) {
     );
 }
 
-/// A job too large to finish in time: its progress is shown live, and the
-/// page's Cancel stops it; the page then shows the best motion found so far.
+/// A job that runs for many seconds (`busy::slow_job`): its progress is
+/// shown live, and the page's Cancel stops it; the page then shows the best
+/// motion found so far.
 async fn check_cancel(browser: &Browser, app: &TestApp) {
     let tab = open(browser, &app.url("/")).await;
     tab.wait_ready().await;
-    let mut slow = open_job();
-    slow["discretization"] = json!({"steps_per_interval": 20000});
-    slow["solver"] = json!({"tolerance": 1e-300, "max_iterations": 10000, "time_limit_ms": 30000});
-    slow["output"] = json!({});
+    let slow = slow_job(30_000);
     tab.eval(&format!(
         "document.getElementById('job-text').value = {}; \
          document.getElementById('submit').click(); true",
