@@ -331,8 +331,9 @@ pub(super) fn newton(
         }
         iterations += 1;
         let mut hessian = NewtonMatrix::new(setup, &x.matrices, &euclidean);
-        // The damped step; the damping grows until the system is positive
-        // definite (at the latest at 1: see `Setup::damping_metric`).
+        // The damped step; the damping grows tenfold until the system is
+        // positive definite, at the latest once it passes 1 (see
+        // `Setup::damping_metric`).
         let metric = setup.damping_metric(&x.matrices, &euclidean);
         if let Some(stop) = setup.watch.stopped() {
             return finish(stop.into(), iterations, history);
@@ -549,7 +550,10 @@ impl Reduction {
 
 /// The damping update, Levenberg-Marquardt style, from the damping the step
 /// used, whether it was accepted and its reduction ratio; `tiny` says the
-/// step was within the tolerance.
+/// step was within the tolerance. Not bounded by 1, the most positive
+/// definiteness needs: past it, damping shortens the step, which is what
+/// repeated rejections ask for (at 1 a rejected step would be tried again
+/// unchanged).
 fn next_damping(used_damping: f64, accepted: bool, ratio: f64, tiny: bool) -> f64 {
     if !accepted {
         (used_damping * 4.0).max(FIRST_DAMPING)

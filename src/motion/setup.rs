@@ -491,9 +491,11 @@ impl<'p> Setup<'p> {
     ///
     /// Why this metric: `S_k + d_k 1` is positive semidefinite and the rest
     /// of the Hessian is, so `H + nu D` is positive definite for every
-    /// `nu >= 1`: the damping is a number between 0 and 1 on every job. It is
-    /// local, so a grid whose steps differ by 10^10 (keys 1e-9 apart) is
-    /// damped where its curvature is, not by the largest curvature anywhere;
+    /// `nu >= 1`: the damping a factorization needs is a number between 0
+    /// and 1 on every job (rejected steps may raise it further, to shorten
+    /// the step: see `newton::next_damping`). It is local, so a grid whose
+    /// steps differ by 10^10 (keys 1e-9 apart) is damped where its
+    /// curvature is, not by the largest curvature anywhere;
     /// and isotropic, so a slender body's tiny inertia about its axis (where
     /// the retraction couples to the stiff axes) does not force damping of
     /// the stiff axes 10^8 times too strong, as the kinetic metric `c_k I`
