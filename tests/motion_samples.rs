@@ -310,18 +310,17 @@ fn sample_errors(solution: &Solution, reference: &Solution) -> [f64; 3] {
 
 #[test]
 fn sampled_rotations_converge_at_second_order() {
-    // The cases whose nodes refine at second order (an open E2 motion's
-    // rotations refine at first order on this discretization, see
-    // motion_theorems' ignored test). Between the nodes the samples keep
+    // Motions whose nodes refine at second order, open and closed. Between the nodes the samples keep
     // that order in the rotations and their angular velocities; the angular
     // accelerations converge at first order at least: at an interpolated
     // key the nodes' error has a kink, so their second differences there
     // are O(h) off (motion_theorems' Theorem 3 test shows the same in the
     // barycenter).
-    let cases: [(&str, &dyn Fn(usize) -> Problem); 3] = [
+    let cases: [(&str, &dyn Fn(usize) -> Problem); 4] = [
         ("closed", &|steps| random_problem(72, TENSION, true, steps)),
         ("closed full turn", &full_turn_problem),
         ("open E1", &|steps| random_problem(74, E1, false, steps)),
+        ("open E2", &|steps| random_problem(73, E2, false, steps)),
     ];
     for (label, problem_at) in cases {
         let reference = solved(&problem_at(1024));

@@ -104,6 +104,15 @@ const MAX_STEP_ROTATION: f64 = 1.0;
 const MIN_DAMPING: f64 = 1e-8;
 /// Damping used when an undamped step fails.
 const FIRST_DAMPING: f64 = 1e-4;
+/// Nearly undamped full steps in a row whose predicted gains the objective
+/// cannot tell, after which a run is at its rounding floor: steps driven by
+/// the gradient's rounding, whose damping (about `FIRST_DAMPING`) keeps them
+/// from the undamped floor test and whose length from the tolerance (sweep
+/// case 728 took steps of 3e-6 rad with damping 1e-5, each predicting a
+/// third of what the objective can tell, from its 12th iteration on). One
+/// such step alone may be a last Newton step that still gains: the next
+/// ones tell.
+const UNTOLD_STEPS: usize = 3;
 const MAX_DAMPING: f64 = 1e16;
 /// The first step along a direction of negative curvature (radians at the
 /// node moved most), doubled after each that realizes its prediction and
@@ -306,6 +315,9 @@ pub(super) fn newton(
     // How far (radians, at the node moved most) a step goes along a
     // direction of negative curvature.
     let mut escape_radius = FIRST_ESCAPE;
+    // Nearly undamped full steps in a row whose gains the objective could
+    // not tell (see `UNTOLD_STEPS`).
+    let mut untold = 0;
     let mut iterations = 0;
     let finish = |reason, iterations, history| Run {
         reason,
@@ -326,8 +338,9 @@ pub(super) fn newton(
         }
         iterations += 1;
         let mut hessian = NewtonMatrix::new(setup, &x.matrices, &euclidean);
-        // The damped step; the damping grows until the system is positive
-        // definite (at the latest at 1: see `Setup::damping_metric`).
+        // The damped step; the damping grows tenfold until the system is
+        // positive definite, at the latest once it passes 1 (see
+        // `Setup::damping_metric`).
         let metric = setup.damping_metric(&x.matrices, &euclidean);
         if let Some(stop) = setup.watch.stopped() {
             return finish(stop.into(), iterations, history);
@@ -431,6 +444,7 @@ pub(super) fn newton(
                         escape_radius = (escape_radius * 2.0).min(MAX_STEP_ROTATION);
                     }
                     damping = next_damping(used_damping, true, ratio, false);
+                    untold = 0;
                     continue;
                 }
                 _ => escape_radius /= 4.0,
@@ -461,11 +475,18 @@ pub(super) fn newton(
         // So is an undamped Newton step whose predicted gain is far below
         // what the objective can tell, however long: its length lies along
         // directions the objective hardly sees (a slender body's own axis),
-        // driven by the gradient's rounding.
-        let at_floor = scale == 1.0
-            && used_damping <= FIRST_DAMPING
+        // driven by the gradient's rounding. And so are `UNTOLD_STEPS`
+        // nearly undamped steps in a row whose gains it cannot tell at all.
+        let nearly_undamped = scale == 1.0 && used_damping <= FIRST_DAMPING;
+        untold = if nearly_undamped && reduction.negligible {
+            untold + 1
+        } else {
+            0
+        };
+        let at_floor = nearly_undamped
             && (largest <= control.tolerance && (accepted || reduction.negligible)
-                || used_damping == 0.0 && predicted.abs() <= 1e-6 * reduction.noise);
+                || used_damping == 0.0 && predicted.abs() <= 1e-6 * reduction.noise
+                || untold >= UNTOLD_STEPS);
         if accepted {
             *x = trial;
             (euclidean, g) = setup.gradient(&x.matrices);
@@ -536,7 +557,10 @@ impl Reduction {
 
 /// The damping update, Levenberg-Marquardt style, from the damping the step
 /// used, whether it was accepted and its reduction ratio; `tiny` says the
-/// step was within the tolerance.
+/// step was within the tolerance. Not bounded by 1, the most positive
+/// definiteness needs: past it, damping shortens the step, which is what
+/// repeated rejections ask for (at 1 a rejected step would be tried again
+/// unchanged).
 fn next_damping(used_damping: f64, accepted: bool, ratio: f64, tiny: bool) -> f64 {
     if !accepted {
         (used_damping * 4.0).max(FIRST_DAMPING)
