@@ -8,8 +8,8 @@
 mod motion_support;
 
 use motion_design::motion::{
-    Body, Closure, Control, Discretization, EnergyWeights, Key, Pose, Problem, Reason, Solution,
-    solve,
+    Body, Closure, Control, Discretization, EnergyWeights, Key, Pose, Problem, ProblemError,
+    Reason, Solution, solve,
 };
 use motion_support::*;
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
@@ -278,6 +278,32 @@ fn closed_loops_of_approximated_keys_converge_at_the_node_cap() {
     let mut problem = problem(&points, keys, E2, Some(period), 8_000);
     problem.max_nodes = 1_000_000;
     check(&solved(&problem), "closed approximation loop 40 000").unwrap();
+}
+
+#[test]
+fn a_loop_held_by_weak_weights_alone_is_refused_for_what_it_is() {
+    // Three approximated keys of weight 1e-4 on a closed loop of 15 000
+    // steps: the barycenter matrix is singular to double precision (its
+    // mean held by the weights alone), which was refused as an overflow of
+    // the job's units. 3 000 steps still factor.
+    let mut rng = Rng(37);
+    let points = random_points(&mut rng, 4);
+    let mut keys = keys_of(&mut rng, 3);
+    for key in &mut keys {
+        key.weight = Some(1e-4);
+    }
+    let period = keys[2].time - keys[0].time + 1.0;
+    let fine = problem(&points, keys.clone(), E2, Some(period), 5_000);
+    let refused = solve(&fine, &mut Control::default()).expect_err("singular");
+    assert!(
+        matches!(
+            refused.as_slice(),
+            [ProblemError::LoopUnfactored { steps: 15_000 }]
+        ),
+        "{refused:?}"
+    );
+    let coarse = problem(&points, keys, E2, Some(period), 1_000);
+    assert!(solve(&coarse, &mut Control::default()).is_ok());
 }
 
 #[test]

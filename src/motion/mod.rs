@@ -443,7 +443,16 @@ fn solve_internal(
     // barycenter path first, then the rotations.
     let barycenters = setup.barycenters();
     look(watch)?;
-    let barycenters = barycenters.ok_or_else(Failure::out_of_range)?;
+    let barycenters = barycenters.ok_or_else(|| {
+        let pinned = problem.keys.iter().any(|k| k.weight.is_none());
+        if problem.is_closed() && !pinned {
+            Failure::Refused(vec![ProblemError::LoopUnfactored {
+                steps: setup.grid.len(),
+            }])
+        } else {
+            Failure::out_of_range()
+        }
+    })?;
     let given = initial
         .map(|rotations| newton::Iterate::new(&setup, rotations))
         .filter(|x| x.objective.is_finite());

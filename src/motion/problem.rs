@@ -319,6 +319,18 @@ pub enum ProblemError {
          the limit of {max}: use fewer nodes, points or obstacles"
     )]
     TooManyConstraints { count: usize, max: usize },
+    /// Found while solving, not by [`Problem::check`]: the barycenter
+    /// system of a closed loop without an interpolated key did not factor.
+    /// Its lowest modes (the path's mean, first of all) are held by the
+    /// keys' fit alone, against E2's `1 / h^3`: with weak weights or many
+    /// steps the matrix is singular to double precision (three keys of
+    /// weight 1e-4 at 15 000 steps, of weight 1 at 40 000).
+    #[error(
+        "the closed loop of {steps} grid steps without an interpolated key does not factor in \
+         double precision: its path's mean is held by the keys' weights alone; use fewer steps, \
+         larger key weights, or interpolate a key"
+    )]
+    LoopUnfactored { steps: usize },
     /// Found while solving, not by [`Problem::check`]: the energies of this
     /// combination of lengths, masses and times overflow double precision.
     #[error(

@@ -1000,7 +1000,9 @@ pub(crate) fn problem_error(
             };
             return (at, message);
         }
-        ProblemError::ObstaclesTooFine { .. } => "/discretization".to_string(),
+        ProblemError::ObstaclesTooFine { .. } | ProblemError::LoopUnfactored { .. } => {
+            "/discretization".to_string()
+        }
         ProblemError::OutOfRange => String::new(),
     };
     (pointer, message)
