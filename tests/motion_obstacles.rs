@@ -652,3 +652,41 @@ fn a_sample_that_dips_into_an_obstacle_refines_the_grid_where_it_does() {
     // Every node still clear, the answer a KKT point of its refined grid.
     assert!(smallest(&node_clearances(&checked, &refined.nodes)) > -1e-12);
 }
+
+#[test]
+fn the_constrained_phase_reports_its_progress() {
+    // Every constrained iteration is told, numbered on from the
+    // unconstrained run's, on the answer's grid: a job that spends its
+    // time keeping clear is seen working, not stalled at its last
+    // unconstrained iteration.
+    let p = through_sphere(16);
+    let mut reports = Vec::new();
+    let mut progress = |report: &motion_design::motion::Progress| {
+        reports.push((report.phase, report.nodes, report.iteration));
+    };
+    let control = &mut Control {
+        progress: Some(&mut progress),
+        ..Control::default()
+    };
+    let solution = solve(&p, control).expect("a well-posed problem");
+    let nodes = solution.grid.len();
+    let last = reports
+        .iter()
+        .filter(|(phase, n, _)| *phase == motion_design::motion::Phase::Newton && *n == nodes)
+        .map(|&(_, _, iteration)| iteration)
+        .collect::<Vec<_>>();
+    assert_eq!(
+        last.last().copied(),
+        Some(solution.convergence.iterations),
+        "{reports:?}"
+    );
+    assert!(last.windows(2).all(|w| w[1] > w[0]), "{last:?}");
+    // More reports than the unconstrained run alone makes.
+    let free = solve(&without_obstacles(&p), &mut Control::default()).unwrap();
+    assert!(
+        last.len() > free.convergence.iterations + 5,
+        "{} reports, {} unconstrained iterations",
+        last.len(),
+        free.convergence.iterations
+    );
+}

@@ -143,14 +143,18 @@ struct Solver<'a> {
     symbolic: Option<SymbolicLlt<usize>>,
     iterations: usize,
     history: Vec<(f64, f64)>,
+    /// Told of every iteration: its count, objective and gradient norm.
+    progress: &'a mut dyn FnMut(usize, f64, f64),
 }
 
 /// Solves the constrained problem from the unconstrained motion
-/// (`barycenters`, `x`). Obstacles must be non-empty.
+/// (`barycenters`, `x`), telling `progress` of each iteration (its count,
+/// objective and gradient norm). Obstacles must be non-empty.
 pub(super) fn solve(
     setup: &Setup<'_>,
     obstacles: &Obstacles,
     watch: &Watch<'_>,
+    progress: &mut dyn FnMut(usize, f64, f64),
     barycenters: Vec<Vector3<f64>>,
     x: Iterate,
 ) -> Result<Outcome, Stop> {
@@ -172,6 +176,7 @@ pub(super) fn solve(
         symbolic: None,
         iterations: 0,
         history: Vec::new(),
+        progress,
     };
     let mut state = State { q: barycenters, x };
     let feasible = solver.feasibility_and_barrier(&mut state)?;
@@ -217,6 +222,13 @@ pub(super) fn solve(
 }
 
 impl<'a> Solver<'a> {
+    /// An iteration's history entry, and its progress report.
+    fn record(&mut self, state: &State, gradient_norm: f64) {
+        let objective = self.objective(state);
+        self.history.push((objective, gradient_norm));
+        (self.progress)(self.iterations, objective, gradient_norm);
+    }
+
     fn look(&self) -> Result<(), Stop> {
         self.watch.stopped().map_or(Ok(()), Err)
     }
@@ -558,7 +570,7 @@ impl<'a> Solver<'a> {
             let accepted = self.backtrack(state, &d, slope, &mut current, |solver, trial| {
                 Some(value(solver, trial))
             });
-            self.history.push((self.objective(state), g.norm()));
+            self.record(state, g.norm());
             if !accepted {
                 return Ok(());
             }
@@ -600,14 +612,14 @@ impl<'a> Solver<'a> {
             let decrement = -slope;
             // Converged, or at what the merit's rounding can tell.
             if decrement <= 1e-3 * mu || decrement <= 1e-14 * merit.abs() {
-                self.history.push((self.objective(state), g.norm()));
+                self.record(state, g.norm());
                 return Ok(());
             }
             // (A step the merit cannot tell from none ends the stage.)
             let accepted = self.backtrack(state, &d, slope, &mut merit, |solver, trial| {
                 solver.merit(trial, mu)
             });
-            self.history.push((self.objective(state), g.norm()));
+            self.record(state, g.norm());
             if !accepted {
                 // No decrease the merit can tell from rounding.
                 return Ok(());
@@ -755,7 +767,7 @@ impl<'a> Solver<'a> {
                 .map(|&c| self.clearance(&next, c).abs())
                 .fold(0.0, f64::max);
             *state = next;
-            self.history.push((self.objective(state), g.norm()));
+            self.record(state, g.norm());
             if size <= 1e-13 && violation <= 1e-14 {
                 return Ok(Some(lambda));
             }

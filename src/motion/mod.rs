@@ -470,8 +470,28 @@ fn solve_internal(
     // start (`constrained.rs`); without, nothing below changes.
     let mut obstacles = None;
     if !problem.obstacles.is_empty() {
-        let outcome = constrained::solve(&setup, &problem.obstacles, watch, barycenters, x)
-            .map_err(Failure::stopped)?;
+        // Progress goes on from the unconstrained run's iterations.
+        let (nodes, before) = (setup.grid.len(), run.iterations);
+        let mut progress = |iteration: usize, objective: f64, gradient_norm: f64| {
+            if let Some(report) = control.progress.as_mut() {
+                report(&Progress {
+                    phase,
+                    nodes,
+                    iteration: before + iteration,
+                    objective: Some(objective),
+                    gradient_norm: Some(gradient_norm),
+                });
+            }
+        };
+        let outcome = constrained::solve(
+            &setup,
+            &problem.obstacles,
+            watch,
+            &mut progress,
+            barycenters,
+            x,
+        )
+        .map_err(Failure::stopped)?;
         // (The history stays within the iteration cap that bounds the
         // answer's size; the count below is the whole.)
         for (objective, gradient_norm) in &outcome.history {
