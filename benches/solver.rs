@@ -16,7 +16,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use motion_design::motion::{
-    self, Body, Closure, Control, Discretization, EnergyWeights, Key, Pose, Problem,
+    self, Body, Closure, Control, Discretization, EnergyWeights, Key, Phase, Pose, Problem,
+    Progress,
 };
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -147,7 +148,7 @@ fn main() {
 /// Time to accuracy, then time, iterations and memory from 10^3 to 10^6 nodes.
 fn scaling(max_nodes: usize) {
     println!(
-        "{:<12} {:>9} {:>11} {:>6} {:>7} {:>13} {:>11} {:>10} {:>10}",
+        "{:<12} {:>9} {:>11} {:>6} {:>7} {:>13} {:>11} {:>10} {:>10} {:>8} {:>8}",
         "problem",
         "nodes",
         "time_ms",
@@ -156,7 +157,9 @@ fn scaling(max_nodes: usize) {
         "reason",
         "rel_imbal",
         "est_error",
-        "peak_MiB"
+        "peak_MiB",
+        "us_iter",
+        "us_all"
     );
     // Accuracy on demand first: the continuous objective to 1e-6.
     for (name, build) in [
@@ -169,6 +172,16 @@ fn scaling(max_nodes: usize) {
         };
         run(&format!("{name}@1e-6"), &problem);
     }
+    // The square root at its smallest: one interval of 2048 steps, past
+    // the formed matrix's 2000 (the sizes below take the formed matrix).
+    let two = open_eight(2048);
+    run(
+        "open-2-E2",
+        &Problem {
+            keys: two.keys[..2].to_vec(),
+            ..two
+        },
+    );
     // Ascending sizes, so that the process's peak memory belongs to the last run.
     for target in [1_000usize, 10_000, 100_000, 1_000_000] {
         if target > max_nodes {
@@ -308,9 +321,27 @@ fn stop(name: &str, problem: &Problem, at: Duration, cancel: bool) {
 
 /// Solves one problem and prints its line (and with
 /// `MOTION_DESIGN_BENCH_HISTORY`, its Newton history).
+///
+/// Two costs per node and Newton iteration, in microseconds, from the
+/// progress reports (one after every iteration on every grid):
+/// - `us_iter`: one iteration alone, the time between two successive
+///   iterations' reports on the same grid (the Newton matrix, its
+///   factorization and solve, the trial step and its objective and
+///   decrease, the new gradient), divided by that grid's nodes: the median
+///   over such iterations on the job's grid, else on the largest grid that
+///   has two (the grid of half the steps when the job's takes one);
+/// - `us_all`: the whole run's time over the sum, on every grid solved, of
+///   nodes times iterations: setup, barycenter solves, interpolation
+///   between grids and the error estimate included.
 fn run(name: &str, problem: &Problem) {
+    let mut reports: Vec<(Instant, Progress)> = Vec::new();
+    let mut note = |p: &Progress| reports.push((Instant::now(), *p));
+    let mut control = Control {
+        progress: Some(&mut note),
+        ..Control::default()
+    };
     let start = Instant::now();
-    let solution = match motion::solve(problem, &mut Control::default()) {
+    let solution = match motion::solve(problem, &mut control) {
         Ok(solution) => solution,
         Err(errors) => {
             let nodes = problem.count_nodes();
@@ -319,9 +350,10 @@ fn run(name: &str, problem: &Problem) {
         }
     };
     let elapsed = start.elapsed();
+    let (us_iter, us_all) = iteration_costs(&reports, elapsed);
     let c = &solution.convergence;
     println!(
-        "{:<12} {:>9} {:>11.1} {:>6} {:>7} {:>13} {:>11.2e} {:>10.2e} {:>10.0}",
+        "{:<12} {:>9} {:>11.1} {:>6} {:>7} {:>13} {:>11.2e} {:>10.2e} {:>10.0} {:>8.3} {:>8.3}",
         name,
         solution.nodes.len(),
         elapsed.as_secs_f64() * 1e3,
@@ -330,7 +362,9 @@ fn run(name: &str, problem: &Problem) {
         format!("{:?}", c.reason),
         c.relative_imbalance,
         solution.estimated_error.map_or(f64::NAN, |e| e.objective),
-        support::peak_memory_mib()
+        support::peak_memory_mib(),
+        us_iter,
+        us_all,
     );
     if std::env::var_os("MOTION_DESIGN_BENCH_HISTORY").is_some() {
         println!(
@@ -344,4 +378,38 @@ fn run(name: &str, problem: &Problem) {
             );
         }
     }
+}
+
+/// [`run`]'s `us_iter` and `us_all` from a run's progress reports and its
+/// time (`NaN` for `us_iter` where no grid took two iterations).
+fn iteration_costs(reports: &[(Instant, Progress)], elapsed: Duration) -> (f64, f64) {
+    let iterations = |p: &Progress| p.phase != Phase::Setup && p.iteration > 0;
+    let node_iterations: usize = reports
+        .iter()
+        .filter(|(_, p)| iterations(p))
+        .map(|(_, p)| p.nodes)
+        .sum();
+    let all = elapsed.as_secs_f64() * 1e6 / node_iterations as f64;
+    // (nodes, us per node) of every iteration timed from the one before.
+    let timed: Vec<(usize, f64)> = reports
+        .windows(2)
+        .filter(|w| {
+            let (a, b) = (&w[0].1, &w[1].1);
+            iterations(a) && iterations(b) && a.nodes == b.nodes && b.iteration == a.iteration + 1
+        })
+        .map(|w| {
+            let seconds = w[1].0.duration_since(w[0].0).as_secs_f64();
+            (w[1].1.nodes, seconds * 1e6 / w[1].1.nodes as f64)
+        })
+        .collect();
+    let Some(largest) = timed.iter().map(|t| t.0).max() else {
+        return (f64::NAN, all);
+    };
+    let mut on_largest: Vec<f64> = timed
+        .iter()
+        .filter(|t| t.0 == largest)
+        .map(|t| t.1)
+        .collect();
+    on_largest.sort_by(f64::total_cmp);
+    (on_largest[on_largest.len() / 2], all)
 }
