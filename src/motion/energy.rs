@@ -226,39 +226,54 @@ fn add_jerk_gradient<T: NodeValue>(
     }
 }
 
-/// E1 and E2 of node values under a squared norm. A pass that `watch`
-/// stops ends early with a partial sum (its caller looks at the watch
-/// before using it).
+/// E1 and E2 of node values under a squared norm, in one pass: each first
+/// difference is formed once, for E1's step and both second differences
+/// it is part of. A pass that `watch` stops ends early with a partial sum
+/// (its caller looks at the watch before using it).
 pub fn parts<T: NodeValue>(
     grid: &Grid,
     x: &[T],
     norm_squared: impl Fn(&T) -> f64,
     watch: &Watch<'_>,
 ) -> Parts {
-    let going = |k: &usize| watch.stopped_at(*k).is_none();
-    let e1 = (0..grid.steps.len())
-        .take_while(going)
-        .map(|k| norm_squared(&first_difference(grid, x, k)) / grid.steps[k])
-        .fold(0.0, |a, b| a + b);
-    let e2 = (0..grid.len())
-        .take_while(going)
-        .filter_map(|k| {
-            let w = grid.second_difference_weight(k)?;
-            Some(w * norm_squared(&second_difference(grid, x, k)))
-        })
-        .fold(0.0, |a, b| a + b);
+    // Step `k`'s first difference (`None` past an open end).
+    let difference = |k: usize| grid.neighbor(k, 1).map(|l| x[l] - x[k]);
+    let mut behind = grid.neighbor(0, -1).and_then(difference);
+    let (mut e1, mut e2) = (0.0, 0.0);
+    for k in 0..grid.len() {
+        if watch.stopped_at(k).is_some() {
+            break;
+        }
+        let ahead = difference(k);
+        if let Some(v) = &ahead {
+            e1 += norm_squared(v) / grid.steps[k];
+        }
+        if let (Some(w), Some(behind), Some(ahead)) =
+            (grid.second_difference_weight(k), &behind, &ahead)
+        {
+            // (As `second_difference`, from the same first differences.)
+            let before = grid.step_before(k).expect("interior node");
+            let after = grid.steps[k];
+            let c = 0.5 * (before + after);
+            let d = (*ahead * (before / after) - *behind) * (1.0 / (before * c));
+            e2 += w * norm_squared(&d);
+        }
+        behind = ahead;
+    }
     Parts { e1, e2 }
 }
 
-/// `(L X)_k`, half the gradient of `e3 E3 + e2 E2 + e1 E1` in the flat coordinates.
-/// A pass that `watch` stops ends early, the rest zero (its caller looks at
-/// the watch before using it).
-pub fn apply<T: NodeValue>(
+/// Adds `(L X)_k`, half the gradient of `e3 E3 + e2 E2 + e1 E1` in the flat
+/// coordinates, to `out` (no vector of its own: a pass over fresh memory
+/// costs more than its arithmetic). A pass that `watch` stops ends early,
+/// the rest unchanged (its caller looks at the watch before using it).
+pub fn add_apply<T: NodeValue>(
     grid: &Grid,
     weights: EnergyWeights,
     x: &[T],
+    out: &mut [T],
     watch: &Watch<'_>,
-) -> Vec<T> {
+) {
     // `D~_k = (w_k / c_k) D_k`: the ratio is exactly 1 but at an open
     // grid's ends (and 0 at a twist).
     let scaled = |k: usize| {
@@ -273,11 +288,9 @@ pub fn apply<T: NodeValue>(
     // A window sliding along the nodes: D~ at k - 1, k and k + 1.
     let mut behind_d = scaled_at(grid.neighbor(0, -1));
     let mut here_d = if n > 0 { scaled(0) } else { T::zero() };
-    let mut out = Vec::with_capacity(n);
     for k in 0..n {
         if watch.stopped_at(k).is_some() {
-            out.resize(n, T::zero());
-            break;
+            return;
         }
         let ahead_d = scaled_at(grid.neighbor(k, 1));
         let before = grid.step_before(k);
@@ -301,14 +314,13 @@ pub fn apply<T: NodeValue>(
             };
             value = value + e1_part * weights.e1;
         }
-        out.push(value);
+        out[k] = out[k] + value;
         behind_d = here_d;
         here_d = ahead_d;
     }
     if weights.e3 != 0.0 {
-        add_jerk_gradient(grid, weights.e3, x, &mut out, watch);
+        add_jerk_gradient(grid, weights.e3, x, out, watch);
     }
-    out
 }
 
 /// The scalar matrix `L` of `e3 E3 + e2 E2 + e1 E1 = sum_kl L_kl <X_k, X_l>`, by bands.
@@ -469,7 +481,8 @@ mod tests {
                     lx[l] += x[k] * form.band[k][d - 1];
                 }
             }
-            let applied = apply(&grid, weights, &x, &Watch::default());
+            let mut applied = vec![Vector3::zeros(); n];
+            add_apply(&grid, weights, &x, &mut applied, &Watch::default());
             let scale = lx.iter().map(|v| v.norm()).fold(1.0, f64::max);
             for k in 0..n {
                 assert!(

@@ -429,19 +429,16 @@ impl<'p> Setup<'p> {
         let mut euclidean = self
             .objective
             .half_gradient(&self.grid, r, self.rotation_targets());
+        // (One pass for both.)
         let j = self.second_moment;
-        for (k, (g, &fixed)) in euclidean.iter_mut().zip(&self.fixed).enumerate() {
-            if self.watch.stopped_at(k).is_some() {
-                break;
-            }
-            *g = if fixed {
+        let riemannian = self.watch.map_nodes(r.len(), Vector3::zeros(), |k| {
+            let g = &mut euclidean[k];
+            *g = if self.fixed[k] {
                 Matrix3::zeros()
             } else {
                 *g * j * 2.0
             };
-        }
-        let riemannian = self.watch.map_nodes(r.len(), Vector3::zeros(), |k| {
-            let m = r[k].tr_mul(&euclidean[k]);
+            let m = r[k].tr_mul(g);
             vee(&(m - m.transpose()))
         });
         (euclidean, riemannian)
@@ -452,6 +449,8 @@ impl<'p> Setup<'p> {
         let n = r.len();
         let j = self.second_moment;
         let mut h = BlockBanded::zeros(n, self.objective.weights.bandwidth, self.grid.closed);
+        // `J [e_b]x`, the same at every block: formed once, not per block.
+        let j_hat = [0, 1, 2].map(|b| j * hat(&Vector3::ith(b, 1.0)));
         for k in 0..n {
             if self.fixed[k] {
                 *h.diag_mut(k) = Matrix3::identity();
@@ -473,8 +472,8 @@ impl<'p> Setup<'p> {
                 // this keeps the small part of the block accurate to its own size.
                 let c_minus_one = r[l].tr_mul(&(r[k] - r[l]));
                 let mut deviation = Matrix3::zeros();
-                for b in 0..3 {
-                    let column = vee(&(j * hat(&Vector3::ith(b, 1.0)) * c_minus_one)) * 2.0;
+                for (b, j_hat) in j_hat.iter().enumerate() {
+                    let column = vee(&(j_hat * c_minus_one)) * 2.0;
                     deviation.set_column(b, &column);
                 }
                 *h.upper_mut(k, d) =

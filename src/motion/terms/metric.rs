@@ -26,6 +26,7 @@ pub(in crate::motion) struct Rotational {
 
 impl Metric<Matrix3<f64>> for Rotational {
     fn weighted(&self, weight: f64, v: &Matrix3<f64>) -> f64 {
-        weight * (v * self.second_moment * v.transpose()).trace()
+        // tr(V J V^T) = <V J, V>_F: one matrix product, not two.
+        weight * (v * self.second_moment).dot(v)
     }
 }

@@ -48,10 +48,7 @@ impl Smoothness {
         out: &mut [T],
         watch: &Watch<'_>,
     ) {
-        let lx = energy::apply(grid, self.weights, x, watch);
-        for (out, lx) in out.iter_mut().zip(lx) {
-            *out = *out + lx;
-        }
+        energy::add_apply(grid, self.weights, x, out, watch);
     }
 
     pub(super) fn add_weights(&self, weights: &mut QuadraticForm) {
