@@ -36,8 +36,8 @@ use std::time::Duration;
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
-use super::linalg::Factored;
 use super::linalg::banded::FactorError;
+use super::linalg::{FactorBlocks, Factored};
 use super::newton_system::NewtonMatrix;
 use super::report::{HistoryEntry, Reason};
 use super::setup::{Decrease, Setup};
@@ -300,6 +300,9 @@ pub(super) fn newton(
     // direction of negative curvature.
     let mut escape_radius = FIRST_ESCAPE;
     let mut iterations = 0;
+    // The last factorization's storage, for the next: an iteration factors
+    // into memory it already has ([`FactorBlocks`]).
+    let mut spare = FactorBlocks::default();
     let finish = |reason, iterations, history| Run {
         reason,
         iterations,
@@ -329,7 +332,7 @@ pub(super) fn newton(
         let mut indefinite = false;
         let (w, used_damping, diagonal, factor) = loop {
             let diagonal: Vec<f64> = metric.iter().map(|d| d * damping).collect();
-            match hessian.factor(setup, &diagonal) {
+            match hessian.factor(setup, &diagonal, std::mem::take(&mut spare)) {
                 Ok(factor) => {
                     let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
                     factor.solve_watched(&mut w, &setup.watch);
@@ -399,7 +402,7 @@ pub(super) fn newton(
         } else {
             None
         };
-        drop(factor);
+        spare = factor.into_blocks();
         if let Some(v) = escape {
             let step: Vec<Vector3<f64>> = w
                 .iter()

@@ -6,9 +6,9 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-use super::linalg::Factored;
 use super::linalg::banded::{BlockBanded, FactorError};
 use super::linalg::systems::{Order, OrderedFactor, RotationSystem};
+use super::linalg::{FactorBlocks, Factored};
 use super::setup::Setup;
 
 /// The Newton matrix at one iterate: formed, or as a square root.
@@ -80,11 +80,13 @@ impl<'s> NewtonMatrix<'s> {
         }))
     }
 
-    /// Factors `H + diag(damping_k 1)` (`damping` empty or all zero: `H`).
+    /// Factors `H + diag(damping_k 1)` (`damping` empty or all zero: `H`),
+    /// into `blocks` where they fit.
     pub(super) fn factor(
         &mut self,
         setup: &Setup<'_>,
         damping: &[f64],
+        blocks: FactorBlocks,
     ) -> Result<Factored, FactorError> {
         match self {
             NewtonMatrix::Formed(hessian) => {
@@ -95,16 +97,16 @@ impl<'s> NewtonMatrix<'s> {
                             *system.diag_mut(k) += Matrix3::identity() * *d;
                         }
                     }
-                    system.factor_watched(&setup.watch)
+                    system.factor_watched(&setup.watch, blocks)
                 } else {
-                    hessian.factor_watched(&setup.watch)
+                    hessian.factor_watched(&setup.watch, blocks)
                 };
                 factor.map(|f| Factored::Formed(Box::new(f)))
             }
             NewtonMatrix::SquareRoot(system) => {
                 system.damping = damping.to_vec();
                 let order = system.frame.order;
-                let factor = OrderedFactor::new(&**system, order, &setup.watch);
+                let factor = OrderedFactor::new(&**system, order, &setup.watch, blocks);
                 let indefinite = matches!(factor, Err(FactorError::NotPositiveDefinite { .. }));
                 if indefinite && setup.grid.closed {
                     // A safety net: the cut's banded part (with its penalty
@@ -113,7 +115,7 @@ impl<'s> NewtonMatrix<'s> {
                     // (less accurate on long runs, but a step).
                     let mut formed =
                         NewtonMatrix::Formed(setup.hessian(system.r, system.euclidean));
-                    if let Ok(factor) = formed.factor(setup, damping) {
+                    if let Ok(factor) = formed.factor(setup, damping, FactorBlocks::default()) {
                         return Ok(factor);
                     }
                 }
@@ -239,7 +241,7 @@ mod tests {
             let damping = setup.damping_metric(&r, &euclidean);
             let solve = |m: &mut NewtonMatrix<'_>| {
                 let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
-                m.factor(&setup, &damping)
+                m.factor(&setup, &damping, Default::default())
                     .unwrap()
                     .solve_watched(&mut w, &Default::default());
                 w
@@ -270,7 +272,7 @@ mod tests {
             let mut x = w.clone();
             flat.factor().unwrap().solve_in_place(&mut x);
             let mut y = w.clone();
-            OrderedFactor::new(&system, order, &Default::default())
+            OrderedFactor::new(&system, order, &Default::default(), Default::default())
                 .unwrap()
                 .solve_watched(&mut y, &Default::default());
             let scale = x.iter().map(|v| v.amax()).fold(0.0, f64::max);

@@ -196,13 +196,16 @@ impl<'p> Setup<'p> {
             let system = FlatSystem {
                 frame: self.frame(order),
             };
-            OrderedFactor::new(&system, order, &self.watch)
+            OrderedFactor::new(&system, order, &self.watch, Default::default())
                 .ok()
                 .map(|f| Factored::SquareRoot(Box::new(f)))
         };
         match self.order {
             Some(order) => from_root(order),
-            None => match self.flat_matrix().factor_watched(&self.watch) {
+            None => match self
+                .flat_matrix()
+                .factor_watched(&self.watch, Default::default())
+            {
                 Ok(f) => Some(Factored::Formed(Box::new(f))),
                 Err(FactorError::NotPositiveDefinite { .. })
                     if self.problem.energy.e3 == 0.0 && self.problem.energy.e2 != 0.0 =>

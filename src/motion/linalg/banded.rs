@@ -16,6 +16,7 @@
 
 use nalgebra::{DMatrix, Matrix3, SMatrix, SVector, Vector3};
 
+use super::FactorBlocks;
 use crate::motion::watch::{Stop, Watch};
 
 /// The widest block band: E3's third differences couple nodes three apart.
@@ -162,19 +163,24 @@ impl BlockBanded {
 
     /// The Cholesky factorization, or the first block where positivity fails.
     pub fn factor(&self) -> Result<Factor, FactorError> {
-        self.factor_watched(&Watch::default())
+        self.factor_watched(&Watch::default(), FactorBlocks::default())
     }
 
-    /// [`BlockBanded::factor`], stopping when `watch` says so.
-    pub fn factor_watched(&self, watch: &Watch<'_>) -> Result<Factor, FactorError> {
+    /// [`BlockBanded::factor`] into `blocks` where they fit, stopping when
+    /// `watch` says so.
+    pub fn factor_watched(
+        &self,
+        watch: &Watch<'_>,
+        blocks: FactorBlocks,
+    ) -> Result<Factor, FactorError> {
         let b = self.bandwidth;
         let m = if self.periodic {
             self.n - border_width(b)
         } else {
             self.n
         };
-        let mut lower = super::zero_blocks(m * b);
-        let mut diag_inverse = super::zero_blocks(m);
+        let mut lower = FactorBlocks::sized(blocks.lower, m * b);
+        let mut diag_inverse = FactorBlocks::sized(blocks.diag_inverse, m);
         for k in 0..m {
             if let Some(stop) = watch.stopped_at(k) {
                 return Err(FactorError::Stopped(stop));
@@ -330,6 +336,14 @@ pub struct Factor {
 }
 
 impl Factor {
+    /// Its storage, for the next factorization.
+    pub(super) fn into_blocks(self) -> FactorBlocks {
+        FactorBlocks {
+            lower: self.lower,
+            diag_inverse: self.diag_inverse,
+        }
+    }
+
     /// Solves `A x = rhs` in place.
     pub fn solve_in_place(&self, x: &mut [Vector3<f64>]) {
         self.solve_watched(x, &Watch::default());
@@ -413,6 +427,30 @@ mod tests {
             *a.diag_mut(k) = s * s.transpose() + Matrix3::identity() * 20.0;
         }
         a
+    }
+
+    #[test]
+    fn a_factorization_into_handed_over_storage_is_the_same() {
+        for (bandwidth, periodic) in [(1, false), (2, false), (3, false), (2, true), (3, true)] {
+            let a = random_spd(14, bandwidth, periodic, 7);
+            let fresh = a.factor().unwrap();
+            // The storage of another matrix's factor: stale values in
+            // every block.
+            let stale = random_spd(14, bandwidth, periodic, 8)
+                .factor()
+                .unwrap()
+                .into_blocks();
+            let storage = (stale.lower.as_ptr(), stale.diag_inverse.as_ptr());
+            let again = a.factor_watched(&Watch::default(), stale).unwrap();
+            let reused = (again.lower.as_ptr(), again.diag_inverse.as_ptr());
+            assert_eq!(reused, storage, "bandwidth {bandwidth}");
+            let rhs: Vec<Vector3<f64>> =
+                (0..14).map(|k| Vector3::new(1.0, k as f64, 0.5)).collect();
+            let (mut x, mut y) = (rhs.clone(), rhs);
+            fresh.solve_in_place(&mut x);
+            again.solve_in_place(&mut y);
+            assert_eq!(x, y, "bandwidth {bandwidth} periodic {periodic}");
+        }
     }
 
     #[test]

@@ -68,6 +68,15 @@ pub(super) enum Factored {
 }
 
 impl Factored {
+    /// The factor's storage, for the next factorization of a matrix of
+    /// the same size ([`FactorBlocks`]).
+    pub(super) fn into_blocks(self) -> FactorBlocks {
+        match self {
+            Factored::Formed(f) => f.into_blocks(),
+            Factored::SquareRoot(f) => f.factor.into_blocks(),
+        }
+    }
+
     /// Overwrites `x` with the solution of `A y = x`, ending early (`x`
     /// partly solved) when `watch` says stop: each substitution is a pass
     /// over the nodes.
@@ -75,6 +84,32 @@ impl Factored {
         match self {
             Factored::Formed(f) => f.solve_watched(x, watch),
             Factored::SquareRoot(f) => f.solve_watched(x, watch),
+        }
+    }
+}
+
+/// A factor's storage, handed from one factorization to the next of the
+/// same size, so that an iteration factors into memory it already has:
+/// fresh memory costs page faults on every write (216 bytes a node for a
+/// bandwidth-2 factor), more than the factorization's own stores.
+/// `Default` holds none. A factorization writes every block it later
+/// reads, so the blocks handed over need no zeroing.
+#[derive(Default)]
+pub struct FactorBlocks {
+    pub(super) lower: Vec<nalgebra::Matrix3<f64>>,
+    pub(super) diag_inverse: Vec<nalgebra::Matrix3<f64>>,
+}
+
+impl FactorBlocks {
+    /// `blocks` if it holds `n` blocks, else `n` fresh zero ones.
+    pub(super) fn sized(
+        blocks: Vec<nalgebra::Matrix3<f64>>,
+        n: usize,
+    ) -> Vec<nalgebra::Matrix3<f64>> {
+        if blocks.len() == n {
+            blocks
+        } else {
+            zero_blocks(n)
         }
     }
 }

@@ -29,6 +29,7 @@
 
 use nalgebra::{DMatrix, DVector, Matrix3, SMatrix, Vector3};
 
+use super::FactorBlocks;
 use super::banded::{Factor, FactorError, MAX_BANDWIDTH};
 use crate::motion::watch::Watch;
 
@@ -193,10 +194,11 @@ fn cut_penalty(rows: &CutRows) -> f64 {
 pub fn factor<S: SquareRoot + ?Sized>(
     system: &S,
     watch: &Watch<'_>,
+    blocks: FactorBlocks,
 ) -> Result<SquareRootFactor, FactorError> {
     match system.bandwidth() {
-        2 => factor_band::<S, 6, 9>(system, watch),
-        3 => factor_band::<S, 9, 12>(system, watch),
+        2 => factor_band::<S, 6, 9>(system, watch, blocks),
+        3 => factor_band::<S, 9, 12>(system, watch, blocks),
         b => panic!("no square root of bandwidth {b}"),
     }
 }
@@ -207,12 +209,13 @@ pub fn factor<S: SquareRoot + ?Sized>(
 fn factor_band<S: SquareRoot + ?Sized, const C: usize, const W: usize>(
     system: &S,
     watch: &Watch<'_>,
+    blocks: FactorBlocks,
 ) -> Result<SquareRootFactor, FactorError> {
     debug_assert_eq!(W, C + 3);
     let b = C / 3;
     let n = system.len();
-    let mut lower = super::zero_blocks(b * n);
-    let mut diag_inverse = super::zero_blocks(n);
+    let mut lower = FactorBlocks::sized(blocks.lower, b * n);
+    let mut diag_inverse = FactorBlocks::sized(blocks.diag_inverse, n);
     // The window's state: the triangular rows `T` left over for column blocks
     // k .. k + b - 1 and the explicit small part `E` of their Schur complement.
     let mut carry = [[0.0f64; C]; C];
@@ -413,6 +416,11 @@ fn inverse_blocks(factor: &Factor, blocks: &[usize]) -> DMatrix<f64> {
 }
 
 impl SquareRootFactor {
+    /// Its storage, for the next factorization.
+    pub(super) fn into_blocks(self) -> FactorBlocks {
+        self.factor.into_blocks()
+    }
+
     /// Solves `H x = rhs` in place.
     #[cfg(test)]
     pub fn solve_in_place(&self, x: &mut [Vector3<f64>]) {
@@ -666,9 +674,26 @@ mod tests {
                 .map(|k| Vector3::new(k as f64, 1.0 - k as f64, (k as f64).sin()))
                 .collect();
             let mut x = rhs.clone();
-            factor(&system, &Watch::default())
+            factor(&system, &Watch::default(), FactorBlocks::default())
                 .unwrap()
                 .solve_in_place(&mut x);
+            // Factored again into the storage of another system's factor
+            // of the same size (stale values in every block): the same
+            // factor, in that storage.
+            let other = Random::new(n, bandwidth, rows, wrap, 99 + n as u64);
+            let stale = factor(&other, &Watch::default(), FactorBlocks::default())
+                .unwrap()
+                .into_blocks();
+            let storage = (stale.lower.as_ptr(), stale.diag_inverse.as_ptr());
+            let again = factor(&system, &Watch::default(), stale).unwrap();
+            let reused = (
+                again.factor.lower.as_ptr(),
+                again.factor.diag_inverse.as_ptr(),
+            );
+            assert_eq!(reused, storage, "n={n} b={bandwidth}");
+            let mut y = rhs.clone();
+            again.solve_in_place(&mut y);
+            assert_eq!(x, y, "n={n} b={bandwidth} rows={rows} wrap={wrap}");
             let reference = dense_cholesky_solve(&dense, &rhs);
             let scale = reference.iter().fold(1.0f64, |a, b| a.max(b.abs()));
             for (k, v) in x.iter().enumerate() {
@@ -695,7 +720,7 @@ mod tests {
         for bandwidth in [2, 3] {
             let mut system = Random::new(6, bandwidth, 9, false, 1);
             system.small[3].0 = Matrix3::identity() * -1e6;
-            assert!(factor(&system, &Watch::default()).is_err());
+            assert!(factor(&system, &Watch::default(), FactorBlocks::default()).is_err());
         }
     }
 
@@ -842,7 +867,7 @@ mod tests {
                 .collect();
             let mut x: Vec<Vector3<f64>> =
                 u.iter().map(|u| Vector3::repeat(h * symbol * u)).collect();
-            factor(&system, &Watch::default())
+            factor(&system, &Watch::default(), FactorBlocks::default())
                 .unwrap()
                 .solve_in_place(&mut x);
             let error = x
@@ -868,7 +893,7 @@ mod tests {
             .map(|k| (std::f64::consts::PI * k as f64 * h).sin())
             .collect();
         let mut x: Vec<Vector3<f64>> = u.iter().map(|u| Vector3::repeat(h * symbol * u)).collect();
-        factor(&system, &Watch::default())
+        factor(&system, &Watch::default(), FactorBlocks::default())
             .unwrap()
             .solve_in_place(&mut x);
         let error = x

@@ -16,6 +16,7 @@ use crate::motion::energy::{self, QuadraticForm};
 use crate::motion::grid::Grid;
 use crate::motion::pose::hat;
 
+use super::FactorBlocks;
 use super::banded::FactorError;
 use super::square_root::{
     self, CutRows, MAX_COLUMNS, MAX_ROWS, RowBlock, SquareRoot, SquareRootFactor,
@@ -488,14 +489,16 @@ pub struct OrderedFactor {
 }
 
 impl OrderedFactor {
+    /// The factor of `system`, into `blocks` where they fit.
     pub fn new<S: SquareRoot>(
         system: &S,
         order: Order,
         watch: &Watch<'_>,
+        blocks: FactorBlocks,
     ) -> Result<OrderedFactor, FactorError> {
         Ok(OrderedFactor {
             order,
-            factor: square_root::factor(system, watch)?,
+            factor: square_root::factor(system, watch, blocks)?,
         })
     }
 
