@@ -288,7 +288,7 @@ pub fn add_apply<T: NodeValue>(
     // A window sliding along the nodes: D~ at k - 1, k and k + 1.
     let mut behind_d = scaled_at(grid.neighbor(0, -1));
     let mut here_d = if n > 0 { scaled(0) } else { T::zero() };
-    for k in 0..n {
+    for (k, sum) in out.iter_mut().enumerate().take(n) {
         if watch.stopped_at(k).is_some() {
             return;
         }
@@ -314,7 +314,7 @@ pub fn add_apply<T: NodeValue>(
             };
             value = value + e1_part * weights.e1;
         }
-        out[k] = out[k] + value;
+        *sum = *sum + value;
         behind_d = here_d;
         here_d = ahead_d;
     }
