@@ -2,8 +2,10 @@
 //! 10^3 .. 10^6 nodes; then E3 (minimum jerk) against E2 on the same grids
 //! of 250 steps per key interval, from 4 to 4 000 keys, and on the open
 //! 8-key motion at 2048 steps per interval (E3's limit: both factored from
-//! their square root). Prints time, Newton iterations and peak memory, and
-//! how late a cancellation or a time limit stops a 10^6-node run.
+//! their square root). Prints time, Newton iterations, peak memory and the
+//! microseconds per node and Newton iteration (one iteration alone, and the
+//! whole run: see [`run`]), and how late a cancellation or a time limit
+//! stops a 10^6-node run.
 //!
 //! `cargo bench --bench solver` (add `-- --max-nodes 100000` for a quick run,
 //! `-- --stops-only` for the stop latencies alone;
