@@ -180,9 +180,11 @@ fn negative_curvature(
     Some(v)
 }
 
-/// The iterate after `step` (within [`MAX_STEP_ROTATION`]), its largest
-/// node rotation, its reduction ratio and the objective's decrease, if the
-/// ratio test accepts it.
+/// The iterate after `step` (within [`MAX_STEP_ROTATION`]) into `trial`,
+/// and its largest node rotation, its reduction ratio and the objective's
+/// decrease, if the ratio test accepts it. (`trial` and `delta`: the loop's
+/// memory.)
+#[allow(clippy::too_many_arguments)]
 fn escaped(
     setup: &Setup<'_>,
     hessian: &NewtonMatrix<'_>,
@@ -190,26 +192,23 @@ fn escaped(
     euclidean: &[Matrix3<f64>],
     g: &[Vector3<f64>],
     step: &[Vector3<f64>],
-) -> Option<(Iterate, f64, f64, f64)> {
+    trial: &mut Iterate,
+    delta: &mut Vec<Matrix3<f64>>,
+) -> Option<(f64, f64, f64)> {
     let largest = step.iter().map(|w| w.norm()).fold(0.0, f64::max);
     let scale = (MAX_STEP_ROTATION / largest).min(1.0);
     let slope: f64 = g.iter().zip(step).map(|(g, w)| g.dot(w)).sum();
     let curvature = hessian.curvature(step)?;
     let predicted = -(scale * slope + 0.5 * scale * scale * curvature);
-    let trial = x.retract(setup, step, scale);
+    x.retract_into(setup, step, scale, trial);
     setup.watch.stopped().is_none().then_some(())?;
-    let decrease = setup.decrease(&x.matrices, euclidean, &trial.matrices);
+    let decrease = setup.decrease(&x.matrices, euclidean, &trial.matrices, delta);
     setup.watch.stopped().is_none().then_some(())?;
     let reduction = Reduction::new(predicted, &decrease);
     // (Only a real gain: a step this long below the rounding is no escape.)
     let gains = !reduction.negligible && reduction.accepts();
     let ratio = reduction.ratio;
-    (trial.objective.is_finite() && gains).then_some((
-        trial,
-        largest * scale,
-        ratio,
-        reduction.actual,
-    ))
+    (trial.objective.is_finite() && gains).then_some((largest * scale, ratio, reduction.actual))
 }
 
 /// The state of the rotation iteration at one iterate.
@@ -220,40 +219,58 @@ pub(super) struct Iterate {
 }
 
 impl Iterate {
-    pub(super) fn new(setup: &Setup<'_>, mut rotations: Vec<UnitQuaternion<f64>>) -> Iterate {
-        // The nodes E3's prescribed states fix, wherever a guess put them.
+    pub(super) fn new(setup: &Setup<'_>, rotations: Vec<UnitQuaternion<f64>>) -> Iterate {
+        let mut x = Iterate {
+            rotations,
+            ..Iterate::empty()
+        };
+        x.settle(setup);
+        x
+    }
+
+    /// Its matrices and objective from its rotations, with the nodes E3's
+    /// prescribed states fix put back, wherever a guess put them.
+    fn settle(&mut self, setup: &Setup<'_>) {
         for (node, pose) in &setup.clamp.pinned {
             let q = pose.rotation;
-            rotations[*node] = if q.dot(&rotations[*node]) < 0.0 {
+            self.rotations[*node] = if q.dot(&self.rotations[*node]) < 0.0 {
                 UnitQuaternion::new_unchecked(-q.into_inner())
             } else {
                 q
             };
         }
-        let matrices = setup.matrices(&rotations);
-        let objective = setup.objective(&matrices);
+        setup.matrices_into(&self.rotations, &mut self.matrices);
+        self.objective = setup.objective(&self.matrices);
+    }
+
+    /// An iterate of no nodes: the storage [`Iterate::retract_into`] fills.
+    fn empty() -> Iterate {
         Iterate {
-            rotations,
-            matrices,
-            objective,
+            rotations: Vec::new(),
+            matrices: Vec::new(),
+            objective: f64::NAN,
         }
     }
 
-    fn retract(&self, setup: &Setup<'_>, w: &[Vector3<f64>], scale: f64) -> Iterate {
+    /// The iterate moved by `scale w` (each node by the exponential of its
+    /// step), into `trial`, whose memory it reuses.
+    fn retract_into(&self, setup: &Setup<'_>, w: &[Vector3<f64>], scale: f64, trial: &mut Iterate) {
         let identity = UnitQuaternion::identity();
-        let rotations = setup.watch.map_nodes(w.len(), identity, |k| {
-            // A fixed node keeps its key's rotation to the bit: renormalizing
-            // it would move it by rounding at every step, which the decrease
-            // (zero gradient there) does not see, and between keys 1e-9
-            // apart such a move changes the objective by 1e-8 of itself.
-            if setup.fixed[k] {
-                return self.rotations[k];
-            }
-            let mut next = self.rotations[k] * UnitQuaternion::from_scaled_axis(w[k] * scale);
-            next.renormalize();
-            next
-        });
-        Iterate::new(setup, rotations)
+        setup
+            .watch
+            .map_nodes_into(&mut trial.rotations, w.len(), identity, |k| {
+                // A fixed node keeps its key's rotation to the bit: renormalizing
+                // it would move it by rounding at every step, which the decrease
+                // (zero gradient there) does not see, and between keys 1e-9
+                // apart such a move changes the objective by 1e-8 of itself.
+                if setup.fixed[k] {
+                    return self.rotations[k];
+                }
+                let mut next = self.rotations[k] * UnitQuaternion::from_scaled_axis(w[k] * scale);
+                next.renormalize();
+                next
+            });
+        trial.settle(setup);
     }
 }
 
@@ -320,8 +337,16 @@ pub(super) fn newton(
     let mut untold = 0;
     let mut iterations = 0;
     // The last factorization's storage, for the next: an iteration factors
-    // into memory it already has ([`FactorBlocks`]).
+    // into memory it already has ([`FactorBlocks`]). So do its other
+    // per-node vectors: the damping metric and its multiple, the step, the
+    // trial iterate (swapped with the iterate when taken) and the step's
+    // matrix differences.
     let mut spare = FactorBlocks::default();
+    let mut metric = Vec::new();
+    let mut diagonal = Vec::new();
+    let mut w = Vec::new();
+    let mut trial = Iterate::empty();
+    let mut delta = Vec::new();
     let finish = |reason, iterations, history| Run {
         reason,
         iterations,
@@ -344,24 +369,27 @@ pub(super) fn newton(
         // The damped step; the damping grows tenfold until the system is
         // positive definite, at the latest once it passes 1 (see
         // `Setup::damping_metric`).
-        let metric = setup.damping_metric(&x.matrices, &euclidean);
+        setup.damping_metric_into(&x.matrices, &euclidean, &mut metric);
         if let Some(stop) = setup.watch.stopped() {
             return finish(stop.into(), iterations, history);
         }
         // Whether a smaller damping was found indefinite this iteration.
         let mut indefinite = false;
-        let (w, used_damping, diagonal, factor) = loop {
-            let diagonal: Vec<f64> = metric.iter().map(|d| d * damping).collect();
+        let (used_damping, factor) = loop {
+            diagonal.clear();
+            diagonal.extend(metric.iter().map(|d| d * damping));
             match hessian.factor(setup, &diagonal, std::mem::take(&mut spare)) {
                 Ok(factor) => {
-                    let mut w: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
+                    w.clear();
+                    w.extend(g.iter().map(|g| -g));
                     factor.solve_watched(&mut w, &setup.watch);
                     if let Some(stop) = setup.watch.stopped() {
                         return finish(stop.into(), iterations, history);
                     }
                     if w.iter().all(|w| w.iter().all(|c| c.is_finite())) {
-                        break (w, damping, diagonal, factor);
+                        break (damping, factor);
                     }
+                    spare = factor.into_blocks();
                 }
                 Err(FactorError::Stopped(stop)) => {
                     return finish(stop.into(), iterations, history);
@@ -429,10 +457,12 @@ pub(super) fn newton(
                 .zip(&v)
                 .map(|(w, v)| w + v * escape_radius)
                 .collect();
-            match escaped(setup, &hessian, x, &euclidean, &g, &step) {
-                Some((trial, length, ratio, gain)) if gain > predicted => {
-                    *x = trial;
-                    (euclidean, g) = setup.gradient(&x.matrices);
+            match escaped(
+                setup, &hessian, x, &euclidean, &g, &step, &mut trial, &mut delta,
+            ) {
+                Some((length, ratio, gain)) if gain > predicted => {
+                    std::mem::swap(x, &mut trial);
+                    setup.gradient_into(&x.matrices, &mut euclidean, &mut g);
                     if let Some(stop) = setup.watch.stopped() {
                         return finish(stop.into(), iterations, history);
                     }
@@ -459,11 +489,11 @@ pub(super) fn newton(
         if let Some(stop) = setup.watch.stopped() {
             return finish(stop.into(), iterations, history);
         }
-        let trial = x.retract(setup, &w, scale);
+        x.retract_into(setup, &w, scale, &mut trial);
         if let Some(stop) = setup.watch.stopped() {
             return finish(stop.into(), iterations, history);
         }
-        let decrease = setup.decrease(&x.matrices, &euclidean, &trial.matrices);
+        let decrease = setup.decrease(&x.matrices, &euclidean, &trial.matrices, &mut delta);
         if let Some(stop) = setup.watch.stopped() {
             return finish(stop.into(), iterations, history);
         }
@@ -491,8 +521,8 @@ pub(super) fn newton(
                 || used_damping == 0.0 && predicted.abs() <= 1e-6 * reduction.noise
                 || untold >= UNTOLD_STEPS);
         if accepted {
-            *x = trial;
-            (euclidean, g) = setup.gradient(&x.matrices);
+            std::mem::swap(x, &mut trial);
+            setup.gradient_into(&x.matrices, &mut euclidean, &mut g);
             if let Some(stop) = setup.watch.stopped() {
                 return finish(stop.into(), iterations, history);
             }

@@ -411,9 +411,11 @@ impl<'p> Setup<'p> {
         r: &[Matrix3<f64>],
         euclidean: &[Matrix3<f64>],
         trial: &[Matrix3<f64>],
+        delta: &mut Vec<Matrix3<f64>>,
     ) -> Decrease {
         let watch = &self.watch;
-        let delta = watch.map_nodes(r.len(), Matrix3::zeros(), |k| trial[k] - r[k]);
+        // (`delta`: the caller's memory, reused from step to step.)
+        watch.map_nodes_into(delta, r.len(), Matrix3::zeros(), |k| trial[k] - r[k]);
         let first = watch.sum_nodes(r.len(), |k| euclidean[k].dot(&delta[k]));
         let size = watch.sum_nodes(r.len(), |k| euclidean[k].norm() * delta[k].norm());
         let second = self
@@ -428,23 +430,35 @@ impl<'p> Setup<'p> {
 
     /// Euclidean gradients `G_k` and Riemannian gradients `g_k` (zero at fixed nodes).
     pub(super) fn gradient(&self, r: &[Matrix3<f64>]) -> (Vec<Matrix3<f64>>, Vec<Vector3<f64>>) {
+        let (mut euclidean, mut riemannian) = (Vec::new(), Vec::new());
+        self.gradient_into(r, &mut euclidean, &mut riemannian);
+        (euclidean, riemannian)
+    }
+
+    /// [`Setup::gradient`] into `euclidean` and `riemannian`, whose memory
+    /// it reuses.
+    pub(super) fn gradient_into(
+        &self,
+        r: &[Matrix3<f64>],
+        euclidean: &mut Vec<Matrix3<f64>>,
+        riemannian: &mut Vec<Vector3<f64>>,
+    ) {
         // Half the flat gradient, turned into `G` where it stands.
-        let mut euclidean = self
-            .objective
-            .half_gradient(&self.grid, r, self.rotation_targets());
+        self.objective
+            .half_gradient_into(&self.grid, r, self.rotation_targets(), euclidean);
         // (One pass for both.)
         let j = self.second_moment;
-        let riemannian = self.watch.map_nodes(r.len(), Vector3::zeros(), |k| {
-            let g = &mut euclidean[k];
-            *g = if self.fixed[k] {
-                Matrix3::zeros()
-            } else {
-                *g * j * 2.0
-            };
-            let m = r[k].tr_mul(g);
-            vee(&(m - m.transpose()))
-        });
-        (euclidean, riemannian)
+        self.watch
+            .map_nodes_into(riemannian, r.len(), Vector3::zeros(), |k| {
+                let g = &mut euclidean[k];
+                *g = if self.fixed[k] {
+                    Matrix3::zeros()
+                } else {
+                    *g * j * 2.0
+                };
+                let m = r[k].tr_mul(g);
+                vee(&(m - m.transpose()))
+            });
     }
 
     /// The exact Hessian of the pullback at `r` (identity rows at fixed nodes).
@@ -486,6 +500,18 @@ impl<'p> Setup<'p> {
         h
     }
 
+    /// [`Setup::damping_metric_into`] into a new vector.
+    #[cfg(test)]
+    pub(super) fn damping_metric(
+        &self,
+        r: &[Matrix3<f64>],
+        euclidean: &[Matrix3<f64>],
+    ) -> Vec<f64> {
+        let mut metric = Vec::new();
+        self.damping_metric_into(r, euclidean, &mut metric);
+        metric
+    }
+
     /// The damping metric at `r`, `D_k = d_k 1`, with `d_k` the size
     /// (Frobenius norm) of node `k`'s curvature block `S_k` (the retraction's
     /// second-order term in [`Setup::hessian`], where indefiniteness comes
@@ -505,27 +531,43 @@ impl<'p> Setup<'p> {
     /// length on a smooth motion (`G_k` is a force density times `c_k`), so
     /// damping shifts the smooth modes alike. (The stiffness diagonal would
     /// damp the smooth, soft modes by a factor of order `h^-4` too much.)
-    pub(super) fn damping_metric(
+    /// Into `metric`, whose memory it reuses.
+    pub(super) fn damping_metric_into(
         &self,
         r: &[Matrix3<f64>],
         euclidean: &[Matrix3<f64>],
-    ) -> Vec<f64> {
+        metric: &mut Vec<f64>,
+    ) {
         let largest = self.inertia.symmetric_eigenvalues().max();
-        self.watch.map_nodes(r.len(), 0.0, |k| {
+        self.watch.map_nodes_into(metric, r.len(), 0.0, |k| {
             if self.fixed[k] {
                 return 0.0;
             }
             let curvature = systems::curvature_block(&euclidean[k], &r[k]);
             let stiffness = 2.0 * self.objective.weights.diag[k] * largest;
             curvature.norm().max(1e-12 * stiffness)
-        })
+        });
     }
 
-    /// The rotation matrices of unit quaternions, as the objective takes them.
+    /// [`Setup::matrices_into`] into a new vector.
+    #[cfg(test)]
     pub(super) fn matrices(&self, q: &[UnitQuaternion<f64>]) -> Vec<Matrix3<f64>> {
-        self.watch.map_nodes(q.len(), Matrix3::identity(), |k| {
-            q[k].to_rotation_matrix().into_inner()
-        })
+        let mut matrices = Vec::new();
+        self.matrices_into(q, &mut matrices);
+        matrices
+    }
+
+    /// The rotation matrices of unit quaternions, as the objective takes
+    /// them, into `matrices`, whose memory it reuses.
+    pub(super) fn matrices_into(
+        &self,
+        q: &[UnitQuaternion<f64>],
+        matrices: &mut Vec<Matrix3<f64>>,
+    ) {
+        self.watch
+            .map_nodes_into(matrices, q.len(), Matrix3::identity(), |k| {
+                q[k].to_rotation_matrix().into_inner()
+            });
     }
 
     pub(super) fn gradient_norm(&self, g: &[Vector3<f64>]) -> f64 {

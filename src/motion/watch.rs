@@ -63,13 +63,22 @@ impl<'a> Watch<'a> {
     /// `node(k)` for every node `k < n`, looking at the watch as it goes;
     /// once it says stop, the rest are `rest` (the caller looks at the
     /// watch before using them).
-    pub fn map_nodes<T: Clone>(
+    pub fn map_nodes<T: Clone>(&self, n: usize, rest: T, node: impl FnMut(usize) -> T) -> Vec<T> {
+        let mut out = Vec::with_capacity(n);
+        self.map_nodes_into(&mut out, n, rest, node);
+        out
+    }
+
+    /// [`Watch::map_nodes`] into `out`, whose memory it reuses (the Newton
+    /// loop's buffers: no allocation once they have grown to the grid).
+    pub fn map_nodes_into<T: Clone>(
         &self,
+        out: &mut Vec<T>,
         n: usize,
         rest: T,
         mut node: impl FnMut(usize) -> T,
-    ) -> Vec<T> {
-        let mut out = Vec::with_capacity(n);
+    ) {
+        out.clear();
         for k in 0..n {
             if self.stopped_at(k).is_some() {
                 out.resize(n, rest);
@@ -77,7 +86,6 @@ impl<'a> Watch<'a> {
             }
             out.push(node(k));
         }
-        out
     }
 
     /// The sum of `node(k)` over the nodes `k < n`, looking at the watch as

@@ -185,10 +185,23 @@ impl<'w> Objective<'w> {
         x: &[T],
         targets: Targets<'_, T>,
     ) -> Vec<T> {
-        let mut out = vec![T::zero(); x.len()];
-        for term in &self.terms {
-            term.add_half_gradient(grid, x, targets, &mut out, &self.watch);
-        }
+        let mut out = Vec::with_capacity(x.len());
+        self.half_gradient_into(grid, x, targets, &mut out);
         out
+    }
+
+    /// [`Objective::half_gradient`] into `out`, whose memory it reuses.
+    pub(super) fn half_gradient_into<T: NodeValue>(
+        &self,
+        grid: &Grid,
+        x: &[T],
+        targets: Targets<'_, T>,
+        out: &mut Vec<T>,
+    ) {
+        out.clear();
+        out.resize(x.len(), T::zero());
+        for term in &self.terms {
+            term.add_half_gradient(grid, x, targets, out, &self.watch);
+        }
     }
 }
