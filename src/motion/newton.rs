@@ -38,7 +38,7 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use super::linalg::banded::FactorError;
 use super::linalg::{FactorBlocks, Factored};
-use super::newton_system::NewtonMatrix;
+use super::newton_system::{NewtonMatrix, Spare};
 use super::report::{HistoryEntry, Reason};
 use super::setup::{Decrease, Setup};
 
@@ -342,6 +342,7 @@ pub(super) fn newton(
     // trial iterate (swapped with the iterate when taken) and the step's
     // matrix differences.
     let mut spare = FactorBlocks::default();
+    let mut spare_matrix = Spare::default();
     let mut metric = Vec::new();
     let mut diagonal = Vec::new();
     let mut w = Vec::new();
@@ -365,7 +366,7 @@ pub(super) fn newton(
             return finish(Reason::MaxIterations, iterations, history);
         }
         iterations += 1;
-        let mut hessian = NewtonMatrix::new(setup, &x.matrices, &euclidean);
+        let mut hessian = NewtonMatrix::new(setup, &x.matrices, &euclidean, &mut spare_matrix);
         // The damped step; the damping grows tenfold until the system is
         // positive definite, at the latest once it passes 1 (see
         // `Setup::damping_metric`).
@@ -457,9 +458,11 @@ pub(super) fn newton(
                 .zip(&v)
                 .map(|(w, v)| w + v * escape_radius)
                 .collect();
-            match escaped(
+            let outcome = escaped(
                 setup, &hessian, x, &euclidean, &g, &step, &mut trial, &mut delta,
-            ) {
+            );
+            hessian.into_spare(&mut spare_matrix);
+            match outcome {
                 Some((length, ratio, gain)) if gain > predicted => {
                     std::mem::swap(x, &mut trial);
                     setup.gradient_into(&x.matrices, &mut euclidean, &mut g);
@@ -485,6 +488,8 @@ pub(super) fn newton(
             if let Some(stop) = setup.watch.stopped() {
                 return finish(stop.into(), iterations, history);
             }
+        } else {
+            hessian.into_spare(&mut spare_matrix);
         }
         if let Some(stop) = setup.watch.stopped() {
             return finish(stop.into(), iterations, history);

@@ -11,23 +11,61 @@ use super::linalg::systems::{Order, OrderedFactor, RotationSystem};
 use super::linalg::{FactorBlocks, Factored};
 use super::setup::Setup;
 
-/// The Newton matrix at one iterate: formed, or as a square root.
+/// The Newton matrix at one iterate: formed (with the memory of its damped
+/// copy), or as a square root.
 pub(super) enum NewtonMatrix<'s> {
-    Formed(BlockBanded),
+    Formed(BlockBanded, Option<BlockBanded>),
     SquareRoot(Box<RotationSystem<'s>>),
+}
+
+/// The memory one iteration's Newton matrix leaves for the next: the
+/// formed matrix and its damped copy, or the square root's damping.
+#[derive(Default)]
+pub(super) struct Spare {
+    formed: Option<BlockBanded>,
+    damped: Option<BlockBanded>,
+    damping: Vec<f64>,
 }
 
 impl<'s> NewtonMatrix<'s> {
     /// The Newton matrix at `r`: as a square root where E2 or E3 makes the
     /// formed matrix too ill-conditioned to factor at fine grids.
+    /// In the memory `spare` holds, where it has some.
     pub(super) fn new(
         setup: &'s Setup<'_>,
         r: &'s [Matrix3<f64>],
         euclidean: &'s [Matrix3<f64>],
+        spare: &mut Spare,
     ) -> NewtonMatrix<'s> {
         match setup.order {
-            Some(order) => NewtonMatrix::square_root(setup, order, r, euclidean),
-            None => NewtonMatrix::Formed(setup.hessian(r, euclidean)),
+            Some(order) => {
+                let mut matrix = NewtonMatrix::square_root(setup, order, r, euclidean);
+                if let NewtonMatrix::SquareRoot(system) = &mut matrix {
+                    system.damping = std::mem::take(&mut spare.damping);
+                }
+                matrix
+            }
+            None => {
+                let formed = match spare.formed.take() {
+                    Some(mut h) => {
+                        setup.hessian_into(r, euclidean, &mut h);
+                        h
+                    }
+                    None => setup.hessian(r, euclidean),
+                };
+                NewtonMatrix::Formed(formed, spare.damped.take())
+            }
+        }
+    }
+
+    /// Its memory, for the next iteration's.
+    pub(super) fn into_spare(self, spare: &mut Spare) {
+        match self {
+            NewtonMatrix::Formed(formed, damped) => {
+                spare.formed = Some(formed);
+                spare.damped = damped;
+            }
+            NewtonMatrix::SquareRoot(system) => spare.damping = system.damping,
         }
     }
 
@@ -54,7 +92,7 @@ impl<'s> NewtonMatrix<'s> {
         euclidean: &'s [Matrix3<f64>],
     ) -> Option<NewtonMatrix<'s>> {
         let energy = setup.problem.energy;
-        let formed = matches!(self, NewtonMatrix::Formed(_));
+        let formed = matches!(self, NewtonMatrix::Formed(..));
         if !formed || energy.e3 != 0.0 || energy.e2 == 0.0 {
             return None;
         }
@@ -89,9 +127,10 @@ impl<'s> NewtonMatrix<'s> {
         blocks: FactorBlocks,
     ) -> Result<Factored, FactorError> {
         match self {
-            NewtonMatrix::Formed(hessian) => {
+            NewtonMatrix::Formed(hessian, damped) => {
                 let factor = if damping.iter().any(|d| *d > 0.0) {
-                    let mut system = hessian.clone();
+                    let system = damped.get_or_insert_with(|| hessian.clone());
+                    system.copy_from(hessian);
                     for (k, d) in damping.iter().enumerate() {
                         if !setup.fixed[k] {
                             *system.diag_mut(k) += Matrix3::identity() * *d;
@@ -104,7 +143,8 @@ impl<'s> NewtonMatrix<'s> {
                 factor.map(|f| Factored::Formed(Box::new(f)))
             }
             NewtonMatrix::SquareRoot(system) => {
-                system.damping = damping.to_vec();
+                system.damping.clear();
+                system.damping.extend_from_slice(damping);
                 let order = system.frame.order;
                 let factor = OrderedFactor::new(&**system, order, &setup.watch, blocks);
                 let indefinite = matches!(factor, Err(FactorError::NotPositiveDefinite { .. }));
@@ -114,7 +154,7 @@ impl<'s> NewtonMatrix<'s> {
                     // matrix is; should it not be, factor the whole formed
                     // (less accurate on long runs, but a step).
                     let mut formed =
-                        NewtonMatrix::Formed(setup.hessian(system.r, system.euclidean));
+                        NewtonMatrix::Formed(setup.hessian(system.r, system.euclidean), None);
                     if let Ok(factor) = formed.factor(setup, damping, FactorBlocks::default()) {
                         return Ok(factor);
                     }
@@ -128,10 +168,7 @@ impl<'s> NewtonMatrix<'s> {
     /// the square root, whose `H` is never formed).
     pub(super) fn curvature(&self, v: &[Vector3<f64>]) -> Option<f64> {
         match self {
-            NewtonMatrix::Formed(hessian) => {
-                let hv = hessian.mul(v);
-                Some(v.iter().zip(&hv).map(|(v, hv)| v.dot(hv)).sum())
-            }
+            NewtonMatrix::Formed(hessian, _) => Some(hessian.quadratic(v)),
             NewtonMatrix::SquareRoot(_) => None,
         }
     }
@@ -148,10 +185,7 @@ impl<'s> NewtonMatrix<'s> {
         damping: &[f64],
     ) -> f64 {
         match self {
-            NewtonMatrix::Formed(hessian) => {
-                let hw = hessian.mul(w);
-                w.iter().zip(&hw).map(|(w, hw)| w.dot(hw)).sum()
-            }
+            NewtonMatrix::Formed(hessian, _) => hessian.quadratic(w),
             NewtonMatrix::SquareRoot(_) => {
                 let gw: f64 = g.iter().zip(w).map(|(g, w)| g.dot(w)).sum();
                 let dw: f64 = (0..damping.len())
@@ -220,7 +254,7 @@ mod tests {
             let mut rng = Stream(seed + 100);
             let r = setup.matrices(&perturbed(&setup, &mut rng));
             let (euclidean, g) = setup.gradient(&r);
-            let mut formed = NewtonMatrix::Formed(setup.hessian(&r, &euclidean));
+            let mut formed = NewtonMatrix::Formed(setup.hessian(&r, &euclidean), None);
             let order = Order::new(&setup.grid, &setup.fixed).expect("an interpolated key");
             let mut root = NewtonMatrix::square_root(&setup, order, &r, &euclidean);
             let NewtonMatrix::SquareRoot(system) = &root else {

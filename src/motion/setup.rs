@@ -463,9 +463,21 @@ impl<'p> Setup<'p> {
 
     /// The exact Hessian of the pullback at `r` (identity rows at fixed nodes).
     pub(super) fn hessian(&self, r: &[Matrix3<f64>], euclidean: &[Matrix3<f64>]) -> BlockBanded {
+        let mut h = BlockBanded::zeros(r.len(), self.objective.weights.bandwidth, self.grid.closed);
+        self.hessian_into(r, euclidean, &mut h);
+        h
+    }
+
+    /// [`Setup::hessian`] into `h`, whose memory it reuses.
+    pub(super) fn hessian_into(
+        &self,
+        r: &[Matrix3<f64>],
+        euclidean: &[Matrix3<f64>],
+        h: &mut BlockBanded,
+    ) {
         let n = r.len();
         let j = self.second_moment;
-        let mut h = BlockBanded::zeros(n, self.objective.weights.bandwidth, self.grid.closed);
+        h.reset(n, self.objective.weights.bandwidth, self.grid.closed);
         // `J [e_b]x`, the same at every block: formed once, not per block.
         let j_hat = [0, 1, 2].map(|b| j * hat(&Vector3::ith(b, 1.0)));
         for k in 0..n {
@@ -497,7 +509,6 @@ impl<'p> Setup<'p> {
                     (self.inertia + deviation) * (2.0 * self.objective.weights.band[k][d - 1]);
             }
         }
-        h
     }
 
     /// [`Setup::damping_metric_into`] into a new vector.

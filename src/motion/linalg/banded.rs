@@ -74,6 +74,30 @@ impl BlockBanded {
         }
     }
 
+    /// The zero matrix of [`BlockBanded::zeros`], in this one's memory.
+    pub fn reset(&mut self, n: usize, bandwidth: usize, periodic: bool) {
+        assert!(
+            (1..=MAX_BANDWIDTH).contains(&bandwidth),
+            "bandwidth must be 1, 2 or 3"
+        );
+        assert!(
+            !periodic || n >= (2 * bandwidth + 1).max(5),
+            "periodic matrix too small"
+        );
+        (self.n, self.bandwidth, self.periodic) = (n, bandwidth, periodic);
+        self.diag.clear();
+        self.diag.resize(n, Matrix3::zeros());
+        self.upper.clear();
+        self.upper.resize(n * bandwidth, Matrix3::zeros());
+    }
+
+    /// A copy of `other` in this one's memory.
+    pub fn copy_from(&mut self, other: &BlockBanded) {
+        (self.n, self.bandwidth, self.periodic) = (other.n, other.bandwidth, other.periodic);
+        self.diag.clone_from(&other.diag);
+        self.upper.clone_from(&other.upper);
+    }
+
     pub fn len(&self) -> usize {
         self.n
     }
@@ -131,6 +155,19 @@ impl BlockBanded {
         } else {
             None
         }
+    }
+
+    /// `x^T A x`, without forming `A x`.
+    pub fn quadratic(&self, x: &[Vector3<f64>]) -> f64 {
+        let mut sum: f64 = self.diag.iter().zip(x).map(|(a, x)| x.dot(&(a * x))).sum();
+        for k in 0..self.n {
+            for d in 1..=self.bandwidth {
+                if let Some(l) = self.column(k, d) {
+                    sum += 2.0 * x[k].dot(&(self.upper(k, d) * x[l]));
+                }
+            }
+        }
+        sum
     }
 
     /// `A x`.
@@ -341,6 +378,7 @@ impl Factor {
         FactorBlocks {
             lower: self.lower,
             diag_inverse: self.diag_inverse,
+            scratch: Vec::new(),
         }
     }
 

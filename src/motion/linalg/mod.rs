@@ -98,6 +98,8 @@ impl Factored {
 pub struct FactorBlocks {
     pub(super) lower: Vec<nalgebra::Matrix3<f64>>,
     pub(super) diag_inverse: Vec<nalgebra::Matrix3<f64>>,
+    /// A closed square root's solve's correction vector (its memory only).
+    pub(super) scratch: Vec<nalgebra::Vector3<f64>>,
 }
 
 impl FactorBlocks {

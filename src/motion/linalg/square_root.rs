@@ -27,6 +27,8 @@
 //! second difference at the cut, E3's two third differences around it) are
 //! added back exactly by the Sherman-Morrison-Woodbury formula.
 
+use std::cell::RefCell;
+
 use nalgebra::{DMatrix, DVector, Matrix3, SMatrix, Vector3};
 
 use super::FactorBlocks;
@@ -168,6 +170,9 @@ fn upper_inverse(r: &Matrix3<f64>) -> Option<Matrix3<f64>> {
 pub struct SquareRootFactor {
     factor: Factor,
     wrap: Option<Wrap>,
+    /// The memory of a closed grid's solve's correction, kept from one
+    /// factorization to the next ([`FactorBlocks`]).
+    scratch: RefCell<Vec<Vector3<f64>>>,
 }
 
 #[derive(Clone, Debug)]
@@ -214,6 +219,7 @@ fn factor_band<S: SquareRoot + ?Sized, const C: usize, const W: usize>(
     debug_assert_eq!(W, C + 3);
     let b = C / 3;
     let n = system.len();
+    let scratch = RefCell::new(blocks.scratch);
     let mut lower = FactorBlocks::sized(blocks.lower, b * n);
     let mut diag_inverse = FactorBlocks::sized(blocks.diag_inverse, n);
     // The window's state: the triangular rows `T` left over for column blocks
@@ -361,7 +367,11 @@ fn factor_band<S: SquareRoot + ?Sized, const C: usize, const W: usize>(
             })
         }
     };
-    Ok(SquareRootFactor { factor, wrap })
+    Ok(SquareRootFactor {
+        factor,
+        wrap,
+        scratch,
+    })
 }
 
 /// The block of `P^-1 = L^-T L^-1` on the column blocks `blocks`
@@ -418,7 +428,10 @@ fn inverse_blocks(factor: &Factor, blocks: &[usize]) -> DMatrix<f64> {
 impl SquareRootFactor {
     /// Its storage, for the next factorization.
     pub(super) fn into_blocks(self) -> FactorBlocks {
-        self.factor.into_blocks()
+        FactorBlocks {
+            scratch: self.scratch.into_inner(),
+            ..self.factor.into_blocks()
+        }
     }
 
     /// Solves `H x = rhs` in place.
@@ -449,12 +462,14 @@ impl SquareRootFactor {
             .map(|a| &wrap.z_root * a)
             .unwrap_or(s);
         let back = &wrap.v * y;
-        let mut correction = vec![Vector3::zeros(); x.len()];
+        let correction = &mut *self.scratch.borrow_mut();
+        correction.clear();
+        correction.resize(x.len(), Vector3::zeros());
         for (i, &j) in wrap.blocks.iter().enumerate() {
             correction[j] = back.fixed_rows::<3>(3 * i).into_owned();
         }
-        self.factor.solve_watched(&mut correction, watch);
-        for (x, c) in x.iter_mut().zip(&correction) {
+        self.factor.solve_watched(correction, watch);
+        for (x, c) in x.iter_mut().zip(correction.iter()) {
             *x -= c;
         }
     }

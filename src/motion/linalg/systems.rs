@@ -51,14 +51,26 @@ impl Order {
     }
 
     /// Node-ordered values in position order.
+    #[cfg(test)]
     pub fn gather<T: Copy>(&self, x: &[T]) -> Vec<T> {
-        (0..self.n).map(|p| x[self.node(p)]).collect()
+        let mut y = x.to_vec();
+        self.to_positions(&mut y);
+        y
     }
 
-    /// Position-ordered values back in node order.
-    pub fn scatter<T: Copy>(&self, y: &[T], x: &mut [T]) {
-        for (p, v) in y.iter().enumerate() {
-            x[self.node(p)] = *v;
+    /// Node-ordered values put in position order, in place: the order is a
+    /// rotation of the nodes (position 0 the node after the cut), so no
+    /// copy is needed.
+    pub fn to_positions<T>(&self, x: &mut [T]) {
+        if let Some(k0) = self.cut {
+            x.rotate_left((k0 + 1) % self.n);
+        }
+    }
+
+    /// Position-ordered values put back in node order, in place.
+    pub fn to_nodes<T>(&self, x: &mut [T]) {
+        if let Some(k0) = self.cut {
+            x.rotate_right((k0 + 1) % self.n);
         }
     }
 }
@@ -505,8 +517,26 @@ impl OrderedFactor {
     /// Solves in node order, in place, ending early (`x` partly solved)
     /// when `watch` says stop.
     pub fn solve_watched(&self, x: &mut [Vector3<f64>], watch: &Watch<'_>) {
-        let mut y = self.order.gather(x);
-        self.factor.solve_watched(&mut y, watch);
-        self.order.scatter(&y, x);
+        self.order.to_positions(x);
+        self.factor.solve_watched(x, watch);
+        self.order.to_nodes(x);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn positions_are_the_nodes_after_the_cut_in_turn() {
+        for (n, cut) in [(7, None), (7, Some(0)), (7, Some(3)), (7, Some(6))] {
+            let order = Order { n, cut };
+            let nodes: Vec<usize> = (0..n).collect();
+            let mut x = nodes.clone();
+            order.to_positions(&mut x);
+            assert_eq!(x, (0..n).map(|p| order.node(p)).collect::<Vec<_>>());
+            order.to_nodes(&mut x);
+            assert_eq!(x, nodes);
+        }
     }
 }
