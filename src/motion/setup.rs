@@ -420,7 +420,7 @@ impl<'p> Setup<'p> {
         let size = watch.sum_nodes(r.len(), |k| euclidean[k].norm() * delta[k].norm());
         let second = self
             .objective
-            .quadratic_part(&self.grid, &delta, &self.rotational());
+            .quadratic_part(&self.grid, delta, &self.rotational());
         Decrease {
             value: -(first + second),
             rounding: 16.0 * f64::EPSILON * (size + second),

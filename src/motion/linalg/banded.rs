@@ -216,8 +216,15 @@ impl BlockBanded {
         } else {
             self.n
         };
-        let mut lower = FactorBlocks::sized(blocks.lower, m * b);
-        let mut diag_inverse = FactorBlocks::sized(blocks.diag_inverse, m);
+        let FactorBlocks {
+            lower,
+            diag_inverse,
+            border_two,
+            border_three,
+            ..
+        } = blocks;
+        let mut lower = FactorBlocks::sized(lower, m * b);
+        let mut diag_inverse = FactorBlocks::sized(diag_inverse, m);
         for k in 0..m {
             if let Some(stop) = watch.stopped_at(k) {
                 return Err(FactorError::Stopped(stop));
@@ -250,25 +257,27 @@ impl BlockBanded {
         };
         if self.periodic {
             factor.border = Some(if b == MAX_BANDWIDTH {
-                Border::Three(Box::new(self.factor_border(&factor, m)?))
+                Border::Three(Box::new(self.factor_border(&factor, m, border_three)?))
             } else {
-                Border::Two(Box::new(self.factor_border(&factor, m)?))
+                Border::Two(Box::new(self.factor_border(&factor, m, border_two)?))
             });
         }
         Ok(factor)
     }
 
     /// The arrow's border of `C / 3` nodes: `W = L_B^-1 C` and the Cholesky
-    /// factor of `D - W^T W`.
+    /// factor of `D - W^T W`; `W` in the memory of `w`.
     fn factor_border<const C: usize>(
         &self,
         factor: &Factor,
         m: usize,
+        mut w: Vec<SMatrix<f64, 3, C>>,
     ) -> Result<BorderOf<C>, FactorError> {
         let b = self.bandwidth;
         // C = A[0..m, m..n]: nonzero only near both ends of the interior, but
         // W = L_B^-1 C fills in, one 3 x C block row per interior node.
-        let mut w = vec![SMatrix::<f64, 3, C>::zeros(); m];
+        w.clear();
+        w.resize(m, SMatrix::<f64, 3, C>::zeros());
         for k in 0..m {
             let mut row = SMatrix::<f64, 3, C>::zeros();
             if k < b || k + b >= m {
@@ -375,10 +384,18 @@ pub struct Factor {
 impl Factor {
     /// Its storage, for the next factorization.
     pub(super) fn into_blocks(self) -> FactorBlocks {
+        let (mut border_two, mut border_three) = (Vec::new(), Vec::new());
+        match self.border {
+            Some(Border::Two(border)) => border_two = border.w,
+            Some(Border::Three(border)) => border_three = border.w,
+            None => {}
+        }
         FactorBlocks {
             lower: self.lower,
             diag_inverse: self.diag_inverse,
             scratch: Vec::new(),
+            border_two,
+            border_three,
         }
     }
 

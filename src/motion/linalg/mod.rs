@@ -100,6 +100,9 @@ pub struct FactorBlocks {
     pub(super) diag_inverse: Vec<nalgebra::Matrix3<f64>>,
     /// A closed square root's solve's correction vector (its memory only).
     pub(super) scratch: Vec<nalgebra::Vector3<f64>>,
+    /// A periodic formed factor's border rows, two or three nodes wide.
+    pub(super) border_two: Vec<nalgebra::SMatrix<f64, 3, 6>>,
+    pub(super) border_three: Vec<nalgebra::SMatrix<f64, 3, 9>>,
 }
 
 impl FactorBlocks {

@@ -54,21 +54,21 @@ impl Order {
     #[cfg(test)]
     pub fn gather<T: Copy>(&self, x: &[T]) -> Vec<T> {
         let mut y = x.to_vec();
-        self.to_positions(&mut y);
+        self.put_in_positions(&mut y);
         y
     }
 
     /// Node-ordered values put in position order, in place: the order is a
     /// rotation of the nodes (position 0 the node after the cut), so no
     /// copy is needed.
-    pub fn to_positions<T>(&self, x: &mut [T]) {
+    pub fn put_in_positions<T>(&self, x: &mut [T]) {
         if let Some(k0) = self.cut {
             x.rotate_left((k0 + 1) % self.n);
         }
     }
 
     /// Position-ordered values put back in node order, in place.
-    pub fn to_nodes<T>(&self, x: &mut [T]) {
+    pub fn put_in_nodes<T>(&self, x: &mut [T]) {
         if let Some(k0) = self.cut {
             x.rotate_right((k0 + 1) % self.n);
         }
@@ -517,9 +517,9 @@ impl OrderedFactor {
     /// Solves in node order, in place, ending early (`x` partly solved)
     /// when `watch` says stop.
     pub fn solve_watched(&self, x: &mut [Vector3<f64>], watch: &Watch<'_>) {
-        self.order.to_positions(x);
+        self.order.put_in_positions(x);
         self.factor.solve_watched(x, watch);
-        self.order.to_nodes(x);
+        self.order.put_in_nodes(x);
     }
 }
 
@@ -533,9 +533,9 @@ mod tests {
             let order = Order { n, cut };
             let nodes: Vec<usize> = (0..n).collect();
             let mut x = nodes.clone();
-            order.to_positions(&mut x);
+            order.put_in_positions(&mut x);
             assert_eq!(x, (0..n).map(|p| order.node(p)).collect::<Vec<_>>());
-            order.to_nodes(&mut x);
+            order.put_in_nodes(&mut x);
             assert_eq!(x, nodes);
         }
     }
