@@ -157,15 +157,42 @@ impl BlockBanded {
         }
     }
 
-    /// `x^T A x`, without forming `A x`.
+    /// `x^T A x`, without storing `A x`: row by row, each row's product
+    /// summed in the order [`BlockBanded::mul`] sums it (its own block, the
+    /// rows before, its own band, the rows wrapped around), so that each
+    /// row's cancellation happens before the sum over rows, as there. (A
+    /// sum of the blocks' terms `x_k^T A_kl x_l` over all blocks at once
+    /// cancels only at the end, against terms of `h^-5`: a step of an E3
+    /// job was then taken on a prediction off by its rounding, and the
+    /// objective rose.)
     pub fn quadratic(&self, x: &[Vector3<f64>]) -> f64 {
-        let mut sum: f64 = self.diag.iter().zip(x).map(|(a, x)| x.dot(&(a * x))).sum();
-        for k in 0..self.n {
-            for d in 1..=self.bandwidth {
-                if let Some(l) = self.column(k, d) {
-                    sum += 2.0 * x[k].dot(&(self.upper(k, d) * x[l]));
+        let (n, b) = (self.n, self.bandwidth);
+        let mut sum = 0.0;
+        for l in 0..n {
+            let mut y = self.diag[l] * x[l];
+            for d in (1..=b).rev() {
+                if let Some(k) = l.checked_sub(d)
+                    && self.column(k, d) == Some(l)
+                {
+                    y += self.upper(k, d).tr_mul(&x[k]);
                 }
             }
+            for d in 1..=b {
+                if let Some(m) = self.column(l, d) {
+                    y += self.upper(l, d) * x[m];
+                }
+            }
+            if self.periodic {
+                for d in (1..=b).rev() {
+                    if l < d {
+                        let k = l + n - d;
+                        if self.column(k, d) == Some(l) {
+                            y += self.upper(k, d).tr_mul(&x[k]);
+                        }
+                    }
+                }
+            }
+            sum += x[l].dot(&y);
         }
         sum
     }
@@ -547,6 +574,36 @@ mod tests {
             for (y, r) in back.iter().zip(&rhs) {
                 assert!((y - r).norm() < 1e-11);
             }
+        }
+    }
+
+    #[test]
+    fn the_quadratic_form_is_x_times_a_x_to_the_bit() {
+        for (n, bandwidth, periodic) in [
+            (9, 1, false),
+            (9, 2, false),
+            (14, 3, false),
+            (9, 2, true),
+            (14, 3, true),
+        ] {
+            let a = random_spd(n, bandwidth, periodic, 11);
+            let mut stream = Stream(5);
+            let x: Vec<Vector3<f64>> = (0..n)
+                .map(|_| Vector3::new(stream.next(), stream.next(), stream.next()))
+                .collect();
+            let ax = a.mul(&x);
+            let direct: f64 = x.iter().zip(&ax).map(|(x, y)| x.dot(y)).sum();
+            assert_eq!(
+                a.quadratic(&x),
+                direct,
+                "n={n} b={bandwidth} periodic {periodic}"
+            );
+            // And with the copy's memory taken over, the same matrix.
+            let mut copy = random_spd(5, 1, false, 1);
+            copy.copy_from(&a);
+            assert_eq!(copy.quadratic(&x), direct);
+            copy.reset(n, bandwidth, periodic);
+            assert_eq!(copy.quadratic(&x), 0.0);
         }
     }
 
