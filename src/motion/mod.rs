@@ -444,8 +444,7 @@ fn solve_internal(
     let barycenters = setup.barycenters();
     look(watch)?;
     let barycenters = barycenters.ok_or_else(|| {
-        let pinned = problem.keys.iter().any(|k| k.weight.is_none());
-        if problem.is_closed() && !pinned {
+        if problem.is_unpinned_loop() {
             Failure::Refused(vec![ProblemError::LoopUnfactored {
                 steps: setup.grid.len(),
             }])

@@ -274,6 +274,38 @@ impl Iterate {
     }
 }
 
+/// Takes the trial step: `trial` becomes the iterate (the old one's memory
+/// left in `trial` for the next), with its gradients.
+fn take(
+    setup: &Setup<'_>,
+    x: &mut Iterate,
+    trial: &mut Iterate,
+    euclidean: &mut Vec<Matrix3<f64>>,
+    g: &mut Vec<Vector3<f64>>,
+) {
+    std::mem::swap(x, trial);
+    setup.gradient_into(&x.matrices, euclidean, g);
+}
+
+impl HistoryEntry {
+    /// The entry of iteration `iteration`, at whole objective `objective`
+    /// with Riemannian gradient `g`, after a step of `step` radians.
+    fn at(
+        iteration: usize,
+        objective: f64,
+        setup: &Setup<'_>,
+        g: &[Vector3<f64>],
+        step: f64,
+    ) -> Self {
+        HistoryEntry {
+            iteration,
+            objective,
+            gradient_norm: setup.gradient_norm(g),
+            step,
+        }
+    }
+}
+
 /// What the loop reports besides the final iterate.
 pub(super) struct Run {
     pub(super) reason: Reason,
@@ -321,12 +353,13 @@ pub(super) fn newton(
             history: Vec::new(),
         };
     }
-    let mut history = vec![HistoryEntry {
-        iteration: 0,
-        objective: barycentric + x.objective,
-        gradient_norm: setup.gradient_norm(&g),
-        step: 0.0,
-    }];
+    let mut history = vec![HistoryEntry::at(
+        0,
+        barycentric + x.objective,
+        setup,
+        &g,
+        0.0,
+    )];
     let mut damping = 0.0f64;
     let mut last_damping = FIRST_DAMPING;
     // How far (radians, at the node moved most) a step goes along a
@@ -464,17 +497,12 @@ pub(super) fn newton(
             hessian.into_spare(&mut spare_matrix);
             match outcome {
                 Some((length, ratio, gain)) if gain > predicted => {
-                    std::mem::swap(x, &mut trial);
-                    setup.gradient_into(&x.matrices, &mut euclidean, &mut g);
+                    take(setup, x, &mut trial, &mut euclidean, &mut g);
                     if let Some(stop) = setup.watch.stopped() {
                         return finish(stop.into(), iterations, history);
                     }
-                    let entry = HistoryEntry {
-                        iteration: iterations,
-                        objective: barycentric + x.objective,
-                        gradient_norm: setup.gradient_norm(&g),
-                        step: length,
-                    };
+                    let entry =
+                        HistoryEntry::at(iterations, barycentric + x.objective, setup, &g, length);
                     record(&mut history, control, phase, setup.grid.len(), entry);
                     if ratio > 0.75 {
                         escape_radius = (escape_radius * 2.0).min(MAX_STEP_ROTATION);
@@ -526,18 +554,13 @@ pub(super) fn newton(
                 || used_damping == 0.0 && predicted.abs() <= 1e-6 * reduction.noise
                 || untold >= UNTOLD_STEPS);
         if accepted {
-            std::mem::swap(x, &mut trial);
-            setup.gradient_into(&x.matrices, &mut euclidean, &mut g);
+            take(setup, x, &mut trial, &mut euclidean, &mut g);
             if let Some(stop) = setup.watch.stopped() {
                 return finish(stop.into(), iterations, history);
             }
         }
-        let entry = HistoryEntry {
-            iteration: iterations,
-            objective: barycentric + x.objective,
-            gradient_norm: setup.gradient_norm(&g),
-            step: if accepted { largest * scale } else { 0.0 },
-        };
+        let step = if accepted { largest * scale } else { 0.0 };
+        let entry = HistoryEntry::at(iterations, barycentric + x.objective, setup, &g, step);
         record(&mut history, control, phase, setup.grid.len(), entry);
         if at_floor {
             return finish(Reason::Tolerance, iterations, history);

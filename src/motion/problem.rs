@@ -371,6 +371,12 @@ impl Problem {
             || (i + 1 == self.keys.len() && !self.is_closed())
     }
 
+    /// Whether the motion is a closed loop without an interpolated key: no
+    /// node to cut it at, its rigid modes held by the fit alone.
+    pub fn is_unpinned_loop(&self) -> bool {
+        self.is_closed() && self.keys.iter().all(|k| k.weight.is_some())
+    }
+
     /// The indices of the keys that are nodes ([`Problem::is_anchor`]), ascending.
     pub(super) fn anchors(&self) -> Vec<usize> {
         (0..self.keys.len())
@@ -486,8 +492,7 @@ impl Problem {
     /// interpolated key to cut the loop at or obstacles need the formed
     /// matrix ([`MAX_FORMED_E3_RUN`]).
     pub fn max_e3_run(&self) -> usize {
-        let pinned = self.keys.iter().any(|k| k.weight.is_none());
-        if self.is_closed() && !pinned || !self.obstacles.is_empty() {
+        if self.is_unpinned_loop() || !self.obstacles.is_empty() {
             MAX_FORMED_E3_RUN
         } else {
             MAX_E3_RUN
@@ -609,8 +614,7 @@ impl Problem {
                 });
             } else if self.energy.e2 > 0.0 {
                 let run = self.longest_free_run();
-                let pinned = self.keys.iter().any(|k| k.weight.is_none());
-                let max = if self.is_closed() && !pinned {
+                let max = if self.is_unpinned_loop() {
                     MAX_FREE_LOOP
                 } else {
                     MAX_FREE_RUN

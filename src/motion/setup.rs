@@ -463,7 +463,8 @@ impl<'p> Setup<'p> {
 
     /// The exact Hessian of the pullback at `r` (identity rows at fixed nodes).
     pub(super) fn hessian(&self, r: &[Matrix3<f64>], euclidean: &[Matrix3<f64>]) -> BlockBanded {
-        let mut h = BlockBanded::zeros(r.len(), self.objective.weights.bandwidth, self.grid.closed);
+        // (An empty matrix: `hessian_into` sizes and zeroes it once.)
+        let mut h = BlockBanded::zeros(0, self.objective.weights.bandwidth, false);
         self.hessian_into(r, euclidean, &mut h);
         h
     }
