@@ -831,7 +831,7 @@ components:
               type: [number, 'null']
               exclusiveMinimum: 0
         energy:
-          description: "Weights of the objective e3 * E3 + e2 * E2 + e1 * E1: non-negative, not all zero. Default e3 = 0, e2 = 1, e1 = 0; a weight left out of a given object is 0. E3 (minimum jerk) allows at most 2048 grid steps between interpolated keys (512 for a closed motion without an interpolated key, and with obstacles), and alone (e2 = e1 = 0, open) at least three conditions (keys, velocities, accelerations)."
+          description: "Weights of the objective e3 * E3 + e2 * E2 + e1 * E1: non-negative, not all zero. Default e3 = 0, e2 = 1, e1 = 0; a weight left out of a given object is 0. E3 (minimum jerk) allows at most 2048 grid steps between interpolated keys (512 with obstacles), and alone (e2 = e1 = 0, open) at least three conditions (keys, velocities, accelerations)."
           type: [object, 'null']
           additionalProperties: false
           properties:

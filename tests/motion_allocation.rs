@@ -49,10 +49,16 @@ static GLOBAL: Counting = Counting;
 
 /// The bytes allocated between successive iterations on the answer's grid,
 /// and its node count.
-fn allocated_per_iteration(closed: bool, steps: usize) -> (Vec<usize>, usize) {
+fn allocated_per_iteration(closed: bool, steps: usize, free: bool) -> (Vec<usize>, usize) {
     let mut rng = Rng(5);
     let points = random_points(&mut rng, 4);
-    let keys = random_keys(&mut rng, 4, 1.5);
+    let mut keys = random_keys(&mut rng, 4, 1.5);
+    if free {
+        // A loop without an interpolated key, solved pinned.
+        for key in &mut keys {
+            key.weight = Some(1.0);
+        }
+    }
     let period = closed.then(|| keys[3].time - keys[0].time + 1.0);
     let problem = problem(&points, keys, E2, period, steps);
     // (Reserved ahead, so that the reports' own growth is not counted.)
@@ -82,17 +88,24 @@ fn allocated_per_iteration(closed: bool, steps: usize) -> (Vec<usize>, usize) {
 fn an_iteration_allocates_nothing_the_size_of_the_grid() {
     // Formed (1 500 steps between keys), and from the square root (3 000),
     // open and closed (the closed square root's solve adds a correction).
-    for (closed, steps) in [(false, 1_500), (true, 1_500), (false, 3_000), (true, 3_000)] {
-        let (per_iteration, nodes) = allocated_per_iteration(closed, steps);
+    for (closed, steps, free) in [
+        (false, 1_500, false),
+        (true, 1_500, false),
+        (false, 3_000, false),
+        (true, 3_000, false),
+        (true, 300, true),
+        (true, 3_000, true),
+    ] {
+        let (per_iteration, nodes) = allocated_per_iteration(closed, steps, free);
         assert!(
             !per_iteration.is_empty(),
-            "closed {closed} steps {steps}: fewer than two iterations on the grid"
+            "closed {closed} free {free} steps {steps}: fewer than two iterations on the grid"
         );
         // One vector of a double a node would be 8 bytes a node.
         let bound = nodes;
         assert!(
             per_iteration.iter().all(|&bytes| bytes < bound),
-            "closed {closed} steps {steps} ({nodes} nodes): bytes allocated per iteration \
+            "closed {closed} free {free} steps {steps} ({nodes} nodes): bytes allocated per iteration \
              {per_iteration:?}, not below {bound}"
         );
     }

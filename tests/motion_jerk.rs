@@ -718,9 +718,8 @@ fn misuses_are_refused() {
         check(keys.clone(), E3, max + 1),
         vec![ProblemError::TooFineE3 { run: max + 1, max }]
     );
-    // A loop without an interpolated key has no node to cut it at: its
-    // matrices stay formed, and so does its limit (the whole loop's steps).
-    let formed = motion_design::motion::MAX_FORMED_E3_RUN;
+    // A loop without an interpolated key is one run (solved pinned at a
+    // node, `linalg::free_loop`): the same limit on the whole loop.
     let mut approximated = keys;
     for key in &mut approximated {
         key.weight = Some(10.0);
@@ -728,12 +727,20 @@ fn misuses_are_refused() {
     let loop_of = |steps: usize| {
         let mut p = problem(&points, approximated.clone(), E3, Some(4.0), steps);
         p.max_nodes = 1_000_000;
-        p.check()
+        p
     };
-    assert!(loop_of(formed / 3).is_empty());
-    let run = 3 * (formed / 3 + 1);
+    assert!(loop_of(max / 3).check().is_empty());
+    let run = 3 * (max / 3 + 1);
     assert_eq!(
-        loop_of(formed / 3 + 1),
-        vec![ProblemError::TooFineE3 { run, max: formed }]
+        loop_of(max / 3 + 1).check(),
+        vec![ProblemError::TooFineE3 { run, max }]
     );
+    // Past the formed matrix's reach (512 steps), from the square root.
+    let solution =
+        motion_design::motion::solve(&loop_of(200), &mut Default::default()).expect("a valid job");
+    assert_eq!(
+        solution.convergence.reason,
+        motion_design::motion::Reason::Tolerance
+    );
+    assert!(solution.convergence.iterations <= 30);
 }

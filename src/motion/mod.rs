@@ -438,20 +438,12 @@ fn solve_internal(
     phase: Phase,
     initial: Option<Vec<UnitQuaternion<f64>>>,
 ) -> Result<Raw, Failure> {
-    let setup = Setup::watched(problem, *watch).map_err(Failure::stopped)?;
+    let mut setup = Setup::watched(problem, *watch).map_err(Failure::stopped)?;
     // One job is one thread (the service runs jobs side by side): the
     // barycenter path first, then the rotations.
     let barycenters = setup.barycenters();
     look(watch)?;
-    let barycenters = barycenters.ok_or_else(|| {
-        if problem.is_unpinned_loop() {
-            Failure::Refused(vec![ProblemError::LoopUnfactored {
-                steps: setup.grid.len(),
-            }])
-        } else {
-            Failure::out_of_range()
-        }
-    })?;
+    let barycenters = barycenters.ok_or_else(Failure::out_of_range)?;
     let given = initial
         .map(|rotations| newton::Iterate::new(&setup, rotations))
         .filter(|x| x.objective.is_finite());
@@ -460,6 +452,9 @@ fn solve_internal(
     let mut x = x.ok_or_else(Failure::out_of_range)?;
     let barycentric = setup.barycentric_objective(&barycenters);
     look(watch)?;
+    // The flat factor served the barycenters and the guess; the Newton
+    // loop's memory need not hold it as well (a sixth of the peak).
+    setup.release_flat();
     let mut run = newton::newton(&setup, control, phase, &mut x, barycentric);
     look(watch)?;
     let (_, mut g) = setup.gradient(&x.matrices);

@@ -7,6 +7,7 @@
 use nalgebra::{Matrix3, Vector3};
 
 use super::linalg::banded::{BlockBanded, FactorError};
+use super::linalg::free_loop::FreeLoop;
 use super::linalg::systems::{Order, OrderedFactor, RotationSystem};
 use super::linalg::{FactorBlocks, Factored};
 use super::setup::Setup;
@@ -14,8 +15,16 @@ use super::setup::Setup;
 /// The Newton matrix at one iterate: formed (with the memory of its damped
 /// copy), or as a square root.
 pub(super) enum NewtonMatrix<'s> {
-    Formed(BlockBanded, Option<BlockBanded>),
+    Formed(BlockBanded, Option<BlockBanded>, Point<'s>),
     SquareRoot(Box<RotationSystem<'s>>),
+}
+
+/// The iterate a Newton matrix is formed at: its rotations and their
+/// Euclidean gradient.
+#[derive(Clone, Copy)]
+pub(super) struct Point<'s> {
+    pub r: &'s [Matrix3<f64>],
+    pub euclidean: &'s [Matrix3<f64>],
 }
 
 /// The memory one iteration's Newton matrix leaves for the next: the
@@ -37,7 +46,11 @@ impl<'s> NewtonMatrix<'s> {
         euclidean: &'s [Matrix3<f64>],
         spare: &mut Spare,
     ) -> NewtonMatrix<'s> {
-        match setup.order {
+        let order = match &setup.free_loop {
+            Some(pin) => pin.order,
+            None => setup.order,
+        };
+        match order {
             Some(order) => {
                 let mut matrix = NewtonMatrix::square_root(setup, order, r, euclidean);
                 if let NewtonMatrix::SquareRoot(system) = &mut matrix {
@@ -53,7 +66,7 @@ impl<'s> NewtonMatrix<'s> {
                     }
                     None => setup.hessian(r, euclidean),
                 };
-                NewtonMatrix::Formed(formed, spare.damped.take())
+                NewtonMatrix::Formed(formed, spare.damped.take(), Point { r, euclidean })
             }
         }
     }
@@ -61,7 +74,7 @@ impl<'s> NewtonMatrix<'s> {
     /// Its memory, for the next iteration's.
     pub(super) fn into_spare(self, spare: &mut Spare) {
         match self {
-            NewtonMatrix::Formed(formed, damped) => {
+            NewtonMatrix::Formed(formed, damped, _) => {
                 spare.formed = Some(formed);
                 spare.damped = damped;
             }
@@ -107,8 +120,12 @@ impl<'s> NewtonMatrix<'s> {
         r: &'s [Matrix3<f64>],
         euclidean: &'s [Matrix3<f64>],
     ) -> NewtonMatrix<'s> {
+        let frame = match &setup.free_loop {
+            Some(pin) => setup.frame_fixing(order, &pin.fixed),
+            None => setup.frame(order),
+        };
         NewtonMatrix::SquareRoot(Box::new(RotationSystem {
-            frame: setup.frame(order),
+            frame,
             r,
             euclidean,
             inertia: setup.inertia,
@@ -119,22 +136,61 @@ impl<'s> NewtonMatrix<'s> {
     }
 
     /// Factors `H + diag(damping_k 1)` (`damping` empty or all zero: `H`),
-    /// into `blocks` where they fit.
+    /// into `blocks` where they fit; a closed loop without a fixed node
+    /// pinned, its rigid mode taken out ([`crate::motion::linalg::free_loop`]).
     pub(super) fn factor(
         &mut self,
         setup: &Setup<'_>,
         damping: &[f64],
         blocks: FactorBlocks,
     ) -> Result<Factored, FactorError> {
+        let point = self.point();
+        let mut blocks = blocks;
+        let mut loop_blocks = std::mem::take(&mut blocks.free_loop);
+        let pinned = self.factor_pinned(setup, damping, blocks)?;
+        let Some(pin) = &setup.free_loop else {
+            return Ok(pinned);
+        };
+        setup.loop_rotation_mode_into(pin, point.r, point.euclidean, damping, &mut loop_blocks);
+        let solve = FreeLoop::new(pin.node, pinned, loop_blocks, &setup.watch);
+        if let Some(stop) = setup.watch.stopped() {
+            return Err(FactorError::Stopped(stop));
+        }
+        solve
+            .map(|f| Factored::FreeLoop(Box::new(f)))
+            .ok_or(FactorError::NotPositiveDefinite { block: pin.node })
+    }
+
+    fn point(&self) -> Point<'s> {
         match self {
-            NewtonMatrix::Formed(hessian, damped) => {
-                let factor = if damping.iter().any(|d| *d > 0.0) {
+            NewtonMatrix::Formed(_, _, point) => *point,
+            NewtonMatrix::SquareRoot(system) => Point {
+                r: system.r,
+                euclidean: system.euclidean,
+            },
+        }
+    }
+
+    /// [`NewtonMatrix::factor`] of the matrix itself, the pin fixed.
+    fn factor_pinned(
+        &mut self,
+        setup: &Setup<'_>,
+        damping: &[f64],
+        blocks: FactorBlocks,
+    ) -> Result<Factored, FactorError> {
+        let pin = setup.free_loop.as_ref().map(|pin| pin.node);
+        match self {
+            NewtonMatrix::Formed(hessian, damped, _) => {
+                let factor = if damping.iter().any(|d| *d > 0.0) || pin.is_some() {
                     let system = damped.get_or_insert_with(|| hessian.clone());
                     system.copy_from(hessian);
                     for (k, d) in damping.iter().enumerate() {
                         if !setup.fixed[k] {
                             *system.diag_mut(k) += Matrix3::identity() * *d;
                         }
+                    }
+                    if let Some(k) = pin {
+                        system.fix(k);
                     }
                     system.factor_watched(&setup.watch, blocks)
                 } else {
@@ -153,9 +209,15 @@ impl<'s> NewtonMatrix<'s> {
                     // rows) should be positive definite wherever the whole
                     // matrix is; should it not be, factor the whole formed
                     // (less accurate on long runs, but a step).
+                    let point = Point {
+                        r: system.r,
+                        euclidean: system.euclidean,
+                    };
                     let mut formed =
-                        NewtonMatrix::Formed(setup.hessian(system.r, system.euclidean), None);
-                    if let Ok(factor) = formed.factor(setup, damping, FactorBlocks::default()) {
+                        NewtonMatrix::Formed(setup.hessian(point.r, point.euclidean), None, point);
+                    if let Ok(factor) =
+                        formed.factor_pinned(setup, damping, FactorBlocks::default())
+                    {
                         return Ok(factor);
                     }
                 }
@@ -168,7 +230,7 @@ impl<'s> NewtonMatrix<'s> {
     /// the square root, whose `H` is never formed).
     pub(super) fn curvature(&self, v: &[Vector3<f64>]) -> Option<f64> {
         match self {
-            NewtonMatrix::Formed(hessian, _) => Some(hessian.quadratic(v)),
+            NewtonMatrix::Formed(hessian, ..) => Some(hessian.quadratic(v)),
             NewtonMatrix::SquareRoot(_) => None,
         }
     }
@@ -185,7 +247,7 @@ impl<'s> NewtonMatrix<'s> {
         damping: &[f64],
     ) -> f64 {
         match self {
-            NewtonMatrix::Formed(hessian, _) => hessian.quadratic(w),
+            NewtonMatrix::Formed(hessian, ..) => hessian.quadratic(w),
             NewtonMatrix::SquareRoot(_) => {
                 let gw: f64 = g.iter().zip(w).map(|(g, w)| g.dot(w)).sum();
                 let dw: f64 = (0..damping.len())
@@ -254,7 +316,11 @@ mod tests {
             let mut rng = Stream(seed + 100);
             let r = setup.matrices(&perturbed(&setup, &mut rng));
             let (euclidean, g) = setup.gradient(&r);
-            let mut formed = NewtonMatrix::Formed(setup.hessian(&r, &euclidean), None);
+            let point = Point {
+                r: &r,
+                euclidean: &euclidean,
+            };
+            let mut formed = NewtonMatrix::Formed(setup.hessian(&r, &euclidean), None, point);
             let order = Order::new(&setup.grid, &setup.fixed).expect("an interpolated key");
             let mut root = NewtonMatrix::square_root(&setup, order, &r, &euclidean);
             let NewtonMatrix::SquareRoot(system) = &root else {
@@ -312,6 +378,52 @@ mod tests {
             let scale = x.iter().map(|v| v.amax()).fold(0.0, f64::max);
             for (x, y) in x.iter().zip(&y) {
                 assert!((x - y).amax() < 1e-9 * scale, "seed {seed}: {x} vs {y}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_free_loop_is_solved_through_its_pin_and_rigid_mode() {
+        // Closed loops of approximated keys (weights 1e-4 to 10, E2 with
+        // and without E1, formed): the pinned solve with its rigid mode
+        // taken out solves the whole damped and undamped matrix, where that
+        // matrix is well conditioned enough to check against (few nodes).
+        let energies = SAMPLE_ENERGIES;
+        for (seed, weight, energy) in [(41, 1e-4, 0), (42, 1.0, 0), (43, 10.0, 2), (44, 1e-2, 2)] {
+            let mut problem = random_problem(seed, true, energies[energy]);
+            for key in &mut problem.keys {
+                key.weight = Some(weight);
+            }
+            let setup = Setup::new(&problem);
+            assert!(setup.free_loop.is_some());
+            let mut rng = Stream(seed + 100);
+            let r = setup.matrices(&perturbed(&setup, &mut rng));
+            let (euclidean, _) = setup.gradient(&r);
+            let hessian = setup.hessian(&r, &euclidean);
+            let metric = setup.damping_metric(&r, &euclidean);
+            for multiple in [0.0, 1.0] {
+                let damping: Vec<f64> = metric.iter().map(|d| d * multiple).collect();
+                let mut matrix = NewtonMatrix::new(&setup, &r, &euclidean, &mut Spare::default());
+                let Ok(factor) = matrix.factor(&setup, &damping, FactorBlocks::default()) else {
+                    // Undamped, away from the optimum, it may be indefinite.
+                    assert_eq!(multiple, 0.0, "seed {seed}: damped enough to factor");
+                    continue;
+                };
+                let mut damped = hessian.clone();
+                for (k, d) in damping.iter().enumerate() {
+                    *damped.diag_mut(k) += Matrix3::identity() * *d;
+                }
+                let rhs: Vec<Vector3<f64>> = (0..r.len()).map(|_| rng.vector(1.0)).collect();
+                let mut x = rhs.clone();
+                factor.solve_watched(&mut x, &Default::default());
+                let back = damped.mul(&x);
+                let size = rhs.iter().map(|v| v.amax()).fold(0.0, f64::max);
+                for (a, b) in back.iter().zip(&rhs) {
+                    assert!(
+                        (a - b).amax() < 1e-8 * size,
+                        "seed {seed} x{multiple}: {a} vs {b}"
+                    );
+                }
             }
         }
     }

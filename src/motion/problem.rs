@@ -206,20 +206,11 @@ pub const MAX_FREE_RUN: usize = 200_000;
 pub const MAX_E3_RUN: usize = 2048;
 
 /// The same limit for an E3 problem whose matrices are always formed and
-/// Cholesky-factored: a closed motion without an interpolated key (no node
-/// to cut the loop at) and a job with obstacles (whose KKT matrix is
-/// formed). The formed E3 matrix's entries reach `h^-5` while its
+/// Cholesky-factored: a job with obstacles (whose KKT matrix is formed). The formed E3 matrix's entries reach `h^-5` while its
 /// smallest eigenvalues are of order `h`: its condition number grows like
 /// the sixth power of the run (E2's like the fourth), so a solve's relative
 /// error grows like `eps N^6`. See `linalg::FORMED_E3_RUN` for the measure.
 pub const MAX_FORMED_E3_RUN: usize = super::linalg::FORMED_E3_RUN;
-
-/// The same limit for a closed E2 motion without an interpolated key, whose
-/// matrix is still formed and Cholesky-factored (there is no node to cut the
-/// loop at): beyond this, the Newton steps lose their accuracy, and at
-/// 48 000 steps (three keys of weight 10) its barycenter matrix no longer
-/// factors in double precision; 36 000 was the finest measured to solve.
-pub const MAX_FREE_LOOP: usize = 40_000;
 
 /// Why a problem is not well posed; `key` indices refer to `Problem::keys`.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -319,18 +310,6 @@ pub enum ProblemError {
          the limit of {max}: use fewer nodes, points or obstacles"
     )]
     TooManyConstraints { count: usize, max: usize },
-    /// Found while solving, not by [`Problem::check`]: the barycenter
-    /// system of a closed loop without an interpolated key did not factor.
-    /// Its lowest modes (the path's mean, first of all) are held by the
-    /// keys' fit alone, against E2's `1 / h^3`: with weak weights or many
-    /// steps the matrix is singular to double precision (three keys of
-    /// weight 1e-4 at 15 000 steps, of weight 1 at 40 000).
-    #[error(
-        "the closed loop of {steps} grid steps without an interpolated key does not factor in \
-         double precision: its path's mean is held by the keys' weights alone; use fewer steps, \
-         larger key weights, or interpolate a key"
-    )]
-    LoopUnfactored { steps: usize },
     /// Found while solving, not by [`Problem::check`]: the energies of this
     /// combination of lengths, masses and times overflow double precision.
     #[error(
@@ -371,12 +350,6 @@ impl Problem {
             || (i + 1 == self.keys.len() && !self.is_closed())
     }
 
-    /// Whether the motion is a closed loop without an interpolated key: no
-    /// node to cut it at, its rigid modes held by the fit alone.
-    pub fn is_unpinned_loop(&self) -> bool {
-        self.is_closed() && self.keys.iter().all(|k| k.weight.is_some())
-    }
-
     /// The indices of the keys that are nodes ([`Problem::is_anchor`]), ascending.
     pub(super) fn anchors(&self) -> Vec<usize> {
         (0..self.keys.len())
@@ -409,6 +382,22 @@ impl Problem {
                 self.discretization.steps_in(l, span, factor)
             })
             .collect()
+    }
+
+    /// The longest node step over the shortest (1 on an even grid).
+    pub(super) fn step_ratio(&self) -> f64 {
+        let steps: Vec<f64> = self
+            .intervals()
+            .zip(self.interval_steps())
+            .map(|(length, steps)| length / steps as f64)
+            .collect();
+        let longest = steps.iter().copied().fold(0.0, f64::max);
+        let shortest = steps.iter().copied().fold(f64::INFINITY, f64::min);
+        if longest > 0.0 && shortest > 0.0 {
+            longest / shortest
+        } else {
+            1.0
+        }
     }
 
     /// The motion's time span: the period of a closed motion, else from the
@@ -488,11 +477,10 @@ impl Problem {
 
     /// The longest run between interpolated keys an E3 job may have: its
     /// matrices are factored from their square root beyond the formed
-    /// matrix's reach ([`MAX_E3_RUN`]), unless a closed motion has no
-    /// interpolated key to cut the loop at or obstacles need the formed
+    /// matrix's reach ([`MAX_E3_RUN`]), unless obstacles need the formed
     /// matrix ([`MAX_FORMED_E3_RUN`]).
     pub fn max_e3_run(&self) -> usize {
-        if self.is_unpinned_loop() || !self.obstacles.is_empty() {
+        if !self.obstacles.is_empty() {
             MAX_FORMED_E3_RUN
         } else {
             MAX_E3_RUN
@@ -614,13 +602,11 @@ impl Problem {
                 });
             } else if self.energy.e2 > 0.0 {
                 let run = self.longest_free_run();
-                let max = if self.is_unpinned_loop() {
-                    MAX_FREE_LOOP
-                } else {
-                    MAX_FREE_RUN
-                };
-                if run > max {
-                    errors.push(ProblemError::TooFine { run, max });
+                if run > MAX_FREE_RUN {
+                    errors.push(ProblemError::TooFine {
+                        run,
+                        max: MAX_FREE_RUN,
+                    });
                 }
             }
         }
@@ -870,10 +856,15 @@ mod tests {
             Some((360_000, MAX_FREE_RUN))
         );
         assert_eq!(fine(&[None, Some(1.0), Some(1.0)], 60_000, closed), None);
-        // Without an interpolated key there is no node to cut the loop at.
+        // Without an interpolated key the whole loop is one run (solved
+        // pinned at a node, `linalg::free_loop`).
         assert_eq!(
-            fine(&[Some(1.0), Some(1.0), Some(1.0)], 20_000, closed),
-            Some((60_000, MAX_FREE_LOOP))
+            fine(&[Some(1.0), Some(1.0), Some(1.0)], 80_000, closed),
+            Some((240_000, MAX_FREE_RUN))
+        );
+        assert_eq!(
+            fine(&[Some(1.0), Some(1.0), Some(1.0)], 60_000, closed),
+            None
         );
         // The accuracy mode's grids halve up to the node cap.
         let mut accurate = problem(&[None, None, None], 4, Closure::Open);

@@ -13,14 +13,32 @@ use super::body::Body;
 use super::energy::QuadraticForm;
 use super::grid::Grid;
 use super::linalg::banded::{BlockBanded, FactorError};
+use super::linalg::free_loop::FreeLoop;
 use super::linalg::systems::{self, FlatSystem, Frame, Order, OrderedFactor, RotationSystem};
-use super::linalg::{self, Factored};
+use super::linalg::{self, Factored, LoopBlocks};
 use super::pose::{Pose, hat, vee};
 use super::problem::{EnergyWeights, Problem};
 use super::terms::{
     Barycentric, Clamp, Fit, FitSpring, Objective, Rotational, Smoothness, Targets, Term,
 };
 use super::watch::{Stop, Watch};
+
+/// How a closed loop without a fixed node is factored: with one node more
+/// fixed, its rigid mode taken out through its stiffness
+/// ([`linalg::free_loop`]).
+pub(super) struct Pin {
+    /// The node fixed in the loop's pinned factors.
+    pub node: usize,
+    /// The setup's fixed nodes and the pin.
+    pub fixed: Vec<bool>,
+    /// The pinned matrices' square-root order, where they have one.
+    pub order: Option<Order>,
+    /// The Euclidean gradient of the rotations' objective's linear part (its
+    /// pull toward the keys, `-2 T_k J`): what breaks the invariance of the
+    /// rest under a common rotation. At the nodes where it is not zero
+    /// (those the keys pull), ascending.
+    pub linear_gradient: Vec<(usize, Matrix3<f64>)>,
+}
 
 /// The fixed data of one problem: grid, energy matrix, keys on nodes.
 pub(super) struct Setup<'p> {
@@ -57,6 +75,9 @@ pub(super) struct Setup<'p> {
     /// `[e_b]x J^1/2` and `I^1/2`.
     pub hat_root: [Matrix3<f64>; 3],
     pub inertia_root: Matrix3<f64>,
+    /// A closed loop without a fixed node: how its factorizations pin it
+    /// ([`linalg::free_loop`]); `None` for every other grid.
+    pub free_loop: Option<Pin>,
     /// The factored flat matrix, shared by the barycenter and the R^12 guess.
     flat: OnceCell<Option<Factored>>,
     /// When the run this setup belongs to must stop: looked at by its
@@ -119,7 +140,7 @@ impl<'p> Setup<'p> {
         let inertia = problem.body.inertia();
         look()?;
         let clamp_barycenters = clamp.springs.iter().map(|s| s.barycenter).collect();
-        let clamp_rotations = clamp.springs.iter().map(|s| s.rotation).collect();
+        let clamp_rotations: Vec<Matrix3<f64>> = clamp.springs.iter().map(|s| s.rotation).collect();
         let mut one_node = QuadraticForm {
             diag: vec![0.0; n],
             band: Vec::new(),
@@ -136,7 +157,8 @@ impl<'p> Setup<'p> {
             .iter()
             .map(|s| problem.body.barycenter_at(key_pose(s)))
             .collect();
-        let fit_rotations = fit.springs.iter().map(|s| key_pose(s).matrix()).collect();
+        let fit_rotations: Vec<Matrix3<f64>> =
+            fit.springs.iter().map(|s| key_pose(s).matrix()).collect();
         look()?;
         let smoothness = Smoothness::new(&grid, problem.energy);
         look()?;
@@ -145,6 +167,34 @@ impl<'p> Setup<'p> {
             terms.push(Term::Clamp(clamp.clone()));
         }
         let objective = Objective::new(&grid, terms, watch);
+        look()?;
+        let free_loop = (grid.closed && !fixed.contains(&true)).then(|| {
+            let node = 0;
+            let mut pinned = fixed.clone();
+            pinned[node] = true;
+            let order = if linalg::uses_square_root(problem) {
+                Order::new(&grid, &pinned)
+            } else {
+                None
+            };
+            let targets = Targets {
+                keys: &fit_rotations,
+                clamp: &clamp_rotations,
+            };
+            let linear_gradient = objective
+                .half_gradient(&grid, &vec![Matrix3::zeros(); n], targets)
+                .into_iter()
+                .enumerate()
+                .filter(|(_, g)| *g != Matrix3::zeros())
+                .map(|(k, g)| (k, g * second_moment * 2.0))
+                .collect();
+            Pin {
+                node,
+                fixed: pinned,
+                order,
+                linear_gradient,
+            }
+        });
         look()?;
         Ok(Setup {
             problem,
@@ -161,6 +211,7 @@ impl<'p> Setup<'p> {
             inertia,
             small_form,
             order,
+            free_loop,
             hat_root: RotationSystem::hat_root(&second_moment),
             inertia_root: systems::symmetric_root(&inertia),
             grid,
@@ -170,9 +221,15 @@ impl<'p> Setup<'p> {
     }
 
     pub(super) fn frame(&self, order: Order) -> Frame<'_> {
+        self.frame_fixing(order, &self.fixed)
+    }
+
+    /// The frame with the nodes `fixed` fixed (a free loop's pinned factor
+    /// fixes one more).
+    pub(super) fn frame_fixing<'a>(&'a self, order: Order, fixed: &'a [bool]) -> Frame<'a> {
         Frame {
             grid: &self.grid,
-            fixed: &self.fixed,
+            fixed,
             spring: &self.one_node,
             e2: self.problem.energy.e2,
             e3: self.problem.energy.e3,
@@ -192,29 +249,111 @@ impl<'p> Setup<'p> {
     /// case 630 of tests/motion_robust.rs. Its square root's condition is
     /// the square root of that.)
     pub(super) fn flat_factor(&self) -> Option<Factored> {
+        match &self.free_loop {
+            Some(pin) => self.free_loop_flat_factor(pin),
+            None => self.flat_factor_fixing(&self.fixed, self.order),
+        }
+    }
+
+    /// [`Setup::flat_factor`] with the nodes `fixed` fixed, from the square
+    /// root in the order `order` where there is one.
+    fn flat_factor_fixing(&self, fixed: &[bool], order: Option<Order>) -> Option<Factored> {
         let from_root = |order: Order| {
             let system = FlatSystem {
-                frame: self.frame(order),
+                frame: self.frame_fixing(order, fixed),
             };
             OrderedFactor::new(&system, order, &self.watch, Default::default())
                 .ok()
                 .map(|f| Factored::SquareRoot(Box::new(f)))
         };
-        match self.order {
-            Some(order) => from_root(order),
-            None => match self
-                .flat_matrix()
-                .factor_watched(&self.watch, Default::default())
-            {
-                Ok(f) => Some(Factored::Formed(Box::new(f))),
-                Err(FactorError::NotPositiveDefinite { .. })
-                    if self.problem.energy.e3 == 0.0 && self.problem.energy.e2 != 0.0 =>
-                {
-                    Order::new(&self.grid, &self.fixed).and_then(from_root)
-                }
-                Err(_) => None,
-            },
+        // A closed square root whose cut's correction does not factor (a
+        // step 1e-9 of the span next to the cut) falls back on the formed;
+        // one that stopped does not (forming the matrix is a pass over the
+        // nodes that looks at no watch: 84 ms at 10^6 nodes).
+        if let Some(factor) = order.and_then(from_root) {
+            return Some(factor);
         }
+        self.watch.stopped().is_none().then_some(())?;
+        // (A free loop's pin is fixed as the Newton matrix's is.)
+        let mut matrix = self.flat_matrix();
+        for (k, (&fixing, &fixed_before)) in fixed.iter().zip(&self.fixed).enumerate() {
+            if fixing && !fixed_before {
+                matrix.fix(k);
+            }
+        }
+        match matrix.factor_watched(&self.watch, Default::default()) {
+            Ok(f) => Some(Factored::Formed(Box::new(f))),
+            Err(FactorError::NotPositiveDefinite { .. })
+                if order.is_none()
+                    && self.problem.energy.e3 == 0.0
+                    && self.problem.energy.e2 != 0.0 =>
+            {
+                Order::new(&self.grid, fixed).and_then(from_root)
+            }
+            Err(_) => None,
+        }
+    }
+
+    /// The flat matrix of a closed loop without a fixed node
+    /// ([`linalg::free_loop`]): factored pinned, its common shift taken out
+    /// through the stiffness the terms other than the smoothness energies
+    /// give it (theirs, of differences, is zero).
+    fn free_loop_flat_factor(&self, pin: &Pin) -> Option<Factored> {
+        let pinned = self.flat_factor_fixing(&pin.fixed, pin.order)?;
+        let blocks = LoopBlocks {
+            stiffness: self
+                .objective
+                .shift_stiffness(&self.grid)
+                .into_iter()
+                .map(|s| Matrix3::identity() * s)
+                .collect(),
+            ..Default::default()
+        };
+        FreeLoop::new(pin.node, pinned, blocks, &self.watch)
+            .map(|f| Factored::FreeLoop(Box::new(f)))
+    }
+
+    /// A closed loop's rigid mode on the rotations at `r` and its
+    /// stiffness `(H + diag(damping_k 1)) E` ([`linalg::free_loop`]).
+    ///
+    /// The mode is a common rotation from the left, `R_k -> exp([a]x) R_k`,
+    /// that is `w_k = R_k^T a`: `E_k = R_k^T`. The objective is a quadratic
+    /// form `q` in the rotation matrices (smoothness and fit alike, of the
+    /// `<R_k, R_l>_J`, which such a rotation leaves unchanged) plus the fit's
+    /// linear pull toward its keys. Of an invariant function the pullback's
+    /// gradient along the mode only turns: `grad(s E) = J_r(s E)^T grad(0)`
+    /// (`J_r` the right Jacobian of `exp`, `1 - [v]x / 2 + ..`), so its
+    /// Hessian gives `(H_q E)_k a = (R_k^T a) x g_k / 2`, from the gradient
+    /// `g_k` of `q` alone; the linear pull's pullback Hessian is its
+    /// curvature block alone. Neither holds a difference of the smoothness
+    /// entries of `h^-3`, which the product `H E` would round against.
+    pub(super) fn loop_rotation_mode_into(
+        &self,
+        pin: &Pin,
+        r: &[Matrix3<f64>],
+        euclidean: &[Matrix3<f64>],
+        damping: &[f64],
+        blocks: &mut LoopBlocks,
+    ) {
+        blocks.mode.clear();
+        blocks.mode.extend(r.iter().map(|r| r.transpose()));
+        blocks.stiffness.clear();
+        let mut pulled = pin.linear_gradient.iter().peekable();
+        blocks.stiffness.extend((0..r.len()).map(|k| {
+            let linear = pulled
+                .next_if(|(node, _)| *node == k)
+                .map_or(Matrix3::zeros(), |(_, g)| *g);
+            let m = r[k].tr_mul(&(euclidean[k] - linear));
+            let g = vee(&(m - m.transpose()));
+            let d = damping.get(k).copied().unwrap_or(0.0);
+            (hat(&g) * -0.5 + systems::curvature_block(&linear, &r[k]) + Matrix3::identity() * d)
+                * blocks.mode[k]
+        }));
+    }
+
+    /// Drops the flat factor, built again should it be asked for.
+    pub(super) fn release_flat(&mut self) {
+        self.flat = OnceCell::new();
     }
 
     pub(super) fn body(&self) -> &Body {
@@ -354,12 +493,12 @@ impl<'p> Setup<'p> {
             .iter()
             .map(|k| body.barycenter_at(&k.pose))
             .collect();
-        let mut q: Vec<Vector3<f64>> = (0..self.grid.len())
-            .map(|k| {
+        let mut q = self
+            .watch
+            .map_nodes(self.grid.len(), Vector3::zeros(), |k| {
                 let (a, b, s) = self.key_segment(k);
                 keys[a] * (1.0 - s) + keys[b] * s
-            })
-            .collect();
+            });
         // (The flat solve keeps fixed nodes where they start.)
         for (node, pose) in &self.clamp.pinned {
             q[*node] = body.barycenter_at(pose);

@@ -1000,9 +1000,7 @@ pub(crate) fn problem_error(
             };
             return (at, message);
         }
-        ProblemError::ObstaclesTooFine { .. } | ProblemError::LoopUnfactored { .. } => {
-            "/discretization".to_string()
-        }
+        ProblemError::ObstaclesTooFine { .. } => "/discretization".to_string(),
         ProblemError::OutOfRange => String::new(),
     };
     (pointer, message)

@@ -119,6 +119,21 @@ impl BlockBanded {
         &mut self.upper[k * self.bandwidth + d - 1]
     }
 
+    /// Makes node `k` fixed: its row and column those of the identity.
+    pub fn fix(&mut self, k: usize) {
+        self.diag[k] = Matrix3::identity();
+        for d in 1..=self.bandwidth {
+            if k + d < self.n || self.periodic {
+                *self.upper_mut(k, d) = Matrix3::zeros();
+            }
+            if k >= d {
+                *self.upper_mut(k - d, d) = Matrix3::zeros();
+            } else if self.periodic {
+                *self.upper_mut(k + self.n - d, d) = Matrix3::zeros();
+            }
+        }
+    }
+
     fn upper(&self, k: usize, d: usize) -> &Matrix3<f64> {
         &self.upper[k * self.bandwidth + d - 1]
     }
@@ -423,6 +438,7 @@ impl Factor {
             scratch: Vec::new(),
             border_two,
             border_three,
+            free_loop: Default::default(),
         }
     }
 

@@ -11,6 +11,7 @@
 //! ([`FORMED_RUN`], [`FORMED_E3_RUN`]).
 
 pub(super) mod banded;
+pub(super) mod free_loop;
 pub(super) mod square_root;
 pub(super) mod systems;
 
@@ -19,6 +20,7 @@ use nalgebra::Vector3;
 use super::problem::Problem;
 use super::watch::Watch;
 use banded::Factor;
+use free_loop::FreeLoop;
 use systems::OrderedFactor;
 
 /// The longest run of steps between interpolated keys of an E2 grid whose
@@ -50,13 +52,24 @@ pub(super) const FORMED_E3_RUN: usize = 512;
 
 /// Whether the problem's Newton and flat matrices are factored from their
 /// square root (E2 without E3 with a free run longer than [`FORMED_RUN`],
-/// E3 with one longer than [`FORMED_E3_RUN`]) rather than formed.
+/// or as ill-conditioned by uneven steps; E3 with a run longer than
+/// [`FORMED_E3_RUN`]) rather than formed.
+///
+/// Uneven steps: the formed E2 matrix's entries reach `h_min^-3` where its
+/// soft modes are set by the long steps, so its rounding grows like the
+/// cube of the step ratio against an even run's `N^3.5` ([`FORMED_RUN`]).
+/// Keys 1e-8 of the span apart made it useless at small damping: the
+/// damped steps were taken (the model held at damping 1e-5) but gained
+/// only linearly, 15 percent an iteration, and undamped ones were wrong
+/// (sweeps of close keys, 2026-12-21).
 pub(super) fn uses_square_root(problem: &Problem) -> bool {
     let run = problem.longest_free_run();
     if problem.energy.e3 != 0.0 {
         run > FORMED_E3_RUN
     } else {
-        problem.energy.e2 != 0.0 && run > FORMED_RUN
+        let ratio = problem.step_ratio();
+        problem.energy.e2 != 0.0
+            && (run as f64).powf(3.5) * ratio.powi(3) > (FORMED_RUN as f64).powf(3.5)
     }
 }
 
@@ -65,6 +78,8 @@ pub(super) fn uses_square_root(problem: &Problem) -> bool {
 pub(super) enum Factored {
     Formed(Box<Factor>),
     SquareRoot(Box<OrderedFactor>),
+    /// A closed loop without a fixed node, through its pinned factor.
+    FreeLoop(Box<FreeLoop>),
 }
 
 impl Factored {
@@ -74,6 +89,7 @@ impl Factored {
         match self {
             Factored::Formed(f) => f.into_blocks(),
             Factored::SquareRoot(f) => f.factor.into_blocks(),
+            Factored::FreeLoop(f) => f.into_blocks(),
         }
     }
 
@@ -84,6 +100,7 @@ impl Factored {
         match self {
             Factored::Formed(f) => f.solve_watched(x, watch),
             Factored::SquareRoot(f) => f.solve_watched(x, watch),
+            Factored::FreeLoop(f) => f.solve_watched(x, watch),
         }
     }
 }
@@ -103,6 +120,18 @@ pub struct FactorBlocks {
     /// A periodic formed factor's border rows, two or three nodes wide.
     pub(super) border_two: Vec<nalgebra::SMatrix<f64, 3, 6>>,
     pub(super) border_three: Vec<nalgebra::SMatrix<f64, 3, 9>>,
+    /// A free loop's rigid mode, its stiffness and a right-hand side
+    /// ([`free_loop::FreeLoop`]).
+    pub(super) free_loop: LoopBlocks,
+}
+
+/// The per-node storage of a free loop's solve beside its pinned factor:
+/// its rigid mode, the mode's stiffness and a right-hand side's memory.
+#[derive(Default)]
+pub struct LoopBlocks {
+    pub(super) mode: Vec<nalgebra::Matrix3<f64>>,
+    pub(super) stiffness: Vec<nalgebra::Matrix3<f64>>,
+    pub(super) column: Vec<Vector3<f64>>,
 }
 
 impl FactorBlocks {

@@ -88,65 +88,106 @@ pub fn cut_blocks(n: usize, b: usize) -> Vec<usize> {
 /// the first column), the diagonal rows and the cut's penalty rows.
 const STACK: usize = 9 + 2 * MAX_ROWS + 6;
 
-/// The window's rows over its `W` columns, column by column (so that the
-/// reflections run along contiguous memory).
-type Stack<const W: usize> = [[f64; STACK]; W];
+/// The window's rows over its `W` columns, row by row: a reflection updates
+/// all the columns right of its own together, one row at a time, so that
+/// neighboring columns' dot products and updates run side by side in
+/// vector registers.
+type Stack<const W: usize> = [[f64; W]; STACK];
 
 /// Householder QR of the window's `rows` rows in place: on return its first
 /// `min(rows, W)` rows hold the upper triangular factor. Rows `0..C` must be
 /// upper triangular on entry (the carried triangle), so that the reflection
 /// of column `j < C` touches only row `j` and rows `C..`.
 fn householder<const C: usize, const W: usize>(a: &mut Stack<W>, rows: usize) {
-    for j in 0..W.min(rows) {
-        let tail = C.max(j + 1).min(rows);
-        let (left, right) = a.split_at_mut(j + 1);
-        let column = &mut left[j];
-        let head = column[j];
-        let tail_squares: f64 = column[tail..rows].iter().map(|x| x * x).sum();
-        let squares = head * head + tail_squares;
-        let norm = if squares.is_finite() && tail_squares > 1e-280 {
-            squares.sqrt()
-        } else {
-            // Entries near the ends of the exponent range: the norm scaled by
-            // the largest entry, so that their squares neither overflow nor vanish.
-            let largest = column[tail..rows]
-                .iter()
-                .fold(0.0f64, |m, x| m.max(x.abs()));
-            if largest == 0.0 {
-                // Already triangular in this column.
-                continue;
-            }
-            let scale = largest.max(head.abs());
-            let scaled: f64 = (head / scale).powi(2)
-                + column[tail..rows]
-                    .iter()
-                    .map(|x| (x / scale).powi(2))
-                    .sum::<f64>();
-            scale * scaled.sqrt()
+    // Each column's reflection with the column's index a constant, so that
+    // its loops over the columns right of it have fixed trip counts.
+    const { assert!(W <= 12) };
+    macro_rules! columns {
+        ($($j:literal)*) => {
+            $(
+                if $j < W.min(rows) {
+                    reflect::<C, W, $j>(a, rows);
+                }
+            )*
         };
-        let beta = if head > 0.0 { -norm } else { norm };
-        // The reflection 1 - tau v v^T with v = (1, x_tail / (head - beta)).
-        let tau = (beta - head) / beta;
-        let inverse = 1.0 / (head - beta);
-        for x in &mut column[tail..rows] {
-            *x *= inverse;
-        }
-        let v = &column[tail..rows];
-        for other in right.iter_mut() {
-            let dot = other[j]
-                + v.iter()
-                    .zip(&other[tail..rows])
-                    .map(|(a, b)| a * b)
-                    .sum::<f64>();
-            let f = tau * dot;
-            other[j] -= f;
-            for (o, v) in other[tail..rows].iter_mut().zip(v) {
-                *o -= f * v;
-            }
-        }
-        column[j] = beta;
-        column[tail..rows].fill(0.0);
     }
+    columns!(0 1 2 3 4 5 6 7 8 9 10 11);
+}
+
+/// The reflection of column `J` of [`householder`].
+#[inline(always)]
+fn reflect<const C: usize, const W: usize, const J: usize>(a: &mut Stack<W>, rows: usize) {
+    let tail = C.max(J + 1).min(rows);
+    let (upper, lower) = a.split_at_mut(tail);
+    let head_row = &mut upper[J];
+    let tail_rows = &mut lower[..rows - tail];
+    let head = head_row[J];
+    // The tail's squares and its dot products with the other columns, each
+    // summed in two halves (even and odd rows): they depend only on the
+    // column as it stands, so they run alongside each other and ahead of
+    // the square root and divisions, and the halves halve the chains of
+    // dependent additions every reflection waits for.
+    let (mut even_squares, mut odd_squares) = (0.0, 0.0);
+    let (mut even, mut odd) = ([0.0; W], [0.0; W]);
+    let mut pairs = tail_rows.chunks_exact(2);
+    for pair in &mut pairs {
+        let (x, y) = (pair[0][J], pair[1][J]);
+        even_squares += x * x;
+        odd_squares += y * y;
+        for c in J + 1..W {
+            even[c] += x * pair[0][c];
+            odd[c] += y * pair[1][c];
+        }
+    }
+    if let [row] = pairs.remainder() {
+        let x = row[J];
+        even_squares += x * x;
+        for c in J + 1..W {
+            even[c] += x * row[c];
+        }
+    }
+    let tail_squares = even_squares + odd_squares;
+    let squares = head * head + tail_squares;
+    let norm = if squares.is_finite() && tail_squares > 1e-280 {
+        squares.sqrt()
+    } else {
+        // Entries near the ends of the exponent range: the norm scaled by
+        // the largest entry, so that their squares neither overflow nor vanish.
+        let largest = tail_rows.iter().fold(0.0f64, |m, row| m.max(row[J].abs()));
+        if largest == 0.0 {
+            // Already triangular in this column.
+            return;
+        }
+        let scale = largest.max(head.abs());
+        let mut scaled = (head / scale).powi(2);
+        for row in tail_rows.iter() {
+            scaled += (row[J] / scale).powi(2);
+        }
+        scale * scaled.sqrt()
+    };
+    let beta = if head > 0.0 { -norm } else { norm };
+    // The reflection 1 - u u^T / (beta (beta - head)) with u = x - beta e_J
+    // (x the column): column c's coefficient is -s_c / beta with
+    // s_c = a_Jc + (x_tail . a_c) / (head - beta), which changes the head
+    // row by -tau s_c, tau = (beta - head) / beta, and row r of the tail
+    // by x_r s_c / beta.
+    let inverse = 1.0 / (head - beta);
+    let beta_inverse = 1.0 / beta;
+    let tau = (beta - head) * beta_inverse;
+    let mut weights = [0.0; W];
+    for c in J + 1..W {
+        let s = head_row[c] + (even[c] + odd[c]) * inverse;
+        head_row[c] -= tau * s;
+        weights[c] = s * beta_inverse;
+    }
+    for row in tail_rows.iter_mut() {
+        let x = row[J];
+        for c in J + 1..W {
+            row[c] += x * weights[c];
+        }
+        row[J] = 0.0;
+    }
+    head_row[J] = beta;
 }
 
 /// The inverse of an upper triangular 3x3 matrix, if its diagonal is nonzero.
@@ -226,7 +267,7 @@ fn factor_band<S: SquareRoot + ?Sized, const C: usize, const W: usize>(
     // k .. k + b - 1 and the explicit small part `E` of their Schur complement.
     let mut carry = [[0.0f64; C]; C];
     let mut small = SMatrix::<f64, C, C>::zeros();
-    let mut stack: Stack<W> = [[0.0; STACK]; W];
+    let mut stack: Stack<W> = [[0.0; W]; STACK];
     // A closed motion's cut: its rows are left out of the band, and penalty
     // rows `sqrt(beta) 1` on the blocks they couple keep the band as
     // stiff there as the whole matrix (so that it stays positive definite
@@ -239,19 +280,17 @@ fn factor_band<S: SquareRoot + ?Sized, const C: usize, const W: usize>(
         if let Some(stop) = watch.stopped_at(k) {
             return Err(FactorError::Stopped(stop));
         }
-        for (i, row) in carry.iter().enumerate() {
-            for (j, c) in row.iter().enumerate() {
-                stack[j][i] = *c;
-            }
-            for column in &mut stack[C..] {
-                column[i] = 0.0;
-            }
+        for (row, c) in stack.iter_mut().zip(&carry) {
+            row[..C].copy_from_slice(c);
+            row[C..].fill(0.0);
         }
         let mut rows = C;
         let mut push = |rows: &mut usize, row: &[f64], shift: usize| {
-            for (j, column) in stack.iter_mut().enumerate() {
-                column[*rows] = row.get(j + shift).copied().unwrap_or(0.0);
-            }
+            let source = &row[shift.min(row.len())..];
+            let used = source.len().min(W);
+            let target = &mut stack[*rows];
+            target[..used].copy_from_slice(&source[..used]);
+            target[used..].fill(0.0);
             *rows += 1;
         };
         if k == 0 {
@@ -280,57 +319,73 @@ fn factor_band<S: SquareRoot + ?Sized, const C: usize, const W: usize>(
             }
         }
         householder::<C, W>(&mut stack, rows);
-        let r = |i: usize, j: usize| if i < rows { stack[j][i] } else { 0.0 };
+        let r = |i: usize, j: usize| if i < rows { stack[i][j] } else { 0.0 };
         let r11 = Matrix3::from_fn(&r);
         let z = SMatrix::<f64, 3, C>::from_fn(|i, j| r(i, j + 3));
-        // The small part of the window: E (on blocks k .. k + b - 1, zero on
-        // block k + b), plus S(k, k) and S(k, k + 1).
         let (s_kk, s_kl) = system.small(k);
-        let mut e11 = small.fixed_view::<3, 3>(0, 0) + s_kk;
-        e11 = (e11 + e11.transpose()) * 0.5;
-        let mut e12 =
-            SMatrix::<f64, 3, C>::from_fn(|i, j| if j + 3 < C { small[(i, j + 3)] } else { 0.0 });
-        if k + 1 < n {
-            let mut left = e12.fixed_view_mut::<3, 3>(0, 0);
-            left += s_kl;
-        }
-        let e22 = SMatrix::<f64, C, C>::from_fn(|i, j| {
-            if i + 3 < C && j + 3 < C {
-                small[(i + 3, j + 3)]
-            } else {
-                0.0
+        let zero = |m: &[f64]| m.iter().all(|x| *x == 0.0);
+        if zero(small.as_slice()) && zero(s_kk.as_slice()) && zero(s_kl.as_slice()) {
+            // No small part (a flat system without E1 or keys between
+            // nodes): the window's rows are the factor's, and the small part
+            // stays zero (what the general case below computes, exactly).
+            let error = FactorError::NotPositiveDefinite { block: k };
+            diag_inverse[k] = upper_inverse(&r11).ok_or(error)?.transpose();
+            for d in 1..=b {
+                if k + d < n {
+                    lower[(k + d) * b + d - 1] = z.fixed_view::<3, 3>(0, 3 * (d - 1)).transpose();
+                }
             }
-        });
-        let error = FactorError::NotPositiveDefinite { block: k };
-        let r11_inverse = upper_inverse(&r11).ok_or(error)?;
-        // Pivot: R11^T (1 + X) R11 with X = R11^-T E11 R11^-1.
-        let x = r11_inverse.transpose() * e11 * r11_inverse;
-        let x = (x + x.transpose()) * 0.5;
-        let u = (Matrix3::identity() + x)
-            .cholesky()
-            .ok_or(error)?
-            .l()
-            .transpose();
-        let u_inverse = upper_inverse(&u).ok_or(error)?;
-        let pivot = u * r11;
-        diag_inverse[k] = upper_inverse(&pivot).ok_or(error)?.transpose();
-        let delta = r11_inverse.transpose() * e12;
-        let y = u_inverse.transpose() * (z + delta);
-        for d in 1..=b {
-            if k + d < n {
-                lower[(k + d) * b + d - 1] = y.fixed_view::<3, 3>(0, 3 * (d - 1)).transpose();
+        } else {
+            // The small part of the window: E (on blocks k .. k + b - 1, zero on
+            // block k + b), plus S(k, k) and S(k, k + 1).
+            let mut e11 = small.fixed_view::<3, 3>(0, 0) + s_kk;
+            e11 = (e11 + e11.transpose()) * 0.5;
+            let mut e12 =
+                SMatrix::<f64, 3, C>::from_fn(
+                    |i, j| if j + 3 < C { small[(i, j + 3)] } else { 0.0 },
+                );
+            if k + 1 < n {
+                let mut left = e12.fixed_view_mut::<3, 3>(0, 0);
+                left += s_kl;
             }
+            let e22 = SMatrix::<f64, C, C>::from_fn(|i, j| {
+                if i + 3 < C && j + 3 < C {
+                    small[(i + 3, j + 3)]
+                } else {
+                    0.0
+                }
+            });
+            let error = FactorError::NotPositiveDefinite { block: k };
+            let r11_inverse = upper_inverse(&r11).ok_or(error)?;
+            // Pivot: R11^T (1 + X) R11 with X = R11^-T E11 R11^-1.
+            let x = r11_inverse.transpose() * e11 * r11_inverse;
+            let x = (x + x.transpose()) * 0.5;
+            let u = (Matrix3::identity() + x)
+                .cholesky()
+                .ok_or(error)?
+                .l()
+                .transpose();
+            let u_inverse = upper_inverse(&u).ok_or(error)?;
+            let pivot = u * r11;
+            diag_inverse[k] = upper_inverse(&pivot).ok_or(error)?.transpose();
+            let delta = r11_inverse.transpose() * e12;
+            let y = u_inverse.transpose() * (z + delta);
+            for d in 1..=b {
+                if k + d < n {
+                    lower[(k + d) * b + d - 1] = y.fixed_view::<3, 3>(0, 3 * (d - 1)).transpose();
+                }
+            }
+            // The Schur complement of the rest: T_new^T T_new + E_new.
+            let v = u_inverse * u_inverse.transpose();
+            let q = v * x;
+            let zq = z.transpose() * q;
+            let vd = v * delta;
+            let cross = z.transpose() * vd;
+            let mut next = e22 + zq * z - cross - cross.transpose() - delta.transpose() * vd;
+            next = (next + next.transpose()) * 0.5;
+            small = next;
         }
-        // The Schur complement of the rest: T_new^T T_new + E_new.
-        let v = u_inverse * u_inverse.transpose();
-        let q = v * x;
-        let zq = z.transpose() * q;
-        let vd = v * delta;
-        let cross = z.transpose() * vd;
-        let mut next = e22 + zq * z - cross - cross.transpose() - delta.transpose() * vd;
-        next = (next + next.transpose()) * 0.5;
         // Shift: the new window's blocks k + 1 .. k + b become k .. k + b - 1.
-        small = next;
         for (i, row) in carry.iter_mut().enumerate() {
             for (j, c) in row.iter_mut().enumerate() {
                 *c = r(i + 3, j + 3);

@@ -34,13 +34,30 @@ pub struct Order {
 impl Order {
     /// The order for this grid, `None` for a closed grid without an
     /// interpolated node (which has no place to cut).
+    ///
+    /// The cut is the fixed node with the longest steps on either side (the
+    /// first of them on an even grid): the rows crossing it are added back
+    /// by a correction whose penalty is as stiff as they are, and next to a
+    /// step 1e-9 of the span their `h^-3` cancelled every digit of it
+    /// (closed jobs of the close keys' sweep, whose key after the cut was
+    /// 1e-9 after it, took Newton steps that raised the objective).
     pub fn new(grid: &Grid, fixed: &[bool]) -> Option<Order> {
         let n = grid.len();
         if !grid.closed {
             return Some(Order { n, cut: None });
         }
-        let cut = fixed.iter().position(|f| *f)?;
-        Some(Order { n, cut: Some(cut) })
+        let shorter_step = |k: usize| {
+            let before = grid.step_before(k).unwrap_or(0.0);
+            let after = grid.step_after(k).unwrap_or(0.0);
+            before.min(after)
+        };
+        let mut cut: Option<usize> = None;
+        for k in (0..n).filter(|&k| fixed[k]) {
+            if cut.is_none_or(|c| shorter_step(k) > shorter_step(c)) {
+                cut = Some(k);
+            }
+        }
+        Some(Order { n, cut: Some(cut?) })
     }
 
     pub fn node(&self, p: usize) -> usize {

@@ -154,6 +154,36 @@ impl<'w> Objective<'w> {
             .fold(0.0, |a, b| a + b)
     }
 
+    /// How stiffly each node holds a common shift of every node: the row
+    /// sums of the Hessian weights of every term but the smoothness
+    /// energies, whose differences a shift does not change (so their row
+    /// sums are zero in exact arithmetic, and in floating point the rounding
+    /// of entries of `h^-3`).
+    pub(super) fn shift_stiffness(&self, grid: &Grid) -> Vec<f64> {
+        let n = grid.len();
+        let mut weights = QuadraticForm {
+            diag: vec![0.0; n],
+            band: vec![[0.0; crate::motion::linalg::banded::MAX_BANDWIDTH]; n],
+            bandwidth: self.weights.bandwidth,
+        };
+        for term in &self.terms {
+            if !matches!(term, Term::Smoothness(_)) {
+                term.add_weights(&mut weights);
+            }
+        }
+        let mut sums = weights.diag.clone();
+        for k in 0..n {
+            for d in 1..=weights.bandwidth {
+                if let Some(l) = grid.neighbor(k, d as isize) {
+                    let w = weights.band[k][d - 1];
+                    sums[k] += w;
+                    sums[l] += w;
+                }
+            }
+        }
+        sums
+    }
+
     /// The fit of approximated keys.
     pub(super) fn fit(&self) -> &Fit {
         self.terms
