@@ -8,6 +8,8 @@
 //! stops a 10^6-node run.
 //!
 //! `cargo bench --bench solver` (add `-- --max-nodes 100000` for a quick run,
+//! `-- --min-nodes 100000` to start the scaling at that size,
+//! `-- --scaling-only` for the scaling alone (without E3 and the stops),
 //! `-- --stops-only` for the stop latencies alone;
 //! `MOTION_DESIGN_BENCH_HISTORY=1` prints each run's Newton history on the
 //! requested grid: iteration, objective, gradient norm, step in radians).
@@ -131,24 +133,32 @@ fn open_many(intervals: usize, energy: EnergyWeights) -> Problem {
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
-    let max_nodes = args
-        .iter()
-        .position(|a| a == "--max-nodes")
-        .and_then(|i| args.get(i + 1)?.parse().ok())
-        .unwrap_or(1_000_000usize);
-    if args.iter().any(|a| a == "--jerk-only") {
+    let nodes = |flag: &str| {
+        args.iter()
+            .position(|a| a == flag)
+            .and_then(|i| args.get(i + 1)?.parse().ok())
+    };
+    let max_nodes = nodes("--max-nodes").unwrap_or(1_000_000usize);
+    let min_nodes = nodes("--min-nodes").unwrap_or(0usize);
+    let flag = |name: &str| args.iter().any(|a| a == name);
+    if flag("--jerk-only") {
         jerk(max_nodes);
         return;
     }
-    if !args.iter().any(|a| a == "--stops-only") {
-        scaling(max_nodes);
+    if !flag("--stops-only") {
+        scaling(min_nodes, max_nodes);
+        if flag("--scaling-only") {
+            return;
+        }
         jerk(max_nodes);
     }
     stops(max_nodes);
 }
 
 /// Time to accuracy, then time, iterations and memory from 10^3 to 10^6 nodes.
-fn scaling(max_nodes: usize) {
+/// The sizes below `min_nodes` are left out (and, where it is above 10^3,
+/// the accuracy and smallest square-root lines).
+fn scaling(min_nodes: usize, max_nodes: usize) {
     println!(
         "{:<12} {:>9} {:>11} {:>6} {:>7} {:>13} {:>11} {:>10} {:>10} {:>8} {:>8}",
         "problem",
@@ -164,6 +174,7 @@ fn scaling(max_nodes: usize) {
         "us_all"
     );
     // Accuracy on demand first: the continuous objective to 1e-6.
+    let small = min_nodes <= 1_000;
     for (name, build) in [
         ("open-8-E2", open_eight as fn(usize) -> Problem),
         ("closed-5-E2", closed_five),
@@ -172,22 +183,29 @@ fn scaling(max_nodes: usize) {
             discretization: Discretization::Accuracy(1e-6),
             ..build(1)
         };
-        run(&format!("{name}@1e-6"), &problem);
+        if small {
+            run(&format!("{name}@1e-6"), &problem);
+        }
     }
     // The square root at its smallest: one interval of 2048 steps, past
     // the formed matrix's 2000 (the sizes below take the formed matrix).
     let two = open_eight(2048);
-    run(
-        "open-2-E2",
-        &Problem {
-            keys: two.keys[..2].to_vec(),
-            ..two
-        },
-    );
+    if small {
+        run(
+            "open-2-E2",
+            &Problem {
+                keys: two.keys[..2].to_vec(),
+                ..two
+            },
+        );
+    }
     // Ascending sizes, so that the process's peak memory belongs to the last run.
     for target in [1_000usize, 10_000, 100_000, 1_000_000] {
         if target > max_nodes {
             break;
+        }
+        if target < min_nodes {
+            continue;
         }
         for (name, intervals, build) in [
             ("open-8-E2", 7, open_eight as fn(usize) -> Problem),

@@ -98,6 +98,7 @@ type Stack<const W: usize> = [[f64; W]; STACK];
 /// `min(rows, W)` rows hold the upper triangular factor. Rows `0..C` must be
 /// upper triangular on entry (the carried triangle), so that the reflection
 /// of column `j < C` touches only row `j` and rows `C..`.
+#[inline(always)]
 fn householder<const C: usize, const W: usize>(a: &mut Stack<W>, rows: usize) {
     // Each column's reflection with the column's index a constant, so that
     // its loops over the columns right of it have fixed trip counts.
@@ -242,6 +243,35 @@ pub fn factor<S: SquareRoot + ?Sized>(
     watch: &Watch<'_>,
     blocks: FactorBlocks,
 ) -> Result<SquareRootFactor, FactorError> {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the processor has just been found to have AVX2.
+        return unsafe { factor_wide(system, watch, blocks) };
+    }
+    factor_bandwidth(system, watch, blocks)
+}
+
+/// [`factor_bandwidth`] compiled for AVX2: four doubles to a vector
+/// register, where the baseline x86-64 has two, in the reflections' and the
+/// small part's loops. Rust never fuses a multiplication with an addition
+/// on its own, so both builds round every operation alike and their
+/// factors agree to the bit (tested).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn factor_wide<S: SquareRoot + ?Sized>(
+    system: &S,
+    watch: &Watch<'_>,
+    blocks: FactorBlocks,
+) -> Result<SquareRootFactor, FactorError> {
+    factor_bandwidth(system, watch, blocks)
+}
+
+#[inline(always)]
+fn factor_bandwidth<S: SquareRoot + ?Sized>(
+    system: &S,
+    watch: &Watch<'_>,
+    blocks: FactorBlocks,
+) -> Result<SquareRootFactor, FactorError> {
     match system.bandwidth() {
         2 => factor_band::<S, 6, 9>(system, watch, blocks),
         3 => factor_band::<S, 9, 12>(system, watch, blocks),
@@ -252,6 +282,7 @@ pub fn factor<S: SquareRoot + ?Sized>(
 /// [`factor`] for bandwidth `b = C / 3`: the carried triangle and small part
 /// have `C = 3 b` columns (column blocks `k .. k + b - 1`), the window
 /// `W = C + 3` (blocks `k .. k + b`).
+#[inline(always)]
 fn factor_band<S: SquareRoot + ?Sized, const C: usize, const W: usize>(
     system: &S,
     watch: &Watch<'_>,
@@ -791,6 +822,49 @@ mod tests {
             let mut system = Random::new(6, bandwidth, 9, false, 1);
             system.small[3].0 = Matrix3::identity() * -1e6;
             assert!(factor(&system, &Watch::default(), FactorBlocks::default()).is_err());
+        }
+    }
+
+    /// The factorization compiled for AVX2 rounds as the baseline's does:
+    /// the same factor to the bit, for both bandwidths, open and cut, with
+    /// and without a small part.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn wide_and_baseline_factors_agree_to_the_bit() {
+        if !std::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 here: only the baseline build runs");
+            return;
+        }
+        for (n, bandwidth, rows, wrap, small) in [
+            (13, 2, 9, false, true),
+            (16, 2, 3, true, true),
+            (40, 2, 9, false, false),
+            (14, 3, 18, false, true),
+            (17, 3, 6, true, true),
+            (30, 3, 9, true, false),
+        ] {
+            let mut system = Random::new(n, bandwidth, rows, wrap, 11 + n as u64);
+            if !small {
+                system.small.fill((Matrix3::zeros(), Matrix3::zeros()));
+            }
+            let watch = Watch::default();
+            let baseline = factor_bandwidth(&system, &watch, FactorBlocks::default()).unwrap();
+            // SAFETY: AVX2 was detected above.
+            let wide = unsafe { factor_wide(&system, &watch, FactorBlocks::default()) }.unwrap();
+            let bits = |f: &SquareRootFactor| -> Vec<u64> {
+                let blocks = f.factor.lower.iter().chain(&f.factor.diag_inverse);
+                let mut bits: Vec<u64> =
+                    blocks.flat_map(|m| m.iter().map(|x| x.to_bits())).collect();
+                if let Some(w) = &f.wrap {
+                    bits.extend(w.k_root.iter().chain(w.z_root.iter()).map(|x| x.to_bits()));
+                }
+                bits
+            };
+            assert_eq!(
+                bits(&baseline),
+                bits(&wide),
+                "n={n} b={bandwidth} wrap={wrap}"
+            );
         }
     }
 
