@@ -1263,7 +1263,8 @@ components:
         half the steps), `newton` while iterating on the answer's grid (in
         the accuracy mode, on each grid that may be the answer).
         `grid_nodes` is the grid's size; `iteration`, `objective` and
-        `gradient_norm` are on that grid (the last two absent in `setup`).
+        `gradient_norm` are on that grid (the last two absent in `setup`;
+        iteration 0 is the grid's start, its first motion).
       type: object
       required: [phase, grid_nodes, iteration]
       additionalProperties: false

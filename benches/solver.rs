@@ -160,7 +160,7 @@ fn main() {
 /// the accuracy and smallest square-root lines).
 fn scaling(min_nodes: usize, max_nodes: usize) {
     println!(
-        "{:<12} {:>9} {:>11} {:>6} {:>7} {:>13} {:>11} {:>10} {:>10} {:>8} {:>8}",
+        "{:<12} {:>9} {:>11} {:>6} {:>7} {:>13} {:>11} {:>10} {:>10} {:>8} {:>8} {:>8}",
         "problem",
         "nodes",
         "time_ms",
@@ -171,6 +171,7 @@ fn scaling(min_nodes: usize, max_nodes: usize) {
         "est_error",
         "peak_MiB",
         "us_iter",
+        "us_reuse",
         "us_all"
     );
     // Accuracy on demand first: the continuous objective to 1e-6.
@@ -342,14 +343,16 @@ fn stop(name: &str, problem: &Problem, at: Duration, cancel: bool) {
 /// Solves one problem and prints its line (and with
 /// `MOTION_DESIGN_BENCH_HISTORY`, its Newton history).
 ///
-/// Two costs per node and Newton iteration, in microseconds, from the
+/// Three costs per node and Newton iteration, in microseconds, from the
 /// progress reports (one after every iteration on every grid):
-/// - `us_iter`: one iteration alone, the time between two successive
-///   iterations' reports on the same grid (the Newton matrix, its
-///   factorization and solve, the trial step and its objective and
-///   decrease, the new gradient), divided by that grid's nodes: the median
-///   over such iterations on the job's grid, else on the largest grid that
-///   has two (the grid of half the steps when the job's takes one);
+/// - `us_iter`: one iteration that factors its Newton matrix, the time
+///   between its report and the one before on the same grid (or the grid's
+///   start, reported as iteration 0, for the grid's first) (the Newton
+///   matrix, its factorization and solve, the trial step and its objective
+///   and decrease, the new gradient), divided by that grid's nodes: the
+///   median over such iterations on the largest grid that has one timed so;
+/// - `us_reuse`: the same for an iteration that solves with the last one's
+///   factorization instead (`REUSE_BELOW` in `src/motion/newton.rs`);
 /// - `us_all`: the whole run's time over the sum, on every grid solved, of
 ///   nodes times iterations: setup, barycenter solves, interpolation
 ///   between grids and the error estimate included.
@@ -370,10 +373,10 @@ fn run(name: &str, problem: &Problem) {
         }
     };
     let elapsed = start.elapsed();
-    let (us_iter, us_all) = iteration_costs(&reports, elapsed);
+    let (us_iter, us_reuse, us_all) = iteration_costs(&reports, elapsed);
     let c = &solution.convergence;
     println!(
-        "{:<12} {:>9} {:>11.1} {:>6} {:>7} {:>13} {:>11.2e} {:>10.2e} {:>10.0} {:>8.3} {:>8.3}",
+        "{:<12} {:>9} {:>11.1} {:>6} {:>7} {:>13} {:>11.2e} {:>10.2e} {:>10.0} {:>8.3} {:>8.3} {:>8.3}",
         name,
         solution.nodes.len(),
         elapsed.as_secs_f64() * 1e3,
@@ -384,6 +387,7 @@ fn run(name: &str, problem: &Problem) {
         solution.estimated_error.map_or(f64::NAN, |e| e.objective),
         support::peak_memory_mib(),
         us_iter,
+        us_reuse,
         us_all,
     );
     if std::env::var_os("MOTION_DESIGN_BENCH_HISTORY").is_some() {
@@ -400,9 +404,10 @@ fn run(name: &str, problem: &Problem) {
     }
 }
 
-/// [`run`]'s `us_iter` and `us_all` from a run's progress reports and its
-/// time (`NaN` for `us_iter` where no grid took two iterations).
-fn iteration_costs(reports: &[(Instant, Progress)], elapsed: Duration) -> (f64, f64) {
+/// [`run`]'s `us_iter`, `us_reuse` and `us_all` from a run's progress
+/// reports and its time (`NaN` for the first two where no grid took such
+/// an iteration timed from the one before).
+fn iteration_costs(reports: &[(Instant, Progress)], elapsed: Duration) -> (f64, f64, f64) {
     let iterations = |p: &Progress| p.phase != Phase::Setup && p.iteration > 0;
     let node_iterations: usize = reports
         .iter()
@@ -410,26 +415,34 @@ fn iteration_costs(reports: &[(Instant, Progress)], elapsed: Duration) -> (f64, 
         .map(|(_, p)| p.nodes)
         .sum();
     let all = elapsed.as_secs_f64() * 1e6 / node_iterations as f64;
-    // (nodes, us per node) of every iteration timed from the one before.
-    let timed: Vec<(usize, f64)> = reports
+    // (nodes, us per node, factored) of every iteration timed from the one before.
+    let timed: Vec<(usize, f64, bool)> = reports
         .windows(2)
         .filter(|w| {
             let (a, b) = (&w[0].1, &w[1].1);
-            iterations(a) && iterations(b) && a.nodes == b.nodes && b.iteration == a.iteration + 1
+            // (From the grid's start, iteration 0, for its first.)
+            a.phase != Phase::Setup
+                && iterations(b)
+                && a.nodes == b.nodes
+                && b.iteration == a.iteration + 1
         })
         .map(|w| {
             let seconds = w[1].0.duration_since(w[0].0).as_secs_f64();
-            (w[1].1.nodes, seconds * 1e6 / w[1].1.nodes as f64)
+            let b = &w[1].1;
+            (b.nodes, seconds * 1e6 / b.nodes as f64, b.factored)
         })
         .collect();
-    let Some(largest) = timed.iter().map(|t| t.0).max() else {
-        return (f64::NAN, all);
+    // The median over such iterations on the largest grid that has one.
+    let median = |factored: bool| {
+        let of_kind = || timed.iter().filter(|t| t.2 == factored);
+        let largest = of_kind().map(|t| t.0).max()?;
+        let mut costs: Vec<f64> = of_kind().filter(|t| t.0 == largest).map(|t| t.1).collect();
+        costs.sort_by(f64::total_cmp);
+        Some(costs[costs.len() / 2])
     };
-    let mut on_largest: Vec<f64> = timed
-        .iter()
-        .filter(|t| t.0 == largest)
-        .map(|t| t.1)
-        .collect();
-    on_largest.sort_by(f64::total_cmp);
-    (on_largest[on_largest.len() / 2], all)
+    (
+        median(true).unwrap_or(f64::NAN),
+        median(false).unwrap_or(f64::NAN),
+        all,
+    )
 }

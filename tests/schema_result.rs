@@ -337,17 +337,17 @@ fn progress_hears_every_grid_and_every_iteration_with_its_phase() {
     let c = &result.convergence;
     let nodes = job.problem().count_nodes();
     // The grid of half the steps (the error estimate's) first: its setup,
-    // then its iterations as `coarse`; then the job's own grid's setup and
-    // its iterations as `newton`.
+    // then its start and iterations as `coarse`; then the job's own grid's
+    // setup and its start and iterations as `newton`.
     let phases: Vec<(Phase, usize)> = heard.iter().map(|p| (p.phase, p.iteration)).collect();
     let mut expected = vec![(Phase::Setup, 0)];
-    expected.extend((1..=c.coarse_iterations).map(|i| (Phase::Coarse, i)));
+    expected.extend((0..=c.coarse_iterations).map(|i| (Phase::Coarse, i)));
     expected.push((Phase::Setup, 0));
-    expected.extend((1..=c.iterations).map(|i| (Phase::Newton, i)));
+    expected.extend((0..=c.iterations).map(|i| (Phase::Newton, i)));
     assert_eq!(phases, expected);
     let half = heard[0].nodes;
     assert!(half < nodes && heard[1].nodes == half, "{heard:?}");
-    let fine = &heard[c.coarse_iterations + 1..];
+    let fine = &heard[c.coarse_iterations + 2..];
     assert!(fine.iter().all(|p| p.nodes == nodes), "{fine:?}");
     // A setup has no objective yet; every iteration reports finite ones,
     // the last the result's own.

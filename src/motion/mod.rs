@@ -335,6 +335,7 @@ fn solve_grid(
             iteration: 0,
             objective: None,
             gradient_norm: None,
+            factored: false,
         });
     }
     look(watch)?;
@@ -474,6 +475,7 @@ fn solve_internal(
                     iteration: before + iteration,
                     objective: Some(objective),
                     gradient_norm: Some(gradient_norm),
+                    factored: true,
                 });
             }
         };

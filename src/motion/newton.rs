@@ -81,6 +81,10 @@ pub struct Progress {
     /// [`Phase::Setup`]).
     pub objective: Option<f64>,
     pub gradient_norm: Option<f64>,
+    /// Whether the iteration factored its Newton matrix: false where it
+    /// solved with the last iteration's factorization (`REUSE_BELOW`), and
+    /// in [`Phase::Setup`].
+    pub factored: bool,
 }
 
 /// What a run is doing.
@@ -120,6 +124,16 @@ const MAX_DAMPING: f64 = 1e16;
 const FIRST_ESCAPE: f64 = 0.1;
 /// Inverse iterations for the direction of most negative curvature.
 const CURVATURE_ITERATIONS: usize = 8;
+/// An undamped full step taken no longer than this (radians at the node
+/// moved most) leaves its factorization to the next iteration, which then
+/// solves with it instead of factoring its own matrix (once: the one after
+/// factors again). The matrix has moved by a relative `O(step)` since, so
+/// the step so found errs by that fraction of itself, and the iteration
+/// still converges faster than quadratically; and it costs a solve where a
+/// factorization costs about two thirds of an iteration (the last,
+/// confirming step on a fine grid started from the grid of half its steps
+/// is such a step).
+const REUSE_BELOW: f64 = 1e-6;
 
 /// The direction of most negative curvature of `H` in the damping metric
 /// `D`, scaled to move its node moved most by one radian and turned
@@ -313,11 +327,6 @@ pub(super) struct Run {
     pub(super) history: Vec<HistoryEntry>,
 }
 
-/// The iteration on the rotations. `barycentric` is the barycenter path's
-/// part of the objective, a constant here, added to what the history and
-/// the progress report so that they name the whole objective; `phase` is
-/// what the progress reports call it. Stops when the setup's watch says so,
-/// looked at between the passes over the nodes and inside factorizations.
 /// Keeps an iteration in the history and reports it as the run's progress.
 fn record(
     history: &mut Vec<HistoryEntry>,
@@ -325,6 +334,19 @@ fn record(
     phase: Phase,
     nodes: usize,
     entry: HistoryEntry,
+    factored: bool,
+) {
+    report(control, phase, nodes, &entry, factored);
+    history.push(entry);
+}
+
+/// Reports an iteration (or the start, iteration 0) as the run's progress.
+fn report(
+    control: &mut Control<'_>,
+    phase: Phase,
+    nodes: usize,
+    entry: &HistoryEntry,
+    factored: bool,
 ) {
     if let Some(progress) = control.progress.as_mut() {
         progress(&Progress {
@@ -333,11 +355,18 @@ fn record(
             iteration: entry.iteration,
             objective: Some(entry.objective),
             gradient_norm: Some(entry.gradient_norm),
+            factored,
         });
     }
-    history.push(entry);
 }
 
+/// The iteration on the rotations. `barycentric` is the barycenter path's
+/// part of the objective, a constant here, added to what the history and
+/// the progress report so that they name the whole objective; `phase` is
+/// what the progress reports call it. Stops when the setup's watch says so,
+/// looked at between the passes over the nodes and inside factorizations.
+/// Its start is reported too, as iteration 0: a grid's first iteration is
+/// seen to begin (and timed, by the solver benchmark).
 pub(super) fn newton(
     setup: &Setup<'_>,
     control: &mut Control<'_>,
@@ -353,13 +382,9 @@ pub(super) fn newton(
             history: Vec::new(),
         };
     }
-    let mut history = vec![HistoryEntry::at(
-        0,
-        barycentric + x.objective,
-        setup,
-        &g,
-        0.0,
-    )];
+    let start = HistoryEntry::at(0, barycentric + x.objective, setup, &g, 0.0);
+    report(control, phase, setup.grid.len(), &start, false);
+    let mut history = vec![start];
     let mut damping = 0.0f64;
     let mut last_damping = FIRST_DAMPING;
     // How far (radians, at the node moved most) a step goes along a
@@ -375,6 +400,9 @@ pub(super) fn newton(
     // trial iterate (swapped with the iterate when taken) and the step's
     // matrix differences.
     let mut spare = FactorBlocks::default();
+    // The last iteration's factorization, where its step leaves it to this
+    // one (`REUSE_BELOW`).
+    let mut kept: Option<Factored> = None;
     let mut spare_matrix = Spare::default();
     let mut metric = Vec::new();
     let mut diagonal = Vec::new();
@@ -399,126 +427,179 @@ pub(super) fn newton(
             return finish(Reason::MaxIterations, iterations, history);
         }
         iterations += 1;
-        let mut hessian = NewtonMatrix::new(setup, &x.matrices, &euclidean, &mut spare_matrix);
-        // The damped step; the damping grows tenfold until the system is
-        // positive definite, at the latest once it passes 1 (see
-        // `Setup::damping_metric`).
-        setup.damping_metric_into(&x.matrices, &euclidean, &mut metric);
-        if let Some(stop) = setup.watch.stopped() {
-            return finish(stop.into(), iterations, history);
-        }
-        // Whether a smaller damping was found indefinite this iteration.
-        let mut indefinite = false;
-        let (used_damping, factor) = loop {
-            diagonal.clear();
-            diagonal.extend(metric.iter().map(|d| d * damping));
-            match hessian.factor(setup, &diagonal, std::mem::take(&mut spare)) {
-                Ok(factor) => {
-                    w.clear();
-                    w.extend(g.iter().map(|g| -g));
-                    factor.solve_watched(&mut w, &setup.watch);
-                    if let Some(stop) = setup.watch.stopped() {
-                        return finish(stop.into(), iterations, history);
-                    }
-                    if w.iter().all(|w| w.iter().all(|c| c.is_finite())) {
-                        break (damping, factor);
-                    }
-                    spare = factor.into_blocks();
-                }
-                Err(FactorError::Stopped(stop)) => {
+        // The step: from the kept factor where it finds one short enough,
+        // else from this iteration's factorization.
+        let reused = match kept.take() {
+            Some(factor) => {
+                w.clear();
+                w.extend(g.iter().map(|g| -g));
+                factor.solve_watched(&mut w, &setup.watch);
+                spare = factor.into_blocks();
+                if let Some(stop) = setup.watch.stopped() {
                     return finish(stop.into(), iterations, history);
                 }
-                Err(FactorError::NotPositiveDefinite { .. }) => {
-                    indefinite = true;
-                    // An undamped formed matrix that fails may be one
-                    // indefinite only by its rounding: its square root
-                    // first. (Should that fail too, the matrix is
-                    // indefinite, and the square root is damped: its damped
-                    // steps are as accurate as its undamped ones.)
-                    if damping == 0.0
-                        && let Some(root) = hessian.rooted(setup, &x.matrices, &euclidean)
-                    {
-                        hessian = root;
-                        continue;
-                    }
+                let largest = w.iter().map(|w| w.norm()).fold(0.0, f64::max);
+                // The model is the factored matrix's, whose step solves
+                // `H w = -g`: its predicted gain is `-g.w / 2`.
+                let gw: f64 = g.iter().zip(&w).map(|(g, w)| g.dot(w)).sum();
+                (largest <= REUSE_BELOW).then_some(Step {
+                    used_damping: 0.0,
+                    largest,
+                    scale: 1.0,
+                    predicted: -0.5 * gw,
+                    factor: None,
+                })
+            }
+            None => None,
+        };
+        let factored = reused.is_none();
+        let step = match reused {
+            Some(step) => step,
+            None => {
+                let mut hessian =
+                    NewtonMatrix::new(setup, &x.matrices, &euclidean, &mut spare_matrix);
+                // The damped step; the damping grows tenfold until the system is
+                // positive definite, at the latest once it passes 1 (see
+                // `Setup::damping_metric`).
+                setup.damping_metric_into(&x.matrices, &euclidean, &mut metric);
+                if let Some(stop) = setup.watch.stopped() {
+                    return finish(stop.into(), iterations, history);
                 }
-            }
-            // Grow from where we are: jumping back to a fixed floor would
-            // over-damp the escape from a saddle, where the needed damping
-            // is small; an undamped step that fails restarts from the last
-            // damping that worked, not from the first.
-            damping = if damping == 0.0 {
-                last_damping
-            } else {
-                damping * 10.0
-            };
-            if damping > MAX_DAMPING {
-                // Only non-finite data gets here; stop with what we have.
-                return finish(Reason::MaxIterations, iterations, history);
-            }
-        };
-        if used_damping > 0.0 {
-            last_damping = used_damping;
-        }
-        let largest = w.iter().map(|w| w.norm()).fold(0.0, f64::max);
-        let scale = if largest > MAX_STEP_ROTATION {
-            MAX_STEP_ROTATION / largest
-        } else {
-            1.0
-        };
-        let gw: f64 = g.iter().zip(&w).map(|(g, w)| g.dot(w)).sum();
-        let whw = hessian.quadratic(setup, &w, &g, &diagonal);
-        let predicted = -(scale * gw + 0.5 * scale * scale * whw);
-        // Near a saddle the damped step hardly moves along the negative
-        // curvature (the gradient is small there, and the damping shrinks
-        // the step most where the curvature is least), so it escapes only
-        // linearly. A step that goes on along that direction, as far as a
-        // radius the outcomes adapt, is tried first, and taken where it
-        // gains more than the damped step promises; else the damped step is
-        // tried in the same iteration, so that a negative curvature the
-        // model does not hold far costs no iteration.
-        // (Damping up to `FIRST_DAMPING` is what a formed matrix singular
-        // to rounding needs, as `at_floor` below takes it: no saddle.)
-        let escape = if indefinite && used_damping > FIRST_DAMPING {
-            negative_curvature(setup, &hessian, &factor, &metric, used_damping, &g, &w)
-        } else {
-            None
-        };
-        spare = factor.into_blocks();
-        if let Some(v) = escape {
-            let step: Vec<Vector3<f64>> = w
-                .iter()
-                .zip(&v)
-                .map(|(w, v)| w + v * escape_radius)
-                .collect();
-            let outcome = escaped(
-                setup, &hessian, x, &euclidean, &g, &step, &mut trial, &mut delta,
-            );
-            hessian.into_spare(&mut spare_matrix);
-            match outcome {
-                Some((length, ratio, gain)) if gain > predicted => {
-                    take(setup, x, &mut trial, &mut euclidean, &mut g);
+                // Whether a smaller damping was found indefinite this iteration.
+                let mut indefinite = false;
+                let (used_damping, factor) = loop {
+                    diagonal.clear();
+                    diagonal.extend(metric.iter().map(|d| d * damping));
+                    match hessian.factor(setup, &diagonal, std::mem::take(&mut spare)) {
+                        Ok(factor) => {
+                            w.clear();
+                            w.extend(g.iter().map(|g| -g));
+                            factor.solve_watched(&mut w, &setup.watch);
+                            if let Some(stop) = setup.watch.stopped() {
+                                return finish(stop.into(), iterations, history);
+                            }
+                            if w.iter().all(|w| w.iter().all(|c| c.is_finite())) {
+                                break (damping, factor);
+                            }
+                            spare = factor.into_blocks();
+                        }
+                        Err(FactorError::Stopped(stop)) => {
+                            return finish(stop.into(), iterations, history);
+                        }
+                        Err(FactorError::NotPositiveDefinite { .. }) => {
+                            indefinite = true;
+                            // An undamped formed matrix that fails may be one
+                            // indefinite only by its rounding: its square root
+                            // first. (Should that fail too, the matrix is
+                            // indefinite, and the square root is damped: its damped
+                            // steps are as accurate as its undamped ones.)
+                            if damping == 0.0
+                                && let Some(root) = hessian.rooted(setup, &x.matrices, &euclidean)
+                            {
+                                hessian = root;
+                                continue;
+                            }
+                        }
+                    }
+                    // Grow from where we are: jumping back to a fixed floor would
+                    // over-damp the escape from a saddle, where the needed damping
+                    // is small; an undamped step that fails restarts from the last
+                    // damping that worked, not from the first.
+                    damping = if damping == 0.0 {
+                        last_damping
+                    } else {
+                        damping * 10.0
+                    };
+                    if damping > MAX_DAMPING {
+                        // Only non-finite data gets here; stop with what we have.
+                        return finish(Reason::MaxIterations, iterations, history);
+                    }
+                };
+                if used_damping > 0.0 {
+                    last_damping = used_damping;
+                }
+                let largest = w.iter().map(|w| w.norm()).fold(0.0, f64::max);
+                let scale = if largest > MAX_STEP_ROTATION {
+                    MAX_STEP_ROTATION / largest
+                } else {
+                    1.0
+                };
+                let gw: f64 = g.iter().zip(&w).map(|(g, w)| g.dot(w)).sum();
+                let whw = hessian.quadratic(setup, &w, &g, &diagonal);
+                let predicted = -(scale * gw + 0.5 * scale * scale * whw);
+                // Near a saddle the damped step hardly moves along the negative
+                // curvature (the gradient is small there, and the damping shrinks
+                // the step most where the curvature is least), so it escapes only
+                // linearly. A step that goes on along that direction, as far as a
+                // radius the outcomes adapt, is tried first, and taken where it
+                // gains more than the damped step promises; else the damped step is
+                // tried in the same iteration, so that a negative curvature the
+                // model does not hold far costs no iteration.
+                // (Damping up to `FIRST_DAMPING` is what a formed matrix singular
+                // to rounding needs, as `at_floor` below takes it: no saddle.)
+                let escape = if indefinite && used_damping > FIRST_DAMPING {
+                    negative_curvature(setup, &hessian, &factor, &metric, used_damping, &g, &w)
+                } else {
+                    None
+                };
+                let factor = if let Some(v) = escape {
+                    spare = factor.into_blocks();
+                    let step: Vec<Vector3<f64>> = w
+                        .iter()
+                        .zip(&v)
+                        .map(|(w, v)| w + v * escape_radius)
+                        .collect();
+                    let outcome = escaped(
+                        setup, &hessian, x, &euclidean, &g, &step, &mut trial, &mut delta,
+                    );
+                    hessian.into_spare(&mut spare_matrix);
+                    match outcome {
+                        Some((length, ratio, gain)) if gain > predicted => {
+                            take(setup, x, &mut trial, &mut euclidean, &mut g);
+                            if let Some(stop) = setup.watch.stopped() {
+                                return finish(stop.into(), iterations, history);
+                            }
+                            let entry = HistoryEntry::at(
+                                iterations,
+                                barycentric + x.objective,
+                                setup,
+                                &g,
+                                length,
+                            );
+                            record(&mut history, control, phase, setup.grid.len(), entry, true);
+                            if ratio > 0.75 {
+                                escape_radius = (escape_radius * 2.0).min(MAX_STEP_ROTATION);
+                            }
+                            damping = next_damping(used_damping, true, ratio, false);
+                            untold = 0;
+                            continue;
+                        }
+                        _ => escape_radius /= 4.0,
+                    }
                     if let Some(stop) = setup.watch.stopped() {
                         return finish(stop.into(), iterations, history);
                     }
-                    let entry =
-                        HistoryEntry::at(iterations, barycentric + x.objective, setup, &g, length);
-                    record(&mut history, control, phase, setup.grid.len(), entry);
-                    if ratio > 0.75 {
-                        escape_radius = (escape_radius * 2.0).min(MAX_STEP_ROTATION);
-                    }
-                    damping = next_damping(used_damping, true, ratio, false);
-                    untold = 0;
-                    continue;
+                    None
+                } else {
+                    hessian.into_spare(&mut spare_matrix);
+                    Some(factor)
+                };
+                Step {
+                    used_damping,
+                    largest,
+                    scale,
+                    predicted,
+                    factor,
                 }
-                _ => escape_radius /= 4.0,
             }
-            if let Some(stop) = setup.watch.stopped() {
-                return finish(stop.into(), iterations, history);
-            }
-        } else {
-            hessian.into_spare(&mut spare_matrix);
-        }
+        };
+        let Step {
+            used_damping,
+            largest,
+            scale,
+            predicted,
+            factor,
+        } = step;
         if let Some(stop) = setup.watch.stopped() {
             return finish(stop.into(), iterations, history);
         }
@@ -553,6 +634,13 @@ pub(super) fn newton(
             && (largest <= control.tolerance && (accepted || reduction.negligible)
                 || used_damping == 0.0 && predicted.abs() <= 1e-6 * reduction.noise
                 || untold >= UNTOLD_STEPS);
+        if let Some(factor) = factor {
+            if accepted && used_damping == 0.0 && scale == 1.0 && largest <= REUSE_BELOW {
+                kept = Some(factor);
+            } else {
+                spare = factor.into_blocks();
+            }
+        }
         if accepted {
             take(setup, x, &mut trial, &mut euclidean, &mut g);
             if let Some(stop) = setup.watch.stopped() {
@@ -561,7 +649,14 @@ pub(super) fn newton(
         }
         let step = if accepted { largest * scale } else { 0.0 };
         let entry = HistoryEntry::at(iterations, barycentric + x.objective, setup, &g, step);
-        record(&mut history, control, phase, setup.grid.len(), entry);
+        record(
+            &mut history,
+            control,
+            phase,
+            setup.grid.len(),
+            entry,
+            factored,
+        );
         if at_floor {
             return finish(Reason::Tolerance, iterations, history);
         }
@@ -572,6 +667,18 @@ pub(super) fn newton(
             largest * scale <= control.tolerance,
         );
     }
+}
+
+/// An iteration's step `w` (kept beside it): the damping it took, its
+/// largest node rotation, the scale it is taken at, the gain the model
+/// predicts, and the factorization it came from (none when it came from
+/// the last iteration's, which is not kept twice).
+struct Step {
+    used_damping: f64,
+    largest: f64,
+    scale: f64,
+    predicted: f64,
+    factor: Option<Factored>,
 }
 
 /// The reduction ratio of a trial step: actual over predicted decrease of
@@ -647,6 +754,61 @@ mod tests {
     use super::*;
     use crate::motion::Discretization;
     use crate::motion::testing::{SAMPLE_ENERGIES, random_problem};
+    /// A short undamped step leaves its factorization to the next
+    /// iteration, once; the steps still shrink faster than quadratically,
+    /// and the run ends at the certificate's rounding level. On formed
+    /// (16 steps) and square-root (2 500 steps) grids, open and closed.
+    #[test]
+    fn a_short_step_leaves_its_factorization_to_the_next_iteration() {
+        let mut reused = 0;
+        for seed in 0..8 {
+            let energy = SAMPLE_ENERGIES[seed as usize % 3];
+            let mut problem = random_problem(seed, seed % 2 == 0, energy);
+            let steps = if seed < 4 { 16 } else { 2500 };
+            problem.discretization = Discretization::StepsPerInterval(steps);
+            problem.max_nodes = 100_000;
+            let nodes = problem.count_nodes();
+            let mut heard = Vec::new();
+            let mut listen = |p: &Progress| {
+                if p.phase == Phase::Newton && p.nodes == nodes {
+                    heard.push((p.iteration, p.factored));
+                }
+            };
+            let control = &mut Control {
+                // The rounding floor ends the run, not the tolerance.
+                tolerance: 1e-14,
+                progress: Some(&mut listen),
+                ..Control::default()
+            };
+            let solution = crate::motion::solve(&problem, control).unwrap();
+            let c = &solution.convergence;
+            assert_eq!(c.reason, Reason::Tolerance, "seed {seed}: {:#?}", c.history);
+            assert!(c.relative_imbalance <= 1e-9, "seed {seed}: {c:#?}");
+            let step = |i: usize| c.history[i].step;
+            // Steps' rounding floor (measured: 2.5e-13 rad at 2 500 steps).
+            let floor = if steps == 16 { 1e-13 } else { 1e-11 };
+            for pair in heard.windows(2) {
+                let ((before, factored_before), (i, factored)) = (pair[0], pair[1]);
+                assert_eq!(i, before + 1, "seed {seed}: {heard:?}");
+                if !factored {
+                    reused += 1;
+                    // After a factored, taken step within the bound.
+                    assert!(factored_before && before > 0, "seed {seed}: {heard:?}");
+                    let last = step(before);
+                    assert!(last > 0.0 && last <= REUSE_BELOW, "seed {seed}: {last}");
+                    if step(i) > floor {
+                        assert!(
+                            step(i) < 100.0 * last * last,
+                            "seed {seed}: {:#?}",
+                            c.history
+                        );
+                    }
+                }
+            }
+        }
+        assert!(reused >= 4, "{reused} iterations reused a factorization");
+    }
+
     #[test]
     fn newton_converges_quadratically_on_random_problems() {
         for seed in 0..12 {

@@ -79,6 +79,9 @@ impl<'a> Watch<'a> {
         mut node: impl FnMut(usize) -> T,
     ) {
         out.clear();
+        // One allocation, not the doublings of a vector grown by pushes
+        // (and their copies).
+        out.reserve(n);
         for k in 0..n {
             if self.stopped_at(k).is_some() {
                 out.resize(n, rest);

@@ -412,6 +412,7 @@ mod tests {
             iteration: 2,
             objective: Some(1.5),
             gradient_norm: Some(1e-3),
+            factored: true,
         });
         let view = job.view();
         assert_eq!(view.status, JobStatus::Running);
