@@ -72,14 +72,6 @@ fn init_tracing(default: &str) {
         .init();
 }
 
-/// mimalloc keeps the memory a grid frees for the next grid of the same
-/// job (and the next job), where glibc's allocator returned most of it to
-/// the kernel and took it back page by page: a 10^6-node solve took
-/// 1.08 million page faults with glibc, 46 000 with mimalloc, and 9 percent
-/// less processor time (README, benchmarks).
-#[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {

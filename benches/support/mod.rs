@@ -1,9 +1,5 @@
 //! What the benchmarks share.
 
-/// The service's allocator (`src/main.rs`), so that the figures are its.
-#[global_allocator]
-static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
-
 /// The process's peak resident memory in MiB (Linux), monotone over the run.
 pub fn peak_memory_mib() -> f64 {
     std::fs::read_to_string("/proc/self/status")
