@@ -128,8 +128,8 @@ const CURVATURE_ITERATIONS: usize = 8;
 /// moved most) leaves its factorization to the next iteration, which then
 /// solves with it instead of factoring its own matrix (once: the one after
 /// factors again). The matrix has moved by a relative `O(step)` since, so
-/// the step so found errs by that fraction of itself, and the iteration
-/// still converges faster than quadratically; and it costs a solve where a
+/// the step so found errs by that fraction of itself, and a factorization
+/// with its reuse converges at third order; and it costs a solve where a
 /// factorization costs about two thirds of an iteration (the last,
 /// confirming step on a fine grid started from the grid of half its steps
 /// is such a step).
