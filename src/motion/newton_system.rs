@@ -46,10 +46,7 @@ impl<'s> NewtonMatrix<'s> {
         euclidean: &'s [Matrix3<f64>],
         spare: &mut Spare,
     ) -> NewtonMatrix<'s> {
-        let order = match &setup.free_loop {
-            Some(pin) => pin.order,
-            None => setup.order,
-        };
+        let (_, order) = setup.factored_fixing();
         match order {
             Some(order) => {
                 let mut matrix = NewtonMatrix::square_root(setup, order, r, euclidean);
@@ -120,10 +117,8 @@ impl<'s> NewtonMatrix<'s> {
         r: &'s [Matrix3<f64>],
         euclidean: &'s [Matrix3<f64>],
     ) -> NewtonMatrix<'s> {
-        let frame = match &setup.free_loop {
-            Some(pin) => setup.frame_fixing(order, &pin.fixed),
-            None => setup.frame(order),
-        };
+        let (fixed, _) = setup.factored_fixing();
+        let frame = setup.frame(order, fixed);
         NewtonMatrix::SquareRoot(Box::new(RotationSystem {
             frame,
             r,
@@ -179,6 +174,7 @@ impl<'s> NewtonMatrix<'s> {
         blocks: FactorBlocks,
     ) -> Result<Factored, FactorError> {
         let pin = setup.free_loop.as_ref().map(|pin| pin.node);
+        let point = self.point();
         match self {
             NewtonMatrix::Formed(hessian, damped, _) => {
                 let factor = if damping.iter().any(|d| *d > 0.0) || pin.is_some() {
@@ -209,10 +205,6 @@ impl<'s> NewtonMatrix<'s> {
                     // rows) should be positive definite wherever the whole
                     // matrix is; should it not be, factor the whole formed
                     // (less accurate on long runs, but a step).
-                    let point = Point {
-                        r: system.r,
-                        euclidean: system.euclidean,
-                    };
                     let mut formed =
                         NewtonMatrix::Formed(setup.hessian(point.r, point.euclidean), None, point);
                     if let Ok(factor) =
@@ -362,7 +354,7 @@ mod tests {
             // The barycenter's flat system: its rows against the formed matrix.
             let flat = setup.flat_matrix();
             let system = FlatSystem {
-                frame: setup.frame(order),
+                frame: setup.frame(order, &setup.fixed),
             };
             let w: Vec<Vector3<f64>> = (0..r.len()).map(|_| rng.vector(1.0)).collect();
             let aw = flat.mul(&w);

@@ -131,11 +131,15 @@ impl<'p> Setup<'p> {
         // twice as much per factorization. (The random-problem sweeps of
         // tests/motion_newton.rs also passed with the E2 square root everywhere.)
         look()?;
-        let order = if linalg::uses_square_root(problem) {
-            Order::new(&grid, &fixed)
-        } else {
-            None
+        let square_root = linalg::uses_square_root(problem);
+        let square_root_order = |fixed: &[bool]| {
+            if square_root {
+                Order::new(&grid, fixed)
+            } else {
+                None
+            }
         };
+        let order = square_root_order(&fixed);
         let second_moment = problem.body.second_moment();
         let inertia = problem.body.inertia();
         look()?;
@@ -172,11 +176,7 @@ impl<'p> Setup<'p> {
             let node = 0;
             let mut pinned = fixed.clone();
             pinned[node] = true;
-            let order = if linalg::uses_square_root(problem) {
-                Order::new(&grid, &pinned)
-            } else {
-                None
-            };
+            let order = square_root_order(&pinned);
             let targets = Targets {
                 keys: &fit_rotations,
                 clamp: &clamp_rotations,
@@ -220,13 +220,18 @@ impl<'p> Setup<'p> {
         })
     }
 
-    pub(super) fn frame(&self, order: Order) -> Frame<'_> {
-        self.frame_fixing(order, &self.fixed)
+    /// The nodes the Newton matrix's factorizations fix and their
+    /// square-root order: a free loop's pinned ones, else the setup's.
+    pub(super) fn factored_fixing(&self) -> (&[bool], Option<Order>) {
+        match &self.free_loop {
+            Some(pin) => (&pin.fixed, pin.order),
+            None => (&self.fixed, self.order),
+        }
     }
 
     /// The frame with the nodes `fixed` fixed (a free loop's pinned factor
     /// fixes one more).
-    pub(super) fn frame_fixing<'a>(&'a self, order: Order, fixed: &'a [bool]) -> Frame<'a> {
+    pub(super) fn frame<'a>(&'a self, order: Order, fixed: &'a [bool]) -> Frame<'a> {
         Frame {
             grid: &self.grid,
             fixed,
@@ -260,7 +265,7 @@ impl<'p> Setup<'p> {
     fn flat_factor_fixing(&self, fixed: &[bool], order: Option<Order>) -> Option<Factored> {
         let from_root = |order: Order| {
             let system = FlatSystem {
-                frame: self.frame_fixing(order, fixed),
+                frame: self.frame(order, fixed),
             };
             OrderedFactor::new(&system, order, &self.watch, Default::default())
                 .ok()
