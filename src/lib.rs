@@ -16,9 +16,13 @@
 //! - [`service`]: the HTTP face: router, handlers, job store, solver pool,
 //!   metrics, shutdown.
 //!
+//! - [`allocator`]: the binaries' allocator: the system's, with large
+//!   blocks on transparent huge pages (why: its docs).
+//!
 //! Arrows point down: `service -> export -> schema -> motion` (the service
 //! also calls `schema`).
 
+pub mod allocator;
 pub mod export;
 pub mod motion;
 pub mod schema;

@@ -12,6 +12,12 @@ use motion_design::export::{self, Representation};
 use motion_design::schema::{self, Limits};
 use tracing_subscriber::EnvFilter;
 
+/// Large blocks on huge pages: prompt stops and fewer page faults on big
+/// grids (`motion_design::allocator`).
+#[global_allocator]
+static ALLOCATOR: motion_design::allocator::LargeOnHugePages =
+    motion_design::allocator::LargeOnHugePages;
+
 #[derive(Debug, Parser)]
 #[command(
     name = "motion-design",

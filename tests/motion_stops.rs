@@ -18,10 +18,16 @@ use motion_design::motion::{
 use motion_support::*;
 use nalgebra::{UnitQuaternion, Vector3};
 
+/// The binaries' allocator, whose large blocks are freed quickly enough
+/// for the stops measured here (`motion_design::allocator`).
+#[global_allocator]
+static ALLOCATOR: motion_design::allocator::LargeOnHugePages =
+    motion_design::allocator::LargeOnHugePages;
+
 /// How late a stop may take effect here, in wall time beside the other
-/// tests on two cores. The benchmark's real figures are in the README: at
-/// most 26 ms of the solver thread's time at every moment measured. Before
-/// the watch, stops came 4 to 58 s late.
+/// tests on two cores. The benchmark's real figures are in the README: on
+/// 2026-12-22 96 stops of 10^6-node runs, the latest 13.3 ms after it was
+/// due (the issue asks 50). Before the watch, stops came 4 to 58 s late.
 const GENEROUS: Duration = Duration::from_millis(400);
 
 fn key(time: f64, axis_angle: [f64; 3], translation: [f64; 3]) -> Key {

@@ -19,12 +19,25 @@ use busy::slow_job;
 
 const BINARY: &str = env!("CARGO_BIN_EXE_motion-design");
 
+/// A loopback port free now and never handed out before in this run: the
+/// kernel may give a port it just freed to the next bind, and a replica on
+/// a port meant for a Redis would answer its probe (and the Redis not start).
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    static GIVEN: std::sync::Mutex<Vec<u16>> = std::sync::Mutex::new(Vec::new());
+    let mut given = GIVEN
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    loop {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port();
+        if !given.contains(&port) {
+            given.push(port);
+            return port;
+        }
+    }
 }
 
 fn scratch(name: &str) -> PathBuf {
@@ -189,7 +202,17 @@ impl Fleet {
         self
     }
 
+    /// A replica that is ready: alive and connected to its store, so a
+    /// first submit does not race its first connection to Redis.
     async fn start(&self) -> Replica {
+        let replica = self.start_alive().await;
+        replica.until_ok("/readyz").await;
+        replica
+    }
+
+    /// A replica that is alive (`/healthz`), whether or not its store can
+    /// be reached.
+    async fn start_alive(&self) -> Replica {
         let port = free_port();
         let log = self.dir.join(format!("replica-{port}.log"));
         let mut command = Command::new(BINARY);
@@ -211,16 +234,7 @@ impl Fleet {
             base: format!("http://127.0.0.1:{port}"),
             log,
         };
-        let deadline = Instant::now() + Duration::from_secs(10);
-        loop {
-            if let Ok(answer) = client().get(replica.url("/healthz")).send().await
-                && answer.status() == StatusCode::OK
-            {
-                break;
-            }
-            assert!(Instant::now() < deadline, "replica did not start");
-            tokio::time::sleep(Duration::from_millis(20)).await;
-        }
+        replica.until_ok("/healthz").await;
         replica
     }
 }
@@ -234,6 +248,20 @@ impl Drop for Fleet {
 impl Replica {
     fn url(&self, path: &str) -> String {
         format!("{}{path}", self.base)
+    }
+
+    /// Waits (up to 10 s) until `path` answers 200.
+    async fn until_ok(&self, path: &str) {
+        let deadline = Instant::now() + Duration::from_secs(10);
+        loop {
+            if let Ok(answer) = client().get(self.url(path)).send().await
+                && answer.status() == StatusCode::OK
+            {
+                return;
+            }
+            assert!(Instant::now() < deadline, "{path} never answered 200");
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
     }
 
     fn pid(&self) -> u32 {
@@ -739,18 +767,7 @@ async fn a_redis_outage_is_503_and_not_ready_then_recovers() {
     assert_eq!(solved.status(), StatusCode::OK);
 
     redis.resume();
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while client()
-        .get(a.url("/readyz"))
-        .send()
-        .await
-        .unwrap()
-        .status()
-        != StatusCode::OK
-    {
-        assert!(Instant::now() < deadline, "never ready again");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    a.until_ok("/readyz").await;
     // The run went on meanwhile; its final state is written once Redis is back.
     let done = a
         .until(&id, Duration::from_secs(15), status_is("succeeded"))
@@ -772,7 +789,7 @@ async fn a_replica_started_before_redis_is_not_ready_until_redis_is_up() {
     redis.stop();
     let fleet = Fleet::on(&redis, "late");
     // It starts (alive) without Redis, and says why it is not ready.
-    let a = fleet.start().await;
+    let a = fleet.start_alive().await;
     let (status, headers, problem) = send(client().get(a.url("/readyz"))).await;
     assert_eq!(status, StatusCode::SERVICE_UNAVAILABLE);
     assert!(headers.contains_key("retry-after"));
@@ -793,11 +810,7 @@ async fn a_replica_started_before_redis_is_not_ready_until_redis_is_up() {
         asked.elapsed()
     );
     redis.resume();
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while send(client().get(a.url("/readyz"))).await.0 != StatusCode::OK {
-        assert!(Instant::now() < deadline, "never ready");
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    a.until_ok("/readyz").await;
     let id = a.submit(&small_job()).await;
     a.until(&id, Duration::from_secs(10), status_is("succeeded"))
         .await;

@@ -1,5 +1,10 @@
 //! What the benchmarks share.
 
+/// The binary's allocator, so that the figures are the shipped binary's.
+#[global_allocator]
+static ALLOCATOR: motion_design::allocator::LargeOnHugePages =
+    motion_design::allocator::LargeOnHugePages;
+
 /// The process's peak resident memory in MiB (Linux), monotone over the run.
 pub fn peak_memory_mib() -> f64 {
     std::fs::read_to_string("/proc/self/status")

@@ -49,16 +49,14 @@ pub(super) fn slerp(setup: &Setup<'_>) -> Vec<Matrix3<f64>> {
     let logs: Vec<Vector3<f64>> = (0..keys.len())
         .map(|a| so3_log(&(keys[a].transpose() * keys[(a + 1) % keys.len()])))
         .collect();
-    setup
-        .watch
-        .map_nodes(setup.grid.len(), Matrix3::identity(), |k| {
-            let (a, _, s) = setup.key_segment(k);
-            if s == 0.0 {
-                keys[a]
-            } else {
-                keys[a] * so3_exp(&(logs[a] * s))
-            }
-        })
+    setup.watch.map_nodes(setup.grid.len(), |k| {
+        let (a, _, s) = setup.key_segment(k);
+        if s == 0.0 {
+            keys[a]
+        } else {
+            keys[a] * so3_exp(&(logs[a] * s))
+        }
+    })
 }
 
 /// The unconstrained R^12 minimizer (every matrix entry a flat spline)

@@ -41,6 +41,7 @@ use super::linalg::{FactorBlocks, Factored};
 use super::newton_system::{NewtonMatrix, Spare};
 use super::report::{HistoryEntry, Reason};
 use super::setup::{Decrease, Setup};
+use super::watch::Stop;
 
 /// How a caller steers and observes a run.
 pub struct Control<'a> {
@@ -135,6 +136,30 @@ const CURVATURE_ITERATIONS: usize = 8;
 /// is such a step).
 const REUSE_BELOW: f64 = 1e-6;
 
+/// The rotation (radians) of the node a step `w` moves most.
+fn largest_rotation(w: &[Vector3<f64>]) -> f64 {
+    w.iter().map(|w| w.norm()).fold(0.0, f64::max)
+}
+
+/// The factor a step of largest rotation `largest` is taken at, so that no
+/// node turns by more than [`MAX_STEP_ROTATION`].
+fn step_scale(largest: f64) -> f64 {
+    (MAX_STEP_ROTATION / largest).min(1.0)
+}
+
+/// `g . w`: the objective's slope along the step `w`.
+fn slope(g: &[Vector3<f64>], w: &[Vector3<f64>]) -> f64 {
+    g.iter().zip(w).map(|(g, w)| g.dot(w)).sum()
+}
+
+/// The step `w` that solves `F w = -g` with the factorization `F`, into
+/// the loop's memory `w`.
+fn solve_step(setup: &Setup<'_>, factor: &Factored, g: &[Vector3<f64>], w: &mut Vec<Vector3<f64>>) {
+    w.clear();
+    w.extend(g.iter().map(|g| -g));
+    factor.solve_watched(w, &setup.watch);
+}
+
 /// The direction of most negative curvature of `H` in the damping metric
 /// `D`, scaled to move its node moved most by one radian and turned
 /// downhill, where `H` is formed and has one that the damping `damping`
@@ -166,7 +191,7 @@ fn negative_curvature(
         }
         factor.solve_watched(&mut v, &setup.watch);
     }
-    let largest = v.iter().map(|v| v.norm()).fold(0.0, f64::max);
+    let largest = largest_rotation(&v);
     if !(largest > 0.0 && largest.is_finite()) {
         return None;
     }
@@ -185,8 +210,7 @@ fn negative_curvature(
     if hessian.curvature(&v)? >= -0.01 * damping * metric_size {
         return None;
     }
-    let slope: f64 = g.iter().zip(&v).map(|(g, v)| g.dot(v)).sum();
-    if slope > 0.0 {
+    if slope(g, &v) > 0.0 {
         for v in v.iter_mut() {
             *v = -*v;
         }
@@ -209,11 +233,10 @@ fn escaped(
     trial: &mut Iterate,
     delta: &mut Vec<Matrix3<f64>>,
 ) -> Option<(f64, f64, f64)> {
-    let largest = step.iter().map(|w| w.norm()).fold(0.0, f64::max);
-    let scale = (MAX_STEP_ROTATION / largest).min(1.0);
-    let slope: f64 = g.iter().zip(step).map(|(g, w)| g.dot(w)).sum();
+    let largest = largest_rotation(step);
+    let scale = step_scale(largest);
     let curvature = hessian.curvature(step)?;
-    let predicted = -(scale * slope + 0.5 * scale * scale * curvature);
+    let predicted = -(scale * slope(g, step) + 0.5 * scale * scale * curvature);
     x.retract_into(setup, step, scale, trial);
     setup.watch.stopped().is_none().then_some(())?;
     let decrease = setup.decrease(&x.matrices, euclidean, &trial.matrices, delta);
@@ -269,10 +292,9 @@ impl Iterate {
     /// The iterate moved by `scale w` (each node by the exponential of its
     /// step), into `trial`, whose memory it reuses.
     fn retract_into(&self, setup: &Setup<'_>, w: &[Vector3<f64>], scale: f64, trial: &mut Iterate) {
-        let identity = UnitQuaternion::identity();
         setup
             .watch
-            .map_nodes_into(&mut trial.rotations, w.len(), identity, |k| {
+            .map_nodes_into(&mut trial.rotations, w.len(), |k| {
                 // A fixed node keeps its key's rotation to the bit: renormalizing
                 // it would move it by rounding at every step, which the decrease
                 // (zero gradient there) does not see, and between keys 1e-9
@@ -385,30 +407,16 @@ pub(super) fn newton(
     let start = HistoryEntry::at(0, barycentric + x.objective, setup, &g, 0.0);
     report(control, phase, setup.grid.len(), &start, false);
     let mut history = vec![start];
-    let mut damping = 0.0f64;
-    let mut last_damping = FIRST_DAMPING;
-    // How far (radians, at the node moved most) a step goes along a
-    // direction of negative curvature.
-    let mut escape_radius = FIRST_ESCAPE;
+    let mut damping = Damping {
+        next: 0.0,
+        last: FIRST_DAMPING,
+        escape_radius: FIRST_ESCAPE,
+    };
     // Nearly undamped full steps in a row whose gains the objective could
     // not tell (see `UNTOLD_STEPS`).
     let mut untold = 0;
     let mut iterations = 0;
-    // The last factorization's storage, for the next: an iteration factors
-    // into memory it already has ([`FactorBlocks`]). So do its other
-    // per-node vectors: the damping metric and its multiple, the step, the
-    // trial iterate (swapped with the iterate when taken) and the step's
-    // matrix differences.
-    let mut spare = FactorBlocks::default();
-    // The last iteration's factorization, where its step leaves it to this
-    // one (`REUSE_BELOW`).
-    let mut kept: Option<Factored> = None;
-    let mut spare_matrix = Spare::default();
-    let mut metric = Vec::new();
-    let mut diagonal = Vec::new();
-    let mut w = Vec::new();
-    let mut trial = Iterate::empty();
-    let mut delta = Vec::new();
+    let mut storage = Storage::default();
     let finish = |reason, iterations, history| Run {
         reason,
         iterations,
@@ -429,169 +437,40 @@ pub(super) fn newton(
         iterations += 1;
         // The step: from the kept factor where it finds one short enough,
         // else from this iteration's factorization.
-        let reused = match kept.take() {
-            Some(factor) => {
-                w.clear();
-                w.extend(g.iter().map(|g| -g));
-                factor.solve_watched(&mut w, &setup.watch);
-                spare = factor.into_blocks();
-                if let Some(stop) = setup.watch.stopped() {
-                    return finish(stop.into(), iterations, history);
-                }
-                let largest = w.iter().map(|w| w.norm()).fold(0.0, f64::max);
-                // The model is the factored matrix's, whose step solves
-                // `H w = -g`: its predicted gain is `-g.w / 2`.
-                let gw: f64 = g.iter().zip(&w).map(|(g, w)| g.dot(w)).sum();
-                (largest <= REUSE_BELOW).then_some(Step {
-                    used_damping: 0.0,
-                    largest,
-                    scale: 1.0,
-                    predicted: -0.5 * gw,
-                    factor: None,
-                })
-            }
+        let reused = match storage.kept.take() {
+            Some(factor) => match reused_step(setup, &g, factor, &mut storage) {
+                Ok(step) => step,
+                Err(stop) => return finish(stop.into(), iterations, history),
+            },
             None => None,
         };
         let factored = reused.is_none();
         let step = match reused {
             Some(step) => step,
-            None => {
-                let mut hessian =
-                    NewtonMatrix::new(setup, &x.matrices, &euclidean, &mut spare_matrix);
-                // The damped step; the damping grows tenfold until the system is
-                // positive definite, at the latest once it passes 1 (see
-                // `Setup::damping_metric`).
-                setup.damping_metric_into(&x.matrices, &euclidean, &mut metric);
-                if let Some(stop) = setup.watch.stopped() {
-                    return finish(stop.into(), iterations, history);
-                }
-                // Whether a smaller damping was found indefinite this iteration.
-                let mut indefinite = false;
-                let (used_damping, factor) = loop {
-                    diagonal.clear();
-                    diagonal.extend(metric.iter().map(|d| d * damping));
-                    match hessian.factor(setup, &diagonal, std::mem::take(&mut spare)) {
-                        Ok(factor) => {
-                            w.clear();
-                            w.extend(g.iter().map(|g| -g));
-                            factor.solve_watched(&mut w, &setup.watch);
-                            if let Some(stop) = setup.watch.stopped() {
-                                return finish(stop.into(), iterations, history);
-                            }
-                            if w.iter().all(|w| w.iter().all(|c| c.is_finite())) {
-                                break (damping, factor);
-                            }
-                            spare = factor.into_blocks();
-                        }
-                        Err(FactorError::Stopped(stop)) => {
-                            return finish(stop.into(), iterations, history);
-                        }
-                        Err(FactorError::NotPositiveDefinite { .. }) => {
-                            indefinite = true;
-                            // An undamped formed matrix that fails may be one
-                            // indefinite only by its rounding: its square root
-                            // first. (Should that fail too, the matrix is
-                            // indefinite, and the square root is damped: its damped
-                            // steps are as accurate as its undamped ones.)
-                            if damping == 0.0
-                                && let Some(root) = hessian.rooted(setup, &x.matrices, &euclidean)
-                            {
-                                hessian = root;
-                                continue;
-                            }
-                        }
-                    }
-                    // Grow from where we are: jumping back to a fixed floor would
-                    // over-damp the escape from a saddle, where the needed damping
-                    // is small; an undamped step that fails restarts from the last
-                    // damping that worked, not from the first.
-                    damping = if damping == 0.0 {
-                        last_damping
-                    } else {
-                        damping * 10.0
-                    };
-                    if damping > MAX_DAMPING {
-                        // Only non-finite data gets here; stop with what we have.
-                        return finish(Reason::MaxIterations, iterations, history);
-                    }
-                };
-                if used_damping > 0.0 {
-                    last_damping = used_damping;
-                }
-                let largest = w.iter().map(|w| w.norm()).fold(0.0, f64::max);
-                let scale = if largest > MAX_STEP_ROTATION {
-                    MAX_STEP_ROTATION / largest
-                } else {
-                    1.0
-                };
-                let gw: f64 = g.iter().zip(&w).map(|(g, w)| g.dot(w)).sum();
-                let whw = hessian.quadratic(setup, &w, &g, &diagonal);
-                let predicted = -(scale * gw + 0.5 * scale * scale * whw);
-                // Near a saddle the damped step hardly moves along the negative
-                // curvature (the gradient is small there, and the damping shrinks
-                // the step most where the curvature is least), so it escapes only
-                // linearly. A step that goes on along that direction, as far as a
-                // radius the outcomes adapt, is tried first, and taken where it
-                // gains more than the damped step promises; else the damped step is
-                // tried in the same iteration, so that a negative curvature the
-                // model does not hold far costs no iteration.
-                // (Damping up to `FIRST_DAMPING` is what a formed matrix singular
-                // to rounding needs, as `at_floor` below takes it: no saddle.)
-                let escape = if indefinite && used_damping > FIRST_DAMPING {
-                    negative_curvature(setup, &hessian, &factor, &metric, used_damping, &g, &w)
-                } else {
-                    None
-                };
-                let factor = if let Some(v) = escape {
-                    spare = factor.into_blocks();
-                    let step: Vec<Vector3<f64>> = w
-                        .iter()
-                        .zip(&v)
-                        .map(|(w, v)| w + v * escape_radius)
-                        .collect();
-                    let outcome = escaped(
-                        setup, &hessian, x, &euclidean, &g, &step, &mut trial, &mut delta,
-                    );
-                    hessian.into_spare(&mut spare_matrix);
-                    match outcome {
-                        Some((length, ratio, gain)) if gain > predicted => {
-                            take(setup, x, &mut trial, &mut euclidean, &mut g);
-                            if let Some(stop) = setup.watch.stopped() {
-                                return finish(stop.into(), iterations, history);
-                            }
-                            let entry = HistoryEntry::at(
-                                iterations,
-                                barycentric + x.objective,
-                                setup,
-                                &g,
-                                length,
-                            );
-                            record(&mut history, control, phase, setup.grid.len(), entry, true);
-                            if ratio > 0.75 {
-                                escape_radius = (escape_radius * 2.0).min(MAX_STEP_ROTATION);
-                            }
-                            damping = next_damping(used_damping, true, ratio, false);
-                            untold = 0;
-                            continue;
-                        }
-                        _ => escape_radius /= 4.0,
-                    }
+            None => match factored_step(setup, x, &euclidean, &g, &mut storage, &mut damping) {
+                Factoring::Step(step) => step,
+                Factoring::Escaped {
+                    length,
+                    ratio,
+                    used_damping,
+                } => {
+                    take(setup, x, &mut storage.trial, &mut euclidean, &mut g);
                     if let Some(stop) = setup.watch.stopped() {
                         return finish(stop.into(), iterations, history);
                     }
-                    None
-                } else {
-                    hessian.into_spare(&mut spare_matrix);
-                    Some(factor)
-                };
-                Step {
-                    used_damping,
-                    largest,
-                    scale,
-                    predicted,
-                    factor,
+                    let entry =
+                        HistoryEntry::at(iterations, barycentric + x.objective, setup, &g, length);
+                    record(&mut history, control, phase, setup.grid.len(), entry, true);
+                    if ratio > 0.75 {
+                        damping.escape_radius =
+                            (damping.escape_radius * 2.0).min(MAX_STEP_ROTATION);
+                    }
+                    damping.next = next_damping(used_damping, true, ratio, false);
+                    untold = 0;
+                    continue;
                 }
-            }
+                Factoring::Ends(reason) => return finish(reason, iterations, history),
+            },
         };
         let Step {
             used_damping,
@@ -603,11 +482,14 @@ pub(super) fn newton(
         if let Some(stop) = setup.watch.stopped() {
             return finish(stop.into(), iterations, history);
         }
-        x.retract_into(setup, &w, scale, &mut trial);
+        let Storage {
+            trial, delta, w, ..
+        } = &mut storage;
+        x.retract_into(setup, w, scale, trial);
         if let Some(stop) = setup.watch.stopped() {
             return finish(stop.into(), iterations, history);
         }
-        let decrease = setup.decrease(&x.matrices, &euclidean, &trial.matrices, &mut delta);
+        let decrease = setup.decrease(&x.matrices, &euclidean, &trial.matrices, delta);
         if let Some(stop) = setup.watch.stopped() {
             return finish(stop.into(), iterations, history);
         }
@@ -636,13 +518,13 @@ pub(super) fn newton(
                 || untold >= UNTOLD_STEPS);
         if let Some(factor) = factor {
             if accepted && used_damping == 0.0 && scale == 1.0 && largest <= REUSE_BELOW {
-                kept = Some(factor);
+                storage.kept = Some(factor);
             } else {
-                spare = factor.into_blocks();
+                storage.spare = factor.into_blocks();
             }
         }
         if accepted {
-            take(setup, x, &mut trial, &mut euclidean, &mut g);
+            take(setup, x, &mut storage.trial, &mut euclidean, &mut g);
             if let Some(stop) = setup.watch.stopped() {
                 return finish(stop.into(), iterations, history);
             }
@@ -660,13 +542,244 @@ pub(super) fn newton(
         if at_floor {
             return finish(Reason::Tolerance, iterations, history);
         }
-        damping = next_damping(
+        damping.next = next_damping(
             used_damping,
             accepted,
             ratio,
             largest * scale <= control.tolerance,
         );
     }
+}
+
+/// The Newton loop's per-node storage, kept from one iteration to the
+/// next: an iteration factors into memory it already has
+/// ([`FactorBlocks`]), and so do its other per-node vectors.
+struct Storage {
+    /// The last factorization's blocks, for the next.
+    spare: FactorBlocks,
+    /// The last iteration's factorization, where its step leaves it to
+    /// this one (`REUSE_BELOW`).
+    kept: Option<Factored>,
+    /// The formed matrices' and the square root's storage.
+    spare_matrix: Spare,
+    /// The damping metric.
+    metric: Vec<f64>,
+    /// Its multiple by the damping, the damped matrix's diagonal.
+    diagonal: Vec<f64>,
+    /// The step.
+    w: Vec<Vector3<f64>>,
+    /// The trial iterate (swapped with the iterate when taken).
+    trial: Iterate,
+    /// The step's matrix differences.
+    delta: Vec<Matrix3<f64>>,
+}
+
+impl Default for Storage {
+    fn default() -> Self {
+        Storage {
+            spare: FactorBlocks::default(),
+            kept: None,
+            spare_matrix: Spare::default(),
+            metric: Vec::new(),
+            diagonal: Vec::new(),
+            w: Vec::new(),
+            trial: Iterate::empty(),
+            delta: Vec::new(),
+        }
+    }
+}
+
+/// The damping's state from one iteration to the next.
+struct Damping {
+    /// The damping the next factorization starts from.
+    next: f64,
+    /// The last damping that factored (where an undamped step that fails
+    /// restarts from).
+    last: f64,
+    /// How far (radians, at the node moved most) a step goes along a
+    /// direction of negative curvature.
+    escape_radius: f64,
+}
+
+/// How an iteration that factors its matrix ends.
+enum Factoring {
+    /// With a step to try.
+    Step(Step),
+    /// With a step along a direction of negative curvature that gains
+    /// more than the damped step promises: its iterate in
+    /// `Storage::trial`, for the caller to take, and its length, reduction
+    /// ratio and damping.
+    Escaped {
+        length: f64,
+        ratio: f64,
+        used_damping: f64,
+    },
+    /// With the run's end.
+    Ends(Reason),
+}
+
+/// The step from the last iteration's factorization `factor`, if it is
+/// short enough to take from it (`REUSE_BELOW`); its blocks go back to
+/// the storage either way.
+fn reused_step(
+    setup: &Setup<'_>,
+    g: &[Vector3<f64>],
+    factor: Factored,
+    storage: &mut Storage,
+) -> Result<Option<Step>, Stop> {
+    let w = &mut storage.w;
+    solve_step(setup, &factor, g, w);
+    storage.spare = factor.into_blocks();
+    if let Some(stop) = setup.watch.stopped() {
+        return Err(stop);
+    }
+    let largest = largest_rotation(w);
+    // The model is the factored matrix's, whose step solves `H w = -g`:
+    // its predicted gain is `-g.w / 2`.
+    Ok((largest <= REUSE_BELOW).then_some(Step {
+        used_damping: 0.0,
+        largest,
+        scale: 1.0,
+        predicted: -0.5 * slope(g, w),
+        factor: None,
+    }))
+}
+
+/// The iteration's own factorization and its step into `storage.w`: the
+/// damping starts at `damping.next` and grows until the system is positive
+/// definite, at the latest once it passes 1 (see `Setup::damping_metric`):
+/// tenfold, or from none to `damping.last`; near a saddle, a step along
+/// the most negative curvature is tried first.
+fn factored_step(
+    setup: &Setup<'_>,
+    x: &Iterate,
+    euclidean: &[Matrix3<f64>],
+    g: &[Vector3<f64>],
+    storage: &mut Storage,
+    damping: &mut Damping,
+) -> Factoring {
+    let mut hessian = NewtonMatrix::new(setup, &x.matrices, euclidean, &mut storage.spare_matrix);
+    let Storage {
+        spare,
+        spare_matrix,
+        metric,
+        diagonal,
+        w,
+        trial,
+        delta,
+        ..
+    } = storage;
+    setup.damping_metric_into(&x.matrices, euclidean, metric);
+    if let Some(stop) = setup.watch.stopped() {
+        return Factoring::Ends(stop.into());
+    }
+    // Whether a smaller damping was found indefinite this iteration.
+    let mut indefinite = false;
+    let mut trying = damping.next;
+    let (used_damping, factor) = loop {
+        diagonal.clear();
+        diagonal.extend(metric.iter().map(|d| d * trying));
+        match hessian.factor(setup, diagonal, std::mem::take(spare)) {
+            Ok(factor) => {
+                solve_step(setup, &factor, g, w);
+                if let Some(stop) = setup.watch.stopped() {
+                    return Factoring::Ends(stop.into());
+                }
+                if w.iter().all(|w| w.iter().all(|c| c.is_finite())) {
+                    break (trying, factor);
+                }
+                *spare = factor.into_blocks();
+            }
+            Err(FactorError::Stopped(stop)) => return Factoring::Ends(stop.into()),
+            Err(FactorError::NotPositiveDefinite { .. }) => {
+                indefinite = true;
+                // An undamped formed matrix that fails may be one indefinite
+                // only by its rounding: its square root first. (Should that
+                // fail too, the matrix is indefinite, and the square root is
+                // damped: its damped steps are as accurate as its undamped
+                // ones.)
+                if trying == 0.0
+                    && let Some(root) = hessian.rooted(setup, &x.matrices, euclidean)
+                {
+                    hessian = root;
+                    continue;
+                }
+            }
+        }
+        // Grow from where we are: jumping back to a fixed floor would
+        // over-damp the escape from a saddle, where the needed damping is
+        // small; an undamped step that fails restarts from the last damping
+        // that worked, not from the first.
+        trying = if trying == 0.0 {
+            damping.last
+        } else {
+            trying * 10.0
+        };
+        if trying > MAX_DAMPING {
+            // Only non-finite data gets here; stop with what we have.
+            return Factoring::Ends(Reason::MaxIterations);
+        }
+    };
+    if used_damping > 0.0 {
+        damping.last = used_damping;
+    }
+    let largest = largest_rotation(w);
+    let scale = step_scale(largest);
+    let whw = hessian.quadratic(setup, w, g, diagonal);
+    let predicted = -(scale * slope(g, w) + 0.5 * scale * scale * whw);
+    // Near a saddle the damped step hardly moves along the negative
+    // curvature (the gradient is small there, and the damping shrinks the
+    // step most where the curvature is least), so it escapes only linearly.
+    // A step that goes on along that direction, as far as a radius the
+    // outcomes adapt, is tried first, and taken where it gains more than
+    // the damped step promises; else the damped step is tried in the same
+    // iteration, so that a negative curvature the model does not hold far
+    // costs no iteration.
+    // (Damping up to `FIRST_DAMPING` is what a formed matrix singular to
+    // rounding needs, as `at_floor` takes it: no saddle.)
+    let escape = if indefinite && used_damping > FIRST_DAMPING {
+        negative_curvature(setup, &hessian, &factor, metric, used_damping, g, w)
+    } else {
+        None
+    };
+    let Some(v) = escape else {
+        hessian.into_spare(spare_matrix);
+        return Factoring::Step(Step {
+            used_damping,
+            largest,
+            scale,
+            predicted,
+            factor: Some(factor),
+        });
+    };
+    *spare = factor.into_blocks();
+    let step: Vec<Vector3<f64>> = w
+        .iter()
+        .zip(&v)
+        .map(|(w, v)| w + v * damping.escape_radius)
+        .collect();
+    let outcome = escaped(setup, &hessian, x, euclidean, g, &step, trial, delta);
+    hessian.into_spare(spare_matrix);
+    match outcome {
+        Some((length, ratio, gain)) if gain > predicted => {
+            return Factoring::Escaped {
+                length,
+                ratio,
+                used_damping,
+            };
+        }
+        _ => damping.escape_radius /= 4.0,
+    }
+    if let Some(stop) = setup.watch.stopped() {
+        return Factoring::Ends(stop.into());
+    }
+    Factoring::Step(Step {
+        used_damping,
+        largest,
+        scale,
+        predicted,
+        factor: None,
+    })
 }
 
 /// An iteration's step `w` (kept beside it): the damping it took, its

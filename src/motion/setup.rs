@@ -498,12 +498,10 @@ impl<'p> Setup<'p> {
             .iter()
             .map(|k| body.barycenter_at(&k.pose))
             .collect();
-        let mut q = self
-            .watch
-            .map_nodes(self.grid.len(), Vector3::zeros(), |k| {
-                let (a, b, s) = self.key_segment(k);
-                keys[a] * (1.0 - s) + keys[b] * s
-            });
+        let mut q = self.watch.map_nodes(self.grid.len(), |k| {
+            let (a, b, s) = self.key_segment(k);
+            keys[a] * (1.0 - s) + keys[b] * s
+        });
         // (The flat solve keeps fixed nodes where they start.)
         for (node, pose) in &self.clamp.pinned {
             q[*node] = body.barycenter_at(pose);
@@ -559,7 +557,7 @@ impl<'p> Setup<'p> {
     ) -> Decrease {
         let watch = &self.watch;
         // (`delta`: the caller's memory, reused from step to step.)
-        watch.map_nodes_into(delta, r.len(), Matrix3::zeros(), |k| trial[k] - r[k]);
+        watch.map_nodes_into(delta, r.len(), |k| trial[k] - r[k]);
         let first = watch.sum_nodes(r.len(), |k| euclidean[k].dot(&delta[k]));
         let size = watch.sum_nodes(r.len(), |k| euclidean[k].norm() * delta[k].norm());
         let second = self
@@ -592,17 +590,16 @@ impl<'p> Setup<'p> {
             .half_gradient_into(&self.grid, r, self.rotation_targets(), euclidean);
         // (One pass for both.)
         let j = self.second_moment;
-        self.watch
-            .map_nodes_into(riemannian, r.len(), Vector3::zeros(), |k| {
-                let g = &mut euclidean[k];
-                *g = if self.fixed[k] {
-                    Matrix3::zeros()
-                } else {
-                    *g * j * 2.0
-                };
-                let m = r[k].tr_mul(g);
-                vee(&(m - m.transpose()))
-            });
+        self.watch.map_nodes_into(riemannian, r.len(), |k| {
+            let g = &mut euclidean[k];
+            *g = if self.fixed[k] {
+                Matrix3::zeros()
+            } else {
+                *g * j * 2.0
+            };
+            let m = r[k].tr_mul(g);
+            vee(&(m - m.transpose()))
+        });
     }
 
     /// The exact Hessian of the pullback at `r` (identity rows at fixed nodes).
@@ -695,7 +692,7 @@ impl<'p> Setup<'p> {
         metric: &mut Vec<f64>,
     ) {
         let largest = self.inertia.symmetric_eigenvalues().max();
-        self.watch.map_nodes_into(metric, r.len(), 0.0, |k| {
+        self.watch.map_nodes_into(metric, r.len(), |k| {
             if self.fixed[k] {
                 return 0.0;
             }
@@ -720,10 +717,9 @@ impl<'p> Setup<'p> {
         q: &[UnitQuaternion<f64>],
         matrices: &mut Vec<Matrix3<f64>>,
     ) {
-        self.watch
-            .map_nodes_into(matrices, q.len(), Matrix3::identity(), |k| {
-                q[k].to_rotation_matrix().into_inner()
-            });
+        self.watch.map_nodes_into(matrices, q.len(), |k| {
+            q[k].to_rotation_matrix().into_inner()
+        });
     }
 
     pub(super) fn gradient_norm(&self, g: &[Vector3<f64>]) -> f64 {

@@ -7,6 +7,8 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use bytemuck::Zeroable;
+
 /// Loops over nodes look at the watch once per this many nodes: a few tens
 /// of microseconds of work between looks, and a look (a clock read) costs
 /// well under 0.1 % of that.
@@ -61,30 +63,49 @@ impl<'a> Watch<'a> {
     }
 
     /// `node(k)` for every node `k < n`, looking at the watch as it goes;
-    /// once it says stop, the rest are `rest` (the caller looks at the
-    /// watch before using them).
-    pub fn map_nodes<T: Clone>(&self, n: usize, rest: T, node: impl FnMut(usize) -> T) -> Vec<T> {
-        let mut out = Vec::with_capacity(n);
-        self.map_nodes_into(&mut out, n, rest, node);
+    /// once it says stop, the rest are zero (the caller looks at the watch
+    /// before using them).
+    pub fn map_nodes<T: Zeroable>(&self, n: usize, node: impl FnMut(usize) -> T) -> Vec<T> {
+        let mut out = Vec::new();
+        self.map_nodes_into(&mut out, n, node);
         out
     }
 
     /// [`Watch::map_nodes`] into `out`, whose memory it reuses (the Newton
     /// loop's buffers: no allocation once they have grown to the grid).
-    pub fn map_nodes_into<T: Clone>(
+    ///
+    /// Storage too small for `n` is replaced by storage taken zeroed from
+    /// the allocator, so that a stop leaves the nodes not yet reached
+    /// untouched: writing zeros into fresh pages costs their page faults,
+    /// and at 10^6 nodes filling one stopped vector so took up to 60 ms
+    /// after the stop. (A block the allocator maps afresh comes zeroed by
+    /// the system, untouched; one it recycles it zeroes itself, memory
+    /// already resident, before the first node.)
+    pub fn map_nodes_into<T: Zeroable>(
         &self,
         out: &mut Vec<T>,
         n: usize,
-        rest: T,
         mut node: impl FnMut(usize) -> T,
     ) {
+        let zeroed = out.capacity() < n;
+        if zeroed {
+            // (The old storage goes first: a 10^6-node grid's peak memory
+            // holds one of them, not both.)
+            *out = Vec::new();
+            *out = bytemuck::zeroed_vec(n);
+        }
         out.clear();
-        // One allocation, not the doublings of a vector grown by pushes
-        // (and their copies).
-        out.reserve(n);
         for k in 0..n {
             if self.stopped_at(k).is_some() {
-                out.resize(n, rest);
+                if zeroed {
+                    // SAFETY: the capacity is at least `n`, and its memory
+                    // past `k` is as the allocator zeroed it (`clear` and
+                    // `push` up to `k` wrote only below), which is a value
+                    // of `T: Zeroable`.
+                    unsafe { out.set_len(n) };
+                } else {
+                    out.resize_with(n, T::zeroed);
+                }
                 break;
             }
             out.push(node(k));
@@ -122,5 +143,36 @@ mod tests {
         let far = Watch::new(None, Some(Duration::MAX), start);
         assert_eq!(far.stopped(), None);
         assert_eq!(Watch::default().stopped(), None);
+    }
+
+    /// A stopped map is `n` long, the nodes it reached mapped and the rest
+    /// zero, on fresh storage and on reused storage alike; an unstopped one
+    /// maps every node.
+    #[test]
+    fn a_stopped_map_leaves_the_rest_zero() {
+        let n = 3 * NODES_PER_LOOK + 5;
+        let flag = AtomicBool::new(false);
+        let watch = Watch::new(Some(&flag), None, Instant::now());
+        let one = |k: usize| (k + 1) as f64;
+        let mapped = watch.map_nodes(n, one);
+        assert!(mapped.iter().enumerate().all(|(k, &v)| v == one(k)));
+        let stop_after = NODES_PER_LOOK + 7;
+        let stopping = |k: usize| {
+            if k == stop_after {
+                flag.store(true, Ordering::Relaxed);
+            }
+            one(k)
+        };
+        // Fresh storage, then storage reused (filled before with ones).
+        let fresh = watch.map_nodes(n, stopping);
+        flag.store(false, Ordering::Relaxed);
+        let mut reused = vec![1.0; n];
+        watch.map_nodes_into(&mut reused, n, stopping);
+        for stopped in [fresh, reused] {
+            assert_eq!(stopped.len(), n);
+            let reached = 2 * NODES_PER_LOOK;
+            assert!((0..reached).all(|k| stopped[k] == one(k)));
+            assert!(stopped[reached..].iter().all(|&v| v == 0.0));
+        }
     }
 }
