@@ -857,7 +857,7 @@ components:
               description: "The grid of the step alone (time units): nodes at the interpolated keys and at the first and last key (the first only, for a closed motion), each interval between them split into the fewest equal steps no longer than this. Approximated keys fall between nodes wherever their times are: their fit takes the motion at the key's time on the chord between the two neighboring nodes, `(1 - a) X_k + a X_{k+1}`. So a dense stream of 10^5 lines can be fitted on 2 10^4 nodes."
               type: [number, 'null']
             accuracy:
-              description: The relative accuracy asked of the objective of the continuous minimizer, between 1e-14 and 1. The solver halves the steps from 4 per key interval, each grid starting from the one before, until the Richardson estimate of the extrapolated objective meets it; the answer has the extrapolated energies and the finest grid's motion. At the node cap it stops, with a warning at /discretization/accuracy.
+              description: The relative accuracy asked of the objective of the continuous minimizer, between 1e-14 and 1. The solver halves the steps from 4 per key interval, each grid starting from the one before, until the Richardson estimate of the extrapolated objective meets it; the answer has the extrapolated energies and the finest grid's motion. At the node cap it stops, with a warning at /discretization/accuracy; a grid whose run ends at `max_iterations` is answered as it stands, with its own energies and no estimate.
               type: [number, 'null']
               exclusiveMinimum: 0
               exclusiveMaximum: 1
@@ -1174,7 +1174,7 @@ components:
           properties:
             nodes: {type: integer, minimum: 0}
             estimated_error:
-              description: The answer's distance from the continuous minimizer, estimated by Richardson from the solution on the grid of half the steps (twice the steps where an interval has one), with a safety factor so as never to be overconfident. Absent only where no second grid is possible, or where the run was stopped (cancelled or timed out) before it had one.
+              description: The answer's distance from the continuous minimizer, estimated by Richardson from the solution on the grid of half the steps (twice the steps where an interval has one), with a safety factor so as never to be overconfident. Absent only where no second grid is possible, where the run was stopped (cancelled or timed out) before it had one, or where the answer's run ended at `max_iterations` (an estimate is the difference of two optima, and of two unconverged runs it would measure where they stopped, not the discretization). An answer whose half grid's run ended at the cap is estimated from the half grid solved again from the answer.
               type: object
               required: [objective, rotation, translation]
               additionalProperties: false

@@ -6,7 +6,7 @@
 
 mod motion_support;
 
-use motion_design::motion::{Closure, Control, Discretization, Problem, Solution, solve};
+use motion_design::motion::{Closure, Control, Discretization, Problem, Reason, Solution, solve};
 use motion_design::schema::{Limits, parse_job};
 use motion_support::*;
 
@@ -190,4 +190,76 @@ fn the_accuracy_mode_stops_at_the_node_cap_with_its_estimate() {
     let estimate = solution.estimated_error.expect("an estimate");
     assert!(estimate.objective > 1e-13, "{estimate:?}");
     assert!(matches!(job.closure, Closure::Closed { .. }));
+}
+
+/// An estimate is the difference of two optima: an answer whose run ends at
+/// the iteration cap carries none, and one whose half grid's run ended
+/// there is estimated from the half grid solved again from the answer, as
+/// if that run had converged (in the sweep of `tests/motion_robust.rs`, two
+/// capped runs crawling side by side were estimated 0.87 rad off where the
+/// answer was 2.8 rad from the optimum).
+#[test]
+fn an_estimate_comes_from_converged_grids_only() {
+    let mut rng = Rng(5);
+    for closed in [true, false] {
+        let points = random_points(&mut rng, 4);
+        let keys = random_keys(&mut rng, 4, 3.0);
+        let period = closed.then(|| keys[3].time - keys[0].time + 1.0);
+        let job = problem(&points, keys, E2, period, 16);
+        let capped = |problem: &Problem, cap: usize| {
+            let control = &mut Control {
+                max_iterations: cap,
+                ..Control::default()
+            };
+            solve(problem, control).unwrap()
+        };
+        // The accuracy mode: a grid that ends at the cap is the answer as
+        // it stands, its energies its own (the last iterate's objective)
+        // rather than extrapolated.
+        let to_accuracy = Problem {
+            discretization: Discretization::Accuracy(1e-6),
+            ..job.clone()
+        };
+        let stopped_short = capped(&to_accuracy, 1);
+        assert_eq!(stopped_short.convergence.reason, Reason::MaxIterations);
+        assert!(stopped_short.estimated_error.is_none(), "closed {closed}");
+        let last = stopped_short.convergence.history.last().expect("a history");
+        assert_eq!(
+            stopped_short.energies.objective, last.objective,
+            "closed {closed}"
+        );
+        let uncapped = solved(&job);
+        let reference = uncapped.estimated_error.expect("an estimate");
+        let unconverged = capped(&job, 1);
+        assert_eq!(unconverged.convergence.reason, Reason::MaxIterations);
+        assert!(unconverged.estimated_error.is_none(), "closed {closed}");
+        // The caps where the half grid's run stops short (it needs more
+        // iterations from the initial guess, as the uncapped run counts
+        // them) and the answer's converges (its start is the half grid's
+        // motion, near the answer's optimum).
+        let half_needs = uncapped.convergence.coarse_iterations;
+        let caps: Vec<usize> = (2..half_needs)
+            .filter(|&cap| capped(&job, cap).convergence.converged)
+            .collect();
+        assert!(!caps.is_empty(), "closed {closed}: no such cap");
+        for cap in caps {
+            let answer = capped(&job, cap);
+            let estimate = answer
+                .estimated_error
+                .unwrap_or_else(|| panic!("closed {closed} cap {cap}: an estimate"));
+            // The same optima as the uncapped run's, to their tolerance
+            // (measured within 1e-10; from the half grid as it stopped,
+            // 1.8e-6 off).
+            for (a, b, what) in [
+                (estimate.objective, reference.objective, "objective"),
+                (estimate.rotation, reference.rotation, "rotation"),
+                (estimate.translation, reference.translation, "translation"),
+            ] {
+                assert!(
+                    (a - b).abs() <= 1e-8 * b.abs(),
+                    "closed {closed} cap {cap}: {what} {a:e} vs {b:e}"
+                );
+            }
+        }
+    }
 }

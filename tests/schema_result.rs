@@ -704,6 +704,21 @@ fn the_accuracy_mode_answers_within_its_target_or_says_it_could_not() {
         .find(|w| w.pointer == "/discretization/accuracy")
         .expect("a warning at /discretization/accuracy");
     assert!(warning.message.contains("not met"), "{}", warning.message);
+    // A grid whose run ends at the iteration cap: answered as it stands,
+    // with no estimate, and a warning naming the field.
+    let short = set(accurate, "/solver/max_iterations", json!(1));
+    let result = solve(&short);
+    assert!(result.discretization.estimated_error.is_none());
+    let warning = result
+        .warnings
+        .iter()
+        .find(|w| w.pointer == "/discretization/accuracy")
+        .expect("a warning at /discretization/accuracy");
+    assert!(
+        warning.message.contains("not met") && warning.message.contains("max_iterations"),
+        "{}",
+        warning.message
+    );
 }
 
 #[test]

@@ -113,13 +113,22 @@ fn relative(a: f64, b: f64) -> f64 {
 }
 
 /// Richardson's estimate of the fine solution's error from the coarse one;
-/// `None` when the watch says stop first (the answer is complete without it).
+/// `None` when the watch says stop first (the answer is complete without it),
+/// and when either run ended short of its tolerance: the difference of two
+/// unconverged motions measures where their iterations stopped, not the
+/// discretization (two runs crawling side by side far from the optimum
+/// differ little: sweep case 79 of `tests/motion_robust.rs`, capped at 30
+/// iterations, estimated 0.87 rad where its answer lies 2.8 rad from the
+/// converged one).
 fn estimate(
     fine: &Solution,
     coarse: &Solution,
     ratio: f64,
     watch: &Watch<'_>,
 ) -> Option<EstimatedError> {
+    if !(fine.convergence.converged && coarse.convergence.converged) {
+        return None;
+    }
     let factor = SAFETY / (ratio * ratio - 1.0);
     fine.interpolate(watch).ok()?;
     let (mut rotation, mut translation) = (0.0f64, 0.0f64);
@@ -162,7 +171,14 @@ fn with_estimate(
                 Ok(fine) => fine,
                 Err(failure) => return Err(failure.or_best(coarse)),
             };
-        fine.estimated_error = estimate(&fine, &coarse, ratio, watch);
+        fine.estimated_error = if coarse.convergence.converged || !fine.convergence.converged {
+            estimate(&fine, &coarse, ratio, watch)
+        } else {
+            // The half grid stopped short of its optimum and the answer
+            // reached its own: the half grid again, started from the answer
+            // (near its optimum, as the answer is near the half grid's).
+            estimate_around(problem, &fine, control, watch, start)
+        };
         return Ok(fine);
     }
     let mut answer = sequencing::solve(problem, control, watch, start, Phase::Newton)?;
@@ -232,7 +248,8 @@ fn extrapolated(fine: &Energies, coarse: &Energies) -> Energies {
 }
 
 /// The grids halved until the extrapolated objective meets `target`. A stop
-/// answers the finest grid solved before it, with its own energies and no
+/// answers the finest grid solved before it, and a grid whose run reaches
+/// the iteration cap answers itself, each with its own energies and no
 /// estimate.
 fn to_accuracy(
     problem: &Problem,
@@ -268,6 +285,12 @@ fn to_accuracy(
                 });
             }
         };
+        if !solution.convergence.converged {
+            // Richardson's extrapolation is of optimal motions: a grid whose
+            // run stopped short (the iteration cap) is answered as it
+            // stands, with its own energies and no estimate.
+            return Ok(solution);
+        }
         if grids.len() == 3 {
             grids.remove(0);
         }

@@ -526,23 +526,40 @@ impl ValidJob {
             )
         })?;
         let mut warnings = self.warnings.clone();
-        if let (motion::Discretization::Accuracy(target), Some(error)) =
-            (self.problem.discretization, solution.estimated_error)
-            // (NaN counts as not met.)
-            && !matches!(
-                error.objective.partial_cmp(&target),
-                Some(std::cmp::Ordering::Less | std::cmp::Ordering::Equal)
-            )
-        {
-            warnings.push(FieldError {
-                pointer: "/discretization/accuracy".into(),
-                message: format!(
-                    "not met: the estimated relative error of the objective is {:e} on the \
-                     finest grid the node cap allows ({} nodes); raise max_nodes or ask for less",
-                    error.objective,
-                    solution.grid.len()
-                ),
-            });
+        if let motion::Discretization::Accuracy(target) = self.problem.discretization {
+            let nodes = solution.grid.len();
+            let unmet = match solution.estimated_error {
+                // (NaN counts as not met.)
+                Some(error)
+                    if !matches!(
+                        error.objective.partial_cmp(&target),
+                        Some(std::cmp::Ordering::Less | std::cmp::Ordering::Equal)
+                    ) =>
+                {
+                    Some(format!(
+                        "not met: the estimated relative error of the objective is {:e} on the \
+                         finest grid the node cap allows ({nodes} nodes); raise max_nodes or ask \
+                         for less",
+                        error.objective
+                    ))
+                }
+                // A grid whose run ended at the cap is answered as it stands
+                // (`motion::refinement`): nothing estimates its error.
+                None if solution.convergence.reason == motion::Reason::MaxIterations => {
+                    Some(format!(
+                        "not met: the run on the grid of {nodes} nodes ended at \
+                         /solver/max_iterations before converging, so its error is not \
+                         estimated; raise max_iterations"
+                    ))
+                }
+                _ => None,
+            };
+            if let Some(message) = unmet {
+                warnings.push(FieldError {
+                    pointer: "/discretization/accuracy".into(),
+                    message,
+                });
+            }
         }
         MotionResult::new(&solution, &self.sample_times, &self.output, &warnings)
     }
