@@ -171,13 +171,13 @@ fn with_estimate(
                 Ok(fine) => fine,
                 Err(failure) => return Err(failure.or_best(coarse)),
             };
-        fine.estimated_error = if coarse.convergence.converged || !fine.convergence.converged {
-            estimate(&fine, &coarse, ratio, watch)
-        } else {
+        fine.estimated_error = if fine.convergence.converged && !coarse.convergence.converged {
             // The half grid stopped short of its optimum and the answer
             // reached its own: the half grid again, started from the answer
             // (near its optimum, as the answer is near the half grid's).
             estimate_around(problem, &fine, control, watch, start)
+        } else {
+            estimate(&fine, &coarse, ratio, watch)
         };
         return Ok(fine);
     }
@@ -190,7 +190,8 @@ fn with_estimate(
 /// The estimated error of `answer`, a solution of `problem` on its own
 /// grid, from the grid of half the steps started from it (or, where the
 /// steps cannot be halved, of twice the steps, as [`with_estimate`] does);
-/// `None` when that grid is not solved (refused, or the watch stops first).
+/// `None` when that grid is not solved (refused, or the watch stops first),
+/// and, without solving it, when `answer` did not converge ([`estimate`]).
 /// The robust loss's later rounds (`robust.rs`) are solved on a fixed grid
 /// and estimated this way.
 pub(super) fn estimate_around(
@@ -200,6 +201,9 @@ pub(super) fn estimate_around(
     watch: &Watch<'_>,
     start: Instant,
 ) -> Option<EstimatedError> {
+    if !answer.convergence.converged {
+        return None;
+    }
     if let Some((coarse_problem, ratio)) = regridded(problem, 0.5) {
         let coarse = solve_grid(
             &coarse_problem,
