@@ -171,13 +171,13 @@ fn with_estimate(
                 Ok(fine) => fine,
                 Err(failure) => return Err(failure.or_best(coarse)),
             };
-        fine.estimated_error = if fine.convergence.converged && !coarse.convergence.converged {
-            // The half grid stopped short of its optimum and the answer
-            // reached its own: the half grid again, started from the answer
+        fine.estimated_error = if coarse.convergence.converged {
+            estimate(&fine, &coarse, ratio, watch)
+        } else {
+            // The half grid stopped short of its optimum: where the answer
+            // reached its own, the half grid again, started from the answer
             // (near its optimum, as the answer is near the half grid's).
             estimate_around(problem, &fine, control, watch, start)
-        } else {
-            estimate(&fine, &coarse, ratio, watch)
         };
         return Ok(fine);
     }
