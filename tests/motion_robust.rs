@@ -18,7 +18,7 @@ const MAX_ITERATIONS: usize = 30;
 
 /// The promises of a converged run: by the tolerance, within the iteration
 /// budget, never an objective increase, and the certificate at rounding.
-fn check(solution: &Solution, label: &str) -> Result<(), String> {
+fn check(problem: &Problem, solution: &Solution, label: &str) -> Result<(), String> {
     let c = &solution.convergence;
     // (`max_iterations` caps each grid's own run: Tolerance means at most 30.)
     if c.reason != Reason::Tolerance || c.iterations > MAX_ITERATIONS {
@@ -39,11 +39,22 @@ fn check(solution: &Solution, label: &str) -> Result<(), String> {
     // does the certificate; and so does the objective, whose normal force
     // on such a node is `1 / angle` times itself, against the rotation's
     // storage off the rotation group by eps (measured on a sweep of keys
-    // 1e-9 to 1e-5 apart: rises up to 3.2 eps / angle).
+    // 1e-9 to 1e-5 apart: rises up to 3.2 eps / angle). The angle is the
+    // one the objective sees, through the body's second moment `J`: the
+    // J-weighted size of `R_{k+1} - R_k`, which is the angle between them
+    // for an isotropic body, and a stick's tilt alone (its spin about its
+    // own axis moves none of its points: sweep case 155 of the close keys,
+    // a stick 9e-8 rad apart in all but 1.6e-8 rad in tilt, rose by 2.9
+    // eps / tilt).
+    let j = problem.body.second_moment();
     let closest = solution
         .nodes
         .windows(2)
-        .map(|w| w[0].rotation.angle_to(&w[1].rotation))
+        .map(|w| {
+            let d = w[1].rotation.to_rotation_matrix().into_inner()
+                - w[0].rotation.to_rotation_matrix().into_inner();
+            (1.5 * (d * j * d.transpose()).trace() / j.trace()).sqrt()
+        })
         .fold(f64::INFINITY, f64::min);
     let rounding = 1e-9f64.max(16.0 * f64::EPSILON / closest);
     for pair in c.history.windows(2) {
@@ -110,7 +121,7 @@ fn slender_bodies_converge_as_fast_as_round_ones() {
                 let period = closed.then(|| keys[3].time - keys[0].time + 1.5);
                 let problem = problem(&points, keys.clone(), E2, period, 32);
                 let label = format!("stick {thickness} closed {closed}");
-                check(&solved(&problem), &label).unwrap();
+                check(&problem, &solved(&problem), &label).unwrap();
             }
         }
     }
@@ -132,7 +143,7 @@ fn slender_bodies_converge_as_fast_as_round_ones() {
                 };
             }
             let label = format!("J {:?} closed {closed}", second_moment.diagonal());
-            check(&solved(&problem), &label).unwrap();
+            check(&problem, &solved(&problem), &label).unwrap();
         }
     }
 }
@@ -153,7 +164,7 @@ fn close_keys(gaps: &[f64]) {
             let problem = problem(&points, keys, E2, period, 32);
             let label = format!("gap {gap} closed {closed} {weight:?}");
             let solution = solved(&problem);
-            check(&solution, &label).unwrap();
+            check(&problem, &solution, &label).unwrap();
             // The grid of half the steps still gives the error estimate,
             // though an interval held at the shortest step keeps its steps.
             assert!(solution.estimated_error.is_some(), "{label}");
@@ -238,7 +249,7 @@ fn any_units_the_numbers_can_carry_give_the_same_motion() {
             16,
         );
         let reference = solved(&base);
-        check(&reference, "reference").unwrap();
+        check(&base, &reference, "reference").unwrap();
         for (length, mass, time) in [
             (1e3, 1.0, 1e3),
             (1e-3, 1e6, 1e-3),
@@ -250,7 +261,7 @@ fn any_units_the_numbers_can_carry_give_the_same_motion() {
             let job = in_units(&base, length, mass, time);
             let label = format!("units {length:e} {mass:e} {time:e} closed {closed}");
             let solution = solved(&job);
-            check(&solution, &label).unwrap();
+            check(&job, &solution, &label).unwrap();
             // The same motion: rotations equal, translations scaled.
             for (a, b) in solution.nodes.iter().zip(&reference.nodes) {
                 assert!(a.rotation.angle_to(&b.rotation) < 1e-9, "{label}");
@@ -284,7 +295,7 @@ fn closed_loops_of_approximated_keys_converge_at_the_node_cap() {
     problem.max_nodes = 1_000_000;
     let solution = solved(&problem);
     assert_eq!(solution.nodes.len(), 200_000);
-    check(&solution, "closed approximation loop 200 000").unwrap();
+    check(&problem, &solution, "closed approximation loop 200 000").unwrap();
 }
 
 #[test]
@@ -306,7 +317,7 @@ fn loops_held_by_weak_weights_alone_converge() {
         job.max_nodes = 1_000_000;
         let label = format!("weight {weight:e}, {} steps", 3 * steps);
         let solution = solved(&job);
-        check(&solution, &label).unwrap();
+        check(&job, &solution, &label).unwrap();
         // The motion holds still on average where the keys pull weakly: the
         // barycenters' mean is the keys' (weighted alike, in the fit alone),
         // against an independent sum.
@@ -430,12 +441,15 @@ fn a_thousand_hard_random_jobs_converge_fast() {
 }
 
 /// The close keys' sweep's jobs that still end at `max_iterations` (issue 8
-/// stays open on them): far from the optimum their damped steps gain
-/// little, the model failing at small damping (a nonconvex landscape around
-/// the short step, not its rounding). Every other job must converge. They
-/// sit at an edge: 677 converged before the square root's QR was reordered
-/// (results equal to rounding) and crawls after it.
-const CLOSE_KEYS_CRAWLING: &[usize] = &[79, 86, 677];
+/// stays open on it). Every other job must converge. 677 sits at an edge:
+/// it converged before the square root's QR was reordered (results equal
+/// to rounding) and crawls after it, on steps of 1e-4 to 1e-7 rad whose
+/// gains the objective realizes at half or twice their predictions: its
+/// close pair, both approximated, lies 1e-9 rad apart, where the stored
+/// rotations' rounding is eps / angle of the pair's relative rotation.
+/// (79 and 86, slender sticks, crawled until the retraction spun them
+/// about their own axis apart from the rest of the step: `Setup::retract`.)
+const CLOSE_KEYS_CRAWLING: &[usize] = &[677];
 
 /// Every job of a sweep whose every job has a pair of keys 1e-9 to 1e-5 of
 /// the other intervals apart converges within `MAX_ITERATIONS`, but for
@@ -461,7 +475,7 @@ fn sweep(seed: u64, close: bool, crawling: &[usize]) {
         };
         let outcome = solve(&job, control)
             .map_err(|e| format!("case {case}: {label}: refused: {e:?}"))
-            .and_then(|solution| check(&solution, &format!("case {case}: {label}")));
+            .and_then(|solution| check(&job, &solution, &format!("case {case}: {label}")));
         if let Err(e) = outcome {
             if crawling.contains(&case) && e.contains("MaxIterations") {
                 crawled.push(case);
@@ -521,7 +535,7 @@ fn random_approximations_with_keys_between_nodes_converge_fast() {
         };
         match solve(&job, control) {
             Ok(solution) => {
-                if let Err(e) = check(&solution, &label) {
+                if let Err(e) = check(&job, &solution, &label) {
                     failures.push(e);
                 }
             }

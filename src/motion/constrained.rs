@@ -9,8 +9,8 @@
 //! that lets obstacle-free jobs solve the barycenters by one linear solve
 //! and the rotations by Newton on SO(3) no longer holds. Here both halves
 //! are iterated together, six unknowns per free node: `q_k <- q_k + dq_k`
-//! and the rotations' own retraction `R_k <- R_k exp([w_k]x)` (body frame,
-//! as in [`super::newton`]), whose Hessian blocks [`Setup::hessian`] gives.
+//! and the rotations' own retraction [`Setup::retract`] (body frame, as in
+//! [`super::newton`]), whose Hessian blocks [`Setup::hessian`] gives.
 //!
 //! Method, in three phases, all inside one damped Newton iteration:
 //!
@@ -53,9 +53,10 @@ use faer::Side;
 use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
 use faer::sparse::{SparseColMat, Triplet};
-use nalgebra::{DMatrix, DVector, Matrix3, Matrix6, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{DMatrix, DVector, Matrix3, Matrix6, Vector3, Vector6};
 
 use super::linalg::banded::BlockBanded;
+use super::linalg::systems;
 use super::newton::Iterate;
 use super::obstacles::Obstacles;
 use super::pose::hat;
@@ -261,7 +262,8 @@ impl<'a> Solver<'a> {
     /// the point is `x = q + R (a + w x a + w x (w x a) / 2 + ...)`, so
     /// `dx/dw = -R [a]x`, and the second-order term adds
     /// `sym(n' a^T) - (n' . a) 1` (`n' = R^T grad phi`) to the rotational
-    /// block, as the retraction's curvature term does in [`Setup::hessian`].
+    /// block, as the retraction's curvature term does in [`Setup::hessian`],
+    /// and so does the split retraction's spin term (`systems::spin_block`).
     fn linearized(&self, state: &State, c: Constraint) -> Linearized {
         let k = self.free[c.node];
         let r = state.x.matrices[k];
@@ -274,7 +276,8 @@ impl<'a> Solver<'a> {
         gradient.fixed_rows_mut::<3>(0).copy_from(&d.gradient);
         gradient.fixed_rows_mut::<3>(3).copy_from(&a.cross(&n_body));
         let na = n_body * a.transpose();
-        let curvature = (na + na.transpose()) * 0.5 - Matrix3::identity() * n_body.dot(&a);
+        let curvature = (na + na.transpose()) * 0.5 - Matrix3::identity() * n_body.dot(&a)
+            + systems::spin_block(&a.cross(&n_body), &self.setup.spin_axis);
         let qw = d.hessian * jw;
         let mut hessian = Matrix6::zeros();
         hessian.fixed_view_mut::<3, 3>(0, 0).copy_from(&d.hessian);
@@ -436,9 +439,7 @@ impl<'a> Solver<'a> {
         for (f, &k) in self.free.iter().enumerate() {
             q[k] += Vector3::new(d[6 * f], d[6 * f + 1], d[6 * f + 2]) * alpha;
             let w = Vector3::new(d[6 * f + 3], d[6 * f + 4], d[6 * f + 5]) * alpha;
-            let mut next = rotations[k] * UnitQuaternion::from_scaled_axis(w);
-            next.renormalize();
-            rotations[k] = next;
+            rotations[k] = self.setup.retract(&rotations[k], &w);
         }
         State {
             q,

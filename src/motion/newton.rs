@@ -302,9 +302,7 @@ impl Iterate {
                 if setup.fixed[k] {
                     return self.rotations[k];
                 }
-                let mut next = self.rotations[k] * UnitQuaternion::from_scaled_axis(w[k] * scale);
-                next.renormalize();
-                next
+                setup.retract(&self.rotations[k], &(w[k] * scale))
             });
         trial.settle(setup);
     }

@@ -127,6 +127,7 @@ impl<'s> NewtonMatrix<'s> {
             hat_root: setup.hat_root,
             inertia_root: setup.inertia_root,
             damping: Vec::new(),
+            spin_axis: setup.spin_axis,
         }))
     }
 

@@ -64,6 +64,9 @@ pub(super) struct Setup<'p> {
     clamp_rotations: Vec<Matrix3<f64>>,
     pub second_moment: Matrix3<f64>,
     pub inertia: Matrix3<f64>,
+    /// The body's axis of least inertia (a stick's own axis): the retraction
+    /// spins about it apart from the rest of the step ([`Setup::retract`]).
+    pub spin_axis: Vector3<f64>,
     /// The Hessian weights besides E2's and the one-node terms' (E1, and
     /// the fit of keys between nodes), for the square-root systems' small
     /// part; `None` when there are none.
@@ -142,6 +145,13 @@ impl<'p> Setup<'p> {
         let order = square_root_order(&fixed);
         let second_moment = problem.body.second_moment();
         let inertia = problem.body.inertia();
+        let spin_axis = {
+            let eigen = inertia.symmetric_eigen();
+            eigen
+                .eigenvectors
+                .column(eigen.eigenvalues.imin())
+                .into_owned()
+        };
         look()?;
         let clamp_barycenters = clamp.springs.iter().map(|s| s.barycenter).collect();
         let clamp_rotations: Vec<Matrix3<f64>> = clamp.springs.iter().map(|s| s.rotation).collect();
@@ -209,6 +219,7 @@ impl<'p> Setup<'p> {
             target,
             second_moment,
             inertia,
+            spin_axis,
             small_form,
             order,
             free_loop,
@@ -330,7 +341,9 @@ impl<'p> Setup<'p> {
     /// (`J_r` the right Jacobian of `exp`, `1 - [v]x / 2 + ..`), so its
     /// Hessian gives `(H_q E)_k a = (R_k^T a) x g_k / 2`, from the gradient
     /// `g_k` of `q` alone; the linear pull's pullback Hessian is its
-    /// curvature block alone. Neither holds a difference of the smoothness
+    /// curvature block alone. Both are the exponential retraction's; the
+    /// split one ([`Setup::retract`]) adds its spin block of the whole
+    /// gradient, node by node. None holds a difference of the smoothness
     /// entries of `h^-3`, which the product `H E` would round against.
     pub(super) fn loop_rotation_mode_into(
         &self,
@@ -351,9 +364,25 @@ impl<'p> Setup<'p> {
             let m = r[k].tr_mul(&(euclidean[k] - linear));
             let g = vee(&(m - m.transpose()));
             let d = damping.get(k).copied().unwrap_or(0.0);
-            (hat(&g) * -0.5 + systems::curvature_block(&linear, &r[k]) + Matrix3::identity() * d)
+            let spin = systems::spin_block(&g, &self.spin_axis);
+            (hat(&g) * -0.5
+                + spin
+                + systems::curvature_block(&linear, &r[k], &self.spin_axis)
+                + Matrix3::identity() * d)
                 * blocks.mode[k]
         }));
+    }
+
+    /// The rotation `q` moved by the body-frame step `w`: `q exp([w]x)`, or
+    /// with a spin axis `n`, `q exp([w - (w.n) n]x) exp([(w.n) n]x)`.
+    pub(super) fn retract(&self, q: &UnitQuaternion<f64>, w: &Vector3<f64>) -> UnitQuaternion<f64> {
+        let n = &self.spin_axis;
+        let spin = w.dot(n);
+        let mut next = q
+            * UnitQuaternion::from_scaled_axis(w - n * spin)
+            * UnitQuaternion::from_scaled_axis(n * spin);
+        next.renormalize();
+        next
     }
 
     /// Drops the flat factor, built again should it be asked for.
@@ -627,10 +656,8 @@ impl<'p> Setup<'p> {
                 *h.diag_mut(k) = Matrix3::identity();
                 continue;
             }
-            let m = euclidean[k].tr_mul(&r[k]);
-            let symmetric = (m + m.transpose()) * 0.5;
-            *h.diag_mut(k) = self.inertia * (2.0 * self.objective.weights.diag[k]) + symmetric
-                - Matrix3::identity() * m.trace();
+            *h.diag_mut(k) = self.inertia * (2.0 * self.objective.weights.diag[k])
+                + systems::curvature_block(&euclidean[k], &r[k], &self.spin_axis);
             for d in 1..=self.objective.weights.bandwidth {
                 let Some(l) = self.grid.neighbor(k, d as isize) else {
                     continue;
@@ -696,7 +723,7 @@ impl<'p> Setup<'p> {
             if self.fixed[k] {
                 return 0.0;
             }
-            let curvature = systems::curvature_block(&euclidean[k], &r[k]);
+            let curvature = systems::curvature_block(&euclidean[k], &r[k], &self.spin_axis);
             let stiffness = 2.0 * self.objective.weights.diag[k] * largest;
             curvature.norm().max(1e-12 * stiffness)
         });
@@ -762,12 +789,47 @@ pub(super) mod tests {
             .collect()
     }
 
+    /// The split retraction moves a stick's own axis where the step's tilt
+    /// alone puts it, whatever its spin; it is `exp([w]x)` to first order
+    /// and `exp([w + s (w x n) / 2]x)` to second (`s = w . n`: the term that
+    /// `systems::spin_block` adds to the curvature block, checked against
+    /// finite differences in the test below).
+    #[test]
+    fn the_retraction_spins_about_the_axis_of_least_inertia_apart() {
+        let mut problem = random_problem(3, false, SAMPLE_ENERGIES[0]);
+        let axis = Vector3::new(1.0, 2.0, -2.0) / 3.0;
+        let side = axis.cross(&Vector3::z()).normalize();
+        let points = [axis, -axis, side * 1e-4, -side * 1e-4];
+        problem.body = Body::from_points(&points, None).unwrap();
+        let setup = Setup::new(&problem);
+        let n = setup.spin_axis;
+        assert!((n.dot(&axis).abs() - 1.0).abs() < 1e-12, "{n}");
+        let mut rng = Stream(5);
+        for _ in 0..100 {
+            let q = UnitQuaternion::from_scaled_axis(rng.vector(3.0));
+            let w = rng.vector(1.5);
+            let tilt = w - n * w.dot(&n);
+            let (moved, tilted) = (setup.retract(&q, &w) * n, setup.retract(&q, &tilt) * n);
+            assert!((moved - tilted).norm() < 1e-14, "{moved} vs {tilted}");
+            for t in [1e-2, 1e-3] {
+                let w = w * t;
+                let split = setup.retract(&q, &w);
+                let term = w.cross(&n) * (w.dot(&n) / 2.0);
+                let second = q * UnitQuaternion::from_scaled_axis(w + term);
+                let first = q * UnitQuaternion::from_scaled_axis(w);
+                let third = w.norm().powi(3);
+                assert!(split.angle_to(&second) < third, "t {t}");
+                assert!(
+                    (split.angle_to(&first) - term.norm()).abs() < third,
+                    "t {t}"
+                );
+            }
+        }
+    }
+
     fn pullback(setup: &Setup<'_>, q: &[UnitQuaternion<f64>], w: &[Vector3<f64>]) -> f64 {
-        let moved: Vec<UnitQuaternion<f64>> = q
-            .iter()
-            .zip(w)
-            .map(|(q, w)| q * UnitQuaternion::from_scaled_axis(*w))
-            .collect();
+        let moved: Vec<UnitQuaternion<f64>> =
+            q.iter().zip(w).map(|(q, w)| setup.retract(q, w)).collect();
         setup.objective(&setup.matrices(&moved))
     }
 

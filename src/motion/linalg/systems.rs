@@ -14,7 +14,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use crate::motion::energy::{self, QuadraticForm};
 use crate::motion::grid::Grid;
-use crate::motion::pose::hat;
+use crate::motion::pose::{hat, vee};
 
 use super::FactorBlocks;
 use super::banded::FactorError;
@@ -282,16 +282,34 @@ pub struct RotationSystem<'a> {
     pub inertia_root: Matrix3<f64>,
     /// Added to the diagonal: `damping[k] 1` (empty: none).
     pub damping: Vec<f64>,
+    /// The retraction's spin axis ([`crate::motion::setup::Setup::retract`]).
+    pub spin_axis: Vector3<f64>,
 }
 
 /// The curvature block of the retraction at a node, `sym(M) - tr(M) 1` with
-/// `M = G^T R` (`G` the node's Euclidean gradient, `R` its rotation): the
+/// `M = G^T R` (`G` the node's Euclidean gradient, `R` its rotation), the
 /// second-order term of `exp([w]x)` in the pullback's Hessian, where its
-/// indefiniteness comes from. (`Setup::hessian` adds it to the stiffness
-/// in its own order of operations.)
-pub fn curvature_block(euclidean: &Matrix3<f64>, r: &Matrix3<f64>) -> Matrix3<f64> {
+/// indefiniteness comes from; plus the split retraction's [`spin_block`]
+/// about `spin_axis`.
+pub fn curvature_block(
+    euclidean: &Matrix3<f64>,
+    r: &Matrix3<f64>,
+    spin_axis: &Vector3<f64>,
+) -> Matrix3<f64> {
     let m = euclidean.tr_mul(r);
-    (m + m.transpose()) * 0.5 - Matrix3::identity() * m.trace()
+    let gradient = vee(&(m.transpose() - m));
+    (m + m.transpose()) * 0.5 - Matrix3::identity() * m.trace() + spin_block(&gradient, spin_axis)
+}
+
+/// The second-order term the split retraction `R exp([w - (w.n) n]x)
+/// exp([(w.n) n]x)` adds to `exp([w]x)`'s in a pullback's Hessian (`n` the
+/// spin axis, `g` the function's body-frame gradient, `g . w` its
+/// first-order change): by Baker-Campbell-Hausdorff the split moves by
+/// `w + (w.n) (w x n) / 2` to second order, so the function gains
+/// `(w.n) (n x g).w / 2`.
+pub fn spin_block(gradient: &Vector3<f64>, axis: &Vector3<f64>) -> Matrix3<f64> {
+    let pull = axis.cross(gradient);
+    (axis * pull.transpose() + pull * axis.transpose()) * 0.5
 }
 
 /// The symmetric square root of a positive semidefinite 3x3 matrix.
@@ -412,7 +430,7 @@ impl SquareRoot for RotationSystem<'_> {
         if self.frame.fixed[k] {
             return (Matrix3::zeros(), Matrix3::zeros());
         }
-        let mut diag = curvature_block(&self.euclidean[k], &self.r[k]);
+        let mut diag = curvature_block(&self.euclidean[k], &self.r[k], &self.spin_axis);
         if let Some(d) = self.damping.get(k) {
             diag += Matrix3::identity() * *d;
         }
