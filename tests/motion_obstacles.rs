@@ -42,17 +42,16 @@ fn sphere(center: [f64; 3], radius: f64) -> Obstacle {
 
 /// A straight E2 motion along x, through a sphere a little below its line.
 fn through_sphere(steps: usize) -> Problem {
+    through_sphere_with(&small_gripper(), steps)
+}
+
+/// [`through_sphere`] with the body of `points`.
+fn through_sphere_with(points: &Points, steps: usize) -> Problem {
     let keys = vec![
         key(0.0, Vector3::new(-3.0, 0.0, 0.0), 0.0),
         key(2.0, Vector3::new(3.0, 0.0, 0.0), 1.0),
     ];
-    let mut p = problem(
-        &small_gripper(),
-        keys,
-        EnergyWeights::default(),
-        None,
-        steps,
-    );
+    let mut p = problem(points, keys, EnergyWeights::default(), None, steps);
     p.obstacles = Obstacles {
         shapes: vec![sphere([0.0, -0.2, 0.0], 1.0)],
         radii: vec![],
@@ -250,6 +249,35 @@ fn the_motion_that_passed_through_a_sphere_goes_around_it() {
     let middle = around.body.barycenter_at(&around.nodes[8]);
     assert!(middle.y > 0.5, "{middle}");
     // Going around costs energy.
+    assert!(around.energies.objective > free.energies.objective);
+    assert_kkt(&p, &around);
+}
+
+/// A slender rod (its least inertia 3e-4 of its largest), whose steps
+/// spin about its own axis apart from the rest (the split retraction, with
+/// its spin term in every constraint's Hessian), goes around the sphere at
+/// a KKT point too.
+#[test]
+fn a_slender_rod_goes_around_the_sphere_at_a_kkt_point() {
+    let rod: Points = [
+        [0.0, 0.0, 0.6],
+        [0.0, 0.0, -0.6],
+        [0.01, 0.0, 0.0],
+        [-0.01, 0.0, 0.0],
+    ]
+    .iter()
+    .map(|p| (Vector3::from(*p), 1.0))
+    .collect();
+    let p = through_sphere_with(&rod, 16);
+    let free = solved(&without_obstacles(&p));
+    assert!(smallest(&node_clearances(&p, &free.nodes)) < -0.2);
+    let around = solved(&p);
+    let least = smallest(&node_clearances(&p, &around.nodes));
+    assert!((-1e-12..1e-12).contains(&least), "least clearance {least}");
+    let report = around.clearance.as_ref().expect("a clearance report");
+    assert!(report.active_constraints >= 1, "{report:?}");
+    assert!(report.kkt_residual < 1e-10, "{report:?}");
+    assert!(report.feasible);
     assert!(around.energies.objective > free.energies.objective);
     assert_kkt(&p, &around);
 }

@@ -159,26 +159,7 @@ pub(super) fn solve(
     barycenters: Vec<Vector3<f64>>,
     x: Iterate,
 ) -> Result<Outcome, Stop> {
-    let body = setup.body();
-    let s = body.barycenter();
-    let free: Vec<usize> = (0..setup.grid.len()).filter(|&k| !setup.fixed[k]).collect();
-    let mut index = vec![None; setup.grid.len()];
-    for (f, &k) in free.iter().enumerate() {
-        index[k] = Some(f);
-    }
-    let mut solver = Solver {
-        setup,
-        obstacles,
-        watch,
-        arms: body.feature_points().iter().map(|(p, _)| p - s).collect(),
-        free,
-        index,
-        mass: body.mass(),
-        symbolic: None,
-        iterations: 0,
-        history: Vec::new(),
-        progress,
-    };
+    let mut solver = Solver::new(setup, obstacles, watch, progress);
     let mut state = State { q: barycenters, x };
     let feasible = solver.feasibility_and_barrier(&mut state)?;
     let finish = if feasible {
@@ -223,6 +204,34 @@ pub(super) fn solve(
 }
 
 impl<'a> Solver<'a> {
+    fn new(
+        setup: &'a Setup<'a>,
+        obstacles: &'a Obstacles,
+        watch: &'a Watch<'a>,
+        progress: &'a mut dyn FnMut(usize, f64, f64),
+    ) -> Solver<'a> {
+        let body = setup.body();
+        let s = body.barycenter();
+        let free: Vec<usize> = (0..setup.grid.len()).filter(|&k| !setup.fixed[k]).collect();
+        let mut index = vec![None; setup.grid.len()];
+        for (f, &k) in free.iter().enumerate() {
+            index[k] = Some(f);
+        }
+        Solver {
+            setup,
+            obstacles,
+            watch,
+            arms: body.feature_points().iter().map(|(p, _)| p - s).collect(),
+            free,
+            index,
+            mass: body.mass(),
+            symbolic: None,
+            iterations: 0,
+            history: Vec::new(),
+            progress,
+        }
+    }
+
     /// An iteration's history entry, and its progress report.
     fn record(&mut self, state: &State, gradient_norm: f64) {
         let objective = self.objective(state);
@@ -276,8 +285,10 @@ impl<'a> Solver<'a> {
         gradient.fixed_rows_mut::<3>(0).copy_from(&d.gradient);
         gradient.fixed_rows_mut::<3>(3).copy_from(&a.cross(&n_body));
         let na = n_body * a.transpose();
-        let curvature = (na + na.transpose()) * 0.5 - Matrix3::identity() * n_body.dot(&a)
-            + systems::spin_block(&a.cross(&n_body), &self.setup.spin_axis);
+        let spin = (self.setup.spin_axis).map_or(Matrix3::zeros(), |n| {
+            systems::spin_block(&a.cross(&n_body), &n)
+        });
+        let curvature = (na + na.transpose()) * 0.5 - Matrix3::identity() * n_body.dot(&a) + spin;
         let qw = d.hessian * jw;
         let mut hessian = Matrix6::zeros();
         hessian.fixed_view_mut::<3, 3>(0, 0).copy_from(&d.hessian);
@@ -806,5 +817,90 @@ impl<'a> Solver<'a> {
             .map(|(&c, lam)| (self.linearized(state, c).gradient * *lam).norm())
             .sum();
         (g.norm() + forces + self.objective(state).abs()).max(f64::MIN_POSITIVE)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::motion::body::Body;
+    use crate::motion::obstacles::Obstacle;
+    use crate::motion::testing::{SAMPLE_ENERGIES, Stream, random_problem};
+    use nalgebra::UnitQuaternion;
+
+    /// Each constraint's gradient and Hessian in `(dq, w)` are those of
+    /// its clearance along the solver's own step (`Solver::step`, the
+    /// retraction), by central differences: for a round body and for a
+    /// slender one, whose steps spin apart (`Setup::retract`).
+    #[test]
+    fn a_constraints_derivatives_match_finite_differences_along_the_step() {
+        for slender in [false, true] {
+            let mut problem = random_problem(43, false, SAMPLE_ENERGIES[0]);
+            if slender {
+                let axis = Vector3::new(0.6, 0.0, 0.8);
+                let side = Vector3::new(0.0, 1.0, 0.0) * 0.02;
+                problem.body = Body::from_points(&[axis, -axis, side, -side], None).unwrap();
+            }
+            problem.obstacles = Obstacles {
+                shapes: vec![Obstacle::Sphere {
+                    center: Vector3::new(0.3, -0.2, 0.5),
+                    radius: 0.4,
+                }],
+                radii: vec![],
+                refine: None,
+            };
+            let setup = Setup::new(&problem);
+            assert_eq!(setup.spin_axis.is_some(), slender);
+            let watch = Watch::default();
+            let mut progress = |_: usize, _: f64, _: f64| {};
+            let solver = Solver::new(&setup, &problem.obstacles, &watch, &mut progress);
+            let mut rng = Stream(44);
+            let n = setup.grid.len();
+            let rotations = (0..n)
+                .map(|_| UnitQuaternion::from_scaled_axis(rng.vector(2.0)))
+                .collect();
+            let state = State {
+                q: (0..n).map(|_| rng.vector(1.0)).collect(),
+                x: Iterate::new(&setup, rotations),
+            };
+            let size = 6 * solver.free.len();
+            let eps = 1e-4;
+            for node in [0, solver.free.len() / 2] {
+                for point in 0..solver.arms.len() {
+                    let c = Constraint {
+                        node,
+                        point,
+                        obstacle: 0,
+                    };
+                    let l = solver.linearized(&state, c);
+                    let along = |d: &[(usize, f64)]| {
+                        let mut step = DVector::zeros(size);
+                        for (i, t) in d {
+                            step[6 * node + i] += t;
+                        }
+                        solver.clearance(&solver.step(&state, &step, 1.0), c)
+                    };
+                    assert!((along(&[]) - l.value).abs() < 1e-14);
+                    for i in 0..6 {
+                        let fd = (along(&[(i, eps)]) - along(&[(i, -eps)])) / (2.0 * eps);
+                        assert!(
+                            (fd - l.gradient[i]).abs() < 1e-7,
+                            "gradient {i}: {fd} vs {}",
+                            l.gradient[i]
+                        );
+                        for j in 0..6 {
+                            let f = |a: f64, b: f64| along(&[(i, a * eps), (j, b * eps)]);
+                            let fd = (f(1.0, 1.0) - f(1.0, -1.0) - f(-1.0, 1.0) + f(-1.0, -1.0))
+                                / (4.0 * eps * eps);
+                            assert!(
+                                (fd - l.hessian[(i, j)]).abs() < 1e-5,
+                                "slender {slender} hessian {i},{j}: {fd} vs {}",
+                                l.hessian[(i, j)]
+                            );
+                        }
+                    }
+                }
+            }
+        }
     }
 }

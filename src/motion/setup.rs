@@ -40,6 +40,10 @@ pub(super) struct Pin {
     pub linear_gradient: Vec<(usize, Matrix3<f64>)>,
 }
 
+/// A body whose least inertia is below this fraction of its largest is
+/// slender: its steps spin about that axis apart ([`Setup::retract`]).
+const SLENDER: f64 = 0.1;
+
 /// The fixed data of one problem: grid, energy matrix, keys on nodes.
 pub(super) struct Setup<'p> {
     pub problem: &'p Problem,
@@ -66,7 +70,7 @@ pub(super) struct Setup<'p> {
     pub inertia: Matrix3<f64>,
     /// The body's axis of least inertia (a stick's own axis): the retraction
     /// spins about it apart from the rest of the step ([`Setup::retract`]).
-    pub spin_axis: Vector3<f64>,
+    pub spin_axis: Option<Vector3<f64>>,
     /// The Hessian weights besides E2's and the one-node terms' (E1, and
     /// the fit of keys between nodes), for the square-root systems' small
     /// part; `None` when there are none.
@@ -147,10 +151,9 @@ impl<'p> Setup<'p> {
         let inertia = problem.body.inertia();
         let spin_axis = {
             let eigen = inertia.symmetric_eigen();
-            eigen
-                .eigenvectors
-                .column(eigen.eigenvalues.imin())
-                .into_owned()
+            let least = eigen.eigenvalues.imin();
+            (eigen.eigenvalues[least] < SLENDER * eigen.eigenvalues.max())
+                .then(|| eigen.eigenvectors.column(least).into_owned())
         };
         look()?;
         let clamp_barycenters = clamp.springs.iter().map(|s| s.barycenter).collect();
@@ -364,10 +367,12 @@ impl<'p> Setup<'p> {
             let m = r[k].tr_mul(&(euclidean[k] - linear));
             let g = vee(&(m - m.transpose()));
             let d = damping.get(k).copied().unwrap_or(0.0);
-            let spin = systems::spin_block(&g, &self.spin_axis);
+            let spin = self
+                .spin_axis
+                .map_or(Matrix3::zeros(), |n| systems::spin_block(&g, &n));
             (hat(&g) * -0.5
                 + spin
-                + systems::curvature_block(&linear, &r[k], &self.spin_axis)
+                + systems::curvature_block(&linear, &r[k], self.spin_axis.as_ref())
                 + Matrix3::identity() * d)
                 * blocks.mode[k]
         }));
@@ -376,11 +381,14 @@ impl<'p> Setup<'p> {
     /// The rotation `q` moved by the body-frame step `w`: `q exp([w]x)`, or
     /// with a spin axis `n`, `q exp([w - (w.n) n]x) exp([(w.n) n]x)`.
     pub(super) fn retract(&self, q: &UnitQuaternion<f64>, w: &Vector3<f64>) -> UnitQuaternion<f64> {
-        let n = &self.spin_axis;
-        let spin = w.dot(n);
-        let mut next = q
-            * UnitQuaternion::from_scaled_axis(w - n * spin)
-            * UnitQuaternion::from_scaled_axis(n * spin);
+        let mut next = match &self.spin_axis {
+            Some(n) => {
+                let spin = w.dot(n);
+                q * UnitQuaternion::from_scaled_axis(w - n * spin)
+                    * UnitQuaternion::from_scaled_axis(n * spin)
+            }
+            None => q * UnitQuaternion::from_scaled_axis(*w),
+        };
         next.renormalize();
         next
     }
@@ -657,7 +665,7 @@ impl<'p> Setup<'p> {
                 continue;
             }
             *h.diag_mut(k) = self.inertia * (2.0 * self.objective.weights.diag[k])
-                + systems::curvature_block(&euclidean[k], &r[k], &self.spin_axis);
+                + systems::curvature_block(&euclidean[k], &r[k], self.spin_axis.as_ref());
             for d in 1..=self.objective.weights.bandwidth {
                 let Some(l) = self.grid.neighbor(k, d as isize) else {
                     continue;
@@ -723,7 +731,7 @@ impl<'p> Setup<'p> {
             if self.fixed[k] {
                 return 0.0;
             }
-            let curvature = systems::curvature_block(&euclidean[k], &r[k], &self.spin_axis);
+            let curvature = systems::curvature_block(&euclidean[k], &r[k], self.spin_axis.as_ref());
             let stiffness = 2.0 * self.objective.weights.diag[k] * largest;
             curvature.norm().max(1e-12 * stiffness)
         });
@@ -802,7 +810,7 @@ pub(super) mod tests {
         let points = [axis, -axis, side * 1e-4, -side * 1e-4];
         problem.body = Body::from_points(&points, None).unwrap();
         let setup = Setup::new(&problem);
-        let n = setup.spin_axis;
+        let n = setup.spin_axis.expect("a stick has a spin axis");
         assert!((n.dot(&axis).abs() - 1.0).abs() < 1e-12, "{n}");
         let mut rng = Stream(5);
         for _ in 0..100 {
@@ -872,8 +880,32 @@ pub(super) mod tests {
                 let grid = Grid::new(&problem);
                 assert!(grid.key_fractions.iter().filter(|a| **a > 0.0).count() >= 3);
             }
-            assert!(problem.check().is_empty(), "{:?}", problem.check());
+            derivatives_match_finite_differences(&problem, seed);
+        }
+    }
+
+    /// Slender bodies, whose steps spin apart (`Setup::retract`): the
+    /// Hessian with the spin blocks is the split pullback's.
+    #[test]
+    fn slender_bodies_gradient_and_hessian_match_finite_differences() {
+        for (seed, closed, energy) in [(31, false, 0), (32, true, 0), (33, false, 2), (34, true, 1)]
+        {
+            let mut problem = random_problem(seed, closed, SAMPLE_ENERGIES[energy]);
+            let axis = Vector3::new(0.3, -0.4, 0.5).normalize();
+            let side = axis.cross(&Vector3::x()).normalize();
+            let points = [axis, -axis * 0.7, side * 0.05, -side * 0.05];
+            problem.body = Body::from_points(&points, None).unwrap();
             let setup = Setup::new(&problem);
+            let n = setup.spin_axis.expect("slender");
+            assert!((n.dot(&axis).abs() - 1.0).abs() < 1e-9, "{n}");
+            derivatives_match_finite_differences(&problem, seed);
+        }
+    }
+
+    fn derivatives_match_finite_differences(problem: &Problem, seed: u64) {
+        {
+            assert!(problem.check().is_empty(), "{:?}", problem.check());
+            let setup = Setup::new(problem);
             let mut rng = Stream(seed + 100);
             let q = perturbed(&setup, &mut rng);
             let r = setup.matrices(&q);

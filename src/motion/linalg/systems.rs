@@ -283,7 +283,7 @@ pub struct RotationSystem<'a> {
     /// Added to the diagonal: `damping[k] 1` (empty: none).
     pub damping: Vec<f64>,
     /// The retraction's spin axis ([`crate::motion::setup::Setup::retract`]).
-    pub spin_axis: Vector3<f64>,
+    pub spin_axis: Option<Vector3<f64>>,
 }
 
 /// The curvature block of the retraction at a node, `sym(M) - tr(M) 1` with
@@ -294,11 +294,14 @@ pub struct RotationSystem<'a> {
 pub fn curvature_block(
     euclidean: &Matrix3<f64>,
     r: &Matrix3<f64>,
-    spin_axis: &Vector3<f64>,
+    spin_axis: Option<&Vector3<f64>>,
 ) -> Matrix3<f64> {
     let m = euclidean.tr_mul(r);
-    let gradient = vee(&(m.transpose() - m));
-    (m + m.transpose()) * 0.5 - Matrix3::identity() * m.trace() + spin_block(&gradient, spin_axis)
+    let block = (m + m.transpose()) * 0.5 - Matrix3::identity() * m.trace();
+    match spin_axis {
+        Some(axis) => block + spin_block(&vee(&(m.transpose() - m)), axis),
+        None => block,
+    }
 }
 
 /// The second-order term the split retraction `R exp([w - (w.n) n]x)
@@ -430,7 +433,7 @@ impl SquareRoot for RotationSystem<'_> {
         if self.frame.fixed[k] {
             return (Matrix3::zeros(), Matrix3::zeros());
         }
-        let mut diag = curvature_block(&self.euclidean[k], &self.r[k], &self.spin_axis);
+        let mut diag = curvature_block(&self.euclidean[k], &self.r[k], self.spin_axis.as_ref());
         if let Some(d) = self.damping.get(k) {
             diag += Matrix3::identity() * *d;
         }
