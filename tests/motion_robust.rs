@@ -445,8 +445,10 @@ fn a_thousand_hard_random_jobs_converge_fast() {
 /// it converged before the square root's QR was reordered (results equal
 /// to rounding) and crawls after it, on steps of 1e-4 to 1e-7 rad whose
 /// gains the objective realizes at half or twice their predictions: its
-/// close pair, both approximated, lies 1e-9 rad apart, where the stored
-/// rotations' rounding is eps / angle of the pair's relative rotation.
+/// close pair, both approximated, lies 1e-9 rad apart, 1.7e-9 of the time
+/// scale, where the forces and curvature blocks of order `1 / h` on the
+/// pair err by `eps / h^2` (77) against its common rotation's stiffness of
+/// order one.
 /// (79 and 86, slender sticks, crawled until the retraction spun them
 /// about their own axis apart from the rest of the step: `Setup::retract`.)
 const CLOSE_KEYS_CRAWLING: &[usize] = &[677];
