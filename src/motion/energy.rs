@@ -25,10 +25,11 @@
 //! entries of `L` reach `1/h^3` (E3: `1/h^5`) and `L X` is a fourth (sixth)
 //! difference; summing
 //! `L_kl X_l` directly loses every digit to cancellation, while differences of
-//! neighboring nodes are exact in floating point and keep the gradient exact
+//! neighboring nodes are exact to rounding of themselves ([`Nodes::step`]:
+//! for rotations, formed from the quaternions) and keep the gradient exact
 //! to rounding of the result. Equal steps give ratios of exactly 1.
 
-use std::ops::{Add, Mul, Sub};
+use std::ops::{Add, Index, Mul, Sub};
 
 use nalgebra::{Matrix3, Vector3};
 
@@ -72,6 +73,37 @@ impl NodeValue for Matrix3<f64> {
     }
 }
 
+/// Node values as the functionals read them: each node's value, and each
+/// step's first difference `X_l - X_k` (`l` the node after `k`), which the
+/// functionals form everything else from. Plain values subtract; rotation
+/// matrices take theirs from the quaternions
+/// ([`crate::motion::rotations`]), where subtracting would round them to eps
+/// of the matrices, not of the difference.
+pub trait Nodes<T>: Index<usize, Output = T> {
+    fn len(&self) -> usize;
+    fn step(&self, k: usize, l: usize) -> T;
+}
+
+impl<T: NodeValue> Nodes<T> for [T] {
+    fn len(&self) -> usize {
+        <[T]>::len(self)
+    }
+
+    fn step(&self, k: usize, l: usize) -> T {
+        self[l] - self[k]
+    }
+}
+
+impl<T: NodeValue> Nodes<T> for Vec<T> {
+    fn len(&self) -> usize {
+        Vec::len(self)
+    }
+
+    fn step(&self, k: usize, l: usize) -> T {
+        self[l] - self[k]
+    }
+}
+
 /// E1 and E2 of one component (barycentric or rotational) of a motion.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Parts {
@@ -80,8 +112,8 @@ pub struct Parts {
 }
 
 /// The first difference `V_k = X_{k+1} - X_k` of step `k` (wrapping when closed).
-fn first_difference<T: NodeValue>(grid: &Grid, x: &[T], k: usize) -> T {
-    x[grid.neighbor(k, 1).expect("step has an end node")] - x[k]
+fn first_difference<T: NodeValue>(grid: &Grid, x: &(impl Nodes<T> + ?Sized), k: usize) -> T {
+    x.step(k, grid.neighbor(k, 1).expect("step has an end node"))
 }
 
 /// `D_k` (zero at the ends of an open grid).
@@ -89,7 +121,7 @@ fn first_difference<T: NodeValue>(grid: &Grid, x: &[T], k: usize) -> T {
 /// The functionals below form the differences node by node as they go, with
 /// no vector of them: at 10^6 nodes each such vector is 72 MB of fresh
 /// memory, and filling fresh memory cost more than the arithmetic.
-fn second_difference<T: NodeValue>(grid: &Grid, x: &[T], k: usize) -> T {
+fn second_difference<T: NodeValue>(grid: &Grid, x: &(impl Nodes<T> + ?Sized), k: usize) -> T {
     match (grid.step_before(k), grid.step_after(k)) {
         (Some(before), Some(after)) => {
             let previous = first_difference(grid, x, grid.neighbor(k, -1).expect("interior node"));
@@ -112,7 +144,7 @@ fn third_length(grid: &Grid, k: usize) -> f64 {
 /// early with a partial sum, as [`parts`]).
 pub fn jerk<T: NodeValue>(
     grid: &Grid,
-    x: &[T],
+    x: &(impl Nodes<T> + ?Sized),
     norm_squared: impl Fn(&T) -> f64,
     watch: &Watch<'_>,
 ) -> f64 {
@@ -168,7 +200,7 @@ fn second_difference_adjoint<T: NodeValue>(
 fn add_jerk_gradient<T: NodeValue>(
     grid: &Grid,
     e3: f64,
-    x: &[T],
+    x: &(impl Nodes<T> + ?Sized),
     out: &mut [T],
     watch: &Watch<'_>,
 ) {
@@ -232,12 +264,12 @@ fn add_jerk_gradient<T: NodeValue>(
 /// (its caller looks at the watch before using it).
 pub fn parts<T: NodeValue>(
     grid: &Grid,
-    x: &[T],
+    x: &(impl Nodes<T> + ?Sized),
     norm_squared: impl Fn(&T) -> f64,
     watch: &Watch<'_>,
 ) -> Parts {
     // Step `k`'s first difference (`None` past an open end).
-    let difference = |k: usize| grid.neighbor(k, 1).map(|l| x[l] - x[k]);
+    let difference = |k: usize| grid.neighbor(k, 1).map(|l| x.step(k, l));
     let mut behind = grid.neighbor(0, -1).and_then(difference);
     let (mut e1, mut e2) = (0.0, 0.0);
     for k in 0..grid.len() {
@@ -270,7 +302,7 @@ pub fn parts<T: NodeValue>(
 pub fn add_apply<T: NodeValue>(
     grid: &Grid,
     weights: EnergyWeights,
-    x: &[T],
+    x: &(impl Nodes<T> + ?Sized),
     out: &mut [T],
     watch: &Watch<'_>,
 ) {

@@ -34,6 +34,7 @@ mod problem;
 mod refinement;
 mod report;
 mod robust;
+mod rotations;
 mod sample;
 mod sequencing;
 mod setup;
@@ -529,9 +530,9 @@ fn solve_internal(
         .collect();
     look(watch)?;
     let energies = report::energies(&setup, &barycenters, &x.matrices);
-    let key_deviations = report::key_deviations(&setup, &barycenters, &x.matrices);
+    let key_deviations = report::key_deviations(&setup, &barycenters, &x.matrices.at);
     look(watch)?;
-    let relative_imbalance = report::relative_imbalance(&setup, &x.matrices, &g);
+    let relative_imbalance = report::relative_imbalance(&setup, &x.matrices.at, &g);
     look(watch)?;
     let convergence = Convergence {
         converged: run.reason == Reason::Tolerance,
@@ -541,7 +542,7 @@ fn solve_internal(
         gradient_norm: setup.gradient_norm(&g),
         max_imbalance: report::max_imbalance(&setup, &g),
         relative_imbalance,
-        constraint_violation: report::constraint_violation(&setup, &x.matrices),
+        constraint_violation: report::constraint_violation(&setup, &x.matrices.at),
         solve_time: Default::default(),
         history: run.history,
     };

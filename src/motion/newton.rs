@@ -40,6 +40,7 @@ use super::linalg::banded::FactorError;
 use super::linalg::{FactorBlocks, Factored};
 use super::newton_system::{NewtonMatrix, Spare};
 use super::report::{HistoryEntry, Reason};
+use super::rotations::RotationMatrices;
 use super::setup::{Decrease, Setup};
 use super::watch::Stop;
 
@@ -231,7 +232,7 @@ fn escaped(
     g: &[Vector3<f64>],
     step: &[Vector3<f64>],
     trial: &mut Iterate,
-    delta: &mut Vec<Matrix3<f64>>,
+    delta: &mut RotationMatrices,
 ) -> Option<(f64, f64, f64)> {
     let largest = largest_rotation(step);
     let scale = step_scale(largest);
@@ -251,7 +252,7 @@ fn escaped(
 /// The state of the rotation iteration at one iterate.
 pub(super) struct Iterate {
     pub(super) rotations: Vec<UnitQuaternion<f64>>,
-    pub(super) matrices: Vec<Matrix3<f64>>,
+    pub(super) matrices: RotationMatrices,
     pub(super) objective: f64,
 }
 
@@ -284,7 +285,7 @@ impl Iterate {
     fn empty() -> Iterate {
         Iterate {
             rotations: Vec::new(),
-            matrices: Vec::new(),
+            matrices: RotationMatrices::default(),
             objective: f64::NAN,
         }
     }
@@ -569,7 +570,7 @@ struct Storage {
     /// The trial iterate (swapped with the iterate when taken).
     trial: Iterate,
     /// The step's matrix differences.
-    delta: Vec<Matrix3<f64>>,
+    delta: RotationMatrices,
 }
 
 impl Default for Storage {
@@ -582,7 +583,7 @@ impl Default for Storage {
             diagonal: Vec::new(),
             w: Vec::new(),
             trial: Iterate::empty(),
-            delta: Vec::new(),
+            delta: RotationMatrices::default(),
         }
     }
 }

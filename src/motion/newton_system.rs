@@ -4,6 +4,7 @@
 //! ([`super::linalg`]); its factorization with damping, and the quadratic
 //! model's `w^T H w` for the reduction ratio.
 
+use super::rotations::RotationMatrices;
 use nalgebra::{Matrix3, Vector3};
 
 use super::linalg::banded::{BlockBanded, FactorError};
@@ -23,7 +24,7 @@ pub(super) enum NewtonMatrix<'s> {
 /// Euclidean gradient.
 #[derive(Clone, Copy)]
 pub(super) struct Point<'s> {
-    pub r: &'s [Matrix3<f64>],
+    pub r: &'s RotationMatrices,
     pub euclidean: &'s [Matrix3<f64>],
 }
 
@@ -42,7 +43,7 @@ impl<'s> NewtonMatrix<'s> {
     /// In the memory `spare` holds, where it has some.
     pub(super) fn new(
         setup: &'s Setup<'_>,
-        r: &'s [Matrix3<f64>],
+        r: &'s RotationMatrices,
         euclidean: &'s [Matrix3<f64>],
         spare: &mut Spare,
     ) -> NewtonMatrix<'s> {
@@ -98,7 +99,7 @@ impl<'s> NewtonMatrix<'s> {
     pub(super) fn rooted(
         &self,
         setup: &'s Setup<'_>,
-        r: &'s [Matrix3<f64>],
+        r: &'s RotationMatrices,
         euclidean: &'s [Matrix3<f64>],
     ) -> Option<NewtonMatrix<'s>> {
         let energy = setup.problem.energy;
@@ -114,7 +115,7 @@ impl<'s> NewtonMatrix<'s> {
     pub(super) fn square_root(
         setup: &'s Setup<'_>,
         order: Order,
-        r: &'s [Matrix3<f64>],
+        r: &'s RotationMatrices,
         euclidean: &'s [Matrix3<f64>],
     ) -> NewtonMatrix<'s> {
         let (fixed, _) = setup.factored_fixing();

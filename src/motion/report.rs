@@ -8,6 +8,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::energy::{self, Energies};
 use super::pose::vee;
+use super::rotations::RotationMatrices;
 use super::setup::Setup;
 use super::terms::{Barycentric, FitSpring, Metric, Order};
 use super::watch::Stop;
@@ -154,7 +155,7 @@ pub(super) fn constraint_violation(setup: &Setup<'_>, rotations: &[Matrix3<f64>]
 }
 
 /// The energies of the solved motion, each part reported apart.
-pub(super) fn energies(setup: &Setup<'_>, q: &[Vector3<f64>], r: &[Matrix3<f64>]) -> Energies {
+pub(super) fn energies(setup: &Setup<'_>, q: &[Vector3<f64>], r: &RotationMatrices) -> Energies {
     let body = &setup.problem.body;
     let barycentric = Barycentric { mass: body.mass() };
     let rotational = setup.rotational();

@@ -5,6 +5,7 @@
 //! matrix formed or from its square root ([`super::linalg`]). The Newton
 //! system at an iterate is built in [`super::newton_system`].
 
+use super::rotations::RotationMatrices;
 use std::cell::OnceCell;
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
@@ -351,13 +352,13 @@ impl<'p> Setup<'p> {
     pub(super) fn loop_rotation_mode_into(
         &self,
         pin: &Pin,
-        r: &[Matrix3<f64>],
+        r: &RotationMatrices,
         euclidean: &[Matrix3<f64>],
         damping: &[f64],
         blocks: &mut LoopBlocks,
     ) {
         blocks.mode.clear();
-        blocks.mode.extend(r.iter().map(|r| r.transpose()));
+        blocks.mode.extend(r.at.iter().map(|r| r.transpose()));
         blocks.stiffness.clear();
         let mut pulled = pin.linear_gradient.iter().peekable();
         blocks.stiffness.extend((0..r.len()).map(|k| {
@@ -560,7 +561,7 @@ impl<'p> Setup<'p> {
     }
 
     /// The rotational part of the objective.
-    pub(super) fn objective(&self, r: &[Matrix3<f64>]) -> f64 {
+    pub(super) fn objective(&self, r: &RotationMatrices) -> f64 {
         self.objective
             .value(&self.grid, r, self.rotation_targets(), &self.rotational())
     }
@@ -572,9 +573,10 @@ impl<'p> Setup<'p> {
     /// Computed from the step, not as the difference of two objective
     /// values: with `delta = trial - r` the quadratic objective changes by
     /// exactly `sum <G_k, delta_k> + F_0(delta)` (`G` the Euclidean gradient
-    /// at `r`, `F_0` the objective's quadratic part). The difference of two
-    /// nearby rotation matrices is exact in floating point (to rounding of
-    /// itself), so this rounds relative to the change's own terms, where the
+    /// at `r`, `F_0` the objective's quadratic part, which reads the steps'
+    /// differences of `delta` as the difference of the two motions' own,
+    /// each formed from its quaternions: [`RotationMatrices::change`]). So
+    /// this rounds relative to the change's own terms, where the
     /// difference of two objective values carries the rounding of the whole
     /// objective: a job whose energy sits in one short interval (keys 1e-9
     /// apart) would have every change elsewhere below that noise.
@@ -587,14 +589,14 @@ impl<'p> Setup<'p> {
     /// the objective).
     pub(super) fn decrease(
         &self,
-        r: &[Matrix3<f64>],
+        r: &RotationMatrices,
         euclidean: &[Matrix3<f64>],
-        trial: &[Matrix3<f64>],
-        delta: &mut Vec<Matrix3<f64>>,
+        trial: &RotationMatrices,
+        delta: &mut RotationMatrices,
     ) -> Decrease {
         let watch = &self.watch;
         // (`delta`: the caller's memory, reused from step to step.)
-        watch.map_nodes_into(delta, r.len(), |k| trial[k] - r[k]);
+        delta.change(trial, r, watch);
         let first = watch.sum_nodes(r.len(), |k| euclidean[k].dot(&delta[k]));
         let size = watch.sum_nodes(r.len(), |k| euclidean[k].norm() * delta[k].norm());
         let second = self
@@ -608,7 +610,7 @@ impl<'p> Setup<'p> {
     }
 
     /// Euclidean gradients `G_k` and Riemannian gradients `g_k` (zero at fixed nodes).
-    pub(super) fn gradient(&self, r: &[Matrix3<f64>]) -> (Vec<Matrix3<f64>>, Vec<Vector3<f64>>) {
+    pub(super) fn gradient(&self, r: &RotationMatrices) -> (Vec<Matrix3<f64>>, Vec<Vector3<f64>>) {
         let (mut euclidean, mut riemannian) = (Vec::new(), Vec::new());
         self.gradient_into(r, &mut euclidean, &mut riemannian);
         (euclidean, riemannian)
@@ -618,7 +620,7 @@ impl<'p> Setup<'p> {
     /// it reuses.
     pub(super) fn gradient_into(
         &self,
-        r: &[Matrix3<f64>],
+        r: &RotationMatrices,
         euclidean: &mut Vec<Matrix3<f64>>,
         riemannian: &mut Vec<Vector3<f64>>,
     ) {
@@ -640,7 +642,7 @@ impl<'p> Setup<'p> {
     }
 
     /// The exact Hessian of the pullback at `r` (identity rows at fixed nodes).
-    pub(super) fn hessian(&self, r: &[Matrix3<f64>], euclidean: &[Matrix3<f64>]) -> BlockBanded {
+    pub(super) fn hessian(&self, r: &RotationMatrices, euclidean: &[Matrix3<f64>]) -> BlockBanded {
         // (An empty matrix: `hessian_into` sizes and zeroes it once.)
         let mut h = BlockBanded::zeros(0, self.objective.weights.bandwidth, false);
         self.hessian_into(r, euclidean, &mut h);
@@ -650,7 +652,7 @@ impl<'p> Setup<'p> {
     /// [`Setup::hessian`] into `h`, whose memory it reuses.
     pub(super) fn hessian_into(
         &self,
-        r: &[Matrix3<f64>],
+        r: &RotationMatrices,
         euclidean: &[Matrix3<f64>],
         h: &mut BlockBanded,
     ) {
@@ -676,7 +678,7 @@ impl<'p> Setup<'p> {
                 // B is linear and B(1) = I, so B(C) = I + B(C - 1) with
                 // C - 1 = R_l^T (R_k - R_l) formed from the exact difference:
                 // this keeps the small part of the block accurate to its own size.
-                let c_minus_one = r[l].tr_mul(&(r[k] - r[l]));
+                let c_minus_one = -r[l].tr_mul(&r.span(&self.grid, k, d));
                 let mut deviation = Matrix3::zeros();
                 for (b, j_hat) in j_hat.iter().enumerate() {
                     let column = vee(&(j_hat * c_minus_one)) * 2.0;
@@ -692,7 +694,7 @@ impl<'p> Setup<'p> {
     #[cfg(test)]
     pub(super) fn damping_metric(
         &self,
-        r: &[Matrix3<f64>],
+        r: &RotationMatrices,
         euclidean: &[Matrix3<f64>],
     ) -> Vec<f64> {
         let mut metric = Vec::new();
@@ -722,7 +724,7 @@ impl<'p> Setup<'p> {
     /// Into `metric`, whose memory it reuses.
     pub(super) fn damping_metric_into(
         &self,
-        r: &[Matrix3<f64>],
+        r: &RotationMatrices,
         euclidean: &[Matrix3<f64>],
         metric: &mut Vec<f64>,
     ) {
@@ -739,22 +741,16 @@ impl<'p> Setup<'p> {
 
     /// [`Setup::matrices_into`] into a new vector.
     #[cfg(test)]
-    pub(super) fn matrices(&self, q: &[UnitQuaternion<f64>]) -> Vec<Matrix3<f64>> {
-        let mut matrices = Vec::new();
+    pub(super) fn matrices(&self, q: &[UnitQuaternion<f64>]) -> RotationMatrices {
+        let mut matrices = RotationMatrices::default();
         self.matrices_into(q, &mut matrices);
         matrices
     }
 
     /// The rotation matrices of unit quaternions, as the objective takes
     /// them, into `matrices`, whose memory it reuses.
-    pub(super) fn matrices_into(
-        &self,
-        q: &[UnitQuaternion<f64>],
-        matrices: &mut Vec<Matrix3<f64>>,
-    ) {
-        self.watch.map_nodes_into(matrices, q.len(), |k| {
-            q[k].to_rotation_matrix().into_inner()
-        });
+    pub(super) fn matrices_into(&self, q: &[UnitQuaternion<f64>], matrices: &mut RotationMatrices) {
+        matrices.fill(&self.grid, q, &self.watch);
     }
 
     pub(super) fn gradient_norm(&self, g: &[Vector3<f64>]) -> f64 {

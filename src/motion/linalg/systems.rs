@@ -10,6 +10,7 @@
 //! cut, and the rows whose stencils cross it (E2's second difference at it,
 //! E3's third differences of the two steps around it) wrap around.
 
+use crate::motion::rotations::RotationMatrices;
 use nalgebra::{Matrix3, Vector3};
 
 use crate::motion::energy::{self, QuadraticForm};
@@ -273,7 +274,7 @@ impl Frame<'_> {
 /// (rotated into node m's frame), S the curvature, E1 and damping terms.
 pub struct RotationSystem<'a> {
     pub frame: Frame<'a>,
-    pub r: &'a [Matrix3<f64>],
+    pub r: &'a RotationMatrices,
     pub euclidean: &'a [Matrix3<f64>],
     pub inertia: Matrix3<f64>,
     /// `[e_b]x J^1/2`, b = 0..3.
@@ -347,7 +348,8 @@ impl<'a> RotationSystem<'a> {
             let p = if l == m {
                 None
             } else {
-                Some(Matrix3::identity() + rm.tr_mul(&(self.r[l] - rm)))
+                let offset = slot as isize - 1;
+                Some(Matrix3::identity() + rm.tr_mul(&self.r.between(self.frame.grid, m, offset)))
             };
             for (b, k) in self.hat_root.iter().enumerate() {
                 let block = match &p {

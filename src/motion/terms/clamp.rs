@@ -81,7 +81,7 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use super::metric::Metric;
 use crate::motion::body::Body;
-use crate::motion::energy::{NodeValue, QuadraticForm};
+use crate::motion::energy::{NodeValue, Nodes, QuadraticForm};
 use crate::motion::grid::Grid;
 use crate::motion::pose::{Pose, hat};
 use crate::motion::problem::Problem;
@@ -129,7 +129,7 @@ impl ClampSpring {
     }
 
     /// The row's nodal part `c X_node (+ c' X_partner)`.
-    pub(in crate::motion) fn at<T: NodeValue>(&self, x: &[T]) -> T {
+    pub(in crate::motion) fn at<T: NodeValue>(&self, x: &(impl Nodes<T> + ?Sized)) -> T {
         let own = x[self.node] * self.coefficient;
         match self.partner {
             None => own,
@@ -281,7 +281,7 @@ impl Clamp {
     pub(in crate::motion) fn part<T: NodeValue>(
         &self,
         order: Order,
-        x: &[T],
+        x: &(impl Nodes<T> + ?Sized),
         targets: &[T],
         metric: &impl Metric<T>,
     ) -> f64 {
@@ -295,7 +295,7 @@ impl Clamp {
 
     pub(super) fn value<T: NodeValue>(
         &self,
-        x: &[T],
+        x: &(impl Nodes<T> + ?Sized),
         targets: &[T],
         metric: &impl Metric<T>,
     ) -> f64 {
@@ -308,14 +308,23 @@ impl Clamp {
         }
     }
 
-    pub(super) fn quadratic_part<T: NodeValue>(&self, x: &[T], metric: &impl Metric<T>) -> f64 {
+    pub(super) fn quadratic_part<T: NodeValue>(
+        &self,
+        x: &(impl Nodes<T> + ?Sized),
+        metric: &impl Metric<T>,
+    ) -> f64 {
         self.springs
             .iter()
             .map(|s| metric.weighted(self.weight(s), &s.at(x)))
             .fold(0.0, |a, b| a + b)
     }
 
-    pub(super) fn add_half_gradient<T: NodeValue>(&self, x: &[T], targets: &[T], out: &mut [T]) {
+    pub(super) fn add_half_gradient<T: NodeValue>(
+        &self,
+        x: &(impl Nodes<T> + ?Sized),
+        targets: &[T],
+        out: &mut [T],
+    ) {
         for (s, target) in self.springs.iter().zip(targets) {
             let pull = (s.at(x) - *target) * self.weight(s);
             out[s.node] = out[s.node] + pull * s.coefficient;

@@ -11,7 +11,7 @@
 //! samples' C2 spline by at most `h^2 |X''| / 8`, the order of the grid.
 
 use super::metric::Metric;
-use crate::motion::energy::{NodeValue, QuadraticForm};
+use crate::motion::energy::{NodeValue, Nodes, QuadraticForm};
 use crate::motion::grid::Grid;
 use crate::motion::problem::Problem;
 
@@ -30,7 +30,7 @@ pub(in crate::motion) struct FitSpring {
 
 impl FitSpring {
     /// The motion at the key's time, by the chord between its nodes.
-    pub(in crate::motion) fn at<T: NodeValue>(&self, x: &[T]) -> T {
+    pub(in crate::motion) fn at<T: NodeValue>(&self, x: &(impl Nodes<T> + ?Sized)) -> T {
         match self.next {
             None => x[self.node],
             Some((l, a)) => x[self.node] * (1.0 - a) + x[l] * a,
@@ -66,7 +66,7 @@ impl Fit {
     /// `targets[j]` is spring `j`'s key value.
     pub(in crate::motion) fn value<T: NodeValue>(
         &self,
-        x: &[T],
+        x: &(impl Nodes<T> + ?Sized),
         targets: &[T],
         metric: &impl Metric<T>,
     ) -> f64 {
@@ -79,7 +79,11 @@ impl Fit {
     }
 
     /// `sum rho_i |X(t_i)|^2` in the metric.
-    pub(super) fn quadratic_part<T: NodeValue>(&self, x: &[T], metric: &impl Metric<T>) -> f64 {
+    pub(super) fn quadratic_part<T: NodeValue>(
+        &self,
+        x: &(impl Nodes<T> + ?Sized),
+        metric: &impl Metric<T>,
+    ) -> f64 {
         self.springs
             .iter()
             .map(|s| metric.weighted(s.weight, &s.at(x)))
@@ -87,7 +91,12 @@ impl Fit {
     }
 
     /// `rho_i (X(t_i) - y_i)`, shared by the key's nodes by their weights.
-    pub(super) fn add_half_gradient<T: NodeValue>(&self, x: &[T], targets: &[T], out: &mut [T]) {
+    pub(super) fn add_half_gradient<T: NodeValue>(
+        &self,
+        x: &(impl Nodes<T> + ?Sized),
+        targets: &[T],
+        out: &mut [T],
+    ) {
         for (s, y) in self.springs.iter().zip(targets) {
             let pull = (s.at(x) - *y) * s.weight;
             match s.next {

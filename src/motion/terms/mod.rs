@@ -17,7 +17,7 @@ mod fit;
 mod metric;
 mod smoothness;
 
-use super::energy::{NodeValue, QuadraticForm};
+use super::energy::{NodeValue, Nodes, QuadraticForm};
 use super::grid::Grid;
 use super::watch::Watch;
 pub(super) use clamp::{Clamp, Order};
@@ -46,7 +46,7 @@ impl Term {
     fn value<T: NodeValue>(
         &self,
         grid: &Grid,
-        x: &[T],
+        x: &(impl Nodes<T> + ?Sized),
         targets: Targets<'_, T>,
         metric: &impl Metric<T>,
         watch: &Watch<'_>,
@@ -64,7 +64,7 @@ impl Term {
     fn quadratic_part<T: NodeValue>(
         &self,
         grid: &Grid,
-        x: &[T],
+        x: &(impl Nodes<T> + ?Sized),
         metric: &impl Metric<T>,
         watch: &Watch<'_>,
     ) -> f64 {
@@ -79,7 +79,7 @@ impl Term {
     fn add_half_gradient<T: NodeValue>(
         &self,
         grid: &Grid,
-        x: &[T],
+        x: &(impl Nodes<T> + ?Sized),
         targets: Targets<'_, T>,
         out: &mut [T],
         watch: &Watch<'_>,
@@ -144,7 +144,7 @@ impl<'w> Objective<'w> {
     pub(super) fn value<T: NodeValue>(
         &self,
         grid: &Grid,
-        x: &[T],
+        x: &(impl Nodes<T> + ?Sized),
         targets: Targets<'_, T>,
         metric: &impl Metric<T>,
     ) -> f64 {
@@ -199,7 +199,7 @@ impl<'w> Objective<'w> {
     pub(super) fn quadratic_part<T: NodeValue>(
         &self,
         grid: &Grid,
-        x: &[T],
+        x: &(impl Nodes<T> + ?Sized),
         metric: &impl Metric<T>,
     ) -> f64 {
         self.terms
@@ -212,7 +212,7 @@ impl<'w> Objective<'w> {
     pub(super) fn half_gradient<T: NodeValue>(
         &self,
         grid: &Grid,
-        x: &[T],
+        x: &(impl Nodes<T> + ?Sized),
         targets: Targets<'_, T>,
     ) -> Vec<T> {
         let mut out = Vec::with_capacity(x.len());
@@ -224,7 +224,7 @@ impl<'w> Objective<'w> {
     pub(super) fn half_gradient_into<T: NodeValue>(
         &self,
         grid: &Grid,
-        x: &[T],
+        x: &(impl Nodes<T> + ?Sized),
         targets: Targets<'_, T>,
         out: &mut Vec<T>,
     ) {

@@ -5,7 +5,7 @@
 //! banded scalar matrix `L`, and one pass gives E1 and E2 (E3 one more).
 
 use super::metric::Metric;
-use crate::motion::energy::{self, NodeValue, QuadraticForm};
+use crate::motion::energy::{self, NodeValue, Nodes, QuadraticForm};
 use crate::motion::grid::Grid;
 use crate::motion::problem::EnergyWeights;
 use crate::motion::watch::Watch;
@@ -27,7 +27,7 @@ impl Smoothness {
     pub(super) fn value<T: NodeValue>(
         &self,
         grid: &Grid,
-        x: &[T],
+        x: &(impl Nodes<T> + ?Sized),
         metric: &impl Metric<T>,
         watch: &Watch<'_>,
     ) -> f64 {
@@ -44,7 +44,7 @@ impl Smoothness {
     pub(super) fn add_half_gradient<T: NodeValue>(
         &self,
         grid: &Grid,
-        x: &[T],
+        x: &(impl Nodes<T> + ?Sized),
         out: &mut [T],
         watch: &Watch<'_>,
     ) {
