@@ -444,11 +444,12 @@ fn a_thousand_hard_random_jobs_converge_fast() {
 /// stays open on it). Every other job must converge. 677 sits at an edge:
 /// it converged before the square root's QR was reordered (results equal
 /// to rounding) and crawls after it, on steps of 1e-4 to 1e-7 rad whose
-/// gains the objective realizes at half or twice their predictions: its
-/// close pair, both approximated, lies 1e-9 rad apart, 1.7e-9 of the time
-/// scale, where the forces and curvature blocks of order `1 / h` on the
-/// pair err by `eps / h^2` (77) against its common rotation's stiffness of
-/// order one.
+/// gains the objective realizes at half or twice their predictions. Not
+/// rounding at its close pair (both approximated, 1e-9 rad apart): with the
+/// steps' differences formed from the quaternions it ends at the same
+/// objective to 9 digits. The jobs with its pair's gap and turn scaled by
+/// 0.6 to 2 end on plateaus 0.2 to 9% above the optimum that 1.1 and 3 to
+/// 10 reach (README, Known limits).
 /// (79 and 86, slender sticks, crawled until the retraction spun them
 /// about their own axis apart from the rest of the step: `Setup::retract`.)
 const CLOSE_KEYS_CRAWLING: &[usize] = &[677];

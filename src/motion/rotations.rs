@@ -4,15 +4,15 @@
 //!
 //! Why not subtract the matrices: a matrix computed from its quaternion
 //! is rounded to eps of itself, so the difference of two neighbors' matrices
-//! carries an absolute error of eps, not a relative one. Where two nodes lie
-//! `h` apart in time (keys 1e-9 of the time scale apart), E2's forces on
-//! them are fourth differences over `h`, and that error grows into forces
-//! and curvature blocks `eps / h^2` off (77 on the close keys' sweep case
-//! 677, against its common rotation's stiffness of order one: its steps
-//! then followed the error and it ended on a plateau 1 to 9% above its
-//! optimum). The difference of two quaternions is exact in floating point to
-//! rounding of itself, and the matrix is quadratic in the quaternion, so
-//! its difference is a bilinear form in their sum and difference, accurate
+//! carries an absolute error of eps, not a relative one: `eps / angle` of
+//! the difference for neighbors `angle` apart, as on fine grids (1e-6 rad
+//! per step at 10^6 nodes) and next to keys close in time (1e-9 rad). E2's
+//! forces, fourth differences over steps cubed, carry that error's growth
+//! (measured on `fig2` at 7 x 10^5 nodes: its E2 five times further from
+//! its exact value than with the differences below). The difference of two
+//! quaternions is exact in floating point to rounding of itself, and the
+//! matrix is quadratic in the quaternion, so its difference is a bilinear
+//! form in their sum and difference, accurate
 //! to eps of its own size ([`difference`]).
 
 use std::ops::Index;
