@@ -8,8 +8,8 @@
 mod motion_support;
 
 use motion_design::motion::{
-    Body, Closure, Control, Discretization, EnergyWeights, Key, Pose, Problem, Reason, Solution,
-    solve,
+    Body, Closure, Control, Discretization, EnergyWeights, Key, Pose, Problem, ProblemError,
+    Reason, Solution, solve,
 };
 use motion_support::*;
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
@@ -461,6 +461,44 @@ const CLOSE_KEYS_CRAWLING: &[usize] = &[677];
 #[test]
 fn a_thousand_random_jobs_with_keys_1e_9_to_1e_5_apart() {
     sweep(20_261_221, true, CLOSE_KEYS_CRAWLING);
+}
+
+/// A valid job whose barycenter system does not factor in double
+/// precision, formed or from its square root, is refused naming its closest
+/// keys (it was refused as energies overflowing at its scale, which a
+/// change of units cannot help: the solver's own units are normalized). The
+/// job: the close keys' sweep's case 677 with its pair's gap and turn
+/// scaled by 0.3, keys 1.5e-10 of the period apart, all but one
+/// approximated. (Scaled by 0.1 or 0.35 it is solved; where a fix makes
+/// this one solvable, this test changes with it.)
+#[test]
+fn an_unfactorable_barycenter_system_is_refused_naming_the_closest_keys() {
+    let mut rng = Rng(20_261_221);
+    let job = (0..=677)
+        .map(|_| sweep_job(&mut rng, true).1)
+        .last()
+        .expect("a job");
+    let (p0, p1) = (job.keys[0].pose, job.keys[1].pose);
+    let turn = (p0.rotation.inverse() * p1.rotation).scaled_axis();
+    let mut closer = job.clone();
+    closer.keys[1].time = job.keys[0].time + 0.3 * (job.keys[1].time - job.keys[0].time);
+    closer.keys[1].pose = Pose::new(
+        p0.rotation * UnitQuaternion::from_scaled_axis(turn * 0.3),
+        p0.translation + (p1.translation - p0.translation) * 0.3,
+    );
+    let refused = solve(&closer, &mut Control::default()).err();
+    match refused.as_deref() {
+        Some(
+            [
+                ProblemError::Unfactorable {
+                    earlier: 0,
+                    later: 1,
+                    ratio,
+                },
+            ],
+        ) => assert!(*ratio > 1e-10 && *ratio < 2e-10, "{ratio:e}"),
+        other => panic!("{other:?}"),
+    }
 }
 
 /// Solves 1 000 jobs of [`sweep_job`] from `seed`: every one converges,

@@ -264,6 +264,29 @@ impl Failure {
     fn out_of_range() -> Failure {
         Failure::Refused(vec![ProblemError::OutOfRange])
     }
+
+    /// The barycenters' system did not factor: refused naming the closest
+    /// keys, where such systems have been seen to fail.
+    fn unfactorable(problem: &Problem) -> Failure {
+        let keys = &problem.keys;
+        let last = keys.len() - 1;
+        // (A closed motion's seam is a pair too: its last key, then its first.)
+        let seam = match problem.closure {
+            Closure::Closed { period } => Some((last, 0, keys[0].time + period - keys[last].time)),
+            Closure::Open => None,
+        };
+        let (earlier, later, gap) = (0..last)
+            .map(|i| (i, i + 1, keys[i + 1].time - keys[i].time))
+            .chain(seam)
+            .fold((0, 1, f64::INFINITY), |best, pair| {
+                if pair.2 < best.2 { pair } else { best }
+            });
+        Failure::Refused(vec![ProblemError::Unfactorable {
+            earlier,
+            later,
+            ratio: gap / problem.time_span(),
+        }])
+    }
 }
 
 /// `Err` with the stop when the watch says so.
@@ -445,7 +468,7 @@ fn solve_internal(
     // barycenter path first, then the rotations.
     let barycenters = setup.barycenters();
     look(watch)?;
-    let barycenters = barycenters.ok_or_else(Failure::out_of_range)?;
+    let barycenters = barycenters.ok_or_else(|| Failure::unfactorable(problem))?;
     let given = initial
         .map(|rotations| newton::Iterate::new(&setup, rotations))
         .filter(|x| x.objective.is_finite());

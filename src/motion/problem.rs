@@ -316,6 +316,21 @@ pub enum ProblemError {
         "the job's energies overflow double precision at this scale: rescale its units of length, mass or time"
     )]
     OutOfRange,
+    /// Found while solving: the barycenter path's linear system, positive
+    /// definite in exact arithmetic, does not factor in double precision,
+    /// formed or from its square root. Seen where approximated keys lie
+    /// 1e-10 of the time span apart (`later`, the later of the closest
+    /// pair, with their spacing's `ratio` to the span).
+    #[error(
+        "the barycenter path's linear system does not factor in double precision: keys \
+         {earlier} and {later}, the closest pair, lie {ratio:e} of the motion's time span \
+         apart; space them further apart, or interpolate one of them"
+    )]
+    Unfactorable {
+        earlier: usize,
+        later: usize,
+        ratio: f64,
+    },
 }
 
 impl Problem {

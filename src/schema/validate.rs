@@ -1002,6 +1002,20 @@ pub(crate) fn problem_error(
         }
         ProblemError::ObstaclesTooFine { .. } => "/discretization".to_string(),
         ProblemError::OutOfRange => String::new(),
+        ProblemError::Unfactorable {
+            earlier,
+            later,
+            ratio,
+        } => {
+            let message = format!(
+                "the barycenter path's linear system does not factor in double precision: {} \
+                 and {}, the closest keys, lie {ratio:e} of the motion's time span apart; \
+                 space them further apart, or interpolate one of them",
+                origin(origins, earlier).describe(),
+                origin(origins, later).describe(),
+            );
+            return (time_pointer(origins, later), message);
+        }
     };
     (pointer, message)
 }
@@ -1539,6 +1553,47 @@ mod tests {
         assert_eq!(times[3], 0.7);
         assert!((times[1] - 0.3).abs() < 1e-15);
         assert!((times[2] - 0.5).abs() < 1e-15);
+    }
+
+    /// A system that does not factor points at the later of the closest
+    /// keys' times and names both, where they came from.
+    #[test]
+    fn an_unfactorable_system_points_at_the_closest_keys() {
+        let problem = Problem {
+            body: stand_in_body(),
+            keys: Vec::new(),
+            energy: EnergyWeights::default(),
+            closure: Closure::Open,
+            discretization: Discretization::default(),
+            max_nodes: 1,
+            loss: Loss::default(),
+            obstacles: Obstacles::default(),
+            refinement: Vec::new(),
+        };
+        let error = ProblemError::Unfactorable {
+            earlier: 2,
+            later: 3,
+            ratio: 1.5e-10,
+        };
+        let (pointer, message) = problem_error(&error, &problem, &[]);
+        assert_eq!(pointer, "/keys/3/time");
+        assert!(message.contains("keys[2] and keys[3]"), "{message}");
+        assert!(
+            message.contains("1.5e-10 of the motion's time span"),
+            "{message}"
+        );
+        let streamed = [
+            Origin::Key(0),
+            Origin::Key(1),
+            Origin::Line(7),
+            Origin::Line(8),
+        ];
+        let (pointer, message) = problem_error(&error, &problem, &streamed);
+        assert_eq!(pointer, "/key_stream/text");
+        assert!(
+            message.contains("stream line 7 and stream line 8"),
+            "{message}"
+        );
     }
 
     #[test]
