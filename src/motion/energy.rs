@@ -94,13 +94,14 @@ impl<T: NodeValue> Nodes<T> for [T] {
     }
 }
 
+/// (So that a vector need not be sliced at every call.)
 impl<T: NodeValue> Nodes<T> for Vec<T> {
     fn len(&self) -> usize {
         Vec::len(self)
     }
 
     fn step(&self, k: usize, l: usize) -> T {
-        self[l] - self[k]
+        self.as_slice().step(k, l)
     }
 }
 

@@ -4,13 +4,13 @@
 //! ([`super::linalg`]); its factorization with damping, and the quadratic
 //! model's `w^T H w` for the reduction ratio.
 
-use super::rotations::RotationMatrices;
 use nalgebra::{Matrix3, Vector3};
 
 use super::linalg::banded::{BlockBanded, FactorError};
 use super::linalg::free_loop::FreeLoop;
 use super::linalg::systems::{Order, OrderedFactor, RotationSystem};
 use super::linalg::{FactorBlocks, Factored};
+use super::rotations::RotationMatrices;
 use super::setup::Setup;
 
 /// The Newton matrix at one iterate: formed (with the memory of its damped

@@ -39,7 +39,7 @@ impl RotationMatrices {
             q[k].to_rotation_matrix().into_inner()
         });
         watch.map_nodes_into(&mut self.steps, q.len(), |k| match grid.neighbor(k, 1) {
-            Some(l) => difference(q[l].quaternion(), q[k].quaternion()),
+            Some(l) => difference(q[l].quaternion(), q[k].quaternion(), &self.at[k]),
             None => Matrix3::zeros(),
         });
     }
@@ -112,8 +112,14 @@ impl Nodes<Matrix3<f64>> for RotationMatrices {
 /// one rotation), `Q(a) - Q(b) = B(s, d)` for `B` the symmetric bilinear
 /// form of `Q`, and `|a|^2 - |b|^2 = s.d`, so
 /// `X(a) - X(b) = (B(s, d) - X(b) s.d) / |a|^2`: each term is a product with
-/// `d`, which is exact to rounding of itself.
-pub(super) fn difference(a: &Quaternion<f64>, b: &Quaternion<f64>) -> Matrix3<f64> {
+/// `d`, which is exact to rounding of itself. (`x_b`, `X(b)` as the caller
+/// has it: `s.d` is of the order of the quaternions' own rounding, so its
+/// product with `X(b)` is of that order squared however `X(b)` rounds.)
+pub(super) fn difference(
+    a: &Quaternion<f64>,
+    b: &Quaternion<f64>,
+    x_b: &Matrix3<f64>,
+) -> Matrix3<f64> {
     let a = if a.coords.dot(&b.coords) < 0.0 {
         -a
     } else {
@@ -135,26 +141,13 @@ pub(super) fn difference(a: &Quaternion<f64>, b: &Quaternion<f64>) -> Matrix3<f6
         xy + wz, ww - xx + yy - zz, yz - wx,
         xz - wy, yz + wx, ww - xx - yy + zz,
     );
-    let b_norm = b.coords.norm_squared();
-    let x_b = quadratic(b) / b_norm;
     (bilinear - x_b * s.dot(&d)) / a.coords.norm_squared()
-}
-
-/// `Q(q)`, the rotation formula's quadratic form (`|q|^2` times the rotation).
-fn quadratic(q: &Quaternion<f64>) -> Matrix3<f64> {
-    let (x, y, z, w) = (q.coords[0], q.coords[1], q.coords[2], q.coords[3]);
-    #[rustfmt::skip]
-    let m = Matrix3::new(
-        w * w + x * x - y * y - z * z, 2.0 * (x * y - w * z), 2.0 * (x * z + w * y),
-        2.0 * (x * y + w * z), w * w - x * x + y * y - z * z, 2.0 * (y * z - w * x),
-        2.0 * (x * z - w * y), 2.0 * (y * z + w * x), w * w - x * x - y * y + z * z,
-    );
-    m
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::motion::pose::hat;
     use nalgebra::Vector3;
 
     /// The difference of two rotations far apart is the matrices'
@@ -166,10 +159,11 @@ mod tests {
         let b = UnitQuaternion::from_scaled_axis(Vector3::new(0.3, -1.1, 0.7));
         let far = b * UnitQuaternion::from_scaled_axis(Vector3::new(-0.4, 0.2, 0.9));
         let exact = far.to_rotation_matrix().into_inner() - b.to_rotation_matrix().into_inner();
-        let found = difference(far.quaternion(), b.quaternion());
+        let x_b = b.to_rotation_matrix().into_inner();
+        let found = difference(far.quaternion(), b.quaternion(), &x_b);
         assert!((found - exact).norm() < 1e-15, "{}", (found - exact).norm());
         // Its sign: q and -q are one rotation.
-        let flipped = difference(&-far.quaternion(), b.quaternion());
+        let flipped = difference(&-far.quaternion(), b.quaternion(), &x_b);
         assert!((flipped - exact).norm() < 1e-15);
 
         let mut worst_naive: f64 = 0.0;
@@ -190,10 +184,9 @@ mod tests {
             let bq = b.quaternion();
             let u = (Quaternion::identity() + bq.conjugate() * d / bq.norm_squared()).normalize();
             let v = u.imag();
-            let turn = crate::motion::pose::hat(&v) * (2.0 * u.w)
-                + crate::motion::pose::hat(&v) * crate::motion::pose::hat(&v) * 2.0;
-            let independent = b.to_rotation_matrix().into_inner() * turn;
-            let found = difference(near.quaternion(), b.quaternion());
+            let turn = hat(&v) * (2.0 * u.w) + hat(&v) * hat(&v) * 2.0;
+            let independent = x_b * turn;
+            let found = difference(near.quaternion(), b.quaternion(), &x_b);
             let size = found.norm();
             assert!(size > 1e-10 && size < 1e-9, "{i}: {size}");
             assert!(

@@ -5,7 +5,6 @@
 //! matrix formed or from its square root ([`super::linalg`]). The Newton
 //! system at an iterate is built in [`super::newton_system`].
 
-use super::rotations::RotationMatrices;
 use std::cell::OnceCell;
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
@@ -19,6 +18,7 @@ use super::linalg::systems::{self, FlatSystem, Frame, Order, OrderedFactor, Rota
 use super::linalg::{self, Factored, LoopBlocks};
 use super::pose::{Pose, hat, vee};
 use super::problem::{EnergyWeights, Problem};
+use super::rotations::RotationMatrices;
 use super::terms::{
     Barycentric, Clamp, Fit, FitSpring, Objective, Rotational, Smoothness, Targets, Term,
 };

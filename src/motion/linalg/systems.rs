@@ -10,12 +10,12 @@
 //! cut, and the rows whose stencils cross it (E2's second difference at it,
 //! E3's third differences of the two steps around it) wrap around.
 
-use crate::motion::rotations::RotationMatrices;
 use nalgebra::{Matrix3, Vector3};
 
 use crate::motion::energy::{self, QuadraticForm};
 use crate::motion::grid::Grid;
 use crate::motion::pose::{hat, vee};
+use crate::motion::rotations::RotationMatrices;
 
 use super::FactorBlocks;
 use super::banded::FactorError;
