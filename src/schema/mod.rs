@@ -491,7 +491,8 @@ impl ValidJob {
     /// looked at inside every phase of the run; `progress` hears every
     /// grid's setup and every iteration. A run
     /// that stops early still gives its best motion; an error is only a job
-    /// whose numbers overflow double precision once combined (422).
+    /// whose numbers overflow double precision once combined, or whose
+    /// barycenter system does not factor in double precision (422).
     pub fn run(
         &self,
         cancel: Option<&AtomicBool>,
