@@ -18,7 +18,7 @@ const MAX_ITERATIONS: usize = 30;
 
 /// The promises of a converged run: by the tolerance, within the iteration
 /// budget, never an objective increase, and the certificate at rounding.
-fn check(problem: &Problem, solution: &Solution, label: &str) -> Result<(), String> {
+fn check(solution: &Solution, label: &str) -> Result<(), String> {
     let c = &solution.convergence;
     // (`max_iterations` caps each grid's own run: Tolerance means at most 30.)
     if c.reason != Reason::Tolerance || c.iterations > MAX_ITERATIONS {
@@ -33,34 +33,15 @@ fn check(problem: &Problem, solution: &Solution, label: &str) -> Result<(), Stri
                 .collect::<Vec<_>>()
         ));
     }
-    // Neighboring nodes closer than about 1e-7 rad (keys 1e-9 apart) are
-    // differences of nearly equal rotations, each stored to eps: there the
-    // moments themselves carry a relative rounding of eps / angle, and so
-    // does the certificate; and so does the objective, whose normal force
-    // on such a node is `1 / angle` times itself, against the rotation's
-    // storage off the rotation group by eps (measured on a sweep of keys
-    // 1e-9 to 1e-5 apart: rises up to 3.2 eps / angle). The angle is the
-    // one the objective sees, through the body's second moment `J`: the
-    // J-weighted size of `R_{k+1} - R_k`, which is the angle between them
-    // for an isotropic body, and a stick's tilt alone (its spin about its
-    // own axis moves none of its points: sweep case 155 of the close keys,
-    // a stick 9e-8 rad apart in all but 1.6e-8 rad in tilt, rose by 2.9
-    // eps / tilt).
-    let j = problem.body.second_moment();
-    let closest = solution
-        .nodes
-        .windows(2)
-        .map(|w| {
-            let d = w[1].rotation.to_rotation_matrix().into_inner()
-                - w[0].rotation.to_rotation_matrix().into_inner();
-            (1.5 * (d * j * d.transpose()).trace() / j.trace()).sqrt()
-        })
-        .fold(f64::INFINITY, f64::min);
-    let rounding = 1e-9f64.max(16.0 * f64::EPSILON / closest);
+    // The reported objective is a sum of rounded terms, each to eps of the
+    // differences it is formed from: a second difference far below the
+    // steps it takes (a nearly geodesic stretch) rounds to eps of the steps
+    // (measured on the close keys' sweep: a change of 1.8e-12 of itself
+    // where the step's own decrease was 4.7e-13 with a rounding of 8e-11).
+    // A change below this is no rise.
+    let rounding = 1e-10;
     for pair in c.history.windows(2) {
         let (before, after) = (pair[0].objective, pair[1].objective);
-        // The reported objective is a sum of rounded terms: a change below
-        // its rounding is no rise.
         if after > before + rounding * before.abs() {
             return Err(format!(
                 "{label}: objective rose from {before} to {after}: {:?}",
@@ -71,8 +52,10 @@ fn check(problem: &Problem, solution: &Solution, label: &str) -> Result<(), Stri
             ));
         }
     }
-    let floor = 1e-9f64.max(1e3 * f64::EPSILON / closest);
-    if c.relative_imbalance.is_nan() || c.relative_imbalance > floor {
+    // The certificate at rounding level on any grid, next to keys 1e-9
+    // apart too (nodes down to 1e-16 rad apart: their quaternions are held
+    // compensated, `src/motion/rotations.rs`).
+    if c.relative_imbalance.is_nan() || c.relative_imbalance > 1e-9 {
         return Err(format!(
             "{label}: relative imbalance {:e} after {} iterations, steps {:?}",
             c.relative_imbalance,
@@ -121,7 +104,7 @@ fn slender_bodies_converge_as_fast_as_round_ones() {
                 let period = closed.then(|| keys[3].time - keys[0].time + 1.5);
                 let problem = problem(&points, keys.clone(), E2, period, 32);
                 let label = format!("stick {thickness} closed {closed}");
-                check(&problem, &solved(&problem), &label).unwrap();
+                check(&solved(&problem), &label).unwrap();
             }
         }
     }
@@ -143,7 +126,7 @@ fn slender_bodies_converge_as_fast_as_round_ones() {
                 };
             }
             let label = format!("J {:?} closed {closed}", second_moment.diagonal());
-            check(&problem, &solved(&problem), &label).unwrap();
+            check(&solved(&problem), &label).unwrap();
         }
     }
 }
@@ -164,7 +147,7 @@ fn close_keys(gaps: &[f64]) {
             let problem = problem(&points, keys, E2, period, 32);
             let label = format!("gap {gap} closed {closed} {weight:?}");
             let solution = solved(&problem);
-            check(&problem, &solution, &label).unwrap();
+            check(&solution, &label).unwrap();
             // The grid of half the steps still gives the error estimate,
             // though an interval held at the shortest step keeps its steps.
             assert!(solution.estimated_error.is_some(), "{label}");
@@ -249,7 +232,7 @@ fn any_units_the_numbers_can_carry_give_the_same_motion() {
             16,
         );
         let reference = solved(&base);
-        check(&base, &reference, "reference").unwrap();
+        check(&reference, "reference").unwrap();
         for (length, mass, time) in [
             (1e3, 1.0, 1e3),
             (1e-3, 1e6, 1e-3),
@@ -261,7 +244,7 @@ fn any_units_the_numbers_can_carry_give_the_same_motion() {
             let job = in_units(&base, length, mass, time);
             let label = format!("units {length:e} {mass:e} {time:e} closed {closed}");
             let solution = solved(&job);
-            check(&job, &solution, &label).unwrap();
+            check(&solution, &label).unwrap();
             // The same motion: rotations equal, translations scaled.
             for (a, b) in solution.nodes.iter().zip(&reference.nodes) {
                 assert!(a.rotation.angle_to(&b.rotation) < 1e-9, "{label}");
@@ -295,7 +278,7 @@ fn closed_loops_of_approximated_keys_converge_at_the_node_cap() {
     problem.max_nodes = 1_000_000;
     let solution = solved(&problem);
     assert_eq!(solution.nodes.len(), 200_000);
-    check(&problem, &solution, "closed approximation loop 200 000").unwrap();
+    check(&solution, "closed approximation loop 200 000").unwrap();
 }
 
 #[test]
@@ -317,7 +300,7 @@ fn loops_held_by_weak_weights_alone_converge() {
         job.max_nodes = 1_000_000;
         let label = format!("weight {weight:e}, {} steps", 3 * steps);
         let solution = solved(&job);
-        check(&job, &solution, &label).unwrap();
+        check(&solution, &label).unwrap();
         // The motion holds still on average where the keys pull weakly: the
         // barycenters' mean is the keys' (weighted alike, in the fit alone),
         // against an independent sum.
@@ -441,18 +424,21 @@ fn a_thousand_hard_random_jobs_converge_fast() {
 }
 
 /// The close keys' sweep's jobs that still end at `max_iterations` (issue 8
-/// stays open on it). Every other job must converge. 677 sits at an edge:
-/// it converged before the square root's QR was reordered (results equal
-/// to rounding) and crawls after it, on steps of 1e-4 to 1e-7 rad whose
-/// gains the objective realizes at half or twice their predictions. Not
-/// rounding at its close pair (both approximated, 1e-9 rad apart): with the
-/// steps' differences formed from the quaternions it ends at the same
-/// objective to 9 digits. The jobs with its pair's gap and turn scaled by
-/// 0.6 to 2 end on plateaus 0.2 to 9% above the optimum that 1.1 and 3 to
-/// 10 reach (README, Known limits).
-/// (79 and 86, slender sticks, crawled until the retraction spun them
-/// about their own axis apart from the rest of the step: `Setup::retract`.)
-const CLOSE_KEYS_CRAWLING: &[usize] = &[677];
+/// stays open on it). Every other job must converge. All three crawl in a
+/// flat valley of a local optimum, on full Newton steps of 1e-7 to 1e-5 rad
+/// that each realize one to two times their predicted gains (1e-12 of
+/// the objective), the objective falling steadily (79: by 4e-9 of itself
+/// over 400 iterations, its certificate at 2e-14), not at a rounding floor.
+/// Until the rotations were held compensated, 79 and 705 (and 181, which
+/// stretched steps now converge) stopped early and were taken as
+/// converged: a floor of `2 eps sum |G_k|` on what a step could realize
+/// called their gains untold. The jobs with 677's pair's gap and turn scaled
+/// by 0.6 to 2 converge to local optima 0.2 to 9% above the one that 1.1
+/// and 3 to 10 reach, certified at 1e-16 (README, Known limits).
+/// (79 and 86 of an earlier list, slender sticks, crawled until the
+/// retraction spun them about their own axis apart from the rest of the
+/// step: `Setup::retract`.)
+const CLOSE_KEYS_CRAWLING: &[usize] = &[79, 677, 705];
 
 /// Every job of a sweep whose every job has a pair of keys 1e-9 to 1e-5 of
 /// the other intervals apart converges within `MAX_ITERATIONS`, but for
@@ -516,7 +502,7 @@ fn sweep(seed: u64, close: bool, crawling: &[usize]) {
         };
         let outcome = solve(&job, control)
             .map_err(|e| format!("case {case}: {label}: refused: {e:?}"))
-            .and_then(|solution| check(&job, &solution, &format!("case {case}: {label}")));
+            .and_then(|solution| check(&solution, &format!("case {case}: {label}")));
         if let Err(e) = outcome {
             if crawling.contains(&case) && e.contains("MaxIterations") {
                 crawled.push(case);
@@ -576,7 +562,7 @@ fn random_approximations_with_keys_between_nodes_converge_fast() {
         };
         match solve(&job, control) {
             Ok(solution) => {
-                if let Err(e) = check(&job, &solution, &label) {
+                if let Err(e) = check(&solution, &label) {
                     failures.push(e);
                 }
             }
@@ -584,4 +570,44 @@ fn random_approximations_with_keys_between_nodes_converge_fast() {
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+/// Approximated keys of weights up to 1e12: the certificate stays at
+/// rounding level, though their nodes sit 1e-11 from the keys (the pull's
+/// offset from its key formed from the quaternions: subtracted as
+/// matrices it rounds to eps absolute, and the certificate read 1.5e-8 and
+/// 2.3e-8 at 1e12). And the springs obey Hooke's law as they stiffen: the
+/// deviation falls like `1 / weight`, `weight d` tending to the force of
+/// the interpolating motion at the rate of `1 / weight`.
+#[test]
+fn heavily_weighted_keys_keep_the_certificate_and_hookes_law() {
+    let mut rng = Rng(11);
+    let points = random_points(&mut rng, 4);
+    for closed in [false, true] {
+        let keys = keys_of(&mut rng, 4);
+        let period = closed.then(|| keys[3].time - keys[0].time + 1.0);
+        let mut forces = Vec::new();
+        for weight in [1e6, 1e8, 1e10, 1e12] {
+            let mut keys = keys.clone();
+            keys[1].weight = Some(weight);
+            keys[2].weight = Some(weight);
+            let problem = problem(&points, keys, E2, period, 16);
+            let solution = solved(&problem);
+            let label = format!("closed {closed} weight {weight:e}");
+            check(&solution, &label).unwrap();
+            forces.push([1, 2].map(|i| weight * solution.key_deviations[i]));
+        }
+        // `weight d = F + O(1 / weight)`: successive differences fall like
+        // the weights rise, a hundredfold (measured 92 to 116), up to 1e10;
+        // at 1e12 the deviation, 1e-11, is within a few hundred eps of
+        // the barycenters' own rounding (plain doubles), which then rules.
+        for i in 0..2 {
+            let (d1, d2) = (forces[1][i] - forces[0][i], forces[2][i] - forces[1][i]);
+            assert!(
+                d1.abs() > 50.0 * d2.abs() && d1.abs() < 1e-4 * forces[0][i],
+                "closed {closed} key {}: {forces:?}",
+                i + 1
+            );
+        }
+    }
 }

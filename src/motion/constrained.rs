@@ -446,7 +446,7 @@ impl<'a> Solver<'a> {
     /// The state moved by `alpha d` (`d` in the free nodes' `(dq, w)`).
     fn step(&self, state: &State, d: &DVector<f64>, alpha: f64) -> State {
         let mut q = state.q.clone();
-        let mut rotations = state.x.rotations.clone();
+        let mut rotations = state.x.matrices.quaternions.clone();
         for (f, &k) in self.free.iter().enumerate() {
             q[k] += Vector3::new(d[6 * f], d[6 * f + 1], d[6 * f + 2]) * alpha;
             let w = Vector3::new(d[6 * f + 3], d[6 * f + 4], d[6 * f + 5]) * alpha;
@@ -454,7 +454,7 @@ impl<'a> Solver<'a> {
         }
         State {
             q,
-            x: Iterate::new(self.setup, rotations),
+            x: Iterate::compensated(self.setup, rotations),
         }
     }
 
@@ -654,7 +654,7 @@ impl<'a> Solver<'a> {
             .collect();
         let start = State {
             q: state.q.clone(),
-            x: Iterate::new(self.setup, state.x.rotations.clone()),
+            x: Iterate::compensated(self.setup, state.x.matrices.quaternions.clone()),
         };
         for _round in 0..8 {
             if active.len() > MAX_ACTIVE {

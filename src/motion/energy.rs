@@ -80,11 +80,19 @@ impl NodeValue for Matrix3<f64> {
 /// ([`crate::motion::rotations`]), where subtracting would round them to eps
 /// of the matrices, not of the difference.
 pub trait Nodes<T>: Index<usize, Output = T> {
+    /// What a key pulls a node toward: a value of the nodes' kind, or a
+    /// rotation with its quaternion.
+    type Target;
     fn len(&self) -> usize;
     fn step(&self, k: usize, l: usize) -> T;
+    /// `X_k - y`, node `k`'s offset from target `y`, to rounding of itself
+    /// where the two are close (a heavily weighted key's node).
+    fn offset(&self, k: usize, y: &Self::Target) -> T;
 }
 
 impl<T: NodeValue> Nodes<T> for [T] {
+    type Target = T;
+
     fn len(&self) -> usize {
         <[T]>::len(self)
     }
@@ -92,16 +100,26 @@ impl<T: NodeValue> Nodes<T> for [T] {
     fn step(&self, k: usize, l: usize) -> T {
         self[l] - self[k]
     }
+
+    fn offset(&self, k: usize, y: &T) -> T {
+        self[k] - *y
+    }
 }
 
 /// (So that a vector need not be sliced at every call.)
 impl<T: NodeValue> Nodes<T> for Vec<T> {
+    type Target = T;
+
     fn len(&self) -> usize {
         Vec::len(self)
     }
 
     fn step(&self, k: usize, l: usize) -> T {
         self.as_slice().step(k, l)
+    }
+
+    fn offset(&self, k: usize, y: &T) -> T {
+        self.as_slice().offset(k, y)
     }
 }
 

@@ -70,7 +70,9 @@ pub(super) fn projected_spline(setup: &Setup<'_>) -> Vec<Matrix3<f64>> {
         let of = |m: &[Matrix3<f64>]| -> Vec<Vector3<f64>> {
             m.iter().map(|m| m.column(column).into_owned()).collect()
         };
-        let (keys, clamp) = (of(rotation_targets.keys), of(rotation_targets.clamp));
+        let key_matrices: Vec<Matrix3<f64>> =
+            rotation_targets.keys.iter().map(|y| y.matrix).collect();
+        let (keys, clamp) = (of(&key_matrices), of(rotation_targets.clamp));
         // A guess: one round is as good as two.
         let column_targets = Targets {
             keys: &keys,

@@ -546,16 +546,16 @@ fn solve_internal(
     }
     let s = problem.body.barycenter();
     let nodes: Vec<Pose> = x
-        .rotations
+        .rotations()
         .iter()
         .zip(&barycenters)
         .map(|(rotation, q)| Pose::new(*rotation, q - rotation * s))
         .collect();
     look(watch)?;
     let energies = report::energies(&setup, &barycenters, &x.matrices);
-    let key_deviations = report::key_deviations(&setup, &barycenters, &x.matrices.at);
+    let key_deviations = report::key_deviations(&setup, &barycenters, &x.matrices);
     look(watch)?;
-    let relative_imbalance = report::relative_imbalance(&setup, &x.matrices.at, &g);
+    let relative_imbalance = report::relative_imbalance(&setup, &x.matrices, &g);
     look(watch)?;
     let convergence = Convergence {
         converged: run.reason == Reason::Tolerance,

@@ -40,7 +40,7 @@ use super::linalg::banded::FactorError;
 use super::linalg::{FactorBlocks, Factored};
 use super::newton_system::{NewtonMatrix, Spare};
 use super::report::{HistoryEntry, Reason};
-use super::rotations::RotationMatrices;
+use super::rotations::{Compensated, RotationMatrices};
 use super::setup::{Decrease, Setup};
 use super::watch::Stop;
 
@@ -136,6 +136,12 @@ const CURVATURE_ITERATIONS: usize = 8;
 /// confirming step on a fine grid started from the grid of half its steps
 /// is such a step).
 const REUSE_BELOW: f64 = 1e-6;
+
+/// A full, nearly undamped step whose gain exceeds its model's prediction
+/// by more than this is tried longer ([`stretched`]).
+const STRETCH_RATIO: f64 = 1.1;
+/// The longest such a step is stretched to, in multiples of itself.
+const MAX_STRETCH: f64 = 1024.0;
 
 /// The rotation (radians) of the node a step `w` moves most.
 fn largest_rotation(w: &[Vector3<f64>]) -> f64 {
@@ -251,40 +257,53 @@ fn escaped(
 
 /// The state of the rotation iteration at one iterate.
 pub(super) struct Iterate {
-    pub(super) rotations: Vec<UnitQuaternion<f64>>,
+    /// The node rotations, their quaternions held compensated.
     pub(super) matrices: RotationMatrices,
     pub(super) objective: f64,
 }
 
 impl Iterate {
     pub(super) fn new(setup: &Setup<'_>, rotations: Vec<UnitQuaternion<f64>>) -> Iterate {
+        Iterate::compensated(setup, rotations.iter().map(Compensated::new).collect())
+    }
+
+    pub(super) fn compensated(setup: &Setup<'_>, quaternions: Vec<Compensated>) -> Iterate {
         let mut x = Iterate {
-            rotations,
-            ..Iterate::empty()
+            matrices: RotationMatrices {
+                quaternions,
+                ..RotationMatrices::default()
+            },
+            objective: f64::NAN,
         };
         x.settle(setup);
         x
     }
 
+    /// The node rotations, each rounded to a unit quaternion.
+    pub(super) fn rotations(&self) -> Vec<UnitQuaternion<f64>> {
+        self.matrices.rotations()
+    }
+
     /// Its matrices and objective from its rotations, with the nodes E3's
     /// prescribed states fix put back, wherever a guess put them.
     fn settle(&mut self, setup: &Setup<'_>) {
+        let quaternions = &mut self.matrices.quaternions;
         for (node, pose) in &setup.clamp.pinned {
             let q = pose.rotation;
-            self.rotations[*node] = if q.dot(&self.rotations[*node]) < 0.0 {
-                UnitQuaternion::new_unchecked(-q.into_inner())
-            } else {
-                q
-            };
+            quaternions[*node] =
+                Compensated::new(&if q.coords.dot(&quaternions[*node].hi.coords) < 0.0 {
+                    UnitQuaternion::new_unchecked(-q.into_inner())
+                } else {
+                    q
+                });
         }
-        setup.matrices_into(&self.rotations, &mut self.matrices);
+        self.matrices.fill(&setup.grid, &setup.watch);
         self.objective = setup.objective(&self.matrices);
     }
 
     /// An iterate of no nodes: the storage [`Iterate::retract_into`] fills.
     fn empty() -> Iterate {
         Iterate {
-            rotations: Vec::new(),
             matrices: RotationMatrices::default(),
             objective: f64::NAN,
         }
@@ -295,18 +314,60 @@ impl Iterate {
     fn retract_into(&self, setup: &Setup<'_>, w: &[Vector3<f64>], scale: f64, trial: &mut Iterate) {
         setup
             .watch
-            .map_nodes_into(&mut trial.rotations, w.len(), |k| {
+            .map_nodes_into(&mut trial.matrices.quaternions, w.len(), |k| {
                 // A fixed node keeps its key's rotation to the bit: renormalizing
                 // it would move it by rounding at every step, which the decrease
                 // (zero gradient there) does not see, and between keys 1e-9
                 // apart such a move changes the objective by 1e-8 of itself.
+                let q = &self.matrices.quaternions[k];
                 if setup.fixed[k] {
-                    return self.rotations[k];
+                    return *q;
                 }
-                setup.retract(&self.rotations[k], &(w[k] * scale))
+                setup.retract(q, &(w[k] * scale))
             });
         trial.settle(setup);
     }
+}
+
+/// The full step `w` from `x`, which gained `gained` (more than its model
+/// promised), doubled while each doubling gains more than the step before
+/// it by more than the decrease's rounding, up to [`MAX_STRETCH`] and
+/// [`MAX_STEP_ROTATION`]: the stretch taken, with `trial` the iterate
+/// moved by it. (Measured on the close keys' sweep: its last crawlers took
+/// full Newton steps of 1e-7 to 5e-6 rad for a hundred iterations, each
+/// realizing one to two times its predicted gain, along a flat valley of
+/// a local optimum whose curvature the model sees only at the step's
+/// scale.)
+#[allow(clippy::too_many_arguments)]
+fn stretched(
+    setup: &Setup<'_>,
+    x: &Iterate,
+    w: &[Vector3<f64>],
+    euclidean: &[Matrix3<f64>],
+    trial: &mut Iterate,
+    delta: &mut RotationMatrices,
+    largest: f64,
+    gained: f64,
+) -> Result<f64, Stop> {
+    let looked = |watch: &super::watch::Watch<'_>| watch.stopped().map_or(Ok(()), Err);
+    let (mut best, mut best_gain) = (1.0, gained);
+    let mut held = 1.0;
+    while held * 2.0 <= MAX_STRETCH && largest * held * 2.0 <= MAX_STEP_ROTATION {
+        held *= 2.0;
+        x.retract_into(setup, w, held, trial);
+        looked(&setup.watch)?;
+        let decrease = setup.decrease(&x.matrices, euclidean, &trial.matrices, delta);
+        looked(&setup.watch)?;
+        if !(trial.objective.is_finite() && decrease.value > best_gain + decrease.rounding) {
+            break;
+        }
+        (best, best_gain) = (held, decrease.value);
+    }
+    if held != best {
+        x.retract_into(setup, w, best, trial);
+        looked(&setup.watch)?;
+    }
+    Ok(best)
 }
 
 /// Takes the trial step: `trial` becomes the iterate (the old one's memory
@@ -495,6 +556,27 @@ pub(super) fn newton(
         let reduction = Reduction::new(predicted, &decrease);
         let ratio = reduction.ratio;
         let accepted = trial.objective.is_finite() && reduction.accepts();
+        let nearly_undamped = scale == 1.0 && used_damping <= FIRST_DAMPING;
+        // A full step that gained clearly more than its model promised lies
+        // along a valley that bends away from the model's: tried longer.
+        let stretch =
+            if accepted && nearly_undamped && !reduction.negligible && ratio > STRETCH_RATIO {
+                match stretched(
+                    setup,
+                    x,
+                    w,
+                    &euclidean,
+                    trial,
+                    delta,
+                    largest,
+                    decrease.value,
+                ) {
+                    Ok(stretch) => stretch,
+                    Err(stop) => return finish(stop.into(), iterations, history),
+                }
+            } else {
+                1.0
+            };
         // The step is at the rounding floor: a full step within the
         // tolerance, pure Newton or damped too little to matter (where the
         // undamped matrix does not factor, being singular to rounding), that
@@ -505,7 +587,6 @@ pub(super) fn newton(
         // directions the objective hardly sees (a slender body's own axis),
         // driven by the gradient's rounding. And so are `UNTOLD_STEPS`
         // nearly undamped steps in a row whose gains it cannot tell at all.
-        let nearly_undamped = scale == 1.0 && used_damping <= FIRST_DAMPING;
         untold = if nearly_undamped && reduction.negligible {
             untold + 1
         } else {
@@ -516,7 +597,12 @@ pub(super) fn newton(
                 || used_damping == 0.0 && predicted.abs() <= 1e-6 * reduction.noise
                 || untold >= UNTOLD_STEPS);
         if let Some(factor) = factor {
-            if accepted && used_damping == 0.0 && scale == 1.0 && largest <= REUSE_BELOW {
+            if accepted
+                && used_damping == 0.0
+                && scale == 1.0
+                && stretch == 1.0
+                && largest <= REUSE_BELOW
+            {
                 storage.kept = Some(factor);
             } else {
                 storage.spare = factor.into_blocks();
@@ -528,7 +614,11 @@ pub(super) fn newton(
                 return finish(stop.into(), iterations, history);
             }
         }
-        let step = if accepted { largest * scale } else { 0.0 };
+        let step = if accepted {
+            largest * scale * stretch
+        } else {
+            0.0
+        };
         let entry = HistoryEntry::at(iterations, barycentric + x.objective, setup, &g, step);
         record(
             &mut history,
@@ -795,7 +885,7 @@ struct Step {
 
 /// The reduction ratio of a trial step: actual over predicted decrease of
 /// the objective, with a step whose predicted change is below the rounding
-/// or the objective's quantization counted as a perfect prediction.
+/// of the decrease counted as a perfect prediction.
 struct Reduction {
     ratio: f64,
     negligible: bool,
@@ -807,7 +897,7 @@ struct Reduction {
 impl Reduction {
     fn new(predicted: f64, decrease: &Decrease) -> Reduction {
         let actual = decrease.value;
-        let noise = decrease.rounding + decrease.quantization;
+        let noise = decrease.rounding;
         let negligible = predicted.abs() <= noise;
         let ratio = if negligible { 1.0 } else { actual / predicted };
         Reduction {
@@ -824,8 +914,8 @@ impl Reduction {
     /// test alone took a step whose actual and predicted changes were both
     /// increases: their ratio is positive. And an objective test alone
     /// cannot take the last Newton steps, whose gains, second order in the
-    /// error, are below the objective's quantization where the gradient,
-    /// first order, still resolves the error.)
+    /// error, are below the decrease's rounding where the gradient, first
+    /// order, still resolves the error.)
     fn accepts(&self) -> bool {
         if self.negligible {
             self.actual >= -self.noise

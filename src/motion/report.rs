@@ -6,9 +6,9 @@ use std::time::Duration;
 
 use nalgebra::{Matrix3, Vector3};
 
-use super::energy::{self, Energies};
+use super::energy::{self, Energies, Nodes};
 use super::pose::vee;
-use super::rotations::RotationMatrices;
+use super::rotations::{KeyRotation, RotationMatrices};
 use super::setup::Setup;
 use super::terms::{Barycentric, FitSpring, Metric, Order};
 use super::watch::Stop;
@@ -91,8 +91,15 @@ pub(super) fn max_imbalance(setup: &Setup<'_>, g: &[Vector3<f64>]) -> f64 {
 /// pull `-rho_k P_k`) contributes the moment `2 a vee(R_k^T A J - J A^T R_k)`
 /// of its term `a A`; at a fine grid these are of order `h^-2` and cancel to
 /// order `h`, so their net over their sum is the imbalance that rounding
-/// leaves, whatever the grid or the units. (The term `L_kk R_k` has no moment.)
-pub(super) fn relative_imbalance(setup: &Setup<'_>, r: &[Matrix3<f64>], g: &[Vector3<f64>]) -> f64 {
+/// leaves, whatever the grid or the units. (The term `L_kk R_k` has no moment;
+/// nor has `R_k` itself, so a neighbor's moment is that of its difference
+/// from `R_k`, formed from the quaternions to rounding of itself where the
+/// two are close.)
+pub(super) fn relative_imbalance(
+    setup: &Setup<'_>,
+    r: &RotationMatrices,
+    g: &[Vector3<f64>],
+) -> f64 {
     let j = setup.second_moment;
     let moment = |rk: &Matrix3<f64>, a: &Matrix3<f64>| {
         let m = rk.tr_mul(a) * j;
@@ -104,12 +111,17 @@ pub(super) fn relative_imbalance(setup: &Setup<'_>, r: &[Matrix3<f64>], g: &[Vec
     // between nodes pulls on both by their weights) and the clamped end rows.
     let mut pulls = vec![0.0; r.len()];
     let targets = setup.rotation_targets();
+    // (A rotation has no moment about itself: a pull's moment at node `k`
+    // is that of its target's offset from `R_k`, formed from the
+    // quaternions.)
     for (s, p) in setup.objective.fit().springs.iter().zip(targets.keys) {
+        let offset = r.offset(s.node, p);
         match s.next {
-            None => pulls[s.node] += s.weight * moment(&r[s.node], p),
+            None => pulls[s.node] += s.weight * moment(&r[s.node], &offset),
             Some((l, a)) => {
-                pulls[s.node] += s.weight * (1.0 - a) * moment(&r[s.node], p);
-                pulls[l] += s.weight * a * moment(&r[l], p);
+                pulls[s.node] += s.weight * (1.0 - a) * moment(&r[s.node], &offset);
+                let beyond = offset + r.step(s.node, l);
+                pulls[l] += s.weight * a * moment(&r[l], &beyond);
             }
         }
     }
@@ -119,9 +131,9 @@ pub(super) fn relative_imbalance(setup: &Setup<'_>, r: &[Matrix3<f64>], g: &[Vec
         pulls[s.node] += w * s.coefficient.abs() * moment(&r[s.node], &s.rotation);
         if let Some((l, c, _)) = s.partner {
             let between = w * (s.coefficient * c).abs();
-            pulls[l] +=
-                w * c.abs() * moment(&r[l], &s.rotation) + between * moment(&r[l], &r[s.node]);
-            pulls[s.node] += between * moment(&r[s.node], &r[l]);
+            let apart = r.between(&setup.grid, l, s.node as isize - l as isize);
+            pulls[l] += w * c.abs() * moment(&r[l], &s.rotation) + between * moment(&r[l], &apart);
+            pulls[s.node] += between * moment(&r[s.node], &-apart);
         }
     }
     (0..r.len())
@@ -132,11 +144,11 @@ pub(super) fn relative_imbalance(setup: &Setup<'_>, r: &[Matrix3<f64>], g: &[Vec
             for d in 1..=weights.bandwidth {
                 let ahead = grid.neighbor(k, d as isize);
                 let behind = grid.neighbor(k, -(d as isize));
-                if let Some(l) = ahead {
-                    total += weights.band[k][d - 1].abs() * moment(&r[k], &r[l]);
+                if ahead.is_some() {
+                    total += weights.band[k][d - 1].abs() * moment(&r[k], &r.span(grid, k, d));
                 }
                 if let Some(l) = behind {
-                    total += weights.band[l][d - 1].abs() * moment(&r[k], &r[l]);
+                    total += weights.band[l][d - 1].abs() * moment(&r[k], &-r.span(grid, l, d));
                 }
             }
             total += pulls[k];
@@ -206,7 +218,7 @@ pub(super) fn energies(setup: &Setup<'_>, q: &[Vector3<f64>], r: &RotationMatric
 pub(super) fn key_deviations(
     setup: &Setup<'_>,
     q: &[Vector3<f64>],
-    r: &[Matrix3<f64>],
+    r: &RotationMatrices,
 ) -> Vec<f64> {
     let body = &setup.problem.body;
     let barycentric = Barycentric { mass: body.mass() };
@@ -224,8 +236,12 @@ pub(super) fn key_deviations(
                 node,
                 next,
             };
-            let d2 = barycentric.weighted(1.0, &(spring.at(q) - body.barycenter_at(&key.pose)))
-                + rotational.weighted(1.0, &(spring.at(r) - key.pose.matrix()));
+            let d2 = barycentric
+                .weighted(1.0, &spring.deviation(q, &body.barycenter_at(&key.pose)))
+                + rotational.weighted(
+                    1.0,
+                    &spring.deviation(r, &KeyRotation::new(&key.pose.rotation)),
+                );
             (d2.max(0.0) / body.mass()).sqrt()
         })
         .collect()

@@ -7,7 +7,7 @@
 
 use std::cell::OnceCell;
 
-use nalgebra::{Matrix3, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Vector3};
 
 use super::body::Body;
 use super::energy::QuadraticForm;
@@ -18,7 +18,7 @@ use super::linalg::systems::{self, FlatSystem, Frame, Order, OrderedFactor, Rota
 use super::linalg::{self, Factored, LoopBlocks};
 use super::pose::{Pose, hat, vee};
 use super::problem::{EnergyWeights, Problem};
-use super::rotations::RotationMatrices;
+use super::rotations::{Compensated, KeyRotation, RotationMatrices, step_minus_one};
 use super::terms::{
     Barycentric, Clamp, Fit, FitSpring, Objective, Rotational, Smoothness, Targets, Term,
 };
@@ -63,7 +63,7 @@ pub(super) struct Setup<'p> {
     /// The approximated keys' two halves, the barycenter and the rotation
     /// matrix, one per fit spring.
     fit_barycenters: Vec<Vector3<f64>>,
-    fit_rotations: Vec<Matrix3<f64>>,
+    fit_rotations: Vec<KeyRotation>,
     /// The clamped end rows' targets, the same two halves.
     clamp_barycenters: Vec<Vector3<f64>>,
     clamp_rotations: Vec<Matrix3<f64>>,
@@ -175,8 +175,11 @@ impl<'p> Setup<'p> {
             .iter()
             .map(|s| problem.body.barycenter_at(key_pose(s)))
             .collect();
-        let fit_rotations: Vec<Matrix3<f64>> =
-            fit.springs.iter().map(|s| key_pose(s).matrix()).collect();
+        let fit_rotations: Vec<KeyRotation> = fit
+            .springs
+            .iter()
+            .map(|s| KeyRotation::new(&key_pose(s).rotation))
+            .collect();
         look()?;
         let smoothness = Smoothness::new(&grid, problem.energy);
         look()?;
@@ -191,8 +194,9 @@ impl<'p> Setup<'p> {
             let mut pinned = fixed.clone();
             pinned[node] = true;
             let order = square_root_order(&pinned);
+            let key_matrices: Vec<Matrix3<f64>> = fit_rotations.iter().map(|y| y.matrix).collect();
             let targets = Targets {
-                keys: &fit_rotations,
+                keys: &key_matrices,
                 clamp: &clamp_rotations,
             };
             let linear_gradient = objective
@@ -381,17 +385,17 @@ impl<'p> Setup<'p> {
 
     /// The rotation `q` moved by the body-frame step `w`: `q exp([w]x)`, or
     /// with a spin axis `n`, `q exp([w - (w.n) n]x) exp([(w.n) n]x)`.
-    pub(super) fn retract(&self, q: &UnitQuaternion<f64>, w: &Vector3<f64>) -> UnitQuaternion<f64> {
-        let mut next = match &self.spin_axis {
+    pub(super) fn retract(&self, q: &Compensated, w: &Vector3<f64>) -> Compensated {
+        let u = match &self.spin_axis {
             Some(n) => {
                 let spin = w.dot(n);
-                q * UnitQuaternion::from_scaled_axis(w - n * spin)
-                    * UnitQuaternion::from_scaled_axis(n * spin)
+                // `(1 + a)(1 + b) - 1`.
+                let (a, b) = (step_minus_one(&(w - n * spin)), step_minus_one(&(n * spin)));
+                a + b + a * b
             }
-            None => q * UnitQuaternion::from_scaled_axis(*w),
+            None => step_minus_one(w),
         };
-        next.renormalize();
-        next
+        q.turned(&u)
     }
 
     /// Drops the flat factor, built again should it be asked for.
@@ -416,7 +420,7 @@ impl<'p> Setup<'p> {
     }
 
     /// What the terms pull the rotation matrices toward.
-    pub(super) fn rotation_targets(&self) -> Targets<'_, Matrix3<f64>> {
+    pub(super) fn rotation_targets(&self) -> Targets<'_, Matrix3<f64>, KeyRotation> {
         Targets {
             keys: &self.fit_rotations,
             clamp: &self.clamp_rotations,
@@ -567,26 +571,22 @@ impl<'p> Setup<'p> {
     }
 
     /// The decrease of the rotational objective from rotations `r` to
-    /// `trial`, with the rounding it is computed to and the objective's
-    /// quantization at `r`.
+    /// `trial`, with the rounding it is computed to.
     ///
     /// Computed from the step, not as the difference of two objective
     /// values: with `delta = trial - r` the quadratic objective changes by
     /// exactly `sum <G_k, delta_k> + F_0(delta)` (`G` the Euclidean gradient
-    /// at `r`, `F_0` the objective's quadratic part, which reads the steps'
-    /// differences of `delta` as the difference of the two motions' own,
-    /// each formed from its quaternions: [`RotationMatrices::change`]). So
-    /// this rounds relative to the change's own terms, where the
-    /// difference of two objective values carries the rounding of the whole
-    /// objective: a job whose energy sits in one short interval (keys 1e-9
-    /// apart) would have every change elsewhere below that noise.
-    ///
-    /// The quantization is how far no step can be trusted to realize its
-    /// prediction: a stored rotation is one of the matrices within eps of
-    /// the intended one, and moving it by eps moves the objective by up to
-    /// `eps |G_k|` (`G`, the normal force, does not vanish at the optimum,
-    /// and on a grid of steps 1e-10 of the job's time scale it is 10^15 times
-    /// the objective).
+    /// at `r`, `F_0` the objective's quadratic part; `delta`, its steps'
+    /// differences too, formed from the quaternions:
+    /// [`RotationMatrices::change`]). So this rounds relative to the
+    /// change's own terms, where the difference of two objective values
+    /// carries the rounding of the whole objective: a job whose energy sits
+    /// in one short interval (keys 1e-9 apart) would have every change
+    /// elsewhere below that noise. (The rotations being held compensated,
+    /// a trial is the step it was asked to be to eps of the step: no floor
+    /// below which a step cannot be realized. Such a floor, `2 eps sum
+    /// |G_k|` for rotations stored to eps, took real rises of 3e-8 on the
+    /// close keys' sweep as steps it could not tell.)
     pub(super) fn decrease(
         &self,
         r: &RotationMatrices,
@@ -596,7 +596,7 @@ impl<'p> Setup<'p> {
     ) -> Decrease {
         let watch = &self.watch;
         // (`delta`: the caller's memory, reused from step to step.)
-        delta.change(trial, r, watch);
+        delta.change(&self.grid, trial, r, watch);
         let first = watch.sum_nodes(r.len(), |k| euclidean[k].dot(&delta[k]));
         let size = watch.sum_nodes(r.len(), |k| euclidean[k].norm() * delta[k].norm());
         let second = self
@@ -605,7 +605,6 @@ impl<'p> Setup<'p> {
         Decrease {
             value: -(first + second),
             rounding: 16.0 * f64::EPSILON * (size + second),
-            quantization: 2.0 * f64::EPSILON * watch.sum_nodes(r.len(), |k| euclidean[k].norm()),
         }
     }
 
@@ -739,18 +738,15 @@ impl<'p> Setup<'p> {
         });
     }
 
-    /// [`Setup::matrices_into`] into a new vector.
+    /// The rotations of unit quaternions `q`, as the objective takes them.
     #[cfg(test)]
-    pub(super) fn matrices(&self, q: &[UnitQuaternion<f64>]) -> RotationMatrices {
-        let mut matrices = RotationMatrices::default();
-        self.matrices_into(q, &mut matrices);
+    pub(super) fn matrices(&self, q: &[nalgebra::UnitQuaternion<f64>]) -> RotationMatrices {
+        let mut matrices = RotationMatrices {
+            quaternions: q.iter().map(Compensated::new).collect(),
+            ..RotationMatrices::default()
+        };
+        matrices.fill(&self.grid, &self.watch);
         matrices
-    }
-
-    /// The rotation matrices of unit quaternions, as the objective takes
-    /// them, into `matrices`, whose memory it reuses.
-    pub(super) fn matrices_into(&self, q: &[UnitQuaternion<f64>], matrices: &mut RotationMatrices) {
-        matrices.fill(&self.grid, q, &self.watch);
     }
 
     pub(super) fn gradient_norm(&self, g: &[Vector3<f64>]) -> f64 {
@@ -764,8 +760,6 @@ pub(super) struct Decrease {
     pub value: f64,
     /// The rounding `value` is computed to.
     pub rounding: f64,
-    /// How far below this no predicted change can be realized.
-    pub quantization: f64,
 }
 
 #[cfg(test)]
@@ -775,6 +769,7 @@ pub(super) mod tests {
     use crate::motion::testing::{
         SAMPLE_ENERGIES, Stream, random_problem, with_keys_between_nodes, with_twists,
     };
+    use nalgebra::UnitQuaternion;
     pub(in crate::motion) fn perturbed(
         setup: &Setup<'_>,
         rng: &mut Stream,
@@ -813,11 +808,12 @@ pub(super) mod tests {
             let q = UnitQuaternion::from_scaled_axis(rng.vector(3.0));
             let w = rng.vector(1.5);
             let tilt = w - n * w.dot(&n);
-            let (moved, tilted) = (setup.retract(&q, &w) * n, setup.retract(&q, &tilt) * n);
+            let retract = |w: &Vector3<f64>| setup.retract(&Compensated::new(&q), w).rounded();
+            let (moved, tilted) = (retract(&w) * n, retract(&tilt) * n);
             assert!((moved - tilted).norm() < 1e-14, "{moved} vs {tilted}");
             for t in [1e-2, 1e-3] {
                 let w = w * t;
-                let split = setup.retract(&q, &w);
+                let split = retract(&w);
                 let term = w.cross(&n) * (w.dot(&n) / 2.0);
                 let second = q * UnitQuaternion::from_scaled_axis(w + term);
                 let first = q * UnitQuaternion::from_scaled_axis(w);
@@ -832,8 +828,11 @@ pub(super) mod tests {
     }
 
     fn pullback(setup: &Setup<'_>, q: &[UnitQuaternion<f64>], w: &[Vector3<f64>]) -> f64 {
-        let moved: Vec<UnitQuaternion<f64>> =
-            q.iter().zip(w).map(|(q, w)| setup.retract(q, w)).collect();
+        let moved: Vec<UnitQuaternion<f64>> = q
+            .iter()
+            .zip(w)
+            .map(|(q, w)| setup.retract(&Compensated::new(q), w).rounded())
+            .collect();
         setup.objective(&setup.matrices(&moved))
     }
 

@@ -36,6 +36,22 @@ impl FitSpring {
             Some((l, a)) => x[self.node] * (1.0 - a) + x[l] * a,
         }
     }
+
+    /// The motion at the key's time less the key's value `y`, `(X_k - y) +
+    /// a (X_l - X_k)`: each part formed as a difference (`Nodes::offset`,
+    /// `Nodes::step`), so that a node close to its key keeps the digits of
+    /// their offset.
+    pub(in crate::motion) fn deviation<T: NodeValue, N: Nodes<T> + ?Sized>(
+        &self,
+        x: &N,
+        y: &N::Target,
+    ) -> T {
+        let offset = x.offset(self.node, y);
+        match self.next {
+            None => offset,
+            Some((l, a)) => offset + x.step(self.node, l) * a,
+        }
+    }
 }
 
 pub(in crate::motion) struct Fit {
@@ -64,16 +80,16 @@ impl Fit {
     }
 
     /// `targets[j]` is spring `j`'s key value.
-    pub(in crate::motion) fn value<T: NodeValue>(
+    pub(in crate::motion) fn value<T: NodeValue, N: Nodes<T> + ?Sized>(
         &self,
-        x: &(impl Nodes<T> + ?Sized),
-        targets: &[T],
+        x: &N,
+        targets: &[N::Target],
         metric: &impl Metric<T>,
     ) -> f64 {
         self.springs
             .iter()
             .zip(targets)
-            .map(|(s, y)| metric.weighted(s.weight, &(s.at(x) - *y)))
+            .map(|(s, y)| metric.weighted(s.weight, &s.deviation(x, y)))
             // Not `sum()`: the sum of no f64 terms is -0.0, which a result would print.
             .fold(0.0, |a, b| a + b)
     }
@@ -91,14 +107,14 @@ impl Fit {
     }
 
     /// `rho_i (X(t_i) - y_i)`, shared by the key's nodes by their weights.
-    pub(super) fn add_half_gradient<T: NodeValue>(
+    pub(super) fn add_half_gradient<T: NodeValue, N: Nodes<T> + ?Sized>(
         &self,
-        x: &(impl Nodes<T> + ?Sized),
-        targets: &[T],
+        x: &N,
+        targets: &[N::Target],
         out: &mut [T],
     ) {
         for (s, y) in self.springs.iter().zip(targets) {
-            let pull = (s.at(x) - *y) * s.weight;
+            let pull = s.deviation(x, y) * s.weight;
             match s.next {
                 None => out[s.node] = out[s.node] + pull,
                 Some((l, a)) => {

@@ -26,13 +26,23 @@ pub(super) use metric::{Barycentric, Metric, Rotational};
 pub(super) use smoothness::Smoothness;
 
 /// What the terms pull toward on one half of the motion: the approximated
-/// keys' values, one per fit spring ([`Fit`]), and the clamped end rows'
-/// targets, one per clamped end row.
-#[derive(Clone, Copy)]
-pub(super) struct Targets<'a, T> {
-    pub keys: &'a [T],
+/// keys' values, one per fit spring ([`Fit`]), each a target `K` of the
+/// nodes' kind ([`Nodes::Target`]), and the clamped end rows' targets, one
+/// per clamped end row.
+pub(super) struct Targets<'a, T, K = T> {
+    pub keys: &'a [K],
     pub clamp: &'a [T],
 }
+
+// (Not derived: a derive would ask `T` and `K` to be `Copy`, where only
+// references are copied.)
+impl<T, K> Clone for Targets<'_, T, K> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<T, K> Copy for Targets<'_, T, K> {}
 
 /// One term of the objective.
 pub(super) enum Term {
@@ -43,11 +53,11 @@ pub(super) enum Term {
 
 impl Term {
     /// The term's value on node values `x`.
-    fn value<T: NodeValue>(
+    fn value<T: NodeValue, N: Nodes<T> + ?Sized>(
         &self,
         grid: &Grid,
-        x: &(impl Nodes<T> + ?Sized),
-        targets: Targets<'_, T>,
+        x: &N,
+        targets: Targets<'_, T, N::Target>,
         metric: &impl Metric<T>,
         watch: &Watch<'_>,
     ) -> f64 {
@@ -76,11 +86,11 @@ impl Term {
     }
 
     /// Adds half the term's gradient in the flat coordinates to `out`.
-    fn add_half_gradient<T: NodeValue>(
+    fn add_half_gradient<T: NodeValue, N: Nodes<T> + ?Sized>(
         &self,
         grid: &Grid,
-        x: &(impl Nodes<T> + ?Sized),
-        targets: Targets<'_, T>,
+        x: &N,
+        targets: Targets<'_, T, N::Target>,
         out: &mut [T],
         watch: &Watch<'_>,
     ) {
@@ -141,11 +151,11 @@ impl<'w> Objective<'w> {
     }
 
     /// The objective's value on one half of the motion.
-    pub(super) fn value<T: NodeValue>(
+    pub(super) fn value<T: NodeValue, N: Nodes<T> + ?Sized>(
         &self,
         grid: &Grid,
-        x: &(impl Nodes<T> + ?Sized),
-        targets: Targets<'_, T>,
+        x: &N,
+        targets: Targets<'_, T, N::Target>,
         metric: &impl Metric<T>,
     ) -> f64 {
         self.terms
@@ -209,11 +219,11 @@ impl<'w> Objective<'w> {
     }
 
     /// Half the objective's gradient in the flat coordinates, at every node.
-    pub(super) fn half_gradient<T: NodeValue>(
+    pub(super) fn half_gradient<T: NodeValue, N: Nodes<T> + ?Sized>(
         &self,
         grid: &Grid,
-        x: &(impl Nodes<T> + ?Sized),
-        targets: Targets<'_, T>,
+        x: &N,
+        targets: Targets<'_, T, N::Target>,
     ) -> Vec<T> {
         let mut out = Vec::with_capacity(x.len());
         self.half_gradient_into(grid, x, targets, &mut out);
@@ -221,11 +231,11 @@ impl<'w> Objective<'w> {
     }
 
     /// [`Objective::half_gradient`] into `out`, whose memory it reuses.
-    pub(super) fn half_gradient_into<T: NodeValue>(
+    pub(super) fn half_gradient_into<T: NodeValue, N: Nodes<T> + ?Sized>(
         &self,
         grid: &Grid,
-        x: &(impl Nodes<T> + ?Sized),
-        targets: Targets<'_, T>,
+        x: &N,
+        targets: Targets<'_, T, N::Target>,
         out: &mut Vec<T>,
     ) {
         out.clear();
