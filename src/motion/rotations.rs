@@ -110,11 +110,11 @@ impl Compensated {
         }
     }
 
-    /// Its matrix, from `hi`.
+    /// Its matrix, from `hi` normalized (zero for the zero quaternion that a
+    /// stopped pass leaves, whose values are never used).
     fn matrix(&self) -> Matrix3<f64> {
-        UnitQuaternion::new_normalize(self.hi)
-            .to_rotation_matrix()
-            .into_inner()
+        UnitQuaternion::try_new(self.hi, 0.0)
+            .map_or_else(Matrix3::zeros, |q| q.to_rotation_matrix().into_inner())
     }
 }
 
@@ -440,6 +440,34 @@ mod tests {
         // Unit to rounding, and where plain quaternions put it.
         assert!(((ca.hi + ca.lo).norm() - 1.0).abs() < 4.0 * f64::EPSILON);
         assert!(ca.rounded().angle_to(&pa) < 1e-14);
+    }
+
+    /// Turned 10^5 times by steps up to 1 rad, a quaternion stays unit to
+    /// `NORM_DRIFT` (normalized when it drifts past it) and on the rotation
+    /// the same steps give plain unit quaternions, to the latter's own
+    /// rounding.
+    #[test]
+    fn turned_quaternions_stay_unit_and_on_course() {
+        let start = UnitQuaternion::from_scaled_axis(Vector3::new(0.1, -0.7, 0.4));
+        let (mut q, mut plain) = (Compensated::new(&start), start);
+        let mut rng = crate::motion::testing::Stream(8);
+        for _ in 0..100_000 {
+            let w = rng.vector(0.6);
+            q = q.turned(&step_minus_one(&w));
+            plain *= UnitQuaternion::from_scaled_axis(w);
+            plain.renormalize();
+            let norm2 = (q.hi + q.lo).norm_squared();
+            assert!(
+                (norm2 - 1.0).abs() <= NORM_DRIFT + 4.0 * f64::EPSILON,
+                "{norm2}"
+            );
+        }
+        assert!(
+            q.rounded().angle_to(&plain) < 1e-10,
+            "{}",
+            q.rounded().angle_to(&plain)
+        );
+        assert!((q.rounded().norm() - 1.0).abs() < 2.0 * f64::EPSILON);
     }
 
     /// The step's quaternion less one keeps a small step's digits.
