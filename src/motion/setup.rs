@@ -384,7 +384,10 @@ impl<'p> Setup<'p> {
     }
 
     /// The rotation `q` moved by the body-frame step `w`: `q exp([w]x)`, or
-    /// with a spin axis `n`, `q exp([w - (w.n) n]x) exp([(w.n) n]x)`.
+    /// with a spin axis `n`, `q exp([w - (w.n) n]x) exp([(w.n) n]x)`; the
+    /// step's quaternion as one plus a part formed apart, so that `q`, held
+    /// compensated, moves by the step to eps of the step
+    /// ([`Compensated::turned`]).
     pub(super) fn retract(&self, q: &Compensated, w: &Vector3<f64>) -> Compensated {
         let u = match &self.spin_axis {
             Some(n) => {
