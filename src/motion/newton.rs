@@ -349,15 +349,14 @@ fn stretched(
     largest: f64,
     gained: f64,
 ) -> Result<f64, Stop> {
-    let looked = |watch: &super::watch::Watch<'_>| watch.stopped().map_or(Ok(()), Err);
     let (mut best, mut best_gain) = (1.0, gained);
     let mut held = 1.0;
     while held * 2.0 <= MAX_STRETCH && largest * held * 2.0 <= MAX_STEP_ROTATION {
         held *= 2.0;
         x.retract_into(setup, w, held, trial);
-        looked(&setup.watch)?;
+        setup.watch.stopped().map_or(Ok(()), Err)?;
         let decrease = setup.decrease(&x.matrices, euclidean, &trial.matrices, delta);
-        looked(&setup.watch)?;
+        setup.watch.stopped().map_or(Ok(()), Err)?;
         if !(trial.objective.is_finite() && decrease.value > best_gain + decrease.rounding) {
             break;
         }
@@ -365,7 +364,7 @@ fn stretched(
     }
     if held != best {
         x.retract_into(setup, w, best, trial);
-        looked(&setup.watch)?;
+        setup.watch.stopped().map_or(Ok(()), Err)?;
     }
     Ok(best)
 }
