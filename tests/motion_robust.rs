@@ -420,33 +420,24 @@ fn sweep_job(rng: &mut Rng, close: bool) -> (String, Problem) {
 /// loops near a saddle, now with a step along the most negative curvature).
 #[test]
 fn a_thousand_hard_random_jobs_converge_fast() {
-    sweep(20_261_215, false, &[]);
+    sweep(20_261_215, false);
 }
 
-/// The close keys' sweep's jobs that still end at `max_iterations` (issue 8
-/// stays open on it). Every other job must converge. All three crawl in a
-/// flat valley of a local optimum, on full Newton steps of 1e-7 to 1e-5 rad
-/// that each realize one to two times their predicted gains (1e-12 of
-/// the objective), the objective falling steadily (79: by 4e-9 of itself
-/// over 400 iterations, its certificate at 2e-14), not at a rounding floor.
-/// Until the rotations were held compensated, 79 and 705 (and 181, which
-/// stretched steps now converge) stopped early and were taken as
-/// converged: a floor of `2 eps sum |G_k|` on what a step could realize
-/// called their gains untold. The jobs with 677's pair's gap and turn scaled
-/// by 0.6 to 2 converge to local optima 0.2 to 9% above the one that 1.1
-/// and 3 to 10 reach, certified at 1e-16 (README, Known limits).
-/// (79 and 86 of an earlier list, slender sticks, crawled until the
-/// retraction spun them about their own axis apart from the rest of the
-/// step: `Setup::retract`.)
-const CLOSE_KEYS_CRAWLING: &[usize] = &[79, 677, 705];
-
 /// Every job of a sweep whose every job has a pair of keys 1e-9 to 1e-5 of
-/// the other intervals apart converges within `MAX_ITERATIONS`, but for
-/// [`CLOSE_KEYS_CRAWLING`] (which must still be the ones that do not: one
-/// that converges is taken off the list).
+/// the other intervals apart converges within `MAX_ITERATIONS`. The last
+/// three to crawl (79, 677 and 705; 79 a slender stick) took full
+/// Newton steps of 1e-7 to 1e-5 rad each gaining 1e-12 of the objective:
+/// the square root's solve missed the step along the body's soft axis by
+/// up to its own size, until the step was refined by conjugate gradients
+/// with the rows' own product (`NewtonMatrix::refine`). 677 with its pair's
+/// gap and turn scaled by 0.6 to 2 converges to local optima 0.2 to 9%
+/// above the one that 1.1 and 3 to 10 reach, certified at 1e-16 (README,
+/// Known limits). (79 and 86 of an earlier list, slender sticks, crawled
+/// until the retraction spun them about their own axis apart from the rest
+/// of the step: `Setup::retract`.)
 #[test]
 fn a_thousand_random_jobs_with_keys_1e_9_to_1e_5_apart() {
-    sweep(20_261_221, true, CLOSE_KEYS_CRAWLING);
+    sweep(20_261_221, true);
 }
 
 /// A valid job whose barycenter system does not factor in double
@@ -487,13 +478,10 @@ fn an_unfactorable_barycenter_system_is_refused_naming_the_closest_keys() {
     }
 }
 
-/// Solves 1 000 jobs of [`sweep_job`] from `seed`: every one converges,
-/// but for the cases `crawling`, which must be exactly those that end at
-/// `max_iterations`.
-fn sweep(seed: u64, close: bool, crawling: &[usize]) {
+/// Solves 1 000 jobs of [`sweep_job`] from `seed`: every one converges.
+fn sweep(seed: u64, close: bool) {
     let mut rng = Rng(seed);
     let mut failures = Vec::new();
-    let mut crawled = Vec::new();
     for case in 0..1000 {
         let (label, job) = sweep_job(&mut rng, close);
         let control = &mut Control {
@@ -504,11 +492,7 @@ fn sweep(seed: u64, close: bool, crawling: &[usize]) {
             .map_err(|e| format!("case {case}: {label}: refused: {e:?}"))
             .and_then(|solution| check(&solution, &format!("case {case}: {label}")));
         if let Err(e) = outcome {
-            if crawling.contains(&case) && e.contains("MaxIterations") {
-                crawled.push(case);
-            } else {
-                failures.push(e);
-            }
+            failures.push(e);
         }
     }
     assert!(
@@ -517,7 +501,6 @@ fn sweep(seed: u64, close: bool, crawling: &[usize]) {
         failures.len(),
         failures.join("\n")
     );
-    assert_eq!(crawled, crawling, "the crawling jobs changed");
 }
 
 #[test]

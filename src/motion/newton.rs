@@ -38,7 +38,7 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 use super::linalg::banded::FactorError;
 use super::linalg::{FactorBlocks, Factored};
-use super::newton_system::{NewtonMatrix, Spare};
+use super::newton_system::{NewtonMatrix, Refinement, Spare};
 use super::report::{HistoryEntry, Reason};
 use super::rotations::{Compensated, RotationMatrices};
 use super::setup::{Decrease, Setup};
@@ -186,7 +186,6 @@ fn negative_curvature(
     g: &[Vector3<f64>],
     w: &[Vector3<f64>],
 ) -> Option<Vec<Vector3<f64>>> {
-    hessian.curvature(w)?;
     let mut v: Vec<Vector3<f64>> = w.to_vec();
     for _ in 0..CURVATURE_ITERATIONS {
         let size = v.iter().map(|v| v.amax()).fold(0.0, f64::max);
@@ -214,7 +213,7 @@ fn negative_curvature(
         .zip(metric)
         .map(|(v, d)| d * v.norm_squared())
         .sum();
-    if hessian.curvature(&v)? >= -0.01 * damping * metric_size {
+    if hessian.curvature(setup, &v)? >= -0.01 * damping * metric_size {
         return None;
     }
     if slope(g, &v) > 0.0 {
@@ -242,7 +241,7 @@ fn escaped(
 ) -> Option<(f64, f64, f64)> {
     let largest = largest_rotation(step);
     let scale = step_scale(largest);
-    let curvature = hessian.curvature(step)?;
+    let curvature = hessian.curvature(setup, step)?;
     let predicted = -(scale * slope(g, step) + 0.5 * scale * scale * curvature);
     x.retract_into(setup, step, scale, trial);
     setup.watch.stopped().is_none().then_some(())?;
@@ -658,6 +657,8 @@ struct Storage {
     w: Vec<Vector3<f64>>,
     /// The trial iterate (swapped with the iterate when taken).
     trial: Iterate,
+    /// The square root's step refinement.
+    refinement: Refinement,
     /// The step's matrix differences.
     delta: RotationMatrices,
 }
@@ -673,6 +674,7 @@ impl Default for Storage {
             w: Vec::new(),
             trial: Iterate::empty(),
             delta: RotationMatrices::default(),
+            refinement: Refinement::default(),
         }
     }
 }
@@ -755,6 +757,7 @@ fn factored_step(
         w,
         trial,
         delta,
+        refinement,
         ..
     } = storage;
     setup.damping_metric_into(&x.matrices, euclidean, metric);
@@ -811,9 +814,12 @@ fn factored_step(
     if used_damping > 0.0 {
         damping.last = used_damping;
     }
+    let whw = hessian.refine(setup, &factor, g, w, refinement);
+    if let Some(stop) = setup.watch.stopped() {
+        return Factoring::Ends(stop.into());
+    }
     let largest = largest_rotation(w);
     let scale = step_scale(largest);
-    let whw = hessian.quadratic(setup, w, g, diagonal);
     let predicted = -(scale * slope(g, w) + 0.5 * scale * scale * whw);
     // Near a saddle the damped step hardly moves along the negative
     // curvature (the gradient is small there, and the damping shrinks the

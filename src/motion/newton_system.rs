@@ -8,6 +8,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::linalg::banded::{BlockBanded, FactorError};
 use super::linalg::free_loop::FreeLoop;
+use super::linalg::square_root;
 use super::linalg::systems::{Order, OrderedFactor, RotationSystem};
 use super::linalg::{FactorBlocks, Factored};
 use super::rotations::RotationMatrices;
@@ -35,6 +36,21 @@ pub(super) struct Spare {
     formed: Option<BlockBanded>,
     damped: Option<BlockBanded>,
     damping: Vec<f64>,
+}
+
+/// The most conjugate-gradient steps of [`NewtonMatrix::refine`].
+const REFINEMENTS: usize = 8;
+/// [`NewtonMatrix::refine`] stops once the step's error, in the matrix's
+/// norm and estimated through the factor, is this fraction of the step.
+const REFINED: f64 = 1e-8;
+
+/// The memory of [`NewtonMatrix::refine`].
+#[derive(Default)]
+pub(super) struct Refinement {
+    residual: Vec<Vector3<f64>>,
+    preconditioned: Vec<Vector3<f64>>,
+    direction: Vec<Vector3<f64>>,
+    product: Vec<Vector3<f64>>,
 }
 
 impl<'s> NewtonMatrix<'s> {
@@ -220,38 +236,115 @@ impl<'s> NewtonMatrix<'s> {
         }
     }
 
-    /// `v^T H v` (undamped) for any `v`, where `H` is formed (`None` for
-    /// the square root, whose `H` is never formed).
-    pub(super) fn curvature(&self, v: &[Vector3<f64>]) -> Option<f64> {
+    /// `v^T H v` (undamped) for any `v`: the formed matrix's, or the
+    /// square root's from its rows ([`square_root::quadratic`]), its
+    /// damping taken off; `None` for the square root of a free loop, whose
+    /// rows pin a node that `H` does not.
+    pub(super) fn curvature(&self, setup: &Setup<'_>, v: &[Vector3<f64>]) -> Option<f64> {
         match self {
             NewtonMatrix::Formed(hessian, ..) => Some(hessian.quadratic(v)),
-            NewtonMatrix::SquareRoot(_) => None,
-        }
-    }
-
-    /// `w^T H w` (undamped) for the step `w` that solved
-    /// `(H + diag(damping_k 1)) w = -g`. The formed matrix is multiplied
-    /// out; the square root's `H` is never formed, and
-    /// `w^T (H + D) w = -g^T w` to the solve's accuracy.
-    pub(super) fn quadratic(
-        &self,
-        setup: &Setup<'_>,
-        w: &[Vector3<f64>],
-        g: &[Vector3<f64>],
-        damping: &[f64],
-    ) -> f64 {
-        match self {
-            NewtonMatrix::Formed(hessian, ..) => hessian.quadratic(w),
-            NewtonMatrix::SquareRoot(_) => {
-                let gw: f64 = g.iter().zip(w).map(|(g, w)| g.dot(w)).sum();
-                let dw: f64 = (0..damping.len())
-                    .filter(|&k| !setup.fixed[k])
-                    .map(|k| damping[k] * w[k].norm_squared())
-                    .sum();
-                -gw - dw
+            NewtonMatrix::SquareRoot(_) if setup.free_loop.is_some() => None,
+            NewtonMatrix::SquareRoot(system) => {
+                let mut positions = v.to_vec();
+                system.frame.order.put_in_positions(&mut positions);
+                Some(square_root::quadratic(&**system, &positions) - system.damping_of(v))
             }
         }
     }
+
+    /// Refines the step `w` that `factor` (of this matrix with its
+    /// damping) found for `H w = -g`, by conjugate gradients preconditioned
+    /// with the factor, the products from the rows ([`square_root::multiply`]);
+    /// returns `w^T H w` (undamped). A formed matrix's step is left as it
+    /// is (the product would share its rounding), and so is a free loop's
+    /// (its rows pin a node that `H` does not), whose `w^T H w` is then the
+    /// solve's own, `-g.w - w^T D w`.
+    ///
+    /// Why: the square root's factor carries the small part `S` (the
+    /// curvature blocks, indefinite) through Schur complements formed
+    /// against the rows' large entries (`h^-3` next to keys 1e-9 apart), so
+    /// along a body's soft axis (a slender stick's spin, its curvature
+    /// `thickness^2` of the rest) its solve can miss by a factor of two,
+    /// while the rows' product is as accurate as the objective's own
+    /// decrease (close keys' sweep case 705: steps whose model, from the
+    /// solve, promised twice what they gained, the run creeping at a
+    /// tenth of the error per step).
+    pub(super) fn refine(
+        &self,
+        setup: &Setup<'_>,
+        factor: &Factored,
+        g: &[Vector3<f64>],
+        w: &mut [Vector3<f64>],
+        memory: &mut Refinement,
+    ) -> f64 {
+        let system = match self {
+            NewtonMatrix::Formed(hessian, ..) => return hessian.quadratic(w),
+            NewtonMatrix::SquareRoot(system) => system,
+        };
+        if matches!(factor, Factored::FreeLoop(..)) {
+            let gw: f64 = g.iter().zip(w.iter()).map(|(g, w)| g.dot(w)).sum();
+            return -gw - system.damping_of(w);
+        }
+        let Refinement {
+            residual,
+            preconditioned,
+            direction,
+            product,
+        } = memory;
+        let dot = |a: &[Vector3<f64>], b: &[Vector3<f64>]| -> f64 {
+            a.iter().zip(b).map(|(a, b)| a.dot(b)).sum()
+        };
+        rows_product(system, w, product);
+        residual.clear();
+        residual.extend(g.iter().zip(product.iter()).map(|(g, p)| -g - p));
+        // `w^T (H + D) w`, kept as `-g.w - r.w` while the residual `r` is.
+        let mut damped = dot(w, product);
+        direction.clear();
+        direction.resize(w.len(), Vector3::zeros());
+        let mut previous = 0.0;
+        for step in 0..REFINEMENTS {
+            preconditioned.clear();
+            preconditioned.extend_from_slice(residual);
+            factor.solve_watched(preconditioned, &setup.watch);
+            // The step's error in the matrix's norm, squared, against the
+            // step's own `w^T (H + D) w`, about `-g.w`.
+            let error = dot(residual, preconditioned);
+            let refined = error <= REFINED * REFINED * dot(g, w).abs();
+            if setup.watch.stopped().is_some() || refined || error.is_nan() {
+                break;
+            }
+            let beta = if step == 0 { 0.0 } else { error / previous };
+            for (d, z) in direction.iter_mut().zip(preconditioned.iter()) {
+                *d = z + *d * beta;
+            }
+            previous = error;
+            rows_product(system, direction, product);
+            let curvature = dot(direction, product);
+            if curvature.is_nan() || curvature <= 0.0 {
+                break;
+            }
+            let alpha = error / curvature;
+            for (w, d) in w.iter_mut().zip(direction.iter()) {
+                *w += d * alpha;
+            }
+            for (r, p) in residual.iter_mut().zip(product.iter()) {
+                *r -= p * alpha;
+            }
+            damped = -dot(g, w) - dot(residual, w);
+        }
+        damped - system.damping_of(w)
+    }
+}
+
+/// `H x` (damped as factored) from a square root's rows
+/// ([`square_root::multiply`]), in node order, into `out`; `x` is put back
+/// in node order.
+fn rows_product(system: &RotationSystem<'_>, x: &mut [Vector3<f64>], out: &mut Vec<Vector3<f64>>) {
+    let order = system.frame.order;
+    order.put_in_positions(x);
+    square_root::multiply(system, x, out);
+    order.put_in_nodes(x);
+    order.put_in_nodes(out);
 }
 
 #[cfg(test)]
@@ -326,9 +419,22 @@ mod tests {
                     .iter()
                     .map(|&f| if f { Vector3::zeros() } else { rng.vector(1.0) })
                     .collect();
-                let a = formed.quadratic(&setup, &w, &g, &[]);
-                let b = crate::motion::linalg::square_root::quadratic(&**system, &order.gather(&w));
+                let a = formed.curvature(&setup, &w).expect("formed");
+                let b = square_root::quadratic(&**system, &order.gather(&w));
                 assert!((a - b).abs() < 1e-10 * a.abs(), "seed {seed}: {a} vs {b}");
+                // The rows' product against the formed matrix's.
+                let NewtonMatrix::Formed(hessian, ..) = &formed else {
+                    unreachable!()
+                };
+                let mut product = Vec::new();
+                let mut x = w.clone();
+                rows_product(system, &mut x, &mut product);
+                assert_eq!(x, w);
+                let expected = hessian.mul(&w);
+                let scale = expected.iter().map(|v| v.amax()).fold(0.0, f64::max);
+                for (a, b) in expected.iter().zip(&product) {
+                    assert!((a - b).amax() < 1e-10 * scale, "seed {seed}: {a} vs {b}");
+                }
             }
             // Damped enough to be positive definite at this perturbed point.
             // (Positive definite for any multiple >= 1 of the metric.)
@@ -346,12 +452,38 @@ mod tests {
                 assert!((a - b).amax() < 1e-9 * scale, "seed {seed}: {a} vs {b}");
             }
             let (qa, qb) = (
-                formed.quadratic(&setup, &a, &g, &damping),
-                root.quadratic(&setup, &b, &g, &damping),
+                formed.curvature(&setup, &a).expect("formed"),
+                root.curvature(&setup, &b).expect("open or cut"),
             );
             assert!(
                 (qa - qb).abs() < 1e-9 * qa.abs(),
                 "seed {seed}: {qa} vs {qb}"
+            );
+            // Refined with a factor of another damping (1.1 times the metric,
+            // so only a preconditioner): the conjugate gradients still find
+            // the step of the matrix's own damping, and its model.
+            let factor = {
+                let other: Vec<f64> = damping.iter().map(|d| 1.1 * d).collect();
+                root.factor(&setup, &other, Default::default()).unwrap()
+            };
+            if let NewtonMatrix::SquareRoot(system) = &mut root {
+                system.damping.clone_from(&damping);
+            }
+            let mut c: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
+            factor.solve_watched(&mut c, &Default::default());
+            let missed = a
+                .iter()
+                .zip(&c)
+                .map(|(a, c)| (a - c).amax())
+                .fold(0.0, f64::max);
+            assert!(missed > 1e-3 * scale, "seed {seed}: {missed:e}");
+            let qc = root.refine(&setup, &factor, &g, &mut c, &mut Refinement::default());
+            for (a, c) in a.iter().zip(&c) {
+                assert!((a - c).amax() < 1e-7 * scale, "seed {seed}: {a} vs {c}");
+            }
+            assert!(
+                (qa - qc).abs() < 1e-7 * qa.abs(),
+                "seed {seed}: {qa} vs {qc}"
             );
             // The barycenter's flat system: its rows against the formed matrix.
             let flat = setup.flat_matrix();
@@ -361,7 +493,7 @@ mod tests {
             let w: Vec<Vector3<f64>> = (0..r.len()).map(|_| rng.vector(1.0)).collect();
             let aw = flat.mul(&w);
             let a: f64 = w.iter().zip(&aw).map(|(w, a)| w.dot(a)).sum();
-            let b = crate::motion::linalg::square_root::quadratic(&system, &order.gather(&w));
+            let b = square_root::quadratic(&system, &order.gather(&w));
             assert!((a - b).abs() < 1e-10 * a.abs(), "seed {seed}: {a} vs {b}");
             let mut x = w.clone();
             flat.factor().unwrap().solve_in_place(&mut x);

@@ -561,52 +561,74 @@ impl SquareRootFactor {
     }
 }
 
-/// `w^T H w` from the square root (no rounding against large entries).
-#[cfg(test)]
-pub fn quadratic<S: SquareRoot + ?Sized>(system: &S, w: &[Vector3<f64>]) -> f64 {
+/// `H x` from the square root, `x` in position order, into `out`: the
+/// rows' `Y^T (Y x)` and the small part, never rounding the small part
+/// against the large entries of a formed `H` (so it is as accurate as the
+/// rows themselves where the factor, through its Schur complements, is not:
+/// `crate::motion::newton_system::NewtonMatrix::refine`).
+pub fn multiply<S: SquareRoot + ?Sized>(
+    system: &S,
+    x: &[Vector3<f64>],
+    out: &mut Vec<Vector3<f64>>,
+) {
     let n = system.len();
     let b = system.bandwidth();
+    out.clear();
+    out.resize(n, Vector3::zeros());
     let mut block: RowBlock = [[0.0; MAX_COLUMNS]; MAX_ROWS];
-    let mut total = 0.0;
-    let at = |k: isize| -> Vector3<f64> {
-        if k >= 0 && (k as usize) < n {
-            w[k as usize]
-        } else {
-            Vector3::zeros()
-        }
-    };
+    // Column block `m - 1 + slot` of row block `m` (zero off the ends).
+    let column = |m: usize, slot: usize| (m + slot).checked_sub(1).filter(|&j| j < n);
     for m in 0..n {
         let count = system.row_block(m, &mut block);
-        let mut x = [0.0; MAX_COLUMNS];
+        let mut local = [0.0; MAX_COLUMNS];
         for slot in 0..=b {
-            let v = at(m as isize - 1 + slot as isize);
-            x[3 * slot..3 * slot + 3].copy_from_slice(v.as_slice());
+            if let Some(j) = column(m, slot) {
+                local[3 * slot..3 * slot + 3].copy_from_slice(x[j].as_slice());
+            }
         }
+        let mut back = [0.0; MAX_COLUMNS];
         for row in &block[..count] {
-            let v: f64 = row.iter().zip(&x).map(|(a, b)| a * b).sum();
-            total += v * v;
+            let v: f64 = row.iter().zip(&local).map(|(a, b)| a * b).sum();
+            for (back, a) in back.iter_mut().zip(row) {
+                *back += a * v;
+            }
+        }
+        for slot in 0..=b {
+            if let Some(j) = column(m, slot) {
+                out[j] += Vector3::new(back[3 * slot], back[3 * slot + 1], back[3 * slot + 2]);
+            }
         }
         let mut diagonal = [[0.0; 3]; 3];
         let count = system.diagonal_rows(m, &mut diagonal);
         for row in &diagonal[..count] {
-            let v = row[0] * w[m].x + row[1] * w[m].y + row[2] * w[m].z;
-            total += v * v;
+            let row = Vector3::new(row[0], row[1], row[2]);
+            out[m] += row * row.dot(&x[m]);
         }
         let (s_kk, s_kl) = system.small(m);
-        total += w[m].dot(&(s_kk * w[m]));
+        out[m] += s_kk * x[m];
         if m + 1 < n {
-            total += 2.0 * w[m].dot(&(s_kl * w[m + 1]));
+            out[m] += s_kl * x[m + 1];
+            out[m + 1] += s_kl.tr_mul(&x[m]);
         }
     }
     if let Some(rows) = system.cut_rows() {
         let blocks = cut_blocks(n, b);
         let ends = DVector::from_iterator(
             3 * blocks.len(),
-            blocks.iter().flat_map(|&j| w[j].iter().copied()),
+            blocks.iter().flat_map(|&j| x[j].iter().copied()),
         );
-        total += (rows * ends).norm_squared();
+        let back = rows.tr_mul(&(&rows * ends));
+        for (i, &j) in blocks.iter().enumerate() {
+            out[j] += Vector3::new(back[3 * i], back[3 * i + 1], back[3 * i + 2]);
+        }
     }
-    total
+}
+
+/// `w^T H w` from the square root ([`multiply`]), `w` in position order.
+pub fn quadratic<S: SquareRoot + ?Sized>(system: &S, w: &[Vector3<f64>]) -> f64 {
+    let mut product = Vec::new();
+    multiply(system, w, &mut product);
+    w.iter().zip(&product).map(|(w, p)| w.dot(p)).sum()
 }
 
 #[cfg(test)]

@@ -324,6 +324,18 @@ pub fn symmetric_root(a: &Matrix3<f64>) -> Matrix3<f64> {
 }
 
 impl<'a> RotationSystem<'a> {
+    /// `v^T diag(damping_k 1) v` over the free nodes, node order: the
+    /// damping's part of the small part's `v^T S v`.
+    pub fn damping_of(&self, v: &[Vector3<f64>]) -> f64 {
+        self.damping
+            .iter()
+            .zip(v)
+            .zip(self.frame.fixed)
+            .filter(|(_, fixed)| !**fixed)
+            .map(|((d, v), _)| d * v.norm_squared())
+            .sum()
+    }
+
     pub fn hat_root(second_moment: &Matrix3<f64>) -> [Matrix3<f64>; 3] {
         let root = symmetric_root(second_moment);
         [0, 1, 2].map(|b| hat(&Vector3::ith(b, 1.0)) * root)
