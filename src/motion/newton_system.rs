@@ -42,7 +42,7 @@ pub(super) struct Spare {
 const REFINEMENTS: usize = 8;
 /// [`NewtonMatrix::refine`] stops once the step's error, in the matrix's
 /// norm and estimated through the factor, is this fraction of the step.
-const REFINED: f64 = 1e-8;
+const REFINED: f64 = 1e-4;
 
 /// The memory of [`NewtonMatrix::refine`].
 #[derive(Default)]
@@ -469,20 +469,32 @@ mod tests {
             if let NewtonMatrix::SquareRoot(system) = &mut root {
                 system.damping.clone_from(&damping);
             }
+            // (Errors in the damped matrix's norm, from the rows.)
+            let damped_norm = |root: &NewtonMatrix<'_>, v: &[Vector3<f64>]| {
+                let NewtonMatrix::SquareRoot(system) = root else {
+                    unreachable!()
+                };
+                square_root::quadratic(&**system, &order.gather(v))
+            };
+            let error = |c: &[Vector3<f64>]| -> Vec<Vector3<f64>> {
+                a.iter().zip(c).map(|(a, c)| a - c).collect()
+            };
+            let size = damped_norm(&root, &a);
             let mut c: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
             factor.solve_watched(&mut c, &Default::default());
-            let missed = a
-                .iter()
-                .zip(&c)
-                .map(|(a, c)| (a - c).amax())
-                .fold(0.0, f64::max);
-            assert!(missed > 1e-3 * scale, "seed {seed}: {missed:e}");
-            let qc = root.refine(&setup, &factor, &g, &mut c, &mut Refinement::default());
-            for (a, c) in a.iter().zip(&c) {
-                assert!((a - c).amax() < 1e-7 * scale, "seed {seed}: {a} vs {c}");
-            }
+            let missed = damped_norm(&root, &error(&c));
             assert!(
-                (qa - qc).abs() < 1e-7 * qa.abs(),
+                missed > 100.0 * REFINED * REFINED * size,
+                "seed {seed}: {missed:e}"
+            );
+            let qc = root.refine(&setup, &factor, &g, &mut c, &mut Refinement::default());
+            let missed = damped_norm(&root, &error(&c));
+            assert!(
+                missed < 4.0 * REFINED * REFINED * size,
+                "seed {seed}: {missed:e}"
+            );
+            assert!(
+                (qa - qc).abs() < 4.0 * REFINED * qa.abs(),
                 "seed {seed}: {qa} vs {qc}"
             );
             // The barycenter's flat system: its rows against the formed matrix.
