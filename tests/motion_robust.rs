@@ -594,3 +594,34 @@ fn heavily_weighted_keys_keep_the_certificate_and_hookes_law() {
         }
     }
 }
+
+/// Jobs that sweeps of other seeds (1 000 jobs each, six seeds of each
+/// kind) found failing, each now converging within `MAX_ITERATIONS`:
+/// - main sweep of seed 47 527, case 218 (a closed two-key E2 loop): the
+///   damping it took to factor, 1, was ten times its most negative
+///   curvature (-0.107, the next eigenvalue 0.157 in the damping metric),
+///   and 8 inverse iterations found a positive one, so no escape was tried
+///   and the damped steps crept (30 iterations, rate 0.86);
+/// - close keys' sweeps of seeds 39 608, case 732 and 31 689, case 131: a
+///   square root that fails to factor below a damping of 1e-6 although
+///   `H` is positive definite (its least curvature 3.4e-8 in the damping
+///   metric), so the damped steps crept at 3% a step; the step is now
+///   refined towards the undamped one (`NewtonMatrix::refine`).
+#[test]
+fn jobs_other_seeds_found_failing_converge() {
+    for (seed, close, case) in [
+        (47_527, false, 218),
+        (39_608, true, 732),
+        (31_689, true, 131),
+    ] {
+        let mut rng = Rng(seed);
+        let (label, job) = (0..=case)
+            .map(|_| sweep_job(&mut rng, close))
+            .last()
+            .expect("a job");
+        let solution = solved(&job);
+        if let Err(e) = check(&solution, &format!("seed {seed} case {case}: {label}")) {
+            panic!("{e}");
+        }
+    }
+}

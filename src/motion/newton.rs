@@ -124,8 +124,10 @@ const MAX_DAMPING: f64 = 1e16;
 /// node moved most), doubled after each that realizes its prediction and
 /// quartered after each that fails.
 const FIRST_ESCAPE: f64 = 0.1;
-/// Inverse iterations for the direction of most negative curvature.
-const CURVATURE_ITERATIONS: usize = 8;
+/// Inverse iterations, at most, for the direction of most negative
+/// curvature, and how many go between looks at its curvature.
+const CURVATURE_ITERATIONS: usize = 64;
+const CURVATURE_CHECK: usize = 8;
 /// An undamped full step taken no longer than this (radians at the node
 /// moved most) leaves its factorization to the next iteration, which then
 /// solves with it instead of factoring its own matrix (once: the one after
@@ -169,14 +171,18 @@ fn solve_step(setup: &Setup<'_>, factor: &Factored, g: &[Vector3<f64>], w: &mut 
 
 /// The direction of most negative curvature of `H` in the damping metric
 /// `D`, scaled to move its node moved most by one radian and turned
-/// downhill, where `H` is formed and has one that the damping `damping`
-/// was needed for; `None` otherwise.
+/// downhill, where `H` has one that the damping `damping` was needed for;
+/// `None` otherwise.
 ///
 /// Found by inverse iteration with the damped matrix `H + nu D` already
-/// factored: its smallest eigenvalue belongs to `H`'s most negative one,
-/// and with `nu` just large enough to be positive definite it is far
-/// smaller than the rest, so a few solves separate it. Started from the
-/// damped step, which already leans that way.
+/// factored: its smallest eigenvalue belongs to `H`'s most negative one.
+/// Started from the damped step, which already leans that way. The
+/// damping's tenfold steps leave `nu` up to ten times that curvature,
+/// where the next eigenvalue may be close (main sweep of seed 47 527, case
+/// 218: -0.107 and 0.157 at `nu = 1`, so each solve gains a factor of 1.3
+/// on the rest, and 8 solves found a positive curvature): the solves go on
+/// until the direction shows the curvature, looked at every
+/// [`CURVATURE_CHECK`] solves.
 fn negative_curvature(
     setup: &Setup<'_>,
     hessian: &NewtonMatrix<'_>,
@@ -186,8 +192,21 @@ fn negative_curvature(
     g: &[Vector3<f64>],
     w: &[Vector3<f64>],
 ) -> Option<Vec<Vector3<f64>>> {
+    // Only a curvature of the size of the damping it took to factor (the
+    // matrix failed at a smaller one): a formed matrix indefinite by its
+    // rounding alone (its entries reach `h^-3`) shows one far smaller, and
+    // a step along it would follow noise.
+    let negative = |v: &[Vector3<f64>]| -> Option<bool> {
+        let metric_size: f64 = v
+            .iter()
+            .zip(metric)
+            .map(|(v, d)| d * v.norm_squared())
+            .sum();
+        Some(hessian.curvature(setup, v)? < -0.01 * damping * metric_size)
+    };
     let mut v: Vec<Vector3<f64>> = w.to_vec();
-    for _ in 0..CURVATURE_ITERATIONS {
+    let mut found = false;
+    for solve in 1..=CURVATURE_ITERATIONS {
         let size = v.iter().map(|v| v.amax()).fold(0.0, f64::max);
         if !(size > 0.0 && size.is_finite()) {
             return None;
@@ -196,25 +215,20 @@ fn negative_curvature(
             *v *= d / size;
         }
         factor.solve_watched(&mut v, &setup.watch);
+        if setup.watch.stopped().is_some() {
+            return None;
+        }
+        if solve % CURVATURE_CHECK == 0 && negative(&v)? {
+            found = true;
+            break;
+        }
     }
     let largest = largest_rotation(&v);
-    if !(largest > 0.0 && largest.is_finite()) {
+    if !(found && largest > 0.0 && largest.is_finite()) {
         return None;
     }
     for v in v.iter_mut() {
         *v /= largest;
-    }
-    // Only a curvature of the size of the damping it took to factor (the
-    // matrix failed at a smaller one): a formed matrix indefinite by its
-    // rounding alone (its entries reach `h^-3`) shows one far smaller, and
-    // a step along it would follow noise.
-    let metric_size: f64 = v
-        .iter()
-        .zip(metric)
-        .map(|(v, d)| d * v.norm_squared())
-        .sum();
-    if hessian.curvature(setup, &v)? >= -0.01 * damping * metric_size {
-        return None;
     }
     if slope(g, &v) > 0.0 {
         for v in v.iter_mut() {
@@ -814,7 +828,10 @@ fn factored_step(
     if used_damping > 0.0 {
         damping.last = used_damping;
     }
-    let whw = hessian.refine(setup, &factor, g, w, refinement);
+    // Damping below `FIRST_DAMPING` is there only to factor (the model was
+    // trusted): the step is refined towards the undamped Newton step.
+    let undamped = used_damping < FIRST_DAMPING;
+    let whw = hessian.refine(setup, &factor, undamped, g, w, refinement);
     if let Some(stop) = setup.watch.stopped() {
         return Factoring::Ends(stop.into());
     }

@@ -253,9 +253,15 @@ impl<'s> NewtonMatrix<'s> {
     }
 
     /// Refines the step `w` that `factor` (of this matrix with its
-    /// damping) found for `H w = -g`, by conjugate gradients preconditioned
-    /// with the factor, the products from the rows ([`square_root::multiply`]);
-    /// returns `w^T H w` (undamped). A formed matrix's step is left as it
+    /// damping `D`) found for `(H + D) w = -g`, by conjugate gradients
+    /// preconditioned with the factor, the products from the rows
+    /// ([`square_root::multiply`]); with `undamped`, towards the solution
+    /// of `H w = -g` itself, the factor then only a preconditioner (a
+    /// square root can fail to factor at a damping far above `H`'s least
+    /// curvature: close keys' sweep of seed 39 608, case 732, `H` positive
+    /// definite at 3.4e-8 of the damping metric, the factor needing 1e-6),
+    /// stopping short at a direction of negative curvature. Returns
+    /// `w^T H w` (undamped). A formed matrix's step is left as it
     /// is (the product would share its rounding), and so is a free loop's
     /// (its rows pin a node that `H` does not), whose `w^T H w` is then the
     /// solve's own, `-g.w - w^T D w`.
@@ -273,6 +279,7 @@ impl<'s> NewtonMatrix<'s> {
         &self,
         setup: &Setup<'_>,
         factor: &Factored,
+        undamped: bool,
         g: &[Vector3<f64>],
         w: &mut [Vector3<f64>],
         memory: &mut Refinement,
@@ -294,11 +301,23 @@ impl<'s> NewtonMatrix<'s> {
         let dot = |a: &[Vector3<f64>], b: &[Vector3<f64>]| -> f64 {
             a.iter().zip(b).map(|(a, b)| a.dot(b)).sum()
         };
-        rows_product(system, w, product);
+        // The operator: `H + D`, or `H` itself.
+        let apply = |x: &mut [Vector3<f64>], out: &mut Vec<Vector3<f64>>| {
+            rows_product(system, x, out);
+            if undamped {
+                for (k, d) in system.damping.iter().enumerate() {
+                    if !system.frame.fixed[k] {
+                        out[k] -= x[k] * *d;
+                    }
+                }
+            }
+        };
+        apply(w, product);
         residual.clear();
         residual.extend(g.iter().zip(product.iter()).map(|(g, p)| -g - p));
-        // `w^T (H + D) w`, kept as `-g.w - r.w` while the residual `r` is.
-        let mut damped = dot(w, product);
+        // `w^T A w` of the operator `A`, kept as `-g.w - r.w` while the
+        // residual `r` is.
+        let mut quadratic = dot(w, product);
         direction.clear();
         direction.resize(w.len(), Vector3::zeros());
         let mut previous = 0.0;
@@ -318,7 +337,7 @@ impl<'s> NewtonMatrix<'s> {
                 *d = z + *d * beta;
             }
             previous = error;
-            rows_product(system, direction, product);
+            apply(direction, product);
             let curvature = dot(direction, product);
             if curvature.is_nan() || curvature <= 0.0 {
                 break;
@@ -330,9 +349,13 @@ impl<'s> NewtonMatrix<'s> {
             for (r, p) in residual.iter_mut().zip(product.iter()) {
                 *r -= p * alpha;
             }
-            damped = -dot(g, w) - dot(residual, w);
+            quadratic = -dot(g, w) - dot(residual, w);
         }
-        damped - system.damping_of(w)
+        if undamped {
+            quadratic
+        } else {
+            quadratic - system.damping_of(w)
+        }
     }
 }
 
@@ -487,7 +510,14 @@ mod tests {
                 missed > 100.0 * REFINED * REFINED * size,
                 "seed {seed}: {missed:e}"
             );
-            let qc = root.refine(&setup, &factor, &g, &mut c, &mut Refinement::default());
+            let qc = root.refine(
+                &setup,
+                &factor,
+                false,
+                &g,
+                &mut c,
+                &mut Refinement::default(),
+            );
             let missed = damped_norm(&root, &error(&c));
             assert!(
                 missed < 4.0 * REFINED * REFINED * size,
