@@ -272,9 +272,9 @@ impl<'s> NewtonMatrix<'s> {
     /// along a body's soft axis (a slender stick's spin, its curvature
     /// `thickness^2` of the rest) its solve can miss by a factor of two,
     /// while the rows' product is as accurate as the objective's own
-    /// decrease (close keys' sweep case 705: steps whose model, from the
-    /// solve, promised twice what they gained, the run creeping at a
-    /// tenth of the error per step).
+    /// decrease (close keys' sweep case 705: the solve's own `w^T H w` was
+    /// half the rows', and its steps gained a tenth of what they promised,
+    /// the damping rising as they crept).
     pub(super) fn refine(
         &self,
         setup: &Setup<'_>,
@@ -288,7 +288,7 @@ impl<'s> NewtonMatrix<'s> {
             NewtonMatrix::Formed(hessian, ..) => return hessian.quadratic(w),
             NewtonMatrix::SquareRoot(system) => system,
         };
-        if matches!(factor, Factored::FreeLoop(..)) {
+        if setup.free_loop.is_some() {
             let gw: f64 = g.iter().zip(w.iter()).map(|(g, w)| g.dot(w)).sum();
             return -gw - system.damping_of(w);
         }
