@@ -348,9 +348,9 @@ impl Iterate {
 /// [`MAX_STEP_ROTATION`]: the stretch taken, with `trial` the iterate
 /// moved by it. (Measured on the close keys' sweep: its last crawlers took
 /// full Newton steps of 1e-7 to 5e-6 rad for a hundred iterations, each
-/// realizing one to two times its predicted gain, along a flat valley of
-/// a local optimum whose curvature the model sees only at the step's
-/// scale.)
+/// realizing one to two times its predicted gain. That came from the
+/// square root's inaccurate solve, since refined ([`NewtonMatrix::refine`]);
+/// a step whose model undersells it is still tried longer.)
 #[allow(clippy::too_many_arguments)]
 fn stretched(
     setup: &Setup<'_>,
@@ -569,8 +569,8 @@ pub(super) fn newton(
         let ratio = reduction.ratio;
         let accepted = trial.objective.is_finite() && reduction.accepts();
         let nearly_undamped = scale == 1.0 && used_damping <= FIRST_DAMPING;
-        // A full step that gained clearly more than its model promised lies
-        // along a valley that bends away from the model's: tried longer.
+        // A full step that gained clearly more than its model promised is
+        // tried longer.
         let stretch =
             if accepted && nearly_undamped && !reduction.negligible && ratio > STRETCH_RATIO {
                 match stretched(
