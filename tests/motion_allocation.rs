@@ -87,14 +87,19 @@ fn allocated_per_iteration(closed: bool, steps: usize, free: bool) -> (Vec<usize
 #[test]
 fn an_iteration_allocates_nothing_the_size_of_the_grid() {
     // Formed (1 500 steps between keys), and from the square root (3 000),
-    // open and closed (the closed square root's solve adds a correction).
+    // open and closed (the closed square root's solve adds a correction);
+    // a loop without an interpolated key formed and from its square root
+    // at 6 000 steps, 24 000 nodes: its iteration's allocations of fixed
+    // size (the boxed factors, the cut's Woodbury matrices: about 13 KB,
+    // since its steps are refined in the loop's own coordinates) would
+    // cross the bound at 12 000.
     for (closed, steps, free) in [
         (false, 1_500, false),
         (true, 1_500, false),
         (false, 3_000, false),
         (true, 3_000, false),
         (true, 300, true),
-        (true, 3_000, true),
+        (true, 6_000, true),
     ] {
         let (per_iteration, nodes) = allocated_per_iteration(closed, steps, free);
         assert!(

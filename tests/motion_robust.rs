@@ -606,13 +606,20 @@ fn heavily_weighted_keys_keep_the_certificate_and_hookes_law() {
 ///   square root that fails to factor below a damping of 1e-6 although
 ///   `H` is positive definite (its least curvature 3.4e-8 in the damping
 ///   metric), so the damped steps crept at 3% a step; the step is now
-///   refined towards the undamped one (`NewtonMatrix::refine`).
+///   refined towards the undamped one (`NewtonMatrix::refine`);
+/// - close keys' sweep of seed 7 932, case 560 (a thin plate's closed loop
+///   of three approximated keys, two 2e-9 apart): the pinned square root of
+///   a loop without an interpolated key missed its steps, each gaining 1.4
+///   times its model, linearly, on every grid (30 iterations without
+///   converging on the second); its step is now refined too, in the loop's
+///   own coordinates.
 #[test]
 fn jobs_other_seeds_found_failing_converge() {
     for (seed, close, case) in [
         (47_527, false, 218),
         (39_608, true, 732),
         (31_689, true, 131),
+        (7_932, true, 560),
     ] {
         let mut rng = Rng(seed);
         let (label, job) = (0..=case)

@@ -828,10 +828,25 @@ fn factored_step(
     if used_damping > 0.0 {
         damping.last = used_damping;
     }
-    // Damping below `FIRST_DAMPING` is there only to factor (the model was
-    // trusted): the step is refined towards the undamped Newton step.
-    let undamped = used_damping < FIRST_DAMPING;
-    let whw = hessian.refine(setup, &factor, undamped, g, w, refinement);
+    // Damping below `FIRST_DAMPING` that the factorization needed beyond
+    // the damping asked for is there only to factor (the model was
+    // trusted): the step is refined towards the one asked for. (Towards
+    // the undamped Newton step whatever the damping asked for, the
+    // damping could not shorten a step below `FIRST_DAMPING`: close keys'
+    // sweep case 880, whose undamped steps of 1.5 rad along a direction
+    // of curvature 1e-9 failed and whose steps damped at `FIRST_DAMPING`,
+    // of 2e-5 rad, crept, one in turn with the other.)
+    let asked = if used_damping < FIRST_DAMPING {
+        damping.next.min(used_damping)
+    } else {
+        used_damping
+    };
+    let keep = if used_damping > 0.0 {
+        asked / used_damping
+    } else {
+        1.0
+    };
+    let whw = hessian.refine(setup, &factor, keep, g, w, refinement);
     if let Some(stop) = setup.watch.stopped() {
         return Factoring::Ends(stop.into());
     }

@@ -8,7 +8,7 @@ use nalgebra::{Matrix3, Vector3};
 
 use super::linalg::banded::{BlockBanded, FactorError};
 use super::linalg::free_loop::FreeLoop;
-use super::linalg::square_root;
+use super::linalg::square_root::{self, CutRows, SquareRoot};
 use super::linalg::systems::{Order, OrderedFactor, RotationSystem};
 use super::linalg::{FactorBlocks, Factored};
 use super::rotations::RotationMatrices;
@@ -44,9 +44,18 @@ const REFINEMENTS: usize = 8;
 /// norm and estimated through the factor, is this fraction of the step.
 const REFINED: f64 = 1e-4;
 
-/// The memory of [`NewtonMatrix::refine`].
+/// The memory of [`NewtonMatrix::refine`]: a free loop's step and
+/// gradient in its own coordinates, and the iteration's.
 #[derive(Default)]
 pub(super) struct Refinement {
+    split_step: Vec<Vector3<f64>>,
+    split_gradient: Vec<Vector3<f64>>,
+    iteration: Iteration,
+}
+
+/// The memory of [`conjugate_gradients`].
+#[derive(Default)]
+struct Iteration {
     residual: Vec<Vector3<f64>>,
     preconditioned: Vec<Vector3<f64>>,
     direction: Vec<Vector3<f64>>,
@@ -255,16 +264,19 @@ impl<'s> NewtonMatrix<'s> {
     /// Refines the step `w` that `factor` (of this matrix with its
     /// damping `D`) found for `(H + D) w = -g`, by conjugate gradients
     /// preconditioned with the factor, the products from the rows
-    /// ([`square_root::multiply`]); with `undamped`, towards the solution
-    /// of `H w = -g` itself, the factor then only a preconditioner (a
-    /// square root can fail to factor at a damping far above `H`'s least
-    /// curvature: close keys' sweep of seed 39 608, case 732, `H` positive
-    /// definite at 3.4e-8 of the damping metric, the factor needing 1e-6),
-    /// stopping short at a direction of negative curvature. Returns
+    /// ([`square_root::multiply`]), towards the solution of
+    /// `(H + keep D) w = -g`: with `keep` below 1, of less damping than
+    /// the factor's, the factor then only a preconditioner (a square root
+    /// can fail to factor at a damping far above `H`'s least curvature:
+    /// close keys' sweep of seed 39 608, case 732, `H` positive definite at
+    /// 3.4e-8 of the damping metric, the factor needing 1e-6), stopping
+    /// short at a direction of negative curvature. Returns
     /// `w^T H w` (undamped). A formed matrix's step is left as it
-    /// is (the product would share its rounding), and so is a free loop's
-    /// (its rows pin a node that `H` does not), whose `w^T H w` is then the
-    /// solve's own, `-g.w - w^T D w`.
+    /// is (the product would share its rounding). A free loop's rows pin a
+    /// node that `H` does not: its step is refined in the loop's own
+    /// coordinates, `w = y + E a` with `y` zero at the pin, where the
+    /// matrix is the pinned rows' plus the rigid mode's stiffness
+    /// ([`FreeLoop::add_mode_product`]).
     ///
     /// Why: the square root's factor carries the small part `S` (the
     /// curvature blocks, indefinite) through Schur complements formed
@@ -274,12 +286,14 @@ impl<'s> NewtonMatrix<'s> {
     /// while the rows' product is as accurate as the objective's own
     /// decrease (close keys' sweep case 705: the solve's own `w^T H w` was
     /// half the rows', and its steps gained a tenth of what they promised,
-    /// the damping rising as they crept).
+    /// the damping rising as they crept; close keys' sweep of seed 7 932,
+    /// case 560, a free loop, whose pinned factor's steps each gained 1.4
+    /// times their model, linearly, for 30 iterations).
     pub(super) fn refine(
         &self,
         setup: &Setup<'_>,
         factor: &Factored,
-        undamped: bool,
+        keep: f64,
         g: &[Vector3<f64>],
         w: &mut [Vector3<f64>],
         memory: &mut Refinement,
@@ -288,84 +302,142 @@ impl<'s> NewtonMatrix<'s> {
             NewtonMatrix::Formed(hessian, ..) => return hessian.quadratic(w),
             NewtonMatrix::SquareRoot(system) => system,
         };
-        if setup.free_loop.is_some() {
-            let gw: f64 = g.iter().zip(w.iter()).map(|(g, w)| g.dot(w)).sum();
-            return -gw - system.damping_of(w);
-        }
-        let Refinement {
-            residual,
-            preconditioned,
-            direction,
-            product,
-        } = memory;
-        let dot = |a: &[Vector3<f64>], b: &[Vector3<f64>]| -> f64 {
-            a.iter().zip(b).map(|(a, b)| a.dot(b)).sum()
-        };
-        // The operator: `H + D`, or `H` itself.
-        let apply = |x: &mut [Vector3<f64>], out: &mut Vec<Vector3<f64>>| {
-            rows_product(system, x, out);
-            if undamped {
+        let watch = &setup.watch;
+        // The rows' product, of `H + keep D`, at the nodes the rows do not
+        // fix.
+        let cut = system.cut_rows();
+        let less = 1.0 - keep;
+        let rows = |x: &mut [Vector3<f64>], out: &mut Vec<Vector3<f64>>| {
+            rows_product(system, cut.as_ref(), x, out);
+            if less != 0.0 {
                 for (k, d) in system.damping.iter().enumerate() {
                     if !system.frame.fixed[k] {
-                        out[k] -= x[k] * *d;
+                        out[k] -= x[k] * (*d * less);
                     }
                 }
             }
         };
-        apply(w, product);
-        residual.clear();
-        residual.extend(g.iter().zip(product.iter()).map(|(g, p)| -g - p));
-        // `w^T A w` of the operator `A`, kept as `-g.w - r.w` while the
-        // residual `r` is.
-        let mut quadratic = dot(w, product);
-        direction.clear();
-        direction.resize(w.len(), Vector3::zeros());
-        let mut previous = 0.0;
-        for step in 0..REFINEMENTS {
-            preconditioned.clear();
-            preconditioned.extend_from_slice(residual);
-            factor.solve_watched(preconditioned, &setup.watch);
-            // The step's error in the matrix's norm, squared, against the
-            // step's own `w^T (H + D) w`, about `-g.w`.
-            let error = dot(residual, preconditioned);
-            let refined = error <= REFINED * REFINED * dot(g, w).abs();
-            if setup.watch.stopped().is_some() || refined || error.is_nan() {
-                break;
+        let Refinement {
+            split_step,
+            split_gradient,
+            iteration,
+        } = memory;
+        let (quadratic, damping) = match factor {
+            Factored::FreeLoop(free) => {
+                // The rows pin a node that `H` does not: the iteration runs
+                // in the loop's own coordinates, the mode's part of the
+                // product from its stiffness ([`FreeLoop::add_mode_product`]).
+                free.split_step(w, split_step);
+                free.split_gradient(g, split_gradient);
+                let apply = |z: &mut [Vector3<f64>], out: &mut Vec<Vector3<f64>>| {
+                    rows(&mut z[..w.len()], out);
+                    free.add_mode_product(z, &system.damping, less, out);
+                };
+                let precondition = |r: &mut [Vector3<f64>]| free.solve_split_watched(r, watch);
+                let quadratic = conjugate_gradients(
+                    apply,
+                    precondition,
+                    split_gradient,
+                    split_step,
+                    iteration,
+                    watch,
+                );
+                free.joined_step(split_step, w);
+                // The damping at every node, the pin's too (its mode's).
+                let damping = system
+                    .damping
+                    .iter()
+                    .zip(w.iter())
+                    .map(|(d, w)| d * w.norm_squared())
+                    .sum();
+                (quadratic, damping)
             }
-            let beta = if step == 0 { 0.0 } else { error / previous };
-            for (d, z) in direction.iter_mut().zip(preconditioned.iter()) {
-                *d = z + *d * beta;
+            _ => {
+                let precondition = |r: &mut [Vector3<f64>]| factor.solve_watched(r, watch);
+                let quadratic = conjugate_gradients(rows, precondition, g, w, iteration, watch);
+                (quadratic, system.damping_of(w))
             }
-            previous = error;
-            apply(direction, product);
-            let curvature = dot(direction, product);
-            if curvature.is_nan() || curvature <= 0.0 {
-                break;
-            }
-            let alpha = error / curvature;
-            for (w, d) in w.iter_mut().zip(direction.iter()) {
-                *w += d * alpha;
-            }
-            for (r, p) in residual.iter_mut().zip(product.iter()) {
-                *r -= p * alpha;
-            }
-            quadratic = -dot(g, w) - dot(residual, w);
-        }
-        if undamped {
-            quadratic
-        } else {
-            quadratic - system.damping_of(w)
-        }
+        };
+        quadratic - keep * damping
     }
+}
+
+/// Conjugate gradients for `A w = -g` from `w`, preconditioned by
+/// `precondition` (in place), the products by `apply` (which may permute
+/// its argument, putting it back); at most [`REFINEMENTS`] steps, until the
+/// error in `A`'s norm estimated through the preconditioner is [`REFINED`]
+/// of the step, stopping short at a direction of negative curvature or
+/// when `watch` says stop. Returns `w^T A w`.
+fn conjugate_gradients(
+    mut apply: impl FnMut(&mut [Vector3<f64>], &mut Vec<Vector3<f64>>),
+    precondition: impl Fn(&mut [Vector3<f64>]),
+    g: &[Vector3<f64>],
+    w: &mut [Vector3<f64>],
+    memory: &mut Iteration,
+    watch: &crate::motion::watch::Watch<'_>,
+) -> f64 {
+    let Iteration {
+        residual,
+        preconditioned,
+        direction,
+        product,
+    } = memory;
+    let dot = |a: &[Vector3<f64>], b: &[Vector3<f64>]| -> f64 {
+        a.iter().zip(b).map(|(a, b)| a.dot(b)).sum()
+    };
+    apply(w, product);
+    residual.clear();
+    residual.extend(g.iter().zip(product.iter()).map(|(g, p)| -g - p));
+    // `w^T A w`, kept as `-g.w - r.w` while the residual `r` is.
+    let mut quadratic = dot(w, product);
+    direction.clear();
+    direction.resize(w.len(), Vector3::zeros());
+    let mut previous = 0.0;
+    for step in 0..REFINEMENTS {
+        preconditioned.clear();
+        preconditioned.extend_from_slice(residual);
+        precondition(preconditioned);
+        // The step's error in the matrix's norm, squared, against the
+        // step's own `w^T A w`, about `-g.w`.
+        let error = dot(residual, preconditioned);
+        let refined = error <= REFINED * REFINED * dot(g, w).abs();
+        if watch.stopped().is_some() || refined || error.is_nan() {
+            break;
+        }
+        let beta = if step == 0 { 0.0 } else { error / previous };
+        for (d, z) in direction.iter_mut().zip(preconditioned.iter()) {
+            *d = z + *d * beta;
+        }
+        previous = error;
+        apply(direction, product);
+        let curvature = dot(direction, product);
+        if curvature.is_nan() || curvature <= 0.0 {
+            break;
+        }
+        let alpha = error / curvature;
+        for (w, d) in w.iter_mut().zip(direction.iter()) {
+            *w += d * alpha;
+        }
+        for (r, p) in residual.iter_mut().zip(product.iter()) {
+            *r -= p * alpha;
+        }
+        quadratic = -dot(g, w) - dot(residual, w);
+    }
+    quadratic
 }
 
 /// `H x` (damped as factored) from a square root's rows
 /// ([`square_root::multiply`]), in node order, into `out`; `x` is put back
 /// in node order.
-fn rows_product(system: &RotationSystem<'_>, x: &mut [Vector3<f64>], out: &mut Vec<Vector3<f64>>) {
+fn rows_product(
+    system: &RotationSystem<'_>,
+    cut: Option<&CutRows>,
+    x: &mut [Vector3<f64>],
+    out: &mut Vec<Vector3<f64>>,
+) {
     let order = system.frame.order;
     order.put_in_positions(x);
-    square_root::multiply(system, x, out);
+    square_root::multiply(system, cut, x, out);
     order.put_in_nodes(x);
     order.put_in_nodes(out);
 }
@@ -373,6 +445,7 @@ fn rows_product(system: &RotationSystem<'_>, x: &mut [Vector3<f64>], out: &mut V
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::motion::linalg::LoopBlocks;
     use crate::motion::linalg::systems::FlatSystem;
     use crate::motion::setup::tests::perturbed;
     use crate::motion::testing::{
@@ -451,7 +524,7 @@ mod tests {
                 };
                 let mut product = Vec::new();
                 let mut x = w.clone();
-                rows_product(system, &mut x, &mut product);
+                rows_product(system, system.cut_rows().as_ref(), &mut x, &mut product);
                 assert_eq!(x, w);
                 let expected = hessian.mul(&w);
                 let scale = expected.iter().map(|v| v.amax()).fold(0.0, f64::max);
@@ -510,14 +583,7 @@ mod tests {
                 missed > 100.0 * REFINED * REFINED * size,
                 "seed {seed}: {missed:e}"
             );
-            let qc = root.refine(
-                &setup,
-                &factor,
-                false,
-                &g,
-                &mut c,
-                &mut Refinement::default(),
-            );
+            let qc = root.refine(&setup, &factor, 1.0, &g, &mut c, &mut Refinement::default());
             let missed = damped_norm(&root, &error(&c));
             assert!(
                 missed < 4.0 * REFINED * REFINED * size,
@@ -593,6 +659,83 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    /// A free loop's square-root step is refined too, in the loop's own
+    /// coordinates (its rows pin a node that `H` does not): from a solve
+    /// whose pinned factor has another damping (1.1 times the metric), the
+    /// conjugate gradients find the formed matrix's step and its model.
+    /// (Sweep case 560 of close keys, seed 7 932: a thin plate's loop of
+    /// approximated keys 2e-9 apart, whose pinned factor missed the step
+    /// so that each gained 1.4 times its model, linearly, for 30
+    /// iterations.)
+    #[test]
+    fn a_free_loops_square_root_step_is_refined() {
+        let energies = SAMPLE_ENERGIES;
+        for (seed, weight, energy) in [(45, 1e-3, 0), (46, 1.0, 0), (47, 3.0, 2), (48, 1e-2, 2)] {
+            let mut problem = random_problem(seed, true, energies[energy]);
+            for key in &mut problem.keys {
+                key.weight = Some(weight);
+            }
+            let setup = Setup::new(&problem);
+            let pin = setup.free_loop.as_ref().expect("a free loop");
+            let mut rng = Stream(seed + 200);
+            let r = setup.matrices(&perturbed(&setup, &mut rng));
+            let (euclidean, g) = setup.gradient(&r);
+            let damping = setup.damping_metric(&r, &euclidean);
+            // The formed loop's step (checked against the whole matrix by
+            // the test above) and the errors in its damped matrix's norm.
+            let mut formed = NewtonMatrix::new(&setup, &r, &euclidean, &mut Spare::default());
+            assert!(matches!(formed, NewtonMatrix::Formed(..)));
+            let mut a: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
+            formed
+                .factor(&setup, &damping, FactorBlocks::default())
+                .unwrap()
+                .solve_watched(&mut a, &Default::default());
+            let mut damped = setup.hessian(&r, &euclidean);
+            for (k, d) in damping.iter().enumerate() {
+                *damped.diag_mut(k) += Matrix3::identity() * *d;
+            }
+            let norm = |v: &[Vector3<f64>]| damped.quadratic(v);
+            let error = |c: &[Vector3<f64>]| -> Vec<Vector3<f64>> {
+                a.iter().zip(c).map(|(a, c)| a - c).collect()
+            };
+            let qa = formed.curvature(&setup, &a).expect("formed");
+            // The square root's solve: its pinned factor at 1.1 times the
+            // damping, its mode's stiffness at the damping itself.
+            let order = Order::new(&setup.grid, &pin.fixed).expect("the pin");
+            let mut root = NewtonMatrix::square_root(&setup, order, &r, &euclidean);
+            let other: Vec<f64> = damping.iter().map(|d| 1.1 * d).collect();
+            let pinned = root
+                .factor_pinned(&setup, &other, FactorBlocks::default())
+                .unwrap();
+            let mut blocks = LoopBlocks::default();
+            setup.loop_rotation_mode_into(pin, &r, &euclidean, &damping, &mut blocks);
+            let factor = Factored::FreeLoop(Box::new(
+                FreeLoop::new(pin.node, pinned, blocks, &Default::default()).unwrap(),
+            ));
+            if let NewtonMatrix::SquareRoot(system) = &mut root {
+                system.damping.clone_from(&damping);
+            }
+            let size = norm(&a);
+            let mut c: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
+            factor.solve_watched(&mut c, &Default::default());
+            let missed = norm(&error(&c));
+            assert!(
+                missed > 100.0 * REFINED * REFINED * size,
+                "seed {seed}: {missed:e}"
+            );
+            let qc = root.refine(&setup, &factor, 1.0, &g, &mut c, &mut Refinement::default());
+            let missed = norm(&error(&c));
+            assert!(
+                missed < 4.0 * REFINED * REFINED * size,
+                "seed {seed}: {missed:e} of {size:e}"
+            );
+            assert!(
+                (qa - qc).abs() < 4.0 * REFINED * qa.abs(),
+                "seed {seed}: {qa} vs {qc}"
+            );
         }
     }
 }

@@ -128,19 +128,34 @@ impl FreeLoop {
     /// Overwrites `x` with the solution of `H z = x`, ending early (`x`
     /// partly solved) when `watch` says stop.
     pub(in crate::motion) fn solve_watched(&self, x: &mut [Vector3<f64>], watch: &Watch<'_>) {
-        // E^T g, then u = A^-1 g off the pin.
         let mut projected = Vector3::zeros();
         for (k, g) in x.iter().enumerate() {
             projected += mode_at(&self.mode, k).tr_mul(g);
         }
         x[self.pin] = Vector3::zeros();
-        self.pinned.solve_watched(x, watch);
-        if watch.stopped().is_some() {
-            return;
+        let a = self.solve_split(x, projected, watch);
+        for (k, z) in x.iter_mut().enumerate() {
+            *z += mode_at(&self.mode, k) * a;
         }
-        // a = S^-1 (E^T g - B^T u); z = u + E a - A^-1 (B a).
-        let mut rest = projected;
-        for (k, (u, b)) in x.iter().zip(&self.stiffness).enumerate() {
+    }
+
+    /// The solve in the loop's own coordinates `(y, a)`, `x = y + E a` with
+    /// `y` zero at the pin: of the system `A y + B a = u` off the pin,
+    /// `B^T y + C a = m`. On entry `y` holds `u` (zero at the pin), on
+    /// return the solution's `y`; returns its `a`.
+    fn solve_split(
+        &self,
+        y: &mut [Vector3<f64>],
+        m: Vector3<f64>,
+        watch: &Watch<'_>,
+    ) -> Vector3<f64> {
+        // u = A^-1 g off the pin; a = S^-1 (m - B^T u); y = u - A^-1 (B a).
+        self.pinned.solve_watched(y, watch);
+        if watch.stopped().is_some() {
+            return Vector3::zeros();
+        }
+        let mut rest = m;
+        for (k, (u, b)) in y.iter().zip(&self.stiffness).enumerate() {
             if k != self.pin {
                 rest -= b.tr_mul(u);
             }
@@ -155,9 +170,94 @@ impl FreeLoop {
             };
         }
         self.pinned.solve_watched(column, watch);
-        for (k, (z, v)) in x.iter_mut().zip(column.iter()).enumerate() {
-            *z += mode_at(&self.mode, k) * a - v;
+        for (y, v) in y.iter_mut().zip(column.iter()) {
+            *y -= v;
         }
+        a
+    }
+
+    /// A step `x` in the loop's own coordinates `z`: `z[..n]` is `y`
+    /// (zero at the pin) and `z[n]` is `a`, with `x = y + E a`.
+    pub(in crate::motion) fn split_step(&self, x: &[Vector3<f64>], z: &mut Vec<Vector3<f64>>) {
+        let a = mode_at(&self.mode, self.pin)
+            .try_inverse()
+            .map_or(Vector3::zeros(), |e| e * x[self.pin]);
+        z.clear();
+        z.extend(x.iter().enumerate().map(|(k, x)| {
+            if k == self.pin {
+                Vector3::zeros()
+            } else {
+                x - mode_at(&self.mode, k) * a
+            }
+        }));
+        z.push(a);
+    }
+
+    /// The step `x = y + E a` of `z` ([`FreeLoop::split_step`]).
+    pub(in crate::motion) fn joined_step(&self, z: &[Vector3<f64>], x: &mut [Vector3<f64>]) {
+        let a = z[x.len()];
+        for (k, (x, y)) in x.iter_mut().zip(z).enumerate() {
+            *x = y + mode_at(&self.mode, k) * a;
+        }
+    }
+
+    /// A gradient `g` as it acts on `z` ([`FreeLoop::split_step`]): `g`
+    /// off the pin, and `E^T g`.
+    pub(in crate::motion) fn split_gradient(
+        &self,
+        g: &[Vector3<f64>],
+        out: &mut Vec<Vector3<f64>>,
+    ) {
+        let mut projected = Vector3::zeros();
+        out.clear();
+        out.extend(g.iter().enumerate().map(|(k, g)| {
+            projected += mode_at(&self.mode, k).tr_mul(g);
+            if k == self.pin { Vector3::zeros() } else { *g }
+        }));
+        out.push(projected);
+    }
+
+    /// The product of the factored matrix in the coordinates `z`
+    /// ([`FreeLoop::split_step`]), `(A y + B a, B^T y + C a)`: on entry
+    /// `out` holds `A y` (anything at the pin), to which the mode's part is
+    /// added here; of the matrix less `less diag(damping_k 1)` (the caller
+    /// takes it off `A y`, `damping` that of the factor). Its solve
+    /// ([`FreeLoop::solve_split_watched`]) is then a preconditioner for
+    /// the product from the rows, as accurate as they are where the pinned
+    /// factor is not.
+    pub(in crate::motion) fn add_mode_product(
+        &self,
+        z: &[Vector3<f64>],
+        damping: &[f64],
+        less: f64,
+        out: &mut Vec<Vector3<f64>>,
+    ) {
+        let n = self.stiffness.len();
+        let a = z[n];
+        let less = |k: usize| damping.get(k).copied().unwrap_or(0.0) * less;
+        let mut mode_row = Vector3::zeros();
+        for (k, (out, b)) in out.iter_mut().zip(&self.stiffness).enumerate() {
+            let e = mode_at(&self.mode, k);
+            // (H E)_k, less the damping asked.
+            let b = b - e * less(k);
+            mode_row += b.tr_mul(&(z[k] + e * a));
+            *out = if k == self.pin {
+                Vector3::zeros()
+            } else {
+                *out + b * a
+            };
+        }
+        out.truncate(n);
+        out.push(mode_row);
+    }
+
+    /// [`FreeLoop::solve_split`] of `r` in the coordinates `z`
+    /// ([`FreeLoop::split_step`]), in place.
+    pub(in crate::motion) fn solve_split_watched(&self, r: &mut [Vector3<f64>], watch: &Watch<'_>) {
+        let n = self.stiffness.len();
+        let (y, m) = r.split_at_mut(n);
+        y[self.pin] = Vector3::zeros();
+        m[0] = self.solve_split(y, m[0], watch);
     }
 }
 
@@ -246,6 +346,47 @@ mod tests {
                     let d = (x[k][i] - expected[3 * k + i]).abs();
                     assert!(d < 1e-12, "pin {pin} node {k}: {d:e}");
                 }
+            }
+            // In the loop's own coordinates: the product is `T^T H T`
+            // (`T z = y + E a`), here `T^T` of the right-hand side, and
+            // the split solve inverts it.
+            let mut z = Vec::new();
+            solve.split_step(&x, &mut z);
+            assert_eq!(z[pin], Vector3::zeros());
+            let mut joined = vec![Vector3::zeros(); n];
+            solve.joined_step(&z, &mut joined);
+            let mut split_rhs = Vec::new();
+            solve.split_gradient(&rhs, &mut split_rhs);
+            let mut product = pinned.mul(&z[..n]);
+            solve.add_mode_product(&z, &[], 0.0, &mut product);
+            let mut solved = split_rhs.clone();
+            solve.solve_split_watched(&mut solved, &Watch::default());
+            for k in 0..=n {
+                if k < n {
+                    assert!((joined[k] - x[k]).amax() < 1e-14, "pin {pin} node {k}");
+                }
+                let d = (product[k] - split_rhs[k]).amax();
+                assert!(d < 1e-10, "pin {pin} row {k}: {d:e}");
+                let d = (solved[k] - z[k]).amax();
+                assert!(d < 1e-12, "pin {pin} unknown {k}: {d:e}");
+            }
+            // Less a diagonal `D`, everywhere (the caller takes it off the
+            // pinned product): the product of `H - D`.
+            let damping: Vec<f64> = (0..n).map(|k| 0.5 + 0.1 * k as f64).collect();
+            let mut less = h.clone();
+            for (k, d) in damping.iter().enumerate() {
+                *less.diag_mut(k) -= Matrix3::identity() * *d;
+            }
+            let mut product = pinned.mul(&z[..n]);
+            for (k, d) in damping.iter().enumerate() {
+                product[k] -= z[k] * *d;
+            }
+            solve.add_mode_product(&z, &damping, 1.0, &mut product);
+            let mut expected = Vec::new();
+            solve.split_gradient(&less.mul(&x), &mut expected);
+            for k in 0..=n {
+                let d = (product[k] - expected[k]).amax();
+                assert!(d < 1e-10, "pin {pin} row {k}, less D: {d:e}");
             }
         }
     }

@@ -29,7 +29,7 @@
 
 use std::cell::RefCell;
 
-use nalgebra::{DMatrix, DVector, Matrix3, SMatrix, Vector3};
+use nalgebra::{DMatrix, DVectorViewMut, Matrix3, SMatrix, Vector3};
 
 use super::FactorBlocks;
 use super::banded::{Factor, FactorError, MAX_BANDWIDTH};
@@ -74,6 +74,9 @@ pub trait SquareRoot {
         None
     }
 }
+
+/// The most columns of a cut's rows: `b - 1` blocks on each side.
+const CUT_COLUMNS: usize = 2 * 3 * (MAX_BANDWIDTH - 1);
 
 /// The column blocks a cut's rows act on, for `n` blocks and bandwidth
 /// `b`: the first `b - 1` and the last `b - 1` before block `n - 1` (the
@@ -535,19 +538,26 @@ impl SquareRootFactor {
             return;
         }
         // (P + E V E^T)^-1 = P^-1 - P^-1 E V (1 + Z V)^-1 E^T P^-1, and
-        // 1 + Z V = L K L^-1.
-        let s = DVector::from_iterator(
-            3 * wrap.blocks.len(),
-            wrap.blocks.iter().flat_map(|&j| x[j].iter().copied()),
-        );
-        let y = wrap
-            .z_root
-            .solve_lower_triangular(&s)
-            .and_then(|a| wrap.k_root.solve_lower_triangular(&a))
-            .and_then(|a| wrap.k_root.tr_solve_lower_triangular(&a))
-            .map(|a| &wrap.z_root * a)
-            .unwrap_or(s);
-        let back = &wrap.v * y;
+        // 1 + Z V = L K L^-1. (On the stack: a refinement solves several
+        // times an iteration.)
+        let m = 3 * wrap.blocks.len();
+        let mut s = [0.0; CUT_COLUMNS];
+        for (i, &j) in wrap.blocks.iter().enumerate() {
+            s[3 * i..3 * i + 3].copy_from_slice(x[j].as_slice());
+        }
+        let mut a = s;
+        let mut a = DVectorViewMut::from_slice(&mut a[..m], m);
+        let solved = wrap.z_root.solve_lower_triangular_mut(&mut a)
+            && wrap.k_root.solve_lower_triangular_mut(&mut a)
+            && wrap.k_root.tr_solve_lower_triangular_mut(&mut a);
+        let mut y = s;
+        let mut y = DVectorViewMut::from_slice(&mut y[..m], m);
+        if solved {
+            y.gemv(1.0, &wrap.z_root, &a, 0.0);
+        }
+        let mut back = [0.0; CUT_COLUMNS];
+        let mut back = DVectorViewMut::from_slice(&mut back[..m], m);
+        back.gemv(1.0, &wrap.v, &y, 0.0);
         let correction = &mut *self.scratch.borrow_mut();
         correction.clear();
         correction.resize(x.len(), Vector3::zeros());
@@ -565,9 +575,12 @@ impl SquareRootFactor {
 /// rows' `Y^T (Y x)` and the small part, never rounding the small part
 /// against the large entries of a formed `H` (so it is as accurate as the
 /// rows themselves where the factor, through its Schur complements, is not:
-/// `crate::motion::newton_system::NewtonMatrix::refine`).
+/// `crate::motion::newton_system::NewtonMatrix::refine`). `cut` is the
+/// system's [`SquareRoot::cut_rows`], which a caller with several products
+/// to take asks for once (they are built anew on each call).
 pub fn multiply<S: SquareRoot + ?Sized>(
     system: &S,
+    cut: Option<&CutRows>,
     x: &[Vector3<f64>],
     out: &mut Vec<Vector3<f64>>,
 ) {
@@ -611,14 +624,22 @@ pub fn multiply<S: SquareRoot + ?Sized>(
             out[m + 1] += s_kl.tr_mul(&x[m]);
         }
     }
-    if let Some(rows) = system.cut_rows() {
-        let blocks = cut_blocks(n, b);
-        let ends = DVector::from_iterator(
-            3 * blocks.len(),
-            blocks.iter().flat_map(|&j| x[j].iter().copied()),
-        );
-        let back = rows.tr_mul(&(&rows * ends));
-        for (i, &j) in blocks.iter().enumerate() {
+    if let Some(rows) = cut {
+        // `U^T (U x)` on the cut's blocks, row by row (no allocation: a
+        // refinement takes several products an iteration).
+        let blocks = (0..b - 1).chain(n - b..n - 1);
+        let mut ends = [0.0; 2 * 3 * (MAX_BANDWIDTH - 1)];
+        for (i, j) in blocks.clone().enumerate() {
+            ends[3 * i..3 * i + 3].copy_from_slice(x[j].as_slice());
+        }
+        let mut back = [0.0; CUT_COLUMNS];
+        for row in rows.row_iter() {
+            let v: f64 = row.iter().zip(&ends).map(|(a, e)| a * e).sum();
+            for (back, a) in back.iter_mut().zip(row.iter()) {
+                *back += a * v;
+            }
+        }
+        for (i, j) in blocks.enumerate() {
             out[j] += Vector3::new(back[3 * i], back[3 * i + 1], back[3 * i + 2]);
         }
     }
@@ -627,7 +648,7 @@ pub fn multiply<S: SquareRoot + ?Sized>(
 /// `w^T H w` from the square root ([`multiply`]), `w` in position order.
 pub fn quadratic<S: SquareRoot + ?Sized>(system: &S, w: &[Vector3<f64>]) -> f64 {
     let mut product = Vec::new();
-    multiply(system, w, &mut product);
+    multiply(system, system.cut_rows().as_ref(), w, &mut product);
     w.iter().zip(&product).map(|(w, p)| w.dot(p)).sum()
 }
 
