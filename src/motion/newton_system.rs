@@ -593,6 +593,26 @@ mod tests {
                 (qa - qc).abs() < 4.0 * REFINED * qa.abs(),
                 "seed {seed}: {qa} vs {qc}"
             );
+            // Towards less damping than the matrix's own: with its damping
+            // 1.25 times and 0.8 of it kept, the same step and model.
+            if let NewtonMatrix::SquareRoot(system) = &mut root {
+                system.damping = damping.iter().map(|d| 1.25 * d).collect();
+            }
+            let mut c: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
+            factor.solve_watched(&mut c, &Default::default());
+            let qc = root.refine(&setup, &factor, 0.8, &g, &mut c, &mut Refinement::default());
+            if let NewtonMatrix::SquareRoot(system) = &mut root {
+                system.damping.clone_from(&damping);
+            }
+            let missed = damped_norm(&root, &error(&c));
+            assert!(
+                missed < 4.0 * REFINED * REFINED * size,
+                "seed {seed}, 0.8 kept: {missed:e}"
+            );
+            assert!(
+                (qa - qc).abs() < 4.0 * REFINED * qa.abs(),
+                "seed {seed}, 0.8 kept: {qa} vs {qc}"
+            );
             // The barycenter's flat system: its rows against the formed matrix.
             let flat = setup.flat_matrix();
             let system = FlatSystem {
