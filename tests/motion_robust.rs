@@ -612,7 +612,13 @@ fn heavily_weighted_keys_keep_the_certificate_and_hookes_law() {
 ///   a loop without an interpolated key missed its steps, each gaining 1.4
 ///   times its model, linearly, on every grid (30 iterations without
 ///   converging on the second); its step is now refined too, in the loop's
-///   own coordinates.
+///   own coordinates;
+/// - close keys' sweeps of seeds 110 879, case 772, and 205 907, case 663
+///   (E1 alone, formed, pairs 1.1e-9 and 1.2e-9 apart): certified at
+///   4e-16 and 1.4e-15, they went on taking steps of 1e-7 to 1e-5 rad along
+///   directions of curvature far below the rest, each gaining 1e-17 to
+///   1e-25 of the objective, to the cap; a step whose gain is below the
+///   objective's last digit at a certified iterate now ends the run.
 #[test]
 fn jobs_other_seeds_found_failing_converge() {
     for (seed, close, case) in [
@@ -620,6 +626,8 @@ fn jobs_other_seeds_found_failing_converge() {
         (39_608, true, 732),
         (31_689, true, 131),
         (7_932, true, 560),
+        (110_879, true, 772),
+        (205_907, true, 663),
     ] {
         let mut rng = Rng(seed);
         let (label, job) = (0..=case)

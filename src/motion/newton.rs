@@ -39,7 +39,7 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use super::linalg::banded::FactorError;
 use super::linalg::{FactorBlocks, Factored};
 use super::newton_system::{NewtonMatrix, Refinement, Spare};
-use super::report::{HistoryEntry, Reason};
+use super::report::{self, HistoryEntry, Reason};
 use super::rotations::{Compensated, RotationMatrices};
 use super::setup::{Decrease, Setup};
 use super::watch::Stop;
@@ -138,6 +138,11 @@ const CURVATURE_CHECK: usize = 8;
 /// confirming step on a fine grid started from the grid of half its steps
 /// is such a step).
 const REUSE_BELOW: f64 = 1e-6;
+
+/// The relative imbalance ([`report::relative_imbalance_into`]) at which a
+/// step whose gain the objective cannot hold ends the run: a few hundred
+/// ulps of the moments that net out at each node.
+const CERTIFIED: f64 = 1e-13;
 
 /// A full, nearly undamped step whose gain exceeds its model's prediction
 /// by more than this is tried longer ([`stretched`]).
@@ -640,7 +645,19 @@ pub(super) fn newton(
             entry,
             factored,
         );
-        if at_floor {
+        // Or at the objective's own rounding floor, however damped: a step
+        // whose predicted gain is below the objective's last digit, at an
+        // iterate whose forces balance to rounding. (Steps along directions
+        // of curvature far below the rest's gain 1e-20 of the objective
+        // there, each decrease resolved by its compensated sum, for as
+        // long as the iterations last: the close keys' sweeps of seeds
+        // 110 879, case 772, and 205 907, case 663, E1 alone with keys 1e-9
+        // apart, formed, their certificate at 4e-16 and 1.4e-15.)
+        let certified = !at_floor
+            && predicted.abs() <= f64::EPSILON * x.objective.abs()
+            && report::relative_imbalance_into(setup, &x.matrices, &g, &mut storage.pulls)
+                <= CERTIFIED;
+        if at_floor || certified {
             return finish(Reason::Tolerance, iterations, history);
         }
         damping.next = next_damping(
@@ -675,6 +692,8 @@ struct Storage {
     refinement: Refinement,
     /// The step's matrix differences.
     delta: RotationMatrices,
+    /// The pulls toward targets at each node, for the certificate.
+    pulls: Vec<f64>,
 }
 
 impl Default for Storage {
@@ -689,6 +708,7 @@ impl Default for Storage {
             trial: Iterate::empty(),
             delta: RotationMatrices::default(),
             refinement: Refinement::default(),
+            pulls: Vec::new(),
         }
     }
 }

@@ -100,6 +100,17 @@ pub(super) fn relative_imbalance(
     r: &RotationMatrices,
     g: &[Vector3<f64>],
 ) -> f64 {
+    relative_imbalance_into(setup, r, g, &mut Vec::new())
+}
+
+/// [`relative_imbalance`], the pulls toward targets summed in `pulls`
+/// (memory only).
+pub(super) fn relative_imbalance_into(
+    setup: &Setup<'_>,
+    r: &RotationMatrices,
+    g: &[Vector3<f64>],
+    pulls: &mut Vec<f64>,
+) -> f64 {
     let j = setup.second_moment;
     let moment = |rk: &Matrix3<f64>, a: &Matrix3<f64>| {
         let m = rk.tr_mul(a) * j;
@@ -109,7 +120,8 @@ pub(super) fn relative_imbalance(
     let grid = &setup.grid;
     // The pulls toward targets, node by node: the fit's springs (a key
     // between nodes pulls on both by their weights) and the clamped end rows.
-    let mut pulls = vec![0.0; r.len()];
+    pulls.clear();
+    pulls.resize(r.len(), 0.0);
     let targets = setup.rotation_targets();
     // (A rotation has no moment about itself: a pull's moment at node `k`
     // is that of its target's offset from `R_k`, formed from the
