@@ -445,6 +445,7 @@ fn rows_product(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::motion::Problem;
     use crate::motion::linalg::LoopBlocks;
     use crate::motion::linalg::systems::FlatSystem;
     use crate::motion::setup::tests::perturbed;
@@ -576,43 +577,41 @@ mod tests {
                 a.iter().zip(c).map(|(a, c)| a - c).collect()
             };
             let size = damped_norm(&root, &a);
-            let mut c: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
-            factor.solve_watched(&mut c, &Default::default());
-            let missed = damped_norm(&root, &error(&c));
-            assert!(
-                missed > 100.0 * REFINED * REFINED * size,
-                "seed {seed}: {missed:e}"
-            );
-            let qc = root.refine(&setup, &factor, 1.0, &g, &mut c, &mut Refinement::default());
-            let missed = damped_norm(&root, &error(&c));
-            assert!(
-                missed < 4.0 * REFINED * REFINED * size,
-                "seed {seed}: {missed:e}"
-            );
-            assert!(
-                (qa - qc).abs() < 4.0 * REFINED * qa.abs(),
-                "seed {seed}: {qa} vs {qc}"
-            );
-            // Towards less damping than the matrix's own: with its damping
-            // 1.25 times and 0.8 of it kept, the same step and model.
-            if let NewtonMatrix::SquareRoot(system) = &mut root {
-                system.damping = damping.iter().map(|d| 1.25 * d).collect();
+            // With the matrix's damping itself kept, and towards less
+            // damping than the matrix's own (1.25 times, 0.8 of it kept):
+            // the same step and model.
+            for (multiple, keep) in [(1.0, 1.0), (1.25, 0.8)] {
+                let mut c: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
+                factor.solve_watched(&mut c, &Default::default());
+                let missed = damped_norm(&root, &error(&c));
+                assert!(
+                    missed > 100.0 * REFINED * REFINED * size,
+                    "seed {seed}: {missed:e}"
+                );
+                if let NewtonMatrix::SquareRoot(system) = &mut root {
+                    system.damping = damping.iter().map(|d| multiple * d).collect();
+                }
+                let qc = root.refine(
+                    &setup,
+                    &factor,
+                    keep,
+                    &g,
+                    &mut c,
+                    &mut Refinement::default(),
+                );
+                if let NewtonMatrix::SquareRoot(system) = &mut root {
+                    system.damping.clone_from(&damping);
+                }
+                let missed = damped_norm(&root, &error(&c));
+                assert!(
+                    missed < 4.0 * REFINED * REFINED * size,
+                    "seed {seed}, {keep} kept: {missed:e}"
+                );
+                assert!(
+                    (qa - qc).abs() < 4.0 * REFINED * qa.abs(),
+                    "seed {seed}, {keep} kept: {qa} vs {qc}"
+                );
             }
-            let mut c: Vec<Vector3<f64>> = g.iter().map(|g| -g).collect();
-            factor.solve_watched(&mut c, &Default::default());
-            let qc = root.refine(&setup, &factor, 0.8, &g, &mut c, &mut Refinement::default());
-            if let NewtonMatrix::SquareRoot(system) = &mut root {
-                system.damping.clone_from(&damping);
-            }
-            let missed = damped_norm(&root, &error(&c));
-            assert!(
-                missed < 4.0 * REFINED * REFINED * size,
-                "seed {seed}, 0.8 kept: {missed:e}"
-            );
-            assert!(
-                (qa - qc).abs() < 4.0 * REFINED * qa.abs(),
-                "seed {seed}, 0.8 kept: {qa} vs {qc}"
-            );
             // The barycenter's flat system: its rows against the formed matrix.
             let flat = setup.flat_matrix();
             let system = FlatSystem {
@@ -636,18 +635,24 @@ mod tests {
         }
     }
 
+    /// A closed random problem whose keys are all approximated, by
+    /// `weight`, with energy `SAMPLE_ENERGIES[energy]`.
+    fn free_loop(seed: u64, weight: f64, energy: usize) -> Problem {
+        let mut problem = random_problem(seed, true, SAMPLE_ENERGIES[energy]);
+        for key in &mut problem.keys {
+            key.weight = Some(weight);
+        }
+        problem
+    }
+
     #[test]
     fn a_free_loop_is_solved_through_its_pin_and_rigid_mode() {
         // Closed loops of approximated keys (weights 1e-4 to 10, E2 with
         // and without E1, formed): the pinned solve with its rigid mode
         // taken out solves the whole damped and undamped matrix, where that
         // matrix is well conditioned enough to check against (few nodes).
-        let energies = SAMPLE_ENERGIES;
         for (seed, weight, energy) in [(41, 1e-4, 0), (42, 1.0, 0), (43, 10.0, 2), (44, 1e-2, 2)] {
-            let mut problem = random_problem(seed, true, energies[energy]);
-            for key in &mut problem.keys {
-                key.weight = Some(weight);
-            }
+            let problem = free_loop(seed, weight, energy);
             let setup = Setup::new(&problem);
             assert!(setup.free_loop.is_some());
             let mut rng = Stream(seed + 100);
@@ -692,12 +697,8 @@ mod tests {
     /// iterations.)
     #[test]
     fn a_free_loops_square_root_step_is_refined() {
-        let energies = SAMPLE_ENERGIES;
         for (seed, weight, energy) in [(45, 1e-3, 0), (46, 1.0, 0), (47, 3.0, 2), (48, 1e-2, 2)] {
-            let mut problem = random_problem(seed, true, energies[energy]);
-            for key in &mut problem.keys {
-                key.weight = Some(weight);
-            }
+            let problem = free_loop(seed, weight, energy);
             let setup = Setup::new(&problem);
             let pin = setup.free_loop.as_ref().expect("a free loop");
             let mut rng = Stream(seed + 200);
