@@ -647,12 +647,12 @@ pub(super) fn newton(
         );
         // Or at the objective's own rounding floor, however damped: a step
         // whose predicted gain is below the objective's last digit, at an
-        // iterate whose forces balance to rounding. (Steps along directions
-        // of curvature far below the rest's gain 1e-20 of the objective
-        // there, each decrease resolved by its compensated sum, for as
-        // long as the iterations last: the close keys' sweeps of seeds
-        // 110 879, case 772, and 205 907, case 663, E1 alone with keys 1e-9
-        // apart, formed, their certificate at 4e-16 and 1.4e-15.)
+        // iterate whose forces balance to rounding. (There, steps along a
+        // direction whose curvature is far below the rest's each gain
+        // 1e-20 of the objective, their decreases resolved by compensated
+        // sums, for as long as the iterations last: the close keys' sweeps
+        // of seeds 110 879, case 772, and 205 907, case 663, E1 alone with
+        // keys 1e-9 apart, formed, their certificate at 4e-16 and 1.4e-15.)
         let certified = !at_floor
             && predicted.abs() <= f64::EPSILON * x.objective.abs()
             && report::relative_imbalance_into(setup, &x.matrices, &g, &mut storage.pulls)
