@@ -13,6 +13,7 @@ use super::linalg::systems::{Order, OrderedFactor, RotationSystem};
 use super::linalg::{FactorBlocks, Factored};
 use super::rotations::RotationMatrices;
 use super::setup::Setup;
+use super::watch::Watch;
 
 /// The Newton matrix at one iterate: formed (with the memory of its damped
 /// copy), or as a square root.
@@ -374,7 +375,7 @@ fn conjugate_gradients(
     g: &[Vector3<f64>],
     w: &mut [Vector3<f64>],
     memory: &mut Iteration,
-    watch: &crate::motion::watch::Watch<'_>,
+    watch: &Watch<'_>,
 ) -> f64 {
     let Iteration {
         residual,

@@ -128,10 +128,7 @@ impl FreeLoop {
     /// Overwrites `x` with the solution of `H z = x`, ending early (`x`
     /// partly solved) when `watch` says stop.
     pub(in crate::motion) fn solve_watched(&self, x: &mut [Vector3<f64>], watch: &Watch<'_>) {
-        let mut projected = Vector3::zeros();
-        for (k, g) in x.iter().enumerate() {
-            projected += mode_at(&self.mode, k).tr_mul(g);
-        }
+        let projected = self.projected(x);
         x[self.pin] = Vector3::zeros();
         let a = self.solve_split(x, projected, watch);
         for (k, z) in x.iter_mut().enumerate() {
@@ -208,13 +205,18 @@ impl FreeLoop {
         g: &[Vector3<f64>],
         out: &mut Vec<Vector3<f64>>,
     ) {
-        let mut projected = Vector3::zeros();
         out.clear();
-        out.extend(g.iter().enumerate().map(|(k, g)| {
-            projected += mode_at(&self.mode, k).tr_mul(g);
-            if k == self.pin { Vector3::zeros() } else { *g }
-        }));
-        out.push(projected);
+        out.extend_from_slice(g);
+        out[self.pin] = Vector3::zeros();
+        out.push(self.projected(g));
+    }
+
+    /// `E^T g`: how `g` acts on the mode.
+    fn projected(&self, g: &[Vector3<f64>]) -> Vector3<f64> {
+        g.iter()
+            .enumerate()
+            .map(|(k, g)| mode_at(&self.mode, k).tr_mul(g))
+            .sum()
     }
 
     /// The product of the factored matrix in the coordinates `z`

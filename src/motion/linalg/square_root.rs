@@ -28,6 +28,7 @@
 //! added back exactly by the Sherman-Morrison-Woodbury formula.
 
 use std::cell::RefCell;
+use std::ops::Range;
 
 use nalgebra::{DMatrix, DVectorViewMut, Matrix3, SMatrix, Vector3};
 
@@ -83,8 +84,8 @@ const CUT_COLUMNS: usize = 2 * 3 * (MAX_BANDWIDTH - 1);
 /// cut's own node, interpolated, so fixed). A row over `b + 1` consecutive
 /// blocks of the loop that crosses from block `n - 1` to block 0 reaches
 /// no further on either side.
-pub fn cut_blocks(n: usize, b: usize) -> Vec<usize> {
-    (0..b - 1).chain(n - b..n - 1).collect()
+pub fn cut_blocks(n: usize, b: usize) -> std::iter::Chain<Range<usize>, Range<usize>> {
+    (0..b - 1).chain(n - b..n - 1)
 }
 
 /// The most rows of the window: the carried triangle, two row blocks (at
@@ -307,7 +308,7 @@ fn factor_band<S: SquareRoot + ?Sized, const C: usize, const W: usize>(
     // stiff there as the whole matrix (so that it stays positive definite
     // where the whole does, and its inverse has no soft hinge at the cut).
     let cut = system.cut_rows();
-    let blocks = cut_blocks(n, b);
+    let blocks: Vec<usize> = cut_blocks(n, b).collect();
     let penalty = cut.as_ref().map(|rows| cut_penalty(rows).sqrt());
     let mut block: RowBlock = [[0.0; MAX_COLUMNS]; MAX_ROWS];
     for k in 0..n {
@@ -627,8 +628,8 @@ pub fn multiply<S: SquareRoot + ?Sized>(
     if let Some(rows) = cut {
         // `U^T (U x)` on the cut's blocks, row by row (no allocation: a
         // refinement takes several products an iteration).
-        let blocks = (0..b - 1).chain(n - b..n - 1);
-        let mut ends = [0.0; 2 * 3 * (MAX_BANDWIDTH - 1)];
+        let blocks = cut_blocks(n, b);
+        let mut ends = [0.0; CUT_COLUMNS];
         for (i, j) in blocks.clone().enumerate() {
             ends[3 * i..3 * i + 3].copy_from_slice(x[j].as_slice());
         }
@@ -753,7 +754,7 @@ mod tests {
                 }
             }
             if let Some(rows) = self.cut_rows() {
-                let blocks = cut_blocks(n, self.bandwidth);
+                let blocks: Vec<usize> = cut_blocks(n, self.bandwidth).collect();
                 let mut full = DMatrix::zeros(rows.nrows(), 3 * n);
                 for (b, &j) in blocks.iter().enumerate() {
                     for i in 0..rows.nrows() {
@@ -1011,7 +1012,7 @@ mod tests {
         }
         fn cut_rows(&self) -> Option<CutRows> {
             let (n, b) = (self.n, self.order);
-            let blocks = cut_blocks(n, b);
+            let blocks: Vec<usize> = cut_blocks(n, b).collect();
             let (stencil, s) = self.stencil();
             let wrapping: Vec<usize> = (0..n).filter(|&p| self.wraps(p)).collect();
             let mut u = CutRows::zeros(3 * wrapping.len(), 3 * blocks.len());

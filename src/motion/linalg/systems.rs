@@ -237,7 +237,7 @@ impl Frame<'_> {
     ) -> Option<CutRows> {
         self.order.cut?;
         let n = self.order.n;
-        let blocks = square_root::cut_blocks(n, self.bandwidth());
+        let blocks: Vec<usize> = square_root::cut_blocks(n, self.bandwidth()).collect();
         let mut collected: Vec<[f64; 3 * 4]> = Vec::new();
         let mut block = [[0.0; MAX_COLUMNS]; MAX_ROWS];
         for p in n.saturating_sub(2)..n {
