@@ -891,7 +891,7 @@ components:
           additionalProperties: false
           properties:
             tolerance:
-              description: Converged when a full Newton step rotates no node by more than this (radians). Default 1e-10.
+              description: Converged when a full Newton step rotates no node by more than this (radians), or when the motion is at its rounding floor (a step whose predicted gain the objective cannot tell, or one below its last digit at `relative_imbalance` 1e-13 or less). Default 1e-10.
               type: [number, 'null']
             max_iterations:
               description: Default 100.

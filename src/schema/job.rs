@@ -282,7 +282,8 @@ pub struct SamplesSpec {
 #[serde(deny_unknown_fields)]
 pub struct SolverSpec {
     /// Converged when a full Newton step rotates no node by more than this
-    /// many radians.
+    /// many radians (or at the motion's rounding floor: README, "The
+    /// method").
     #[serde(
         default = "default_tolerance",
         deserialize_with = "tolerance_or_default"
